@@ -1,0 +1,6 @@
+//! Bindings for the narx part of thermorust._core.
+use pyo3::prelude::*;
+
+pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+    Ok(())
+}
