@@ -1,0 +1,454 @@
+//! The sheet + heater bank model of DESIGN.md section 2, integrated by explicit Euler with a
+//! fixed internal step checked against a Gershgorin bound of the linearised dynamics.
+use crate::camera::Camera;
+use crate::config::{PlantConfig, KELVIN, SIGMA};
+use crate::error::{check_len, invalid, Result};
+use crate::viewfactor::{parallel_rect, Rect};
+use std::f64::consts::PI;
+
+/// Fixed geometry derived from the config.
+#[derive(Debug, Clone)]
+pub struct Geometry {
+    pub nx: usize,
+    pub ny: usize,
+    pub dx: f64,
+    pub dy: f64,
+    pub heaters: Vec<Rect>,
+    /// sin(pi x/Lx) sin(pi y/Ly) at element centres: the sag shape.
+    pub sag_shape: Vec<f64>,
+}
+
+impl Geometry {
+    pub fn new(cfg: &PlantConfig) -> Self {
+        let s = &cfg.sheet;
+        let h = &cfg.heaters;
+        let (dx, dy) = (s.length_x_m / s.nx as f64, s.width_y_m / s.ny as f64);
+        let mut heaters = Vec::with_capacity(cfg.n_heaters());
+        for r in 0..h.rows {
+            for c in 0..h.cols {
+                let cx = 0.5 * s.length_x_m + h.offset_x_m + (c as f64 - 0.5 * (h.cols as f64 - 1.0)) * h.pitch_x_m;
+                let cy = 0.5 * s.width_y_m + h.offset_y_m + (r as f64 - 0.5 * (h.rows as f64 - 1.0)) * h.pitch_y_m;
+                heaters.push(Rect::new(cx - 0.5 * h.face_x_m, cx + 0.5 * h.face_x_m, cy - 0.5 * h.face_y_m, cy + 0.5 * h.face_y_m));
+            }
+        }
+        let mut sag_shape = Vec::with_capacity(s.nx * s.ny);
+        for iy in 0..s.ny {
+            for ix in 0..s.nx {
+                let x = (ix as f64 + 0.5) * dx;
+                let y = (iy as f64 + 0.5) * dy;
+                sag_shape.push((PI * x / s.length_x_m).sin() * (PI * y / s.width_y_m).sin());
+            }
+        }
+        Geometry { nx: s.nx, ny: s.ny, dx, dy, heaters, sag_shape }
+    }
+
+    pub fn element(&self, i: usize) -> Rect {
+        let (ix, iy) = (i % self.nx, i / self.nx);
+        Rect::new(ix as f64 * self.dx, (ix + 1) as f64 * self.dx, iy as f64 * self.dy, (iy + 1) as f64 * self.dy)
+    }
+}
+
+/// Sag amplitude s(T_mean) in m.
+pub fn sag_amplitude(cfg: &PlantConfig, t_mean_c: f64) -> f64 {
+    let g = &cfg.sag;
+    if !g.enabled || t_mean_c <= g.glass_transition_c {
+        0.0
+    } else {
+        g.max_m * (1.0 - (-(t_mean_c - g.glass_transition_c) / g.softening_scale_k).exp())
+    }
+}
+
+/// Cumulative energies (J) since reset; sign: into the sheet / heaters is positive.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EnergyLedger {
+    pub sheet_radiation: f64,
+    pub sheet_convection: f64,
+    pub sheet_loss: f64,
+    pub sheet_conduction: f64,
+    pub heater_power: f64,
+    pub heater_loss: f64,
+}
+
+/// Radiative coupling of the sheet to the bank for one gap field.
+#[derive(Debug, Clone)]
+pub struct Coupling {
+    /// F_{i->h}, row-major [element][heater].
+    pub f: Vec<f64>,
+    /// alpha eps sigma A_h F_{h->i} = alpha eps sigma area_factor A_i F_{i->h}.
+    pub g: Vec<f64>,
+    pub g_sum: Vec<f64>,
+    /// alpha sigma A_i (2 - sum_h F_{i->h}).
+    pub loss: Vec<f64>,
+}
+
+impl Coupling {
+    pub fn new(cfg: &PlantConfig, geo: &Geometry, sag_s: f64) -> Self {
+        let n = cfg.n_elements();
+        let nh = cfg.n_heaters();
+        let a_i = geo.dx * geo.dy;
+        let alpha = cfg.sheet.absorptivity;
+        let kg = alpha * cfg.heaters.emissivity * SIGMA * cfg.heaters.area_factor * a_i;
+        let mut c = Coupling { f: vec![0.0; n * nh], g: vec![0.0; n * nh], g_sum: vec![0.0; n], loss: vec![0.0; n] };
+        for i in 0..n {
+            let e = geo.element(i);
+            let z = cfg.heaters.gap_m + sag_s * geo.sag_shape[i];
+            let mut fs = 0.0;
+            let mut gs = 0.0;
+            for (h, hr) in geo.heaters.iter().enumerate() {
+                let f = parallel_rect(&e, hr, z);
+                c.f[i * nh + h] = f;
+                c.g[i * nh + h] = kg * f;
+                fs += f;
+                gs += kg * f;
+            }
+            c.g_sum[i] = gs;
+            c.loss[i] = alpha * SIGMA * a_i * (2.0 - fs);
+        }
+        c
+    }
+}
+
+/// Heater steady surface temperature (K) at power p: root of p = a(th^4 - Ta^4) + b(th - Ta).
+pub fn heater_steady_k(cfg: &PlantConfig, p: f64) -> f64 {
+    let h = &cfg.heaters;
+    let ta = cfg.ambient_k();
+    let (mut lo, mut hi) = (ta, ta + 1.0);
+    let f = |th: f64| h.loss_rad_w_k4 * (th.powi(4) - ta.powi(4)) + h.loss_lin_w_k * (th - ta) - p;
+    while f(hi) < 0.0 {
+        hi = ta + 2.0 * (hi - ta);
+    }
+    for _ in 0..200 {
+        let m = 0.5 * (lo + hi);
+        if f(m) < 0.0 {
+            lo = m
+        } else {
+            hi = m
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// Largest stable explicit step: dt <= 2 / max_i(|J_ii| + sum_j |J_ij|) for the Jacobian of the
+/// dynamics linearised at the hottest reachable temperature (heater steady state at p_max), any
+/// sag. Gershgorin then puts every eigenvalue of I + dt J inside the unit circle.
+pub fn stability_limit(cfg: &PlantConfig, geo: &Geometry, cp: &Coupling) -> f64 {
+    let tmax = heater_steady_k(cfg, cfg.heaters.p_max_w);
+    let t3 = tmax.powi(3);
+    let s = &cfg.sheet;
+    let a_i = geo.dx * geo.dy;
+    let cap = s.density_kg_m3 * s.specific_heat_j_kgk * s.thickness_m * a_i;
+    let cx = s.conductivity_w_mk * s.thickness_m * geo.dy / geo.dx;
+    let cy = s.conductivity_w_mk * s.thickness_m * geo.dx / geo.dy;
+    let h_a = (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i;
+    // Worst case loss factor 2 (sag can only reduce sum F).
+    let loss_max = s.absorptivity * SIGMA * a_i * 2.0;
+    let mut lam: f64 = 0.0;
+    for i in 0..cfg.n_elements() {
+        let (ix, iy) = (i % geo.nx, i / geo.nx);
+        let nb = cx * ((ix > 0) as u8 as f64 + (ix + 1 < geo.nx) as u8 as f64)
+            + cy * ((iy > 0) as u8 as f64 + (iy + 1 < geo.ny) as u8 as f64);
+        let diag = 4.0 * t3 * (cp.g_sum[i] + loss_max) + h_a + nb;
+        let off = nb + 4.0 * t3 * cp.g_sum[i];
+        lam = lam.max((diag + off) / cap);
+    }
+    let h = &cfg.heaters;
+    lam = lam.max((4.0 * h.loss_rad_w_k4 * t3 + h.loss_lin_w_k) / h.heat_capacity_j_k);
+    2.0 / lam
+}
+
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    pub cfg: PlantConfig,
+    pub geo: Geometry,
+    pub coupling: Coupling,
+    pub camera: Camera,
+    pub dt: f64,
+    pub dt_limit: f64,
+    cap: f64,
+    cx: f64,
+    cy: f64,
+    h_a: f64,
+    ta: f64,
+    ta4: f64,
+    /// Sheet temperatures (K), row-major [iy][ix].
+    t: Vec<f64>,
+    /// Heater surface temperatures (K).
+    theta: Vec<f64>,
+    powers: Vec<f64>,
+    time: f64,
+    sag_s: f64,
+    seed: u64,
+    frame: u64,
+    ledger: EnergyLedger,
+    dtemp: Vec<f64>,
+    theta4: Vec<f64>,
+}
+
+impl Simulator {
+    pub fn new(cfg: PlantConfig, seed: u64) -> Result<Self> {
+        cfg.validate()?;
+        let geo = Geometry::new(&cfg);
+        let coupling = Coupling::new(&cfg, &geo, 0.0);
+        let dt_limit = stability_limit(&cfg, &geo, &coupling);
+        let dt = cfg.solver.dt_s;
+        if dt > dt_limit {
+            return Err(invalid("solver.dt_s", dt, format!("(0, {dt_limit:.6}] s (explicit stability limit of this configuration)")));
+        }
+        let camera = Camera::new(&cfg)?;
+        let s = &cfg.sheet;
+        let a_i = geo.dx * geo.dy;
+        let n = cfg.n_elements();
+        let nh = cfg.n_heaters();
+        let ta = cfg.ambient_k();
+        Ok(Simulator {
+            cap: s.density_kg_m3 * s.specific_heat_j_kgk * s.thickness_m * a_i,
+            cx: s.conductivity_w_mk * s.thickness_m * geo.dy / geo.dx,
+            cy: s.conductivity_w_mk * s.thickness_m * geo.dx / geo.dy,
+            h_a: (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i,
+            ta,
+            ta4: ta.powi(4),
+            t: vec![ta; n],
+            theta: vec![ta; nh],
+            powers: vec![0.0; nh],
+            time: 0.0,
+            sag_s: 0.0,
+            seed,
+            frame: 0,
+            ledger: EnergyLedger::default(),
+            dtemp: vec![0.0; n],
+            theta4: vec![0.0; nh],
+            cfg,
+            geo,
+            coupling,
+            camera,
+            dt,
+            dt_limit,
+        })
+    }
+
+    pub fn n_heaters(&self) -> usize {
+        self.theta.len()
+    }
+    pub fn n_zones(&self) -> usize {
+        self.camera.rois.len()
+    }
+    pub fn n_elements(&self) -> usize {
+        self.t.len()
+    }
+    pub fn time_s(&self) -> f64 {
+        self.time
+    }
+    pub fn sheet_k(&self) -> &[f64] {
+        &self.t
+    }
+    pub fn heater_k(&self) -> &[f64] {
+        &self.theta
+    }
+    pub fn powers(&self) -> &[f64] {
+        &self.powers
+    }
+    pub fn ledger(&self) -> EnergyLedger {
+        self.ledger
+    }
+    pub fn sag_amplitude_m(&self) -> f64 {
+        self.sag_s
+    }
+    pub fn frame_index(&self) -> u64 {
+        self.frame
+    }
+    /// Per-element heat capacity rho A dz cp (J/K).
+    pub fn element_capacity(&self) -> f64 {
+        self.cap
+    }
+
+    /// Initial state: everything at ambient, heaters off, clock and frame counter at zero.
+    pub fn reset(&mut self) {
+        self.t.fill(self.ta);
+        self.theta.fill(self.ta);
+        self.powers.fill(0.0);
+        self.time = 0.0;
+        self.frame = 0;
+        self.ledger = EnergyLedger::default();
+        if self.sag_s != 0.0 {
+            self.sag_s = 0.0;
+            self.coupling = Coupling::new(&self.cfg, &self.geo, 0.0);
+        }
+    }
+
+    /// Set arbitrary state (tests, warm starts). Temperatures in K.
+    pub fn set_state(&mut self, sheet_k: &[f64], heater_k: &[f64]) -> Result<()> {
+        check_len("sheet_k", sheet_k.len(), self.t.len())?;
+        check_len("heater_k", heater_k.len(), self.theta.len())?;
+        for (name, v) in sheet_k.iter().map(|v| ("sheet_k", v)).chain(heater_k.iter().map(|v| ("heater_k", v))) {
+            if !(v.is_finite() && *v > 0.0 && *v < 5000.0) {
+                return Err(invalid(name, v, "finite temperature in (0, 5000) K"));
+            }
+        }
+        self.t.copy_from_slice(sheet_k);
+        self.theta.copy_from_slice(heater_k);
+        self.update_sag();
+        Ok(())
+    }
+
+    pub fn validate_powers(&self, p: &[f64]) -> Result<()> {
+        check_len("powers_w", p.len(), self.theta.len())?;
+        let pmax = self.cfg.heaters.p_max_w;
+        for (h, &v) in p.iter().enumerate() {
+            if !(v.is_finite() && (0.0..=pmax).contains(&v)) {
+                return Err(invalid(&format!("powers_w[{h}]"), v, format!("finite value in [0, {pmax}] W")));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn apply(&mut self, p: &[f64]) -> Result<()> {
+        self.validate_powers(p)?;
+        self.powers.copy_from_slice(p);
+        Ok(())
+    }
+
+    fn check_seconds(seconds: f64) -> Result<()> {
+        if seconds.is_finite() && (0.0..=1e9).contains(&seconds) {
+            Ok(())
+        } else {
+            Err(invalid("seconds", seconds, "finite value in [0, 1e9] s"))
+        }
+    }
+
+    /// Integrate `seconds` with the current powers: whole internal steps, then one shorter step
+    /// for any remainder (never longer than dt, so stability holds).
+    pub fn advance(&mut self, seconds: f64) -> Result<()> {
+        Self::check_seconds(seconds)?;
+        self.advance_unchecked(seconds);
+        Ok(())
+    }
+
+    fn advance_unchecked(&mut self, seconds: f64) {
+        let n = (seconds / self.dt * (1.0 + 1e-12)).floor() as u64;
+        for _ in 0..n {
+            self.step(self.dt);
+        }
+        let rem = seconds - n as f64 * self.dt;
+        if rem > 1e-9 * self.dt {
+            self.step(rem);
+        }
+    }
+
+    fn update_sag(&mut self) {
+        if !self.cfg.sag.enabled {
+            return;
+        }
+        let t_mean_c = self.t.iter().sum::<f64>() / self.t.len() as f64 - KELVIN;
+        let s = sag_amplitude(&self.cfg, t_mean_c);
+        if s != self.sag_s {
+            self.sag_s = s;
+            self.coupling = Coupling::new(&self.cfg, &self.geo, s);
+        }
+    }
+
+    /// One explicit Euler step of length h <= dt.
+    pub fn step(&mut self, h: f64) {
+        self.update_sag();
+        let nh = self.theta.len();
+        let (nx, ny) = (self.geo.nx, self.geo.ny);
+        for (t4, &th) in self.theta4.iter_mut().zip(&self.theta) {
+            let t2 = th * th;
+            *t4 = t2 * t2;
+        }
+        let cp = &self.coupling;
+        let (mut e_rad, mut e_conv, mut e_loss, mut e_cond) = (0.0, 0.0, 0.0, 0.0);
+        for i in 0..self.t.len() {
+            let ti = self.t[i];
+            let t2 = ti * ti;
+            let t4 = t2 * t2;
+            let gi = &cp.g[i * nh..(i + 1) * nh];
+            let mut rad_in = 0.0;
+            for (g, t4h) in gi.iter().zip(&self.theta4) {
+                rad_in += g * t4h;
+            }
+            let q_rad = rad_in - cp.g_sum[i] * t4;
+            let q_conv = -self.h_a * (ti - self.ta);
+            let q_loss = -cp.loss[i] * (t4 - self.ta4);
+            let (ix, iy) = (i % nx, i / nx);
+            let mut q_cond = 0.0;
+            if ix > 0 {
+                q_cond += self.cx * (self.t[i - 1] - ti);
+            }
+            if ix + 1 < nx {
+                q_cond += self.cx * (self.t[i + 1] - ti);
+            }
+            if iy > 0 {
+                q_cond += self.cy * (self.t[i - nx] - ti);
+            }
+            if iy + 1 < ny {
+                q_cond += self.cy * (self.t[i + nx] - ti);
+            }
+            e_rad += q_rad;
+            e_conv += q_conv;
+            e_loss += q_loss;
+            e_cond += q_cond;
+            self.dtemp[i] = q_rad + q_conv + q_loss + q_cond;
+        }
+        let k = h / self.cap;
+        for (t, d) in self.t.iter_mut().zip(&self.dtemp) {
+            *t += k * d;
+        }
+        let hc = &self.cfg.heaters;
+        let (mut e_p, mut e_hl) = (0.0, 0.0);
+        for hh in 0..nh {
+            let th = self.theta[hh];
+            let loss = hc.loss_rad_w_k4 * (self.theta4[hh] - self.ta4) + hc.loss_lin_w_k * (th - self.ta);
+            e_p += self.powers[hh];
+            e_hl -= loss;
+            self.theta[hh] = th + h / hc.heat_capacity_j_k * (self.powers[hh] - loss);
+        }
+        let l = &mut self.ledger;
+        l.sheet_radiation += h * e_rad;
+        l.sheet_convection += h * e_conv;
+        l.sheet_loss += h * e_loss;
+        l.sheet_conduction += h * e_cond;
+        l.heater_power += h * e_p;
+        l.heater_loss += h * e_hl;
+        self.time += h;
+    }
+
+    /// Capture one camera frame (advances the frame counter).
+    pub fn read_frame(&mut self) -> Vec<u16> {
+        let f = self.camera.render(&self.t, self.seed, self.frame);
+        self.frame += 1;
+        f
+    }
+
+    /// Zone temperatures (deg C) of a fresh frame, bit-identical to zone_means(read_frame()).
+    pub fn zone_temperatures(&mut self, out: &mut [f64]) {
+        self.camera.zone_means_fast(&self.t, self.seed, self.frame, out);
+        self.frame += 1;
+    }
+
+    /// Row k of the result: zone temperatures measured at k*Ts, before powers[k] is applied for
+    /// [k Ts, (k+1) Ts). `powers` is row-major [n][n_heaters]. All rows are validated first.
+    pub fn run_sequence(&mut self, powers: &[f64], sample_time_s: f64) -> Result<Vec<f64>> {
+        let nh = self.n_heaters();
+        if !(sample_time_s.is_finite() && sample_time_s > 0.0 && sample_time_s <= 1e6) {
+            return Err(invalid("sample_time_s", sample_time_s, "finite value in (0, 1e6] s"));
+        }
+        if powers.len() % nh != 0 {
+            return Err(invalid("powers_w", format!("{} values", powers.len()), format!("a multiple of n_heaters = {nh}")));
+        }
+        let pmax = self.cfg.heaters.p_max_w;
+        for (k, &v) in powers.iter().enumerate() {
+            if !(v.is_finite() && (0.0..=pmax).contains(&v)) {
+                return Err(invalid(&format!("powers_w[{}, {}]", k / nh, k % nh), v, format!("finite value in [0, {pmax}] W")));
+            }
+        }
+        let nz = self.n_zones();
+        let n = powers.len() / nh;
+        let mut out = vec![0.0; n * nz];
+        for k in 0..n {
+            self.zone_temperatures(&mut out[k * nz..(k + 1) * nz]);
+            self.powers.copy_from_slice(&powers[k * nh..(k + 1) * nh]);
+            self.advance_unchecked(sample_time_s);
+        }
+        Ok(out)
+    }
+}

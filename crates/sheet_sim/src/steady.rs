@@ -1,0 +1,179 @@
+//! Steady-state inverse problem: the heater powers that hold a zone temperature map.
+//! Unknowns are the sheet temperatures and heater surface temperatures; equations are the
+//! sheet energy balances (= 0) and the noise-free camera zone means (= reference). Newton with
+//! the analytic Jacobian; heater powers then follow from the heater balance in closed form.
+use crate::config::{PlantConfig, KELVIN};
+use crate::error::{check_len, invalid, Result, SimError};
+use crate::model::{sag_amplitude, Coupling, Simulator};
+use nalgebra::{DMatrix, DVector};
+
+#[derive(Debug, Clone)]
+pub struct SteadyState {
+    pub powers_w: Vec<f64>,
+    pub sheet_k: Vec<f64>,
+    pub heater_k: Vec<f64>,
+    pub newton_iterations: usize,
+}
+
+fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut DVector<f64>) -> Result<usize> {
+    let n = sim.n_elements();
+    let nh = sim.n_heaters();
+    let (nx, ny) = (sim.geo.nx, sim.geo.ny);
+    let cfg = &sim.cfg;
+    let s = &cfg.sheet;
+    let a_i = sim.geo.dx * sim.geo.dy;
+    let cx = s.conductivity_w_mk * s.thickness_m * sim.geo.dy / sim.geo.dx;
+    let cy = s.conductivity_w_mk * s.thickness_m * sim.geo.dx / sim.geo.dy;
+    let h_a = (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i;
+    let ta = cfg.ambient_k();
+    let ta4 = ta.powi(4);
+    let weights = sim.camera.zone_weights(n);
+    let bg: Vec<f64> = (0..nh).map(|z| sim.camera.background_fraction(z)).collect();
+    let m = n + nh;
+    let residual = |x: &DVector<f64>, r: &mut DVector<f64>, jac: Option<&mut DMatrix<f64>>| {
+        let mut jac = jac;
+        if let Some(j) = jac.as_deref_mut() {
+            j.fill(0.0);
+        }
+        for i in 0..n {
+            let ti = x[i];
+            let t3 = ti * ti * ti;
+            let mut q = -(cp.g_sum[i] + cp.loss[i]) * t3 * ti + cp.loss[i] * ta4 - h_a * (ti - ta);
+            let mut d = -4.0 * (cp.g_sum[i] + cp.loss[i]) * t3 - h_a;
+            for h in 0..nh {
+                let th = x[n + h];
+                let g = cp.g[i * nh + h];
+                q += g * th.powi(4);
+                if let Some(j) = jac.as_deref_mut() {
+                    j[(i, n + h)] = 4.0 * g * th.powi(3);
+                }
+            }
+            let (ix, iy) = (i % nx, i / nx);
+            let nbrs = [
+                (ix > 0, i.wrapping_sub(1), cx),
+                (ix + 1 < nx, i + 1, cx),
+                (iy > 0, i.wrapping_sub(nx), cy),
+                (iy + 1 < ny, i + nx, cy),
+            ];
+            for (ok, j_idx, c) in nbrs {
+                if ok {
+                    q += c * (x[j_idx] - ti);
+                    d -= c;
+                    if let Some(j) = jac.as_deref_mut() {
+                        j[(i, j_idx)] = c;
+                    }
+                }
+            }
+            if let Some(j) = jac.as_deref_mut() {
+                j[(i, i)] = d;
+            }
+            r[i] = q;
+        }
+        for z in 0..nh {
+            let mut v = bg[z] * ta - refs_k[z];
+            for &(i, w) in &weights[z] {
+                v += w * x[i];
+                if let Some(j) = jac.as_deref_mut() {
+                    j[(n + z, i)] = w;
+                }
+            }
+            r[n + z] = v;
+        }
+    };
+    let mut r = DVector::zeros(m);
+    let mut jac = DMatrix::zeros(m, m);
+    let mut r_try = DVector::zeros(m);
+    for it in 0..100 {
+        residual(x0, &mut r, Some(&mut jac));
+        let lu = jac.clone().lu();
+        let dx = lu.solve(&(-&r)).ok_or_else(|| SimError::Steady("singular Jacobian".into()))?;
+        // Backtracking keeps every temperature positive and the residual decreasing.
+        let mut lam = 1.0;
+        let r0 = r.norm();
+        loop {
+            let x_try = &*x0 + lam * &dx;
+            if x_try.iter().all(|&v| v > 1.0) {
+                residual(&x_try, &mut r_try, None);
+                if r_try.norm() < r0 || lam < 1e-4 {
+                    *x0 = x_try;
+                    break;
+                }
+            }
+            lam *= 0.5;
+            if lam < 1e-6 {
+                return Err(SimError::Steady("line search failed".into()));
+            }
+        }
+        if lam == 1.0 && dx.amax() < 1e-9 {
+            return Ok(it + 1);
+        }
+    }
+    Err(SimError::Steady("Newton did not converge in 100 iterations".into()))
+}
+
+/// Steady state holding `zone_refs_c` (deg C). Requires n_zones == n_heaters. With sag the
+/// sag amplitude is iterated to a fixed point with the sheet mean temperature.
+pub fn steady_state(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<SteadyState> {
+    let sim = Simulator::new(cfg.clone(), 0)?;
+    let n = sim.n_elements();
+    let nh = sim.n_heaters();
+    if sim.n_zones() != nh {
+        return Err(invalid("zones.rows*zones.cols", sim.n_zones(), format!("= n_heaters = {nh} for the steady-state inverse")));
+    }
+    check_len("zone_refs_c", zone_refs_c.len(), nh)?;
+    for (z, &v) in zone_refs_c.iter().enumerate() {
+        if !(v.is_finite() && v > cfg.environment.ambient_c && v < 2000.0) {
+            return Err(invalid(&format!("zone_refs_c[{z}]"), v, format!("finite value in ({}, 2000) C", cfg.environment.ambient_c)));
+        }
+    }
+    let refs_k: Vec<f64> = zone_refs_c.iter().map(|v| v + KELVIN).collect();
+    // Start: each element at its zone's reference, heaters hot.
+    let mut x = DVector::zeros(n + nh);
+    let (zr, zc) = (cfg.zones.rows, cfg.zones.cols);
+    for i in 0..n {
+        let (ix, iy) = (i % sim.geo.nx, i / sim.geo.nx);
+        let z = (iy * zr / sim.geo.ny) * zc + ix * zc / sim.geo.nx;
+        x[i] = refs_k[z];
+    }
+    for h in 0..nh {
+        x[n + h] = 700.0;
+    }
+    let mut iters = 0;
+    let mut s_prev = f64::NAN;
+    let mut cp = sim.coupling.clone();
+    for _ in 0..60 {
+        iters += solve_fixed_coupling(&sim, &cp, &refs_k, &mut x)?;
+        if !cfg.sag.enabled {
+            break;
+        }
+        let t_mean = x.rows(0, n).mean() - KELVIN;
+        let s = sag_amplitude(cfg, t_mean);
+        if (s - s_prev).abs() < 1e-12 {
+            break;
+        }
+        s_prev = s;
+        cp = Coupling::new(cfg, &sim.geo, s);
+    }
+    let h = &cfg.heaters;
+    let ta = cfg.ambient_k();
+    let heater_k: Vec<f64> = (0..nh).map(|i| x[n + i]).collect();
+    let powers_w = heater_k.iter().map(|&th| h.loss_rad_w_k4 * (th.powi(4) - ta.powi(4)) + h.loss_lin_w_k * (th - ta)).collect();
+    Ok(SteadyState { powers_w, sheet_k: x.rows(0, n).iter().copied().collect(), heater_k, newton_iterations: iters })
+}
+
+/// Powers holding the map, or an error naming every heater outside [0, p_max].
+pub fn steady_state_powers(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<Vec<f64>> {
+    let ss = steady_state(cfg, zone_refs_c)?;
+    let pmax = cfg.heaters.p_max_w;
+    let bad: Vec<String> = ss
+        .powers_w
+        .iter()
+        .enumerate()
+        .filter(|(_, &p)| !(0.0..=pmax).contains(&p))
+        .map(|(h, p)| format!("heater {h}: {p:.1} W"))
+        .collect();
+    if !bad.is_empty() {
+        return Err(invalid("zone_refs_c", format!("{zone_refs_c:?}"), format!("a map reachable with powers in [0, {pmax}] W; needs {}", bad.join(", "))));
+    }
+    Ok(ss.powers_w)
+}

@@ -1,0 +1,218 @@
+"""Plant configuration: a frozen dataclass tree mirroring the Rust ``sheet_sim::PlantConfig``.
+
+The tree is passed to Rust as JSON and validated there too (serde ``deny_unknown_fields`` plus
+range checks), so Python and Rust cannot disagree on what a valid plant is. Defaults are the
+paper's Table I, the robustness study's nominal values and a fit of the heater element model to
+Ceramicx FTE-500 curves (``crates/sheet_sim/tools/fit_heater.py``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+from thermorust import _core
+
+SCHEMA_VERSION = 1
+
+#: The paper's simulator reference map, zones 1..15 (zone index = 3*row + col), deg C.
+PAPER_SIM_REFERENCE_C: tuple[float, ...] = (
+    165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8,
+    166.9, 129.8, 117.1, 167.0, 136.3, 119.7,
+)
+#: The paper's lab-rig reference map (ambient 21 C), zones 1..15, deg C.
+PAPER_LAB_REFERENCE_C: tuple[float, ...] = (
+    83.0, 66.0, 51.0, 84.0, 70.0, 55.0, 85.0, 75.0, 56.0,
+    85.0, 71.0, 54.0, 83.0, 66.0, 53.0,
+)
+
+
+@dataclass(frozen=True)
+class SheetConfig:
+    length_x_m: float = 0.75
+    width_y_m: float = 0.5
+    thickness_m: float = 0.002
+    nx: int = 30
+    ny: int = 20
+    density_kg_m3: float = 1380.0
+    specific_heat_j_kgk: float = 1465.0
+    conductivity_w_mk: float = 0.18
+    #: gray body: absorptivity = emissivity of the sheet
+    absorptivity: float = 0.8
+
+
+@dataclass(frozen=True)
+class HeaterConfig:
+    """Bank of rows (along y) x cols (along x) heaters; heater index = row * cols + col."""
+
+    rows: int = 5
+    cols: int = 3
+    pitch_x_m: float = 0.25
+    pitch_y_m: float = 0.1
+    face_x_m: float = 0.245
+    face_y_m: float = 0.06
+    gap_m: float = 0.15
+    offset_x_m: float = 0.0
+    offset_y_m: float = 0.0
+    emissivity: float = 0.95
+    #: effective radiating area / face area; 1.4 reaches the paper map with 15.7 % headroom
+    area_factor: float = 1.4
+    p_max_w: float = 500.0
+    #: loss a (theta^4 - Ta^4) + b (theta - Ta) and thermal mass: fit to Ceramicx curves
+    loss_rad_w_k4: float = 8.401e-10
+    loss_lin_w_k: float = 0.3456
+    heat_capacity_j_k: float = 164.9
+
+
+@dataclass(frozen=True)
+class ZoneConfig:
+    """Zones tile the sheet rows x cols; zone index = row * cols + col; ROI = central fraction."""
+
+    rows: int = 5
+    cols: int = 3
+    roi_fraction_x: float = 0.6
+    roi_fraction_y: float = 0.6
+
+
+@dataclass(frozen=True)
+class EnvironmentConfig:
+    ambient_c: float = 21.0
+    h_top_w_m2k: float = 5.0
+    h_bot_w_m2k: float = 1.0
+
+
+@dataclass(frozen=True)
+class SagConfig:
+    """d_i = d + s sin(pi x/Lx) sin(pi y/Ly), s = max_m (1 - exp(-(T_mean - Tg)/scale)) above Tg."""
+
+    enabled: bool = False
+    max_m: float = 0.03
+    glass_transition_c: float = 80.0
+    softening_scale_k: float = 40.0
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """FLIR A35-like; the sheet appears in pixel rectangle [left, right) x [top, bottom)."""
+
+    width_px: int = 320
+    height_px: int = 256
+    kelvin_per_count: float = 0.04
+    netd_k: float = 0.05
+    sheet_left_px: float = 0.0
+    sheet_right_px: float = 320.0
+    sheet_top_px: float = 24.0
+    sheet_bottom_px: float = 232.0
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    #: fixed explicit internal step; must not exceed the stability limit (error otherwise)
+    dt_s: float = 1.0
+
+
+_SECTIONS: dict[str, type] = {
+    "sheet": SheetConfig,
+    "heaters": HeaterConfig,
+    "zones": ZoneConfig,
+    "environment": EnvironmentConfig,
+    "sag": SagConfig,
+    "camera": CameraConfig,
+    "solver": SolverConfig,
+}
+
+
+def _coerce(section: str, cls: type, name: str, value: Any) -> Any:
+    want = {f.name: f.type for f in fields(cls)}[name]
+    where = f"{section}.{name}"
+    if want == "bool":
+        if not isinstance(value, bool):
+            raise ValueError(f"invalid {where} = {value!r}: allowed true or false")
+        return value
+    if want == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"invalid {where} = {value!r}: allowed an integer")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"invalid {where} = {value!r}: allowed a number")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Complete plant description; ``to_dict``/``from_dict`` round-trip exactly."""
+
+    schema_version: int = SCHEMA_VERSION
+    sheet: SheetConfig = field(default_factory=SheetConfig)
+    heaters: HeaterConfig = field(default_factory=HeaterConfig)
+    zones: ZoneConfig = field(default_factory=ZoneConfig)
+    environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
+    sag: SagConfig = field(default_factory=SagConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+
+    def __post_init__(self) -> None:
+        # Rust is the single judge of physical validity; raises ValueError naming the value.
+        _core.validate_config_json(self.to_json())
+
+    @classmethod
+    def default(cls) -> "PlantConfig":
+        return cls()
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "PlantConfig":
+        """Build from a (possibly partial) nested dict; missing keys take defaults."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f"invalid config: expected a mapping, got {type(d).__name__}")
+        unknown = sorted(set(d) - set(_SECTIONS) - {"schema_version"})
+        if unknown:
+            raise ValueError(f"unknown config keys {unknown}: allowed {['schema_version', *_SECTIONS]}")
+        version = d.get("schema_version", SCHEMA_VERSION)
+        if version != SCHEMA_VERSION:
+            raise ValueError(f"invalid schema_version = {version!r}: allowed {SCHEMA_VERSION}")
+        kwargs: dict[str, Any] = {"schema_version": SCHEMA_VERSION}
+        for section, sub_cls in _SECTIONS.items():
+            sub = d.get(section, {})
+            if not isinstance(sub, Mapping):
+                raise ValueError(f"invalid {section} = {sub!r}: allowed a table of keys")
+            names = {f.name for f in fields(sub_cls)}
+            bad = sorted(set(sub) - names)
+            if bad:
+                raise ValueError(f"unknown config keys {[f'{section}.{k}' for k in bad]}: allowed {sorted(names)}")
+            kwargs[section] = sub_cls(**{k: _coerce(section, sub_cls, k, v) for k, v in sub.items()})
+        return cls(**kwargs)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "PlantConfig":
+        with open(path, "rb") as f:
+            return cls.from_dict(tomllib.load(f))
+
+    @classmethod
+    def from_json(cls, text: str) -> "PlantConfig":
+        return cls.from_dict(json.loads(text))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    def replace(self, **sections: Mapping[str, Any]) -> "PlantConfig":
+        """Copy with some fields changed, e.g. ``cfg.replace(sheet={"nx": 60})``."""
+        d = self.to_dict()
+        for section, changes in sections.items():
+            if section not in _SECTIONS:
+                raise ValueError(f"unknown config keys ['{section}']: allowed {list(_SECTIONS)}")
+            d[section].update(changes)
+        return PlantConfig.from_dict(d)
+
+    @property
+    def n_heaters(self) -> int:
+        return self.heaters.rows * self.heaters.cols
+
+    @property
+    def n_zones(self) -> int:
+        return self.zones.rows * self.zones.cols
