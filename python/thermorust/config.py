@@ -92,6 +92,8 @@ class SagConfig:
     max_m: float = 0.03
     glass_transition_c: float = 80.0
     softening_scale_k: float = 40.0
+    #: False: per-pair Chebyshev interpolant of the exact view factors in the gap (~1e-13)
+    exact_view_factors: bool = False
 
 
 @dataclass(frozen=True)

@@ -31,34 +31,51 @@ fn mix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+const GOLDEN: u64 = 0x9e37_79b9_7f4a_7c15;
+const NOISE_BITS: u32 = 12;
+const NOISE_LEN: usize = 1 << NOISE_BITS;
+const BACKGROUND: u32 = u32::MAX;
+const FIX_BITS: u32 = 16;
+const FIX: f64 = (1u64 << FIX_BITS) as f64;
+
 /// Per-frame key of the counter-based generator.
 #[inline]
 pub fn frame_key(seed: u64, frame: u64) -> u64 {
     mix64(seed ^ mix64(frame.wrapping_add(0x632b_e59b_d9b4_e019)))
 }
 
-/// Standard-normal-like deviate of one pixel: Irwin-Hall sum of four 16-bit uniforms from one
-/// 64-bit hash (mean 0, variance 1 exactly, tails bounded at +-3.46; cheap and branch-free).
+/// Hash of the 4-pixel block containing pixel p; pixel p uses 16-bit lane p % 4.
 #[inline]
-pub fn pixel_noise(key: u64, pixel: u64) -> f64 {
-    let h = mix64(key.wrapping_add(pixel.wrapping_mul(0x9e37_79b9_7f4a_7c15)));
-    let s = (h & 0xffff) + ((h >> 16) & 0xffff) + ((h >> 32) & 0xffff) + (h >> 48);
-    // sum of 4 discrete uniforms on {0..65535}: mean 2*65535, variance 4*(65536^2-1)/12
-    const MEAN: f64 = 2.0 * 65535.0;
-    const INV_STD: f64 = 1.0 / 37837.23345346681; // sqrt(4*(65536^2-1)/12)
-    (s as f64 - MEAN) * INV_STD
+fn block_hash(key: u64, p: usize) -> u64 {
+    mix64(key.wrapping_add(((p >> 2) as u64).wrapping_mul(GOLDEN)))
 }
 
-#[inline]
-fn to_counts(kelvin: f64, inv_kpc: f64) -> u16 {
-    let c = (kelvin * inv_kpc).round();
-    if c <= 0.0 {
-        0
-    } else if c >= MONO14_MAX as f64 {
-        MONO14_MAX
+/// Acklam's rational approximation of the standard normal quantile (|rel err| < 1.2e-9).
+fn norm_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00];
+    const B: [f64; 5] = [-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02, 6.680131188771972e+01, -1.328068155288572e+01];
+    const C: [f64; 6] = [-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00, -2.549732539343734e+00, 4.374664141464968e+00, 2.938163982698783e+00];
+    const D: [f64; 4] = [7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00];
+    let tail = |q: f64| (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5]) / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0);
+    if p < 0.02425 {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - 0.02425 {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
     } else {
-        c as u16
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
     }
+}
+
+/// 4096 equiprobable normal quantiles rescaled to unit variance: 12 bits of hash -> N(0, 1)
+/// (tails at +-3.5 sigma), one table lookup per pixel.
+pub fn noise_table() -> Vec<f64> {
+    let n = 1usize << NOISE_BITS;
+    let mut t: Vec<f64> = (0..n).map(|k| norm_quantile((k as f64 + 0.5) / n as f64)).collect();
+    let rms = (t.iter().map(|v| v * v).sum::<f64>() / n as f64).sqrt();
+    t.iter_mut().for_each(|v| *v /= rms);
+    t
 }
 
 /// Camera model bound to a plant geometry: pixel -> sheet element map and zone ROIs.
@@ -68,10 +85,15 @@ pub struct Camera {
     pub height: usize,
     kelvin_per_count: f64,
     netd_k: f64,
-    /// Sheet element seen by each pixel (row-major frame), or None for background.
-    pixel_elem: Vec<Option<u32>>,
+    n_elem: usize,
+    /// iy * nx of the sheet row a frame row sees, or BACKGROUND.
+    row_base: Vec<u32>,
+    /// ix of the sheet column a frame column sees, or BACKGROUND.
+    col_ix: Vec<u32>,
     pub rois: Vec<Roi>,
     background_k: f64,
+    /// netd / kelvin_per_count times the unit-variance table: noise in counts, 48.16 fixed point.
+    noise_counts: Vec<i64>,
 }
 
 /// Pixel index range [a, b) whose centres (p + 0.5) lie in [lo, hi).
@@ -113,101 +135,163 @@ impl Camera {
     pub fn new(cfg: &PlantConfig) -> Result<Self> {
         let c = &cfg.camera;
         let (nx, ny) = (cfg.sheet.nx, cfg.sheet.ny);
-        let mut pixel_elem = vec![None; c.width_px * c.height_px];
         let px_w = c.sheet_right_px - c.sheet_left_px;
         let px_h = c.sheet_bottom_px - c.sheet_top_px;
-        for r in 0..c.height_px {
-            let fy = (r as f64 + 0.5 - c.sheet_top_px) / px_h;
-            if !(0.0..1.0).contains(&fy) {
-                continue;
-            }
-            let iy = ((fy * ny as f64) as usize).min(ny - 1);
-            for col in 0..c.width_px {
-                let fx = (col as f64 + 0.5 - c.sheet_left_px) / px_w;
-                if !(0.0..1.0).contains(&fx) {
-                    continue;
+        let row_base = (0..c.height_px)
+            .map(|r| {
+                let fy = (r as f64 + 0.5 - c.sheet_top_px) / px_h;
+                if (0.0..1.0).contains(&fy) {
+                    (((fy * ny as f64) as usize).min(ny - 1) * nx) as u32
+                } else {
+                    BACKGROUND
                 }
-                let ix = ((fx * nx as f64) as usize).min(nx - 1);
-                pixel_elem[r * c.width_px + col] = Some((iy * nx + ix) as u32);
-            }
-        }
+            })
+            .collect();
+        let col_ix = (0..c.width_px)
+            .map(|col| {
+                let fx = (col as f64 + 0.5 - c.sheet_left_px) / px_w;
+                if (0.0..1.0).contains(&fx) {
+                    ((fx * nx as f64) as usize).min(nx - 1) as u32
+                } else {
+                    BACKGROUND
+                }
+            })
+            .collect();
+        let scale = c.netd_k / c.kelvin_per_count;
         Ok(Camera {
             width: c.width_px,
             height: c.height_px,
             kelvin_per_count: c.kelvin_per_count,
             netd_k: c.netd_k,
-            pixel_elem,
+            n_elem: nx * ny,
+            row_base,
+            col_ix,
             rois: rois_from_config(cfg)?,
             background_k: cfg.ambient_k(),
+            noise_counts: noise_table().into_iter().map(|v| (v * scale * FIX).round() as i64).collect(),
         })
     }
 
+    pub fn netd_k(&self) -> f64 {
+        self.netd_k
+    }
+
+    /// Element seen by pixel (r, c), or None for background.
+    pub fn pixel_element(&self, r: usize, c: usize) -> Option<usize> {
+        let (b, ix) = (self.row_base[r], self.col_ix[c]);
+        if b == BACKGROUND || ix == BACKGROUND {
+            None
+        } else {
+            Some((b + ix) as usize)
+        }
+    }
+
+    /// Temperatures in counts + 0.5 (so flooring rounds half up) as 48.16 fixed point,
+    /// background last. Fixed point keeps the per-pixel work in integers; 2^-16 count is
+    /// 6e-7 K, far below the noise.
+    fn scaled(&self, sheet_k: &[f64]) -> Vec<i64> {
+        let inv = 1.0 / self.kelvin_per_count;
+        let fx = |t: f64| ((t * inv + 0.5) * FIX).round() as i64;
+        let mut ts: Vec<i64> = sheet_k.iter().map(|&t| fx(t)).collect();
+        ts.push(fx(self.background_k));
+        ts
+    }
+
+    /// Counts of pixels (r, c0..c1) of the frame with key `key`, passed to `sink` in order.
+    /// Pixels come in aligned blocks of 4 sharing one 64-bit hash (16 bits each).
     #[inline]
-    fn pixel_counts(&self, sheet_k: &[f64], key: u64, p: usize, inv_kpc: f64) -> u16 {
-        let t = match self.pixel_elem[p] {
-            Some(e) => sheet_k[e as usize],
-            None => self.background_k,
+    fn row_counts(&self, ts: &[i64], key: u64, r: usize, c0: usize, c1: usize, row_buf: &mut Vec<i64>, mut sink: impl FnMut(u16)) {
+        let rb = self.row_base[r];
+        let bg = self.n_elem;
+        row_buf.clear();
+        row_buf.extend(self.col_ix[c0..c1].iter().map(|&ix| if rb == BACKGROUND || ix == BACKGROUND { ts[bg] } else { ts[(rb + ix) as usize] }));
+        let noise: &[i64; NOISE_LEN] = self.noise_counts.as_slice().try_into().expect("noise table length");
+        let count = |t: i64, h: u64, lane: u32| -> u16 {
+            let k = ((h >> (16 * lane)) as usize) & (NOISE_LEN - 1);
+            ((t + noise[k]) >> FIX_BITS).clamp(0, MONO14_MAX as i64) as u16
         };
-        let noisy = if self.netd_k > 0.0 { t + self.netd_k * pixel_noise(key, p as u64) } else { t };
-        to_counts(noisy, inv_kpc)
+        let mut p = r * self.width + c0;
+        let mut vals: &[i64] = row_buf;
+        // Leading partial block, then whole blocks of 4 (constant lane shifts), then the tail.
+        let lead = ((4 - (p & 3)) & 3).min(vals.len());
+        if lead > 0 {
+            let h = block_hash(key, p);
+            for (j, &t) in vals[..lead].iter().enumerate() {
+                sink(count(t, h, ((p + j) & 3) as u32));
+            }
+            p += lead;
+            vals = &vals[lead..];
+        }
+        let blocks = vals.chunks_exact(4);
+        let tail = blocks.remainder();
+        for b in blocks {
+            let h = block_hash(key, p);
+            sink(count(b[0], h, 0));
+            sink(count(b[1], h, 1));
+            sink(count(b[2], h, 2));
+            sink(count(b[3], h, 3));
+            p += 4;
+        }
+        if !tail.is_empty() {
+            let h = block_hash(key, p);
+            for (j, &t) in tail.iter().enumerate() {
+                sink(count(t, h, j as u32));
+            }
+        }
     }
 
     /// Full frame (row-major, height x width) of sheet temperatures in kelvin.
     pub fn render(&self, sheet_k: &[f64], seed: u64, frame: u64) -> Vec<u16> {
         let key = frame_key(seed, frame);
-        let inv = 1.0 / self.kelvin_per_count;
-        (0..self.width * self.height).map(|p| self.pixel_counts(sheet_k, key, p, inv)).collect()
+        let ts = self.scaled(sheet_k);
+        let mut f = vec![0u16; self.width * self.height];
+        let mut buf = Vec::with_capacity(self.width);
+        for (r, row) in f.chunks_exact_mut(self.width).enumerate() {
+            let mut it = row.iter_mut();
+            self.row_counts(&ts, key, r, 0, self.width, &mut buf, |c| {
+                if let Some(o) = it.next() {
+                    *o = c
+                }
+            });
+        }
+        f
     }
 
     /// Zone means (deg C) of the frame `render` would give, drawing only ROI pixels.
     pub fn zone_means_fast(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         let key = frame_key(seed, frame);
-        let inv = 1.0 / self.kelvin_per_count;
+        let ts = self.scaled(sheet_k);
+        let mut buf = Vec::with_capacity(self.width);
         for (roi, o) in self.rois.iter().zip(out.iter_mut()) {
             let mut sum: u64 = 0;
             for r in roi.row0..roi.row1 {
-                let base = r * self.width;
-                for p in base + roi.col0..base + roi.col1 {
-                    sum += self.pixel_counts(sheet_k, key, p, inv) as u64;
-                }
+                self.row_counts(&ts, key, r, roi.col0, roi.col1, &mut buf, |c| sum += c as u64);
             }
             *o = counts_mean_to_c(sum, roi.n_pixels(), self.kelvin_per_count);
         }
     }
 
-    /// Noise-free zone weights: fraction of zone z's ROI pixels that see element i.
-    pub fn zone_weights(&self, n_elem: usize) -> Vec<Vec<(usize, f64)>> {
+    /// Noise-free zone weights: fraction of zone z's ROI pixels that see element i, and the
+    /// fraction that sees the (ambient) background.
+    pub fn zone_weights(&self) -> Vec<(Vec<(usize, f64)>, f64)> {
         self.rois
             .iter()
             .map(|roi| {
-                let mut w = vec![0usize; n_elem];
+                let mut w = vec![0usize; self.n_elem];
                 let mut bg = 0usize;
                 for r in roi.row0..roi.row1 {
                     for c in roi.col0..roi.col1 {
-                        match self.pixel_elem[r * self.width + c] {
-                            Some(e) => w[e as usize] += 1,
+                        match self.pixel_element(r, c) {
+                            Some(e) => w[e] += 1,
                             None => bg += 1,
                         }
                     }
                 }
                 let n = roi.n_pixels() as f64;
-                let _ = bg;
-                w.iter().enumerate().filter(|(_, &k)| k > 0).map(|(i, &k)| (i, k as f64 / n)).collect()
+                let list = w.iter().enumerate().filter(|(_, &k)| k > 0).map(|(i, &k)| (i, k as f64 / n)).collect();
+                (list, bg as f64 / n)
             })
             .collect()
-    }
-
-    pub fn background_fraction(&self, z: usize) -> f64 {
-        let roi = self.rois[z];
-        let mut bg = 0usize;
-        for r in roi.row0..roi.row1 {
-            for c in roi.col0..roi.col1 {
-                if self.pixel_elem[r * self.width + c].is_none() {
-                    bg += 1;
-                }
-            }
-        }
-        bg as f64 / roi.n_pixels() as f64
     }
 }
 

@@ -92,6 +92,9 @@ pub struct SagConfig {
     pub max_m: f64,
     pub glass_transition_c: f64,
     pub softening_scale_k: f64,
+    /// true: exact C-13 view factors recomputed at every step; false: the same view factors
+    /// from a per-pair Chebyshev interpolant in the gap (agrees to ~1e-13, ~20x faster).
+    pub exact_view_factors: bool,
 }
 
 /// FLIR A35-like radiometric camera; the sheet appears in the pixel rectangle
@@ -184,7 +187,7 @@ impl Default for EnvironmentConfig {
 
 impl Default for SagConfig {
     fn default() -> Self {
-        SagConfig { enabled: false, max_m: 0.03, glass_transition_c: 80.0, softening_scale_k: 40.0 }
+        SagConfig { enabled: false, max_m: 0.03, glass_transition_c: 80.0, softening_scale_k: 40.0, exact_view_factors: false }
     }
 }
 

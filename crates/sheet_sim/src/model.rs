@@ -74,7 +74,8 @@ pub struct EnergyLedger {
 pub struct Coupling {
     /// F_{i->h}, row-major [element][heater].
     pub f: Vec<f64>,
-    /// alpha eps sigma A_h F_{h->i} = alpha eps sigma area_factor A_i F_{i->h}.
+    /// alpha eps sigma A_h F_{h->i} = alpha eps sigma area_factor A_i F_{i->h}, heater-major
+    /// [heater][element] so the per-step product runs over contiguous elements.
     pub g: Vec<f64>,
     pub g_sum: Vec<f64>,
     /// alpha sigma A_i (2 - sum_h F_{i->h}).
@@ -82,30 +83,134 @@ pub struct Coupling {
 }
 
 impl Coupling {
+    /// Exact C-13 view factors for gaps d + sag_s * shape_i.
     pub fn new(cfg: &PlantConfig, geo: &Geometry, sag_s: f64) -> Self {
+        let n = cfg.n_elements();
+        let nh = cfg.n_heaters();
+        let mut f = vec![0.0; n * nh];
+        for i in 0..n {
+            let e = geo.element(i);
+            let z = cfg.heaters.gap_m + sag_s * geo.sag_shape[i];
+            for (h, hr) in geo.heaters.iter().enumerate() {
+                f[i * nh + h] = parallel_rect(&e, hr, z);
+            }
+        }
+        Self::from_view_factors(cfg, geo, f)
+    }
+
+    pub fn from_view_factors(cfg: &PlantConfig, geo: &Geometry, f: Vec<f64>) -> Self {
+        let n = cfg.n_elements();
+        let nh = cfg.n_heaters();
+        let mut c = Coupling { f: Vec::new(), g: vec![0.0; n * nh], g_sum: vec![0.0; n], loss: vec![0.0; n] };
+        c.refresh(cfg, geo, f);
+        c
+    }
+
+    fn refresh(&mut self, cfg: &PlantConfig, geo: &Geometry, f: Vec<f64>) {
         let n = cfg.n_elements();
         let nh = cfg.n_heaters();
         let a_i = geo.dx * geo.dy;
         let alpha = cfg.sheet.absorptivity;
         let kg = alpha * cfg.heaters.emissivity * SIGMA * cfg.heaters.area_factor * a_i;
-        let mut c = Coupling { f: vec![0.0; n * nh], g: vec![0.0; n * nh], g_sum: vec![0.0; n], loss: vec![0.0; n] };
         for i in 0..n {
-            let e = geo.element(i);
-            let z = cfg.heaters.gap_m + sag_s * geo.sag_shape[i];
+            let fi = &f[i * nh..(i + 1) * nh];
             let mut fs = 0.0;
             let mut gs = 0.0;
-            for (h, hr) in geo.heaters.iter().enumerate() {
-                let f = parallel_rect(&e, hr, z);
-                c.f[i * nh + h] = f;
-                c.g[i * nh + h] = kg * f;
-                fs += f;
-                gs += kg * f;
+            for (h, &fv) in fi.iter().enumerate() {
+                let g = kg * fv;
+                self.g[h * n + i] = g;
+                fs += fv;
+                gs += g;
             }
-            c.g_sum[i] = gs;
-            c.loss[i] = alpha * SIGMA * a_i * (2.0 - fs);
+            self.g_sum[i] = gs;
+            self.loss[i] = alpha * SIGMA * a_i * (2.0 - fs);
         }
-        c
+        self.f = f;
     }
+}
+
+/// Chebyshev interpolant in the local gap of every F_{i->h} over [d, d + sag.max_m]. F is
+/// analytic in z with its nearest singularity at z = 0, far outside the interval, so degree
+/// SAG_CHEB_DEGREE is exact to ~1e-13 (tested against C-13), at ~1/20 of the cost.
+pub const SAG_CHEB_DEGREE: usize = 12;
+
+#[derive(Debug, Clone)]
+pub struct SagTable {
+    z0: f64,
+    z1: f64,
+    /// [element][k][heater]
+    coef: Vec<f64>,
+}
+
+impl SagTable {
+    pub fn new(cfg: &PlantConfig, geo: &Geometry) -> Self {
+        let n = cfg.n_elements();
+        let nh = cfg.n_heaters();
+        let m = SAG_CHEB_DEGREE + 1;
+        let (z0, z1) = (cfg.heaters.gap_m, cfg.heaters.gap_m + cfg.sag.max_m);
+        let nodes: Vec<f64> = (0..m).map(|j| (PI * (j as f64 + 0.5) / m as f64).cos()).collect();
+        let mut coef = vec![0.0; n * m * nh];
+        let mut vals = vec![0.0; m];
+        for i in 0..n {
+            let e = geo.element(i);
+            for (h, hr) in geo.heaters.iter().enumerate() {
+                for (v, &x) in vals.iter_mut().zip(&nodes) {
+                    *v = parallel_rect(&e, hr, 0.5 * (z0 + z1) + 0.5 * (z1 - z0) * x);
+                }
+                for k in 0..m {
+                    let mut c = 0.0;
+                    for (j, v) in vals.iter().enumerate() {
+                        c += v * (PI * k as f64 * (j as f64 + 0.5) / m as f64).cos();
+                    }
+                    coef[(i * m + k) * nh + h] = c * if k == 0 { 1.0 } else { 2.0 } / m as f64;
+                }
+            }
+        }
+        SagTable { z0, z1, coef }
+    }
+
+    /// View factors [element][heater] at gaps d + s * shape_i.
+    pub fn eval(&self, geo: &Geometry, s: f64, nh: usize, f: &mut Vec<f64>) {
+        let n = geo.sag_shape.len();
+        let m = SAG_CHEB_DEGREE + 1;
+        f.clear();
+        f.resize(n * nh, 0.0);
+        let mut tk = vec![0.0; m];
+        for i in 0..n {
+            let z = self.z0 + s * geo.sag_shape[i];
+            let x = ((2.0 * z - self.z0 - self.z1) / (self.z1 - self.z0)).clamp(-1.0, 1.0);
+            tk[0] = 1.0;
+            tk[1] = x;
+            for k in 2..m {
+                tk[k] = 2.0 * x * tk[k - 1] - tk[k - 2];
+            }
+            let fi = &mut f[i * nh..(i + 1) * nh];
+            for (k, &t) in tk.iter().enumerate() {
+                let c = &self.coef[(i * m + k) * nh..(i * m + k + 1) * nh];
+                for (fv, cv) in fi.iter_mut().zip(c) {
+                    *fv += cv * t;
+                }
+            }
+        }
+    }
+}
+
+/// Sum with 8 independent accumulators (vectorises; order fixed, so results are reproducible).
+#[inline]
+fn sum8(x: &[f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    let ch = x.chunks_exact(8);
+    let rem = ch.remainder();
+    for c in ch {
+        for k in 0..8 {
+            acc[k] += c[k];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for v in rem {
+        s += v;
+    }
+    s
 }
 
 /// Heater steady surface temperature (K) at power p: root of p = a(th^4 - Ta^4) + b(th - Ta).
@@ -180,8 +285,13 @@ pub struct Simulator {
     seed: u64,
     frame: u64,
     ledger: EnergyLedger,
-    dtemp: Vec<f64>,
     theta4: Vec<f64>,
+    q_rad: Vec<f64>,
+    q_conv: Vec<f64>,
+    q_loss: Vec<f64>,
+    q_cond: Vec<f64>,
+    sag_table: Option<SagTable>,
+    f_scratch: Vec<f64>,
 }
 
 impl Simulator {
@@ -215,8 +325,13 @@ impl Simulator {
             seed,
             frame: 0,
             ledger: EnergyLedger::default(),
-            dtemp: vec![0.0; n],
             theta4: vec![0.0; nh],
+            q_rad: vec![0.0; n],
+            q_conv: vec![0.0; n],
+            q_loss: vec![0.0; n],
+            q_cond: vec![0.0; n],
+            sag_table: if cfg.sag.enabled && !cfg.sag.exact_view_factors && cfg.sag.max_m > 0.0 { Some(SagTable::new(&cfg, &geo)) } else { None },
+            f_scratch: Vec::new(),
             cfg,
             geo,
             coupling,
@@ -342,13 +457,43 @@ impl Simulator {
         let s = sag_amplitude(&self.cfg, t_mean_c);
         if s != self.sag_s {
             self.sag_s = s;
-            self.coupling = Coupling::new(&self.cfg, &self.geo, s);
+            match &self.sag_table {
+                Some(tab) => {
+                    let mut f = std::mem::take(&mut self.f_scratch);
+                    tab.eval(&self.geo, s, self.theta.len(), &mut f);
+                    self.f_scratch = std::mem::replace(&mut self.coupling.f, Vec::new());
+                    self.coupling.refresh(&self.cfg, &self.geo, f);
+                }
+                None => self.coupling = Coupling::new(&self.cfg, &self.geo, s),
+            }
         }
     }
 
     /// One explicit Euler step of length h <= dt.
     pub fn step(&mut self, h: f64) {
         self.update_sag();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked above).
+                unsafe { self.step_avx2(h) };
+                return;
+            }
+        }
+        self.step_kernel(h);
+    }
+
+    /// The same kernel compiled with AVX2. Rust never contracts a*b+c into FMA, so results are
+    /// bit-identical to the baseline build.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn step_avx2(&mut self, h: f64) {
+        self.step_kernel(h)
+    }
+
+    #[inline(always)]
+    fn step_kernel(&mut self, h: f64) {
+        let n = self.t.len();
         let nh = self.theta.len();
         let (nx, ny) = (self.geo.nx, self.geo.ny);
         for (t4, &th) in self.theta4.iter_mut().zip(&self.theta) {
@@ -356,42 +501,49 @@ impl Simulator {
             *t4 = t2 * t2;
         }
         let cp = &self.coupling;
-        let (mut e_rad, mut e_conv, mut e_loss, mut e_cond) = (0.0, 0.0, 0.0, 0.0);
-        for i in 0..self.t.len() {
-            let ti = self.t[i];
+        // Absorbed heater radiation, heater by heater over contiguous elements.
+        self.q_rad.fill(0.0);
+        for (hh, &w) in self.theta4.iter().enumerate() {
+            for (q, g) in self.q_rad.iter_mut().zip(&cp.g[hh * n..(hh + 1) * n]) {
+                *q += g * w;
+            }
+        }
+        let (ta, ta4, h_a) = (self.ta, self.ta4, self.h_a);
+        // Split borrows so LLVM knows the arrays do not alias and vectorises the loops.
+        let (t, q_rad, q_conv, q_loss, q_cond) = (&mut self.t, &mut self.q_rad, &mut self.q_conv, &mut self.q_loss, &mut self.q_cond);
+        for ((((qr, qc), ql), &ti), (&gs, &ls)) in
+            q_rad.iter_mut().zip(q_conv.iter_mut()).zip(q_loss.iter_mut()).zip(t.iter()).zip(cp.g_sum.iter().zip(&cp.loss))
+        {
             let t2 = ti * ti;
             let t4 = t2 * t2;
-            let gi = &cp.g[i * nh..(i + 1) * nh];
-            let mut rad_in = 0.0;
-            for (g, t4h) in gi.iter().zip(&self.theta4) {
-                rad_in += g * t4h;
+            *qr -= gs * t4;
+            *qc = -h_a * (ti - ta);
+            *ql = -ls * (t4 - ta4);
+        }
+        // 4-neighbour conduction, adiabatic edges (missing neighbours contribute nothing).
+        let (cx, cy) = (self.cx, self.cy);
+        q_cond.fill(0.0);
+        for (row, q) in t.chunks_exact(nx).zip(q_cond.chunks_exact_mut(nx)) {
+            for ((qk, &a), &b) in q[..nx - 1].iter_mut().zip(&row[..nx - 1]).zip(&row[1..]) {
+                *qk += cx * (b - a);
             }
-            let q_rad = rad_in - cp.g_sum[i] * t4;
-            let q_conv = -self.h_a * (ti - self.ta);
-            let q_loss = -cp.loss[i] * (t4 - self.ta4);
-            let (ix, iy) = (i % nx, i / nx);
-            let mut q_cond = 0.0;
-            if ix > 0 {
-                q_cond += self.cx * (self.t[i - 1] - ti);
+            for ((qk, &a), &b) in q[1..].iter_mut().zip(&row[1..]).zip(&row[..nx - 1]) {
+                *qk += cx * (b - a);
             }
-            if ix + 1 < nx {
-                q_cond += self.cx * (self.t[i + 1] - ti);
+        }
+        for iy in 0..ny.saturating_sub(1) {
+            let (lo, hi) = q_cond.split_at_mut((iy + 1) * nx);
+            let (qa, qb) = (&mut lo[iy * nx..], &mut hi[..nx]);
+            let (ta_row, tb_row) = (&t[iy * nx..(iy + 1) * nx], &t[(iy + 1) * nx..(iy + 2) * nx]);
+            for (((a, b), &x), &y) in qa.iter_mut().zip(qb.iter_mut()).zip(ta_row).zip(tb_row) {
+                let d = cy * (y - x);
+                *a += d;
+                *b -= d;
             }
-            if iy > 0 {
-                q_cond += self.cy * (self.t[i - nx] - ti);
-            }
-            if iy + 1 < ny {
-                q_cond += self.cy * (self.t[i + nx] - ti);
-            }
-            e_rad += q_rad;
-            e_conv += q_conv;
-            e_loss += q_loss;
-            e_cond += q_cond;
-            self.dtemp[i] = q_rad + q_conv + q_loss + q_cond;
         }
         let k = h / self.cap;
-        for (t, d) in self.t.iter_mut().zip(&self.dtemp) {
-            *t += k * d;
+        for ((((ti, &a), &b), &c), &d) in t.iter_mut().zip(q_rad.iter()).zip(q_conv.iter()).zip(q_loss.iter()).zip(q_cond.iter()) {
+            *ti += k * (a + b + c + d);
         }
         let hc = &self.cfg.heaters;
         let (mut e_p, mut e_hl) = (0.0, 0.0);
@@ -403,10 +555,10 @@ impl Simulator {
             self.theta[hh] = th + h / hc.heat_capacity_j_k * (self.powers[hh] - loss);
         }
         let l = &mut self.ledger;
-        l.sheet_radiation += h * e_rad;
-        l.sheet_convection += h * e_conv;
-        l.sheet_loss += h * e_loss;
-        l.sheet_conduction += h * e_cond;
+        l.sheet_radiation += h * sum8(&self.q_rad);
+        l.sheet_convection += h * sum8(&self.q_conv);
+        l.sheet_loss += h * sum8(&self.q_loss);
+        l.sheet_conduction += h * sum8(&self.q_cond);
         l.heater_power += h * e_p;
         l.heater_loss += h * e_hl;
         self.time += h;

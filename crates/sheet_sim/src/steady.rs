@@ -27,8 +27,7 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
     let h_a = (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i;
     let ta = cfg.ambient_k();
     let ta4 = ta.powi(4);
-    let weights = sim.camera.zone_weights(n);
-    let bg: Vec<f64> = (0..nh).map(|z| sim.camera.background_fraction(z)).collect();
+    let zw = sim.camera.zone_weights();
     let m = n + nh;
     let residual = |x: &DVector<f64>, r: &mut DVector<f64>, jac: Option<&mut DMatrix<f64>>| {
         let mut jac = jac;
@@ -42,7 +41,7 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
             let mut d = -4.0 * (cp.g_sum[i] + cp.loss[i]) * t3 - h_a;
             for h in 0..nh {
                 let th = x[n + h];
-                let g = cp.g[i * nh + h];
+                let g = cp.g[h * n + i];
                 q += g * th.powi(4);
                 if let Some(j) = jac.as_deref_mut() {
                     j[(i, n + h)] = 4.0 * g * th.powi(3);
@@ -70,8 +69,9 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
             r[i] = q;
         }
         for z in 0..nh {
-            let mut v = bg[z] * ta - refs_k[z];
-            for &(i, w) in &weights[z] {
+            let (weights, bg) = &zw[z];
+            let mut v = bg * ta - refs_k[z];
+            for &(i, w) in weights {
                 v += w * x[i];
                 if let Some(j) = jac.as_deref_mut() {
                     j[(n + z, i)] = w;
