@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -140,6 +141,9 @@ def _coerce(section: str, cls: type, name: str, value: Any) -> Any:
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"invalid {where} = {value!r}: allowed a number")
+    if not math.isfinite(value):
+        # JSON cannot carry it to Rust, so it is caught here.
+        raise ValueError(f"invalid {where} = {value}: allowed a finite number")
     return float(value)
 
 
