@@ -259,6 +259,25 @@ impl Camera {
 
     /// Zone means (deg C) of the frame `render` would give, drawing only ROI pixels.
     pub fn zone_means_fast(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked above).
+                unsafe { self.zone_means_avx2(sheet_k, seed, frame, out) };
+                return;
+            }
+        }
+        self.zone_means_kernel(sheet_k, seed, frame, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn zone_means_avx2(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
+        self.zone_means_kernel(sheet_k, seed, frame, out)
+    }
+
+    #[inline(always)]
+    fn zone_means_kernel(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         let key = frame_key(seed, frame);
         let ts = self.scaled(sheet_k);
         let mut buf = Vec::with_capacity(self.width);

@@ -87,6 +87,10 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
         residual(x0, &mut r, Some(&mut jac));
         let lu = jac.clone().lu();
         let dx = lu.solve(&(-&r)).ok_or_else(|| SimError::Steady("singular Jacobian".into()))?;
+        if dx.amax() < 1e-9 {
+            *x0 += dx;
+            return Ok(it + 1);
+        }
         // Backtracking keeps every temperature positive and the residual decreasing.
         let mut lam = 1.0;
         let r0 = r.norm();
@@ -103,9 +107,6 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
             if lam < 1e-6 {
                 return Err(SimError::Steady("line search failed".into()));
             }
-        }
-        if lam == 1.0 && dx.amax() < 1e-9 {
-            return Ok(it + 1);
         }
     }
     Err(SimError::Steady("Newton did not converge in 100 iterations".into()))
