@@ -1,6 +1,101 @@
-//! Bindings for the narx part of thermorust._core.
+//! Bindings for the narx part of thermorust._core: numpy <-> nalgebra, errors -> ValueError.
+use mpc_core::nalgebra::{DMatrix, DVector};
+use mpc_core::narx::WaveletNarx;
+use numpy::ndarray::Array2;
+use numpy::prelude::*;
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1};
 use pyo3::prelude::*;
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+use crate::errors::value_error;
+
+fn vec1(a: &PyReadonlyArray1<'_, f64>) -> Vec<f64> {
+    a.as_array().iter().copied().collect()
+}
+
+fn to_py2<'py>(py: Python<'py>, m: &DMatrix<f64>) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((m.nrows(), m.ncols()), |(i, j)| m[(i, j)]).into_pyarray(py)
+}
+
+fn to_py1<'py>(py: Python<'py>, v: &DVector<f64>) -> Bound<'py, PyArray1<f64>> {
+    PyArray1::from_slice(py, v.as_slice())
+}
+
+type Linearized<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+);
+
+/// The Rust NARX wavelet-network model (mpc_core::narx::WaveletNarx).
+#[pyclass(name = "WaveletNarx", module = "thermorust._core", frozen)]
+pub struct PyWaveletNarx {
+    inner: WaveletNarx,
+}
+
+#[pymethods]
+impl PyWaveletNarx {
+    #[staticmethod]
+    fn from_json(text: &str) -> PyResult<Self> {
+        Ok(Self { inner: WaveletNarx::from_json(text).map_err(value_error)? })
+    }
+
+    #[getter]
+    fn n_zones(&self) -> usize {
+        self.inner.n_zones()
+    }
+    #[getter]
+    fn n_heaters(&self) -> usize {
+        self.inner.n_heaters()
+    }
+    #[getter]
+    fn lags(&self) -> (usize, usize) {
+        self.inner.lags()
+    }
+    #[getter]
+    fn n_regressors(&self) -> usize {
+        self.inner.n_regressors()
+    }
+    #[getter]
+    fn sample_time_s(&self) -> f64 {
+        self.inner.sample_time_s()
+    }
+
+    fn evaluate<'py>(&self, py: Python<'py>, regressor: PyReadonlyArray1<'_, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let x = vec1(&regressor);
+        let y = self.inner.evaluate(&x).map_err(value_error)?;
+        Ok(to_py1(py, &y))
+    }
+
+    fn jacobian<'py>(&self, py: Python<'py>, regressor: PyReadonlyArray1<'_, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let x = vec1(&regressor);
+        let j = self.inner.jacobian(&x).map_err(value_error)?;
+        Ok(to_py2(py, &j))
+    }
+
+    /// (A, B, C, D, e, f): x+ = A x + B u + e, y = C x + D u + f at the operating regressor.
+    fn linearize<'py>(&self, py: Python<'py>, regressor: PyReadonlyArray1<'_, f64>) -> PyResult<Linearized<'py>> {
+        let x = vec1(&regressor);
+        let ss = self.inner.linearize(&x).map_err(value_error)?;
+        Ok((to_py2(py, &ss.a), to_py2(py, &ss.b), to_py2(py, &ss.c), to_py2(py, &ss.d), to_py1(py, &ss.e), to_py1(py, &ss.f)))
+    }
+
+    /// X_{t+1} from X_t, y_t and u_t.
+    fn shift<'py>(
+        &self,
+        py: Python<'py>,
+        regressor: PyReadonlyArray1<'_, f64>,
+        y: PyReadonlyArray1<'_, f64>,
+        u: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let x = self.inner.shift(&vec1(&regressor), &vec1(&y), &vec1(&u)).map_err(value_error)?;
+        Ok(to_py1(py, &x))
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyWaveletNarx>()?;
     Ok(())
 }

@@ -1,0 +1,583 @@
+//! MIMO NARX wavelet-network model: evaluation, analytic Jacobian and the affine state-space
+//! linearization the MPC re-builds every step. Reads the versioned JSON file written by
+//! `thermorust.narx` (format "thermorust.narx", version 1) and agrees with its numpy code.
+//!
+//! Regressor (physical units): X_t = [T(t-1), .., T(t-na), u(t-1), .., u(t-nb)], T(t) = F(X_t).
+//! Per zone j, on the scaled regressor x = (X - offset) / scale:
+//!   F_j(x) = (x - r) P L + d + sum_s a_s e^{-rho_s/2} + sum_w a_w (q - rho_w) e^{-rho_w/2},
+//!   rho = b^2 |(x - r) Q - c|^2,
+//! plus x_j (the scaled T_j(t-1)) when the target is the increment; T_j = y_off_j + y_sc_j F_j.
+use nalgebra::{DMatrix, DVector};
+use serde::Deserialize;
+
+use crate::error::{check_finite, MpcError};
+use crate::model::StateSpace;
+
+pub const FORMAT: &str = "thermorust.narx";
+pub const VERSION: u32 = 1;
+
+#[derive(Deserialize)]
+struct UnitsJson {
+    coefficient: Vec<f64>,
+    dilation: Vec<f64>,
+    centre: Vec<Vec<f64>>,
+}
+
+#[derive(Deserialize)]
+struct OutputJson {
+    offset: f64,
+    r: Vec<f64>,
+    #[serde(rename = "P")]
+    p: Vec<Vec<f64>>,
+    #[serde(rename = "L")]
+    l: Vec<f64>,
+    #[serde(rename = "Q")]
+    q: Vec<Vec<f64>>,
+    scaling_functions: UnitsJson,
+    wavelets: UnitsJson,
+}
+
+#[derive(Deserialize)]
+struct ScalingJson {
+    y_offset: Vec<f64>,
+    y_scale: Vec<f64>,
+    u_offset: Vec<f64>,
+    u_scale: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+struct ModelJson {
+    format: String,
+    version: u32,
+    n_zones: usize,
+    n_heaters: usize,
+    output_lags: usize,
+    input_lags: usize,
+    sample_time_s: f64,
+    target: String,
+    scaling: ScalingJson,
+    outputs: Vec<OutputJson>,
+}
+
+/// One zone's output function, pre-digested for speed.
+#[derive(Debug, Clone)]
+struct ZoneFn {
+    zone: usize,
+    offset: f64,
+    /// P L: the linear part as one weight vector on (x - r).
+    theta: DVector<f64>,
+    /// Unit centres (K x q), scaling functions first, then wavelets.
+    centres: DMatrix<f64>,
+    centre_sq: DVector<f64>,
+    b2: DVector<f64>,
+    coef: DVector<f64>,
+    n_scaling: usize,
+}
+
+/// Zones sharing one centring r and whitening Q compute z = (x - r) Q once.
+#[derive(Debug, Clone)]
+struct Group {
+    r: DVector<f64>,
+    /// Q^T (q x n): z = Q^T (x - r).
+    qt: DMatrix<f64>,
+    /// Q (n x q), for the gradient Q dF/dz.
+    q: DMatrix<f64>,
+    zones: Vec<ZoneFn>,
+}
+
+/// The identified NARX model (see the module docs).
+#[derive(Debug, Clone)]
+pub struct WaveletNarx {
+    n_zones: usize,
+    n_heaters: usize,
+    output_lags: usize,
+    input_lags: usize,
+    sample_time_s: f64,
+    increment: bool,
+    x_offset: DVector<f64>,
+    x_scale: DVector<f64>,
+    y_offset: DVector<f64>,
+    y_scale: DVector<f64>,
+    groups: Vec<Group>,
+}
+
+fn bad(msg: String) -> MpcError {
+    MpcError::InvalidValue(format!("narx model: {msg}"))
+}
+
+fn vector(name: &str, v: &[f64], len: usize) -> Result<DVector<f64>, MpcError> {
+    if v.len() != len {
+        return Err(MpcError::Dimension(format!("narx model: {name} has {} entries, expected {len}", v.len())));
+    }
+    check_finite(name, v)?;
+    Ok(DVector::from_column_slice(v))
+}
+
+/// Row-major nested list -> matrix with `rows` rows; `cols = None` takes the first row's length.
+fn matrix(name: &str, m: &[Vec<f64>], rows: usize, cols: Option<usize>) -> Result<DMatrix<f64>, MpcError> {
+    if m.len() != rows {
+        return Err(MpcError::Dimension(format!("narx model: {name} has {} rows, expected {rows}", m.len())));
+    }
+    let c = cols.unwrap_or_else(|| m.first().map_or(0, |r| r.len()));
+    for (i, row) in m.iter().enumerate() {
+        if row.len() != c {
+            return Err(MpcError::Dimension(format!(
+                "narx model: {name} row {i} has {} entries, expected {c}",
+                row.len()
+            )));
+        }
+        check_finite(name, row)?;
+    }
+    Ok(DMatrix::from_fn(rows, c, |i, j| m[i][j]))
+}
+
+impl WaveletNarx {
+    /// Parses and validates the model file text (format "thermorust.narx", version 1).
+    pub fn from_json(text: &str) -> Result<Self, MpcError> {
+        let head: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| bad(format!("not valid JSON ({e})")))?;
+        match head.get("format").and_then(|v| v.as_str()) {
+            Some(FORMAT) => {}
+            other => return Err(bad(format!("format = {other:?}, expected {FORMAT:?}"))),
+        }
+        match head.get("version").and_then(|v| v.as_u64()) {
+            Some(v) if v == VERSION as u64 => {}
+            other => return Err(bad(format!("version = {other:?}, this build reads version {VERSION}"))),
+        }
+        let m: ModelJson = serde_json::from_value(head).map_err(|e| bad(format!("malformed file ({e})")))?;
+        Self::from_parsed(m)
+    }
+
+    fn from_parsed(m: ModelJson) -> Result<Self, MpcError> {
+        debug_assert_eq!(m.format, FORMAT);
+        debug_assert_eq!(m.version, VERSION);
+        let (nz, nh, na, nb) = (m.n_zones, m.n_heaters, m.output_lags, m.input_lags);
+        if nz == 0 || nh == 0 || na == 0 || nb == 0 {
+            return Err(bad(format!(
+                "n_zones = {nz}, n_heaters = {nh}, output_lags = {na}, input_lags = {nb}; all must be >= 1"
+            )));
+        }
+        if !(m.sample_time_s.is_finite() && m.sample_time_s > 0.0) {
+            return Err(bad(format!("sample_time_s = {}, must be > 0", m.sample_time_s)));
+        }
+        let increment = match m.target.as_str() {
+            "level" => false,
+            "increment" => true,
+            t => return Err(bad(format!("target = {t:?}, allowed: \"level\", \"increment\""))),
+        };
+        let y_offset = vector("scaling.y_offset", &m.scaling.y_offset, nz)?;
+        let y_scale = vector("scaling.y_scale", &m.scaling.y_scale, nz)?;
+        let u_offset = vector("scaling.u_offset", &m.scaling.u_offset, nh)?;
+        let u_scale = vector("scaling.u_scale", &m.scaling.u_scale, nh)?;
+        if y_scale.iter().chain(u_scale.iter()).any(|&s| s <= 0.0) {
+            return Err(bad("scaling.y_scale and scaling.u_scale must be > 0".into()));
+        }
+        let n = nz * na + nh * nb;
+        let x_offset = DVector::from_iterator(
+            n,
+            (0..na).flat_map(|_| y_offset.iter().copied()).chain((0..nb).flat_map(|_| u_offset.iter().copied())),
+        );
+        let x_scale = DVector::from_iterator(
+            n,
+            (0..na).flat_map(|_| y_scale.iter().copied()).chain((0..nb).flat_map(|_| u_scale.iter().copied())),
+        );
+        if m.outputs.len() != nz {
+            return Err(MpcError::Dimension(format!(
+                "narx model: {} output functions for n_zones = {nz}",
+                m.outputs.len()
+            )));
+        }
+        let mut groups: Vec<Group> = Vec::new();
+        for (j, o) in m.outputs.iter().enumerate() {
+            let w = |s: &str| format!("outputs[{j}].{s}");
+            if !o.offset.is_finite() {
+                return Err(bad(format!("{} = {} is not finite", w("offset"), o.offset)));
+            }
+            let r = vector(&w("r"), &o.r, n)?;
+            let p = matrix(&w("P"), &o.p, n, None)?;
+            let l = vector(&w("L"), &o.l, p.ncols())?;
+            let q = matrix(&w("Q"), &o.q, n, None)?;
+            let qd = q.ncols();
+            let ks = o.scaling_functions.coefficient.len();
+            let kw = o.wavelets.coefficient.len();
+            let mut coef = Vec::with_capacity(ks + kw);
+            let mut dil = Vec::with_capacity(ks + kw);
+            let mut cen: Vec<Vec<f64>> = Vec::with_capacity(ks + kw);
+            for (name, u) in [("scaling_functions", &o.scaling_functions), ("wavelets", &o.wavelets)] {
+                let k = u.coefficient.len();
+                vector(&w(&format!("{name}.coefficient")), &u.coefficient, k)?;
+                vector(&w(&format!("{name}.dilation")), &u.dilation, k)?;
+                if u.dilation.iter().any(|&b| b <= 0.0) {
+                    return Err(bad(format!("{} must be > 0", w(&format!("{name}.dilation")))));
+                }
+                matrix(&w(&format!("{name}.centre")), &u.centre, k, Some(qd))?;
+                coef.extend_from_slice(&u.coefficient);
+                dil.extend_from_slice(&u.dilation);
+                cen.extend(u.centre.iter().cloned());
+            }
+            let k = ks + kw;
+            if k > 0 && qd == 0 {
+                return Err(bad(format!("{} has units but Q has no columns", w(""))));
+            }
+            let centres = DMatrix::from_fn(k, qd, |i, c| cen[i][c]);
+            let centre_sq = DVector::from_fn(k, |i, _| centres.row(i).norm_squared());
+            let zf = ZoneFn {
+                zone: j,
+                offset: o.offset,
+                theta: &p * &l,
+                centres,
+                centre_sq,
+                b2: DVector::from_iterator(k, dil.iter().map(|b| b * b)),
+                coef: DVector::from_vec(coef),
+                n_scaling: ks,
+            };
+            match groups.iter_mut().find(|g| g.r == r && g.q == q) {
+                Some(g) => g.zones.push(zf),
+                None => groups.push(Group { qt: q.transpose(), r, q, zones: vec![zf] }),
+            }
+        }
+        Ok(Self {
+            n_zones: nz,
+            n_heaters: nh,
+            output_lags: na,
+            input_lags: nb,
+            sample_time_s: m.sample_time_s,
+            increment,
+            x_offset,
+            x_scale,
+            y_offset,
+            y_scale,
+            groups,
+        })
+    }
+
+    pub fn n_zones(&self) -> usize {
+        self.n_zones
+    }
+    pub fn n_heaters(&self) -> usize {
+        self.n_heaters
+    }
+    /// (output lags, input lags).
+    pub fn lags(&self) -> (usize, usize) {
+        (self.output_lags, self.input_lags)
+    }
+    pub fn n_regressors(&self) -> usize {
+        self.x_offset.len()
+    }
+    pub fn sample_time_s(&self) -> f64 {
+        self.sample_time_s
+    }
+
+    fn scaled(&self, regressor: &[f64]) -> Result<DVector<f64>, MpcError> {
+        let n = self.n_regressors();
+        if regressor.len() != n {
+            return Err(MpcError::Dimension(format!(
+                "regressor has {} entries, expected {n} (n_zones*output_lags + n_heaters*input_lags)",
+                regressor.len()
+            )));
+        }
+        check_finite("regressor", regressor)?;
+        Ok(DVector::from_fn(n, |i, _| (regressor[i] - self.x_offset[i]) / self.x_scale[i]))
+    }
+
+    /// Core: scaled outputs g (Z) and, if wanted, the scaled gradients (n x Z, column j = dg_j/dx).
+    fn eval_scaled(&self, xs: &DVector<f64>, want_grad: bool) -> (DVector<f64>, Option<DMatrix<f64>>) {
+        let n = xs.len();
+        let mut g = DVector::zeros(self.n_zones);
+        let mut grad = if want_grad { Some(DMatrix::zeros(n, self.n_zones)) } else { None };
+        for grp in &self.groups {
+            let xc = xs - &grp.r;
+            let qd = grp.qt.nrows();
+            let z = &grp.qt * &xc;
+            let zz = z.norm_squared();
+            let mut gz_all = if want_grad { DMatrix::zeros(qd, grp.zones.len()) } else { DMatrix::zeros(0, 0) };
+            for (col, zf) in grp.zones.iter().enumerate() {
+                let mut val = zf.theta.dot(&xc) + zf.offset;
+                let k = zf.coef.len();
+                if k > 0 {
+                    let cz = &zf.centres * &z;
+                    let mut wsum = 0.0;
+                    let mut w = DVector::zeros(k);
+                    for u in 0..k {
+                        let rho = (zz - 2.0 * cz[u] + zf.centre_sq[u]).max(0.0) * zf.b2[u];
+                        let ex = (-0.5 * rho).exp();
+                        let (v, dfac) = if u < zf.n_scaling {
+                            (ex, 1.0)
+                        } else {
+                            ((qd as f64 - rho) * ex, 2.0 + qd as f64 - rho)
+                        };
+                        val += zf.coef[u] * v;
+                        if want_grad {
+                            // d/dz: -b^2 (z - c) e * (1 | 2 + q - rho)
+                            let wu = -zf.coef[u] * zf.b2[u] * ex * dfac;
+                            w[u] = wu;
+                            wsum += wu;
+                        }
+                    }
+                    if want_grad {
+                        let mut gz = zf.centres.tr_mul(&w);
+                        gz.axpy(wsum, &z, -1.0);
+                        gz_all.set_column(col, &gz);
+                    }
+                }
+                g[zf.zone] = val;
+            }
+            if let Some(gr) = grad.as_mut() {
+                let gx = &grp.q * &gz_all;
+                for (col, zf) in grp.zones.iter().enumerate() {
+                    let mut c = gr.column_mut(zf.zone);
+                    c.copy_from(&zf.theta);
+                    if qd > 0 {
+                        c += gx.column(col);
+                    }
+                }
+            }
+        }
+        if self.increment {
+            for j in 0..self.n_zones {
+                g[j] += xs[j];
+                if let Some(gr) = grad.as_mut() {
+                    gr[(j, j)] += 1.0;
+                }
+            }
+        }
+        (g, grad)
+    }
+
+    /// One-step prediction T(t) = F(X_t), deg C.
+    pub fn evaluate(&self, regressor: &[f64]) -> Result<DVector<f64>, MpcError> {
+        let xs = self.scaled(regressor)?;
+        let (g, _) = self.eval_scaled(&xs, false);
+        Ok(self.y_offset.clone() + self.y_scale.component_mul(&g))
+    }
+
+    /// Output and analytic Jacobian dT(t)/dX_t (Z x n), physical units.
+    pub fn evaluate_with_jacobian(&self, regressor: &[f64]) -> Result<(DVector<f64>, DMatrix<f64>), MpcError> {
+        let xs = self.scaled(regressor)?;
+        let (g, grad) = self.eval_scaled(&xs, true);
+        let grad = grad.expect("gradient requested");
+        let n = xs.len();
+        let jac = DMatrix::from_fn(self.n_zones, n, |j, i| grad[(i, j)] * self.y_scale[j] / self.x_scale[i]);
+        Ok((self.y_offset.clone() + self.y_scale.component_mul(&g), jac))
+    }
+
+    pub fn jacobian(&self, regressor: &[f64]) -> Result<DMatrix<f64>, MpcError> {
+        Ok(self.evaluate_with_jacobian(regressor)?.1)
+    }
+
+    /// Affine state-space model at X_op (state = regressor):
+    /// x+ = (S + B1 C) x + B2 u + B1 f, y = C x + f, with C = F_X(X_op), f = F(X_op) - C X_op.
+    pub fn linearize(&self, regressor: &[f64]) -> Result<StateSpace, MpcError> {
+        let (y_op, c) = self.evaluate_with_jacobian(regressor)?;
+        let n = self.n_regressors();
+        let (z, h) = (self.n_zones, self.n_heaters);
+        let x_op = DVector::from_column_slice(regressor);
+        let f = y_op - &c * &x_op;
+        let mut a = DMatrix::zeros(n, n);
+        a.view_mut((0, 0), (z, n)).copy_from(&c);
+        for k in 1..self.output_lags {
+            for i in 0..z {
+                a[(k * z + i, (k - 1) * z + i)] = 1.0;
+            }
+        }
+        let oy = z * self.output_lags;
+        for k in 1..self.input_lags {
+            for i in 0..h {
+                a[(oy + k * h + i, oy + (k - 1) * h + i)] = 1.0;
+            }
+        }
+        let mut b = DMatrix::zeros(n, h);
+        for i in 0..h {
+            b[(oy + i, i)] = 1.0;
+        }
+        let mut e = DVector::zeros(n);
+        e.rows_mut(0, z).copy_from(&f);
+        StateSpace::new(a, b, c, DMatrix::zeros(z, h), e, f)
+    }
+
+    /// X_t from histories whose LAST row is the most recent (t-1): y_hist (rows x Z), u_hist (rows x H).
+    pub fn regressor(&self, y_hist: &DMatrix<f64>, u_hist: &DMatrix<f64>) -> Result<DVector<f64>, MpcError> {
+        let (z, h) = (self.n_zones, self.n_heaters);
+        if y_hist.ncols() != z || u_hist.ncols() != h || y_hist.nrows() < self.output_lags || u_hist.nrows() < self.input_lags {
+            return Err(MpcError::Dimension(format!(
+                "y_hist is {:?} and u_hist {:?}; need (>= {}, {z}) and (>= {}, {h})",
+                y_hist.shape(),
+                u_hist.shape(),
+                self.output_lags,
+                self.input_lags
+            )));
+        }
+        let mut x = DVector::zeros(self.n_regressors());
+        for k in 0..self.output_lags {
+            let row = y_hist.nrows() - 1 - k;
+            for i in 0..z {
+                x[k * z + i] = y_hist[(row, i)];
+            }
+        }
+        let oy = z * self.output_lags;
+        for k in 0..self.input_lags {
+            let row = u_hist.nrows() - 1 - k;
+            for i in 0..h {
+                x[oy + k * h + i] = u_hist[(row, i)];
+            }
+        }
+        Ok(x)
+    }
+
+    /// X_{t+1} from X_t, the output y_t = T(t) and the input u_t (the shift of the state).
+    pub fn shift(&self, regressor: &[f64], y: &[f64], u: &[f64]) -> Result<DVector<f64>, MpcError> {
+        let (n, z, h) = (self.n_regressors(), self.n_zones, self.n_heaters);
+        if regressor.len() != n || y.len() != z || u.len() != h {
+            return Err(MpcError::Dimension(format!(
+                "shift: regressor {}, y {}, u {} entries; expected {n}, {z}, {h}",
+                regressor.len(),
+                y.len(),
+                u.len()
+            )));
+        }
+        let oy = z * self.output_lags;
+        let mut x = DVector::zeros(n);
+        x.rows_mut(0, z).copy_from_slice(y);
+        x.rows_mut(z, oy - z).copy_from_slice(&regressor[..oy - z]);
+        x.rows_mut(oy, h).copy_from_slice(u);
+        x.rows_mut(oy + h, n - oy - h).copy_from_slice(&regressor[oy..n - h]);
+        Ok(x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A hand-written 2-zone, 1-heater model with one scaling function and one wavelet per zone.
+    fn model_json(target: &str) -> String {
+        // n = 2*2 + 1*2 = 6 regressors; Q has q = 2 columns.
+        let q = "[[0.5,0.1],[0.2,-0.3],[0.0,0.4],[0.1,0.1],[-0.2,0.3],[0.3,0.0]]";
+        let p = "[[1,0],[0,1],[0,0],[0,0],[0,0],[0,0]]";
+        let out = |a: f64| {
+            format!(
+                r#"{{"offset":{a},"r":[0.1,0.2,0.3,0.4,0.5,0.6],"P":{p},"L":[0.7,-0.2],"Q":{q},
+                "scaling_functions":{{"coefficient":[{a}],"dilation":[0.8],"centre":[[0.1,-0.2]]}},
+                "wavelets":{{"coefficient":[-0.3],"dilation":[1.3],"centre":[[0.4,0.2]]}}}}"#
+            )
+        };
+        format!(
+            r#"{{"format":"thermorust.narx","version":1,"n_zones":2,"n_heaters":1,"output_lags":2,
+            "input_lags":2,"sample_time_s":6.0,"target":"{target}",
+            "scaling":{{"y_offset":[100.0,90.0],"y_scale":[30.0,20.0],"u_offset":[250.0],"u_scale":[140.0]}},
+            "outputs":[{},{}]}}"#,
+            out(0.25),
+            out(-0.5)
+        )
+    }
+
+    const X: [f64; 6] = [120.0, 95.0, 118.0, 93.0, 300.0, 200.0];
+
+    /// Direct transcription of the formula, independent of the optimised path.
+    fn reference(m: &str, x: &[f64]) -> Vec<f64> {
+        let v: serde_json::Value = serde_json::from_str(m).unwrap();
+        let f = |v: &serde_json::Value| v.as_f64().unwrap();
+        let sc = &v["scaling"];
+        let xo = [f(&sc["y_offset"][0]), f(&sc["y_offset"][1]), f(&sc["y_offset"][0]), f(&sc["y_offset"][1]), f(&sc["u_offset"][0]), f(&sc["u_offset"][0])];
+        let xsc = [f(&sc["y_scale"][0]), f(&sc["y_scale"][1]), f(&sc["y_scale"][0]), f(&sc["y_scale"][1]), f(&sc["u_scale"][0]), f(&sc["u_scale"][0])];
+        let xs: Vec<f64> = (0..6).map(|i| (x[i] - xo[i]) / xsc[i]).collect();
+        (0..2)
+            .map(|j| {
+                let o = &v["outputs"][j];
+                let xc: Vec<f64> = (0..6).map(|i| xs[i] - f(&o["r"][i])).collect();
+                let mut g = f(&o["offset"]);
+                // (x - r) P L
+                for i in 0..6 {
+                    for c in 0..2 {
+                        g += xc[i] * f(&o["P"][i][c]) * f(&o["L"][c]);
+                    }
+                }
+                let z: Vec<f64> = (0..2).map(|c| (0..6).map(|i| xc[i] * f(&o["Q"][i][c])).sum()).collect();
+                for (key, wav) in [("scaling_functions", false), ("wavelets", true)] {
+                    let u = &o[key];
+                    let b = f(&u["dilation"][0]);
+                    let rho: f64 = (0..2).map(|c| (b * (z[c] - f(&u["centre"][0][c]))).powi(2)).sum();
+                    let val = if wav { (2.0 - rho) * (-rho / 2.0).exp() } else { (-rho / 2.0).exp() };
+                    g += f(&u["coefficient"][0]) * val;
+                }
+                if v["target"] == "increment" {
+                    g += xs[j];
+                }
+                f(&sc["y_offset"][j]) + f(&sc["y_scale"][j]) * g
+            })
+            .collect()
+    }
+
+    #[test]
+    fn evaluate_matches_formula() {
+        for t in ["level", "increment"] {
+            let js = model_json(t);
+            let m = WaveletNarx::from_json(&js).unwrap();
+            let y = m.evaluate(&X).unwrap();
+            let r = reference(&js, &X);
+            for j in 0..2 {
+                assert!((y[j] - r[j]).abs() < 1e-12 * (1.0 + r[j].abs()), "{t}: {} vs {}", y[j], r[j]);
+            }
+        }
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences() {
+        for t in ["level", "increment"] {
+            let m = WaveletNarx::from_json(&model_json(t)).unwrap();
+            let jac = m.jacobian(&X).unwrap();
+            for i in 0..6 {
+                let hstep = 1e-5 * X[i].abs().max(1.0);
+                let mut xp = X;
+                let mut xm = X;
+                xp[i] += hstep;
+                xm[i] -= hstep;
+                let d = (m.evaluate(&xp).unwrap() - m.evaluate(&xm).unwrap()) / (2.0 * hstep);
+                for j in 0..2 {
+                    assert!((d[j] - jac[(j, i)]).abs() < 1e-6, "{t} d y{j}/d x{i}: fd {} vs {}", d[j], jac[(j, i)]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn linearized_model_reproduces_one_step_at_operating_point() {
+        let m = WaveletNarx::from_json(&model_json("level")).unwrap();
+        let ss = m.linearize(&X).unwrap();
+        let x = DVector::from_column_slice(&X);
+        let y_lin = &ss.c * &x + &ss.f;
+        let y_nl = m.evaluate(&X).unwrap();
+        assert!((y_lin - &y_nl).amax() < 1e-10);
+        // next state from the linear model = shift of the nonlinear step
+        let u = [310.0];
+        let x_next = &ss.a * &x + &ss.b * DVector::from_column_slice(&u) + &ss.e;
+        let want = m.shift(&X, y_nl.as_slice(), &u).unwrap();
+        assert!((x_next - want).amax() < 1e-10);
+    }
+
+    #[test]
+    fn regressor_and_shift_layout() {
+        let m = WaveletNarx::from_json(&model_json("level")).unwrap();
+        let y = DMatrix::from_row_slice(3, 2, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        let u = DMatrix::from_row_slice(2, 1, &[7.0, 8.0]);
+        let x = m.regressor(&y, &u).unwrap();
+        assert_eq!(x.as_slice(), &[5.0, 6.0, 3.0, 4.0, 8.0, 7.0]);
+        let xn = m.shift(x.as_slice(), &[9.0, 10.0], &[11.0]).unwrap();
+        assert_eq!(xn.as_slice(), &[9.0, 10.0, 5.0, 6.0, 11.0, 8.0]);
+    }
+
+    #[test]
+    fn bad_files_are_rejected_with_clear_errors() {
+        let good = model_json("level");
+        let err = |s: &str| WaveletNarx::from_json(s).unwrap_err().to_string();
+        assert!(err("{not json").contains("not valid JSON"));
+        assert!(err(&good.replace("\"version\":1", "\"version\":2")).contains("version"));
+        assert!(err(&good.replace("thermorust.narx", "other")).contains("format"));
+        assert!(err(&good.replace("\"level\"", "\"speed\"")).contains("target"));
+        assert!(err(&good.replace("\"y_scale\":[30.0,20.0]", "\"y_scale\":[30.0]")).contains("y_scale"));
+        assert!(err(&good.replace("\"dilation\":[0.8]", "\"dilation\":[-0.8]")).contains("dilation"));
+        let m = WaveletNarx::from_json(&good).unwrap();
+        assert!(m.evaluate(&[1.0; 5]).unwrap_err().to_string().contains("expected 6"));
+        assert!(m.evaluate(&[f64::NAN; 6]).unwrap_err().to_string().contains("not finite"));
+    }
+}

@@ -1,0 +1,110 @@
+"""Identification experiment input: the paper's PRBS staircase (section V-A).
+
+Every heater gets its own seeded pseudo-random binary sequence between a lower and an upper
+bound. The band [lo, lo + band] starts at [lo_start, lo_start + band] and its lower bound rises
+by ``rise_w`` every ``stage_minutes`` up to ``lo_max_w``, stays there a second stage and falls
+the same way. Defaults: [0,100] -> [400,500] -> [0,100], ten 200-minute stages at 6 s = 20000
+samples. The binary level is redrawn every ``min_hold_s`` (a fair coin, so holds are geometric
+multiples of it): long enough that the sheet and heater time constants (~100-300 s) respond,
+short enough to keep the spectrum rich.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+
+@dataclass(frozen=True)
+class StaircaseParams:
+    n_heaters: int = 15
+    sample_time_s: float = 6.0
+    lo_start_w: float = 0.0
+    band_w: float = 100.0
+    rise_w: float = 100.0
+    lo_max_w: float = 400.0
+    stage_minutes: float = 200.0
+    min_hold_s: float = 60.0
+    seed: int = 0
+    n_samples: int | None = None  # None: the full staircase; else truncated / last band extended
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Heater powers powers_w[k] (W) applied over [k Ts, (k+1) Ts), and how they were made."""
+
+    powers_w: npt.NDArray[np.float64]
+    sample_time_s: float
+    seed: int
+    params: dict[str, Any]
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.powers_w.shape[0])
+
+    @property
+    def n_heaters(self) -> int:
+        return int(self.powers_w.shape[1])
+
+    def to_json(self) -> str:
+        return json.dumps({"kind": "prbs_staircase", **self.params})
+
+
+def _check(name: str, value: float, ok: bool, allowed: str) -> None:
+    if not ok:
+        raise ValueError(f"{name} = {value!r}; allowed: {allowed}")
+
+
+def stage_lower_bounds(lo_start_w: float, rise_w: float, lo_max_w: float) -> list[float]:
+    """Lower bound of each stage: up from lo_start to lo_max, then down again (top held twice)."""
+    n_up = int(round((lo_max_w - lo_start_w) / rise_w)) + 1 if rise_w > 0 else 1
+    up = [lo_start_w + i * rise_w for i in range(n_up)]
+    return up + up[::-1]
+
+
+def prbs_staircase(
+    n_heaters: int = 15,
+    *,
+    sample_time_s: float = 6.0,
+    lo_start_w: float = 0.0,
+    band_w: float = 100.0,
+    rise_w: float = 100.0,
+    lo_max_w: float = 400.0,
+    stage_minutes: float = 200.0,
+    min_hold_s: float = 60.0,
+    seed: int = 0,
+    n_samples: int | None = None,
+    p_max_w: float = 500.0,
+) -> Excitation:
+    """The PRBS staircase; see the module docstring. Independent, seeded sequence per heater."""
+    _check("n_heaters", n_heaters, isinstance(n_heaters, int) and n_heaters >= 1, "an integer >= 1")
+    _check("sample_time_s", sample_time_s, sample_time_s > 0 and math.isfinite(sample_time_s), "> 0")
+    _check("band_w", band_w, band_w > 0, "> 0")
+    _check("rise_w", rise_w, rise_w >= 0, ">= 0")
+    _check("lo_start_w", lo_start_w, lo_start_w >= 0, ">= 0")
+    _check("lo_max_w", lo_max_w, lo_max_w >= lo_start_w, f">= lo_start_w = {lo_start_w}")
+    _check("lo_max_w + band_w", lo_max_w + band_w, lo_max_w + band_w <= p_max_w, f"<= p_max_w = {p_max_w}")
+    _check("stage_minutes", stage_minutes, stage_minutes * 60.0 >= sample_time_s, f">= one sample ({sample_time_s} s)")
+    _check("min_hold_s", min_hold_s, min_hold_s >= sample_time_s, f">= sample_time_s = {sample_time_s}")
+    if n_samples is not None:
+        _check("n_samples", n_samples, isinstance(n_samples, int) and n_samples >= 1, "an integer >= 1 or None")
+    stage_len = int(round(stage_minutes * 60.0 / sample_time_s))
+    hold = int(round(min_hold_s / sample_time_s))
+    los = stage_lower_bounds(lo_start_w, rise_w, lo_max_w)
+    lo = np.repeat(np.asarray(los, dtype=np.float64), stage_len)
+    n = lo.shape[0] if n_samples is None else n_samples
+    if n > lo.shape[0]:
+        lo = np.concatenate([lo, np.full(n - lo.shape[0], los[-1])])
+    lo = lo[:n]
+    rng = np.random.default_rng(seed)
+    n_clocks = -(-n // hold)
+    bits = rng.integers(0, 2, size=(n_clocks, n_heaters)).astype(np.float64)
+    bits = np.repeat(bits, hold, axis=0)[:n]
+    powers = lo[:, None] + band_w * bits
+    params = asdict(StaircaseParams(n_heaters, sample_time_s, lo_start_w, band_w, rise_w, lo_max_w,
+                                    stage_minutes, min_hold_s, seed, n_samples))
+    return Excitation(powers, float(sample_time_s), int(seed), params)

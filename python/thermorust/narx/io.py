@@ -1,0 +1,156 @@
+"""Versioned JSON model file. Floats are written with repr (json's default), so a save/load
+round trip is exact; every array is shape-checked on load and a bad file names the bad field."""
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from thermorust.narx.model import NarxModel
+from thermorust.narx.wavenet import OutputFunction, UnitSet
+
+FORMAT = "thermorust.narx"
+VERSION = 1
+
+
+class ModelFileError(ValueError):
+    """The model file is malformed, of another format, or of an unsupported version."""
+
+
+def _units(u: UnitSet) -> dict[str, Any]:
+    return {"coefficient": u.coefficient.tolist(), "dilation": u.dilation.tolist(), "centre": u.centre.tolist()}
+
+
+def model_to_dict(model: NarxModel) -> dict[str, Any]:
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "n_zones": model.n_zones,
+        "n_heaters": model.n_heaters,
+        "output_lags": model.output_lags,
+        "input_lags": model.input_lags,
+        "sample_time_s": float(model.sample_time_s),
+        "target": model.target,
+        "regressor_layout": model.regressor_names(),
+        "scaling": {
+            "y_offset": model.y_offset.tolist(),
+            "y_scale": model.y_scale.tolist(),
+            "u_offset": model.u_offset.tolist(),
+            "u_scale": model.u_scale.tolist(),
+        },
+        "outputs": [
+            {
+                "offset": float(f.offset),
+                "r": f.r.tolist(),
+                "P": f.p.tolist(),
+                "L": f.l.tolist(),
+                "Q": f.q_mat.tolist(),
+                "scaling_functions": _units(f.scaling),
+                "wavelets": _units(f.wavelets),
+            }
+            for f in model.outputs
+        ],
+        "fit_info": model.fit_info,
+    }
+
+
+def model_to_json(model: NarxModel) -> str:
+    return json.dumps(model_to_dict(model), allow_nan=False)
+
+
+def _get(d: Any, key: str, where: str) -> Any:
+    if not isinstance(d, dict) or key not in d:
+        raise ModelFileError(f"model file: missing field {where}{key}")
+    return d[key]
+
+
+def _array(value: Any, shape: tuple[int | None, ...], where: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(f"model file: {where} is not a numeric array ({exc})") from None
+    if arr.size == 0 and len(shape) == 2 and shape[1] is not None:
+        arr = arr.reshape(0, shape[1]) if shape[0] in (None, 0) else arr
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise ModelFileError(f"model file: {where} has shape {arr.shape}; expected {shape} (None = any)")
+    if not np.all(np.isfinite(arr)):
+        raise ModelFileError(f"model file: {where} contains NaN or infinite values")
+    return arr
+
+
+def _int(value: Any, where: str, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise ModelFileError(f"model file: {where} = {value!r}; expected an integer >= {lo}")
+    return value
+
+
+def _load_units(d: Any, q: int, where: str) -> UnitSet:
+    coef = _array(_get(d, "coefficient", where), (None,), where + "coefficient")
+    k = coef.shape[0]
+    dil = _array(_get(d, "dilation", where), (k,), where + "dilation")
+    cen = _array(_get(d, "centre", where), (k, q), where + "centre")
+    if k and np.any(dil <= 0):
+        raise ModelFileError(f"model file: {where}dilation must be > 0")
+    return UnitSet(coef, dil, cen)
+
+
+def model_from_dict(d: Any, source: str = "<string>") -> NarxModel:
+    if not isinstance(d, dict):
+        raise ModelFileError(f"model file {source}: top level must be a JSON object")
+    fmt = d.get("format")
+    if fmt != FORMAT:
+        raise ModelFileError(f"model file {source}: format = {fmt!r}; expected {FORMAT!r}")
+    ver = d.get("version")
+    if ver != VERSION:
+        raise ModelFileError(f"model file {source}: version = {ver!r}; this thermorust reads version {VERSION}")
+    nz = _int(_get(d, "n_zones", ""), "n_zones", 1)
+    nh = _int(_get(d, "n_heaters", ""), "n_heaters", 1)
+    na = _int(_get(d, "output_lags", ""), "output_lags", 1)
+    nb = _int(_get(d, "input_lags", ""), "input_lags", 1)
+    ts = _get(d, "sample_time_s", "")
+    if not isinstance(ts, (int, float)) or isinstance(ts, bool) or not math.isfinite(ts) or ts <= 0:
+        raise ModelFileError(f"model file: sample_time_s = {ts!r}; expected a positive number")
+    target = _get(d, "target", "")
+    if target not in ("level", "increment"):
+        raise ModelFileError(f"model file: target = {target!r}; expected 'level' or 'increment'")
+    n = nz * na + nh * nb
+    sc = _get(d, "scaling", "")
+    y_off = _array(_get(sc, "y_offset", "scaling."), (nz,), "scaling.y_offset")
+    y_sc = _array(_get(sc, "y_scale", "scaling."), (nz,), "scaling.y_scale")
+    u_off = _array(_get(sc, "u_offset", "scaling."), (nh,), "scaling.u_offset")
+    u_sc = _array(_get(sc, "u_scale", "scaling."), (nh,), "scaling.u_scale")
+    if np.any(y_sc <= 0) or np.any(u_sc <= 0):
+        raise ModelFileError("model file: scaling.y_scale and scaling.u_scale must be > 0")
+    outs = _get(d, "outputs", "")
+    if not isinstance(outs, list) or len(outs) != nz:
+        raise ModelFileError(f"model file: outputs must be a list of n_zones = {nz} output functions")
+    functions = []
+    for j, o in enumerate(outs):
+        w = f"outputs[{j}]."
+        off = _array(_get(o, "offset", w), (), w + "offset")
+        r = _array(_get(o, "r", w), (n,), w + "r")
+        p_raw = _get(o, "P", w)
+        p = _array(p_raw, (n, None), w + "P") if len(p_raw) else np.zeros((n, 0))
+        l = _array(_get(o, "L", w), (p.shape[1],), w + "L")
+        q_raw = _get(o, "Q", w)
+        qm = _array(q_raw, (n, None), w + "Q") if len(q_raw) else np.zeros((n, 0))
+        q = qm.shape[1]
+        s_units = _load_units(_get(o, "scaling_functions", w), q, w + "scaling_functions.")
+        w_units = _load_units(_get(o, "wavelets", w), q, w + "wavelets.")
+        functions.append(OutputFunction(float(off), r, p, l, qm, s_units, w_units))
+    info = d.get("fit_info", {})
+    try:
+        return NarxModel(nz, nh, na, nb, float(ts), target, y_off, y_sc, u_off, u_sc, functions,
+                         info if isinstance(info, dict) else {})
+    except ValueError as exc:
+        raise ModelFileError(f"model file {source}: {exc}") from None
+
+
+def model_from_json(text: str, source: str = "<string>") -> NarxModel:
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(f"model file {source}: not valid JSON ({exc})") from None
+    return model_from_dict(d, source)

@@ -1,0 +1,263 @@
+"""MIMO NARX model: one wavelet-network output function per zone on a shared regressor.
+
+Regressor layout (physical units, deg C and W), for output lags na and input lags nb:
+
+    X_t = [T(t-1) (Z values), ..., T(t-na), u(t-1) (H values), ..., u(t-nb)]
+
+and T(t) = F(X_t). Internally every regressor entry and output is scaled, (v - offset) / scale,
+with the offsets and scales of the training data. With ``target == "increment"`` each output
+function models the scaled increment T_j(t) - T_j(t-1) and the model adds T_j(t-1) back.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from thermorust.narx.wavenet import OutputFunction
+
+FloatArray = npt.NDArray[np.float64]
+
+TARGETS = ("level", "increment")
+
+
+def _as_2d(name: str, value: npt.ArrayLike, ncols: int) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != ncols:
+        raise ValueError(f"{name} has shape {arr.shape}; expected (rows, {ncols})")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or infinite values; all entries must be finite")
+    return arr
+
+
+@dataclass
+class NarxModel:
+    """Identified MIMO NARX model (see the module docstring for the regressor layout)."""
+
+    n_zones: int
+    n_heaters: int
+    output_lags: int
+    input_lags: int
+    sample_time_s: float
+    target: str
+    y_offset: FloatArray
+    y_scale: FloatArray
+    u_offset: FloatArray
+    u_scale: FloatArray
+    outputs: list[OutputFunction]
+    fit_info: dict[str, Any] = field(default_factory=dict)
+    _groups: list[tuple[OutputFunction, list[int]]] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.target not in TARGETS:
+            raise ValueError(f"target = {self.target!r}; allowed: {TARGETS}")
+        if self.output_lags < 1 or self.input_lags < 1:
+            raise ValueError(
+                f"output_lags = {self.output_lags}, input_lags = {self.input_lags}; both must be >= 1"
+            )
+        for name, arr, n in (
+            ("y_offset", self.y_offset, self.n_zones),
+            ("y_scale", self.y_scale, self.n_zones),
+            ("u_offset", self.u_offset, self.n_heaters),
+            ("u_scale", self.u_scale, self.n_heaters),
+        ):
+            a = np.asarray(arr, dtype=np.float64)
+            if a.shape != (n,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be {n} finite values, got shape {a.shape}")
+            setattr(self, name, a)
+        if np.any(self.y_scale <= 0) or np.any(self.u_scale <= 0):
+            raise ValueError("y_scale and u_scale must be > 0")
+        if len(self.outputs) != self.n_zones:
+            raise ValueError(f"{len(self.outputs)} output functions for n_zones = {self.n_zones}")
+        for j, f in enumerate(self.outputs):
+            if f.n_inputs != self.n_regressors:
+                raise ValueError(
+                    f"output function {j} takes {f.n_inputs} regressors; the layout has {self.n_regressors}"
+                )
+        # outputs that share centring and whitening evaluate (x - r) Q once
+        self._groups = []
+        for j, f in enumerate(self.outputs):
+            for head, members in self._groups:
+                if np.array_equal(head.r, f.r) and np.array_equal(head.q_mat, f.q_mat):
+                    members.append(j)
+                    break
+            else:
+                self._groups.append((f, [j]))
+
+    # ----------------------------------------------------------------- layout
+    @property
+    def lags(self) -> tuple[int, int]:
+        """(output lags, input lags)."""
+        return (self.output_lags, self.input_lags)
+
+    @property
+    def max_lag(self) -> int:
+        return max(self.output_lags, self.input_lags)
+
+    @property
+    def n_regressors(self) -> int:
+        return self.n_zones * self.output_lags + self.n_heaters * self.input_lags
+
+    @property
+    def is_linear(self) -> bool:
+        return all(f.n_units == 0 for f in self.outputs)
+
+    def regressor_names(self) -> list[str]:
+        names = [f"T{j}(t-{k})" for k in range(1, self.output_lags + 1) for j in range(self.n_zones)]
+        names += [f"u{h}(t-{k})" for k in range(1, self.input_lags + 1) for h in range(self.n_heaters)]
+        return names
+
+    @property
+    def x_offset(self) -> FloatArray:
+        return np.concatenate([np.tile(self.y_offset, self.output_lags), np.tile(self.u_offset, self.input_lags)])
+
+    @property
+    def x_scale(self) -> FloatArray:
+        return np.concatenate([np.tile(self.y_scale, self.output_lags), np.tile(self.u_scale, self.input_lags)])
+
+    def regressor(self, y_hist: npt.ArrayLike, u_hist: npt.ArrayLike) -> FloatArray:
+        """X_t from past outputs and inputs; the LAST row of each is the most recent (t-1).
+
+        y_hist: (>= output_lags, n_zones) deg C; u_hist: (>= input_lags, n_heaters) W.
+        """
+        y = _as_2d("y_hist", y_hist, self.n_zones)
+        u = _as_2d("u_hist", u_hist, self.n_heaters)
+        if y.shape[0] < self.output_lags or u.shape[0] < self.input_lags:
+            raise ValueError(
+                f"y_hist has {y.shape[0]} rows and u_hist {u.shape[0]}; need >= {self.output_lags} and "
+                f">= {self.input_lags}"
+            )
+        ys = [y[-k] for k in range(1, self.output_lags + 1)]
+        us = [u[-k] for k in range(1, self.input_lags + 1)]
+        return np.concatenate(ys + us)
+
+    def build_regressors(self, y: npt.ArrayLike, u: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """All regressors of one experiment: X (N - max_lag, n) and targets T(t) (N - max_lag, Z)."""
+        return build_regressors(
+            _as_2d("y", y, self.n_zones), _as_2d("u", u, self.n_heaters), self.output_lags, self.input_lags
+        )
+
+    # ------------------------------------------------------------- evaluation
+    def _check_x(self, regressor: npt.ArrayLike) -> tuple[FloatArray, bool]:
+        x = np.asarray(regressor, dtype=np.float64)
+        single = x.ndim == 1
+        x2 = x[None, :] if single else x
+        if x2.ndim != 2 or x2.shape[1] != self.n_regressors:
+            raise ValueError(f"regressor has shape {x.shape}; expected ({self.n_regressors},) or (N, {self.n_regressors})")
+        if not np.all(np.isfinite(x2)):
+            raise ValueError("regressor contains NaN or infinite values")
+        return x2, single
+
+    def _scaled_outputs(self, xs: FloatArray) -> FloatArray:
+        g = np.empty((xs.shape[0], self.n_zones))
+        for head, members in self._groups:
+            z = (xs - head.r) @ head.q_mat if head.q else None
+            for j in members:
+                g[:, j] = self.outputs[j].evaluate(xs, z)
+        if self.target == "increment":
+            g += xs[:, : self.n_zones]
+        return g
+
+    def predict(self, regressor: npt.ArrayLike) -> FloatArray:
+        """One-step prediction T(t) = F(X_t): (n,) -> (Z,) or (N, n) -> (N, Z), deg C."""
+        x, single = self._check_x(regressor)
+        xs = (x - self.x_offset) / self.x_scale
+        y = self.y_offset + self.y_scale * self._scaled_outputs(xs)
+        return y[0] if single else y
+
+    def jacobian(self, regressor: npt.ArrayLike) -> FloatArray:
+        """dT(t)/dX_t in physical units, analytic: (n,) -> (Z, n)."""
+        x, single = self._check_x(regressor)
+        if not single:
+            raise ValueError("jacobian takes one regressor of shape (n,)")
+        xs = (x - self.x_offset) / self.x_scale
+        jac = np.empty((self.n_zones, self.n_regressors))
+        for j, f in enumerate(self.outputs):
+            jac[j] = f.gradient(xs)[0]
+        if self.target == "increment":
+            jac[np.arange(self.n_zones), np.arange(self.n_zones)] += 1.0
+        return jac * self.y_scale[:, None] / self.x_scale[None, :]
+
+    def simulate(self, y_init: npt.ArrayLike, u: npt.ArrayLike) -> FloatArray:
+        """Free-run simulation (model output fed back).
+
+        y_init: (max_lag, Z) outputs at times 0..max_lag-1; u: (N, H) inputs at times 0..N-1
+        (u[k] acts over [k, k+1)). Returns (N, Z): rows < max_lag are y_init, row k >= max_lag is
+        the model output driven by u[k-1], u[k-2], ... and its own past outputs.
+        """
+        y0 = _as_2d("y_init", y_init, self.n_zones)
+        uu = _as_2d("u", u, self.n_heaters)
+        m = self.max_lag
+        if y0.shape[0] != m:
+            raise ValueError(f"y_init has {y0.shape[0]} rows; expected max_lag = {m}")
+        if uu.shape[0] < m:
+            raise ValueError(f"u has {uu.shape[0]} rows; need at least max_lag = {m}")
+        return self.simulate_batch(y0[None], uu[None])[0]
+
+    def simulate_batch(self, y_init: FloatArray, u: FloatArray) -> FloatArray:
+        """simulate() for B experiments at once: y_init (B, max_lag, Z), u (B, N, H) -> (B, N, Z)."""
+        nb, m = y_init.shape[0], self.max_lag
+        n = u.shape[1]
+        out = np.empty((nb, n, self.n_zones))
+        out[:, :m] = y_init
+        na, ni = self.output_lags, self.input_lags
+        for k in range(m, n):
+            parts = [out[:, k - i] for i in range(1, na + 1)] + [u[:, k - i] for i in range(1, ni + 1)]
+            x = np.concatenate(parts, axis=1)
+            xs = (x - self.x_offset) / self.x_scale
+            out[:, k] = self.y_offset + self.y_scale * self._scaled_outputs(xs)
+        return out
+
+    # ---------------------------------------------------------- linearization
+    def linearize(self, regressor: npt.ArrayLike) -> tuple[FloatArray, ...]:
+        """Affine state-space model at X_op: see :func:`thermorust.narx.linearize.linearize`."""
+        from thermorust.narx.linearize import linearize
+
+        return linearize(self, regressor)
+
+    # ---------------------------------------------------------------- files
+    def to_dict(self) -> dict[str, Any]:
+        from thermorust.narx.io import model_to_dict
+
+        return model_to_dict(self)
+
+    def to_json(self) -> str:
+        from thermorust.narx.io import model_to_json
+
+        return model_to_json(self)
+
+    @staticmethod
+    def from_json(text: str) -> "NarxModel":
+        from thermorust.narx.io import model_from_json
+
+        return model_from_json(text)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.to_json(), encoding="utf-8")
+
+    @staticmethod
+    def load(path: str | Path) -> "NarxModel":
+        from thermorust.narx.io import model_from_json
+
+        return model_from_json(Path(path).read_text(encoding="utf-8"), source=str(path))
+
+    def to_rust(self) -> Any:
+        """The same model as ``thermorust._core.WaveletNarx`` (evaluate, jacobian, linearize in Rust)."""
+        from thermorust._core import WaveletNarx
+
+        return WaveletNarx.from_json(self.to_json())
+
+
+def build_regressors(y: FloatArray, u: FloatArray, na: int, nb: int) -> tuple[FloatArray, FloatArray]:
+    """Regressors and targets of ONE experiment (never across experiment boundaries)."""
+    m = max(na, nb)
+    n = y.shape[0]
+    if y.shape[0] != u.shape[0]:
+        raise ValueError(f"y has {y.shape[0]} samples but u has {u.shape[0]}; they must match")
+    if n <= m:
+        raise ValueError(f"an experiment has {n} samples; at least max_lag + 1 = {m + 1} are needed")
+    parts = [y[m - k : n - k] for k in range(1, na + 1)] + [u[m - k : n - k] for k in range(1, nb + 1)]
+    return np.concatenate(parts, axis=1), y[m:].copy()
