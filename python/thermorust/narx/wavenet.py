@@ -125,7 +125,9 @@ class WaveletOptions:
     min_points_per_cell: int = 5
     max_units: int = 30
     gcv_penalty: float = 2.0  # parameter-count multiplier in GCV; 1 is classical GCV
-    nonlinear_dims: int | None = None  # leading principal directions in the nonlinear part; None: all
+    # leading principal directions the radial units see; None = all non-null ones. Radial units in
+    # the full 60-D whitened space approximate the (mostly low-dimensional) nonlinearity poorly.
+    nonlinear_dims: int | None = 4
     null_tol: float = 1e-9  # singular values below null_tol * largest are dropped
 
 

@@ -1,0 +1,90 @@
+"""PRBS staircase: schedule, binary levels, hold time, seeding, parameter errors."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from thermorust.excitation import prbs_staircase, stage_lower_bounds
+
+
+def test_default_is_the_papers_experiment() -> None:
+    ex = prbs_staircase()
+    assert ex.powers_w.shape == (20000, 15)
+    assert ex.sample_time_s == 6.0
+    stage = 2000  # 200 minutes at 6 s
+    expected_lo = [0, 100, 200, 300, 400, 400, 300, 200, 100, 0]
+    for i, lo in enumerate(expected_lo):
+        block = ex.powers_w[i * stage : (i + 1) * stage]
+        assert set(np.unique(block)) == {lo, lo + 100.0}, f"stage {i}"
+    assert ex.powers_w.min() == 0.0 and ex.powers_w.max() == 500.0
+
+
+def test_levels_change_only_on_the_hold_clock_and_heaters_are_independent() -> None:
+    ex = prbs_staircase(4, min_hold_s=60.0, stage_minutes=100.0, seed=5)
+    u = ex.powers_w
+    stage = 1000
+    lo = np.repeat(np.array(stage_lower_bounds(0, 100, 400)), stage)
+    b = (u - lo[:, None]) / 100.0
+    assert set(np.unique(b)) == {0.0, 1.0}
+    changes = np.nonzero(np.any(np.diff(b, axis=0) != 0, axis=1))[0] + 1
+    assert np.all(changes % 10 == 0), "binary level may only switch every min_hold (10 samples)"
+    # independent, roughly fair coins: each heater on about half of the time, pairs uncorrelated
+    assert np.all(np.abs(b.mean(axis=0) - 0.5) < 0.06)
+    c = np.corrcoef(b.T)
+    assert np.max(np.abs(c - np.eye(4))) < 0.15
+
+
+def test_seeded_and_reproducible() -> None:
+    a = prbs_staircase(3, seed=1, n_samples=500)
+    b = prbs_staircase(3, seed=1, n_samples=500)
+    c = prbs_staircase(3, seed=2, n_samples=500)
+    assert np.array_equal(a.powers_w, b.powers_w)
+    assert not np.array_equal(a.powers_w, c.powers_w)
+    assert json.loads(a.to_json())["seed"] == 1
+
+
+def test_n_samples_truncates_or_extends_the_last_band() -> None:
+    short = prbs_staircase(2, n_samples=100)
+    assert short.powers_w.shape == (100, 2) and short.powers_w.max() <= 100.0
+    long = prbs_staircase(2, n_samples=21000)
+    assert set(np.unique(long.powers_w[20000:])) <= {0.0, 100.0}
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"n_heaters": 0}, "n_heaters"),
+        ({"sample_time_s": -1.0}, "sample_time_s"),
+        ({"band_w": 0.0}, "band_w"),
+        ({"lo_max_w": 450.0}, "lo_max_w + band_w"),
+        ({"min_hold_s": 1.0}, "min_hold_s"),
+        ({"n_samples": 0}, "n_samples"),
+    ],
+)
+def test_bad_parameters_are_named(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=name.replace("+", r"\+")):
+        prbs_staircase(**kwargs)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    lo_start=st.sampled_from([0.0, 50.0, 100.0]),
+    band=st.sampled_from([50.0, 100.0]),
+    rise=st.sampled_from([50.0, 100.0]),
+    hold=st.integers(1, 20),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_powers_stay_within_the_stage_band(lo_start: float, band: float, rise: float, hold: int, seed: int) -> None:
+    lo_max = 300.0
+    ex = prbs_staircase(3, lo_start_w=lo_start, band_w=band, rise_w=rise, lo_max_w=lo_max,
+                        stage_minutes=5.0, min_hold_s=6.0 * hold, seed=seed)
+    los = stage_lower_bounds(lo_start, rise, lo_max)
+    lo = np.repeat(np.asarray(los), 50)
+    assert ex.powers_w.shape == (lo.shape[0], 3)
+    off = ex.powers_w - lo[:, None]
+    assert np.all((off == 0.0) | (off == band))
+    assert ex.powers_w.min() >= 0.0 and ex.powers_w.max() <= 500.0
