@@ -130,11 +130,12 @@ def load_datasets(paths: Iterable[str | Path]) -> list[Dataset]:
     return out
 
 
-def generate_dataset(plant: Any, excitation: Excitation) -> Dataset:
+def generate_dataset(plant: Any, excitation: Excitation, *, plant_seed: int | None = None) -> Dataset:
     """Run the excitation on a plant and record the camera zone temperatures.
 
     A plant with ``run_sequence`` (the simulator) runs the whole sequence in Rust; any other
     :class:`thermorust.plant.Plant` is driven sample by sample (measure, then apply).
+    ``plant_seed`` is recorded in the file (default: the plant's ``seed`` attribute, else -1).
     """
     u = np.asarray(excitation.powers_w, dtype=np.float64)
     if u.ndim != 2 or u.shape[1] != plant.n_heaters:
@@ -152,7 +153,7 @@ def generate_dataset(plant: Any, excitation: Excitation) -> Dataset:
             plant.advance(ts)
     cfg = getattr(plant, "config", None)
     cfg_json = json.dumps(cfg.to_dict()) if cfg is not None and hasattr(cfg, "to_dict") else "{}"
-    pseed = getattr(plant, "seed", -1)
+    pseed = plant_seed if plant_seed is not None else getattr(plant, "seed", -1)
     return Dataset(u, y, ts, cfg_json, int(excitation.seed), int(pseed) if isinstance(pseed, int) else -1,
                    excitation.to_json())
 
