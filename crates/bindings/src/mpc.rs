@@ -1,6 +1,179 @@
-//! Bindings for the mpc part of thermorust._core.
+//! Bindings for the mpc part of thermorust._core: numpy <-> nalgebra, errors -> ValueError.
+use mpc_core::nalgebra::{DMatrix, DVector};
+use mpc_core::{LinearMpc, MpcSettings, StateSpace};
+use numpy::ndarray::Array2;
+use numpy::prelude::*;
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+use crate::errors::value_error;
+
+fn mat(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<DMatrix<f64>> {
+    let v = a.as_array();
+    let (r, c) = v.dim();
+    if r == 0 && c == 0 {
+        return Err(value_error(format!("model matrix {name} is empty")));
+    }
+    Ok(DMatrix::from_fn(r, c, |i, j| v[[i, j]]))
+}
+
+fn vec1(a: &PyReadonlyArray1<'_, f64>) -> Vec<f64> {
+    a.as_array().iter().copied().collect()
+}
+
+fn to_py2<'py>(py: Python<'py>, m: &DMatrix<f64>) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((m.nrows(), m.ncols()), |(i, j)| m[(i, j)]).into_pyarray(py)
+}
+
+fn to_py1<'py>(py: Python<'py>, v: &DVector<f64>) -> Bound<'py, PyArray1<f64>> {
+    PyArray1::from_slice(py, v.as_slice())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn model(
+    a: PyReadonlyArray2<'_, f64>,
+    b: PyReadonlyArray2<'_, f64>,
+    c: PyReadonlyArray2<'_, f64>,
+    d: PyReadonlyArray2<'_, f64>,
+    e: PyReadonlyArray1<'_, f64>,
+    f: PyReadonlyArray1<'_, f64>,
+) -> PyResult<StateSpace> {
+    StateSpace::new(
+        mat("A", &a)?,
+        mat("B", &b)?,
+        mat("C", &c)?,
+        mat("D", &d)?,
+        DVector::from_vec(vec1(&e)),
+        DVector::from_vec(vec1(&f)),
+    )
+    .map_err(value_error)
+}
+
+/// Stateful controller: keeps the clarabel solver between steps (in-place data updates).
+#[pyclass(name = "MpcController", module = "thermorust._core")]
+pub struct PyMpcController {
+    inner: LinearMpc,
+}
+
+#[pymethods]
+impl PyMpcController {
+    #[new]
+    fn new(settings_json: &str) -> PyResult<Self> {
+        let s = MpcSettings::from_json(settings_json).map_err(value_error)?;
+        Ok(Self { inner: LinearMpc::new(s).map_err(value_error)? })
+    }
+
+    /// The validated settings with every default filled in, as JSON.
+    fn settings_json(&self) -> String {
+        self.inner.settings().to_json()
+    }
+
+    fn solver_setups(&self) -> usize {
+        self.inner.solver_setups()
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (a, b, c, d, e, f, x0, u_prev, reference, disturbance=None))]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        a: PyReadonlyArray2<'py, f64>,
+        b: PyReadonlyArray2<'py, f64>,
+        c: PyReadonlyArray2<'py, f64>,
+        d: PyReadonlyArray2<'py, f64>,
+        e: PyReadonlyArray1<'py, f64>,
+        f: PyReadonlyArray1<'py, f64>,
+        x0: PyReadonlyArray1<'py, f64>,
+        u_prev: PyReadonlyArray1<'py, f64>,
+        reference: PyReadonlyArray1<'py, f64>,
+        disturbance: Option<PyReadonlyArray1<'py, f64>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let m = model(a, b, c, d, e, f)?;
+        let (x0, u_prev, r) = (vec1(&x0), vec1(&u_prev), vec1(&reference));
+        let dist = disturbance.as_ref().map(vec1);
+        let inner = &mut self.inner;
+        let sol = py
+            .detach(|| inner.step(&m, &x0, &u_prev, &r, dist.as_deref()))
+            .map_err(value_error)?;
+        let out = PyDict::new(py);
+        out.set_item("u", to_py1(py, &sol.u))?;
+        out.set_item("u_sequence", to_py2(py, &sol.u_sequence))?;
+        out.set_item("du_sequence", to_py2(py, &sol.du_sequence))?;
+        out.set_item("y_pred", to_py2(py, &sol.y_pred))?;
+        out.set_item("status", sol.status.as_str())?;
+        out.set_item("iterations", sol.iterations)?;
+        out.set_item("solve_time_s", sol.solve_time_s)?;
+        out.set_item("step_time_s", sol.step_time_s)?;
+        out.set_item("fallback", sol.fallback)?;
+        out.set_item("max_slack", sol.max_slack)?;
+        out.set_item("objective", sol.objective)?;
+        out.set_item("solver_rebuilt", sol.solver_rebuilt)?;
+        Ok(out)
+    }
+
+    /// The condensed QP of this step: minimise 1/2 z'Hz + g'z + constant s.t. A z <= b.
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (a, b, c, d, e, f, x0, u_prev, reference, disturbance=None))]
+    fn condensed_qp<'py>(
+        &mut self,
+        py: Python<'py>,
+        a: PyReadonlyArray2<'py, f64>,
+        b: PyReadonlyArray2<'py, f64>,
+        c: PyReadonlyArray2<'py, f64>,
+        d: PyReadonlyArray2<'py, f64>,
+        e: PyReadonlyArray1<'py, f64>,
+        f: PyReadonlyArray1<'py, f64>,
+        x0: PyReadonlyArray1<'py, f64>,
+        u_prev: PyReadonlyArray1<'py, f64>,
+        reference: PyReadonlyArray1<'py, f64>,
+        disturbance: Option<PyReadonlyArray1<'py, f64>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let m = model(a, b, c, d, e, f)?;
+        let (x0, u_prev, r) = (vec1(&x0), vec1(&u_prev), vec1(&reference));
+        let dist = disturbance.as_ref().map(vec1);
+        let qp = self
+            .inner
+            .condensed_qp(&m, &x0, &u_prev, &r, dist.as_deref())
+            .map_err(value_error)?;
+        let out = PyDict::new(py);
+        out.set_item("H", to_py2(py, &qp.h))?;
+        out.set_item("g", to_py1(py, &qp.g))?;
+        out.set_item("constant", qp.constant)?;
+        out.set_item("A", to_py2(py, &qp.a))?;
+        out.set_item("b", to_py1(py, &qp.b))?;
+        out.set_item("y0", to_py1(py, &qp.y0))?;
+        out.set_item("phi", to_py2(py, &qp.phi))?;
+        out.set_item("n_du", qp.n_du)?;
+        out.set_item("n_slack_upper", qp.n_slack_upper)?;
+        out.set_item("n_slack_lower", qp.n_slack_lower)?;
+        Ok(out)
+    }
+}
+
+/// d = y_measured - (C x + D u + f).
+#[allow(clippy::too_many_arguments)]
+#[pyfunction]
+#[pyo3(name = "mpc_output_disturbance")]
+fn output_disturbance<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    c: PyReadonlyArray2<'py, f64>,
+    d: PyReadonlyArray2<'py, f64>,
+    e: PyReadonlyArray1<'py, f64>,
+    f: PyReadonlyArray1<'py, f64>,
+    x: PyReadonlyArray1<'py, f64>,
+    u: PyReadonlyArray1<'py, f64>,
+    y_measured: PyReadonlyArray1<'py, f64>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let m = model(a, b, c, d, e, f)?;
+    let dv = mpc_core::output_disturbance(&m, &vec1(&x), &vec1(&u), &vec1(&y_measured)).map_err(value_error)?;
+    Ok(to_py1(py, &dv))
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyMpcController>()?;
+    m.add_function(wrap_pyfunction!(output_disturbance, m)?)?;
     Ok(())
 }

@@ -24,16 +24,23 @@ impl StateSpace {
         e: DVector<f64>,
         f: DVector<f64>,
     ) -> Result<Self, MpcError> {
-        let nx = a.nrows();
-        let nu = b.ncols();
-        let ny = c.nrows();
+        let m = Self { a, b, c, d, e, f };
+        m.validate()?;
+        Ok(m)
+    }
+
+    /// Re-checks dimensions and finiteness (the fields are public, so a model may be edited).
+    pub fn validate(&self) -> Result<(), MpcError> {
+        let nx = self.a.nrows();
+        let nu = self.b.ncols();
+        let ny = self.c.nrows();
         let checks: [(&str, (usize, usize), (usize, usize)); 6] = [
-            ("A", a.shape(), (nx, nx)),
-            ("B", b.shape(), (nx, nu)),
-            ("C", c.shape(), (ny, nx)),
-            ("D", d.shape(), (ny, nu)),
-            ("e", e.shape(), (nx, 1)),
-            ("f", f.shape(), (ny, 1)),
+            ("A", self.a.shape(), (nx, nx)),
+            ("B", self.b.shape(), (nx, nu)),
+            ("C", self.c.shape(), (ny, nx)),
+            ("D", self.d.shape(), (ny, nu)),
+            ("e", self.e.shape(), (nx, 1)),
+            ("f", self.f.shape(), (ny, 1)),
         ];
         for (name, got, want) in checks {
             if got != want {
@@ -42,12 +49,18 @@ impl StateSpace {
                 )));
             }
         }
-        for (name, m) in [("A", &a), ("B", &b), ("C", &c), ("D", &d)] {
-            crate::error::check_finite(name, m.as_slice())?;
+        for (name, m) in [("A", &self.a), ("B", &self.b), ("C", &self.c), ("D", &self.d)] {
+            if let Some(p) = m.iter().position(|v| !v.is_finite()) {
+                let (i, j) = (p % m.nrows(), p / m.nrows());
+                return Err(MpcError::InvalidValue(format!(
+                    "model matrix {name}[{i}, {j}] = {}; all entries must be finite numbers",
+                    m[(i, j)]
+                )));
+            }
         }
-        crate::error::check_finite("e", e.as_slice())?;
-        crate::error::check_finite("f", f.as_slice())?;
-        Ok(Self { a, b, c, d, e, f })
+        crate::error::check_finite("e", self.e.as_slice())?;
+        crate::error::check_finite("f", self.f.as_slice())?;
+        Ok(())
     }
 
     pub fn nx(&self) -> usize {

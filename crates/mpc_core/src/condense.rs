@@ -1,0 +1,104 @@
+//! Condensed predictions y = Y0 + Phi du over the horizon.
+//!
+//! Inputs: u_k = u_prev + sum_{j <= min(k, Nc-1)} du_j (held after Nc). With the cumulative step
+//! response Ystep_m = C (sum_{t<m} A^t B) + D (Ystep_0 = D), the effect of du_j on y_k is
+//! Ystep_{k-j} for k >= j. So Phi is block lower-Toeplitz and only Np+1 blocks are computed, by the
+//! recursion Sx_{m+1} = A Sx_m + B (no matrix powers). The free response Y0 (all du = 0) carries
+//! the affine terms e, f and the output disturbance d held over the horizon.
+use nalgebra::{DMatrix, DVector};
+
+use crate::model::StateSpace;
+
+/// Reusable prediction workspace (buffers are reallocated only when dimensions change).
+#[derive(Debug, Clone, Default)]
+pub struct Prediction {
+    pub np: usize,
+    pub nc: usize,
+    pub nu: usize,
+    pub ny: usize,
+    /// Ystep_m, m = 0..=Np, each ny x nu.
+    pub ystep: Vec<DMatrix<f64>>,
+    /// Phi, (Np*ny) x (Nc*nu); row (k-1)*ny + i is output i at step k, column j*nu + c is du_j of
+    /// input c.
+    pub phi: DMatrix<f64>,
+    /// Free response Y0, length Np*ny, same row order as Phi.
+    pub y0: DVector<f64>,
+    // scratch
+    sx: DMatrix<f64>,
+    sx_next: DMatrix<f64>,
+    x: DVector<f64>,
+    x_next: DVector<f64>,
+    bu_e: DVector<f64>,
+    y_const: DVector<f64>,
+}
+
+impl Prediction {
+    fn resize(&mut self, nx: usize, nu: usize, ny: usize, np: usize, nc: usize) {
+        if self.np == np && self.nc == nc && self.nu == nu && self.ny == ny && self.sx.nrows() == nx {
+            return;
+        }
+        self.np = np;
+        self.nc = nc;
+        self.nu = nu;
+        self.ny = ny;
+        self.ystep = (0..=np).map(|_| DMatrix::zeros(ny, nu)).collect();
+        self.phi = DMatrix::zeros(np * ny, nc * nu);
+        self.y0 = DVector::zeros(np * ny);
+        self.sx = DMatrix::zeros(nx, nu);
+        self.sx_next = DMatrix::zeros(nx, nu);
+        self.x = DVector::zeros(nx);
+        self.x_next = DVector::zeros(nx);
+        self.bu_e = DVector::zeros(nx);
+        self.y_const = DVector::zeros(ny);
+    }
+
+    /// Fills Ystep, Phi and Y0. Dimensions of x0, u_prev, d must already be checked.
+    pub fn compute(&mut self, m: &StateSpace, x0: &[f64], u_prev: &[f64], d: &[f64], np: usize, nc: usize) {
+        let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
+        self.resize(nx, nu, ny, np, nc);
+        let u = DVector::from_column_slice(u_prev);
+
+        // Step-response blocks.
+        self.sx.fill(0.0);
+        self.ystep[0].copy_from(&m.d);
+        for k in 1..=np {
+            // sx_next = A sx + B
+            self.sx_next.copy_from(&m.b);
+            self.sx_next.gemm(1.0, &m.a, &self.sx, 1.0);
+            std::mem::swap(&mut self.sx, &mut self.sx_next);
+            let y = &mut self.ystep[k];
+            y.copy_from(&m.d);
+            y.gemm(1.0, &m.c, &self.sx, 1.0);
+        }
+
+        // Phi blocks: (k, j) = Ystep_{k-j} for k >= j, else 0.
+        for k in 1..=np {
+            for j in 0..nc {
+                let mut blk = self.phi.view_mut(((k - 1) * ny, j * nu), (ny, nu));
+                if k >= j {
+                    blk.copy_from(&self.ystep[k - j]);
+                } else {
+                    blk.fill(0.0);
+                }
+            }
+        }
+
+        // Free response: x_{k+1} = A x_k + (B u_prev + e), y_k = C x_k + (D u_prev + f + d).
+        self.bu_e.copy_from(&m.e);
+        self.bu_e.gemv(1.0, &m.b, &u, 1.0);
+        self.y_const.copy_from(&m.f);
+        self.y_const.gemv(1.0, &m.d, &u, 1.0);
+        for i in 0..ny {
+            self.y_const[i] += d[i];
+        }
+        self.x.copy_from_slice(x0);
+        for k in 1..=np {
+            self.x_next.copy_from(&self.bu_e);
+            self.x_next.gemv(1.0, &m.a, &self.x, 1.0);
+            std::mem::swap(&mut self.x, &mut self.x_next);
+            let mut yk = self.y0.rows_mut((k - 1) * ny, ny);
+            yk.copy_from(&self.y_const);
+            yk.gemv(1.0, &m.c, &self.x, 1.0);
+        }
+    }
+}

@@ -1,0 +1,372 @@
+//! The controller: validate, condense, update the clarabel QP in place, solve, fall back safely.
+use std::time::Instant;
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SupportedConeT};
+use nalgebra::{DMatrix, DVector};
+
+use crate::condense::Prediction;
+use crate::error::{check_finite, MpcError};
+use crate::model::StateSpace;
+use crate::qp::{csc_to_dense, CondensedQp, Objective, QpLayout};
+use crate::settings::{Fallback, MpcSettings};
+use crate::status::MpcStatus;
+
+/// Result of one controller step.
+#[derive(Debug, Clone)]
+pub struct MpcSolution {
+    /// First input u_0 (W): the command to apply now.
+    pub u: DVector<f64>,
+    /// Inputs u_0..u_{Nc-1}, Nc x nu (held after Nc). Clipped to the bounds (removes the
+    /// solver's ~1e-9 tolerance excursions).
+    pub u_sequence: DMatrix<f64>,
+    /// Moves du_0..du_{Nc-1}, Nc x nu, as returned by the solver (or of the fallback input).
+    pub du_sequence: DMatrix<f64>,
+    /// Predicted outputs y_1..y_Np, Np x ny, for the returned input sequence.
+    pub y_pred: DMatrix<f64>,
+    pub status: MpcStatus,
+    pub iterations: u32,
+    /// clarabel's solve time (s).
+    pub solve_time_s: f64,
+    /// Whole step: validation, condensing, QP update and solve (s).
+    pub step_time_s: f64,
+    /// True when `u` is the fallback input, not the QP solution.
+    pub fallback: bool,
+    /// Largest output-bound violation over the constrained steps (C): the slack actually used.
+    pub max_slack: f64,
+    /// Objective value 1/2 z'Hz + g'z + c at the returned z.
+    pub objective: f64,
+    /// True when this step had to (re)build the clarabel solver instead of updating its data.
+    pub solver_rebuilt: bool,
+}
+
+/// Linear MPC over a model that may change every step (same sparsity: in-place updates).
+pub struct LinearMpc {
+    settings: MpcSettings,
+    pred: Prediction,
+    obj: Objective,
+    layout: Option<QpLayout>,
+    solver: Option<DefaultSolver<f64>>,
+    a_colptr: Vec<usize>,
+    a_rowval: Vec<usize>,
+    a_nzval: Vec<f64>,
+    p_colptr: Vec<usize>,
+    p_rowval: Vec<usize>,
+    p_nzval: Vec<f64>,
+    b: Vec<f64>,
+    u_base: Vec<f64>,
+    zero_d: Vec<f64>,
+    g_buf: Vec<f64>,
+    z_buf: Vec<f64>,
+    setups: usize,
+}
+
+impl std::fmt::Debug for LinearMpc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LinearMpc").field("settings", &self.settings).field("setups", &self.setups).finish()
+    }
+}
+
+impl LinearMpc {
+    pub fn new(settings: MpcSettings) -> Result<Self, MpcError> {
+        settings.validate()?;
+        Ok(Self {
+            settings,
+            pred: Prediction::default(),
+            obj: Objective::default(),
+            layout: None,
+            solver: None,
+            a_colptr: Vec::new(),
+            a_rowval: Vec::new(),
+            a_nzval: Vec::new(),
+            p_colptr: Vec::new(),
+            p_rowval: Vec::new(),
+            p_nzval: Vec::new(),
+            b: Vec::new(),
+            u_base: Vec::new(),
+            zero_d: Vec::new(),
+            g_buf: Vec::new(),
+            z_buf: Vec::new(),
+            setups: 0,
+        })
+    }
+
+    pub fn settings(&self) -> &MpcSettings {
+        &self.settings
+    }
+
+    /// Number of times a clarabel solver was built (1 when every step reused it).
+    pub fn solver_setups(&self) -> usize {
+        self.setups
+    }
+
+    /// Validates the step inputs, then fills predictions, objective, A (CSC) and b.
+    fn prepare(
+        &mut self,
+        model: &StateSpace,
+        x0: &[f64],
+        u_prev: &[f64],
+        reference: &[f64],
+        disturbance: Option<&[f64]>,
+    ) -> Result<QpLayout, MpcError> {
+        model.validate()?;
+        let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
+        if nu == 0 || ny == 0 || nx == 0 {
+            return Err(MpcError::Dimension(format!(
+                "model has nx={nx}, nu={nu}, ny={ny}; all must be >= 1"
+            )));
+        }
+        let s = &self.settings;
+        s.check_dims(nu, ny)?;
+        for (name, v, n) in [("x0", x0, nx), ("u_prev", u_prev, nu), ("reference", reference, ny)] {
+            if v.len() != n {
+                return Err(MpcError::Dimension(format!(
+                    "{name} has length {}, expected {n} (model nx={nx}, nu={nu}, ny={ny})",
+                    v.len()
+                )));
+            }
+            check_finite(name, v)?;
+        }
+        if let Some(d) = disturbance {
+            if d.len() != ny {
+                return Err(MpcError::Dimension(format!(
+                    "disturbance has length {}, expected ny = {ny}",
+                    d.len()
+                )));
+            }
+            check_finite("disturbance", d)?;
+        }
+        // The previous input is the base of the move parametrisation; clipping it keeps the hard
+        // input bounds and move limits jointly feasible even if the plant saw an out-of-range value.
+        self.u_base.clear();
+        self.u_base.extend((0..nu).map(|c| u_prev[c].clamp(s.u_min.get(c), s.u_max.get(c))));
+        if self.zero_d.len() != ny {
+            self.zero_d = vec![0.0; ny];
+        }
+        let d = disturbance.unwrap_or(&self.zero_d);
+        self.pred.compute(model, x0, &self.u_base, d, s.np, s.nc);
+        let d_nonzero = model.d.iter().any(|v| *v != 0.0);
+        let lay = QpLayout::new(s, nu, ny, d_nonzero);
+        self.obj.compute(&lay, s, &self.pred, reference);
+        lay.fill_a(&self.pred.phi, &mut self.a_colptr, &mut self.a_rowval, &mut self.a_nzval);
+        lay.fill_p(&self.obj.h, &mut self.p_colptr, &mut self.p_rowval, &mut self.p_nzval);
+        lay.fill_b(s, &self.pred, &self.u_base, reference, &mut self.b);
+        Ok(lay)
+    }
+
+    /// The condensed QP this step would solve, in dense form (for tests and other solvers).
+    pub fn condensed_qp(
+        &mut self,
+        model: &StateSpace,
+        x0: &[f64],
+        u_prev: &[f64],
+        reference: &[f64],
+        disturbance: Option<&[f64]>,
+    ) -> Result<CondensedQp, MpcError> {
+        let lay = self.prepare(model, x0, u_prev, reference, disturbance)?;
+        Ok(CondensedQp {
+            h: self.obj.h.clone(),
+            g: self.obj.g.clone(),
+            constant: self.obj.constant,
+            a: csc_to_dense(lay.m(), lay.n(), &self.a_colptr, &self.a_rowval, &self.a_nzval),
+            b: DVector::from_column_slice(&self.b),
+            y0: self.pred.y0.clone(),
+            phi: self.pred.phi.clone(),
+            n_du: lay.n_du(),
+            n_slack_upper: lay.n_su(),
+            n_slack_lower: lay.n_sl(),
+        })
+    }
+
+    fn clarabel_settings(&self) -> DefaultSettings<f64> {
+        let sv = &self.settings.solver;
+        let mut cs = DefaultSettings::<f64>::default();
+        cs.max_iter = sv.max_iter;
+        cs.time_limit = sv.time_limit_s.unwrap_or(f64::INFINITY);
+        cs.tol_gap_abs = sv.tol_gap_abs;
+        cs.tol_gap_rel = sv.tol_gap_rel;
+        cs.tol_feas = sv.tol_feas;
+        cs.verbose = sv.verbose;
+        cs.equilibrate_enable = sv.equilibrate;
+        // In-place data updates need the problem structure untouched.
+        cs.presolve_enable = false;
+        cs.input_sparse_dropzeros = false;
+        cs
+    }
+
+    /// Builds a new solver or updates the existing one. Returns (ok, rebuilt).
+    fn load_qp(&mut self, lay: &QpLayout) -> (bool, bool) {
+        let same = self.solver.is_some() && self.layout.as_ref() == Some(lay);
+        if same {
+            self.g_buf.clear();
+            self.g_buf.extend_from_slice(self.obj.g.as_slice());
+            let solver = self.solver.as_mut().expect("checked above");
+            let ok = solver.update_P(&self.p_nzval).is_ok()
+                && solver.update_q(&self.g_buf).is_ok()
+                && solver.update_A(&self.a_nzval).is_ok()
+                && solver.update_b(&self.b).is_ok();
+            if ok {
+                return (true, false);
+            }
+        }
+        self.solver = None;
+        self.layout = None;
+        let (n, m) = (lay.n(), lay.m());
+        let p = CscMatrix::new(n, n, self.p_colptr.clone(), self.p_rowval.clone(), self.p_nzval.clone());
+        let a = CscMatrix::new(m, n, self.a_colptr.clone(), self.a_rowval.clone(), self.a_nzval.clone());
+        let cones = [SupportedConeT::NonnegativeConeT(m)];
+        self.setups += 1;
+        match DefaultSolver::new(&p, self.obj.g.as_slice(), &a, &self.b, &cones, self.clarabel_settings()) {
+            Ok(s) => {
+                self.solver = Some(s);
+                self.layout = Some(lay.clone());
+                (true, true)
+            }
+            Err(_) => (false, true),
+        }
+    }
+
+    /// One controller step: returns the input to apply now and the whole plan.
+    ///
+    /// `disturbance` is the output-disturbance estimate d (measured minus model output), held
+    /// over the horizon; None means zero. Errors only for invalid input; a failed solve gives
+    /// `Ok` with `fallback = true` and the reason in `status`.
+    pub fn step(
+        &mut self,
+        model: &StateSpace,
+        x0: &[f64],
+        u_prev: &[f64],
+        reference: &[f64],
+        disturbance: Option<&[f64]>,
+    ) -> Result<MpcSolution, MpcError> {
+        let t0 = Instant::now();
+        let lay = self.prepare(model, x0, u_prev, reference, disturbance)?;
+        let (loaded, rebuilt) = self.load_qp(&lay);
+        let (nu, ny, np, nc) = (lay.nu, lay.ny, lay.np, lay.nc);
+        let ndu = lay.n_du();
+
+        let mut status = MpcStatus::SolverSetupFailed;
+        let mut iterations = 0;
+        let mut solve_time_s = 0.0;
+        let mut have_z = false;
+        if loaded {
+            let solver = self.solver.as_mut().expect("loaded");
+            solver.solve();
+            let sol = &solver.solution;
+            status = MpcStatus::from_clarabel(sol.status);
+            iterations = sol.iterations;
+            solve_time_s = sol.solve_time;
+            let usable = status == MpcStatus::Solved
+                || (status == MpcStatus::AlmostSolved && self.settings.solver.accept_almost_solved);
+            if usable {
+                if sol.x.iter().all(|v| v.is_finite()) {
+                    self.z_buf.clear();
+                    self.z_buf.extend_from_slice(&sol.x);
+                    have_z = true;
+                } else {
+                    status = MpcStatus::NonFiniteSolution;
+                }
+            }
+        }
+
+        let s = &self.settings;
+        let mut du = DVector::<f64>::zeros(ndu);
+        let fallback = !have_z;
+        let mut slack_max = 0.0f64;
+        match have_z {
+            true => {
+                du.copy_from_slice(&self.z_buf[..ndu]);
+                for &v in &self.z_buf[ndu..] {
+                    slack_max = slack_max.max(v);
+                }
+            }
+            false => {
+                for c in 0..nu {
+                    let target = match s.fallback {
+                        Fallback::HoldPrevious => self.u_base[c],
+                        Fallback::AllOff => 0.0f64.clamp(s.u_min.get(c), s.u_max.get(c)),
+                    };
+                    du[c] = target - self.u_base[c];
+                }
+                // A solver left in a bad state is rebuilt on the next step.
+                self.solver = None;
+                self.layout = None;
+            }
+        }
+
+        let mut u_seq = DMatrix::<f64>::zeros(nc, nu);
+        let mut du_seq = DMatrix::<f64>::zeros(nc, nu);
+        for c in 0..nu {
+            let mut acc = self.u_base[c];
+            for j in 0..nc {
+                let v = du[j * nu + c];
+                du_seq[(j, c)] = v;
+                acc += v;
+                u_seq[(j, c)] = acc.clamp(s.u_min.get(c), s.u_max.get(c));
+            }
+        }
+        let y = &self.pred.y0 + &self.pred.phi * &du;
+        let mut y_pred = DMatrix::<f64>::zeros(np, ny);
+        for k in 0..np {
+            for i in 0..ny {
+                y_pred[(k, i)] = y[k * ny + i];
+            }
+        }
+        // Slack actually needed by the returned plan (for a fallback: its bound violation).
+        let mut viol = 0.0f64;
+        for &k in &lay.steps {
+            for i in 0..ny {
+                let yk = y_pred[(k - 1, i)];
+                if lay.upper {
+                    viol = viol.max(yk - (reference[i] + s.t_over.get(i)));
+                }
+                if let Some(tu) = &s.t_under {
+                    viol = viol.max(reference[i] - tu.get(i) - yk);
+                }
+            }
+        }
+        let max_slack = if fallback { viol.max(0.0) } else { slack_max.max(0.0) };
+
+        // Objective at the returned z (slacks of a fallback set to the violation they need).
+        let n = lay.n();
+        let mut zf = DVector::<f64>::zeros(n);
+        zf.rows_mut(0, ndu).copy_from(&du);
+        if !fallback {
+            zf.copy_from_slice(&self.z_buf);
+        } else {
+            for j in ndu..n {
+                zf[j] = max_slack;
+            }
+        }
+        let objective = 0.5 * zf.dot(&(&self.obj.h * &zf)) + self.obj.g.dot(&zf) + self.obj.constant;
+
+        Ok(MpcSolution {
+            u: u_seq.row(0).transpose(),
+            u_sequence: u_seq,
+            du_sequence: du_seq,
+            y_pred,
+            status,
+            iterations,
+            solve_time_s,
+            step_time_s: t0.elapsed().as_secs_f64(),
+            fallback,
+            max_slack,
+            objective,
+            solver_rebuilt: rebuilt,
+        })
+    }
+}
+
+/// Output-disturbance estimate d = y_measured - (C x + D u + f): the offset the model misses now,
+/// held over the horizon for offset-free tracking.
+pub fn output_disturbance(model: &StateSpace, x: &[f64], u: &[f64], y_measured: &[f64]) -> Result<DVector<f64>, MpcError> {
+    model.validate()?;
+    for (name, v, n) in [("x", x, model.nx()), ("u", u, model.nu()), ("y_measured", y_measured, model.ny())] {
+        if v.len() != n {
+            return Err(MpcError::Dimension(format!("{name} has length {}, expected {n}", v.len())));
+        }
+        check_finite(name, v)?;
+    }
+    let y_model = &model.c * DVector::from_column_slice(x) + &model.d * DVector::from_column_slice(u) + &model.f;
+    Ok(DVector::from_column_slice(y_measured) - y_model)
+}

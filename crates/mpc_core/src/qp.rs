@@ -1,0 +1,300 @@
+//! The condensed QP in clarabel form: minimise 1/2 z'Hz + g'z + c  s.t.  A z <= b.
+//!
+//! z = [du_0 .. du_{Nc-1} (Nc*nu) | s_up (ny, if output_upper) | s_lo (ny, if t_under)].
+//! One slack per zone and bound side, shared by all constrained steps (the worst violation over
+//! the horizon): ny slack columns instead of Np*ny keeps the KKT system small.
+//!
+//! Row blocks of A (all in clarabel's nonnegative cone, b - A z >= 0):
+//!   input upper   sum_{j<=k} du_j <= u_max - u_prev           (k < Nc, per heater)
+//!   input lower  -sum_{j<=k} du_j <= u_prev - u_min
+//!   move limits   du_j <= du_max, -du_j <= du_max             (optional)
+//!   output upper  Phi_k du - s_up <= r + t_over - Y0_k         (constrained steps k)
+//!   output lower -Phi_k du - s_lo <= -(r - t_under) + Y0_k     (optional)
+//!   slack sign   -s <= 0
+//! The sparsity pattern depends only on the layout (dimensions, settings, whether D is zero),
+//! so successive steps update values in place.
+use nalgebra::{DMatrix, DVector};
+
+use crate::condense::Prediction;
+use crate::settings::MpcSettings;
+
+/// Everything that fixes the sparsity pattern.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct QpLayout {
+    pub nu: usize,
+    pub ny: usize,
+    pub np: usize,
+    pub nc: usize,
+    pub steps: Vec<usize>,
+    pub upper: bool,
+    pub lower: bool,
+    pub move_limits: bool,
+    /// D != 0: the blocks Phi_{k,k} = D are structurally nonzero.
+    pub d_nonzero: bool,
+}
+
+impl QpLayout {
+    pub fn new(s: &MpcSettings, nu: usize, ny: usize, d_nonzero: bool) -> Self {
+        let upper = s.output_upper;
+        let lower = s.t_under.is_some();
+        Self {
+            nu,
+            ny,
+            np: s.np,
+            nc: s.nc,
+            steps: if upper || lower { s.constrained_steps() } else { Vec::new() },
+            upper,
+            lower,
+            move_limits: s.du_max.is_some(),
+            d_nonzero,
+        }
+    }
+    pub fn n_du(&self) -> usize {
+        self.nc * self.nu
+    }
+    pub fn n_su(&self) -> usize {
+        if self.upper { self.ny } else { 0 }
+    }
+    pub fn n_sl(&self) -> usize {
+        if self.lower { self.ny } else { 0 }
+    }
+    pub fn n(&self) -> usize {
+        self.n_du() + self.n_su() + self.n_sl()
+    }
+    fn n_in(&self) -> usize {
+        self.nc * self.nu
+    }
+    fn n_mv(&self) -> usize {
+        if self.move_limits { self.nc * self.nu } else { 0 }
+    }
+    fn n_out(&self) -> usize {
+        self.steps.len() * self.ny
+    }
+    // Row offsets of the blocks.
+    fn off_in_lo(&self) -> usize {
+        self.n_in()
+    }
+    fn off_mv(&self) -> usize {
+        2 * self.n_in()
+    }
+    fn off_up(&self) -> usize {
+        self.off_mv() + 2 * self.n_mv()
+    }
+    fn off_lo(&self) -> usize {
+        self.off_up() + if self.upper { self.n_out() } else { 0 }
+    }
+    fn off_sl(&self) -> usize {
+        self.off_lo() + if self.lower { self.n_out() } else { 0 }
+    }
+    pub fn m(&self) -> usize {
+        self.off_sl() + self.n_su() + self.n_sl()
+    }
+
+    fn phi_block_present(&self, k: usize, j: usize) -> bool {
+        k > j || (k == j && self.d_nonzero)
+    }
+
+    /// Writes A in CSC form (column pointers, row indices, values). Buffers are cleared first and
+    /// keep their capacity, so repeated calls do not allocate.
+    pub fn fill_a(&self, phi: &DMatrix<f64>, colptr: &mut Vec<usize>, rowval: &mut Vec<usize>, nzval: &mut Vec<f64>) {
+        colptr.clear();
+        rowval.clear();
+        nzval.clear();
+        let (nu, ny, nc) = (self.nu, self.ny, self.nc);
+        colptr.push(0);
+        for j in 0..nc {
+            for c in 0..nu {
+                let col = j * nu + c;
+                for k in j..nc {
+                    rowval.push(k * nu + c);
+                    nzval.push(1.0);
+                }
+                for k in j..nc {
+                    rowval.push(self.off_in_lo() + k * nu + c);
+                    nzval.push(-1.0);
+                }
+                if self.move_limits {
+                    rowval.push(self.off_mv() + j * nu + c);
+                    nzval.push(1.0);
+                    rowval.push(self.off_mv() + self.n_mv() + j * nu + c);
+                    nzval.push(-1.0);
+                }
+                for (side, sign, off) in [(self.upper, 1.0, self.off_up()), (self.lower, -1.0, self.off_lo())] {
+                    if !side {
+                        continue;
+                    }
+                    for (q, &k) in self.steps.iter().enumerate() {
+                        if !self.phi_block_present(k, j) {
+                            continue;
+                        }
+                        for i in 0..ny {
+                            rowval.push(off + q * ny + i);
+                            nzval.push(sign * phi[((k - 1) * ny + i, col)]);
+                        }
+                    }
+                }
+                colptr.push(rowval.len());
+            }
+        }
+        for (side, off, soff) in [(self.upper, self.off_up(), 0), (self.lower, self.off_lo(), self.n_su())] {
+            if !side {
+                continue;
+            }
+            for i in 0..ny {
+                for q in 0..self.steps.len() {
+                    rowval.push(off + q * ny + i);
+                    nzval.push(-1.0);
+                }
+                rowval.push(self.off_sl() + soff + i);
+                nzval.push(-1.0);
+                colptr.push(rowval.len());
+            }
+        }
+    }
+
+    /// Writes the upper triangle of H in CSC form (dense du block, diagonal slack block).
+    pub fn fill_p(&self, h: &DMatrix<f64>, colptr: &mut Vec<usize>, rowval: &mut Vec<usize>, nzval: &mut Vec<f64>) {
+        colptr.clear();
+        rowval.clear();
+        nzval.clear();
+        colptr.push(0);
+        let ndu = self.n_du();
+        for j in 0..ndu {
+            for r in 0..=j {
+                rowval.push(r);
+                nzval.push(h[(r, j)]);
+            }
+            colptr.push(rowval.len());
+        }
+        for j in ndu..self.n() {
+            rowval.push(j);
+            nzval.push(h[(j, j)]);
+            colptr.push(rowval.len());
+        }
+    }
+
+    /// Right-hand side b.
+    pub fn fill_b(&self, s: &MpcSettings, pred: &Prediction, u_prev: &[f64], r: &[f64], b: &mut Vec<f64>) {
+        b.clear();
+        b.resize(self.m(), 0.0);
+        let (nu, ny) = (self.nu, self.ny);
+        for k in 0..self.nc {
+            for c in 0..nu {
+                b[k * nu + c] = s.u_max.get(c) - u_prev[c];
+                b[self.off_in_lo() + k * nu + c] = u_prev[c] - s.u_min.get(c);
+            }
+        }
+        if let Some(dm) = &s.du_max {
+            for j in 0..self.nc {
+                for c in 0..nu {
+                    b[self.off_mv() + j * nu + c] = dm.get(c);
+                    b[self.off_mv() + self.n_mv() + j * nu + c] = dm.get(c);
+                }
+            }
+        }
+        for (q, &k) in self.steps.iter().enumerate() {
+            for i in 0..ny {
+                let y0 = pred.y0[(k - 1) * ny + i];
+                if self.upper {
+                    b[self.off_up() + q * ny + i] = r[i] + s.t_over.get(i) - y0;
+                }
+                if let (true, Some(tu)) = (self.lower, &s.t_under) {
+                    b[self.off_lo() + q * ny + i] = -(r[i] - tu.get(i)) + y0;
+                }
+            }
+        }
+    }
+}
+
+/// Dense objective data: H (n x n, symmetric), g (n), constant c, plus scratch.
+#[derive(Debug, Clone, Default)]
+pub struct Objective {
+    pub h: DMatrix<f64>,
+    pub g: DVector<f64>,
+    pub constant: f64,
+    qphi: DMatrix<f64>,
+    resid: DVector<f64>,
+    h_du: DMatrix<f64>,
+}
+
+impl Objective {
+    /// J = sum_k (Y0+Phi du-R)' Qa (.) + du' Rb du + rho_lin*1's + rho_quad*s's = 1/2 z'Hz + g'z + c.
+    pub fn compute(&mut self, lay: &QpLayout, s: &MpcSettings, pred: &Prediction, r: &[f64]) {
+        let (n, ndu, ny) = (lay.n(), lay.n_du(), lay.ny);
+        let rows = lay.np * ny;
+        if self.h.shape() != (n, n) {
+            self.h = DMatrix::zeros(n, n);
+            self.g = DVector::zeros(n);
+            self.h_du = DMatrix::zeros(ndu, ndu);
+        }
+        if self.qphi.shape() != (rows, ndu) {
+            self.qphi = DMatrix::zeros(rows, ndu);
+            self.resid = DVector::zeros(rows);
+        }
+        // Qa Phi (row scaling) and the weighted free-response residual Qa (Y0 - R).
+        self.qphi.copy_from(&pred.phi);
+        let mut constant = 0.0;
+        for k in 0..lay.np {
+            for i in 0..ny {
+                let row = k * ny + i;
+                let w = s.alpha.get(i);
+                self.qphi.row_mut(row).scale_mut(w);
+                let e = pred.y0[row] - r[i];
+                self.resid[row] = w * e;
+                constant += w * e * e;
+            }
+        }
+        self.h_du.gemm_tr(2.0, &pred.phi, &self.qphi, 0.0);
+        for j in 0..lay.nc {
+            for c in 0..lay.nu {
+                let idx = j * lay.nu + c;
+                self.h_du[(idx, idx)] += 2.0 * s.beta.get(c);
+            }
+        }
+        self.h.fill(0.0);
+        self.h.view_mut((0, 0), (ndu, ndu)).copy_from(&self.h_du);
+        self.g.fill(0.0);
+        self.g.rows_mut(0, ndu).gemv_tr(2.0, &pred.phi, &self.resid, 0.0);
+        for j in ndu..n {
+            self.h[(j, j)] = 2.0 * s.slack_quadratic;
+            self.g[j] = s.slack_linear;
+        }
+        self.constant = constant;
+    }
+}
+
+/// The condensed QP in plain dense form, for inspection and for handing to another solver.
+#[derive(Debug, Clone)]
+pub struct CondensedQp {
+    /// Full symmetric Hessian, n x n.
+    pub h: DMatrix<f64>,
+    pub g: DVector<f64>,
+    /// Constant term: objective = 1/2 z'Hz + g'z + constant.
+    pub constant: f64,
+    /// Inequalities A z <= b (m x n, dense).
+    pub a: DMatrix<f64>,
+    pub b: DVector<f64>,
+    /// Free response Y0 (Np*ny) and Phi ((Np*ny) x (Nc*nu)): y = Y0 + Phi du.
+    pub y0: DVector<f64>,
+    pub phi: DMatrix<f64>,
+    pub n_du: usize,
+    pub n_slack_upper: usize,
+    pub n_slack_lower: usize,
+}
+
+impl CondensedQp {
+    pub fn objective(&self, z: &[f64]) -> f64 {
+        let z = DVector::from_column_slice(z);
+        0.5 * (z.transpose() * &self.h * &z)[0] + self.g.dot(&z) + self.constant
+    }
+}
+
+pub(crate) fn csc_to_dense(m: usize, n: usize, colptr: &[usize], rowval: &[usize], nzval: &[f64]) -> DMatrix<f64> {
+    let mut a = DMatrix::zeros(m, n);
+    for j in 0..n {
+        for p in colptr[j]..colptr[j + 1] {
+            a[(rowval[p], j)] = nzval[p];
+        }
+    }
+    a
+}
