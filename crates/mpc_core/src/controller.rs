@@ -188,6 +188,7 @@ impl LinearMpc {
         cs.tol_feas = sv.tol_feas;
         cs.verbose = sv.verbose;
         cs.equilibrate_enable = sv.equilibrate;
+        cs.iterative_refinement_enable = sv.iterative_refinement;
         // In-place data updates need the problem structure untouched.
         cs.presolve_enable = false;
         cs.input_sparse_dropzeros = false;

@@ -6,6 +6,7 @@ pub mod model;
 pub mod qp;
 pub mod settings;
 pub mod status;
+pub mod testmodel;
 
 pub use error::MpcError;
 pub use controller::{output_disturbance, LinearMpc, MpcSolution};

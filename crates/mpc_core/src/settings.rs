@@ -103,6 +103,8 @@ pub struct SolverSettings {
     /// Accept clarabel's reduced-accuracy "AlmostSolved" instead of falling back.
     pub accept_almost_solved: bool,
     pub equilibrate: bool,
+    /// clarabel's iterative refinement of each KKT solve (more accurate, slower).
+    pub iterative_refinement: bool,
     pub verbose: bool,
 }
 
@@ -116,6 +118,7 @@ impl Default for SolverSettings {
             tol_feas: 1e-8,
             accept_almost_solved: false,
             equilibrate: true,
+            iterative_refinement: true,
             verbose: false,
         }
     }

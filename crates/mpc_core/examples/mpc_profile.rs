@@ -1,0 +1,38 @@
+//! Prints per-step timing breakdown: `cargo run --release -p mpc_core --example mpc_profile -- ROWS COLS NP NC [STEPS]`.
+use mpc_core::testmodel::{narx_state, narx_thermal};
+use mpc_core::{LinearMpc, MpcSettings};
+
+fn main() {
+    let a: Vec<usize> = std::env::args().skip(1).map(|s| s.parse().expect("integer")).collect();
+    let (rows, cols, np, nc) = (a[0], a[1], a[2], a[3]);
+    let steps: Option<Vec<usize>> = a.get(4).map(|&s| (1..=np).filter(|k| k % s == 0 || *k == 1).collect());
+    let n = rows * cols;
+    let models = [narx_thermal(rows, cols, 21.0, 0.0), narx_thermal(rows, cols, 21.0, 0.2)];
+    let r = vec![150.0; n];
+    let y: Vec<f64> = r.iter().map(|v| v - 20.0).collect();
+    let u = vec![200.0; n];
+    let x0 = narx_state(&y, &u);
+    let mut sv = mpc_core::SolverSettings::default();
+    sv.iterative_refinement = std::env::var("NOREFINE").is_err();
+    let s = MpcSettings::builder().np(np).nc(nc).constraint_steps(steps).output_upper(std::env::var("NOOUT").is_err()).solver(sv).build().unwrap();
+    let mut mpc = LinearMpc::new(s).unwrap();
+    let mut st = vec![];
+    let mut so = vec![];
+    for k in 0..20 {
+        let t = std::time::Instant::now();
+        let (cq, tq) = {
+            let q = mpc.condensed_qp(&models[k % 2], &x0, &u, &r, None).unwrap();
+            (q, t.elapsed().as_secs_f64())
+        };
+        let sol = mpc.step(&models[k % 2], &x0, &u, &r, None).unwrap();
+        if k == 0 {
+            println!("n={} m={} nnzA={}", cq.h.nrows(), cq.a.nrows(), cq.a.iter().filter(|v| **v != 0.0).count());
+        }
+        st.push(sol.step_time_s);
+        so.push(sol.solve_time_s);
+        if k < 3 { println!("status {} iters {} step {:.3} ms solve {:.3} ms condensed_qp(dense) {:.3} ms slack {:.2e} u0 {:.2}", sol.status, sol.iterations, sol.step_time_s*1e3, sol.solve_time_s*1e3, tq*1e3, sol.max_slack, sol.u[0]); }
+    }
+    st.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    so.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    println!("median step {:.3} ms, median solve {:.3} ms", st[10] * 1e3, so[10] * 1e3);
+}

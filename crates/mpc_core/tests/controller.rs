@@ -1,0 +1,288 @@
+//! Controller properties: closed-form optimum without constraints, soft bounds and slack,
+//! offset-free closed loop, in-place updates equal fresh solves, fallback, input validation.
+use mpc_core::nalgebra::{DMatrix, DVector};
+use mpc_core::testmodel::{narx_state, narx_thermal};
+use mpc_core::{output_disturbance, Fallback, LinearMpc, MpcError, MpcSettings, MpcStatus, PerChannel, SolverSettings, StateSpace};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// A random stable model (spectral norm of A scaled to 0.9) with affine terms.
+fn random_model(rng: &mut ChaCha8Rng, nx: usize, nu: usize, ny: usize, with_d: bool) -> StateSpace {
+    let mut g = |r, c| DMatrix::from_fn(r, c, |_, _| rng.random_range(-1.0..1.0));
+    let a0 = g(nx, nx);
+    let norm = a0.clone().svd(false, false).singular_values.max();
+    let a = a0 * (0.9 / norm);
+    let b = g(nx, nu);
+    let c = g(ny, nx);
+    let d = if with_d { g(ny, nu) * 0.3 } else { DMatrix::zeros(ny, nu) };
+    let e = g(nx, 1).column(0).into_owned();
+    let f = g(ny, 1).column(0).into_owned();
+    StateSpace::new(a, b, c, d, e, f).unwrap()
+}
+
+/// Predictions by plain forward simulation (independent of the condensing code).
+fn simulate(m: &StateSpace, x0: &[f64], u_prev: &[f64], du: &DVector<f64>, np: usize, nc: usize, dist: &[f64]) -> DVector<f64> {
+    let (nu, ny) = (m.nu(), m.ny());
+    let mut x = DVector::from_column_slice(x0);
+    let mut u = DVector::from_column_slice(u_prev);
+    let mut y = DVector::zeros(np * ny);
+    for k in 0..=np {
+        if k < nc {
+            u += du.rows(k * nu, nu);
+        }
+        if k >= 1 {
+            let yk = &m.c * &x + &m.d * &u + &m.f + DVector::from_column_slice(dist);
+            y.rows_mut((k - 1) * ny, ny).copy_from(&yk);
+        }
+        x = &m.a * &x + &m.b * &u + &m.e;
+    }
+    y
+}
+
+fn unconstrained(np: usize, nc: usize, alpha: PerChannel, beta: PerChannel) -> MpcSettings {
+    MpcSettings::builder()
+        .np(np)
+        .nc(nc)
+        .alpha(alpha)
+        .beta(beta)
+        .u_bounds(-1e9, 1e9)
+        .output_upper(false)
+        .build()
+        .unwrap()
+}
+
+#[test]
+fn unconstrained_solution_equals_least_squares() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for trial in 0..6 {
+        let (nx, nu, ny) = (rng.random_range(1..7), rng.random_range(1..4), rng.random_range(1..4));
+        let (np, nc) = (rng.random_range(3..12), 0);
+        let nc = rng.random_range(1..=np.min(4)).max(nc);
+        let m = random_model(&mut rng, nx, nu, ny, trial % 2 == 0);
+        let alpha: Vec<f64> = (0..ny).map(|_| rng.random_range(0.5..2.0)).collect();
+        let beta: Vec<f64> = (0..nu).map(|_| rng.random_range(0.01..0.5)).collect();
+        let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let u_prev: Vec<f64> = (0..nu).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let r: Vec<f64> = (0..ny).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let dist: Vec<f64> = (0..ny).map(|_| rng.random_range(-0.5..0.5)).collect();
+
+        // Least squares on columns obtained by simulating unit moves.
+        let ndu = nc * nu;
+        let y0 = simulate(&m, &x0, &u_prev, &DVector::zeros(ndu), np, nc, &dist);
+        let mut phi = DMatrix::zeros(np * ny, ndu);
+        for j in 0..ndu {
+            let mut e = DVector::zeros(ndu);
+            e[j] = 1.0;
+            phi.set_column(j, &(simulate(&m, &x0, &u_prev, &e, np, nc, &dist) - &y0));
+        }
+        let w = DVector::from_fn(np * ny, |i, _| alpha[i % ny].sqrt());
+        let rr = DVector::from_fn(np * ny, |i, _| r[i % ny]);
+        let mut stacked = DMatrix::zeros(np * ny + ndu, ndu);
+        let mut rhs = DVector::zeros(np * ny + ndu);
+        for i in 0..np * ny {
+            stacked.set_row(i, &(phi.row(i) * w[i]));
+            rhs[i] = w[i] * (rr[i] - y0[i]);
+        }
+        for j in 0..ndu {
+            stacked[(np * ny + j, j)] = beta[j % nu].sqrt();
+        }
+        let du_ls = stacked.svd(true, true).solve(&rhs, 1e-14).unwrap();
+
+        let mut mpc = LinearMpc::new(unconstrained(np, nc, alpha.clone().into(), beta.clone().into())).unwrap();
+        let sol = mpc.step(&m, &x0, &u_prev, &r, Some(&dist)).unwrap();
+        assert_eq!(sol.status, MpcStatus::Solved);
+        assert!(!sol.fallback);
+        for j in 0..nc {
+            for c in 0..nu {
+                let got = sol.du_sequence[(j, c)];
+                let want = du_ls[j * nu + c];
+                assert!((got - want).abs() <= 1e-6 * (1.0 + want.abs()), "trial {trial} du[{j},{c}] {got} vs {want}");
+            }
+        }
+        // Predicted outputs are the simulated ones.
+        let y = simulate(&m, &x0, &u_prev, &du_ls, np, nc, &dist);
+        for k in 0..np {
+            for i in 0..ny {
+                assert!((sol.y_pred[(k, i)] - y[k * ny + i]).abs() < 1e-6 * (1.0 + y[k * ny + i].abs()));
+            }
+        }
+    }
+}
+
+fn thermal_case() -> (StateSpace, Vec<f64>, Vec<f64>, Vec<f64>) {
+    let m = narx_thermal(2, 2, 21.0, 0.1);
+    let r = vec![150.0, 140.0, 145.0, 135.0];
+    let y = vec![100.0; 4];
+    let u = vec![100.0; 4];
+    (m, narx_state(&y, &u), u, r)
+}
+
+#[test]
+fn reachable_bound_leaves_slack_zero_and_bounds_hold() {
+    let (m, x0, u, r) = thermal_case();
+    let s = MpcSettings::builder().np(20).nc(3).t_over(1.0).du_max(Some(80.0.into())).build().unwrap();
+    let mut mpc = LinearMpc::new(s).unwrap();
+    let sol = mpc.step(&m, &x0, &u, &r, None).unwrap();
+    assert_eq!(sol.status, MpcStatus::Solved);
+    assert!(sol.max_slack < 1e-6, "slack {}", sol.max_slack);
+    for k in 0..20 {
+        for i in 0..4 {
+            assert!(sol.y_pred[(k, i)] <= r[i] + 1.0 + 1e-6);
+        }
+    }
+    let mut prev = u.clone();
+    for j in 0..3 {
+        for c in 0..4 {
+            let v = sol.u_sequence[(j, c)];
+            assert!((0.0..=500.0).contains(&v));
+            assert!((v - prev[c]).abs() <= 80.0 + 1e-6);
+        }
+        prev = (0..4).map(|c| sol.u_sequence[(j, c)]).collect();
+    }
+}
+
+#[test]
+fn unreachable_bound_uses_slack_and_still_solves() {
+    // Start 30 C above every reference: even all heaters off cannot satisfy y_1 <= r.
+    let (m, _, _, r) = thermal_case();
+    let y: Vec<f64> = r.iter().map(|v| v + 30.0).collect();
+    let u = vec![300.0; 4];
+    let x0 = narx_state(&y, &u);
+    let mut mpc = LinearMpc::new(MpcSettings::builder().np(15).nc(2).build().unwrap()).unwrap();
+    let sol = mpc.step(&m, &x0, &u, &r, None).unwrap();
+    assert_eq!(sol.status, MpcStatus::Solved);
+    assert!(!sol.fallback);
+    assert!(sol.max_slack > 1.0, "slack {}", sol.max_slack);
+    // The slack equals the worst violation of the returned plan.
+    let worst = (0..15).flat_map(|k| (0..4).map(move |i| (k, i))).map(|(k, i)| sol.y_pred[(k, i)] - r[i]).fold(f64::MIN, f64::max);
+    assert!((sol.max_slack - worst).abs() < 1e-5 * worst.abs().max(1.0), "{} vs {worst}", sol.max_slack);
+    // Cooling as fast as possible: all heaters off.
+    assert!(sol.u.iter().all(|v| *v < 1e-5), "u {:?}", sol.u);
+}
+
+#[test]
+fn closed_loop_with_output_disturbance_has_zero_steady_state_error() {
+    let plant = narx_thermal(2, 2, 21.0, 0.1);
+    let d_true = DVector::from_vec(vec![3.0, -2.0, 5.0, 1.0]);
+    let r = vec![150.0, 140.0, 145.0, 135.0];
+    let s = MpcSettings::builder().np(20).nc(3).t_over(2.0).build().unwrap();
+    let mut mpc = LinearMpc::new(s).unwrap();
+    let mut x = DVector::from_vec(narx_state(&[21.0; 4], &[0.0; 4]));
+    let mut u = vec![0.0; 4];
+    let mut y = DVector::zeros(4);
+    for _ in 0..400 {
+        y = &plant.c * &x + &plant.f + &d_true;
+        let d = output_disturbance(&plant, x.as_slice(), &u, y.as_slice()).unwrap();
+        let sol = mpc.step(&plant, x.as_slice(), &u, &r, Some(d.as_slice())).unwrap();
+        assert!(!sol.fallback, "{}", sol.status);
+        u = sol.u.iter().copied().collect();
+        x = &plant.a * &x + &plant.b * DVector::from_column_slice(&u) + &plant.e;
+    }
+    for i in 0..4 {
+        assert!((y[i] - r[i]).abs() < 1e-4, "zone {i}: y {} r {}", y[i], r[i]);
+    }
+    assert_eq!(mpc.solver_setups(), 1, "data updates should reuse the solver");
+}
+
+#[test]
+fn in_place_updates_match_fresh_solver() {
+    let models = [narx_thermal(5, 3, 21.0, 0.0), narx_thermal(5, 3, 21.0, 0.3)];
+    let r: Vec<f64> = (0..15).map(|i| 120.0 + 3.0 * i as f64).collect();
+    let s = MpcSettings::builder().np(12).nc(2).build().unwrap();
+    let mut reused = LinearMpc::new(s.clone()).unwrap();
+    for k in 0..4 {
+        let y: Vec<f64> = r.iter().map(|v| v - 10.0 + 8.0 * k as f64).collect();
+        let u = vec![150.0 + 20.0 * k as f64; 15];
+        let x0 = narx_state(&y, &u);
+        let a = reused.step(&models[k % 2], &x0, &u, &r, None).unwrap();
+        let b = LinearMpc::new(s.clone()).unwrap().step(&models[k % 2], &x0, &u, &r, None).unwrap();
+        assert_eq!(a.status, MpcStatus::Solved);
+        assert_eq!(a.solver_rebuilt, k == 0);
+        assert!((a.objective - b.objective).abs() <= 1e-7 * b.objective.abs().max(1.0), "{} vs {}", a.objective, b.objective);
+        // Same optimum. The plan is only as sharp as the objective is curved: heater combinations
+        // that barely move any zone cost only beta * du^2, so u agrees to a fraction of a watt.
+        for c in 0..15 {
+            assert!((a.u[c] - b.u[c]).abs() < 0.5, "step {k} heater {c}: {} vs {}", a.u[c], b.u[c]);
+        }
+    }
+    assert_eq!(reused.solver_setups(), 1);
+}
+
+#[test]
+fn failed_solve_falls_back_safely() {
+    let (m, x0, _, r) = thermal_case();
+    let u_prev = vec![600.0, 100.0, -5.0, 250.0];
+    for (fb, want) in [(Fallback::HoldPrevious, vec![500.0, 100.0, 0.0, 250.0]), (Fallback::AllOff, vec![0.0; 4])] {
+        let solver = SolverSettings { max_iter: 1, ..SolverSettings::default() };
+        let s = MpcSettings::builder().np(10).nc(2).fallback(fb).solver(solver).build().unwrap();
+        let mut mpc = LinearMpc::new(s).unwrap();
+        let sol = mpc.step(&m, &x0, &u_prev, &r, None).unwrap();
+        assert_eq!(sol.status, MpcStatus::MaxIterations);
+        assert!(sol.fallback);
+        assert_eq!(sol.u.as_slice(), want.as_slice());
+        for j in 0..2 {
+            assert_eq!(sol.u_sequence.row(j).iter().copied().collect::<Vec<_>>(), want);
+        }
+    }
+}
+
+fn err_text(r: Result<impl std::fmt::Debug, MpcError>) -> String {
+    r.expect_err("expected an error").to_string()
+}
+
+#[test]
+fn invalid_input_gives_clear_errors() {
+    let (m, x0, u, r) = thermal_case();
+    let mut mpc = LinearMpc::new(MpcSettings::builder().np(10).nc(2).build().unwrap()).unwrap();
+    assert!(err_text(mpc.step(&m, &x0[..5], &u, &r, None)).contains("x0 has length 5, expected 16"));
+    assert!(err_text(mpc.step(&m, &x0, &u[..3], &r, None)).contains("u_prev has length 3"));
+    assert!(err_text(mpc.step(&m, &x0, &u, &r[..1], None)).contains("reference has length 1"));
+    assert!(err_text(mpc.step(&m, &x0, &u, &r, Some(&[0.0; 3]))).contains("disturbance has length 3"));
+    let mut bad = x0.clone();
+    bad[2] = f64::NAN;
+    assert!(err_text(mpc.step(&m, &bad, &u, &r, None)).contains("x0[2] = NaN"));
+    let mut rn = r.clone();
+    rn[0] = f64::INFINITY;
+    assert!(err_text(mpc.step(&m, &x0, &u, &rn, None)).contains("reference[0] = inf"));
+    for name in ["A", "B", "C", "D"] {
+        let mut mm = m.clone();
+        let target = match name {
+            "A" => &mut mm.a,
+            "B" => &mut mm.b,
+            "C" => &mut mm.c,
+            _ => &mut mm.d,
+        };
+        target[(1, 2)] = f64::NAN;
+        let e = err_text(mpc.step(&mm, &x0, &u, &r, None));
+        assert!(e.contains(&format!("model matrix {name}[1, 2] = NaN")), "{e}");
+    }
+    let mut mm = m.clone();
+    mm.e[0] = f64::NAN;
+    assert!(err_text(mpc.step(&mm, &x0, &u, &r, None)).contains("e[0] = NaN"));
+    let mut mm = m.clone();
+    mm.b = DMatrix::zeros(16, 3);
+    assert!(err_text(mpc.step(&mm, &x0, &u, &r, None)).contains("model matrix D has shape (4, 4), expected (4, 3)"));
+    assert!(StateSpace::new(DMatrix::zeros(2, 3), DMatrix::zeros(2, 1), DMatrix::zeros(1, 2), DMatrix::zeros(1, 1), DVector::zeros(2), DVector::zeros(1)).is_err());
+
+    // Settings.
+    let e = err_text(MpcSettings::builder().np(5).nc(6).build());
+    assert!(e.contains("settings.nc = 6") && e.contains("np = 5"), "{e}");
+    assert!(err_text(MpcSettings::builder().alpha(-1.0).build()).contains("settings.alpha[0] = -1"));
+    assert!(err_text(MpcSettings::builder().beta(vec![0.1, -0.2]).build()).contains("settings.beta[1] = -0.2"));
+    assert!(err_text(MpcSettings::builder().u_bounds(10.0, 5.0).build()).contains("u_min[0] = 10 > settings.u_max[0] = 5"));
+    assert!(err_text(MpcSettings::builder().np(10).constraint_steps(Some(vec![0, 3])).build()).contains("constraint_steps[0] = 0"));
+    assert!(err_text(MpcSettings::builder().np(10).constraint_steps(Some(vec![4, 3])).build()).contains("strictly increasing"));
+    assert!(err_text(MpcSettings::builder().du_max(Some(0.0.into())).build()).contains("du_max[0] = 0"));
+    // Per-channel lengths are checked against the model.
+    let mut m2 = LinearMpc::new(MpcSettings::builder().np(10).nc(2).alpha(vec![1.0, 2.0]).build().unwrap()).unwrap();
+    assert!(err_text(m2.step(&m, &x0, &u, &r, None)).contains("settings.alpha has 2 entries"));
+    assert!(err_text(MpcSettings::from_json(r#"{"np": 10, "bogus": 1}"#)).contains("unknown field `bogus`"));
+}
+
+#[test]
+fn settings_round_trip_through_json() {
+    let s = MpcSettings::builder().np(17).nc(4).beta(vec![0.1, 0.2]).du_max(Some(50.0.into())).constraint_steps(Some(vec![1, 5, 17])).build().unwrap();
+    let back = MpcSettings::from_json(&s.to_json()).unwrap();
+    assert_eq!(s, back);
+    assert_eq!(MpcSettings::from_json("{}").unwrap(), MpcSettings::default());
+}
