@@ -46,6 +46,7 @@ class SolverSettings:
     tol_feas: float = 1e-8
     accept_almost_solved: bool = False
     equilibrate: bool = True
+    iterative_refinement: bool = True
     verbose: bool = False
 
 
@@ -75,7 +76,11 @@ class MpcSettings:
     solver: SolverSettings = field(default_factory=SolverSettings)
 
     def to_dict(self) -> dict[str, Any]:
-        return _jsonable(dataclasses.asdict(self))
+        d = dataclasses.asdict(self)
+        t = d["solver"].get("time_limit_s")
+        if t is not None and t == float("inf"):
+            d["solver"]["time_limit_s"] = None
+        return _jsonable(d, "settings")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "MpcSettings":
@@ -93,15 +98,18 @@ class MpcSettings:
         return cls(**d, solver=solver if solver is not None else SolverSettings())
 
 
-def _jsonable(v: Any) -> Any:
+def _jsonable(v: Any, path: str) -> Any:
+    """Plain JSON values; NaN/inf are refused here because JSON cannot carry them."""
     if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
+        return {k: _jsonable(x, f"{path}.{k}") for k, x in v.items()}
     if isinstance(v, np.ndarray):
-        return [_jsonable(x) for x in v.tolist()]
+        v = v.tolist()
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x, f"{path}[{i}]") for i, x in enumerate(v)]
     if isinstance(v, (np.floating, np.integer, np.bool_)):
-        return v.item()
+        v = v.item()
+    if isinstance(v, float) and not np.isfinite(v):
+        raise ValueError(f"{path} = {v}; must be a finite number")
     return v
 
 

@@ -1,0 +1,184 @@
+"""The condensed MPC QP: Rust/clarabel optimum against DAQP on the very same QP, bounds, closed form."""
+from __future__ import annotations
+
+import daqp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from thermorust.mpc import LinearMpc, MpcSettings, StateSpaceArrays
+
+
+def random_model(rng: np.random.Generator, nx: int, nu: int, ny: int, with_d: bool) -> StateSpaceArrays:
+    a = rng.uniform(-1, 1, (nx, nx))
+    a *= 0.9 / np.linalg.norm(a, 2)
+    return StateSpaceArrays(
+        A=a,
+        B=rng.uniform(-1, 1, (nx, nu)),
+        C=rng.uniform(-1, 1, (ny, nx)),
+        D=0.3 * rng.uniform(-1, 1, (ny, nu)) if with_d else np.zeros((ny, nu)),
+        e=rng.uniform(-1, 1, nx),
+        f=rng.uniform(-1, 1, ny),
+    )
+
+
+def simulate(m: StateSpaceArrays, x0, u_prev, du: np.ndarray, np_: int, dist) -> np.ndarray:
+    """y_1..y_Np by forward simulation, du of shape [Nc, nu] (inputs held after Nc)."""
+    x = np.array(x0, float)
+    u = np.array(u_prev, float)
+    ys = []
+    for k in range(np_ + 1):
+        if k < du.shape[0]:
+            u = u + du[k]
+        if k >= 1:
+            ys.append(m.C @ x + m.D @ u + m.f + dist)
+        x = m.A @ x + m.B @ u + m.e
+    return np.array(ys)
+
+
+@st.composite
+def problems(draw):
+    seed = draw(st.integers(0, 2**32 - 1))
+    nx = draw(st.integers(1, 6))
+    nu = draw(st.integers(1, 4))
+    ny = draw(st.integers(1, 4))
+    np_ = draw(st.integers(2, 10))
+    nc = draw(st.integers(1, min(np_, 4)))
+    with_d = draw(st.booleans())
+    du_max = draw(st.sampled_from([None, 0.3, 1.0]))
+    t_under = draw(st.sampled_from([None, 0.5]))
+    steps = draw(st.sampled_from(["all", "some"]))
+    return seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(problems())
+def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
+    seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps = p
+    rng = np.random.default_rng(seed)
+    m = random_model(rng, nx, nu, ny, with_d)
+    constraint_steps = None if steps == "all" else sorted(set(rng.integers(1, np_ + 1, 3).tolist()))
+    s = MpcSettings(
+        np=np_, nc=nc,
+        alpha=rng.uniform(0.5, 2.0, ny).tolist(), beta=rng.uniform(0.01, 0.5, nu).tolist(),
+        u_min=-1.0, u_max=1.0, du_max=du_max,
+        t_over=0.1, t_under=t_under, constraint_steps=constraint_steps,
+        slack_linear=10.0, slack_quadratic=10.0,
+    )
+    x0 = rng.uniform(-1, 1, nx)
+    u_prev = rng.uniform(-1, 1, nu)
+    r = rng.uniform(-1, 1, ny)
+    dist = rng.uniform(-0.3, 0.3, ny)
+    mpc = LinearMpc(s)
+    qp = mpc.condensed_qp(m, x0, u_prev, r, dist)
+    res = mpc.step(m, x0, u_prev, r, dist)
+    assert res.status == "solved" and not res.fallback
+
+    # DAQP on the identical QP (dense active set, not an interior-point method).
+    x, fval, exitflag, _ = daqp.solve(qp.H, qp.g, qp.A, qp.b, np.full(qp.b.size, -1e30), np.zeros(qp.b.size, dtype=np.int32))
+    assert exitflag == 1
+    ref = fval + qp.constant
+    assert abs(res.objective - ref) <= 1e-5 * max(1.0, abs(ref)), (res.objective, ref)
+
+    # Bounds on the raw (unclipped) plan, and predictions = simulation of that plan.
+    u_raw = u_prev + np.cumsum(res.du_sequence, axis=0)
+    assert np.all(u_raw <= 1.0 + 1e-7) and np.all(u_raw >= -1.0 - 1e-7)
+    if du_max is not None:
+        assert np.all(np.abs(res.du_sequence) <= du_max + 1e-7)
+    y_sim = simulate(m, x0, u_prev, res.du_sequence, np_, dist)
+    np.testing.assert_allclose(res.y_pred, y_sim, rtol=1e-9, atol=1e-9)
+    ks = np.arange(np_) if constraint_steps is None else np.array(constraint_steps) - 1
+    viol_up = (res.y_pred[ks] - (r + 0.1)).max(axis=0)
+    viol = np.maximum(viol_up, 0.0)
+    if t_under is not None:
+        viol = np.maximum(viol, ((r - t_under) - res.y_pred[ks]).max(axis=0))
+    assert viol.max() <= res.max_slack + 1e-7
+
+    # The reported objective is that of z = [du, optimal slacks] on the exported QP.
+    z = [res.du_sequence.ravel()]
+    z.append(np.maximum(viol_up, 0.0))
+    if t_under is not None:
+        z.append(np.maximum(((r - t_under) - res.y_pred[ks]).max(axis=0), 0.0))
+    zz = np.concatenate(z)
+    assert abs(qp.objective(zz) - res.objective) <= 1e-5 * max(1.0, abs(ref))
+    assert np.all(qp.A @ zz <= qp.b + 1e-6)
+
+
+def test_unconstrained_equals_closed_form_least_squares() -> None:
+    rng = np.random.default_rng(7)
+    nx, nu, ny, np_, nc = 5, 3, 2, 12, 3
+    m = random_model(rng, nx, nu, ny, True)
+    alpha, beta = np.array([1.0, 3.0]), np.array([0.1, 0.2, 0.05])
+    x0, u_prev, r, dist = rng.normal(size=nx), rng.normal(size=nu), rng.normal(size=ny), rng.normal(size=ny)
+    mpc = LinearMpc(MpcSettings(np=np_, nc=nc, alpha=alpha.tolist(), beta=beta.tolist(), u_min=-1e9, u_max=1e9, output_upper=False))
+    res = mpc.step(m, x0, u_prev, r, dist)
+    y0 = simulate(m, x0, u_prev, np.zeros((nc, nu)), np_, dist).ravel()
+    cols = []
+    for j in range(nc * nu):
+        e = np.zeros(nc * nu)
+        e[j] = 1.0
+        cols.append(simulate(m, x0, u_prev, e.reshape(nc, nu), np_, dist).ravel() - y0)
+    phi = np.column_stack(cols)
+    w = np.sqrt(np.tile(alpha, np_))
+    lhs = np.vstack([phi * w[:, None], np.diag(np.sqrt(np.tile(beta, nc)))])
+    rhs = np.concatenate([w * (np.tile(r, np_) - y0), np.zeros(nc * nu)])
+    du = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    np.testing.assert_allclose(res.du_sequence.ravel(), du, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(res.u, u_prev + du[:nu], rtol=1e-6, atol=1e-6)
+    assert res.status == "solved" and res.max_slack == 0.0
+
+
+def thermal_plant() -> StateSpaceArrays:
+    """Two coupled first-order zones (6 s sample), ambient 21 C, gains in C/W."""
+    a = np.array([[0.95, 0.01], [0.01, 0.95]])
+    b = np.array([[0.02, 0.004], [0.004, 0.02]])
+    return StateSpaceArrays(A=a, B=b, C=np.eye(2), D=np.zeros((2, 2)), e=(np.eye(2) - a) @ np.full(2, 21.0), f=np.zeros(2))
+
+
+def test_unreachable_bound_uses_slack_reachable_does_not() -> None:
+    m = thermal_plant()
+    mpc = LinearMpc(MpcSettings(np=15, nc=2))
+    res = mpc.step(m, [160.0, 150.0], [100.0, 100.0], [120.0, 120.0])
+    assert res.status == "solved" and not res.fallback
+    assert res.max_slack > 10.0
+    np.testing.assert_allclose(res.u, 0.0, atol=1e-5)
+    res = mpc.step(m, [60.0, 70.0], [100.0, 100.0], [120.0, 120.0])
+    assert res.status == "solved" and res.max_slack < 1e-6
+    assert np.all(res.y_pred <= 120.0 + 1e-6)
+
+
+def test_closed_loop_offset_free_with_output_disturbance() -> None:
+    from thermorust.mpc import output_disturbance
+
+    m = thermal_plant()
+    d_true = np.array([4.0, -3.0])
+    r = np.array([120.0, 110.0])
+    mpc = LinearMpc({"np": 20, "nc": 3, "t_over": 1.0})
+    x, u = np.full(2, 21.0), np.zeros(2)
+    for _ in range(300):
+        y = m.C @ x + m.f + d_true
+        d = output_disturbance(m, x, u, y)
+        res = mpc.step(m, x, u, r, disturbance=d)
+        assert not res.fallback
+        u = res.u
+        x = m.A @ x + m.B @ u + m.e
+    np.testing.assert_allclose(m.C @ x + d_true, r, atol=1e-4)
+    assert mpc.solver_setups == 1
+
+
+def test_failed_solve_returns_flagged_fallback() -> None:
+    m = thermal_plant()
+    mpc = LinearMpc({"np": 10, "nc": 2, "solver": {"max_iter": 1}})
+    res = mpc.step(m, [60.0, 70.0], [520.0, 100.0], [120.0, 120.0])
+    assert res.fallback and res.status == "max_iterations"
+    np.testing.assert_array_equal(res.u, [500.0, 100.0])
+    mpc = LinearMpc({"np": 10, "nc": 2, "fallback": "all_off", "solver": {"max_iter": 1}})
+    res = mpc.step(m, [60.0, 70.0], [300.0, 100.0], [120.0, 120.0])
+    assert res.fallback
+    np.testing.assert_array_equal(res.u, [0.0, 0.0])
+    np.testing.assert_array_equal(res.u_sequence, np.zeros((2, 2)))
+
+
+if __name__ == "__main__":
+    pytest.main([__file__])
