@@ -3,9 +3,11 @@ pub mod condense;
 pub mod controller;
 pub mod error;
 pub mod model;
+pub mod narx;
 pub mod qp;
 pub mod settings;
 pub mod status;
+pub mod testmodel;
 
 pub use error::MpcError;
 pub use controller::{output_disturbance, LinearMpc, MpcSolution};
