@@ -45,3 +45,97 @@ def zone_means(frame: npt.NDArray[np.uint16], rois: npt.NDArray[np.int64], kelvi
 def view_factor_parallel(r1: tuple[float, float, float, float], r2: tuple[float, float, float, float], z: float) -> float: ...
 def steady_state(config_json: str, zone_refs_c: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
 def steady_state_powers(config_json: str, zone_refs_c: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]: ...
+
+# --- mpc ---
+from typing import Any, Optional
+
+import numpy as np
+from numpy.typing import NDArray
+
+class MpcController:
+    """Stateful condensed linear MPC (clarabel); settings as JSON (see thermorust.mpc.MpcSettings)."""
+
+    def __init__(self, settings_json: str) -> None: ...
+    def settings_json(self) -> str: ...
+    def solver_setups(self) -> int: ...
+    def step(
+        self,
+        a: NDArray[np.float64],
+        b: NDArray[np.float64],
+        c: NDArray[np.float64],
+        d: NDArray[np.float64],
+        e: NDArray[np.float64],
+        f: NDArray[np.float64],
+        x0: NDArray[np.float64],
+        u_prev: NDArray[np.float64],
+        reference: NDArray[np.float64],
+        disturbance: Optional[NDArray[np.float64]] = None,
+    ) -> dict[str, Any]:
+        """Keys: u, u_sequence, du_sequence, y_pred, status, iterations, solve_time_s,
+        step_time_s, fallback, max_slack, objective, solver_rebuilt."""
+        ...
+    def condensed_qp(
+        self,
+        a: NDArray[np.float64],
+        b: NDArray[np.float64],
+        c: NDArray[np.float64],
+        d: NDArray[np.float64],
+        e: NDArray[np.float64],
+        f: NDArray[np.float64],
+        x0: NDArray[np.float64],
+        u_prev: NDArray[np.float64],
+        reference: NDArray[np.float64],
+        disturbance: Optional[NDArray[np.float64]] = None,
+    ) -> dict[str, Any]:
+        """Keys: H, g, constant, A, b, y0, phi, n_du, n_slack_upper, n_slack_lower."""
+        ...
+
+def mpc_output_disturbance(
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    c: NDArray[np.float64],
+    d: NDArray[np.float64],
+    e: NDArray[np.float64],
+    f: NDArray[np.float64],
+    x: NDArray[np.float64],
+    u: NDArray[np.float64],
+    y_measured: NDArray[np.float64],
+) -> NDArray[np.float64]: ...
+
+# --- narx ---
+import numpy as _np
+import numpy.typing as _npt
+
+class WaveletNarx:
+    """Rust NARX wavelet-network model; build with ``NarxModel.to_rust()`` or ``from_json``."""
+
+    @staticmethod
+    def from_json(text: str) -> "WaveletNarx": ...
+    @property
+    def n_zones(self) -> int: ...
+    @property
+    def n_heaters(self) -> int: ...
+    @property
+    def lags(self) -> tuple[int, int]: ...
+    @property
+    def n_regressors(self) -> int: ...
+    @property
+    def sample_time_s(self) -> float: ...
+    def evaluate(self, regressor: _npt.NDArray[_np.float64]) -> _npt.NDArray[_np.float64]: ...
+    def jacobian(self, regressor: _npt.NDArray[_np.float64]) -> _npt.NDArray[_np.float64]: ...
+    def linearize(
+        self, regressor: _npt.NDArray[_np.float64]
+    ) -> tuple[
+        _npt.NDArray[_np.float64],
+        _npt.NDArray[_np.float64],
+        _npt.NDArray[_np.float64],
+        _npt.NDArray[_np.float64],
+        _npt.NDArray[_np.float64],
+        _npt.NDArray[_np.float64],
+    ]: ...
+    def shift(
+        self,
+        regressor: _npt.NDArray[_np.float64],
+        y: _npt.NDArray[_np.float64],
+        u: _npt.NDArray[_np.float64],
+    ) -> _npt.NDArray[_np.float64]: ...
