@@ -3,7 +3,10 @@
 //!
 //! Noise is counter-based: pixel p of frame f gets a value that depends only on (seed, f, p),
 //! so the fast path can draw only the ROI pixels and still produce the exact counts of the
-//! full frame. Zone means sum integer counts, which makes them independent of summation order.
+//! full frame. Pixel p takes 16-bit lane p % 4 of a SplitMix64 hash of (frame key, p / 4); 12
+//! of those bits index 4096 equiprobable normal quantiles scaled to unit variance, times NETD.
+//! Counts = floor(T / 0.04 + 0.5 + noise) in 48.16 fixed point, clamped to Mono14.
+//! Zone means sum integer counts, which makes them independent of summation order.
 use crate::config::{PlantConfig, KELVIN};
 use crate::error::{invalid, Result};
 
