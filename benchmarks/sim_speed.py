@@ -80,16 +80,20 @@ def main() -> None:
     max_diff = float(np.abs(y_np[0] - y_rust).max())
     scale = a.samples / n_np
 
-    # Sag: start it engaged (sheet above the glass transition) so the view factors move.
+    # Sag: hot start and inputs in [250, 500] W keep the sheet above the glass transition for
+    # the whole run, so the sag amplitude and every view factor change at every internal step.
     sag_cfg = cfg.replace(sag={"enabled": True})
     hot = np.full((cfg.sheet.ny, cfg.sheet.nx), 120.0)
+    u_sag = 250.0 + 0.5 * u
     sag = SimulatedPlant(sag_cfg)
     sag.set_state(hot, np.full(cfg.n_heaters, 400.0))
-    sag_wall, sag_cpu = timed(lambda: sag.run_sequence(u, ts))
+    y_sag: list[np.ndarray] = []
+    sag_wall, sag_cpu = timed(lambda: y_sag.append(sag.run_sequence(u_sag, ts)))
+    sag_min_zone = float(y_sag[0].min())
     n_ex = min(a.sag_exact_samples, a.samples)
     ex = SimulatedPlant(cfg.replace(sag={"enabled": True, "exact_view_factors": True}))
     ex.set_state(hot, np.full(cfg.n_heaters, 400.0))
-    ex_wall, ex_cpu = timed(lambda: ex.run_sequence(u[:n_ex], ts))
+    ex_wall, ex_cpu = timed(lambda: ex.run_sequence(u_sag[:n_ex], ts))
     ex_scale = a.samples / n_ex
 
     steps = int(round(ts / plant.dt_s))
@@ -101,6 +105,7 @@ def main() -> None:
     print(f"{f'rust, sag (exact C-13 every step, {n_ex} x {ex_scale:.1f})':44s} {ex_wall * ex_scale:10.3f} {ex_cpu * ex_scale:10.3f}")
     ratio = np_wall * scale / rust_wall
     print(f"numpy / rust (wall): {ratio:.1f}x; max |zone diff| rust vs numpy on the slice: {max_diff:.2e} C")
+    print(f"sag runs: coldest zone sample {sag_min_zone:.1f} C (glass transition {cfg.sag.glass_transition_c} C), final sag {sag.sag_amplitude_m * 1000:.1f} mm")
     print("targets: rust <= 2 s, >= 30x numpy, sag <= 20 s")
     if a.json:
         a.json.write_text(json.dumps({

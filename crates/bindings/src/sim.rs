@@ -157,7 +157,7 @@ impl SheetSimulator {
 
     /// F_{i->h}, shape (ny*nx, n_heaters), at the current sag.
     fn view_factors<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        array2(py, self.inner.n_elements(), self.inner.n_heaters(), self.inner.coupling.f.clone())
+        array2(py, self.inner.n_elements(), self.inner.n_heaters(), self.inner.coupling.view_factors_element_major())
     }
 
     fn rois<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {

@@ -22,10 +22,16 @@ fn bench(c: &mut Criterion) {
     for (nx, ny) in [(30, 20), (75, 50)] {
         for (name, sag, exact) in [("flat", false, false), ("sag_chebyshev", true, false), ("sag_exact", true, true)] {
             let mut sim = hot_sim(nx, ny, sag, exact);
-            // Alternate the mean temperature by a hair so sag (and the view factors) change each step.
+            // Alternate the powers so the sheet never settles: the mean temperature, hence the sag
+            // amplitude and the view factors, change at every step.
+            let mut k = 0u64;
             g.bench_function(format!("{nx}x{ny}/{name}"), |b| {
                 b.iter(|| {
+                    k += 1;
+                    sim.apply(&[if k % 2 == 0 { 300.0 } else { 320.0 }; 15]).unwrap();
+                    let s0 = sim.sag_amplitude_m();
                     sim.step(black_box(1.0));
+                    black_box(s0);
                 })
             });
         }

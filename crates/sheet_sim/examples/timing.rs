@@ -13,12 +13,17 @@ fn main() {
         cfg.sag.exact_view_factors = mode == "sag-exact";
     }
     let mut sim = Simulator::new(cfg, 0).unwrap();
+    // Hot start and alternating powers keep the sag engaged and changing at every step.
+    let hot = vec![273.15 + 120.0; sim.n_elements()];
+    sim.set_state(&hot, &[673.15; 15]).unwrap();
     sim.apply(&[300.0; 15]).unwrap();
     let t = Instant::now();
     if mode != "camera" {
-        for _ in 0..n {
+        for k in 0..n {
+            sim.apply(&[if k % 2 == 0 { 300.0 } else { 350.0 }; 15]).unwrap();
             sim.advance(6.0).unwrap();
         }
+        println!("final sag amplitude {:.4} m", sim.sag_amplitude_m());
     }
     let mut z = vec![0.0; 15];
     if mode == "camera" || mode == "all" {
