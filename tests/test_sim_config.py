@@ -51,6 +51,8 @@ def test_reference_maps() -> None:
         ({"sag": {"enabled": 1}}, "sag.enabled = 1"),
         ({"solver": {"dt_s": 0.0}}, "solver.dt_s = 0"),
         ({"zones": {"rows": 50}}, "zones.rows = 50"),
+        ({"camera": {"netd_k": 50.0}}, "camera.netd_k = 50"),
+        ({"camera": {"sheet_right_px": 400.0}}, "camera.sheet_right_px = 400"),
     ],
 )
 def test_bad_config_is_named(d: dict, needle: str) -> None:

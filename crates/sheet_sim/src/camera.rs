@@ -96,7 +96,19 @@ pub struct Camera {
     pub rois: Vec<Roi>,
     background_k: f64,
     /// netd / kelvin_per_count times the unit-variance table: noise in counts, 48.16 fixed point.
-    noise_counts: Vec<i64>,
+    noise_counts: Vec<i32>,
+}
+
+/// Gathered scaled temperatures of one frame-row segment, keyed by (sheet row, c0, c1).
+struct RowBuf {
+    key: (u32, usize, usize),
+    vals: Vec<i64>,
+}
+
+impl RowBuf {
+    fn new(width: usize) -> Self {
+        RowBuf { key: (u32::MAX - 1, usize::MAX, usize::MAX), vals: Vec::with_capacity(width) }
+    }
 }
 
 /// Pixel index range [a, b) whose centres (p + 0.5) lie in [lo, hi).
@@ -171,7 +183,7 @@ impl Camera {
             col_ix,
             rois: rois_from_config(cfg)?,
             background_k: cfg.ambient_k(),
-            noise_counts: noise_table().into_iter().map(|v| (v * scale * FIX).round() as i64).collect(),
+            noise_counts: noise_table().into_iter().map(|v| (v * scale * FIX).round() as i32).collect(),
         })
     }
 
@@ -203,15 +215,20 @@ impl Camera {
     /// Counts of pixels (r, c0..c1) of the frame with key `key`, passed to `sink` in order.
     /// Pixels come in aligned blocks of 4 sharing one 64-bit hash (16 bits each).
     #[inline]
-    fn row_counts(&self, ts: &[i64], key: u64, r: usize, c0: usize, c1: usize, row_buf: &mut Vec<i64>, mut sink: impl FnMut(u16)) {
+    fn row_counts(&self, ts: &[i64], key: u64, r: usize, c0: usize, c1: usize, row_buf: &mut RowBuf, mut sink: impl FnMut(u16)) {
         let rb = self.row_base[r];
         let bg = self.n_elem;
-        row_buf.clear();
-        row_buf.extend(self.col_ix[c0..c1].iter().map(|&ix| if rb == BACKGROUND || ix == BACKGROUND { ts[bg] } else { ts[(rb + ix) as usize] }));
-        let noise: &[i64; NOISE_LEN] = self.noise_counts.as_slice().try_into().expect("noise table length");
+        // Consecutive frame rows usually see the same sheet row: gather its temperatures once.
+        if row_buf.key != (rb, c0, c1) {
+            row_buf.key = (rb, c0, c1);
+            row_buf.vals.clear();
+            row_buf.vals.extend(self.col_ix[c0..c1].iter().map(|&ix| if rb == BACKGROUND || ix == BACKGROUND { ts[bg] } else { ts[(rb + ix) as usize] }));
+        }
+        let row_buf = &row_buf.vals;
+        let noise: &[i32; NOISE_LEN] = self.noise_counts.as_slice().try_into().expect("noise table length");
         let count = |t: i64, h: u64, lane: u32| -> u16 {
             let k = ((h >> (16 * lane)) as usize) & (NOISE_LEN - 1);
-            ((t + noise[k]) >> FIX_BITS).clamp(0, MONO14_MAX as i64) as u16
+            ((t + noise[k] as i64) >> FIX_BITS).clamp(0, MONO14_MAX as i64) as u16
         };
         let mut p = r * self.width + c0;
         let mut vals: &[i64] = row_buf;
@@ -248,7 +265,7 @@ impl Camera {
         let key = frame_key(seed, frame);
         let ts = self.scaled(sheet_k);
         let mut f = vec![0u16; self.width * self.height];
-        let mut buf = Vec::with_capacity(self.width);
+        let mut buf = RowBuf::new(self.width);
         for (r, row) in f.chunks_exact_mut(self.width).enumerate() {
             let mut it = row.iter_mut();
             self.row_counts(&ts, key, r, 0, self.width, &mut buf, |c| {
@@ -283,7 +300,7 @@ impl Camera {
     fn zone_means_kernel(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         let key = frame_key(seed, frame);
         let ts = self.scaled(sheet_k);
-        let mut buf = Vec::with_capacity(self.width);
+        let mut buf = RowBuf::new(self.width);
         for (roi, o) in self.rois.iter().zip(out.iter_mut()) {
             let mut sum: u64 = 0;
             for r in roi.row0..roi.row1 {

@@ -296,7 +296,8 @@ impl PlantConfig {
         check_count("camera.width_px", c.width_px, 1, 8192)?;
         check_count("camera.height_px", c.height_px, 1, 8192)?;
         check_pos("camera.kelvin_per_count", c.kelvin_per_count, 10.0)?;
-        check_range("camera.netd_k", c.netd_k, 0.0, 100.0)?;
+        // Noise std up to 1000 counts keeps the fixed-point noise table inside i32.
+        check_range("camera.netd_k", c.netd_k, 0.0, (1000.0 * c.kelvin_per_count).min(100.0))?;
         check_range("camera.sheet_left_px", c.sheet_left_px, 0.0, c.width_px as f64)?;
         check_range("camera.sheet_right_px", c.sheet_right_px, c.sheet_left_px + 1.0, c.width_px as f64)?;
         check_range("camera.sheet_top_px", c.sheet_top_px, 0.0, c.height_px as f64)?;
