@@ -72,6 +72,7 @@ class MpcSettings:
     constraint_steps: Sequence[int] | None = None
     slack_linear: float = 1e3
     slack_quadratic: float = 1e3
+    screening: bool = True
     fallback: Literal["hold_previous", "all_off"] = "hold_previous"
     solver: SolverSettings = field(default_factory=SolverSettings)
 

@@ -30,9 +30,41 @@ fn main() {
         }
         st.push(sol.step_time_s);
         so.push(sol.solve_time_s);
-        if k < 3 { println!("status {} iters {} step {:.3} ms solve {:.3} ms condensed_qp(dense) {:.3} ms slack {:.2e} u0 {:.2}", sol.status, sol.iterations, sol.step_time_s*1e3, sol.solve_time_s*1e3, tq*1e3, sol.max_slack, sol.u[0]); }
+        if k < 20 { println!("rebuilt {} status {} iters {} step {:.3} ms solve {:.3} ms condensed_qp(dense) {:.3} ms slack {:.2e} u0 {:.2}", sol.solver_rebuilt, sol.status, sol.iterations, sol.step_time_s*1e3, sol.solve_time_s*1e3, tq*1e3, sol.max_slack, sol.u[0]); }
+    }
+    {
+        use mpc_core::condense::Prediction;
+        use mpc_core::qp::{Objective, QpLayout};
+        let s = mpc.settings().clone();
+        let mut pred = Prediction::default();
+        let mut obj = Objective::default();
+        let lay = QpLayout::new(&s, n, n, false);
+        let (mut c, mut rw, mut v, mut b) = (vec![], vec![], vec![], vec![]);
+        let d = vec![0.0; n];
+        let reps = 200;
+        let mut t = [0.0f64; 4];
+        for k in 0..reps {
+            let t0 = std::time::Instant::now();
+            pred.compute(&models[k % 2], &x0, &u, &d, np, nc);
+            let t1 = std::time::Instant::now();
+            obj.compute(&lay, &s, &pred, &r);
+            let t2 = std::time::Instant::now();
+            lay.fill_a(&pred.phi, &mut c, &mut rw, &mut v);
+            lay.fill_p(&obj.h, &mut c, &mut rw, &mut v);
+            let t3 = std::time::Instant::now();
+            lay.fill_b(&s, &pred, &u, &r, &mut b);
+            let t4 = std::time::Instant::now();
+            t[0] += (t1 - t0).as_secs_f64();
+            t[1] += (t2 - t1).as_secs_f64();
+            t[2] += (t3 - t2).as_secs_f64();
+            t[3] += (t4 - t3).as_secs_f64();
+        }
+        println!("mean us: predict {:.1} objective {:.1} fill A+P {:.1} fill b {:.1}", t[0] / reps as f64 * 1e6, t[1] / reps as f64 * 1e6, t[2] / reps as f64 * 1e6, t[3] / reps as f64 * 1e6);
     }
     st.sort_by(|a, b| a.partial_cmp(b).unwrap());
     so.sort_by(|a, b| a.partial_cmp(b).unwrap());
     println!("median step {:.3} ms, median solve {:.3} ms", st[10] * 1e3, so[10] * 1e3);
 }
+
+#[allow(dead_code)]
+pub fn breakdown() {}

@@ -9,6 +9,54 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::model::StateSpace;
 
+/// Nonzeros of a dense matrix, row-major order (rebuilt each step: the model changes).
+#[derive(Debug, Clone, Default)]
+struct Nonzeros {
+    rows: Vec<usize>,
+    cols: Vec<usize>,
+    vals: Vec<f64>,
+}
+
+impl Nonzeros {
+    /// Collects the nonzeros; returns false (and collects nothing) when the matrix is dense
+    /// enough that a dense product is faster.
+    fn collect(&mut self, m: &DMatrix<f64>) -> bool {
+        self.rows.clear();
+        self.cols.clear();
+        self.vals.clear();
+        let nnz = m.iter().filter(|v| **v != 0.0).count();
+        if nnz * 2 > m.len() {
+            return false;
+        }
+        for j in 0..m.ncols() {
+            for (i, &v) in m.column(j).iter().enumerate() {
+                if v != 0.0 {
+                    self.rows.push(i);
+                    self.cols.push(j);
+                    self.vals.push(v);
+                }
+            }
+        }
+        true
+    }
+}
+
+/// out = w * M for w (p x n, column-major) and M (n x q) given by its nonzeros: each nonzero
+/// M[k, j] adds v * w[:, k] to out[:, j] (contiguous axpys of length p).
+fn mul_right_sparse(w: &DMatrix<f64>, nz: &Nonzeros, out: &mut DMatrix<f64>) {
+    out.fill(0.0);
+    let p = w.nrows();
+    let ws = w.as_slice();
+    let os = out.as_mut_slice();
+    for ((&k, &j), &v) in nz.rows.iter().zip(&nz.cols).zip(&nz.vals) {
+        let src = &ws[k * p..(k + 1) * p];
+        let dst = &mut os[j * p..(j + 1) * p];
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d += v * s;
+        }
+    }
+}
+
 /// Reusable prediction workspace (buffers are reallocated only when dimensions change).
 #[derive(Debug, Clone, Default)]
 pub struct Prediction {
@@ -23,9 +71,12 @@ pub struct Prediction {
     pub phi: DMatrix<f64>,
     /// Free response Y0, length Np*ny, same row order as Phi.
     pub y0: DVector<f64>,
-    // scratch
-    sx: DMatrix<f64>,
-    sx_next: DMatrix<f64>,
+    // scratch: W_t = C A^t (ny x nx), Markov parameter h_t = W_t B (ny x nu)
+    w: DMatrix<f64>,
+    w_next: DMatrix<f64>,
+    h: DMatrix<f64>,
+    a_nz: Nonzeros,
+    b_nz: Nonzeros,
     x: DVector<f64>,
     x_next: DVector<f64>,
     bu_e: DVector<f64>,
@@ -34,7 +85,7 @@ pub struct Prediction {
 
 impl Prediction {
     fn resize(&mut self, nx: usize, nu: usize, ny: usize, np: usize, nc: usize) {
-        if self.np == np && self.nc == nc && self.nu == nu && self.ny == ny && self.sx.nrows() == nx {
+        if self.np == np && self.nc == nc && self.nu == nu && self.ny == ny && self.w.ncols() == nx {
             return;
         }
         self.np = np;
@@ -44,8 +95,9 @@ impl Prediction {
         self.ystep = (0..=np).map(|_| DMatrix::zeros(ny, nu)).collect();
         self.phi = DMatrix::zeros(np * ny, nc * nu);
         self.y0 = DVector::zeros(np * ny);
-        self.sx = DMatrix::zeros(nx, nu);
-        self.sx_next = DMatrix::zeros(nx, nu);
+        self.w = DMatrix::zeros(ny, nx);
+        self.w_next = DMatrix::zeros(ny, nx);
+        self.h = DMatrix::zeros(ny, nu);
         self.x = DVector::zeros(nx);
         self.x_next = DVector::zeros(nx);
         self.bu_e = DVector::zeros(nx);
@@ -58,17 +110,30 @@ impl Prediction {
         self.resize(nx, nu, ny, np, nc);
         let u = DVector::from_column_slice(u_prev);
 
-        // Step-response blocks.
-        self.sx.fill(0.0);
+        // Step-response blocks from Markov parameters h_t = C A^t B, with W_{t+1} = W_t A:
+        // ny rows instead of nx, and the sparse shift structure of a NARX regressor model is used
+        // when A or B is mostly zero.
+        let a_sparse = self.a_nz.collect(&m.a);
+        let b_sparse = self.b_nz.collect(&m.b);
+        self.w.copy_from(&m.c);
         self.ystep[0].copy_from(&m.d);
         for k in 1..=np {
-            // sx_next = A sx + B
-            self.sx_next.copy_from(&m.b);
-            self.sx_next.gemm(1.0, &m.a, &self.sx, 1.0);
-            std::mem::swap(&mut self.sx, &mut self.sx_next);
-            let y = &mut self.ystep[k];
-            y.copy_from(&m.d);
-            y.gemm(1.0, &m.c, &self.sx, 1.0);
+            if b_sparse {
+                mul_right_sparse(&self.w, &self.b_nz, &mut self.h);
+            } else {
+                self.h.gemm(1.0, &self.w, &m.b, 0.0);
+            }
+            let (prev, rest) = self.ystep.split_at_mut(k);
+            rest[0].copy_from(&prev[k - 1]);
+            rest[0] += &self.h;
+            if k < np {
+                if a_sparse {
+                    mul_right_sparse(&self.w, &self.a_nz, &mut self.w_next);
+                } else {
+                    self.w_next.gemm(1.0, &self.w, &m.a, 0.0);
+                }
+                std::mem::swap(&mut self.w, &mut self.w_next);
+            }
         }
 
         // Phi blocks: (k, j) = Ystep_{k-j} for k >= j, else 0.
@@ -94,7 +159,13 @@ impl Prediction {
         self.x.copy_from_slice(x0);
         for k in 1..=np {
             self.x_next.copy_from(&self.bu_e);
-            self.x_next.gemv(1.0, &m.a, &self.x, 1.0);
+            if a_sparse {
+                for ((&r, &c), &v) in self.a_nz.rows.iter().zip(&self.a_nz.cols).zip(&self.a_nz.vals) {
+                    self.x_next[r] += v * self.x[c];
+                }
+            } else {
+                self.x_next.gemv(1.0, &m.a, &self.x, 1.0);
+            }
             std::mem::swap(&mut self.x, &mut self.x_next);
             let mut yk = self.y0.rows_mut((k - 1) * ny, ny);
             yk.copy_from(&self.y_const);

@@ -26,7 +26,7 @@ pub struct MpcSolution {
     pub y_pred: DMatrix<f64>,
     pub status: MpcStatus,
     pub iterations: u32,
-    /// clarabel's solve time (s).
+    /// Wall time of clarabel's solve call (s).
     pub solve_time_s: f64,
     /// Whole step: validation, condensing, QP update and solve (s).
     pub step_time_s: f64,
@@ -58,7 +58,20 @@ pub struct LinearMpc {
     zero_d: Vec<f64>,
     g_buf: Vec<f64>,
     z_buf: Vec<f64>,
+    working_up: Vec<(usize, usize)>,
+    working_lo: Vec<(usize, usize)>,
     setups: usize,
+}
+
+const MAX_SCREENING_ROUNDS: usize = 12;
+
+#[derive(Debug, Default)]
+struct SolveStats {
+    status: MpcStatus,
+    iterations: u32,
+    solve_time_s: f64,
+    solves: u32,
+    rebuilt: bool,
 }
 
 impl std::fmt::Debug for LinearMpc {
@@ -87,6 +100,8 @@ impl LinearMpc {
             zero_d: Vec::new(),
             g_buf: Vec::new(),
             z_buf: Vec::new(),
+            working_up: Vec::new(),
+            working_lo: Vec::new(),
             setups: 0,
         })
     }
@@ -148,10 +163,105 @@ impl LinearMpc {
         let d_nonzero = model.d.iter().any(|v| *v != 0.0);
         let lay = QpLayout::new(s, nu, ny, d_nonzero);
         self.obj.compute(&lay, s, &self.pred, reference);
-        lay.fill_a(&self.pred.phi, &mut self.a_colptr, &mut self.a_rowval, &mut self.a_nzval);
         lay.fill_p(&self.obj.h, &mut self.p_colptr, &mut self.p_rowval, &mut self.p_nzval);
-        lay.fill_b(s, &self.pred, &self.u_base, reference, &mut self.b);
         Ok(lay)
+    }
+
+    fn fill_constraints(&mut self, lay: &QpLayout, reference: &[f64]) {
+        lay.fill_a(&self.pred.phi, &mut self.a_colptr, &mut self.a_rowval, &mut self.a_nzval);
+        lay.fill_b(&self.settings, &self.pred, &self.u_base, reference, &mut self.b);
+    }
+
+    /// The working set of constrained (step, zone) rows, restricted to the candidates.
+    fn working_layout(&mut self, full: &QpLayout) -> QpLayout {
+        let mut lay = full.clone();
+        let steps = full.steps();
+        if !self.settings.screening || steps.len() <= 2 {
+            return lay;
+        }
+        for (w, all) in [(&mut self.working_up, &full.rows_up), (&mut self.working_lo, &full.rows_lo)] {
+            w.retain(|r| all.binary_search(r).is_ok());
+            if w.is_empty() && !all.is_empty() {
+                // Start from the first and the last candidate step of every zone.
+                let (first, last) = (steps[0], *steps.last().expect("non-empty"));
+                *w = all.iter().copied().filter(|r| r.0 == first || r.0 == last).collect();
+            }
+        }
+        lay.rows_up.clone_from(&self.working_up);
+        lay.rows_lo.clone_from(&self.working_lo);
+        lay
+    }
+
+    /// Adds to the working set, per zone and bound side, the candidate row the plan in `z_buf`
+    /// violates most (beyond tolerance). Returns false when the plan is feasible for the full
+    /// problem (nothing added).
+    fn grow_working_set(&mut self, full: &QpLayout, reference: &[f64]) -> bool {
+        let (ny, ndu, nsu) = (full.ny, full.n_du(), full.n_su());
+        let du = DVector::from_column_slice(&self.z_buf[..ndu]);
+        let y = &self.pred.y0 + &self.pred.phi * &du;
+        let s = &self.settings;
+        let mut grew = false;
+        for side in 0..2 {
+            let (all, work, slack_off) = if side == 0 {
+                (&full.rows_up, &mut self.working_up, 0)
+            } else {
+                (&full.rows_lo, &mut self.working_lo, nsu)
+            };
+            let mut worst = vec![(0.0f64, usize::MAX); ny];
+            for (q, &(k, i)) in all.iter().enumerate() {
+                let yk = y[(k - 1) * ny + i];
+                let v = if side == 0 {
+                    yk - (reference[i] + s.t_over.get(i))
+                } else {
+                    let tu = s.t_under.as_ref().map_or(0.0, |t| t.get(i));
+                    (reference[i] - tu) - yk
+                } - self.z_buf[ndu + slack_off + i];
+                let tol = 1e-7 * (1.0 + reference[i].abs());
+                if v > tol && v > worst[i].0 && work.binary_search(&(k, i)).is_err() {
+                    worst[i] = (v, q);
+                }
+            }
+            for w in worst {
+                if w.1 != usize::MAX {
+                    let r = all[w.1];
+                    let pos = work.binary_search(&r).unwrap_err();
+                    work.insert(pos, r);
+                    grew = true;
+                }
+            }
+        }
+        grew
+    }
+
+    /// Loads the QP of layout `lay`, solves it; on success the solution is in `z_buf`.
+    fn solve_layout(&mut self, lay: &QpLayout, reference: &[f64], stats: &mut SolveStats) -> bool {
+        self.fill_constraints(lay, reference);
+        let (loaded, rebuilt) = self.load_qp(lay);
+        stats.rebuilt |= rebuilt;
+        stats.status = MpcStatus::SolverSetupFailed;
+        if !loaded {
+            return false;
+        }
+        let solver = self.solver.as_mut().expect("loaded");
+        let ts = Instant::now();
+        solver.solve();
+        stats.solve_time_s += ts.elapsed().as_secs_f64();
+        let sol = &solver.solution;
+        stats.status = MpcStatus::from_clarabel(sol.status);
+        stats.iterations += sol.iterations;
+        stats.solves += 1;
+        let usable = stats.status == MpcStatus::Solved
+            || (stats.status == MpcStatus::AlmostSolved && self.settings.solver.accept_almost_solved);
+        if !usable {
+            return false;
+        }
+        if !sol.x.iter().all(|v| v.is_finite()) {
+            stats.status = MpcStatus::NonFiniteSolution;
+            return false;
+        }
+        self.z_buf.clear();
+        self.z_buf.extend_from_slice(&sol.x);
+        true
     }
 
     /// The condensed QP this step would solve, in dense form (for tests and other solvers).
@@ -164,6 +274,7 @@ impl LinearMpc {
         disturbance: Option<&[f64]>,
     ) -> Result<CondensedQp, MpcError> {
         let lay = self.prepare(model, x0, u_prev, reference, disturbance)?;
+        self.fill_constraints(&lay, reference);
         Ok(CondensedQp {
             h: self.obj.h.clone(),
             g: self.obj.g.clone(),
@@ -242,33 +353,33 @@ impl LinearMpc {
     ) -> Result<MpcSolution, MpcError> {
         let t0 = Instant::now();
         let lay = self.prepare(model, x0, u_prev, reference, disturbance)?;
-        let (loaded, rebuilt) = self.load_qp(&lay);
         let (nu, ny, np, nc) = (lay.nu, lay.ny, lay.np, lay.nc);
         let ndu = lay.n_du();
 
-        let mut status = MpcStatus::SolverSetupFailed;
-        let mut iterations = 0;
-        let mut solve_time_s = 0.0;
-        let mut have_z = false;
-        if loaded {
-            let solver = self.solver.as_mut().expect("loaded");
-            solver.solve();
-            let sol = &solver.solution;
-            status = MpcStatus::from_clarabel(sol.status);
-            iterations = sol.iterations;
-            solve_time_s = sol.solve_time;
-            let usable = status == MpcStatus::Solved
-                || (status == MpcStatus::AlmostSolved && self.settings.solver.accept_almost_solved);
-            if usable {
-                if sol.x.iter().all(|v| v.is_finite()) {
-                    self.z_buf.clear();
-                    self.z_buf.extend_from_slice(&sol.x);
-                    have_z = true;
-                } else {
-                    status = MpcStatus::NonFiniteSolution;
+        let mut stats = SolveStats::default();
+        let mut work = self.working_layout(&lay);
+        let mut have_z = self.solve_layout(&work, reference, &mut stats);
+        if have_z && work != lay {
+            // Constraint generation, bounded; then the full problem as a last resort.
+            let mut feasible = false;
+            for _round in 0..MAX_SCREENING_ROUNDS {
+                if !self.grow_working_set(&lay, reference) {
+                    feasible = true;
+                    break;
+                }
+                work = self.working_layout(&lay);
+                have_z = self.solve_layout(&work, reference, &mut stats);
+                if !have_z {
+                    break;
                 }
             }
+            if have_z && !feasible && self.grow_working_set(&lay, reference) {
+                self.working_up.clone_from(&lay.rows_up);
+                self.working_lo.clone_from(&lay.rows_lo);
+                have_z = self.solve_layout(&lay, reference, &mut stats);
+            }
         }
+        let (status, iterations, solve_time_s, rebuilt) = (stats.status, stats.iterations, stats.solve_time_s, stats.rebuilt);
 
         let s = &self.settings;
         let mut du = DVector::<f64>::zeros(ndu);
@@ -315,7 +426,7 @@ impl LinearMpc {
         }
         // Slack actually needed by the returned plan (for a fallback: its bound violation).
         let mut viol = 0.0f64;
-        for &k in &lay.steps {
+        for k in lay.steps() {
             for i in 0..ny {
                 let yk = y_pred[(k - 1, i)];
                 if lay.upper {

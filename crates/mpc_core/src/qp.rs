@@ -25,7 +25,9 @@ pub struct QpLayout {
     pub ny: usize,
     pub np: usize,
     pub nc: usize,
-    pub steps: Vec<usize>,
+    /// Constrained (step, zone) pairs, 1-based steps, sorted: one dense row each.
+    pub rows_up: Vec<(usize, usize)>,
+    pub rows_lo: Vec<(usize, usize)>,
     pub upper: bool,
     pub lower: bool,
     pub move_limits: bool,
@@ -42,7 +44,8 @@ impl QpLayout {
             ny,
             np: s.np,
             nc: s.nc,
-            steps: if upper || lower { s.constrained_steps() } else { Vec::new() },
+            rows_up: if upper { all_rows(&s.constrained_steps(), ny) } else { Vec::new() },
+            rows_lo: if lower { all_rows(&s.constrained_steps(), ny) } else { Vec::new() },
             upper,
             lower,
             move_limits: s.du_max.is_some(),
@@ -67,8 +70,12 @@ impl QpLayout {
     fn n_mv(&self) -> usize {
         if self.move_limits { self.nc * self.nu } else { 0 }
     }
-    fn n_out(&self) -> usize {
-        self.steps.len() * self.ny
+    /// Candidate steps (1-based) that carry any output row.
+    pub fn steps(&self) -> Vec<usize> {
+        let mut v: Vec<usize> = self.rows_up.iter().chain(&self.rows_lo).map(|r| r.0).collect();
+        v.sort_unstable();
+        v.dedup();
+        v
     }
     // Row offsets of the blocks.
     fn off_in_lo(&self) -> usize {
@@ -81,10 +88,10 @@ impl QpLayout {
         self.off_mv() + 2 * self.n_mv()
     }
     fn off_lo(&self) -> usize {
-        self.off_up() + if self.upper { self.n_out() } else { 0 }
+        self.off_up() + self.rows_up.len()
     }
     fn off_sl(&self) -> usize {
-        self.off_lo() + if self.lower { self.n_out() } else { 0 }
+        self.off_lo() + self.rows_lo.len()
     }
     pub fn m(&self) -> usize {
         self.off_sl() + self.n_su() + self.n_sl()
@@ -119,16 +126,10 @@ impl QpLayout {
                     rowval.push(self.off_mv() + self.n_mv() + j * nu + c);
                     nzval.push(-1.0);
                 }
-                for (side, sign, off) in [(self.upper, 1.0, self.off_up()), (self.lower, -1.0, self.off_lo())] {
-                    if !side {
-                        continue;
-                    }
-                    for (q, &k) in self.steps.iter().enumerate() {
-                        if !self.phi_block_present(k, j) {
-                            continue;
-                        }
-                        for i in 0..ny {
-                            rowval.push(off + q * ny + i);
+                for (rows, sign, off) in [(&self.rows_up, 1.0, self.off_up()), (&self.rows_lo, -1.0, self.off_lo())] {
+                    for (q, &(k, i)) in rows.iter().enumerate() {
+                        if self.phi_block_present(k, j) {
+                            rowval.push(off + q);
                             nzval.push(sign * phi[((k - 1) * ny + i, col)]);
                         }
                     }
@@ -136,13 +137,16 @@ impl QpLayout {
                 colptr.push(rowval.len());
             }
         }
-        for (side, off, soff) in [(self.upper, self.off_up(), 0), (self.lower, self.off_lo(), self.n_su())] {
+        for (side, rows, off, soff) in [
+            (self.upper, &self.rows_up, self.off_up(), 0),
+            (self.lower, &self.rows_lo, self.off_lo(), self.n_su()),
+        ] {
             if !side {
                 continue;
             }
             for i in 0..ny {
-                for q in 0..self.steps.len() {
-                    rowval.push(off + q * ny + i);
+                for (q, _) in rows.iter().enumerate().filter(|(_, r)| r.1 == i) {
+                    rowval.push(off + q);
                     nzval.push(-1.0);
                 }
                 rowval.push(self.off_sl() + soff + i);
@@ -192,18 +196,20 @@ impl QpLayout {
                 }
             }
         }
-        for (q, &k) in self.steps.iter().enumerate() {
-            for i in 0..ny {
-                let y0 = pred.y0[(k - 1) * ny + i];
-                if self.upper {
-                    b[self.off_up() + q * ny + i] = r[i] + s.t_over.get(i) - y0;
-                }
-                if let (true, Some(tu)) = (self.lower, &s.t_under) {
-                    b[self.off_lo() + q * ny + i] = -(r[i] - tu.get(i)) + y0;
-                }
+        for (q, &(k, i)) in self.rows_up.iter().enumerate() {
+            b[self.off_up() + q] = r[i] + s.t_over.get(i) - pred.y0[(k - 1) * ny + i];
+        }
+        if let Some(tu) = &s.t_under {
+            for (q, &(k, i)) in self.rows_lo.iter().enumerate() {
+                b[self.off_lo() + q] = -(r[i] - tu.get(i)) + pred.y0[(k - 1) * ny + i];
             }
         }
     }
+}
+
+/// Every (step, zone) pair of the given steps, sorted.
+pub fn all_rows(steps: &[usize], ny: usize) -> Vec<(usize, usize)> {
+    steps.iter().flat_map(|&k| (0..ny).map(move |i| (k, i))).collect()
 }
 
 /// Dense objective data: H (n x n, symmetric), g (n), constant c, plus scratch.
@@ -215,6 +221,8 @@ pub struct Objective {
     qphi: DMatrix<f64>,
     resid: DVector<f64>,
     h_du: DMatrix<f64>,
+    qy: DMatrix<f64>,
+    corr: DMatrix<f64>,
 }
 
 impl Objective {
@@ -244,7 +252,50 @@ impl Objective {
                 constant += w * e * e;
             }
         }
-        self.h_du.gemm_tr(2.0, &pred.phi, &self.qphi, 0.0);
+        // Phi'Qa Phi by blocks G_ij (nu x nu, block columns i <= j). Phi is block Toeplitz, so
+        // only the first block row is summed over the horizon; then
+        //   G_{i+1,j+1} = G_ij - Y_{Np-i}' Qa Y_{Np-j}          (j >= 1)
+        //   G_11        = G_00 + Y_0' Qa Y_0 - Y_Np' Qa Y_Np     (Y_m = Ystep_m, Y_0 = D).
+        let (nu, nc, np) = (lay.nu, lay.nc, lay.np);
+        let phi0 = pred.phi.columns(0, nu);
+        for j in 0..nc {
+            let mut blk = self.h_du.view_mut((0, j * nu), (nu, nu));
+            blk.gemm_tr(2.0, &phi0, &self.qphi.columns(j * nu, nu), 0.0);
+        }
+        if nc > 1 {
+            if self.qy.shape() != (ny, nu) {
+                self.qy = DMatrix::zeros(ny, nu);
+                self.corr = DMatrix::zeros(nu, nu);
+            }
+            for i in 0..nc - 1 {
+                for j in i..nc - 1 {
+                    // corr = Y_{Np-i}' Qa Y_{Np-j}  (minus, for j == 0, Y_0' Qa Y_0)
+                    self.qy.copy_from(&pred.ystep[np - j]);
+                    for z in 0..ny {
+                        self.qy.row_mut(z).scale_mut(s.alpha.get(z));
+                    }
+                    self.corr.gemm_tr(2.0, &pred.ystep[np - i], &self.qy, 0.0);
+                    if j == 0 {
+                        self.qy.copy_from(&pred.ystep[0]);
+                        for z in 0..ny {
+                            self.qy.row_mut(z).scale_mut(s.alpha.get(z));
+                        }
+                        self.corr.gemm_tr(-2.0, &pred.ystep[0], &self.qy, 1.0);
+                    }
+                    let src = self.h_du.view((i * nu, j * nu), (nu, nu)).clone_owned();
+                    let mut dst = self.h_du.view_mut(((i + 1) * nu, (j + 1) * nu), (nu, nu));
+                    dst.copy_from(&src);
+                    dst -= &self.corr;
+                }
+            }
+        }
+        // Lower blocks by symmetry, then the move weights.
+        for i in 0..nc {
+            for j in 0..i {
+                let t = self.h_du.view((j * nu, i * nu), (nu, nu)).transpose();
+                self.h_du.view_mut((i * nu, j * nu), (nu, nu)).copy_from(&t);
+            }
+        }
         for j in 0..lay.nc {
             for c in 0..lay.nu {
                 let idx = j * lay.nu + c;

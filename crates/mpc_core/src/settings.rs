@@ -153,6 +153,12 @@ pub struct MpcSettings {
     /// all constrained steps: the slack is the worst violation over the horizon.
     pub slack_linear: f64,
     pub slack_quadratic: f64,
+    /// Constraint generation over the prediction steps: solve with a small working set of
+    /// constrained steps, add the steps whose bounds the plan violates, re-solve. The result is
+    /// the optimum of the full problem (a relaxation's optimum that is feasible for the full
+    /// problem is optimal for it) with far fewer dense rows in clarabel's KKT system. The
+    /// working set persists between steps (so does the sparsity pattern) and only grows.
+    pub screening: bool,
     pub fallback: Fallback,
     pub solver: SolverSettings,
 }
@@ -173,6 +179,7 @@ impl Default for MpcSettings {
             constraint_steps: None,
             slack_linear: 1e3,
             slack_quadratic: 1e3,
+            screening: true,
             fallback: Fallback::HoldPrevious,
             solver: SolverSettings::default(),
         }
@@ -362,6 +369,10 @@ impl MpcSettingsBuilder {
     pub fn slack_penalty(mut self, linear: f64, quadratic: f64) -> Self {
         self.s.slack_linear = linear;
         self.s.slack_quadratic = quadratic;
+        self
+    }
+    pub fn screening(mut self, on: bool) -> Self {
+        self.s.screening = on;
         self
     }
     pub fn fallback(mut self, v: Fallback) -> Self {

@@ -1,7 +1,7 @@
 //! Outcome of one controller step: an explicit status for every way a solve can end.
 use clarabel::solver::SolverStatus;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum MpcStatus {
     /// Optimal to the requested tolerances.
     Solved,
@@ -15,6 +15,7 @@ pub enum MpcStatus {
     PrimalInfeasible,
     DualInfeasible,
     /// clarabel refused the problem data (setup or data update error).
+    #[default]
     SolverSetupFailed,
     /// The solver reported success but returned NaN/inf.
     NonFiniteSolution,

@@ -181,14 +181,46 @@ fn closed_loop_with_output_disturbance_has_zero_steady_state_error() {
     for i in 0..4 {
         assert!((y[i] - r[i]).abs() < 1e-4, "zone {i}: y {} r {}", y[i], r[i]);
     }
-    assert_eq!(mpc.solver_setups(), 1, "data updates should reuse the solver");
+    // Rebuilds happen only while the screening working set grows.
+    assert!(mpc.solver_setups() <= 20, "{} solver setups in 400 steps", mpc.solver_setups());
+}
+
+#[test]
+fn screening_gives_the_full_problem_optimum() {
+    // Heat-up from ambient with tight bounds: many rows become active over the horizon.
+    let m = narx_thermal(5, 3, 21.0, 0.2);
+    let r: Vec<f64> = (0..15).map(|i| 110.0 + 4.0 * i as f64).collect();
+    for (np, nc, t_under) in [(30usize, 3usize, None), (20, 2, Some(5.0)), (12, 5, None)] {
+        let base = MpcSettings::builder().np(np).nc(nc).t_over(0.5).t_under(t_under.map(PerChannel::Scalar)).du_max(Some(150.0.into()));
+        let mut screened = LinearMpc::new(base.clone().screening(true).build().unwrap()).unwrap();
+        let mut full = LinearMpc::new(base.screening(false).build().unwrap()).unwrap();
+        for k in 0..6 {
+            let y: Vec<f64> = r.iter().enumerate().map(|(i, v)| v - 40.0 + 9.0 * k as f64 + (i % 4) as f64).collect();
+            let u = vec![100.0 + 60.0 * k as f64; 15];
+            let x0 = narx_state(&y, &u);
+            let a = screened.step(&m, &x0, &u, &r, None).unwrap();
+            let b = full.step(&m, &x0, &u, &r, None).unwrap();
+            assert_eq!(a.status, MpcStatus::Solved);
+            assert_eq!(b.status, MpcStatus::Solved);
+            let rel = (a.objective - b.objective).abs() / b.objective.abs().max(1.0);
+            assert!(rel < 1e-6, "np {np} nc {nc} step {k}: {} vs {} (rel {rel:e})", a.objective, b.objective);
+            assert!((a.max_slack - b.max_slack).abs() < 1e-4 * (1.0 + b.max_slack));
+            // The screened plan satisfies every bound of the full problem (up to its slack).
+            for kk in 0..np {
+                for i in 0..15 {
+                    assert!(a.y_pred[(kk, i)] <= r[i] + 0.5 + a.max_slack + 1e-5);
+                }
+            }
+        }
+        assert_eq!(full.solver_setups(), 1);
+    }
 }
 
 #[test]
 fn in_place_updates_match_fresh_solver() {
     let models = [narx_thermal(5, 3, 21.0, 0.0), narx_thermal(5, 3, 21.0, 0.3)];
     let r: Vec<f64> = (0..15).map(|i| 120.0 + 3.0 * i as f64).collect();
-    let s = MpcSettings::builder().np(12).nc(2).build().unwrap();
+    let s = MpcSettings::builder().np(12).nc(2).screening(false).build().unwrap();
     let mut reused = LinearMpc::new(s.clone()).unwrap();
     for k in 0..4 {
         let y: Vec<f64> = r.iter().map(|v| v - 10.0 + 8.0 * k as f64).collect();
