@@ -27,14 +27,10 @@ PAPER_MAP = [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.
 def narx_thermal(rows: int, cols: int, t_amb: float = 21.0, skew: float = 0.0) -> StateSpaceArrays:
     """Same construction as mpc_core::testmodel::narx_thermal."""
     n = rows * cols
-    adj = np.zeros((n, n))
-    for r in range(rows):
-        for c in range(cols):
-            i = r * cols + c
-            if r + 1 < rows:
-                adj[i, i + cols] = adj[i + cols, i] = 1.0
-            if c + 1 < cols:
-                adj[i, i + 1] = adj[i + 1, i] = 1.0
+    rr, cc = np.divmod(np.arange(n), cols)
+    d2 = (rr[:, None] - rr[None, :]) ** 2 + (cc[:, None] - cc[None, :]) ** 2
+    adj = np.exp(-(d2 - 1.0))
+    np.fill_diagonal(adj, 0.0)
     p1, p2, kappa = 0.97, 0.5, 0.01
     a1 = (p1 + p2) * np.eye(n) - kappa * np.diag(adj.sum(1)) + kappa * adj
     a2 = -p1 * p2 * np.eye(n)

@@ -46,7 +46,7 @@ class SolverSettings:
     tol_feas: float = 1e-8
     accept_almost_solved: bool = False
     equilibrate: bool = True
-    iterative_refinement: bool = True
+    iterative_refinement: bool = False
     verbose: bool = False
 
 

@@ -32,11 +32,11 @@ fn case(rows: usize, cols: usize) -> Case {
     }
 }
 
-fn run(c: &mut Criterion, group: &str, id: BenchmarkId, cs: &Case, s: MpcSettings) {
+fn run(c: &mut Criterion, group: &str, id: BenchmarkId, cs: &Case, s: MpcSettings, samples: usize) {
     let mut mpc = LinearMpc::new(s).expect("valid settings");
     let mut k = 0usize;
     let mut g = c.benchmark_group(group);
-    g.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(2)).sample_size(20);
+    g.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(2)).sample_size(samples);
     g.bench_function(id, |b| {
         b.iter(|| {
             k += 1;
@@ -53,7 +53,7 @@ fn horizons(c: &mut Criterion) {
     for np in [20usize, 30, 50] {
         for nc in [2usize, 3, 5] {
             let s = MpcSettings::builder().np(np).nc(nc).build().unwrap();
-            run(c, "step_15x15_nx60", BenchmarkId::new(format!("np{np}"), format!("nc{nc}")), &cs, s);
+            run(c, "step_15x15_nx60", BenchmarkId::new(format!("np{np}"), format!("nc{nc}")), &cs, s, 30);
         }
     }
 }
@@ -62,7 +62,7 @@ fn scaling(c: &mut Criterion) {
     for (rows, cols) in [(5usize, 3usize), (10, 6), (15, 9), (16, 15)] {
         let cs = case(rows, cols);
         let s = MpcSettings::builder().np(30).nc(3).build().unwrap();
-        run(c, "scaling_np30_nc3", BenchmarkId::new("heaters", rows * cols), &cs, s);
+        run(c, "scaling_np30_nc3", BenchmarkId::new("heaters", rows * cols), &cs, s, 10);
     }
 }
 

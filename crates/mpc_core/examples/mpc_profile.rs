@@ -63,7 +63,7 @@ fn main() {
     }
     st.sort_by(|a, b| a.partial_cmp(b).unwrap());
     so.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    println!("median step {:.3} ms, median solve {:.3} ms", st[10] * 1e3, so[10] * 1e3);
+    println!("median step {:.3} ms, median solve {:.3} ms, min step {:.3} ms, min solve {:.3} ms", st[10] * 1e3, so[10] * 1e3, st[0] * 1e3, so[0] * 1e3);
 }
 
 #[allow(dead_code)]

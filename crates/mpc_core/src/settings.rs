@@ -118,7 +118,7 @@ impl Default for SolverSettings {
             tol_feas: 1e-8,
             accept_almost_solved: false,
             equilibrate: true,
-            iterative_refinement: true,
+            iterative_refinement: false,
             verbose: false,
         }
     }

@@ -1,32 +1,28 @@
 //! A stable, coupled thermal model in the NARX shape, for tests and benchmarks.
 //!
 //! Zones on a rows x cols grid (heater z above zone z). Each zone is second order
-//! (poles 0.97 and 0.5 at 6 s) and its neighbours couple through the outputs and the inputs,
-//! as the heater bank's overlapping view factors do. Regressor state
+//! (poles 0.97 and 0.5 at 6 s); all zones couple through the outputs and the inputs with a
+//! weight exp(-(d^2 - 1)) of their grid distance d (1 for neighbours), as the heater bank's
+//! overlapping view factors do. The Jacobian J is dense, like a linearized wavelet network. Regressor state
 //! X_t = [y_{t-1}, y_{t-2}, u_{t-1}, u_{t-2}] (2 output lags, 2 input lags):
 //!   X_{t+1} = A X_t + B u_t + e,  y_t = C X_t + f,  C = J = [A1 A2 B1 B2].
 use nalgebra::{DMatrix, DVector};
 
 use crate::model::StateSpace;
 
-/// Grid adjacency (4-neighbours) of a rows x cols zone layout, zone index = cols*row + col.
+/// Coupling weights exp(-(d^2 - 1)) between distinct zones of a rows x cols layout (zone index
+/// = cols*row + col), zero on the diagonal.
 fn adjacency(rows: usize, cols: usize) -> DMatrix<f64> {
     let n = rows * cols;
-    let mut adj = DMatrix::zeros(n, n);
-    for r in 0..rows {
-        for c in 0..cols {
-            let i = r * cols + c;
-            if r + 1 < rows {
-                adj[(i, i + cols)] = 1.0;
-                adj[(i + cols, i)] = 1.0;
-            }
-            if c + 1 < cols {
-                adj[(i, i + 1)] = 1.0;
-                adj[(i + 1, i)] = 1.0;
-            }
+    DMatrix::from_fn(n, n, |i, j| {
+        if i == j {
+            return 0.0;
         }
-    }
-    adj
+        let (ri, ci) = ((i / cols) as f64, (i % cols) as f64);
+        let (rj, cj) = ((j / cols) as f64, (j % cols) as f64);
+        let d2 = (ri - rj).powi(2) + (ci - cj).powi(2);
+        (-(d2 - 1.0)).exp()
+    })
 }
 
 /// The NARX-shaped model for a rows x cols bank (15 heaters: rows = 5, cols = 3); `t_amb` in C.
@@ -46,15 +42,15 @@ pub fn narx_thermal(rows: usize, cols: usize, t_amb: f64, skew: f64) -> StateSpa
         }
     }
     let a2 = DMatrix::<f64>::identity(n, n) * (-p1 * p2);
-    // Steady gain about 0.5 C/W own heater, 0.15 C/W per neighbour.
+    // Steady gain about 0.5 C/W own heater, 0.15 C/W per direct neighbour.
     let g = 0.5 * (1.0 - (p1 + p2) + p1 * p2) / 1.5;
     let mut b1 = DMatrix::<f64>::zeros(n, n);
     for i in 0..n {
         let w = 1.0 + skew * (((i * 7919) % 13) as f64 / 13.0 - 0.5);
         b1[(i, i)] = g * w;
         for j in 0..n {
-            if adj[(i, j)] > 0.0 {
-                b1[(i, j)] = 0.3 * g * w;
+            if j != i {
+                b1[(i, j)] = 0.3 * g * w * adj[(i, j)];
             }
         }
     }
