@@ -164,7 +164,8 @@ def test_closed_loop_offset_free_with_output_disturbance() -> None:
         u = res.u
         x = m.A @ x + m.B @ u + m.e
     np.testing.assert_allclose(m.C @ x + d_true, r, atol=1e-4)
-    assert mpc.solver_setups == 1
+    # The solver is rebuilt only when the screening working set grows; otherwise updated in place.
+    assert mpc.solver_setups <= 5
 
 
 def test_failed_solve_returns_flagged_fallback() -> None:
@@ -178,6 +179,27 @@ def test_failed_solve_returns_flagged_fallback() -> None:
     assert res.fallback
     np.testing.assert_array_equal(res.u, [0.0, 0.0])
     np.testing.assert_array_equal(res.u_sequence, np.zeros((2, 2)))
+
+
+def test_screening_matches_full_problem_and_daqp() -> None:
+    """Constraint generation returns the optimum of the full QP (all rows), over a heat-up."""
+    m = thermal_plant()
+    r = np.array([120.0, 110.0])
+    screened = LinearMpc({"np": 25, "nc": 3, "t_over": 0.2, "du_max": 80.0})
+    full = LinearMpc({"np": 25, "nc": 3, "t_over": 0.2, "du_max": 80.0, "screening": False})
+    x, u = np.full(2, 21.0), np.zeros(2)
+    for _ in range(60):
+        a = screened.step(m, x, u, r)
+        b = full.step(m, x, u, r)
+        qp = full.condensed_qp(m, x, u, r)
+        _, fval, flag, _ = daqp.solve(qp.H, qp.g, qp.A, qp.b, np.full(qp.b.size, -1e30), np.zeros(qp.b.size, dtype=np.int32))
+        assert flag == 1
+        ref = fval + qp.constant
+        assert abs(a.objective - ref) <= 1e-5 * max(1.0, abs(ref))
+        assert abs(b.objective - ref) <= 1e-5 * max(1.0, abs(ref))
+        u = a.u
+        x = m.A @ x + m.B @ u + m.e
+    assert full.solver_setups == 1
 
 
 if __name__ == "__main__":

@@ -1,4 +1,22 @@
 //! The controller: validate, condense, update the clarabel QP in place, solve, fall back safely.
+//!
+//! Formulation choices (and why):
+//! - Condensed in the moves du (Nc*nu variables); Phi is block lower-Toeplitz, built from the
+//!   Markov parameters C A^t B (W_{t+1} = W_t A, sparse when A has the NARX shift structure),
+//!   and Phi'Q Phi from its first block row plus rank corrections (see `qp.rs`).
+//! - One slack per zone and bound side for the whole horizon (the worst violation), not one per
+//!   step: ny instead of Np*ny extra variables. Cost: once a violation is unavoidable at some step
+//!   (e.g. the zone already starts above r + T_over), later steps may use the same slack for free.
+//! - The output bounds are dense rows in clarabel's KKT system (one per step and zone). A sparse
+//!   LDL pays about n_du^2 per dense row and iteration, so with all Np*ny rows the solve dominated
+//!   (about 20 ms for 15 zones, Np = 30, Nc = 3). Constraint generation (`screening`, default on)
+//!   keeps a working set of (step, zone) rows: solve, add the worst violated row of each zone,
+//!   re-solve; an optimum of the relaxation that satisfies every row is the optimum of the full
+//!   problem, so the result is exact. The working set persists between control steps, so the
+//!   sparsity pattern (and the in-place data update) usually survives; it only grows.
+//! - Data updates use clarabel's `update_P/q/A/b` with presolve off; the equilibration computed
+//!   at the first setup is reused. Iterative refinement is off by default (about 1.5x faster here;
+//!   the optimum still matches DAQP to 1e-5 on random problems, see tests/test_mpc_qp.py).
 use std::time::Instant;
 
 use clarabel::algebra::CscMatrix;
@@ -110,6 +128,17 @@ impl LinearMpc {
         &self.settings
     }
 
+    /// Output rows (step, zone) currently in the screening working set (upper, lower).
+    pub fn working_rows(&self) -> (usize, usize) {
+        (self.working_up.len(), self.working_lo.len())
+    }
+
+    /// Empties the screening working set (the next step starts from the first and last steps).
+    pub fn reset_working_set(&mut self) {
+        self.working_up.clear();
+        self.working_lo.clear();
+    }
+
     /// Number of times a clarabel solver was built (1 when every step reused it).
     pub fn solver_setups(&self) -> usize {
         self.setups
@@ -179,13 +208,9 @@ impl LinearMpc {
         if !self.settings.screening || steps.len() <= 2 {
             return lay;
         }
+        // The working set may be empty: the first solve then has input constraints only.
         for (w, all) in [(&mut self.working_up, &full.rows_up), (&mut self.working_lo, &full.rows_lo)] {
             w.retain(|r| all.binary_search(r).is_ok());
-            if w.is_empty() && !all.is_empty() {
-                // Start from the first and the last candidate step of every zone.
-                let (first, last) = (steps[0], *steps.last().expect("non-empty"));
-                *w = all.iter().copied().filter(|r| r.0 == first || r.0 == last).collect();
-            }
         }
         lay.rows_up.clone_from(&self.working_up);
         lay.rows_lo.clone_from(&self.working_lo);
@@ -242,10 +267,25 @@ impl LinearMpc {
         if !loaded {
             return false;
         }
+        // Finite model data can still overflow (e.g. 1e200 entries): never hand inf/NaN to the
+        // solver, and never let a solver panic escape (the heaters get the fallback instead).
+        let finite = self.p_nzval.iter().chain(&self.a_nzval).chain(&self.b).all(|v| v.is_finite())
+            && self.obj.g.iter().all(|v| v.is_finite());
+        if !finite {
+            stats.status = MpcStatus::NumericalError;
+            return false;
+        }
         let solver = self.solver.as_mut().expect("loaded");
         let ts = Instant::now();
-        solver.solve();
+        let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| solver.solve())).is_ok();
         stats.solve_time_s += ts.elapsed().as_secs_f64();
+        if !ran {
+            stats.status = MpcStatus::NumericalError;
+            self.solver = None;
+            self.layout = None;
+            return false;
+        }
+        let solver = self.solver.as_mut().expect("loaded");
         let sol = &solver.solution;
         stats.status = MpcStatus::from_clarabel(sol.status);
         stats.iterations += sol.iterations;

@@ -258,6 +258,21 @@ fn failed_solve_falls_back_safely() {
     }
 }
 
+#[test]
+fn overflowing_data_falls_back_without_panicking() {
+    let (m, x0, u, r) = thermal_case();
+    let mut big = m.clone();
+    big.c *= 1e200;
+    let mut mpc = LinearMpc::new(MpcSettings::builder().np(10).nc(2).build().unwrap()).unwrap();
+    let sol = mpc.step(&big, &x0, &u, &r, None).unwrap();
+    assert!(sol.fallback);
+    assert_eq!(sol.status, MpcStatus::NumericalError);
+    assert_eq!(sol.u.as_slice(), u.as_slice());
+    // The controller recovers on sane data.
+    let sol = mpc.step(&m, &x0, &u, &r, None).unwrap();
+    assert_eq!(sol.status, MpcStatus::Solved);
+}
+
 fn err_text(r: Result<impl std::fmt::Debug, MpcError>) -> String {
     r.expect_err("expected an error").to_string()
 }
