@@ -30,7 +30,14 @@ fn main() {
         }
         st.push(sol.step_time_s);
         so.push(sol.solve_time_s);
+        if k == 3 { println!("{:?}", mpc.linear_solver_info()); }
         if k < 20 { print!("rows {:?} ", mpc.working_rows()); println!("rebuilt {} status {} iters {} step {:.3} ms solve {:.3} ms condensed_qp(dense) {:.3} ms slack {:.2e} u0 {:.2}", sol.solver_rebuilt, sol.status, sol.iterations, sol.step_time_s*1e3, sol.solve_time_s*1e3, tq*1e3, sol.max_slack, sol.u[0]); }
+    }
+    if std::env::var("STEPS_ONLY").is_ok() {
+        for k in 0..2000 {
+            mpc.step(&models[k % 2], &x0, &u, &r, None).unwrap();
+        }
+        return;
     }
     {
         use mpc_core::condense::Prediction;

@@ -128,6 +128,11 @@ impl LinearMpc {
         &self.settings
     }
 
+    /// clarabel's linear-solver summary of the current solver (KKT size, nonzeros of L).
+    pub fn linear_solver_info(&self) -> Option<String> {
+        self.solver.as_ref().map(|s| format!("{:?}", s.info.linsolver))
+    }
+
     /// Output rows (step, zone) currently in the screening working set (upper, lower).
     pub fn working_rows(&self) -> (usize, usize) {
         (self.working_up.len(), self.working_lo.len())
