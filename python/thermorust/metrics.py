@@ -104,7 +104,7 @@ def compute_metrics(
     if not (np.all(np.isfinite(y)) and np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
         raise ValueError("time_s, temperatures_c and reference_c must be finite")
     err = r - y
-    late = t >= after_s
+    late = t >= after_s - 1e-6  # a plant clock that sums 6 s steps may land a hair below 1000
     out: dict[str, Any] = {}
     if np.any(late):
         out["avg_error_after_1000s"] = float(np.mean(np.abs(err[late])))

@@ -34,6 +34,8 @@ def _fmt(v: Any) -> str:
     if v is None:
         return "n/a"
     if isinstance(v, float):
+        if abs(v) >= 100:
+            return f"{v:.0f}"
         return f"{v:.3g}" if abs(v) < 10 else f"{v:.1f}"
     return str(v)
 
@@ -54,7 +56,7 @@ def metrics_table(metrics: dict[str, Any]) -> str:
     for key in METRIC_KEYS:
         label, unit = _LABELS[key]
         name = f"{label} [{unit}]" if unit else label
-        paper = _fmt(PAPER_NARX_MPC.get(key)) if key in PAPER_NARX_MPC else ""
+        paper = f"{PAPER_NARX_MPC[key]:g}" if key in PAPER_NARX_MPC else ""
         target = f"\u2264 {TARGETS[key]:g}" if key in TARGETS else ""
         lines.append(f"| {name} | {_fmt(metrics.get(key))} | {paper} | {target} | {_met(key, metrics.get(key))} |")
     return "\n".join(lines)
@@ -123,8 +125,8 @@ def write_report(
         "",
         "Recomputed from the stored samples. Errors are r - T over all zones; \"after 1000 s\" uses every",
         "sample with t >= 1000 s; settling is the first time after which every zone stays within",
-        "\u00b110 \u00b0C. The paper's step time (90 ms) is MATLAB on the authors' PC; ours is one call of",
-        "linearize + condense + QP solve measured with a monotonic clock.",
+        "\u00b110 \u00b0C. The paper's step time (90 ms) was measured on the authors' setup; ours is the wall",
+        "time of one controller step (linearize + condense + QP solve), monotonic clock, this machine.",
         "",
         metrics_table(metrics),
         "",

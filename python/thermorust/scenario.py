@@ -229,3 +229,39 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     resource = resources.files("thermorust") / "scenarios" / f"{text}.toml"
     data = tomllib.loads(resource.read_text(encoding="utf-8"))
     return Scenario.from_dict(data, source=f"shipped scenario {text!r}")
+
+
+def _deep_merge(base: dict[str, Any], overrides: dict[str, Any], where: str) -> dict[str, Any]:
+    """base with overrides applied; an override key the base does not have is a ValueError."""
+    out = copy.deepcopy(base)
+    for key, value in overrides.items():
+        if key not in out:
+            raise ValueError(f"unknown plant setting {where}{key!r}; allowed here: {sorted(out)}")
+        if isinstance(out[key], dict):
+            if not isinstance(value, dict):
+                raise ValueError(f"plant setting {where}{key!r} must be a table, got {value!r}")
+            out[key] = _deep_merge(out[key], value, f"{where}{key}.")
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def plant_config(scenario: Scenario, base: Any = None) -> Any:
+    """The simulator configuration of a scenario: ``base`` (default: the nominal plant) with the
+    scenario's [plant] overrides and its ambient temperature."""
+    from thermorust.config import PlantConfig
+
+    base = PlantConfig.default() if base is None else base
+    data = _deep_merge(base.to_dict(), scenario.plant, "")
+    env = data.get("environment")
+    if not isinstance(env, dict) or "ambient_c" not in env:
+        raise ValueError("the plant configuration has no environment.ambient_c to set from the scenario")
+    env["ambient_c"] = scenario.ambient_c
+    return PlantConfig.from_dict(data)
+
+
+def simulated_plant(scenario: Scenario, base: Any = None) -> Any:
+    """A fresh :class:`thermorust.simulator.SimulatedPlant` for the scenario (its seed)."""
+    from thermorust.simulator import SimulatedPlant
+
+    return SimulatedPlant(plant_config(scenario, base), seed=scenario.seed)
