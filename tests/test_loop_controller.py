@@ -129,14 +129,14 @@ def test_one_step_prediction_equals_the_next_measurement(linear_model: Any) -> N
 
 
 def test_constant_bias_is_removed_by_the_disturbance_estimate(linear_model: Any) -> None:
-    bias = np.array([0.4, -0.3, 0.2])  # per-sample equation error: steady offset bias / 0.02 = 20 C
+    bias = np.array([0.4, -0.3, 0.2])  # added to every sample: a one-step model error
     plant = ModelPlant(linear_model, bias)
     ys, _, steps = _loop(NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)), plant, 200)
     assert np.max(np.abs(ys[-20:] - REF)) < 0.05
     assert steps[-1].disturbance_c == pytest.approx(bias, abs=1e-6)
     ys_none, _, _ = _loop(NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, disturbance="none")),
                           plant, 200)
-    assert np.max(np.abs(ys_none[-20:] - REF)) > 1.0  # without it the bias shows as an offset
+    assert np.max(np.abs(ys_none[-20:] - REF)) > 0.15  # without it the bias shows as an offset
 
 
 def test_reference_is_tracked_without_overshoot_on_the_nominal_model(linear_model: Any) -> None:

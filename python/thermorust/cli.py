@@ -121,7 +121,54 @@ def _open_store(path: str, must_exist: bool = False) -> Any:
 
 
 # ----------------------------------------------------------------------------- pipeline steps
-def identification_excitation(n_heaters: int, n_samples: int, seed: int, sample_time_s: float = 6.0) -> Any:
+EXCITATIONS = ("random-levels", "staircase", "both")
+
+
+def random_level_excitation(n_heaters: int, n_samples: int, seed: int, *, sample_time_s: float = 6.0,
+                            p_max_w: float = 500.0, min_hold_s: float = 30.0, max_hold_s: float = 300.0,
+                            extreme_fraction: float = 0.3, startup_s: tuple[float, float] | None = None) -> Any:
+    """Independent random power levels per heater, held for random times.
+
+    Each heater holds a level for a uniform random time in [min_hold_s, max_hold_s): with
+    probability ``extreme_fraction`` the level is 0 or p_max (the moves a servo controller makes
+    at start-up), otherwise uniform in [0, p_max]. Unlike the staircase, whose slowly rising band
+    ties every heater's power to the sheet temperature, this decorrelates the two and excites
+    the large, fast power changes of closed-loop operation; the model's multi-step predictions on
+    closed-loop data improve about twofold (see the loop issue note). ``startup_s = (lo, hi)``
+    starts with every heater at p_max for a random time in [lo, hi): a servo start-up from cold.
+    """
+    from thermorust.excitation import Excitation
+
+    if n_samples < 1 or n_heaters < 1:
+        raise ValueError(f"n_samples = {n_samples} and n_heaters = {n_heaters} must be >= 1")
+    if not sample_time_s <= min_hold_s < max_hold_s:
+        raise ValueError(f"need sample_time_s <= min_hold_s < max_hold_s, got {sample_time_s}, {min_hold_s}, {max_hold_s}")
+    rng = np.random.default_rng(seed)
+    lo, hi = int(round(min_hold_s / sample_time_s)), int(round(max_hold_s / sample_time_s))
+    u = np.empty((n_samples, n_heaters))
+    k0 = 0
+    if startup_s is not None:
+        k0 = min(n_samples, int(rng.integers(int(startup_s[0] / sample_time_s), int(startup_s[1] / sample_time_s))))
+        u[:k0] = p_max_w
+    for h in range(n_heaters):
+        k = k0
+        while k < n_samples:
+            hold = int(rng.integers(lo, hi))
+            if rng.random() < extreme_fraction:
+                level = float(rng.choice([0.0, p_max_w]))
+            else:
+                level = float(rng.uniform(0.0, p_max_w))
+            u[k:k + hold, h] = level
+            k += hold
+    params = {"kind": "random_levels", "n_heaters": n_heaters, "n_samples": n_samples, "seed": seed,
+              "sample_time_s": sample_time_s, "p_max_w": p_max_w, "min_hold_s": min_hold_s,
+              "max_hold_s": max_hold_s, "extreme_fraction": extreme_fraction,
+              "startup_s": None if startup_s is None else list(startup_s)}
+    # Excitation.to_json() writes {"kind": "prbs_staircase", **params}: params' kind wins.
+    return Excitation(u, float(sample_time_s), int(seed), params)
+
+
+def staircase_excitation(n_heaters: int, n_samples: int, seed: int, sample_time_s: float = 6.0) -> Any:
     """The paper's PRBS staircase squeezed into ``n_samples``: every band gets its share.
 
     With 20000 samples this is the paper's experiment (200-minute stages); a shorter experiment
@@ -136,24 +183,44 @@ def identification_excitation(n_heaters: int, n_samples: int, seed: int, sample_
 
 
 def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: bool = False,
-             progress: bool = True) -> tuple[Any, Any, Path, Path]:
-    """Excitation experiment on the simulator, then the NARX fit. Returns (dataset, model, paths)."""
+             excitation: str = "random-levels", progress: bool = True) -> tuple[Any, Any, Path, Path]:
+    """Excitation experiment(s) on the simulator, then the NARX fit.
+
+    ``excitation``: ``random-levels`` (default), ``staircase`` (the paper's), or ``both`` (two
+    experiments of n_samples / 2 each, fitted together without joining them). Returns
+    (dataset used for validation, model, dataset path, model path).
+    """
     from thermorust.dataset import generate_dataset
     from thermorust.narx import FitOptions, fit_narx
     from thermorust.simulator import SimulatedPlant
 
+    if excitation not in EXCITATIONS:
+        raise CliError(f"--excitation {excitation!r}; allowed: {', '.join(EXCITATIONS)}")
     out_dir.mkdir(parents=True, exist_ok=True)
-    with SimulatedPlant(config, seed=seed) as plant:
-        exc = identification_excitation(plant.n_heaters, n_samples, seed)
-        t0 = time.perf_counter()
-        dataset = generate_dataset(plant, exc)
-    if progress:
-        _say(f"  identification experiment: {n_samples} samples ({n_samples * 6 / 3600:.1f} h simulated) "
-             f"in {time.perf_counter() - t0:.1f} s")
-    ds_path = out_dir / "dataset.npz"
-    dataset.save(ds_path)
     t0 = time.perf_counter()
-    model = fit_narx(dataset, FitOptions(nonlinear=not linear))
+    datasets = []
+    with SimulatedPlant(config, seed=seed) as plant:
+        h = plant.n_heaters
+        if excitation == "both":
+            n_half = max(n_samples // 2, 1)
+            plans = [staircase_excitation(h, n_half, seed), random_level_excitation(h, n_half, seed, p_max_w=plant.p_max_w)]
+        elif excitation == "staircase":
+            plans = [staircase_excitation(h, n_samples, seed)]
+        else:
+            plans = [random_level_excitation(h, n_samples, seed, p_max_w=plant.p_max_w)]
+        for exc in plans:
+            plant.reset()
+            datasets.append(generate_dataset(plant, exc))
+    if progress:
+        _say(f"  identification experiment ({excitation}): {n_samples} samples "
+             f"({n_samples * 6 / 3600:.1f} h simulated) in {time.perf_counter() - t0:.1f} s")
+    ds_path = out_dir / "dataset.npz"
+    datasets[-1].save(ds_path)  # the last experiment: its tail is the validation test set
+    for i, ds in enumerate(datasets[:-1]):
+        ds.save(out_dir / f"dataset_{i + 1}.npz")
+    dataset = datasets[-1]
+    t0 = time.perf_counter()
+    model = fit_narx(datasets, FitOptions(nonlinear=not linear))
     if progress:
         _say(f"  NARX fit in {time.perf_counter() - t0:.1f} s")
     model_path = out_dir / "model.json"
@@ -210,7 +277,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_identify(args: argparse.Namespace) -> int:
     config = _plant_config(args.config)
     _, _, ds_path, model_path = identify(config, args.samples, args.seed, Path(args.out), linear=args.linear,
-                                         progress=_progress(args))
+                                         excitation=args.excitation, progress=_progress(args))
     _say(f"wrote {ds_path} and {model_path}")
     return 0
 
@@ -298,7 +365,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             bar.update(1)
 
     try:
-        dataset, model, ds_path, model_path = identify(config, args.samples, args.seed, out, progress=progress)
+        dataset, model, ds_path, model_path = identify(config, args.samples, args.seed, out,
+                                                       excitation=args.excitation, progress=progress)
         done("identify")
         validation = validate(model, dataset)
         write_validation(validation, out)
@@ -349,6 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"experiment length in 6 s samples (default {FULL_SAMPLES}, the paper's)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--linear", action="store_true", help="fit the linear ARX model instead of the wavelet NARX")
+    sp.add_argument("--excitation", choices=EXCITATIONS, default="random-levels",
+                    help="identification input: random-levels (default), the paper's staircase, or both")
     sp.add_argument("--out", required=True, help="directory for dataset.npz and model.json")
     progress_flag(sp)
     sp.set_defaults(func=cmd_identify)
@@ -389,6 +459,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--samples", type=_positive_int("--samples"), default=6000,
                     help="identification samples (default 6000 = 10 h simulated; the paper used 20000)")
     sp.add_argument("--scenario", default="paper-sim")
+    sp.add_argument("--excitation", choices=EXCITATIONS, default="random-levels")
     sp.add_argument("--duration", type=_positive_float("--duration"), help="override the closed-loop length (s)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")

@@ -145,7 +145,7 @@ class NarxMpcController:
         self.n_heaters = int(model.n_heaters)
         self.na = int(model.output_lags)
         self.nb = int(model.input_lags)
-        self._core = model.to_rust()
+        self._core = _rust_or_python(model)
         self._mpc = _make_mpc(self.settings.mpc_settings())
         z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
         self._nxi = z * na + h * (nb - 1)
@@ -262,6 +262,22 @@ class NarxMpcController:
         e = np.zeros(self._nxi)
         e[:z] = f_aff
         return a, b, e
+
+
+class _PythonNarx:
+    """The NARX model's own (numpy) linearize/evaluate, for models without a Rust twin."""
+
+    def __init__(self, model: Any) -> None:
+        self.linearize = model.linearize
+        self.evaluate = model.predict
+
+
+def _rust_or_python(model: Any) -> Any:
+    try:
+        return model.to_rust()
+    except (ImportError, AttributeError) as err:
+        log.warning("no Rust twin of the NARX model (%s); linearizing in numpy, which is slower", err)
+        return _PythonNarx(model)
 
 
 def _make_mpc(settings: dict[str, Any]) -> Any:
