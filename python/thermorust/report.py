@@ -62,37 +62,34 @@ def metrics_table(metrics: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+PAPER_ZONE1_FIT = {1: 98.58, 10: 97.59, 30: 94.41, 50: 91.47, 80: 87.78, 100: 85.73}
+
+
 def _validation_section(validation: dict[str, Any]) -> list[str]:
-    """A compact view of the NARX validation result (whatever keys it carries)."""
-    out = ["## Model validation", ""]
-    table = _fit_table(validation)
-    if table:
-        out += table
+    """N-step-ahead fits of the NARX validation (thermorust.validation) beside the paper's zone 1."""
+    out = ["## Model validation (NARX, held-out test segment)", ""]
+    n_step = validation.get("n_step")
+    summary = validation.get("summary")
+    if isinstance(n_step, dict) and isinstance(summary, dict):
+        out += ["| N (steps ahead) | paper fit zone 1 [%] | paper fit mean / min [%] | MATLAB fit mean / min [%] "
+                "| paper's zone 1 [%] |", "|---|---|---|---|---|"]
+        for h, row in summary.items():
+            z1 = n_step.get(h, {}).get("paper_fit", [None])[0]
+            paper = PAPER_ZONE1_FIT.get(int(h))
+            out.append(
+                f"| {h} | {_fmt(z1)} | {_fmt(row.get('paper_fit_mean'))} / {_fmt(row.get('paper_fit_min'))} "
+                f"| {_fmt(row.get('matlab_fit_mean'))} / {_fmt(row.get('matlab_fit_min'))} "
+                f"| {'' if paper is None else paper} |"
+            )
+        out += ["", "Paper fit = 100 (1 - RMSE / (max - min)); MATLAB fit = 100 (1 - |y - yhat| / |y - mean y|).", ""]
+        res = validation.get("residuals")
+        if isinstance(res, dict):
+            share = res.get("autocorrelation_share_inside")
+            if isinstance(share, list) and share:
+                out += [f"Residual autocorrelation inside the 99 % band: {100 * sum(share) / len(share):.0f} % of "
+                        f"lags (mean over zones).", ""]
     else:
-        out += ["```json", json.dumps(validation, indent=1, default=str)[:4000], "```"]
-    return out + [""]
-
-
-def _fit_table(validation: dict[str, Any]) -> list[str]:
-    """Mean over zones of each per-horizon fit list found in the validation dict."""
-    rows = []
-    for key, value in validation.items():
-        if not isinstance(value, dict):
-            continue
-        cells = []
-        for horizon, per_zone in value.items():
-            if isinstance(per_zone, list) and per_zone and all(isinstance(v, (int, float)) for v in per_zone):
-                cells.append((str(horizon), sum(per_zone) / len(per_zone), per_zone[0]))
-        if cells:
-            rows.append((key, cells))
-    if not rows:
-        return []
-    out: list[str] = []
-    for key, cells in rows:
-        out += [f"**{key}** (mean over zones; zone 1 in brackets)", "",
-                "| N | " + " | ".join(h for h, _, _ in cells) + " |",
-                "|---|" + "---|" * len(cells),
-                "| fit [%] | " + " | ".join(f"{m:.2f} ({z1:.2f})" for _, m, z1 in cells) + " |", ""]
+        out += ["```json", json.dumps(validation, indent=1, default=str)[:4000], "```", ""]
     return out
 
 
