@@ -49,19 +49,32 @@ class ControllerSettings:
 
     Costs are in deg C^2 (tracking) and W^2 (moves): beta = 1e-4 makes a 100 W move cost as much
     as a 1 deg C error held for one step.
+
+    Why nc = 1 (one move, then held over the 2-minute horizon): the NARX model cannot see the
+    heat stored in the ceramic heaters (their surface lags the command by ~100-230 s), so it
+    under-predicts how far a zone keeps rising after its neighbours are cut. With nc >= 2 the QP
+    plans "full power now, off later" and trusts that prediction: 2-4.5 C overshoot on models from
+    three identification seeds. A held input must stay safe over the whole horizon, which cuts
+    earlier: <= 0.16 C overshoot on the same models, settling 378-390 s, and a 30-variable QP.
+    The output bound is imposed at six spread steps, not all 20: the predictions between them are
+    smooth, and the QP gets 4x fewer rows. disturbance_gain = 0.5 filters the one-step residual:
+    with 1.0 some models' residual noise, amplified by the autoregression over the horizon, keeps
+    the inputs swinging; with 0.05 the estimate lags the start-up transient and overshoot grows.
     """
 
-    np: int = 30                 # prediction horizon [samples] (30 x 6 s = 3 min, ~ the sheet's time constant)
-    nc: int = 3                  # control horizon [moves]; inputs held after nc
+    np: int = 20                 # prediction horizon [samples] (20 x 6 s = 2 min)
+    nc: int = 1                  # control horizon [moves]; inputs held after nc (see the class notes)
     alpha: float = 1.0           # tracking weight [1/C^2]
     beta: float = 1e-4           # move weight [1/W^2]
+    # prediction steps (1-based) that carry the soft output bound; None = step 1 and 10/25/50/75/100 % of np
+    constraint_steps: tuple[int, ...] | None = None
     t_over: float = 0.0          # allowed overshoot above the reference [C] (paper: 0)
     slack_linear: float = 1e3    # soft output bound penalty, linear part
     slack_quadratic: float = 1e3  # soft output bound penalty, quadratic part
     du_max: float | None = None  # optional move limit [W per sample]
     fallback: str = "hold_previous"  # input applied when a solve fails: hold_previous | all_off
     disturbance: str = "equation"    # offset-free correction: equation | none
-    disturbance_gain: float = 1.0    # filter gain of d in (0, 1]; 1 = newest residual only
+    disturbance_gain: float = 0.5    # filter gain of d in (0, 1]; 1 = newest residual only
     max_iter: int = 100              # interior-point iterations per solve
     p_max_w: float = 500.0           # heater upper bound [W] (lower bound 0)
     extra: dict[str, Any] = field(default_factory=dict)  # passed through to the MPC core settings
@@ -83,6 +96,14 @@ class ControllerSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo or (strict and v == lo):
                 raise ValueError(f"controller setting {name} = {v!r} must be a finite number {'>' if strict else '>='} {lo}")
+        if self.constraint_steps is not None:
+            steps = self.constraint_steps
+            if (isinstance(steps, (str, bytes)) or not hasattr(steps, "__iter__") or not steps
+                    or not all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= self.np for k in steps)):
+                raise ValueError(
+                    f"controller setting constraint_steps = {steps!r} must be a non-empty list of steps in 1..np = {self.np}"
+                )
+            object.__setattr__(self, "constraint_steps", tuple(sorted(set(steps))))
         if self.du_max is not None and (not isinstance(self.du_max, (int, float)) or not self.du_max > 0):
             raise ValueError(f"controller setting du_max = {self.du_max!r} must be a number > 0 or absent")
         if self.fallback not in FALLBACKS:
@@ -102,10 +123,18 @@ class ControllerSettings:
         return cls(**data)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        if d["constraint_steps"] is not None:
+            d["constraint_steps"] = list(d["constraint_steps"])
+        return d
 
     def with_overrides(self, overrides: dict[str, Any]) -> "ControllerSettings":
         return ControllerSettings.from_dict({**self.to_dict(), **overrides})
+
+    def output_constraint_steps(self) -> tuple[int, ...]:
+        if self.constraint_steps is not None:
+            return self.constraint_steps
+        return tuple(sorted({1} | {max(1, int(round(self.np * f))) for f in (0.1, 0.25, 0.5, 0.75, 1.0)}))
 
     def mpc_settings(self) -> dict[str, Any]:
         """The MPC core's settings (JSON schema of mpc_core::MpcSettings)."""
@@ -118,6 +147,7 @@ class ControllerSettings:
             "u_max": float(self.p_max_w),
             "output_upper": True,
             "t_over": float(self.t_over),
+            "constraint_steps": list(self.output_constraint_steps()),
             "slack_linear": float(self.slack_linear),
             "slack_quadratic": float(self.slack_quadratic),
             "fallback": self.fallback,
