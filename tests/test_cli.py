@@ -85,3 +85,43 @@ def test_argparse_rejects_bad_numbers(capsys: pytest.CaptureFixture[str]) -> Non
         main(["demo", "--out", "x", "--samples", "-5"])
     assert exc.value.code == 2
     assert "--samples must be >= 1" in capsys.readouterr().err
+
+
+def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path) -> None:
+    """Small demo (identify, fit, validate, closed loop, report), then `run` with its model."""
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--samples", "1200", "--duration", "120", "--no-progress"]) == 0
+    for name in ("metrics.json", "validation.json", "report.md", "model.json", "zone_errors.png",
+                 "heater_inputs.png", "sheet_maps_sheet.png", "runs.sqlite"):
+        assert (out / name).is_file(), name
+    assert "Model validation" in (out / "report.md").read_text()
+    v = json.loads((out / "validation.json").read_text())
+    assert v["n_zones"] == 15
+    run_out = tmp_path / "run"
+    db = tmp_path / "runs.sqlite"
+    assert main(["run", "paper-sim", "--model", str(out / "model.json"), "--duration", "60", "--store", str(db),
+                 "--out", str(run_out), "--no-progress", "--set", "np=10"]) == 0
+    for metrics_file, store_path in ((out / "metrics.json", out / "runs.sqlite"), (run_out / "metrics.json", db)):
+        m = read_metrics(metrics_file)
+        with RunStore(store_path) as store:
+            run = store.load_run(m["run_id"])
+            info = store.run_info(m["run_id"])
+        assert info["status"] == "completed" and info["model_sha256"] and info["plant_kind"] == "SimulatedPlant"
+        recomputed = compute_metrics(run.time_s, run.temperatures_c, run.reference_c, run.step_time_s, run.fallback)
+        assert {k: m[k] for k in recomputed} == recomputed
+        assert m["fallback_steps"] == 0
+        assert np.all((run.powers_w >= 0) & (run.powers_w <= 500))
+    assert info["controller"]["np"] == 10 and run.n_samples == 11
+    assert [t for t, kind, _ in run.snapshots if kind == "sheet_c"] == []  # 60 s run: no paper snapshot time inside
+    with RunStore(out / "runs.sqlite") as store:
+        snaps = store.load_run(read_metrics(out / "metrics.json")["run_id"]).snapshots
+    assert sorted({t for t, _, _ in snaps}) == [100.0] and {k for _, k, _ in snaps} == {"camera_c", "sheet_c"}
+
+
+def test_simulate_writes_a_csv(tmp_path: Path) -> None:
+    out = tmp_path / "sim.csv"
+    assert main(["simulate", "--power", "300", "--duration", "120", "--out", str(out)]) == 0
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert data.shape == (20, 16) and np.all(np.diff(data[:, 1]) >= -0.2)  # heating up from ambient
+    assert main(["simulate", "--power", "1,2", "--out", str(out)]) == 2
+    assert main(["simulate", "--power", "600", "--out", str(out)]) == 2

@@ -78,3 +78,64 @@ def test_zone_count_mismatch_is_refused(linear_model: Any, tmp_path: Path) -> No
     bad = Scenario(name="t", reference_c=(100.0, 100.0), duration_s=60.0)
     with RunStore(tmp_path / "r.sqlite") as store, pytest.raises(ValueError, match="2 zone references.*3 zones"):
         run_closed_loop(ModelPlant(linear_model), NarxMpcController(linear_model), bad, store)
+
+
+KILLED_RUN = """
+import sys
+sys.path.insert(0, {tests!r})
+import test_loop_controller as t
+from thermorust.controller import ControllerSettings, NarxMpcController
+from thermorust.runner import run_closed_loop
+from thermorust.scenario import Scenario
+from thermorust.store import RunStore
+model = t.linear_model.__wrapped__()
+scenario = Scenario(name="long", reference_c=tuple(t.REF), duration_s=60000.0, snapshot_times_s=())
+with RunStore({db!r}) as store:
+    run_closed_loop(t.ModelPlant(model), NarxMpcController(model, ControllerSettings(np=20, nc=3)), scenario, store)
+"""
+
+
+def test_sigkilled_closed_loop_keeps_every_committed_sample_intact(linear_model: Any, tmp_path: Path) -> None:  # noqa: F811
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    db = tmp_path / "runs.sqlite"
+    code = KILLED_RUN.format(tests=str(Path(__file__).parent), db=str(db))
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.monotonic() + 60
+        n = 0
+        while n < 30 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            if db.exists():
+                with RunStore(db) as store:
+                    ids = store.run_ids()
+                    n = store.run_info(ids[-1])["n_samples"] if ids else 0
+        assert n >= 30, "the run did not get going"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    with RunStore(db) as store:
+        rid = store.resolve("latest")
+        info = store.run_info(rid)
+        run = store.load_run(rid)
+    assert info["status"] == "running" and run.n_samples >= 30
+    assert np.array_equal(run.k, np.arange(run.n_samples))
+    # The plant and controller are deterministic: replaying the same loop must reproduce every
+    # committed sample exactly (timings aside).
+    plant = ModelPlant(linear_model)
+    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
+    plant.reset()
+    ctrl.reset(plant.zone_temperatures())
+    for k in range(run.n_samples):
+        y = plant.zone_temperatures()
+        st = ctrl.step(y, REF)
+        assert np.array_equal(run.temperatures_c[k], y) and np.array_equal(run.powers_w[k], st.u), k
+        assert np.array_equal(run.disturbance_c[k], st.disturbance_c), k
+        plant.apply(st.u)
+        plant.advance(6.0)

@@ -17,6 +17,7 @@ import numpy as np
 
 DEFAULT_STORE = "thermorust-runs.sqlite"
 FULL_SAMPLES = 20000  # the paper's identification experiment (6 s x 20000 = 33 h)
+DEMO_SAMPLES = 12000  # enough for the random-level experiment; keeps the demo well under 3 minutes
 
 
 class CliError(Exception):
@@ -456,8 +457,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("demo", help="the whole pipeline: identify, fit, validate, closed loop, report")
     sp.add_argument("--out", required=True, help="directory for everything the demo writes")
-    sp.add_argument("--samples", type=_positive_int("--samples"), default=6000,
-                    help="identification samples (default 6000 = 10 h simulated; the paper used 20000)")
+    sp.add_argument("--samples", type=_positive_int("--samples"), default=DEMO_SAMPLES,
+                    help=f"identification samples (default {DEMO_SAMPLES} = 20 h simulated; the paper used 20000)")
     sp.add_argument("--scenario", default="paper-sim")
     sp.add_argument("--excitation", choices=EXCITATIONS, default="random-levels")
     sp.add_argument("--duration", type=_positive_float("--duration"), help="override the closed-loop length (s)")

@@ -106,6 +106,9 @@ class Scenario:
             if key not in _KNOWN_KEYS or key == "schema_version":
                 raise ValueError(f"unknown scenario field {key!r}; allowed: {sorted(_KNOWN_KEYS - {'schema_version'})}")
             data[key] = value
+        if "duration_s" in changes and "snapshot_times_s" not in changes:
+            # a shortened run keeps the snapshot times that still fall inside it
+            data["snapshot_times_s"] = [t for t in data["snapshot_times_s"] if t <= float(changes["duration_s"])]
         return Scenario.from_dict(data)
 
     @classmethod
