@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -92,6 +93,8 @@ class SagConfig:
     max_m: float = 0.03
     glass_transition_c: float = 80.0
     softening_scale_k: float = 40.0
+    #: False: per-pair Chebyshev interpolant of the exact view factors in the gap (~1e-13)
+    exact_view_factors: bool = False
 
 
 @dataclass(frozen=True)
@@ -138,6 +141,9 @@ def _coerce(section: str, cls: type, name: str, value: Any) -> Any:
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"invalid {where} = {value!r}: allowed a number")
+    if not math.isfinite(value):
+        # JSON cannot carry it to Rust, so it is caught here.
+        raise ValueError(f"invalid {where} = {value}: allowed a finite number")
     return float(value)
 
 
