@@ -1,0 +1,91 @@
+"""NARX-MPC controller step time on paper-sim, with its breakdown, side by side with the paper.
+
+One controller step = re-linearize the NARX model (Rust) + build the xi-model (numpy) + condense
+and solve the QP (Rust, clarabel). The closed loop runs on the nominal simulator; every step's
+wall time and clarabel's own solve time are recorded, and the NARX pieces are timed alone on the
+same regressors, in Rust and in numpy.
+
+    python benchmarks/loop_step.py --model model.json
+    python benchmarks/loop_step.py --samples 12000        # identify a model first (as the demo does)
+
+Prints mean / p50 / p99 in ms, the share of each part, and the ratios to the paper's 90 ms and
+to this project's 1 ms target. Numbers depend on machine load: the load average is printed too.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from thermorust.controller import ControllerSettings, NarxMpcController
+from thermorust.narx import NarxModel
+from thermorust.runner import run_closed_loop
+from thermorust.scenario import load_scenario, simulated_plant
+from thermorust.store import RunStore
+
+PAPER_STEP_MS = 90.0
+TARGET_STEP_MS = 1.0
+
+
+def _stats(ms: np.ndarray) -> str:
+    return f"mean {ms.mean():7.3f}  p50 {np.median(ms):7.3f}  p99 {np.percentile(ms, 99):7.3f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--model", help="NARX model.json (default: identify one on the simulator)")
+    ap.add_argument("--samples", type=int, default=12000)
+    ap.add_argument("--repeat", type=int, default=300, help="timing repetitions of the NARX pieces")
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="thermorust-bench-"))
+    if args.model:
+        model_path = Path(args.model)
+    else:
+        from thermorust.cli import identify
+        from thermorust.config import PlantConfig
+
+        _, _, _, model_path = identify(PlantConfig.default(), args.samples, 0, tmp, progress=False)
+    model = NarxModel.load(model_path)
+    scenario = load_scenario("paper-sim")
+    ctrl = NarxMpcController(model, ControllerSettings(), model_path=str(model_path))
+    with RunStore(tmp / "runs.sqlite") as store:
+        res = run_closed_loop(simulated_plant(scenario), ctrl, scenario, store, model_path=model_path)
+        run = store.load_run(res.run_id)
+    step_ms = run.step_time_s * 1e3
+    solve_ms = run.solve_time_s * 1e3
+
+    # The NARX pieces alone, on the loop's own operating points.
+    core, xs = ctrl._core, []
+    for k in range(2, run.n_samples, max(1, run.n_samples // 50)):
+        xs.append(np.concatenate([run.temperatures_c[k], run.temperatures_c[k - 1], run.powers_w[k], run.powers_w[k - 1]]))
+    reps = max(1, args.repeat // len(xs))
+
+    def per_call_ms(fn) -> float:
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            for x in xs:
+                fn(x)
+        return (time.perf_counter() - t0) / (reps * len(xs)) * 1e3
+
+    lin_rust = per_call_ms(core.linearize) + per_call_ms(core.evaluate)
+    lin_numpy = per_call_ms(model.linearize) + per_call_ms(model.predict)
+    other = step_ms.mean() - solve_ms.mean() - lin_rust
+
+    load = os.getloadavg()
+    print(f"paper-sim closed loop, {run.n_samples} steps, model {model_path} (load average {load[0]:.1f} on "
+          f"{os.cpu_count()} cores)")
+    print(f"  controller step [ms]       {_stats(step_ms)}")
+    print(f"  clarabel solve [ms]        {_stats(solve_ms)}   ({100 * solve_ms.mean() / step_ms.mean():.0f} % of the step)")
+    print(f"  NARX linearize+evaluate    Rust {lin_rust:.4f} ms   numpy {lin_numpy:.4f} ms   (numpy / Rust = {lin_numpy / lin_rust:.1f}x)")
+    print(f"  rest (xi-model, condensing, bindings) {other:.3f} ms")
+    print(f"  ratio to the paper's {PAPER_STEP_MS:g} ms: {PAPER_STEP_MS / step_ms.mean():.0f}x faster;"
+          f" to the {TARGET_STEP_MS:g} ms target: {step_ms.mean() / TARGET_STEP_MS:.2f}x")
+    print(f"  metrics: {res.metrics}")
+
+
+if __name__ == "__main__":
+    main()
