@@ -125,3 +125,25 @@ def test_simulate_writes_a_csv(tmp_path: Path) -> None:
     assert data.shape == (20, 16) and np.all(np.diff(data[:, 1]) >= -0.2)  # heating up from ambient
     assert main(["simulate", "--power", "1,2", "--out", str(out)]) == 2
     assert main(["simulate", "--power", "600", "--out", str(out)]) == 2
+
+
+def test_random_level_excitation_is_seeded_bounded_and_held() -> None:
+    from thermorust.cli import random_level_excitation
+
+    a = random_level_excitation(4, 3000, seed=7)
+    b = random_level_excitation(4, 3000, seed=7)
+    c = random_level_excitation(4, 3000, seed=8)
+    assert np.array_equal(a.powers_w, b.powers_w) and not np.array_equal(a.powers_w, c.powers_w)
+    u = a.powers_w
+    assert u.shape == (3000, 4) and u.min() >= 0.0 and u.max() <= 500.0
+    for h in range(4):
+        change = np.flatnonzero(np.diff(u[:, h]) != 0) + 1
+        holds = np.diff(np.concatenate([[0], change]))
+        assert holds.min() >= 5  # held at least min_hold_s = 30 s = 5 samples
+        assert np.mean(np.isin(u[:, h], (0.0, 500.0))) > 0.1  # the extremes are visited
+        assert 100 < u[:, h].mean() < 400
+    assert json.loads(a.to_json())["kind"] == "random_levels"
+    s = random_level_excitation(3, 100, seed=1, startup_s=(60.0, 120.0))
+    assert np.all(s.powers_w[:10] == 500.0)
+    with pytest.raises(ValueError, match="min_hold_s"):
+        random_level_excitation(3, 100, seed=1, min_hold_s=3.0)

@@ -64,3 +64,21 @@ def test_bad_files_name_the_problem(tmp_path: Path, body: str, match: str) -> No
 def test_unknown_name_lists_the_shipped_ones() -> None:
     with pytest.raises(ValueError, match="paper-sim"):
         load_scenario("paper-simm")
+
+
+def test_plant_overrides_and_ambient_reach_the_simulator_config(tmp_path: Path) -> None:
+    from thermorust.scenario import plant_config, simulated_plant
+
+    body = GOOD.replace("[50.0, 60.0]", "[50.0] ") + "ambient_c = 25.0\n[plant.environment]\nh_top_w_m2k = 7.5\n"
+    body = body.replace("reference_c = [50.0] ", "reference_c = " + str([60.0] * 15))
+    s = load_scenario(_write(tmp_path, body))
+    cfg = plant_config(s)
+    assert cfg.environment.h_top_w_m2k == 7.5 and cfg.environment.ambient_c == 25.0
+    with simulated_plant(s) as plant:
+        assert plant.n_zones == 15
+        assert np.allclose(plant.zone_temperatures(), 25.0, atol=0.2)  # starts at the scenario's ambient
+    bad = s.with_overrides(plant={"environment": {"h_top": 7.5}})
+    with pytest.raises(ValueError, match=r"environment\.'h_top'"):
+        plant_config(bad)
+    with pytest.raises(ValueError, match="'heaterz'"):
+        plant_config(s.with_overrides(plant={"heaterz": {}}))

@@ -1,7 +1,14 @@
 """``thermorust`` command line: simulate, identify, validate, run, report, export, demo.
 
 Every command prints where it wrote its files. Bad arguments exit with status 2 and one line
-``thermorust: error: ...`` naming the argument; nothing is left half-written silently.
+``thermorust: error: ...`` naming the argument.
+
+Identification experiment: by default ``random-levels`` (independent random power levels per
+heater, held 30-300 s, 30 % of them at 0 or 500 W); ``--excitation staircase`` gives the paper's
+PRBS staircase (section V-A) squeezed into ``--samples``. On paper-sim with the default controller,
+models from five random-level seeds (12000 samples) gave 0.02-0.035 C average error after 1000 s,
+<= 0.2 C overshoot and 372-408 s settling; staircase models 0.07-0.38 C, up to 1.5 C maximum
+error and 378-492 s (see the loop issue note).
 """
 from __future__ import annotations
 
