@@ -97,6 +97,9 @@ def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path) -> None
     assert "Model validation" in (out / "report.md").read_text()
     v = json.loads((out / "validation.json").read_text())
     assert v["n_zones"] == 15
+    assert main(["validate", "--model", str(out / "model.json"), "--dataset", str(out / "dataset.npz"),
+                 "--out", str(tmp_path / "val")]) == 0
+    assert json.loads((tmp_path / "val" / "validation.json").read_text()) == v  # same model, same data
     run_out = tmp_path / "run"
     db = tmp_path / "runs.sqlite"
     assert main(["run", "paper-sim", "--model", str(out / "model.json"), "--duration", "60", "--store", str(db),

@@ -243,9 +243,10 @@ def run_scenario(scenario: Any, model: Any, model_path: str | Path, store: Any, 
     from thermorust.runner import run_closed_loop
     from thermorust.scenario import simulated_plant
 
-    settings = ControllerSettings().with_overrides({**scenario.controller, **(overrides or {})})
-    controller = NarxMpcController(model, settings, model_path=str(model_path))
     plant = simulated_plant(scenario, config)
+    # the heater bound comes from the plant unless the scenario or the user sets it
+    settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides({**scenario.controller, **(overrides or {})})
+    controller = NarxMpcController(model, settings, model_path=str(model_path))
     return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)
 
 
