@@ -139,11 +139,16 @@ def test_constant_bias_is_removed_by_the_disturbance_estimate(linear_model: Any)
     assert np.max(np.abs(ys_none[-20:] - REF)) > 0.15  # without it the bias shows as an offset
 
 
-def test_reference_is_tracked_without_overshoot_on_the_nominal_model(linear_model: Any) -> None:
-    ys, us, _ = _loop(NarxMpcController(linear_model, ControllerSettings(np=30, nc=3)), ModelPlant(linear_model), 150)
-    assert np.max(ys - REF) < 0.5
+@pytest.mark.parametrize("settings", [ControllerSettings(),
+                                      ControllerSettings(np=30, nc=3, constraint_steps=tuple(range(1, 31)))])
+def test_reference_is_tracked_without_overshoot_on_the_nominal_model(linear_model: Any,
+                                                                      settings: ControllerSettings) -> None:
+    ys, us, _ = _loop(NarxMpcController(linear_model, settings), ModelPlant(linear_model), 150)
+    assert np.max(ys - REF) < 0.05  # plant == model: the soft bound y <= r holds
     assert np.max(np.abs(ys[-10:] - REF)) < 0.05
-    assert np.max(us) == pytest.approx(500.0, abs=1e-3)  # saturates at first: the input bound holds
+    assert np.min(us) >= 0.0 and np.max(us) <= 500.0
+    if settings.nc == 3:
+        assert np.max(us) == pytest.approx(500.0, abs=1e-3)  # saturates at first: the input bound holds
 
 
 def test_solver_failure_falls_back_flagged_and_logged(linear_model: Any, caplog: pytest.LogCaptureFixture) -> None:

@@ -56,8 +56,9 @@ class ControllerSettings:
     plans "full power now, off later" and trusts that prediction: 2-4.5 C overshoot on models from
     three identification seeds. A held input must stay safe over the whole horizon, which cuts
     earlier: <= 0.16 C overshoot on the same models, settling 378-390 s, and a 30-variable QP.
-    The output bound is imposed at six spread steps, not all 20: the predictions between them are
-    smooth, and the QP gets 4x fewer rows. disturbance_gain = 0.5 filters the one-step residual:
+    The output bound is imposed at steps 1, 5 and 20, not all 20: the predictions between them are
+    smooth (same metrics within 0.05 C on five models), and the QP has 7x fewer output rows, which
+    with solver_tol = 1e-6 brings the step from ~1.7 to ~1.0 ms. disturbance_gain = 0.5 filters the one-step residual:
     with 1.0 some models' residual noise, amplified by the autoregression over the horizon, keeps
     the inputs swinging; with 0.05 the estimate lags the start-up transient and overshoot grows.
     """
@@ -66,7 +67,7 @@ class ControllerSettings:
     nc: int = 1                  # control horizon [moves]; inputs held after nc (see the class notes)
     alpha: float = 1.0           # tracking weight [1/C^2]
     beta: float = 1e-4           # move weight [1/W^2]
-    # prediction steps (1-based) that carry the soft output bound; None = step 1 and 10/25/50/75/100 % of np
+    # prediction steps (1-based) that carry the soft output bound; None = 1, np/4 and np
     constraint_steps: tuple[int, ...] | None = None
     t_over: float = 0.0          # allowed overshoot above the reference [C] (paper: 0)
     slack_linear: float = 1e3    # soft output bound penalty, linear part
@@ -76,6 +77,7 @@ class ControllerSettings:
     disturbance: str = "equation"    # offset-free correction: equation | none
     disturbance_gain: float = 0.5    # filter gain of d in (0, 1]; 1 = newest residual only
     max_iter: int = 100              # interior-point iterations per solve
+    solver_tol: float = 1e-6         # clarabel gap and feasibility tolerances (C, W scale)
     p_max_w: float = 500.0           # heater upper bound [W] (lower bound 0)
     extra: dict[str, Any] = field(default_factory=dict)  # passed through to the MPC core settings
 
@@ -92,7 +94,7 @@ class ControllerSettings:
             raise ValueError(f"controller setting nc = {self.nc} must be <= np = {self.np}")
         for name, lo, strict in (("alpha", 0.0, True), ("beta", 0.0, False), ("t_over", 0.0, False),
                                  ("slack_linear", 0.0, False), ("slack_quadratic", 0.0, False),
-                                 ("p_max_w", 0.0, True)):
+                                 ("p_max_w", 0.0, True), ("solver_tol", 0.0, True)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo or (strict and v == lo):
                 raise ValueError(f"controller setting {name} = {v!r} must be a finite number {'>' if strict else '>='} {lo}")
@@ -134,7 +136,7 @@ class ControllerSettings:
     def output_constraint_steps(self) -> tuple[int, ...]:
         if self.constraint_steps is not None:
             return self.constraint_steps
-        return tuple(sorted({1} | {max(1, int(round(self.np * f))) for f in (0.1, 0.25, 0.5, 0.75, 1.0)}))
+        return tuple(sorted({1, max(1, int(round(self.np * 0.25))), self.np}))
 
     def mpc_settings(self) -> dict[str, Any]:
         """The MPC core's settings (JSON schema of mpc_core::MpcSettings)."""
@@ -151,7 +153,8 @@ class ControllerSettings:
             "slack_linear": float(self.slack_linear),
             "slack_quadratic": float(self.slack_quadratic),
             "fallback": self.fallback,
-            "solver": {"max_iter": int(self.max_iter)},
+            "solver": {"max_iter": int(self.max_iter), "tol_gap_abs": float(self.solver_tol),
+                       "tol_gap_rel": float(self.solver_tol), "tol_feas": float(self.solver_tol)},
         }
         if self.du_max is not None:
             s["du_max"] = float(self.du_max)
