@@ -71,8 +71,9 @@ def main() -> None:
                 fn(x)
         return (time.perf_counter() - t0) / (reps * len(xs)) * 1e3
 
-    lin_rust = per_call_ms(core.linearize) + per_call_ms(core.evaluate)
-    lin_numpy = per_call_ms(model.linearize) + per_call_ms(model.predict)
+    # what a step calls: the Jacobian at X_op and F at X_op and at X_t
+    lin_rust = per_call_ms(core.jacobian) + 2 * per_call_ms(core.evaluate)
+    lin_numpy = per_call_ms(model.jacobian) + 2 * per_call_ms(model.predict)
     other = step_ms.mean() - solve_ms.mean() - lin_rust
 
     load = os.getloadavg()
@@ -80,7 +81,7 @@ def main() -> None:
           f"{os.cpu_count()} cores)")
     print(f"  controller step [ms]       {_stats(step_ms)}")
     print(f"  clarabel solve [ms]        {_stats(solve_ms)}   ({100 * solve_ms.mean() / step_ms.mean():.0f} % of the step)")
-    print(f"  NARX linearize+evaluate    Rust {lin_rust:.4f} ms   numpy {lin_numpy:.4f} ms   (numpy / Rust = {lin_numpy / lin_rust:.1f}x)")
+    print(f"  NARX jacobian + 2 evaluate Rust {lin_rust:.4f} ms   numpy {lin_numpy:.4f} ms   (numpy / Rust = {lin_numpy / lin_rust:.1f}x)")
     print(f"  rest (xi-model, condensing, bindings) {other:.3f} ms")
     print(f"  ratio to the paper's {PAPER_STEP_MS:g} ms: {PAPER_STEP_MS / step_ms.mean():.0f}x faster;"
           f" to the {TARGET_STEP_MS:g} ms target: {step_ms.mean() / TARGET_STEP_MS:.2f}x")

@@ -168,7 +168,10 @@ def test_exception_inside_the_step_gives_the_fallback(linear_model: Any, caplog:
     assert not st.fallback and np.max(st.u) > 0
 
     class Broken:
-        def linearize(self, x: Any) -> Any:
+        def evaluate(self, x: Any) -> Any:
+            return np.zeros(Z)
+
+        def jacobian(self, x: Any) -> Any:
             raise FloatingPointError("singular Jacobian")
 
     ctrl._core = Broken()

@@ -238,12 +238,18 @@ class NarxMpcController:
         pred = None
         try:
             x_t = self._regressor(self._y_hist, self._u_hist)       # X_t: predicts T(t)
-            # xi_t and the regressor the first prediction uses, X_op = [T(t).., u_guess, u(t-1)..]
-            y_now = np.vstack([y[None, :], self._y_hist[:-1]])     # T(t), ..., T(t-na+1)
-            u_tail = self._u_hist[:-1]                              # u(t-1), ..., u(t-nb+1)
-            xi = self._regressor(y_now, u_tail)
-            x_op = self._regressor(y_now, np.vstack([self._u_guess[None, :], u_tail]))
-            _, _, c_op, _, _, f_op = self._core.linearize(x_op)
+            # X_op = [T(t), ..., T(t-na+1), u_guess(t), u(t-1), ..., u(t-nb+1)]: the regressor the
+            # first prediction uses; xi_t is X_op without u_guess.
+            oy = z * self.na
+            x_op = np.empty_like(x_t)
+            x_op[:z] = y
+            x_op[z:oy] = x_t[:oy - z]
+            x_op[oy:oy + h] = self._u_guess
+            x_op[oy + h:] = x_t[oy:x_t.shape[0] - h]
+            xi = np.concatenate((x_op[:oy], x_op[oy + h:]))
+            # Linearization at X_op: C = dF/dX, f = F(X_op) - C X_op (the affine term of paper eq. 6)
+            c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
+            f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
             if s.disturbance == "equation":
                 d_raw = y - np.asarray(self._core.evaluate(x_t), dtype=np.float64)
                 self._d_hat = self._d_hat + s.disturbance_gain * (d_raw - self._d_hat)
@@ -298,10 +304,10 @@ class NarxMpcController:
 
 
 class _PythonNarx:
-    """The NARX model's own (numpy) linearize/evaluate, for models without a Rust twin."""
+    """The NARX model's own (numpy) jacobian/evaluate, for models without a Rust twin."""
 
     def __init__(self, model: Any) -> None:
-        self.linearize = model.linearize
+        self.jacobian = model.jacobian
         self.evaluate = model.predict
 
 
