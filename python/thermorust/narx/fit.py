@@ -117,28 +117,38 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
     n_samples = xs.shape[0]
 
     basis = build_basis(xs, opts.wavelet, opts.nonlinear and opts.wavelet.max_units > 0)
-    xc = xs - basis.r
-    lin = np.column_stack([np.ones(n_samples), xc @ basis.p])
-    q_lin, _ = np.linalg.qr(lin)
+    # The linear columns [1, (x - r) P] are orthogonal (PCA scores), so projections need no QR
+    # and every solve below is small: few LAPACK calls on big arrays (they crawl when the BLAS
+    # threads compete for busy cores).
+    q_lin, lin_norms = basis.lin_basis, basis.lin_norms
     e_lin = targ - q_lin @ (q_lin.T @ targ)
     phi = candidate_matrix(basis)
     if phi.shape[1]:
         phi_perp = phi - q_lin @ (q_lin.T @ phi)
         gram = phi_perp.T @ phi_perp
         hmat = phi_perp.T @ e_lin
+        del phi_perp
     t_basis = time.perf_counter() - t0
 
     outputs: list[OutputFunction] = []
     zone_info: list[dict[str, Any]] = []
+    npl = q_lin.shape[1]
     for j in range(z):
         sel: list[int] = []
         gcv: list[float] = []
         if phi.shape[1]:
-            res = forward_ols(gram, hmat[:, j], float(e_lin[:, j] @ e_lin[:, j]), n_samples, lin.shape[1], opts.wavelet)
+            res = forward_ols(gram, hmat[:, j], float(e_lin[:, j] @ e_lin[:, j]), n_samples, npl, opts.wavelet)
             sel, gcv = res.selected[: res.n_chosen], res.gcv
-        design = np.column_stack([lin, phi[:, sel]]) if sel else lin
-        coef, *_ = np.linalg.lstsq(design, targ[:, j], rcond=None)
-        npl = lin.shape[1]
+        a_units = np.zeros(0)
+        rest = targ[:, j]
+        if sel:
+            # least squares on [lin, Phi_S]: units from the Gram system of the orthogonalised
+            # candidates, then the linear part from what they leave
+            g_ss = gram[np.ix_(sel, sel)]
+            a_units = np.linalg.lstsq(g_ss, hmat[sel, j], rcond=1e-12)[0]
+            rest = rest - phi[:, sel] @ a_units
+        theta_lin = (q_lin.T @ rest) / lin_norms
+        coef = np.concatenate([theta_lin, a_units])
         s_units, w_units = (
             units_from_selection(basis, sel, coef[npl:]) if sel
             else (UnitSet.empty(basis.q_mat.shape[1]), UnitSet.empty(basis.q_mat.shape[1]))

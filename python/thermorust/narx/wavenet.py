@@ -142,6 +142,9 @@ class SharedBasis:
     cand_centre: FloatArray  # (M, q)
     cand_dilation: FloatArray  # (M,)
     cand_is_wavelet: npt.NDArray[np.bool_]  # (M,)
+    # [1, (x - r) P] = lin_basis diag(lin_norms): orthogonal by construction (PCA scores)
+    lin_basis: FloatArray  # (N, 1 + p), orthonormal columns
+    lin_norms: FloatArray  # (1 + p,)
 
 
 def build_basis(x: FloatArray, opts: WaveletOptions, nonlinear: bool) -> SharedBasis:
@@ -149,15 +152,18 @@ def build_basis(x: FloatArray, opts: WaveletOptions, nonlinear: bool) -> SharedB
     n_samples, n = x.shape
     r = x.mean(axis=0)
     xc = x - r
-    _, s, vt = np.linalg.svd(xc, full_matrices=False)
+    u_svd, s, vt = np.linalg.svd(xc, full_matrices=False)
     keep = s > opts.null_tol * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, dtype=bool)
     p = vt[keep].T.copy()
+    lin_basis = np.column_stack([np.full(n_samples, 1.0 / np.sqrt(n_samples)), u_svd[:, keep]])
+    lin_norms = np.concatenate([[np.sqrt(n_samples)], s[keep]])
     qdim = int(keep.sum())
     if opts.nonlinear_dims is not None:
         qdim = min(qdim, int(opts.nonlinear_dims))
     if not nonlinear or qdim == 0:
         q0 = np.zeros((n, 0))
-        return SharedBasis(r, p, q0, np.zeros((n_samples, 0)), np.zeros((0, 0)), np.zeros(0), np.zeros(0, dtype=bool))
+        return SharedBasis(r, p, q0, np.zeros((n_samples, 0)), np.zeros((0, 0)), np.zeros(0), np.zeros(0, dtype=bool),
+                           lin_basis, lin_norms)
     # whitening: unit variance along every retained principal direction
     q_mat = vt[:qdim].T / (s[:qdim] / np.sqrt(n_samples))
     z = xc @ q_mat
@@ -180,7 +186,7 @@ def build_basis(x: FloatArray, opts: WaveletOptions, nonlinear: bool) -> SharedB
             dil.extend([b] * c.shape[0])
             is_w.extend([wavelet] * c.shape[0])
     cc = np.concatenate(centres, axis=0) if centres else np.zeros((0, qdim))
-    return SharedBasis(r, p, q_mat, z, cc, np.asarray(dil), np.asarray(is_w, dtype=bool))
+    return SharedBasis(r, p, q_mat, z, cc, np.asarray(dil), np.asarray(is_w, dtype=bool), lin_basis, lin_norms)
 
 
 def candidate_matrix(basis: SharedBasis) -> FloatArray:
@@ -239,7 +245,7 @@ def forward_ols(
         a = proj[:k]
         resid_norm = diag - np.einsum("ij,ij->j", a, a)
         num = h - beta[:k] @ a
-        ok = alive & (resid_norm > 1e-10 * diag)
+        ok = alive & (resid_norm > 1e-8 * diag)  # keeps the final Gram solve well conditioned
         if not ok.any():
             break
         score = np.where(ok, num**2 / np.where(ok, resid_norm, 1.0), -1.0)
