@@ -69,3 +69,15 @@ def test_validate_reports_and_figures(tmp_path: Path) -> None:
     assert js["summary"]["1"]["paper_fit_min"] == r["summary"]["1"]["paper_fit_min"]
     for key in ("one_step", "autocorrelation", "cross_correlation_diag", "horizon"):
         assert paths[key].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_command_line_fit_and_validate(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from thermorust.narx.__main__ import main
+
+    make_dataset(n_stage=60, noise=0.02).save(tmp_path / "exp.npz")
+    assert main(["fit", str(tmp_path / "exp.npz"), "--out", str(tmp_path / "m.json"), "--units", "3",
+                 "--nonlinear-dims", "2"]) == 0
+    assert main(["validate", str(tmp_path / "m.json"), str(tmp_path / "exp.npz"), "--out-dir", str(tmp_path / "v")]) == 0
+    js = json.loads((tmp_path / "v" / "validation.json").read_text())
+    assert js["horizons"] == [1, 10, 30, 50, 80, 100]
+    assert "units per zone [3, 3, 3]" in capsys.readouterr().out
