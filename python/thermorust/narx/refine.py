@@ -63,7 +63,17 @@ def refine_output(f: OutputFunction, xs: FloatArray, target: FloatArray, max_nfe
 
     theta0 = _pack(f)
     r0 = resid(theta0)
-    sol = least_squares(resid, theta0, jac=jac, method="trf", max_nfev=max_nfev, x_scale="jac")
+    # log-dilations stay within e^{+-4} of the OLS choice: an unbounded trust-region step can
+    # overflow exp() and the units would leave the data
+    lo = np.full(theta0.shape, -np.inf)
+    hi = np.full(theta0.shape, np.inf)
+    pos = 1 + f.l.shape[0]
+    for u in (f.scaling, f.wavelets):
+        k = len(u)
+        lo[pos + k : pos + 2 * k] = theta0[pos + k : pos + 2 * k] - 4.0
+        hi[pos + k : pos + 2 * k] = theta0[pos + k : pos + 2 * k] + 4.0
+        pos += k * (q + 2)
+    sol = least_squares(resid, theta0, jac=jac, method="trf", max_nfev=max_nfev, x_scale="jac", bounds=(lo, hi))
     if float(sol.fun @ sol.fun) < float(r0 @ r0):
         return _unpack(f, sol.x)
     return f
