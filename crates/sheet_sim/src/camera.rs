@@ -3,7 +3,10 @@
 //!
 //! Noise is counter-based: pixel p of frame f gets a value that depends only on (seed, f, p),
 //! so the fast path can draw only the ROI pixels and still produce the exact counts of the
-//! full frame. Zone means sum integer counts, which makes them independent of summation order.
+//! full frame. Pixel p takes 16-bit lane p % 4 of a SplitMix64 hash of (frame key, p / 4); 12
+//! of those bits index 4096 equiprobable normal quantiles scaled to unit variance, times NETD.
+//! Counts = floor(T / 0.04 + 0.5 + noise) in 48.16 fixed point, clamped to Mono14.
+//! Zone means sum integer counts, which makes them independent of summation order.
 use crate::config::{PlantConfig, KELVIN};
 use crate::error::{invalid, Result};
 
@@ -259,6 +262,25 @@ impl Camera {
 
     /// Zone means (deg C) of the frame `render` would give, drawing only ROI pixels.
     pub fn zone_means_fast(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked above).
+                unsafe { self.zone_means_avx2(sheet_k, seed, frame, out) };
+                return;
+            }
+        }
+        self.zone_means_kernel(sheet_k, seed, frame, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn zone_means_avx2(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
+        self.zone_means_kernel(sheet_k, seed, frame, out)
+    }
+
+    #[inline(always)]
+    fn zone_means_kernel(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         let key = frame_key(seed, frame);
         let ts = self.scaled(sheet_k);
         let mut buf = Vec::with_capacity(self.width);
