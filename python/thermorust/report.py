@@ -50,7 +50,7 @@ def _met(key: str, v: Any) -> str:
 
 def metrics_table(metrics: dict[str, Any]) -> str:
     lines = [
-        "| metric | this run | paper NARX-MPC (sim, Table III) | target | met |",
+        "| metric | this run | paper NARX-MPC (sim, Table III) | target (paper-sim) | met |",
         "|---|---|---|---|---|",
     ]
     for key in METRIC_KEYS:
