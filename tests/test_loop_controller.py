@@ -14,87 +14,13 @@ from typing import Any
 import numpy as np
 import pytest
 
+from loop_harness import REF, Z, ModelPlant, arx_step, fit_linear_model
 from thermorust.controller import ControllerSettings, NarxMpcController
-from thermorust.dataset import Dataset
-from thermorust.excitation import prbs_staircase
-from thermorust.narx import FitOptions, fit_narx
-
-Z = 3
-A1, A2 = 1.3, -0.32  # poles 0.97 and 0.33: a 200 s time constant at 6 s
-G = 0.012 * np.array([[1.0, 0.3, 0.05], [0.3, 1.0, 0.3], [0.05, 0.3, 1.0]])
-C0 = (1 - A1 - A2) * 21.0  # rest at 21 C with heaters off
-REF = np.array([150.0, 120.0, 100.0])
-
-
-def arx_step(y1: np.ndarray, y2: np.ndarray, u1: np.ndarray) -> np.ndarray:
-    return A1 * y1 + A2 * y2 + G @ u1 + C0
 
 
 @pytest.fixture(scope="module")
 def linear_model() -> Any:
-    ex = prbs_staircase(Z, stage_minutes=30.0, min_hold_s=36.0, seed=1)
-    u = ex.powers_w
-    y = np.empty((u.shape[0], Z))
-    y[0] = y[1] = 21.0
-    for k in range(2, u.shape[0]):
-        y[k] = arx_step(y[k - 1], y[k - 2], u[k - 1])
-    return fit_narx(Dataset(u, y, 6.0), FitOptions(nonlinear=False, train_fraction=1.0))
-
-
-class ModelPlant:
-    """Plant protocol on top of a NARX model: T(t+1) = F(X_{t+1}) + bias (whole samples only)."""
-
-    def __init__(self, model: Any, bias: np.ndarray | None = None, ts: float = 6.0) -> None:
-        self.model, self.ts = model, ts
-        self.bias = np.zeros(model.n_zones) if bias is None else bias
-        self.applied: list[np.ndarray] = []
-        self.closed = 0
-        self.reset()
-
-    n_heaters = property(lambda self: self.model.n_heaters)
-    n_zones = property(lambda self: self.model.n_zones)
-    p_max_w = property(lambda self: 500.0)
-    time_s = property(lambda self: self._t)
-
-    def reset(self) -> None:
-        m = self.model
-        self._y = [np.full(m.n_zones, 21.0)] * m.output_lags
-        self._u = [np.zeros(m.n_heaters)] * m.input_lags
-        self._cmd = np.zeros(m.n_heaters)
-        self._t = 0.0
-        self._pending = 0.0
-
-    def apply(self, powers_w: Any) -> None:
-        p = np.asarray(powers_w, dtype=float)
-        assert p.shape == (self.n_heaters,) and np.all(p >= 0) and np.all(p <= 500.0), p
-        self._cmd = p.copy()
-        self.applied.append(self._cmd)
-
-    def advance(self, seconds: float) -> None:
-        self._pending += seconds
-        self._t += seconds
-        while self._pending >= self.ts - 1e-9:
-            self._pending -= self.ts
-            self._u = [self._cmd] + self._u[:-1]
-            x = self.model.regressor(np.array(self._y[::-1]), np.array(self._u[::-1]))
-            self._y = [self.model.predict(x) + self.bias] + self._y[:-1]
-
-    def zone_temperatures(self) -> np.ndarray:
-        return self._y[0].copy()
-
-    def read_frame(self) -> np.ndarray:
-        return np.round((np.tile(self._y[0], (4, 1)) + 273.15) / 0.04).astype(np.uint16)
-
-    def close(self) -> None:
-        self._cmd = np.zeros(self.n_heaters)
-        self.applied.append(self._cmd)
-        self.closed += 1
-
-    def __enter__(self) -> "ModelPlant":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    return fit_linear_model()
 
 
 def _loop(ctrl: NarxMpcController, plant: ModelPlant, n: int) -> tuple[np.ndarray, np.ndarray, list[Any]]:
@@ -152,13 +78,77 @@ def test_reference_is_tracked_without_overshoot_on_the_nominal_model(linear_mode
 
 
 def test_solver_failure_falls_back_flagged_and_logged(linear_model: Any, caplog: pytest.LogCaptureFixture) -> None:
-    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, max_iter=1))
+    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
     ctrl.reset(np.full(Z, 21.0))
+    first = ctrl.step(np.full(Z, 21.0), REF)
+    assert not first.fallback and np.max(first.u) > 100.0  # heating: holding it is not "off"
+    ctrl._mpc = _make_mpc_with_iterations(linear_model, ctrl, 1)  # the next solve cannot converge
     with caplog.at_level(logging.WARNING, logger="thermorust.controller"):
-        st = ctrl.step(np.full(Z, 21.0), REF)
+        st = ctrl.step(np.full(Z, 22.0), REF)
     assert st.fallback and st.status != "solved"
-    assert np.array_equal(st.u, np.zeros(Z))  # hold_previous from rest
+    assert np.array_equal(st.u, first.u)  # hold_previous: the last applied input
     assert any("fallback" in r.message for r in caplog.records)
+
+
+def _make_mpc_with_iterations(model: Any, ctrl: NarxMpcController, max_iter: int) -> Any:
+    from thermorust.controller import ControllerSettings as S
+    from thermorust.controller import _make_mpc
+
+    return _make_mpc(S(**{**ctrl.settings.to_dict(), "max_iter": max_iter}).mpc_settings())
+
+
+class _NanModel:
+    """Wraps the Rust model; evaluate() returns NaN on chosen calls."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner, self.nan = inner, False
+
+    def evaluate(self, x: Any) -> Any:
+        v = np.asarray(self.inner.evaluate(x), dtype=float)
+        return np.full_like(v, np.nan) if self.nan else v
+
+    def jacobian(self, x: Any) -> Any:
+        return self.inner.jacobian(x)
+
+
+def test_one_nan_from_the_model_does_not_stop_the_controller(linear_model: Any) -> None:
+    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
+    ctrl._core = wrapped = _NanModel(ctrl._core)
+    plant = ModelPlant(linear_model, bias=np.array([0.4, -0.3, 0.2]))
+    plant.reset()
+    ctrl.reset(plant.zone_temperatures())
+    steps = []
+    for k in range(40):
+        wrapped.nan = k == 10
+        st = ctrl.step(plant.zone_temperatures(), REF)
+        steps.append(st)
+        plant.apply(st.u)
+        plant.advance(6.0)
+    assert steps[10].fallback and "non-finite" in steps[10].status
+    assert np.all(np.isfinite(steps[10].disturbance_c))  # the estimate kept its last finite value
+    assert np.array_equal(steps[10].disturbance_c, steps[9].disturbance_c)
+    assert not any(s.fallback for s in steps[11:])  # recovered at the next sample
+    assert all(np.all(np.isfinite(s.disturbance_c)) and np.all(np.isfinite(s.u)) for s in steps)
+
+
+def test_repeated_fallbacks_end_in_all_heaters_off(linear_model: Any) -> None:
+    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, max_consecutive_fallbacks=3))
+    ctrl.reset(np.full(Z, 21.0))
+    first = ctrl.step(np.full(Z, 21.0), REF)
+    assert np.max(first.u) > 100.0
+    wrapped = _NanModel(ctrl._core)
+    ctrl._core = wrapped
+    wrapped.nan = True
+    held = [ctrl.step(np.full(Z, 22.0), REF) for _ in range(5)]
+    assert all(s.fallback for s in held)
+    assert np.array_equal(held[0].u, first.u) and np.array_equal(held[1].u, first.u)  # held twice
+    for s in held[2:]:  # the third consecutive failure and after: off
+        assert np.array_equal(s.u, np.zeros(Z)) and "all off after" in s.status
+    wrapped.nan = False
+    ok = ctrl.step(np.full(Z, 22.0), REF)
+    assert not ok.fallback and np.max(ok.u) > 0  # a good solve takes over again
+    with pytest.raises(ValueError, match="max_consecutive_fallbacks"):
+        ControllerSettings(max_consecutive_fallbacks=0)
 
 
 def test_exception_inside_the_step_gives_the_fallback(linear_model: Any, caplog: pytest.LogCaptureFixture) -> None:

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from test_loop_controller import REF, ModelPlant, linear_model  # noqa: F401  (fixture)
+from loop_harness import REF, ModelPlant, fit_linear_model
 from thermorust.controller import ControllerSettings, NarxMpcController
 from thermorust.metrics import compute_metrics
 from thermorust.runner import run_closed_loop
@@ -15,11 +15,16 @@ from thermorust.scenario import Scenario
 from thermorust.store import RunStore
 
 
+@pytest.fixture(scope="module")
+def linear_model() -> Any:
+    return fit_linear_model()
+
+
 def _scenario(duration: float = 120.0, snaps: tuple[float, ...] = (0.0, 10.0, 60.0)) -> Scenario:
     return Scenario(name="t", reference_c=tuple(REF), duration_s=duration, snapshot_times_s=snaps)
 
 
-def test_run_logs_every_sample_and_ends_with_heaters_off(linear_model: Any, tmp_path: Path) -> None:  # noqa: F811
+def test_run_logs_every_sample_and_ends_with_heaters_off(linear_model: Any, tmp_path: Path) -> None:
     plant = ModelPlant(linear_model)
     ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
     with RunStore(tmp_path / "r.sqlite") as store:
@@ -61,7 +66,7 @@ class _Exploding:
 
 
 @pytest.mark.parametrize("exc, status", [(RuntimeError("camera lost"), "failed"), (KeyboardInterrupt(), "interrupted")])
-def test_failures_leave_heaters_off_and_the_log_consistent(linear_model: Any, tmp_path: Path,  # noqa: F811
+def test_failures_leave_heaters_off_and_the_log_consistent(linear_model: Any, tmp_path: Path,
                                                            exc: BaseException, status: str) -> None:
     plant = ModelPlant(linear_model)
     ctrl = _Exploding(NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)), 5, exc)
@@ -74,7 +79,7 @@ def test_failures_leave_heaters_off_and_the_log_consistent(linear_model: Any, tm
     assert info["metrics"]["max_overshoot"] is not None
 
 
-def test_zone_count_mismatch_is_refused(linear_model: Any, tmp_path: Path) -> None:  # noqa: F811
+def test_zone_count_mismatch_is_refused(linear_model: Any, tmp_path: Path) -> None:
     bad = Scenario(name="t", reference_c=(100.0, 100.0), duration_s=60.0)
     with RunStore(tmp_path / "r.sqlite") as store, pytest.raises(ValueError, match="2 zone references.*3 zones"):
         run_closed_loop(ModelPlant(linear_model), NarxMpcController(linear_model), bad, store)
@@ -83,19 +88,19 @@ def test_zone_count_mismatch_is_refused(linear_model: Any, tmp_path: Path) -> No
 KILLED_RUN = """
 import sys
 sys.path.insert(0, {tests!r})
-import test_loop_controller as t
+import loop_harness as t
 from thermorust.controller import ControllerSettings, NarxMpcController
 from thermorust.runner import run_closed_loop
 from thermorust.scenario import Scenario
 from thermorust.store import RunStore
-model = t.linear_model.__wrapped__()
+model = t.fit_linear_model()
 scenario = Scenario(name="long", reference_c=tuple(t.REF), duration_s=60000.0, snapshot_times_s=())
 with RunStore({db!r}) as store:
     run_closed_loop(t.ModelPlant(model), NarxMpcController(model, ControllerSettings(np=20, nc=3)), scenario, store)
 """
 
 
-def test_sigkilled_closed_loop_keeps_every_committed_sample_intact(linear_model: Any, tmp_path: Path) -> None:  # noqa: F811
+def test_sigkilled_closed_loop_keeps_every_committed_sample_intact(linear_model: Any, tmp_path: Path) -> None:
     import signal
     import subprocess
     import sys

@@ -74,6 +74,9 @@ class ControllerSettings:
     slack_quadratic: float = 1e3  # soft output bound penalty, quadratic part
     du_max: float | None = None  # optional move limit [W per sample]
     fallback: str = "hold_previous"  # input applied when a solve fails: hold_previous | all_off
+    # after this many consecutive failed steps every heater goes off, whatever `fallback` says:
+    # holding a 500 W command while every solve fails would heat the sheet without feedback
+    max_consecutive_fallbacks: int = 3
     disturbance: str = "equation"    # offset-free correction: equation | none
     disturbance_gain: float = 0.5    # filter gain of d in (0, 1]; 1 = newest residual only
     max_iter: int = 100              # interior-point iterations per solve
@@ -90,6 +93,7 @@ class ControllerSettings:
         positive_int("np")
         positive_int("nc")
         positive_int("max_iter")
+        positive_int("max_consecutive_fallbacks")
         if self.nc > self.np:
             raise ValueError(f"controller setting nc = {self.nc} must be <= np = {self.np}")
         for name, lo, strict in (("alpha", 0.0, True), ("beta", 0.0, False), ("t_over", 0.0, False),
@@ -207,7 +211,7 @@ class NarxMpcController:
         self._u_hist = np.tile(u0, (self.nb, 1))        # rows: u(t-1), ..., u(t-nb)
         self._d_hat = np.zeros(self.n_zones)
         self._u_guess = u0.copy()                       # previous plan's move for this sample
-        self._started = False
+        self._n_fallbacks = 0                           # consecutive failed steps so far
 
     def _check_y(self, y: npt.ArrayLike) -> FloatArray:
         a = np.asarray(y, dtype=np.float64)
@@ -235,6 +239,7 @@ class NarxMpcController:
         s = self.settings
         z, h = self.n_zones, self.n_heaters
         u_prev = self._u_hist[0].copy()
+        d_saved = self._d_hat.copy()
         pred = None
         try:
             x_t = self._regressor(self._y_hist, self._u_hist)       # X_t: predicts T(t)
@@ -252,9 +257,15 @@ class NarxMpcController:
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
             if s.disturbance == "equation":
                 d_raw = y - np.asarray(self._core.evaluate(x_t), dtype=np.float64)
-                self._d_hat = self._d_hat + s.disturbance_gain * (d_raw - self._d_hat)
+                d_new = self._d_hat + s.disturbance_gain * (d_raw - self._d_hat)
+                # keep only a finite estimate: one NaN would otherwise poison every later step
+                if not np.all(np.isfinite(d_new)):
+                    raise FloatingPointError(f"non-finite disturbance estimate {d_new.tolist()}")
+                self._d_hat = d_new
             elif s.disturbance == "none":
                 self._d_hat = np.zeros(z)
+            if not (np.all(np.isfinite(c_op)) and np.all(np.isfinite(f_op))):
+                raise FloatingPointError("non-finite linearization (Jacobian or affine term)")
             a, b, e = self._xi_model(np.asarray(c_op), np.asarray(f_op) + self._d_hat)
             res = self._mpc(a, b, self._c, self._d, e, self._f, xi, u_prev, r)
             u = np.asarray(res["u"], dtype=np.float64)
@@ -271,18 +282,25 @@ class NarxMpcController:
                 raise FloatingPointError(f"MPC returned a non-finite input {u.tolist()}")
         except Exception as err:  # numerical trouble anywhere in the step: fall back, never undefined
             log.exception("controller step failed; applying the %s fallback input", s.fallback)
+            self._d_hat = d_saved
             u = u_prev if s.fallback == "hold_previous" else np.zeros(h)
             status, fallback, iterations, solve_time, max_slack = f"error: {type(err).__name__}: {err}", True, 0, 0.0, 0.0
+            pred = None
             next_guess = u
         else:
             if fallback:
                 log.warning("MPC solve ended with status %s; applied the %s fallback input", status, s.fallback)
+        self._n_fallbacks = self._n_fallbacks + 1 if fallback else 0
+        if self._n_fallbacks >= s.max_consecutive_fallbacks:
+            log.error("%d consecutive controller fallbacks: all heaters off until a solve succeeds", self._n_fallbacks)
+            u = np.zeros(h)
+            next_guess = u
+            status = f"{status}; all off after {self._n_fallbacks} consecutive fallbacks"
         u = np.clip(u, 0.0, s.p_max_w)
         # Shift the histories: this sample's T(t) and u(t) become the newest past values.
         self._y_hist = np.vstack([y[None, :], self._y_hist[:-1]])
         self._u_hist = np.vstack([u[None, :], self._u_hist[:-1]])
         self._u_guess = np.clip(np.asarray(next_guess, dtype=np.float64), 0.0, s.p_max_w)
-        self._started = True
         return ControlStep(
             u=u, predicted_c=pred, disturbance_c=self._d_hat.copy(), status=status, iterations=iterations,
             solve_time_s=solve_time, step_time_s=time.perf_counter() - t_start, fallback=fallback,
