@@ -144,3 +144,151 @@ def test_sigkilled_closed_loop_keeps_every_committed_sample_intact(linear_model:
         assert np.array_equal(run.disturbance_c[k], st.disturbance_c), k
         plant.apply(st.u)
         plant.advance(6.0)
+
+
+@pytest.mark.parametrize(
+    "case, match",
+    [("sample_time", "identified at sample_time_s = 6 s but scenario 't' runs at sample_time_s = 3 s"),
+     ("heaters", "n_heaters = 3 but the plant has 4"),
+     ("p_max", "p_max_w = 600 W exceeds the plant's heater limit p_max_w = 500 W")],
+)
+def test_incompatible_model_or_limits_are_refused_before_a_run_is_created(linear_model: Any, tmp_path: Path,
+                                                                           case: str, match: str) -> None:
+    plant = ModelPlant(linear_model)
+    settings = ControllerSettings(np=20, nc=3, p_max_w=600.0 if case == "p_max" else 500.0)
+    ctrl = NarxMpcController(linear_model, settings)
+    scenario = _scenario()
+    if case == "sample_time":
+        scenario = Scenario(name="t", reference_c=tuple(REF), duration_s=120.0, sample_time_s=3.0)
+    if case == "heaters":
+        plant = type("FourHeaterPlant", (ModelPlant,), {"n_heaters": property(lambda self: 4)})(linear_model)
+    with RunStore(tmp_path / "r.sqlite") as store:
+        with pytest.raises(ValueError, match=match):
+            run_closed_loop(plant, ctrl, scenario, store)
+        assert store.run_ids() == []  # nothing half-made in the store
+    assert plant.applied == []  # the plant was never commanded
+
+
+def test_extra_may_not_bypass_the_heater_limit() -> None:
+    with pytest.raises(ValueError, match=r"extra may not set \['u_max'\]"):
+        ControllerSettings(extra={"u_max": 600.0})
+    with pytest.raises(ValueError, match="u_min"):
+        ControllerSettings(extra={"u_min": -10.0})
+    assert ControllerSettings(extra={"screening": False}).mpc_settings()["screening"] is False
+
+
+class _ClosingFails(ModelPlant):
+    def close(self) -> None:
+        super().close()
+        raise OSError("serial port gone")
+
+
+def test_close_raising_still_finishes_the_run_and_surfaces_the_error(linear_model: Any, tmp_path: Path) -> None:
+    plant = _ClosingFails(linear_model)
+    with RunStore(tmp_path / "r.sqlite") as store:
+        with pytest.raises(OSError, match="serial port gone"):
+            run_closed_loop(plant, NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)),
+                            _scenario(duration=30.0, snaps=()), store)
+        info = store.run_info(store.resolve("latest"))
+    assert info["status"] == "failed" and info["n_samples"] == 6 and info["metrics"] is not None
+
+
+def test_close_raising_does_not_hide_the_original_error(linear_model: Any, tmp_path: Path) -> None:
+    plant = _ClosingFails(linear_model)
+    ctrl = _Exploding(NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)), 3, RuntimeError("camera lost"))
+    with RunStore(tmp_path / "r.sqlite") as store:
+        with pytest.raises(RuntimeError, match="camera lost"):
+            run_closed_loop(plant, ctrl, _scenario(), store)
+        assert store.run_info(store.resolve("latest"))["status"] == "failed"
+
+
+class _InterruptedAdvance(ModelPlant):
+    def advance(self, seconds: float) -> None:
+        if self.time_s >= 24.0:
+            raise KeyboardInterrupt
+        super().advance(seconds)
+
+
+def test_ctrl_c_during_advance_turns_heaters_off(linear_model: Any, tmp_path: Path) -> None:
+    plant = _InterruptedAdvance(linear_model)
+    with RunStore(tmp_path / "r.sqlite") as store:
+        with pytest.raises(KeyboardInterrupt):
+            run_closed_loop(plant, NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)), _scenario(), store)
+        info = store.run_info(store.resolve("latest"))
+    assert plant.closed == 1 and np.array_equal(plant.applied[-1], np.zeros(3))
+    assert info["status"] == "interrupted" and info["n_samples"] == 5
+
+
+class _FineCamera(ModelPlant):
+    """A camera at 0.01 K per count (not the A35's 0.04)."""
+
+    kelvin_per_count = 0.01
+
+    def read_frame(self) -> np.ndarray:
+        return np.round((np.tile(self._y[0], (4, 1)) + 273.15) / 0.01).astype(np.uint16)
+
+
+def test_snapshots_use_the_plant_camera_scale(linear_model: Any, tmp_path: Path) -> None:
+    plant = _FineCamera(linear_model)
+    with RunStore(tmp_path / "r.sqlite") as store:
+        res = run_closed_loop(plant, NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)),
+                              _scenario(duration=30.0, snaps=(0.0, 12.0)), store)
+        run = store.load_run(res.run_id)
+    for (t, _, frame), k in zip(run.snapshots, (0, 2)):
+        assert frame[0] == pytest.approx(run.temperatures_c[k], abs=0.006), t
+
+
+TERMINATED_RUN = """
+import sys
+sys.path.insert(0, {tests!r})
+import loop_harness as t
+from thermorust.cli import terminate_on_sigterm
+from thermorust.controller import ControllerSettings, NarxMpcController
+from thermorust.runner import run_closed_loop
+from thermorust.scenario import Scenario
+from thermorust.store import RunStore
+
+class MarkedPlant(t.ModelPlant):
+    def close(self):
+        super().close()
+        open({marker!r}, "w").write("heaters off")
+
+model = t.fit_linear_model()
+scenario = Scenario(name="long", reference_c=tuple(t.REF), duration_s=60000.0, snapshot_times_s=())
+with terminate_on_sigterm(), RunStore({db!r}) as store:
+    try:
+        run_closed_loop(MarkedPlant(model), NarxMpcController(model, ControllerSettings(np=20, nc=3)), scenario, store)
+    except SystemExit as stop:
+        sys.exit(stop.code)
+"""
+
+
+def test_sigterm_turns_heaters_off_and_marks_the_run_interrupted(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    db, marker = tmp_path / "runs.sqlite", tmp_path / "closed.txt"
+    code = TERMINATED_RUN.format(tests=str(Path(__file__).parent), db=str(db), marker=str(marker))
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.monotonic() + 60
+        n = 0
+        while n < 10 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            if db.exists():
+                with RunStore(db) as store:
+                    ids = store.run_ids()
+                    n = store.run_info(ids[-1])["n_samples"] if ids else 0
+        assert n >= 10, "the run did not get going"
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert marker.read_text() == "heaters off"
+    with RunStore(db) as store:
+        info = store.run_info(store.resolve("latest"))
+    assert info["status"] == "interrupted" and info["n_samples"] >= 10

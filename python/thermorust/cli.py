@@ -13,12 +13,15 @@ error and 378-492 s (see the loop issue note).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
@@ -243,11 +246,14 @@ def run_scenario(scenario: Any, model: Any, model_path: str | Path, store: Any, 
     from thermorust.runner import run_closed_loop
     from thermorust.scenario import simulated_plant
 
-    plant = simulated_plant(scenario, config)
-    # the heater bound comes from the plant unless the scenario or the user sets it
-    settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides({**scenario.controller, **(overrides or {})})
-    controller = NarxMpcController(model, settings, model_path=str(model_path))
-    return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)
+    with simulated_plant(scenario, config) as plant:  # closed even if the controller cannot be built
+        # the heater bound comes from the plant unless the scenario or the user sets it (lower only)
+        settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides({**scenario.controller, **(overrides or {})})
+        if settings.p_max_w > plant.p_max_w:
+            raise CliError(f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater limit "
+                           f"{plant.p_max_w:g} W")
+        controller = NarxMpcController(model, settings, model_path=str(model_path))
+        return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)
 
 
 def write_run_outputs(store: Any, run_id: int, out_dir: Path, validation: dict[str, Any] | None = None) -> Path:
@@ -477,19 +483,47 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+SIGTERM_EXIT = 128 + signal.SIGTERM
+
+
+def _raise_system_exit(signum: int, frame: Any) -> None:
+    # An exception, not an exit: every `finally` and `with` on the way out runs (heaters off,
+    # run marked "interrupted" in the store).
+    raise SystemExit(128 + signum)
+
+
+@contextlib.contextmanager
+def terminate_on_sigterm() -> Iterator[None]:
+    """While inside, SIGTERM raises SystemExit(143) in the main thread instead of killing at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_system_exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args))
+        with terminate_on_sigterm():
+            return int(args.func(args))
     except (CliError, ValueError, FileNotFoundError, ImportError) as err:
         print(f"thermorust: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("thermorust: interrupted (heaters off)", file=sys.stderr)
         return 130
+    except SystemExit as stop:
+        if stop.code == SIGTERM_EXIT:
+            print("thermorust: terminated by SIGTERM (heaters off)", file=sys.stderr)
+            return SIGTERM_EXIT
+        raise
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -34,13 +34,31 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from thermorust.runner import ControlStep
-
 log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 
+
+@dataclass(frozen=True)
+class ControlStep:
+    """What a controller returns for one sample."""
+
+    u: npt.NDArray[np.float64]
+    predicted_c: npt.NDArray[np.float64] | None = None  # model prediction of y_{k+1}
+    disturbance_c: npt.NDArray[np.float64] | None = None
+    status: str = "solved"
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    step_time_s: float = 0.0
+    fallback: bool = False
+    max_slack: float = 0.0
+
+
 DISTURBANCE_MODELS = ("equation", "none")
 FALLBACKS = ("hold_previous", "all_off")
+# MPC core settings these fields own: `extra` may not override them (u_max above the plant's
+# limit, or a horizon the xi-model was not built for, would slip past the checks here).
+_OWNED_MPC_KEYS = ("np", "nc", "alpha", "beta", "u_min", "u_max", "du_max", "output_upper", "t_over",
+                   "constraint_steps", "slack_linear", "slack_quadratic", "fallback", "solver")
 
 
 @dataclass(frozen=True)
@@ -110,13 +128,21 @@ class ControllerSettings:
                     f"controller setting constraint_steps = {steps!r} must be a non-empty list of steps in 1..np = {self.np}"
                 )
             object.__setattr__(self, "constraint_steps", tuple(sorted(set(steps))))
-        if self.du_max is not None and (not isinstance(self.du_max, (int, float)) or not self.du_max > 0):
-            raise ValueError(f"controller setting du_max = {self.du_max!r} must be a number > 0 or absent")
+        if self.du_max is not None and (isinstance(self.du_max, bool) or not isinstance(self.du_max, (int, float))
+                                        or not math.isfinite(self.du_max) or not self.du_max > 0):
+            raise ValueError(f"controller setting du_max = {self.du_max!r} must be a finite number > 0 or absent")
+        if not isinstance(self.extra, dict):
+            raise ValueError(f"controller setting extra = {self.extra!r} must be a table")
+        owned = sorted(set(self.extra) & set(_OWNED_MPC_KEYS))
+        if owned:
+            raise ValueError(f"controller setting extra may not set {owned}: use the controller settings "
+                             f"themselves (p_max_w for u_max; u_min is 0)")
         if self.fallback not in FALLBACKS:
             raise ValueError(f"controller setting fallback = {self.fallback!r}; allowed: {FALLBACKS}")
         if self.disturbance not in DISTURBANCE_MODELS:
             raise ValueError(f"controller setting disturbance = {self.disturbance!r}; allowed: {DISTURBANCE_MODELS}")
-        if not (isinstance(self.disturbance_gain, (int, float)) and 0.0 < self.disturbance_gain <= 1.0):
+        if isinstance(self.disturbance_gain, bool) or not (isinstance(self.disturbance_gain, (int, float))
+                                                           and 0.0 < self.disturbance_gain <= 1.0):
             raise ValueError(f"controller setting disturbance_gain = {self.disturbance_gain!r} must be in (0, 1]")
 
     @classmethod
@@ -223,6 +249,11 @@ class NarxMpcController:
 
     def _regressor(self, y_rows: FloatArray, u_rows: FloatArray) -> FloatArray:
         return np.concatenate([y_rows.ravel(), u_rows.ravel()])
+
+    @property
+    def sample_time_s(self) -> float:
+        """The model's sample time: the only control period it predicts correctly."""
+        return float(self.model.sample_time_s)
 
     def describe(self) -> dict[str, Any]:
         return {**self.settings.to_dict(), "controller": "narx-mpc", "model_path": self.model_path,

@@ -13,36 +13,24 @@ exception, Ctrl-C) the heaters end off: ``plant.close()`` runs in ``finally``.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
+from thermorust.camera import KELVIN
+from thermorust.controller import ControlStep
 from thermorust.metrics import compute_metrics
 from thermorust.plant import Plant
 from thermorust.scenario import Scenario
 from thermorust.store import RunStore, Sample
 
 log = logging.getLogger(__name__)
-KELVIN_PER_COUNT = 0.04
-ZERO_C_IN_K = 273.15
-
-
-@dataclass(frozen=True)
-class ControlStep:
-    """What a controller returns for one sample."""
-
-    u: npt.NDArray[np.float64]
-    predicted_c: npt.NDArray[np.float64] | None = None  # model prediction of y_{k+1}
-    disturbance_c: npt.NDArray[np.float64] | None = None
-    status: str = "solved"
-    iterations: int = 0
-    solve_time_s: float = 0.0
-    step_time_s: float = 0.0
-    fallback: bool = False
-    max_slack: float = 0.0
+# The Plant protocol's documented camera scale (FLIR A35 TemperatureLinearResolution High); used
+# only for plants that do not say their own (``kelvin_per_count`` or ``config.camera``).
+DEFAULT_KELVIN_PER_COUNT = 0.04
 
 
 class Controller(Protocol):
@@ -64,13 +52,49 @@ class RunResult:
     metrics: dict[str, Any]
     n_samples: int
     store_path: Path
-    snapshot_times_s: list[float] = field(default_factory=list)
 
 
-def frame_to_celsius(frame: npt.ArrayLike) -> npt.NDArray[np.float32]:
-    """Radiometric counts (temperature-linear, 0.04 K per count) to deg C."""
+def plant_kelvin_per_count(plant: Plant) -> float:
+    """The plant's camera scale: its own ``kelvin_per_count``, else ``config.camera``'s, else 0.04."""
+    kpc = getattr(plant, "kelvin_per_count", None)
+    if kpc is None:
+        camera = getattr(getattr(plant, "config", None), "camera", None)
+        kpc = getattr(camera, "kelvin_per_count", None)
+    if kpc is None:
+        return DEFAULT_KELVIN_PER_COUNT
+    kpc = float(kpc)
+    if not (kpc > 0 and np.isfinite(kpc)):
+        raise ValueError(f"plant camera kelvin_per_count = {kpc!r} must be a finite number > 0")
+    return kpc
+
+
+def counts_to_celsius(frame: npt.ArrayLike, kelvin_per_count: float) -> npt.NDArray[np.float32]:
+    """Radiometric counts (temperature-linear: kelvin = counts * kelvin_per_count) to deg C."""
     counts = np.asarray(frame)
-    return (counts.astype(np.float32) * np.float32(KELVIN_PER_COUNT) - np.float32(ZERO_C_IN_K)).astype(np.float32)
+    return (counts.astype(np.float64) * kelvin_per_count - KELVIN).astype(np.float32)
+
+
+def check_compatible(plant: Plant, controller: Any, scenario: Scenario) -> None:
+    """Refuse, before anything is logged, a run whose plant, controller/model and scenario disagree."""
+    problems = []
+    if plant.n_zones != scenario.n_zones:
+        problems.append(f"scenario {scenario.name!r} has {scenario.n_zones} zone references but the plant has "
+                        f"{plant.n_zones} zones")
+    for name in ("n_zones", "n_heaters"):
+        have = getattr(controller, name, None)
+        if have is not None and int(have) != int(getattr(plant, name)):
+            problems.append(f"the controller's model has {name} = {have} but the plant has {getattr(plant, name)}")
+    ts = getattr(controller, "sample_time_s", None)
+    if ts is not None and abs(float(ts) - scenario.sample_time_s) > 1e-9 * scenario.sample_time_s:
+        problems.append(f"the controller's model was identified at sample_time_s = {float(ts):g} s but scenario "
+                        f"{scenario.name!r} runs at sample_time_s = {scenario.sample_time_s:g} s")
+    settings = getattr(controller, "settings", None)
+    p_max = getattr(settings, "p_max_w", None)
+    if p_max is not None and float(p_max) > float(plant.p_max_w) * (1 + 1e-12):
+        problems.append(f"controller setting p_max_w = {float(p_max):g} W exceeds the plant's heater limit "
+                        f"p_max_w = {float(plant.p_max_w):g} W")
+    if problems:
+        raise ValueError("; ".join(problems))
 
 
 def _plant_config_dict(plant: Plant) -> dict[str, Any]:
@@ -83,8 +107,8 @@ def _plant_config_dict(plant: Plant) -> dict[str, Any]:
     return {}
 
 
-def _snapshot(store: RunStore, run_id: int, plant: Plant, t: float) -> None:
-    store.add_snapshot(run_id, t, "camera_c", frame_to_celsius(plant.read_frame()))
+def _snapshot(store: RunStore, run_id: int, plant: Plant, t: float, kelvin_per_count: float) -> None:
+    store.add_snapshot(run_id, t, "camera_c", counts_to_celsius(plant.read_frame(), kelvin_per_count))
     sheet = getattr(plant, "sheet_temperatures", None)
     if callable(sheet):
         store.add_snapshot(run_id, t, "sheet_c", np.asarray(sheet(), dtype=np.float64))
@@ -109,10 +133,8 @@ def run_closed_loop(
     model_path: str | Path | None = None,
 ) -> RunResult:
     """Run ``scenario`` on ``plant`` with ``controller``, logging every sample to ``store``."""
-    if plant.n_zones != scenario.n_zones:
-        raise ValueError(
-            f"scenario {scenario.name!r} has {scenario.n_zones} zone references but the plant has {plant.n_zones} zones"
-        )
+    check_compatible(plant, controller, scenario)
+    kpc = plant_kelvin_per_count(plant)
     ts = scenario.sample_time_s
     reference = scenario.reference()
     describe = controller.describe() if hasattr(controller, "describe") else {}
@@ -127,6 +149,7 @@ def run_closed_loop(
         model_path=model_path,
     )
     status = "failed"
+    primary: BaseException | None = None
     n_samples = 0
     pending = list(scenario.snapshot_times_s)
     try:
@@ -144,7 +167,7 @@ def run_closed_loop(
             if k > 0:
                 y = np.asarray(plant.zone_temperatures(), dtype=np.float64)
             while pending and pending[0] <= t + 1e-9:  # snapshot at t = 0, or missed by rounding
-                _snapshot(store, run_id, plant, pending.pop(0))
+                _snapshot(store, run_id, plant, pending.pop(0), kpc)
             step = controller.step(y, reference)
             plant.apply(step.u)
             store.append_sample(
@@ -162,20 +185,39 @@ def run_closed_loop(
             while pending and pending[0] < t_end - 1e-9:
                 ts_snap = pending.pop(0)
                 _advance_to(plant, t0, ts_snap)
-                _snapshot(store, run_id, plant, ts_snap)
+                _snapshot(store, run_id, plant, ts_snap, kpc)
             _advance_to(plant, t0, t_end)
         status = "completed"
-    except KeyboardInterrupt:
-        status = "interrupted"
+    except BaseException as err:
+        primary = err
+        status = "interrupted" if isinstance(err, (KeyboardInterrupt, SystemExit)) else "failed"
         raise
     finally:
-        plant.close()  # heaters off on every exit path
+        # Each clean-up step runs even if an earlier one fails; a secondary failure is logged and
+        # never hides the exception that ended the run.
+        close_error: BaseException | None = None
+        try:
+            plant.close()  # heaters off on every exit path
+        except BaseException as err:
+            close_error = err
+            log.exception("plant.close() failed: the heaters may still be on")
+            if status == "completed":
+                status = "failed"
         metrics: dict[str, Any] | None = None
-        if n_samples:
-            run = store.load_run(run_id)
-            metrics = compute_metrics(run.time_s, run.temperatures_c, run.reference_c, run.step_time_s, run.fallback)
-        store.finish_run(run_id, status, metrics)
+        try:
+            if n_samples:
+                run = store.load_run(run_id)
+                metrics = compute_metrics(run.time_s, run.temperatures_c, run.reference_c, run.step_time_s,
+                                          run.fallback)
+        except Exception:
+            log.exception("could not compute the metrics of run %d", run_id)
+        try:
+            store.finish_run(run_id, status, metrics)
+        except Exception:
+            log.exception("could not mark run %d as %s in the store", run_id, status)
         if status != "completed":
             log.error("closed-loop run %d ended with status %s after %d samples", run_id, status, n_samples)
+        if close_error is not None and primary is None:
+            raise close_error
     return RunResult(run_id=run_id, status=status, metrics=metrics or {}, n_samples=n_samples,
-                     store_path=store.path, snapshot_times_s=list(scenario.snapshot_times_s))
+                     store_path=store.path)
