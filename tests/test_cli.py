@@ -68,6 +68,7 @@ def test_report_and_export_of_a_stored_run(tmp_path: Path) -> None:
         (["run", "paper-simm", "--model", "{tmp}/m.json"], "paper-sim"),
         (["run", "{tmp}/nope.toml", "--model", "{tmp}/m.json"], "does not exist"),
         (["validate", "--model", "{tmp}/m.json", "--dataset", "{tmp}/d.npz", "--out", "{tmp}/v"], "--model"),
+        (["run", "paper-sim", "--model", "{tmp}/m.json", "--duration", "61"], "--duration 61: "),
     ],
 )
 def test_user_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str],
@@ -80,6 +81,17 @@ def test_user_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.Capture
     assert err.startswith("thermorust: error:") and match in err
 
 
+def test_an_internal_value_error_is_a_bug_not_a_user_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    import thermorust.cli as cli
+
+    def broken(args: object) -> int:
+        raise ValueError("operands could not be broadcast together")
+
+    monkeypatch.setattr(cli, "cmd_simulate", broken)
+    with pytest.raises(ValueError, match="broadcast"):  # a traceback, not "exit 2: user error"
+        main(["simulate", "--out", "x.csv"])
+
+
 def test_argparse_rejects_bad_numbers(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["demo", "--out", "x", "--samples", "-5"])
@@ -87,7 +99,39 @@ def test_argparse_rejects_bad_numbers(capsys: pytest.CaptureFixture[str]) -> Non
     assert "--samples must be >= 1" in capsys.readouterr().err
 
 
-def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path) -> None:
+def _metrics_from_rows(db: Path, run_id: int) -> dict[str, object]:
+    """The paper's metrics straight from the store's sample rows (sqlite3 + plain Python), not via
+    thermorust.metrics: a bug there or in RunStore.load_run cannot cancel out."""
+    import sqlite3
+    import statistics
+
+    con = sqlite3.connect(db)
+    rows = con.execute("SELECT time_s, temperatures_c, reference_c, step_time_s, fallback FROM samples "
+                       "WHERE run_id = ? ORDER BY k", (run_id,)).fetchall()
+    con.close()
+    errs = [[r - y for y, r in zip(json.loads(ty), json.loads(tr))] for _, ty, tr, _, _ in rows]
+    late = [abs(e) for (t, *_), es in zip(rows, errs) if t >= 1000.0 - 1e-6 for e in es]
+    settle = None
+    for i in range(len(rows) - 1, -1, -1):  # walk back from the end while every zone is inside +-10 C
+        if max(abs(e) for e in errs[i]) > 10.0:
+            break
+        settle = rows[i][0]
+    ms = sorted(r[3] * 1e3 for r in rows)
+    pos = 0.99 * (len(ms) - 1)  # linear interpolation between order statistics
+    p99 = ms[int(pos)] + (ms[min(int(pos) + 1, len(ms) - 1)] - ms[int(pos)]) * (pos - int(pos))
+    return {
+        "avg_error_after_1000s": statistics.fmean(late) if late else None,
+        "max_error_after_1000s": max(late) if late else None,
+        "max_overshoot": max(0.0, max(-e for es in errs for e in es)),
+        "settling_time_s": settle,
+        "step_ms_mean": statistics.fmean(ms),
+        "step_ms_p50": statistics.median(ms),
+        "step_ms_p99": p99,
+        "fallback_steps": sum(r[4] for r in rows),
+    }
+
+
+def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Small demo (identify, fit, validate, closed loop, report), then `run` with its model."""
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--samples", "1200", "--duration", "120", "--no-progress"]) == 0
@@ -110,15 +154,54 @@ def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path) -> None
             run = store.load_run(m["run_id"])
             info = store.run_info(m["run_id"])
         assert info["status"] == "completed" and info["model_sha256"] and info["plant_kind"] == "SimulatedPlant"
-        recomputed = compute_metrics(run.time_s, run.temperatures_c, run.reference_c, run.step_time_s, run.fallback)
-        assert {k: m[k] for k in recomputed} == recomputed
+        independent = _metrics_from_rows(store_path, m["run_id"])
+        for key, value in independent.items():
+            assert (m[key] is None) if value is None else m[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
         assert m["fallback_steps"] == 0
         assert np.all((run.powers_w >= 0) & (run.powers_w <= 500))
     assert info["controller"]["np"] == 10 and run.n_samples == 11
     assert [t for t, kind, _ in run.snapshots if kind == "sheet_c"] == []  # 60 s run: no paper snapshot time inside
+    m = read_metrics(out / "metrics.json")
     with RunStore(out / "runs.sqlite") as store:
-        snaps = store.load_run(read_metrics(out / "metrics.json")["run_id"]).snapshots
-    assert sorted({t for t, _, _ in snaps}) == [100.0] and {k for _, k, _ in snaps} == {"camera_c", "sheet_c"}
+        demo_run = store.load_run(m["run_id"])
+    assert sorted({t for t, _, _ in demo_run.snapshots}) == [100.0]
+    assert {k for _, k, _ in demo_run.snapshots} == {"camera_c", "sheet_c"}
+    # A heater limit above the plant's is refused before any run is logged.
+    capsys.readouterr()
+    db2 = tmp_path / "refused.sqlite"
+    for setting, match in (("p_max_w=600", "p_max_w = 600 W exceeds the plant's heater limit 500 W"),
+                           ('extra={"u_max": 600}', "extra may not set ['u_max']")):
+        assert main(["run", "paper-sim", "--model", str(out / "model.json"), "--duration", "60", "--store", str(db2),
+                     "--no-progress", "--set", setting]) == 2
+        assert match in capsys.readouterr().err
+        with RunStore(db2) as store:
+            assert store.run_ids() == []
+
+
+def test_closed_loop_on_the_simulator_heats_to_the_map_and_settles(tmp_path: Path) -> None:
+    """paper-sim for 600 s on the real simulator with a model from a 3000-sample (5 h) experiment:
+    the loop must reach the map and settle, not just produce files. This seed measured 0.44 C
+    overshoot, settling at 390 s and 0.72 C max error at 600 s; the bounds leave margin and are far
+    from what a broken loop (wrong timing, wrong sign, saturated or idle heaters) gives."""
+    from thermorust.cli import identify, run_scenario
+    from thermorust.config import PlantConfig
+    from thermorust.scenario import load_scenario
+
+    config = PlantConfig.default()
+    _, model, _, model_path = identify(config, 3000, 0, tmp_path, progress=False)
+    scenario = load_scenario("paper-sim").with_overrides(duration_s=600.0)
+    db = tmp_path / "runs.sqlite"
+    with RunStore(db) as store:
+        result = run_scenario(scenario, model, model_path, store, config=config, progress=False)
+        run = store.load_run(result.run_id)
+    m = _metrics_from_rows(db, result.run_id)
+    assert result.status == "completed" and m["fallback_steps"] == 0
+    err = np.abs(run.reference_c - run.temperatures_c)
+    assert m["max_overshoot"] < 2.0
+    assert m["settling_time_s"] is not None and m["settling_time_s"] <= 480.0
+    assert err[-1].max() < 2.0 and err[-1].mean() < 0.6
+    assert np.all(np.diff(err.mean(axis=1)[::10]) < 0.5)  # the mean error falls minute by minute
+    assert run.powers_w[:10].mean() > 300.0  # cold start: heaters near full power
 
 
 def test_simulate_writes_a_csv(tmp_path: Path) -> None:

@@ -54,6 +54,9 @@ def test_user_file_roundtrip(tmp_path: Path) -> None:
         (GOOD.replace('name = "mine"\n', ""), "name"),
         (GOOD + "plant = 3\n", r"\[plant\]"),
         ("schema_version = 1\nname = [", "not valid TOML"),
+        (GOOD + "[controller]\nhorizon = 3\n", r"scenario file .*s\.toml.*\[controller\].*'horizon'"),
+        (GOOD + "[controller]\ndu_max = inf\n", r"scenario file .*\[controller\].*du_max = inf must be a finite"),
+        (GOOD + "[controller]\ndisturbance_gain = true\n", r"\[controller\].*disturbance_gain = True"),
     ],
 )
 def test_bad_files_name_the_problem(tmp_path: Path, body: str, match: str) -> None:

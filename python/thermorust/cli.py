@@ -34,6 +34,18 @@ class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
+@contextlib.contextmanager
+def _user_input(what: str) -> Iterator[None]:
+    """ValueErrors raised while reading the user's input are user errors (exit 2), named by ``what``;
+    ValueErrors anywhere else are bugs and keep their traceback."""
+    try:
+        yield
+    except CliError:
+        raise
+    except (ValueError, FileNotFoundError) as err:
+        raise CliError(f"{what}: {err}") from err
+
+
 # ----------------------------------------------------------------------------- helpers
 def _progress(args: argparse.Namespace) -> bool:
     return not getattr(args, "no_progress", False)
@@ -104,7 +116,8 @@ def _plant_config(path: str | None) -> Any:
         return PlantConfig.default()
     if not Path(path).is_file():
         raise CliError(f"--config {path!r}: no such file")
-    return PlantConfig.from_toml(path)
+    with _user_input(f"--config {path!r}"):
+        return PlantConfig.from_toml(path)
 
 
 def _load_model(path: str) -> Any:
@@ -112,7 +125,8 @@ def _load_model(path: str) -> Any:
 
     if not Path(path).is_file():
         raise CliError(f"--model {path!r}: no such file")
-    return NarxModel.load(path)
+    with _user_input(f"--model {path!r}"):
+        return NarxModel.load(path)
 
 
 def _load_dataset(path: str) -> Any:
@@ -120,7 +134,8 @@ def _load_dataset(path: str) -> Any:
 
     if not Path(path).is_file():
         raise CliError(f"--dataset {path!r}: no such file")
-    return Dataset.load(path)
+    with _user_input(f"--dataset {path!r}"):
+        return Dataset.load(path)
 
 
 def _open_store(path: str, must_exist: bool = False) -> Any:
@@ -243,16 +258,22 @@ def run_scenario(scenario: Any, model: Any, model_path: str | Path, store: Any, 
                  overrides: dict[str, Any] | None = None, progress: bool = True) -> Any:
     """One closed loop of ``scenario`` on the simulator with the NARX-MPC controller."""
     from thermorust.controller import ControllerSettings, NarxMpcController
-    from thermorust.runner import run_closed_loop
+    from thermorust.runner import check_compatible, run_closed_loop
     from thermorust.scenario import simulated_plant
 
-    with simulated_plant(scenario, config) as plant:  # closed even if the controller cannot be built
+    with _user_input(f"scenario {scenario.name!r} [plant]"):
+        plant = simulated_plant(scenario, config)
+    with plant:  # closed even if the controller cannot be built
         # the heater bound comes from the plant unless the scenario or the user sets it (lower only)
-        settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides({**scenario.controller, **(overrides or {})})
+        with _user_input("controller settings (scenario [controller] and --set)"):
+            settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides({**scenario.controller,
+                                                                                 **(overrides or {})})
         if settings.p_max_w > plant.p_max_w:
             raise CliError(f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater limit "
                            f"{plant.p_max_w:g} W")
         controller = NarxMpcController(model, settings, model_path=str(model_path))
+        with _user_input("model and scenario"):
+            check_compatible(plant, controller, scenario)
         return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)
 
 
@@ -302,7 +323,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     model = _load_model(args.model)
     dataset = _load_dataset(args.dataset)
-    result = validate(model, dataset)
+    with _user_input("--model/--dataset"):
+        result = validate(model, dataset)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_validation(result, out)
@@ -313,9 +335,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from thermorust.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    with _user_input(f"scenario {args.scenario!r}"):
+        scenario = load_scenario(args.scenario)
     if args.duration is not None:
-        scenario = scenario.with_overrides(duration_s=args.duration)
+        with _user_input(f"--duration {args.duration:g}"):
+            scenario = scenario.with_overrides(duration_s=args.duration)
     model = _load_model(args.model)
     config = _plant_config(args.config) if args.config else None
     overrides = _parse_overrides(args.set)
@@ -339,7 +363,8 @@ def cmd_report(args: argparse.Namespace) -> int:
             raise CliError(f"--validation {args.validation!r}: no such file")
         validation = json.loads(Path(args.validation).read_text(encoding="utf-8"))
     with _open_store(args.store, must_exist=True) as store:
-        run_id = store.resolve(args.run)
+        with _user_input(f"run {args.run!r}"):
+            run_id = store.resolve(args.run)
         report = write_run_outputs(store, run_id, out, validation)
     _say(f"wrote {report} and {out / 'metrics.json'}")
     return 0
@@ -347,9 +372,13 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     with _open_store(args.store, must_exist=True) as store:
-        run_id = store.resolve(args.run)
+        with _user_input(f"run {args.run!r}"):
+            run_id = store.resolve(args.run)
         fmt = args.format or ("parquet" if str(args.out).endswith(".parquet") else "csv")
-        path = store.export_parquet(run_id, args.out) if fmt == "parquet" else store.export_csv(run_id, args.out)
+        try:
+            path = store.export_parquet(run_id, args.out) if fmt == "parquet" else store.export_csv(run_id, args.out)
+        except ImportError as err:  # pyarrow is optional
+            raise CliError(str(err)) from err
     _say(f"wrote run {run_id} to {path}")
     return 0
 
@@ -363,9 +392,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     progress = _progress(args)
-    scenario = load_scenario(args.scenario)
+    with _user_input(f"scenario {args.scenario!r}"):
+        scenario = load_scenario(args.scenario)
     if args.duration is not None:
-        scenario = scenario.with_overrides(duration_s=args.duration)
+        with _user_input(f"--duration {args.duration:g}"):
+            scenario = scenario.with_overrides(duration_s=args.duration)
     config = PlantConfig.default()
     stages = ["identify", "validate", "closed loop", "report"]
     bar = None
@@ -513,7 +544,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with terminate_on_sigterm():
             return int(args.func(args))
-    except (CliError, ValueError, FileNotFoundError, ImportError) as err:
+    except CliError as err:
         print(f"thermorust: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

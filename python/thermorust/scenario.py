@@ -212,6 +212,14 @@ def _validate(s: Scenario) -> None:
     put("snapshot_times_s", tuple(sorted(snaps)))
     if isinstance(s.seed, bool) or not isinstance(s.seed, int) or s.seed < 0:
         raise ValueError(f"seed = {s.seed!r} must be a non-negative integer")
+    if not isinstance(s.controller, dict):
+        raise ValueError(f"[controller] must be a table, got {s.controller!r}")
+    from thermorust.controller import ControllerSettings
+
+    try:  # checked here so that the error names the scenario file, not the run
+        ControllerSettings.from_dict(s.controller)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"[controller]: {err}") from None
 
 
 def builtin_names() -> list[str]:
