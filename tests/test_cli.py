@@ -233,3 +233,29 @@ def test_random_level_excitation_is_seeded_bounded_and_held() -> None:
     assert np.all(s.powers_w[:10] == 500.0)
     with pytest.raises(ValueError, match="min_hold_s"):
         random_level_excitation(3, 100, seed=1, min_hold_s=3.0)
+
+
+def test_report_flags_incomplete_runs_and_shows_targets_only_for_paper_sim(tmp_path: Path) -> None:
+    from thermorust.report import run_p_max_w, write_report
+
+    db = tmp_path / "runs.sqlite"
+    with RunStore(db) as store:
+        rid = store.create_run(scenario={"name": "paper-sim"}, plant_config={"heaters": {"p_max_w": 300.0}},
+                               controller={"p_max_w": 300.0}, n_zones=2, n_heaters=2, sample_time_s=6.0)
+        for k in range(4):
+            store.append_sample(rid, Sample(k=k, time_s=6.0 * k, temperatures_c=np.array([30.0, 31.0]),
+                                            reference_c=np.array([100.0, 100.0]), powers_w=np.full(2, 300.0),
+                                            step_time_s=1e-3, status="solved"))
+        # never finished: what a SIGKILLed process leaves behind
+        text = write_report(store, rid, tmp_path / "a").read_text()
+        info = store.run_info(rid)
+        other = store.create_run(scenario={"name": "my-map"}, plant_config={}, controller={}, n_zones=2,
+                                 n_heaters=2, sample_time_s=6.0)
+        store.append_sample(other, Sample(k=0, time_s=0.0, temperatures_c=np.array([30.0, 31.0]),
+                                          reference_c=np.array([100.0, 100.0]), powers_w=np.zeros(2)))
+        store.finish_run(other, "completed")
+        text_other = write_report(store, other, tmp_path / "b").read_text()
+    assert "incomplete: the run never finished" in text and "sample 3 (t = 18 s)" in text
+    assert "target (paper-sim)" in text
+    assert "incomplete" not in text_other and "target (paper-sim)" not in text_other
+    assert run_p_max_w(info) == 300.0 and run_p_max_w({"controller": {"p_max_w": 250}}) == 250.0

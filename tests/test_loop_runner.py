@@ -44,6 +44,7 @@ def test_run_logs_every_sample_and_ends_with_heaters_off(linear_model: Any, tmp_
     assert res.metrics == expect == run.info["metrics"]
     assert run.info["status"] == "completed" and run.info["plant_kind"] == "ModelPlant"
     assert run.info["controller"]["np"] == 20 and np.all(run.step_time_s > 0)
+    assert run.info["controller"]["constraint_steps"] == [1, 5, 20]  # the steps used, not None
 
 
 class _Exploding:

@@ -94,3 +94,13 @@ def test_metrics_json_roundtrip_keeps_key_order(tmp_path) -> None:
     assert back == json.loads(json.dumps(m))
     with pytest.raises(ValueError, match="not finite"):
         write_metrics({"max_overshoot": float("nan")}, tmp_path / "bad.json")
+
+
+def test_after_1000s_has_one_definition_for_metrics_and_figures() -> None:
+    from thermorust.metrics import late_mask
+
+    t = np.array([994.0, 999.9999999, 1000.0, 1006.0])  # a summed 6 s clock may land a hair low
+    assert late_mask(t).tolist() == [False, True, True, True]
+    y = np.array([[90.0], [99.0], [99.0], [99.0]])
+    m = compute_metrics(t, y, np.array([100.0]))
+    assert m["avg_error_after_1000s"] == 1.0 and m["max_error_after_1000s"] == 1.0

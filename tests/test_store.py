@@ -151,7 +151,7 @@ def test_csv_and_parquet_exports_match_the_store(tmp_path: Path) -> None:
             assert [float(row[f"T{z + 1}_c"]) for z in range(NZ)] == s.temperatures_c.tolist()
             assert [float(row[f"P{h + 1}_w"]) for h in range(NH)] == s.powers_w.tolist()
             if s.predicted_c is None:
-                assert math.isnan(float(row["Tpred1_c"]))
+                assert math.isnan(float(row["Tnext_pred1_c"]))
             assert row["status"] == s.status and int(row["fallback"]) == int(s.fallback)
         import pyarrow.parquet as pq
 

@@ -256,7 +256,9 @@ class NarxMpcController:
         return float(self.model.sample_time_s)
 
     def describe(self) -> dict[str, Any]:
-        return {**self.settings.to_dict(), "controller": "narx-mpc", "model_path": self.model_path,
+        # constraint_steps: the steps actually constrained (the default None resolved)
+        return {**self.settings.to_dict(), "constraint_steps": list(self.settings.output_constraint_steps()),
+                "controller": "narx-mpc", "model_path": self.model_path,
                 "output_lags": self.na, "input_lags": self.nb}
 
     # ------------------------------------------------------------------- step

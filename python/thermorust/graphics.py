@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from thermorust.metrics import late_mask  # noqa: E402
 from thermorust.store import RunData  # noqa: E402
 
 
@@ -53,7 +54,7 @@ def zone_error_zoom_figure(
 ) -> Figure | None:
     """The same errors from ``after_s`` on, where the steady-state metrics are taken."""
     t = np.asarray(time_s, dtype=float)
-    late = t >= after_s
+    late = late_mask(t, after_s)
     if not np.any(late):
         return None
     err = np.asarray(reference_c, dtype=float) - np.asarray(temperatures_c, dtype=float)

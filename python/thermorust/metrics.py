@@ -52,6 +52,12 @@ TARGETS = {
 }
 
 
+def late_mask(time_s: npt.ArrayLike, after_s: float = 1000.0) -> npt.NDArray[np.bool_]:
+    """Samples counted as "after 1000 s": t >= after_s, with 1 us of slack because a plant clock
+    that sums 6 s steps may land a hair below 1000. The metrics and the zoom figure both use it."""
+    return np.asarray(time_s, dtype=np.float64) >= after_s - 1e-6
+
+
 def settling_time(time_s: npt.ArrayLike, error: npt.ArrayLike, band: float = 10.0) -> float | None:
     """First time after which every zone's |error| stays <= band until the end of the run.
 
@@ -104,7 +110,7 @@ def compute_metrics(
     if not (np.all(np.isfinite(y)) and np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
         raise ValueError("time_s, temperatures_c and reference_c must be finite")
     err = r - y
-    late = t >= after_s - 1e-6  # a plant clock that sums 6 s steps may land a hair below 1000
+    late = late_mask(t, after_s)
     out: dict[str, Any] = {}
     if np.any(late):
         out["avg_error_after_1000s"] = float(np.mean(np.abs(err[late])))

@@ -48,18 +48,50 @@ def _met(key: str, v: Any) -> str:
     return "yes" if v <= TARGETS[key] else "no"
 
 
-def metrics_table(metrics: dict[str, Any]) -> str:
-    lines = [
-        "| metric | this run | paper NARX-MPC (sim, Table III) | target (paper-sim) | met |",
-        "|---|---|---|---|---|",
-    ]
+TARGET_SCENARIO = "paper-sim"  # the targets are defined for this scenario (nominal plant) only
+
+
+def metrics_table(metrics: dict[str, Any], with_targets: bool = True) -> str:
+    """The metrics beside the paper's column; the target columns only where they apply (paper-sim)."""
+    head = "| metric | this run | paper NARX-MPC (sim, Table III) |"
+    rule = "|---|---|---|"
+    if with_targets:
+        head += " target (paper-sim) | met |"
+        rule += "---|---|"
+    lines = [head, rule]
     for key in METRIC_KEYS:
         label, unit = _LABELS[key]
         name = f"{label} [{unit}]" if unit else label
         paper = f"{PAPER_NARX_MPC[key]:g}" if key in PAPER_NARX_MPC else ""
-        target = f"\u2264 {TARGETS[key]:g}" if key in TARGETS else ""
-        lines.append(f"| {name} | {_fmt(metrics.get(key))} | {paper} | {target} | {_met(key, metrics.get(key))} |")
+        row = f"| {name} | {_fmt(metrics.get(key))} | {paper} |"
+        if with_targets:
+            target = f"\u2264 {TARGETS[key]:g}" if key in TARGETS else ""
+            row += f" {target} | {_met(key, metrics.get(key))} |"
+        lines.append(row)
     return "\n".join(lines)
+
+
+def run_p_max_w(info: dict[str, Any], default: float = 500.0) -> float:
+    """The heater limit of a stored run: the plant's, else the controller's, else ``default``."""
+    heaters = (info.get("plant_config") or {}).get("heaters") or {}
+    for v in (heaters.get("p_max_w"), (info.get("controller") or {}).get("p_max_w")):
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0:
+            return float(v)
+    return default
+
+
+def _status_note(info: dict[str, Any], run: RunData) -> list[str]:
+    """A warning for runs that did not complete; a "running" run in a report was killed or is live."""
+    last = f"sample {int(run.k[-1])} (t = {float(run.time_s[-1]):g} s)" if run.n_samples else "no sample"
+    status = info["status"]
+    if status == "running":
+        text = (f"**incomplete: the run never finished** (status still 'running', last logged {last}): the process "
+                "died (e.g. SIGKILL, power loss) or is still running. Metrics cover the logged samples only.")
+    elif status in ("failed", "interrupted"):
+        text = f"**incomplete: the run {status}** after {last}. Metrics cover the logged samples only."
+    else:
+        return []
+    return [f"> {text}", ""]
 
 
 PAPER_ZONE1_FIT = {1: 98.58, 10: 97.59, 30: 94.41, 50: 91.47, 80: 87.78, 100: 85.73}
@@ -98,15 +130,17 @@ def write_report(
     run_id: int,
     out_dir: str | Path,
     validation: dict[str, Any] | None = None,
-    p_max_w: float = 500.0,
+    p_max_w: float | None = None,
 ) -> Path:
     """Figures + ``report.md`` for one stored run; returns the report path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     run = store.load_run(run_id)
     metrics = run_metrics(run)
-    figures = save_run_figures(run, out, p_max_w=p_max_w, settling_time_s=metrics["settling_time_s"])
     info = run.info
+    p_max = run_p_max_w(info) if p_max_w is None else float(p_max_w)
+    figures = save_run_figures(run, out, p_max_w=p_max, settling_time_s=metrics["settling_time_s"])
+    with_targets = info["scenario_name"] == TARGET_SCENARIO
     scenario = info.get("scenario") or {}
     lines = [
         f"# thermorust closed-loop run {run_id}: {info['scenario_name']}",
@@ -118,6 +152,7 @@ def write_report(
         f"(sha256 `{(info.get('model_sha256') or 'n/a')[:16]}`)",
         f"- scenario: {scenario.get('description', '')}",
         "",
+        *_status_note(info, run),
         "## Metrics",
         "",
         "Recomputed from the stored samples. Errors are r - T over all zones; \"after 1000 s\" uses every",
@@ -125,9 +160,11 @@ def write_report(
         "\u00b110 \u00b0C. The paper's step time (90 ms) was measured on the authors' setup; ours is the wall",
         "time of one controller step (linearize + condense + QP solve), monotonic clock, this machine.",
         "",
-        metrics_table(metrics),
+        metrics_table(metrics, with_targets),
         "",
     ]
+    if not with_targets:
+        lines += [f"(The project's targets are defined for the {TARGET_SCENARIO} scenario only.)", ""]
     ctrl = info.get("controller") or {}
     if ctrl:
         lines += ["## Controller settings", "", "| setting | value |", "|---|---|"]

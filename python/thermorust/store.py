@@ -382,7 +382,8 @@ class RunStore:
             + [f"T{z + 1}_c" for z in range(nz)]
             + [f"r{z + 1}_c" for z in range(nz)]
             + [f"P{h + 1}_w" for h in range(nh)]
-            + [f"Tpred{z + 1}_c" for z in range(nz)]
+            # row k holds the controller's prediction, made at sample k, of T at sample k + 1
+            + [f"Tnext_pred{z + 1}_c" for z in range(nz)]
             + [f"d{z + 1}_c" for z in range(nz)]
             + ["status", "iterations", "solve_time_s", "step_time_s", "fallback", "max_slack"]
         )
@@ -398,7 +399,9 @@ class RunStore:
         return cols, rows
 
     def export_csv(self, run_id: int, path: str | Path) -> Path:
-        """One row per sample; column names carry units; NaN marks a missing prediction."""
+        """One row per sample; column names carry units. ``Tnext_predZ_c`` on row k is the prediction,
+        made at sample k, of zone Z at sample k + 1 (compare with ``TZ_c`` on row k + 1); NaN marks a
+        missing prediction (a fallback step)."""
         cols, rows = self._table(self.resolve(run_id))
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
