@@ -214,11 +214,11 @@ def test_simulate_writes_a_csv(tmp_path: Path) -> None:
 
 
 def test_random_level_excitation_is_seeded_bounded_and_held() -> None:
-    from thermorust.cli import random_level_excitation
+    from thermorust.excitation import random_levels
 
-    a = random_level_excitation(4, 3000, seed=7)
-    b = random_level_excitation(4, 3000, seed=7)
-    c = random_level_excitation(4, 3000, seed=8)
+    a = random_levels(4, 3000, seed=7)
+    b = random_levels(4, 3000, seed=7)
+    c = random_levels(4, 3000, seed=8)
     assert np.array_equal(a.powers_w, b.powers_w) and not np.array_equal(a.powers_w, c.powers_w)
     u = a.powers_w
     assert u.shape == (3000, 4) and u.min() >= 0.0 and u.max() <= 500.0
@@ -229,10 +229,20 @@ def test_random_level_excitation_is_seeded_bounded_and_held() -> None:
         assert np.mean(np.isin(u[:, h], (0.0, 500.0))) > 0.1  # the extremes are visited
         assert 100 < u[:, h].mean() < 400
     assert json.loads(a.to_json())["kind"] == "random_levels"
-    s = random_level_excitation(3, 100, seed=1, startup_s=(60.0, 120.0))
-    assert np.all(s.powers_w[:10] == 500.0)
+    assert random_levels(2, 500, seed=1, p_max_w=300.0).powers_w.max() == 300.0
     with pytest.raises(ValueError, match="min_hold_s"):
-        random_level_excitation(3, 100, seed=1, min_hold_s=3.0)
+        random_levels(3, 100, seed=1, min_hold_s=3.0)
+
+
+def test_staircase_follows_the_plant_heater_limit() -> None:
+    from thermorust.cli import staircase_excitation
+
+    s = staircase_excitation(3, 1000, seed=2, p_max_w=300.0)
+    assert s.powers_w.min() == 0.0 and s.powers_w.max() == 300.0
+    assert json.loads(s.to_json())["kind"] == "prbs_staircase"
+    assert np.array_equal(staircase_excitation(3, 1000, seed=2).powers_w,
+                          staircase_excitation(3, 1000, seed=2, p_max_w=500.0).powers_w)
+    assert staircase_excitation(3, 1000, seed=2).powers_w.max() == 500.0
 
 
 def test_report_flags_incomplete_runs_and_shows_targets_only_for_paper_sim(tmp_path: Path) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from loop_harness import REF, Z, ModelPlant, arx_step, fit_linear_model
-from thermorust.controller import ControllerSettings, NarxMpcController
+from thermorust.controller import ControllerSettings, NarxMpcController, make_mpc
 
 
 @pytest.fixture(scope="module")
@@ -82,19 +82,12 @@ def test_solver_failure_falls_back_flagged_and_logged(linear_model: Any, caplog:
     ctrl.reset(np.full(Z, 21.0))
     first = ctrl.step(np.full(Z, 21.0), REF)
     assert not first.fallback and np.max(first.u) > 100.0  # heating: holding it is not "off"
-    ctrl._mpc = _make_mpc_with_iterations(linear_model, ctrl, 1)  # the next solve cannot converge
+    ctrl._mpc = make_mpc(ControllerSettings(**{**ctrl.settings.to_dict(), "max_iter": 1}))  # cannot converge
     with caplog.at_level(logging.WARNING, logger="thermorust.controller"):
         st = ctrl.step(np.full(Z, 22.0), REF)
     assert st.fallback and st.status != "solved"
     assert np.array_equal(st.u, first.u)  # hold_previous: the last applied input
     assert any("fallback" in r.message for r in caplog.records)
-
-
-def _make_mpc_with_iterations(model: Any, ctrl: NarxMpcController, max_iter: int) -> Any:
-    from thermorust.controller import ControllerSettings as S
-    from thermorust.controller import _make_mpc
-
-    return _make_mpc(S(**{**ctrl.settings.to_dict(), "max_iter": max_iter}).mpc_settings())
 
 
 class _NanModel:

@@ -150,62 +150,22 @@ def _open_store(path: str, must_exist: bool = False) -> Any:
 EXCITATIONS = ("random-levels", "staircase", "both")
 
 
-def random_level_excitation(n_heaters: int, n_samples: int, seed: int, *, sample_time_s: float = 6.0,
-                            p_max_w: float = 500.0, min_hold_s: float = 30.0, max_hold_s: float = 300.0,
-                            extreme_fraction: float = 0.3, startup_s: tuple[float, float] | None = None) -> Any:
-    """Independent random power levels per heater, held for random times.
-
-    Each heater holds a level for a uniform random time in [min_hold_s, max_hold_s): with
-    probability ``extreme_fraction`` the level is 0 or p_max (the moves a servo controller makes
-    at start-up), otherwise uniform in [0, p_max]. Unlike the staircase, whose slowly rising band
-    ties every heater's power to the sheet temperature, this decorrelates the two and excites
-    the large, fast power changes of closed-loop operation; the model's multi-step predictions on
-    closed-loop data improve about twofold (see the loop issue note). ``startup_s = (lo, hi)``
-    starts with every heater at p_max for a random time in [lo, hi): a servo start-up from cold.
-    """
-    from thermorust.excitation import Excitation
-
-    if n_samples < 1 or n_heaters < 1:
-        raise ValueError(f"n_samples = {n_samples} and n_heaters = {n_heaters} must be >= 1")
-    if not sample_time_s <= min_hold_s < max_hold_s:
-        raise ValueError(f"need sample_time_s <= min_hold_s < max_hold_s, got {sample_time_s}, {min_hold_s}, {max_hold_s}")
-    rng = np.random.default_rng(seed)
-    lo, hi = int(round(min_hold_s / sample_time_s)), int(round(max_hold_s / sample_time_s))
-    u = np.empty((n_samples, n_heaters))
-    k0 = 0
-    if startup_s is not None:
-        k0 = min(n_samples, int(rng.integers(int(startup_s[0] / sample_time_s), int(startup_s[1] / sample_time_s))))
-        u[:k0] = p_max_w
-    for h in range(n_heaters):
-        k = k0
-        while k < n_samples:
-            hold = int(rng.integers(lo, hi))
-            if rng.random() < extreme_fraction:
-                level = float(rng.choice([0.0, p_max_w]))
-            else:
-                level = float(rng.uniform(0.0, p_max_w))
-            u[k:k + hold, h] = level
-            k += hold
-    params = {"kind": "random_levels", "n_heaters": n_heaters, "n_samples": n_samples, "seed": seed,
-              "sample_time_s": sample_time_s, "p_max_w": p_max_w, "min_hold_s": min_hold_s,
-              "max_hold_s": max_hold_s, "extreme_fraction": extreme_fraction,
-              "startup_s": None if startup_s is None else list(startup_s)}
-    # Excitation.to_json() writes {"kind": "prbs_staircase", **params}: params' kind wins.
-    return Excitation(u, float(sample_time_s), int(seed), params)
-
-
-def staircase_excitation(n_heaters: int, n_samples: int, seed: int, sample_time_s: float = 6.0) -> Any:
+def staircase_excitation(n_heaters: int, n_samples: int, seed: int, sample_time_s: float = 6.0,
+                         p_max_w: float = 500.0) -> Any:
     """The paper's PRBS staircase squeezed into ``n_samples``: every band gets its share.
 
     With 20000 samples this is the paper's experiment (200-minute stages); a shorter experiment
-    keeps all ten stages (so the model still sees 0..500 W) with shorter stages.
+    keeps all ten stages (so the model still sees 0..p_max) with shorter stages. The bands scale
+    with the plant's heater limit: [0, p_max/5] up to [4/5 p_max, p_max] (the paper's 100 W at 500 W).
     """
     from thermorust.excitation import prbs_staircase
 
     n_stages = 10  # [0,100] .. [400,500] and back, the top held twice
     stage_minutes = max(n_samples / n_stages * sample_time_s / 60.0, sample_time_s / 60.0)
+    band = p_max_w / 5.0
     return prbs_staircase(n_heaters, sample_time_s=sample_time_s, stage_minutes=min(stage_minutes, 200.0),
-                          seed=seed, n_samples=n_samples)
+                          seed=seed, n_samples=n_samples, band_w=band, rise_w=band, lo_max_w=p_max_w - band,
+                          p_max_w=p_max_w)
 
 
 def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: bool = False,
@@ -217,6 +177,7 @@ def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: b
     (dataset used for validation, model, dataset path, model path).
     """
     from thermorust.dataset import generate_dataset
+    from thermorust.excitation import random_levels
     from thermorust.narx import FitOptions, fit_narx
     from thermorust.simulator import SimulatedPlant
 
@@ -227,19 +188,21 @@ def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: b
     datasets = []
     with SimulatedPlant(config, seed=seed) as plant:
         h = plant.n_heaters
+        p_max = plant.p_max_w
         if excitation == "both":
             n_half = max(n_samples // 2, 1)
-            plans = [staircase_excitation(h, n_half, seed), random_level_excitation(h, n_half, seed, p_max_w=plant.p_max_w)]
+            plans = [staircase_excitation(h, n_half, seed, p_max_w=p_max), random_levels(h, n_half, seed, p_max_w=p_max)]
         elif excitation == "staircase":
-            plans = [staircase_excitation(h, n_samples, seed)]
+            plans = [staircase_excitation(h, n_samples, seed, p_max_w=p_max)]
         else:
-            plans = [random_level_excitation(h, n_samples, seed, p_max_w=plant.p_max_w)]
+            plans = [random_levels(h, n_samples, seed, p_max_w=p_max)]
         for exc in plans:
             plant.reset()
             datasets.append(generate_dataset(plant, exc))
     if progress:
-        _say(f"  identification experiment ({excitation}): {n_samples} samples "
-             f"({n_samples * 6 / 3600:.1f} h simulated) in {time.perf_counter() - t0:.1f} s")
+        hours = sum(e.n_samples * e.sample_time_s for e in plans) / 3600
+        _say(f"  identification experiment ({excitation}): {sum(e.n_samples for e in plans)} samples "
+             f"({hours:.1f} h simulated) in {time.perf_counter() - t0:.1f} s")
     ds_path = out_dir / "dataset.npz"
     datasets[-1].save(ds_path)  # the last experiment: its tail is the validation test set
     for i, ds in enumerate(datasets[:-1]):

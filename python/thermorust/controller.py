@@ -24,7 +24,6 @@ same fallback here; both are flagged in the returned step and logged.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import time
@@ -209,7 +208,7 @@ class NarxMpcController:
         self.na = int(model.output_lags)
         self.nb = int(model.input_lags)
         self._core = _rust_or_python(model)
-        self._mpc = _make_mpc(self.settings.mpc_settings())
+        self._mpc = make_mpc(self.settings)
         z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
         self._nxi = z * na + h * (nb - 1)
         # Constant parts of the xi-model: output shift and input shift.
@@ -300,16 +299,16 @@ class NarxMpcController:
             if not (np.all(np.isfinite(c_op)) and np.all(np.isfinite(f_op))):
                 raise FloatingPointError("non-finite linearization (Jacobian or affine term)")
             a, b, e = self._xi_model(np.asarray(c_op), np.asarray(f_op) + self._d_hat)
-            res = self._mpc(a, b, self._c, self._d, e, self._f, xi, u_prev, r)
-            u = np.asarray(res["u"], dtype=np.float64)
-            status = str(res["status"])
-            fallback = bool(res["fallback"])
-            iterations = int(res["iterations"])
-            solve_time = float(res["solve_time_s"])
-            max_slack = float(res["max_slack"])
-            y_pred = np.asarray(res["y_pred"], dtype=np.float64)
+            res = self._mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r)
+            u = np.asarray(res.u, dtype=np.float64)
+            status = str(res.status)
+            fallback = bool(res.fallback)
+            iterations = int(res.iterations)
+            solve_time = float(res.solve_time_s)
+            max_slack = float(res.max_slack)
+            y_pred = np.asarray(res.y_pred, dtype=np.float64)
             pred = y_pred[0] if y_pred.size and np.all(np.isfinite(y_pred[0])) else None
-            useq = np.asarray(res["u_sequence"], dtype=np.float64)
+            useq = np.asarray(res.u_sequence, dtype=np.float64)
             next_guess = useq[1] if (not fallback and useq.shape[0] > 1) else u
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError(f"MPC returned a non-finite input {u.tolist()}")
@@ -370,14 +369,9 @@ def _rust_or_python(model: Any) -> Any:
         return _PythonNarx(model)
 
 
-def _make_mpc(settings: dict[str, Any]) -> Any:
-    """A stateful MPC step function on the Rust core (keeps the clarabel solver between steps)."""
-    from thermorust._core import MpcController
+def make_mpc(settings: ControllerSettings) -> Any:
+    """The MPC part: :class:`thermorust.mpc.LinearMpc` (Rust core, keeps the clarabel solver between
+    steps). The output disturbance is already in the xi-model's affine term, so none is passed."""
+    from thermorust.mpc import LinearMpc, MpcSettings
 
-    core = MpcController(json.dumps(settings))
-
-    def step(a: FloatArray, b: FloatArray, c: FloatArray, d: FloatArray, e: FloatArray, f: FloatArray,
-             x0: FloatArray, u_prev: FloatArray, r: FloatArray) -> dict[str, Any]:
-        return core.step(a, b, c, d, e, f, x0, u_prev, r, None)
-
-    return step
+    return LinearMpc(MpcSettings.from_dict(settings.mpc_settings()))

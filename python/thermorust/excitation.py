@@ -41,6 +41,7 @@ class Excitation:
     sample_time_s: float
     seed: int
     params: dict[str, Any]
+    kind: str = "prbs_staircase"  # which generator made it (written by to_json)
 
     @property
     def n_samples(self) -> int:
@@ -51,7 +52,7 @@ class Excitation:
         return int(self.powers_w.shape[1])
 
     def to_json(self) -> str:
-        return json.dumps({"kind": "prbs_staircase", **self.params})
+        return json.dumps({"kind": self.kind, **self.params})
 
 
 def _check(name: str, value: float, ok: bool, allowed: str) -> None:
@@ -108,3 +109,49 @@ def prbs_staircase(
     params = asdict(StaircaseParams(n_heaters, sample_time_s, lo_start_w, band_w, rise_w, lo_max_w,
                                     stage_minutes, min_hold_s, seed, n_samples))
     return Excitation(powers, float(sample_time_s), int(seed), params)
+
+
+def random_levels(
+    n_heaters: int,
+    n_samples: int,
+    seed: int,
+    *,
+    sample_time_s: float = 6.0,
+    p_max_w: float = 500.0,
+    min_hold_s: float = 30.0,
+    max_hold_s: float = 300.0,
+    extreme_fraction: float = 0.3,
+) -> Excitation:
+    """Independent random power levels per heater, held for random times.
+
+    Each heater holds a level for a uniform random time in [min_hold_s, max_hold_s): with
+    probability ``extreme_fraction`` the level is 0 or p_max (the moves a servo controller makes
+    at start-up), otherwise uniform in [0, p_max]. Unlike the staircase, whose slowly rising band
+    ties every heater's power to the sheet temperature, this decorrelates the two and excites the
+    large, fast power changes of closed-loop operation (``benchmarks/loop_seeds.py`` compares the
+    closed loops of models identified with each).
+    """
+    _check("n_heaters", n_heaters, isinstance(n_heaters, int) and n_heaters >= 1, "an integer >= 1")
+    _check("n_samples", n_samples, isinstance(n_samples, int) and n_samples >= 1, "an integer >= 1")
+    _check("sample_time_s", sample_time_s, sample_time_s > 0 and math.isfinite(sample_time_s), "> 0")
+    _check("p_max_w", p_max_w, p_max_w > 0 and math.isfinite(p_max_w), "> 0")
+    _check("min_hold_s", min_hold_s, min_hold_s >= sample_time_s, f">= sample_time_s = {sample_time_s}")
+    _check("max_hold_s", max_hold_s, max_hold_s > min_hold_s, f"> min_hold_s = {min_hold_s}")
+    _check("extreme_fraction", extreme_fraction, 0.0 <= extreme_fraction <= 1.0, "within [0, 1]")
+    rng = np.random.default_rng(seed)
+    lo, hi = int(round(min_hold_s / sample_time_s)), int(round(max_hold_s / sample_time_s))
+    u = np.empty((n_samples, n_heaters))
+    for h in range(n_heaters):
+        k = 0
+        while k < n_samples:
+            hold = int(rng.integers(lo, hi))
+            if rng.random() < extreme_fraction:
+                level = float(rng.choice([0.0, p_max_w]))
+            else:
+                level = float(rng.uniform(0.0, p_max_w))
+            u[k:k + hold, h] = level
+            k += hold
+    params = {"n_heaters": n_heaters, "n_samples": n_samples, "seed": seed, "sample_time_s": sample_time_s,
+              "p_max_w": p_max_w, "min_hold_s": min_hold_s, "max_hold_s": max_hold_s,
+              "extreme_fraction": extreme_fraction}
+    return Excitation(u, float(sample_time_s), int(seed), params, kind="random_levels")
