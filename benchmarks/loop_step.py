@@ -35,6 +35,22 @@ def _stats(ms: np.ndarray) -> str:
     return f"mean {ms.mean():7.3f}  p50 {np.median(ms):7.3f}  p99 {np.percentile(ms, 99):7.3f}"
 
 
+class _Counting:
+    """Counts the controller's calls into the NARX model (so the breakdown assumes nothing)."""
+
+    def __init__(self, inner: object) -> None:
+        self.inner = inner
+        self.calls = {"jacobian": 0, "evaluate": 0}
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        self.calls["jacobian"] += 1
+        return self.inner.jacobian(x)
+
+    def evaluate(self, x: np.ndarray) -> np.ndarray:
+        self.calls["evaluate"] += 1
+        return self.inner.evaluate(x)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", help="NARX model.json (default: identify one on the simulator)")
@@ -52,16 +68,21 @@ def main() -> None:
     model = NarxModel.load(model_path)
     scenario = load_scenario("paper-sim")
     ctrl = NarxMpcController(model, ControllerSettings(), model_path=str(model_path))
+    counter = _Counting(ctrl.narx)
+    ctrl.narx = counter
     with RunStore(tmp / "runs.sqlite") as store:
         res = run_closed_loop(simulated_plant(scenario), ctrl, scenario, store, model_path=model_path)
         run = store.load_run(res.run_id)
     step_ms = run.step_time_s * 1e3
     solve_ms = run.solve_time_s * 1e3
 
-    # The NARX pieces alone, on the loop's own operating points.
-    core, xs = ctrl._core, []
-    for k in range(2, run.n_samples, max(1, run.n_samples // 50)):
-        xs.append(np.concatenate([run.temperatures_c[k], run.temperatures_c[k - 1], run.powers_w[k], run.powers_w[k - 1]]))
+    # The NARX pieces alone, on regressors built from the loop's own samples (the model's lags).
+    core, xs = counter.inner, []
+    na, nb = model.output_lags, model.input_lags
+    for k in range(max(na, nb), run.n_samples, max(1, run.n_samples // 50)):
+        xs.append(model.regressor(run.temperatures_c[k - na:k], run.powers_w[k - nb:k]))
+    n_jac = counter.calls["jacobian"] / run.n_samples  # calls per step, as the controller made them
+    n_eval = counter.calls["evaluate"] / run.n_samples
     reps = max(1, args.repeat // len(xs))
 
     def per_call_ms(fn) -> float:
@@ -71,9 +92,8 @@ def main() -> None:
                 fn(x)
         return (time.perf_counter() - t0) / (reps * len(xs)) * 1e3
 
-    # what a step calls: the Jacobian at X_op and F at X_op and at X_t
-    lin_rust = per_call_ms(core.jacobian) + 2 * per_call_ms(core.evaluate)
-    lin_numpy = per_call_ms(model.jacobian) + 2 * per_call_ms(model.predict)
+    lin_rust = n_jac * per_call_ms(core.jacobian) + n_eval * per_call_ms(core.evaluate)
+    lin_numpy = n_jac * per_call_ms(model.jacobian) + n_eval * per_call_ms(model.predict)
     other = step_ms.mean() - solve_ms.mean() - lin_rust
 
     load = os.getloadavg()
@@ -81,7 +101,7 @@ def main() -> None:
           f"{os.cpu_count()} cores)")
     print(f"  controller step [ms]       {_stats(step_ms)}")
     print(f"  clarabel solve [ms]        {_stats(solve_ms)}   ({100 * solve_ms.mean() / step_ms.mean():.0f} % of the step)")
-    print(f"  NARX jacobian + 2 evaluate Rust {lin_rust:.4f} ms   numpy {lin_numpy:.4f} ms   (numpy / Rust = {lin_numpy / lin_rust:.1f}x)")
+    print(f"  NARX {n_jac:g} jacobian + {n_eval:g} evaluate per step: Rust {lin_rust:.4f} ms   numpy {lin_numpy:.4f} ms   (numpy / Rust = {lin_numpy / lin_rust:.1f}x)")
     print(f"  rest (xi-model, condensing, bindings) {other:.3f} ms")
     print(f"  ratio to the paper's {PAPER_STEP_MS:g} ms: {PAPER_STEP_MS / step_ms.mean():.0f}x faster;"
           f" to the {TARGET_STEP_MS:g} ms target: {step_ms.mean() / TARGET_STEP_MS:.2f}x")

@@ -181,8 +181,8 @@ def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: b
     from thermorust.narx import FitOptions, fit_narx
     from thermorust.simulator import SimulatedPlant
 
-    if excitation not in EXCITATIONS:
-        raise CliError(f"--excitation {excitation!r}; allowed: {', '.join(EXCITATIONS)}")
+    if excitation not in EXCITATIONS:  # argparse checks the CLI's choices; this guards Python callers
+        raise ValueError(f"excitation = {excitation!r}; allowed: {', '.join(EXCITATIONS)}")
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     datasets = []

@@ -250,6 +250,16 @@ class NarxMpcController:
         return np.concatenate([y_rows.ravel(), u_rows.ravel()])
 
     @property
+    def narx(self) -> Any:
+        """What the step calls for F and dF/dX (``evaluate``, ``jacobian``): the model's Rust twin,
+        or its numpy methods. Settable, e.g. to count or time the calls."""
+        return self._core
+
+    @narx.setter
+    def narx(self, core: Any) -> None:
+        self._core = core
+
+    @property
     def sample_time_s(self) -> float:
         """The model's sample time: the only control period it predicts correctly."""
         return float(self.model.sample_time_s)
