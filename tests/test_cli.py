@@ -208,7 +208,12 @@ def test_simulate_writes_a_csv(tmp_path: Path) -> None:
     out = tmp_path / "sim.csv"
     assert main(["simulate", "--power", "300", "--duration", "120", "--out", str(out)]) == 0
     data = np.loadtxt(out, delimiter=",", skiprows=1)
-    assert data.shape == (20, 16) and np.all(np.diff(data[:, 1]) >= -0.2)  # heating up from ambient
+    assert data.shape == (20, 16) and data[0, 0] == 0.0 and data[-1, 0] == 114.0
+    y = data[:, 1:]
+    assert np.all(np.diff(y, axis=0) > 0.0)  # every zone heats up at every sample (noise ~0.01 C)
+    assert np.all((y[-1] - y[0] > 5.0) & (y[-1] - y[0] < 20.0))  # 300 W for 2 min: a few C, not 100
+    grid = y[-1].reshape(5, 3)  # zone = 3 * row + col: the bank is mirror-symmetric in x and in y
+    assert np.allclose(grid[:, 0], grid[:, 2], atol=0.15) and np.allclose(grid, grid[::-1], atol=0.15)
     assert main(["simulate", "--power", "1,2", "--out", str(out)]) == 2
     assert main(["simulate", "--power", "600", "--out", str(out)]) == 2
 

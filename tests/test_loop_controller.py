@@ -124,6 +124,26 @@ def test_one_nan_from_the_model_does_not_stop_the_controller(linear_model: Any) 
     assert all(np.all(np.isfinite(s.disturbance_c)) and np.all(np.isfinite(s.u)) for s in steps)
 
 
+def test_a_non_finite_solver_output_gives_the_fallback(linear_model: Any) -> None:
+    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
+    ctrl.reset(np.full(Z, 21.0))
+    first = ctrl.step(np.full(Z, 21.0), REF)
+    real = ctrl._mpc
+
+    class NanSolver:
+        def step(self, *args: Any) -> Any:
+            import dataclasses
+
+            res = real.step(*args)
+            return dataclasses.replace(res, u=np.full(Z, np.nan))
+
+    ctrl._mpc = NanSolver()
+    st = ctrl.step(np.full(Z, 22.0), REF)
+    assert st.fallback and "non-finite input" in st.status and np.array_equal(st.u, first.u)
+    ctrl._mpc = real
+    assert not ctrl.step(np.full(Z, 22.5), REF).fallback
+
+
 def test_repeated_fallbacks_end_in_all_heaters_off(linear_model: Any) -> None:
     ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, max_consecutive_fallbacks=3))
     ctrl.reset(np.full(Z, 21.0))
