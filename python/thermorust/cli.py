@@ -6,9 +6,10 @@ Every command prints where it wrote its files. Bad arguments exit with status 2 
 Identification experiment: by default ``random-levels`` (independent random power levels per
 heater, held 30-300 s, 30 % of them at 0 or 500 W); ``--excitation staircase`` gives the paper's
 PRBS staircase (section V-A) squeezed into ``--samples``. On paper-sim with the default controller,
-models from five random-level seeds (12000 samples) gave 0.02-0.035 C average error after 1000 s,
-<= 0.2 C overshoot and 372-408 s settling; staircase models 0.07-0.38 C, up to 1.5 C maximum
-error and 378-492 s (see the loop issue note).
+models from 12000 samples, seeds 0-4 (``python benchmarks/loop_seeds.py``): random levels gave
+0.026-0.039 C average and 0.14-0.19 C maximum error after 1000 s, 0.09-0.26 C overshoot and
+372-408 s settling; the staircase 0.062-0.55 C average and 0.25-2.6 C maximum error (seed 3
+misses the 1 C target), 0.09-0.51 C overshoot and 384-396 s.
 """
 from __future__ import annotations
 
