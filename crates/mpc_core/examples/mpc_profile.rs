@@ -13,7 +13,14 @@ fn main() {
     let u = vec![200.0; n];
     let x0 = narx_state(&y, &u);
     let mut sv = mpc_core::SolverSettings::default();
-    sv.iterative_refinement = std::env::var("NOREFINE").is_err();
+    sv.iterative_refinement = std::env::var("REFINE").is_ok();
+    sv.equilibrate = std::env::var("EQOFF").is_err();
+    if let Ok(t) = std::env::var("TOL") {
+        let t: f64 = t.parse().unwrap();
+        sv.tol_gap_abs = t;
+        sv.tol_gap_rel = t;
+        sv.tol_feas = t;
+    }
     let s = MpcSettings::builder().np(np).nc(nc).constraint_steps(steps).output_upper(std::env::var("NOOUT").is_err()).solver(sv).build().unwrap();
     let mut mpc = LinearMpc::new(s).unwrap();
     let mut st = vec![];
