@@ -143,6 +143,8 @@ class MpcResult:
     step_time_s: float
     objective: float
     solver_rebuilt: bool
+    solves: int
+    """clarabel solves in this step (> 1 while constraint screening grows its working set)."""
 
 
 @dataclass

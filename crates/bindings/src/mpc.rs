@@ -109,6 +109,7 @@ impl PyMpcController {
         out.set_item("max_slack", sol.max_slack)?;
         out.set_item("objective", sol.objective)?;
         out.set_item("solver_rebuilt", sol.solver_rebuilt)?;
+        out.set_item("solves", sol.solves)?;
         Ok(out)
     }
 

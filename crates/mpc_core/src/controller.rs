@@ -43,8 +43,9 @@ pub struct MpcSolution {
     /// Predicted outputs y_1..y_Np, Np x ny, for the returned input sequence.
     pub y_pred: DMatrix<f64>,
     pub status: MpcStatus,
+    /// Interior-point iterations, summed over this step's solves.
     pub iterations: u32,
-    /// Wall time of clarabel's solve call (s).
+    /// Wall time of clarabel's solve calls (s).
     pub solve_time_s: f64,
     /// Whole step: validation, condensing, QP update and solve (s).
     pub step_time_s: f64,
@@ -56,6 +57,8 @@ pub struct MpcSolution {
     pub objective: f64,
     /// True when this step had to (re)build the clarabel solver instead of updating its data.
     pub solver_rebuilt: bool,
+    /// clarabel solves this step (more than 1 while screening grows its working set).
+    pub solves: u32,
 }
 
 /// Linear MPC over a model that may change every step (same sparsity: in-place updates).
@@ -424,7 +427,8 @@ impl LinearMpc {
                 have_z = self.solve_layout(&lay, reference, &mut stats);
             }
         }
-        let (status, iterations, solve_time_s, rebuilt) = (stats.status, stats.iterations, stats.solve_time_s, stats.rebuilt);
+        let (status, iterations, solve_time_s, rebuilt, solves) =
+            (stats.status, stats.iterations, stats.solve_time_s, stats.rebuilt, stats.solves);
 
         let s = &self.settings;
         let mut du = DVector::<f64>::zeros(ndu);
@@ -510,6 +514,7 @@ impl LinearMpc {
             max_slack,
             objective,
             solver_rebuilt: rebuilt,
+            solves,
         })
     }
 }
