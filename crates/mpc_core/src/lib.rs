@@ -3,6 +3,7 @@ pub mod condense;
 pub mod controller;
 pub mod error;
 pub mod model;
+pub mod narx;
 pub mod qp;
 pub mod settings;
 pub mod status;
