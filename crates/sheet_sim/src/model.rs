@@ -524,12 +524,21 @@ impl Simulator {
             *t4 = t2 * t2;
         }
         let cp = &self.coupling;
-        // Absorbed heater radiation, heater by heater over contiguous elements.
-        self.q_rad.fill(0.0);
-        for (hh, &w) in self.theta4.iter().enumerate() {
-            for (q, g) in self.q_rad.iter_mut().zip(&cp.g[hh * n..(hh + 1) * n]) {
-                *q += g * w;
+        // Absorbed heater radiation: blocks of 32 elements accumulate over all heaters in
+        // registers (heater order fixed, so the sum is the same as a plain loop).
+        const B: usize = 32;
+        let mut start = 0;
+        while start < n {
+            let len = B.min(n - start);
+            let mut acc = [0.0f64; B];
+            for (hh, &w) in self.theta4.iter().enumerate() {
+                let g = &cp.g[hh * n + start..hh * n + start + len];
+                for (a, &gv) in acc[..len].iter_mut().zip(g) {
+                    *a += gv * w;
+                }
             }
+            self.q_rad[start..start + len].copy_from_slice(&acc[..len]);
+            start += len;
         }
         let (ta, ta4, h_a) = (self.ta, self.ta4, self.h_a);
         // Split borrows so LLVM knows the arrays do not alias and vectorises the loops.
