@@ -231,8 +231,10 @@ fn view_factor_parallel(r1: [f64; 4], r2: [f64; 4], z: f64) -> PyResult<f64> {
 
 /// Steady state holding zone_refs_c: (powers_w, sheet_c (ny, nx), heater_c). Does not check
 /// the power bounds (see steady_state_powers).
+type SteadyArrays<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>);
+
 #[pyfunction]
-fn steady_state<'py>(py: Python<'py>, config_json: &str, zone_refs_c: PyReadonlyArray1<'py, f64>) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
+fn steady_state<'py>(py: Python<'py>, config_json: &str, zone_refs_c: PyReadonlyArray1<'py, f64>) -> PyResult<SteadyArrays<'py>> {
     let cfg = parse(config_json)?;
     let refs = slice1("zone_refs_c", &zone_refs_c)?.to_vec();
     let ss = py.detach(|| steady::steady_state(&cfg, &refs)).map_err(value_error)?;

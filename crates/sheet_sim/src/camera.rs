@@ -53,6 +53,7 @@ fn block_hash(key: u64, p: usize) -> u64 {
     mix64(key.wrapping_add(((p >> 2) as u64).wrapping_mul(GOLDEN)))
 }
 
+#[allow(clippy::excessive_precision)] // published coefficients, kept verbatim
 /// Acklam's rational approximation of the standard normal quantile (|rel err| < 1.2e-9).
 fn norm_quantile(p: f64) -> f64 {
     const A: [f64; 6] = [-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00];
@@ -215,6 +216,7 @@ impl Camera {
     /// Counts of pixels (r, c0..c1) of the frame with key `key`, passed to `sink` in order.
     /// Pixels come in aligned blocks of 4 sharing one 64-bit hash (16 bits each).
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn row_counts(&self, ts: &[i64], key: u64, r: usize, c0: usize, c1: usize, row_buf: &mut RowBuf, mut sink: impl FnMut(u16)) {
         let rb = self.row_base[r];
         let bg = self.n_elem;

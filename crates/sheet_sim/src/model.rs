@@ -484,7 +484,7 @@ impl Simulator {
                 Some(tab) => {
                     let mut f = std::mem::take(&mut self.f_scratch);
                     tab.eval(&self.geo, s, self.theta.len(), &mut f);
-                    self.f_scratch = std::mem::replace(&mut self.coupling.f, Vec::new());
+                    self.f_scratch = std::mem::take(&mut self.coupling.f);
                     self.coupling.refresh(&self.cfg, &self.geo, f);
                 }
                 None => self.coupling = Coupling::new(&self.cfg, &self.geo, s),

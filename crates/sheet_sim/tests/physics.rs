@@ -81,7 +81,7 @@ fn sinusoidal_perturbation_decays_at_discrete_laplacian_rate() {
         .map(|i| (PI * m * ((i % nx) as f64 + 0.5) / nx as f64).cos() * (PI * n * ((i / nx) as f64 + 0.5) / ny as f64).cos())
         .collect();
     let t0: Vec<f64> = shape.iter().map(|s| 400.0 + 10.0 * s).collect();
-    sim.set_state(&t0, &vec![300.0; 15]).unwrap();
+    sim.set_state(&t0, &[300.0; 15]).unwrap();
     let kappa = cfg.sheet.conductivity_w_mk / (cfg.sheet.density_kg_m3 * cfg.sheet.specific_heat_j_kgk);
     let lam = (2.0 - 2.0 * (PI * m / nx as f64).cos()) / (dx * dx) + (2.0 - 2.0 * (PI * n / ny as f64).cos()) / (dy * dy);
     let t_end = 1.0 / (kappa * lam); // one e-folding
@@ -98,8 +98,8 @@ fn sinusoidal_perturbation_decays_at_discrete_laplacian_rate() {
 fn heater_only(p: f64, theta0_c: f64, times: &[f64]) -> Vec<f64> {
     let mut sim = Simulator::new(PlantConfig::default(), 0).unwrap();
     let t = sim.sheet_k().to_vec();
-    sim.set_state(&t, &vec![theta0_c + KELVIN; 15]).unwrap();
-    sim.apply(&vec![p; 15]).unwrap();
+    sim.set_state(&t, &[theta0_c + KELVIN; 15]).unwrap();
+    sim.apply(&[p; 15]).unwrap();
     let mut out = Vec::new();
     let mut now = 0.0;
     for &t in times {

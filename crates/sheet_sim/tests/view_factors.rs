@@ -53,6 +53,7 @@ fn point_to_rect(x: f64, y: f64, r: &Rect, z: f64) -> f64 {
     corner(r.x1 - x, r.y1 - y) - corner(r.x0 - x, r.y1 - y) - corner(r.x1 - x, r.y0 - y) + corner(r.x0 - x, r.y0 - y)
 }
 
+#[allow(clippy::excessive_precision)]
 const GL8: [(f64, f64); 8] = [
     (-0.9602898564975363, 0.1012285362903763),
     (-0.7966664774136267, 0.2223810344533745),
