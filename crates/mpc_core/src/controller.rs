@@ -1,4 +1,22 @@
 //! The controller: validate, condense, update the clarabel QP in place, solve, fall back safely.
+//!
+//! Formulation choices (and why):
+//! - Condensed in the moves du (Nc*nu variables); Phi is block lower-Toeplitz, built from the
+//!   Markov parameters C A^t B (W_{t+1} = W_t A, sparse when A has the NARX shift structure),
+//!   and Phi'Q Phi from its first block row plus rank corrections (see `qp.rs`).
+//! - One slack per zone and bound side for the whole horizon (the worst violation), not one per
+//!   step: ny instead of Np*ny extra variables. Cost: once a violation is unavoidable at some step
+//!   (e.g. the zone already starts above r + T_over), later steps may use the same slack for free.
+//! - The output bounds are dense rows in clarabel's KKT system (one per step and zone). A sparse
+//!   LDL pays about n_du^2 per dense row and iteration, so with all Np*ny rows the solve dominated
+//!   (about 20 ms for 15 zones, Np = 30, Nc = 3). Constraint generation (`screening`, default on)
+//!   keeps a working set of (step, zone) rows: solve, add the worst violated row of each zone,
+//!   re-solve; an optimum of the relaxation that satisfies every row is the optimum of the full
+//!   problem, so the result is exact. The working set persists between control steps, so the
+//!   sparsity pattern (and the in-place data update) usually survives; it only grows.
+//! - Data updates use clarabel's `update_P/q/A/b` with presolve off; the equilibration computed
+//!   at the first setup is reused. Iterative refinement is off by default (about 1.5x faster here;
+//!   the optimum still matches DAQP to 1e-5 on random problems, see tests/test_mpc_qp.py).
 use std::time::Instant;
 
 use clarabel::algebra::CscMatrix;
@@ -26,7 +44,7 @@ pub struct MpcSolution {
     pub y_pred: DMatrix<f64>,
     pub status: MpcStatus,
     pub iterations: u32,
-    /// clarabel's solve time (s).
+    /// Wall time of clarabel's solve call (s).
     pub solve_time_s: f64,
     /// Whole step: validation, condensing, QP update and solve (s).
     pub step_time_s: f64,
@@ -58,7 +76,20 @@ pub struct LinearMpc {
     zero_d: Vec<f64>,
     g_buf: Vec<f64>,
     z_buf: Vec<f64>,
+    working_up: Vec<(usize, usize)>,
+    working_lo: Vec<(usize, usize)>,
     setups: usize,
+}
+
+const MAX_SCREENING_ROUNDS: usize = 12;
+
+#[derive(Debug, Default)]
+struct SolveStats {
+    status: MpcStatus,
+    iterations: u32,
+    solve_time_s: f64,
+    solves: u32,
+    rebuilt: bool,
 }
 
 impl std::fmt::Debug for LinearMpc {
@@ -87,12 +118,30 @@ impl LinearMpc {
             zero_d: Vec::new(),
             g_buf: Vec::new(),
             z_buf: Vec::new(),
+            working_up: Vec::new(),
+            working_lo: Vec::new(),
             setups: 0,
         })
     }
 
     pub fn settings(&self) -> &MpcSettings {
         &self.settings
+    }
+
+    /// clarabel's linear-solver summary of the current solver (KKT size, nonzeros of L).
+    pub fn linear_solver_info(&self) -> Option<String> {
+        self.solver.as_ref().map(|s| format!("{:?}", s.info.linsolver))
+    }
+
+    /// Output rows (step, zone) currently in the screening working set (upper, lower).
+    pub fn working_rows(&self) -> (usize, usize) {
+        (self.working_up.len(), self.working_lo.len())
+    }
+
+    /// Empties the screening working set (the next step starts from the first and last steps).
+    pub fn reset_working_set(&mut self) {
+        self.working_up.clear();
+        self.working_lo.clear();
     }
 
     /// Number of times a clarabel solver was built (1 when every step reused it).
@@ -148,10 +197,116 @@ impl LinearMpc {
         let d_nonzero = model.d.iter().any(|v| *v != 0.0);
         let lay = QpLayout::new(s, nu, ny, d_nonzero);
         self.obj.compute(&lay, s, &self.pred, reference);
-        lay.fill_a(&self.pred.phi, &mut self.a_colptr, &mut self.a_rowval, &mut self.a_nzval);
         lay.fill_p(&self.obj.h, &mut self.p_colptr, &mut self.p_rowval, &mut self.p_nzval);
-        lay.fill_b(s, &self.pred, &self.u_base, reference, &mut self.b);
         Ok(lay)
+    }
+
+    fn fill_constraints(&mut self, lay: &QpLayout, reference: &[f64]) {
+        lay.fill_a(&self.pred.phi, &mut self.a_colptr, &mut self.a_rowval, &mut self.a_nzval);
+        lay.fill_b(&self.settings, &self.pred, &self.u_base, reference, &mut self.b);
+    }
+
+    /// The working set of constrained (step, zone) rows, restricted to the candidates.
+    fn working_layout(&mut self, full: &QpLayout) -> QpLayout {
+        let mut lay = full.clone();
+        let steps = full.steps();
+        if !self.settings.screening || steps.len() <= 2 {
+            return lay;
+        }
+        // The working set may be empty: the first solve then has input constraints only.
+        for (w, all) in [(&mut self.working_up, &full.rows_up), (&mut self.working_lo, &full.rows_lo)] {
+            w.retain(|r| all.binary_search(r).is_ok());
+        }
+        lay.rows_up.clone_from(&self.working_up);
+        lay.rows_lo.clone_from(&self.working_lo);
+        lay
+    }
+
+    /// Adds to the working set, per zone and bound side, the candidate row the plan in `z_buf`
+    /// violates most (beyond tolerance). Returns false when the plan is feasible for the full
+    /// problem (nothing added).
+    fn grow_working_set(&mut self, full: &QpLayout, reference: &[f64]) -> bool {
+        let (ny, ndu, nsu) = (full.ny, full.n_du(), full.n_su());
+        let du = DVector::from_column_slice(&self.z_buf[..ndu]);
+        let y = &self.pred.y0 + &self.pred.phi * &du;
+        let s = &self.settings;
+        let mut grew = false;
+        for side in 0..2 {
+            let (all, work, slack_off) = if side == 0 {
+                (&full.rows_up, &mut self.working_up, 0)
+            } else {
+                (&full.rows_lo, &mut self.working_lo, nsu)
+            };
+            let mut worst = vec![(0.0f64, usize::MAX); ny];
+            for (q, &(k, i)) in all.iter().enumerate() {
+                let yk = y[(k - 1) * ny + i];
+                let v = if side == 0 {
+                    yk - (reference[i] + s.t_over.get(i))
+                } else {
+                    let tu = s.t_under.as_ref().map_or(0.0, |t| t.get(i));
+                    (reference[i] - tu) - yk
+                } - self.z_buf[ndu + slack_off + i];
+                let tol = 1e-7 * (1.0 + reference[i].abs());
+                if v > tol && v > worst[i].0 && work.binary_search(&(k, i)).is_err() {
+                    worst[i] = (v, q);
+                }
+            }
+            for w in worst {
+                if w.1 != usize::MAX {
+                    let r = all[w.1];
+                    let pos = work.binary_search(&r).unwrap_err();
+                    work.insert(pos, r);
+                    grew = true;
+                }
+            }
+        }
+        grew
+    }
+
+    /// Loads the QP of layout `lay`, solves it; on success the solution is in `z_buf`.
+    fn solve_layout(&mut self, lay: &QpLayout, reference: &[f64], stats: &mut SolveStats) -> bool {
+        self.fill_constraints(lay, reference);
+        let (loaded, rebuilt) = self.load_qp(lay);
+        stats.rebuilt |= rebuilt;
+        stats.status = MpcStatus::SolverSetupFailed;
+        if !loaded {
+            return false;
+        }
+        // Finite model data can still overflow (e.g. 1e200 entries): never hand inf/NaN to the
+        // solver, and never let a solver panic escape (the heaters get the fallback instead).
+        let finite = self.p_nzval.iter().chain(&self.a_nzval).chain(&self.b).all(|v| v.is_finite())
+            && self.obj.g.iter().all(|v| v.is_finite());
+        if !finite {
+            stats.status = MpcStatus::NumericalError;
+            return false;
+        }
+        let solver = self.solver.as_mut().expect("loaded");
+        let ts = Instant::now();
+        let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| solver.solve())).is_ok();
+        stats.solve_time_s += ts.elapsed().as_secs_f64();
+        if !ran {
+            stats.status = MpcStatus::NumericalError;
+            self.solver = None;
+            self.layout = None;
+            return false;
+        }
+        let solver = self.solver.as_mut().expect("loaded");
+        let sol = &solver.solution;
+        stats.status = MpcStatus::from_clarabel(sol.status);
+        stats.iterations += sol.iterations;
+        stats.solves += 1;
+        let usable = stats.status == MpcStatus::Solved
+            || (stats.status == MpcStatus::AlmostSolved && self.settings.solver.accept_almost_solved);
+        if !usable {
+            return false;
+        }
+        if !sol.x.iter().all(|v| v.is_finite()) {
+            stats.status = MpcStatus::NonFiniteSolution;
+            return false;
+        }
+        self.z_buf.clear();
+        self.z_buf.extend_from_slice(&sol.x);
+        true
     }
 
     /// The condensed QP this step would solve, in dense form (for tests and other solvers).
@@ -164,6 +319,7 @@ impl LinearMpc {
         disturbance: Option<&[f64]>,
     ) -> Result<CondensedQp, MpcError> {
         let lay = self.prepare(model, x0, u_prev, reference, disturbance)?;
+        self.fill_constraints(&lay, reference);
         Ok(CondensedQp {
             h: self.obj.h.clone(),
             g: self.obj.g.clone(),
@@ -242,33 +398,33 @@ impl LinearMpc {
     ) -> Result<MpcSolution, MpcError> {
         let t0 = Instant::now();
         let lay = self.prepare(model, x0, u_prev, reference, disturbance)?;
-        let (loaded, rebuilt) = self.load_qp(&lay);
         let (nu, ny, np, nc) = (lay.nu, lay.ny, lay.np, lay.nc);
         let ndu = lay.n_du();
 
-        let mut status = MpcStatus::SolverSetupFailed;
-        let mut iterations = 0;
-        let mut solve_time_s = 0.0;
-        let mut have_z = false;
-        if loaded {
-            let solver = self.solver.as_mut().expect("loaded");
-            solver.solve();
-            let sol = &solver.solution;
-            status = MpcStatus::from_clarabel(sol.status);
-            iterations = sol.iterations;
-            solve_time_s = sol.solve_time;
-            let usable = status == MpcStatus::Solved
-                || (status == MpcStatus::AlmostSolved && self.settings.solver.accept_almost_solved);
-            if usable {
-                if sol.x.iter().all(|v| v.is_finite()) {
-                    self.z_buf.clear();
-                    self.z_buf.extend_from_slice(&sol.x);
-                    have_z = true;
-                } else {
-                    status = MpcStatus::NonFiniteSolution;
+        let mut stats = SolveStats::default();
+        let mut work = self.working_layout(&lay);
+        let mut have_z = self.solve_layout(&work, reference, &mut stats);
+        if have_z && work != lay {
+            // Constraint generation, bounded; then the full problem as a last resort.
+            let mut feasible = false;
+            for _round in 0..MAX_SCREENING_ROUNDS {
+                if !self.grow_working_set(&lay, reference) {
+                    feasible = true;
+                    break;
+                }
+                work = self.working_layout(&lay);
+                have_z = self.solve_layout(&work, reference, &mut stats);
+                if !have_z {
+                    break;
                 }
             }
+            if have_z && !feasible && self.grow_working_set(&lay, reference) {
+                self.working_up.clone_from(&lay.rows_up);
+                self.working_lo.clone_from(&lay.rows_lo);
+                have_z = self.solve_layout(&lay, reference, &mut stats);
+            }
         }
+        let (status, iterations, solve_time_s, rebuilt) = (stats.status, stats.iterations, stats.solve_time_s, stats.rebuilt);
 
         let s = &self.settings;
         let mut du = DVector::<f64>::zeros(ndu);
@@ -315,7 +471,7 @@ impl LinearMpc {
         }
         // Slack actually needed by the returned plan (for a fallback: its bound violation).
         let mut viol = 0.0f64;
-        for &k in &lay.steps {
+        for k in lay.steps() {
             for i in 0..ny {
                 let yk = y_pred[(k - 1, i)];
                 if lay.upper {
