@@ -3,7 +3,7 @@
 * thermorust wavelet-network NARX (default FitOptions),
 * thermorust linear ARX (same class, nonlinearity off),
 * SysIdentPy FROLS polynomial NARX, degree 2, one MISO model per zone (own output lags 1..2,
-  all heater powers lags 1..2), least squares, AIC order selection,
+  all heater powers lags 1..2), least squares, AIC order selection among up to --frols-terms terms,
 
 each scored by the same :func:`thermorust.validation.validate` (N-step-ahead, paper measure and
 MATLAB fit), plus the cost of one evaluate + linearize of the wavelet model in numpy and Rust.
@@ -38,7 +38,7 @@ class PolyMisoNarx:
         self.y_off, self.y_sc, self.u_off, self.u_sc = y_off, y_sc, u_off, u_sc
 
     @staticmethod
-    def fit(ds: Dataset, train_fraction: float = 0.75, n_info_values: int = 25) -> "PolyMisoNarx":
+    def fit(ds: Dataset, train_fraction: float = 0.75, n_info_values: int = 10) -> "PolyMisoNarx":
         from sysidentpy.basis_function import Polynomial
         from sysidentpy.model_structure_selection import FROLS
         from sysidentpy.parameter_estimation import LeastSquares
@@ -57,6 +57,7 @@ class PolyMisoNarx:
             m.fit(X=us, y=((y[:, j] - y_off[j]) / y_sc[j])[:, None])
             terms.append(np.asarray(m.final_model))
             theta.append(np.asarray(m.theta).ravel())
+            print(f"  FROLS zone {j + 1}: {terms[-1].shape[0]} terms", flush=True)
         return PolyMisoNarx(ds.n_zones, ds.n_heaters, terms, theta, y_off, y_sc, u_off, u_sc)
 
     def _factor(self, code: int, ys: list[np.ndarray], us: list[np.ndarray], j: int) -> np.ndarray | float:
@@ -111,6 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=20000, help="samples to generate when no --dataset")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--skip-sysidentpy", action="store_true")
+    ap.add_argument("--frols-terms", type=int, default=10,
+                    help="SysIdentPy n_info_values: most terms tried per zone (AIC picks among them); "
+                         "FROLS cost grows fast with it (~25 s per zone at 10 on 15000 samples)")
     ap.add_argument("--json", help="write all results to this file")
     a = ap.parse_args(argv)
     if a.dataset:
@@ -141,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
                   "(numpy / Rust = {ratio_numpy_over_rust:.1f}x; Rust time includes the Python call)\n".format(**cost))
     if not a.skip_sysidentpy:
         t = time.perf_counter()
-        pm = PolyMisoNarx.fit(ds)
+        pm = PolyMisoNarx.fit(ds, n_info_values=a.frols_terms)
         fit_s = time.perf_counter() - t
         r = validate(pm, ds, HORIZONS)
         print(table("SysIdentPy FROLS polynomial NARX (degree 2, MISO per zone)", r, fit_s), "\n")

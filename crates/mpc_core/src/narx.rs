@@ -566,6 +566,37 @@ mod tests {
         assert_eq!(xn.as_slice(), &[9.0, 10.0, 5.0, 6.0, 11.0, 8.0]);
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// Anywhere in (and well outside) the operating range: analytic = numerical Jacobian,
+        /// optimised evaluation = the formula.
+        #[test]
+        fn jacobian_and_value_hold_everywhere(
+            t in proptest::collection::vec(20.0f64..250.0, 4),
+            u in proptest::collection::vec(0.0f64..500.0, 2),
+            inc in proptest::bool::ANY,
+        ) {
+            let js = model_json(if inc { "increment" } else { "level" });
+            let m = WaveletNarx::from_json(&js).unwrap();
+            let x = [t[0], t[1], t[2], t[3], u[0], u[1]];
+            let (y, jac) = m.evaluate_with_jacobian(&x).unwrap();
+            let r = reference(&js, &x);
+            for j in 0..2 {
+                proptest::prop_assert!((y[j] - r[j]).abs() < 1e-10 * (1.0 + r[j].abs()));
+            }
+            for i in 0..6 {
+                let h = 1e-5 * x[i].abs().max(1.0);
+                let (mut xp, mut xm) = (x, x);
+                xp[i] += h;
+                xm[i] -= h;
+                let d = (m.evaluate(&xp).unwrap() - m.evaluate(&xm).unwrap()) / (2.0 * h);
+                for j in 0..2 {
+                    proptest::prop_assert!((d[j] - jac[(j, i)]).abs() < 1e-6, "d y{}/d x{}: {} vs {}", j, i, d[j], jac[(j, i)]);
+                }
+            }
+        }
+    }
+
     #[test]
     fn bad_files_are_rejected_with_clear_errors() {
         let good = model_json("level");
