@@ -92,6 +92,9 @@ pub struct SagConfig {
     pub max_m: f64,
     pub glass_transition_c: f64,
     pub softening_scale_k: f64,
+    /// true: exact C-13 view factors recomputed at every step; false: the same view factors
+    /// from a per-pair Chebyshev interpolant in the gap (agrees to ~1e-13, ~20x faster).
+    pub exact_view_factors: bool,
 }
 
 /// FLIR A35-like radiometric camera; the sheet appears in the pixel rectangle
@@ -184,7 +187,7 @@ impl Default for EnvironmentConfig {
 
 impl Default for SagConfig {
     fn default() -> Self {
-        SagConfig { enabled: false, max_m: 0.03, glass_transition_c: 80.0, softening_scale_k: 40.0 }
+        SagConfig { enabled: false, max_m: 0.03, glass_transition_c: 80.0, softening_scale_k: 40.0, exact_view_factors: false }
     }
 }
 
@@ -293,7 +296,8 @@ impl PlantConfig {
         check_count("camera.width_px", c.width_px, 1, 8192)?;
         check_count("camera.height_px", c.height_px, 1, 8192)?;
         check_pos("camera.kelvin_per_count", c.kelvin_per_count, 10.0)?;
-        check_range("camera.netd_k", c.netd_k, 0.0, 100.0)?;
+        // Noise std up to 1000 counts keeps the fixed-point noise table inside i32.
+        check_range("camera.netd_k", c.netd_k, 0.0, (1000.0 * c.kelvin_per_count).min(100.0))?;
         check_range("camera.sheet_left_px", c.sheet_left_px, 0.0, c.width_px as f64)?;
         check_range("camera.sheet_right_px", c.sheet_right_px, c.sheet_left_px + 1.0, c.width_px as f64)?;
         check_range("camera.sheet_top_px", c.sheet_top_px, 0.0, c.height_px as f64)?;
