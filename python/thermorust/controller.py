@@ -34,13 +34,31 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from thermorust.runner import ControlStep
-
 log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 
+
+@dataclass(frozen=True)
+class ControlStep:
+    """What a controller returns for one sample."""
+
+    u: npt.NDArray[np.float64]
+    predicted_c: npt.NDArray[np.float64] | None = None  # model prediction of y_{k+1}
+    disturbance_c: npt.NDArray[np.float64] | None = None
+    status: str = "solved"
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    step_time_s: float = 0.0
+    fallback: bool = False
+    max_slack: float = 0.0
+
+
 DISTURBANCE_MODELS = ("equation", "none")
 FALLBACKS = ("hold_previous", "all_off")
+# MPC core settings these fields own: `extra` may not override them (u_max above the plant's
+# limit, or a horizon the xi-model was not built for, would slip past the checks here).
+_OWNED_MPC_KEYS = ("np", "nc", "alpha", "beta", "u_min", "u_max", "du_max", "output_upper", "t_over",
+                   "constraint_steps", "slack_linear", "slack_quadratic", "fallback", "solver")
 
 
 @dataclass(frozen=True)
@@ -74,6 +92,9 @@ class ControllerSettings:
     slack_quadratic: float = 1e3  # soft output bound penalty, quadratic part
     du_max: float | None = None  # optional move limit [W per sample]
     fallback: str = "hold_previous"  # input applied when a solve fails: hold_previous | all_off
+    # after this many consecutive failed steps every heater goes off, whatever `fallback` says:
+    # holding a 500 W command while every solve fails would heat the sheet without feedback
+    max_consecutive_fallbacks: int = 3
     disturbance: str = "equation"    # offset-free correction: equation | none
     disturbance_gain: float = 0.5    # filter gain of d in (0, 1]; 1 = newest residual only
     max_iter: int = 100              # interior-point iterations per solve
@@ -90,6 +111,7 @@ class ControllerSettings:
         positive_int("np")
         positive_int("nc")
         positive_int("max_iter")
+        positive_int("max_consecutive_fallbacks")
         if self.nc > self.np:
             raise ValueError(f"controller setting nc = {self.nc} must be <= np = {self.np}")
         for name, lo, strict in (("alpha", 0.0, True), ("beta", 0.0, False), ("t_over", 0.0, False),
@@ -106,13 +128,21 @@ class ControllerSettings:
                     f"controller setting constraint_steps = {steps!r} must be a non-empty list of steps in 1..np = {self.np}"
                 )
             object.__setattr__(self, "constraint_steps", tuple(sorted(set(steps))))
-        if self.du_max is not None and (not isinstance(self.du_max, (int, float)) or not self.du_max > 0):
-            raise ValueError(f"controller setting du_max = {self.du_max!r} must be a number > 0 or absent")
+        if self.du_max is not None and (isinstance(self.du_max, bool) or not isinstance(self.du_max, (int, float))
+                                        or not math.isfinite(self.du_max) or not self.du_max > 0):
+            raise ValueError(f"controller setting du_max = {self.du_max!r} must be a finite number > 0 or absent")
+        if not isinstance(self.extra, dict):
+            raise ValueError(f"controller setting extra = {self.extra!r} must be a table")
+        owned = sorted(set(self.extra) & set(_OWNED_MPC_KEYS))
+        if owned:
+            raise ValueError(f"controller setting extra may not set {owned}: use the controller settings "
+                             f"themselves (p_max_w for u_max; u_min is 0)")
         if self.fallback not in FALLBACKS:
             raise ValueError(f"controller setting fallback = {self.fallback!r}; allowed: {FALLBACKS}")
         if self.disturbance not in DISTURBANCE_MODELS:
             raise ValueError(f"controller setting disturbance = {self.disturbance!r}; allowed: {DISTURBANCE_MODELS}")
-        if not (isinstance(self.disturbance_gain, (int, float)) and 0.0 < self.disturbance_gain <= 1.0):
+        if isinstance(self.disturbance_gain, bool) or not (isinstance(self.disturbance_gain, (int, float))
+                                                           and 0.0 < self.disturbance_gain <= 1.0):
             raise ValueError(f"controller setting disturbance_gain = {self.disturbance_gain!r} must be in (0, 1]")
 
     @classmethod
@@ -207,7 +237,7 @@ class NarxMpcController:
         self._u_hist = np.tile(u0, (self.nb, 1))        # rows: u(t-1), ..., u(t-nb)
         self._d_hat = np.zeros(self.n_zones)
         self._u_guess = u0.copy()                       # previous plan's move for this sample
-        self._started = False
+        self._n_fallbacks = 0                           # consecutive failed steps so far
 
     def _check_y(self, y: npt.ArrayLike) -> FloatArray:
         a = np.asarray(y, dtype=np.float64)
@@ -219,6 +249,11 @@ class NarxMpcController:
 
     def _regressor(self, y_rows: FloatArray, u_rows: FloatArray) -> FloatArray:
         return np.concatenate([y_rows.ravel(), u_rows.ravel()])
+
+    @property
+    def sample_time_s(self) -> float:
+        """The model's sample time: the only control period it predicts correctly."""
+        return float(self.model.sample_time_s)
 
     def describe(self) -> dict[str, Any]:
         return {**self.settings.to_dict(), "controller": "narx-mpc", "model_path": self.model_path,
@@ -235,6 +270,7 @@ class NarxMpcController:
         s = self.settings
         z, h = self.n_zones, self.n_heaters
         u_prev = self._u_hist[0].copy()
+        d_saved = self._d_hat.copy()
         pred = None
         try:
             x_t = self._regressor(self._y_hist, self._u_hist)       # X_t: predicts T(t)
@@ -252,9 +288,15 @@ class NarxMpcController:
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
             if s.disturbance == "equation":
                 d_raw = y - np.asarray(self._core.evaluate(x_t), dtype=np.float64)
-                self._d_hat = self._d_hat + s.disturbance_gain * (d_raw - self._d_hat)
+                d_new = self._d_hat + s.disturbance_gain * (d_raw - self._d_hat)
+                # keep only a finite estimate: one NaN would otherwise poison every later step
+                if not np.all(np.isfinite(d_new)):
+                    raise FloatingPointError(f"non-finite disturbance estimate {d_new.tolist()}")
+                self._d_hat = d_new
             elif s.disturbance == "none":
                 self._d_hat = np.zeros(z)
+            if not (np.all(np.isfinite(c_op)) and np.all(np.isfinite(f_op))):
+                raise FloatingPointError("non-finite linearization (Jacobian or affine term)")
             a, b, e = self._xi_model(np.asarray(c_op), np.asarray(f_op) + self._d_hat)
             res = self._mpc(a, b, self._c, self._d, e, self._f, xi, u_prev, r)
             u = np.asarray(res["u"], dtype=np.float64)
@@ -271,18 +313,25 @@ class NarxMpcController:
                 raise FloatingPointError(f"MPC returned a non-finite input {u.tolist()}")
         except Exception as err:  # numerical trouble anywhere in the step: fall back, never undefined
             log.exception("controller step failed; applying the %s fallback input", s.fallback)
+            self._d_hat = d_saved
             u = u_prev if s.fallback == "hold_previous" else np.zeros(h)
             status, fallback, iterations, solve_time, max_slack = f"error: {type(err).__name__}: {err}", True, 0, 0.0, 0.0
+            pred = None
             next_guess = u
         else:
             if fallback:
                 log.warning("MPC solve ended with status %s; applied the %s fallback input", status, s.fallback)
+        self._n_fallbacks = self._n_fallbacks + 1 if fallback else 0
+        if self._n_fallbacks >= s.max_consecutive_fallbacks:
+            log.error("%d consecutive controller fallbacks: all heaters off until a solve succeeds", self._n_fallbacks)
+            u = np.zeros(h)
+            next_guess = u
+            status = f"{status}; all off after {self._n_fallbacks} consecutive fallbacks"
         u = np.clip(u, 0.0, s.p_max_w)
         # Shift the histories: this sample's T(t) and u(t) become the newest past values.
         self._y_hist = np.vstack([y[None, :], self._y_hist[:-1]])
         self._u_hist = np.vstack([u[None, :], self._u_hist[:-1]])
         self._u_guess = np.clip(np.asarray(next_guess, dtype=np.float64), 0.0, s.p_max_w)
-        self._started = True
         return ControlStep(
             u=u, predicted_c=pred, disturbance_c=self._d_hat.copy(), status=status, iterations=iterations,
             solve_time_s=solve_time, step_time_s=time.perf_counter() - t_start, fallback=fallback,
