@@ -7,6 +7,11 @@ the same way. Defaults: [0,100] -> [400,500] -> [0,100], ten 200-minute stages a
 samples. The binary level is redrawn every ``min_hold_s`` (a fair coin, so holds are geometric
 multiples of it): long enough that the sheet and heater time constants (~100-300 s) respond,
 short enough to keep the spectrum rich.
+
+The staircase never shows a hot sheet with heaters at 0 W (0 W occurs only in the first, cold
+stage), so a model fitted on it alone extrapolates at the down-steps. A second, full-range
+experiment, ``prbs_staircase(band_w=500, rise_w=0, lo_max_w=0, min_hold_s=120)``, fitted together
+with the staircase (``fit_narx([staircase, wide])``) covers that corner.
 """
 from __future__ import annotations
 
