@@ -88,3 +88,9 @@ def test_powers_stay_within_the_stage_band(lo_start: float, band: float, rise: f
     off = ex.powers_w - lo[:, None]
     assert np.all((off == 0.0) | (off == band))
     assert ex.powers_w.min() >= 0.0 and ex.powers_w.max() <= 500.0
+
+
+def test_full_range_companion_experiment() -> None:
+    ex = prbs_staircase(15, band_w=500.0, rise_w=0.0, lo_max_w=0.0, min_hold_s=120.0, seed=3, n_samples=3000)
+    assert set(np.unique(ex.powers_w)) == {0.0, 500.0}
+    assert ex.powers_w.shape == (3000, 15)
