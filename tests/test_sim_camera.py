@@ -13,7 +13,7 @@ from thermorust.simulator import SimulatedPlant
 K = 273.15
 
 
-@given(t_c=st.floats(-20.0, 350.0))
+@given(t_c=st.floats(-20.0, 350.0) | st.sampled_from([0.75, 46.87, 86.87]))  # (n + 0.5) * 0.04 K ties
 @settings(max_examples=40, deadline=None)
 def test_uniform_field_zone_means_within_quantisation(t_c: float) -> None:
     cfg = PlantConfig.default().replace(camera={"netd_k": 0.0}, environment={"ambient_c": 21.0})

@@ -31,6 +31,8 @@ def zone_means(frame: npt.ArrayLike, rois: npt.ArrayLike, kelvin_per_count: floa
 
 
 def kelvin_to_counts(kelvin: npt.ArrayLike, kelvin_per_count: float = 0.04) -> npt.NDArray[np.uint16]:
-    """Ideal (noise-free) counts of a temperature field, saturating at the Mono14 range."""
-    c = np.rint(np.asarray(kelvin, dtype=np.float64) / kelvin_per_count)
-    return np.clip(c, 0, 0x3FFF).astype(np.uint16)
+    """Noise-free counts of a temperature field exactly as the simulated camera quantises them:
+    round half up, via 48.16 fixed point, saturating at the Mono14 range."""
+    t = np.asarray(kelvin, dtype=np.float64) * (1.0 / kelvin_per_count)
+    fixed = np.round((t + 0.5) * 65536.0).astype(np.int64) >> 16
+    return np.clip(fixed, 0, 0x3FFF).astype(np.uint16)
