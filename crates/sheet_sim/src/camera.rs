@@ -215,7 +215,7 @@ impl Camera {
 
     /// Counts of pixels (r, c0..c1) of the frame with key `key`, passed to `sink` in order.
     /// Pixels come in aligned blocks of 4 sharing one 64-bit hash (16 bits each).
-    #[inline]
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn row_counts(&self, ts: &[i64], key: u64, r: usize, c0: usize, c1: usize, row_buf: &mut RowBuf, mut sink: impl FnMut(u16)) {
         let rb = self.row_base[r];
