@@ -250,6 +250,18 @@ def test_staircase_follows_the_plant_heater_limit() -> None:
     assert staircase_excitation(3, 1000, seed=2).powers_w.max() == 500.0
 
 
+def test_report_command_warns_about_a_run_that_never_finished(tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    db = tmp_path / "runs.sqlite"
+    with RunStore(db) as store:
+        rid = store.create_run(scenario={"name": "x"}, plant_config={}, controller={}, n_zones=1, n_heaters=1,
+                               sample_time_s=6.0)
+        store.append_sample(rid, Sample(k=0, time_s=0.0, temperatures_c=np.array([30.0]),
+                                        reference_c=np.array([100.0]), powers_w=np.zeros(1)))
+    assert main(["report", "latest", "--store", str(db), "--out", str(tmp_path / "r")]) == 0
+    assert "run 1 is incomplete (status 'running'" in capsys.readouterr().err
+
+
 def test_report_flags_incomplete_runs_and_shows_targets_only_for_paper_sim(tmp_path: Path) -> None:
     from thermorust.report import run_p_max_w, write_report
 

@@ -330,6 +330,10 @@ def cmd_report(args: argparse.Namespace) -> int:
         with _user_input(f"run {args.run!r}"):
             run_id = store.resolve(args.run)
         report = write_run_outputs(store, run_id, out, validation)
+        status = store.run_info(run_id)["status"]
+    if status != "completed":
+        print(f"thermorust: warning: run {run_id} is incomplete (status {status!r}; 'running' means its process "
+              "died or is still running): metrics cover the logged samples only", file=sys.stderr)
     _say(f"wrote {report} and {out / 'metrics.json'}")
     return 0
 
