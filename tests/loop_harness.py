@@ -50,6 +50,7 @@ class ModelPlant:
     n_heaters = property(lambda self: self.model.n_heaters)
     n_zones = property(lambda self: self.model.n_zones)
     p_max_w = property(lambda self: 500.0)
+    kelvin_per_count = 0.04
     time_s = property(lambda self: self._t)
 
     def reset(self) -> None:

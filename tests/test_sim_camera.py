@@ -86,3 +86,18 @@ def test_zone_means_rejects_bad_frames() -> None:
         zone_means(np.zeros((0, 320), np.uint16), np.array([[0, 1, 0, 1]]))
     with pytest.raises(ValueError, match="kelvin_per_count"):
         zone_means(np.zeros((4, 4), np.uint16), np.array([[0, 1, 0, 1]]), 0.0)
+
+
+def test_counts_to_celsius_agrees_with_zone_means_on_the_plant_scale() -> None:
+    from thermorust.camera import counts_to_celsius, zone_means
+
+    cfg = PlantConfig.default().replace(camera={"kelvin_per_count": 0.03})  # 0.02 would saturate Mono14 at 54.5 C
+    p = SimulatedPlant(cfg)
+    assert p.kelvin_per_count == 0.03
+    p.set_state(np.full((20, 30), 120.0), np.full(15, 300.0))
+    frame = p.read_frame()
+    pixels_c = counts_to_celsius(frame, p.kelvin_per_count)
+    r0, r1, c0, c1 = p.rois[0]
+    assert float(np.mean(pixels_c[r0:r1, c0:c1], dtype=np.float64)) == pytest.approx(
+        zone_means(frame, p.rois, p.kelvin_per_count)[0], abs=1e-4)
+    assert abs(float(np.mean(pixels_c[r0:r1, c0:c1])) - 120.0) < 0.05

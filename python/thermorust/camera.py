@@ -36,3 +36,9 @@ def kelvin_to_counts(kelvin: npt.ArrayLike, kelvin_per_count: float = 0.04) -> n
     t = np.asarray(kelvin, dtype=np.float64) * (1.0 / kelvin_per_count)
     fixed = np.round((t + 0.5) * 65536.0).astype(np.int64) >> 16
     return np.clip(fixed, 0, 0x3FFF).astype(np.uint16)
+
+
+def counts_to_celsius(frame: npt.ArrayLike, kelvin_per_count: float = 0.04) -> npt.NDArray[np.float32]:
+    """Every pixel of a temperature-linear frame in deg C (kelvin = counts * kelvin_per_count)."""
+    counts = np.asarray(frame)
+    return (counts.astype(np.float64) * kelvin_per_count - KELVIN).astype(np.float32)

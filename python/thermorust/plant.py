@@ -28,6 +28,11 @@ class Plant(Protocol):
         ...
 
     @property
+    def kelvin_per_count(self) -> float:
+        """Camera scale of :meth:`read_frame`: kelvin = counts * kelvin_per_count (A35: 0.04)."""
+        ...
+
+    @property
     def time_s(self) -> float:
         """Seconds since :meth:`reset` (simulated time, or wall time on the rig)."""
         ...
@@ -42,7 +47,7 @@ class Plant(Protocol):
         """Let time pass with the current commands (simulator: integrate; rig: wait)."""
 
     def read_frame(self) -> npt.NDArray[np.uint16]:
-        """One radiometric camera frame: temperature-linear counts, kelvin = counts * 0.04."""
+        """One radiometric camera frame: temperature-linear counts, kelvin = counts * kelvin_per_count."""
 
     def zone_temperatures(self) -> npt.NDArray[np.float64]:
         """Zone temperatures in deg C, from a fresh frame through the one zone-averaging path."""

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from thermorust.camera import KELVIN
+from thermorust.camera import counts_to_celsius
 from thermorust.controller import ControlStep
 from thermorust.metrics import compute_metrics
 from thermorust.plant import Plant
@@ -28,9 +28,6 @@ from thermorust.scenario import Scenario
 from thermorust.store import RunStore, Sample
 
 log = logging.getLogger(__name__)
-# The Plant protocol's documented camera scale (FLIR A35 TemperatureLinearResolution High); used
-# only for plants that do not say their own (``kelvin_per_count`` or ``config.camera``).
-DEFAULT_KELVIN_PER_COUNT = 0.04
 
 
 class Controller(Protocol):
@@ -52,26 +49,6 @@ class RunResult:
     metrics: dict[str, Any]
     n_samples: int
     store_path: Path
-
-
-def plant_kelvin_per_count(plant: Plant) -> float:
-    """The plant's camera scale: its own ``kelvin_per_count``, else ``config.camera``'s, else 0.04."""
-    kpc = getattr(plant, "kelvin_per_count", None)
-    if kpc is None:
-        camera = getattr(getattr(plant, "config", None), "camera", None)
-        kpc = getattr(camera, "kelvin_per_count", None)
-    if kpc is None:
-        return DEFAULT_KELVIN_PER_COUNT
-    kpc = float(kpc)
-    if not (kpc > 0 and np.isfinite(kpc)):
-        raise ValueError(f"plant camera kelvin_per_count = {kpc!r} must be a finite number > 0")
-    return kpc
-
-
-def counts_to_celsius(frame: npt.ArrayLike, kelvin_per_count: float) -> npt.NDArray[np.float32]:
-    """Radiometric counts (temperature-linear: kelvin = counts * kelvin_per_count) to deg C."""
-    counts = np.asarray(frame)
-    return (counts.astype(np.float64) * kelvin_per_count - KELVIN).astype(np.float32)
 
 
 def check_compatible(plant: Plant, controller: Any, scenario: Scenario) -> None:
@@ -134,7 +111,7 @@ def run_closed_loop(
 ) -> RunResult:
     """Run ``scenario`` on ``plant`` with ``controller``, logging every sample to ``store``."""
     check_compatible(plant, controller, scenario)
-    kpc = plant_kelvin_per_count(plant)
+    kpc = plant.kelvin_per_count
     ts = scenario.sample_time_s
     reference = scenario.reference()
     describe = controller.describe() if hasattr(controller, "describe") else {}

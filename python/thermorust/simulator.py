@@ -54,6 +54,10 @@ class SimulatedPlant:
         return float(self._config.heaters.p_max_w)
 
     @property
+    def kelvin_per_count(self) -> float:
+        return self._config.camera.kelvin_per_count
+
+    @property
     def ambient_c(self) -> float:
         return float(self._config.environment.ambient_c)
 
