@@ -240,14 +240,14 @@ def test_random_level_excitation_is_seeded_bounded_and_held() -> None:
 
 
 def test_staircase_follows_the_plant_heater_limit() -> None:
-    from thermorust.cli import staircase_excitation
+    from thermorust.excitation import staircase_for_length
 
-    s = staircase_excitation(3, 1000, seed=2, p_max_w=300.0)
+    s = staircase_for_length(3, 1000, seed=2, p_max_w=300.0)
     assert s.powers_w.min() == 0.0 and s.powers_w.max() == 300.0
     assert json.loads(s.to_json())["kind"] == "prbs_staircase"
-    assert np.array_equal(staircase_excitation(3, 1000, seed=2).powers_w,
-                          staircase_excitation(3, 1000, seed=2, p_max_w=500.0).powers_w)
-    assert staircase_excitation(3, 1000, seed=2).powers_w.max() == 500.0
+    assert np.array_equal(staircase_for_length(3, 1000, seed=2).powers_w,
+                          staircase_for_length(3, 1000, seed=2, p_max_w=500.0).powers_w)
+    assert staircase_for_length(3, 1000, seed=2).powers_w.max() == 500.0
 
 
 def test_report_command_warns_about_a_run_that_never_finished(tmp_path: Path,

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from narx_testsystem import linear_dataset, make_dataset
 from thermorust.narx import FitOptions, WaveletOptions, fit_narx
@@ -72,12 +73,20 @@ def test_validate_reports_and_figures(tmp_path: Path) -> None:
 
 
 def test_command_line_fit_and_validate(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
-    from thermorust.narx.__main__ import main
+    from thermorust.cli import main
 
-    make_dataset(n_stage=60, noise=0.02).save(tmp_path / "exp.npz")
-    assert main(["fit", str(tmp_path / "exp.npz"), "--out", str(tmp_path / "m.json"), "--units", "3",
-                 "--nonlinear-dims", "2"]) == 0
-    assert main(["validate", str(tmp_path / "m.json"), str(tmp_path / "exp.npz"), "--out-dir", str(tmp_path / "v")]) == 0
+    make_dataset(n_stage=60, noise=0.02, seed=3).save(tmp_path / "exp0.npz")
+    make_dataset(n_stage=60, noise=0.02, seed=4).save(tmp_path / "exp1.npz")
+    assert main(["fit", str(tmp_path / "exp0.npz"), str(tmp_path / "exp1.npz"), "--out", str(tmp_path / "m.json"),
+                 "--units", "3", "--nonlinear-dims", "2"]) == 0
+    assert "2 experiment(s)" in capsys.readouterr().out
+    assert main(["validate", "--model", str(tmp_path / "m.json"), "--dataset", str(tmp_path / "exp0.npz"),
+                 "--out", str(tmp_path / "v")]) == 0
     js = json.loads((tmp_path / "v" / "validation.json").read_text())
     assert js["horizons"] == [1, 10, 30, 50, 80, 100]
-    assert "units per zone [3, 3, 3]" in capsys.readouterr().out
+    model = json.loads((tmp_path / "m.json").read_text())
+    assert max(zone["units"] for zone in model["fit_info"]["zones"]) <= 3
+    # a bad option is a user error naming it (exit 2), not a traceback
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", str(tmp_path / "exp0.npz"), "--out", str(tmp_path / "m2.json"), "--units", "0"])
+    assert exit_info.value.code == 2 and "--units must be >= 1, got 0" in capsys.readouterr().err

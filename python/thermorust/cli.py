@@ -151,24 +151,6 @@ def _open_store(path: str, must_exist: bool = False) -> Any:
 EXCITATIONS = ("random-levels", "staircase", "both")
 
 
-def staircase_excitation(n_heaters: int, n_samples: int, seed: int, sample_time_s: float = 6.0,
-                         p_max_w: float = 500.0) -> Any:
-    """The paper's PRBS staircase squeezed into ``n_samples``: every band gets its share.
-
-    With 20000 samples this is the paper's experiment (200-minute stages); a shorter experiment
-    keeps all ten stages (so the model still sees 0..p_max) with shorter stages. The bands scale
-    with the plant's heater limit: [0, p_max/5] up to [4/5 p_max, p_max] (the paper's 100 W at 500 W).
-    """
-    from thermorust.excitation import prbs_staircase
-
-    n_stages = 10  # [0,100] .. [400,500] and back, the top held twice
-    stage_minutes = max(n_samples / n_stages * sample_time_s / 60.0, sample_time_s / 60.0)
-    band = p_max_w / 5.0
-    return prbs_staircase(n_heaters, sample_time_s=sample_time_s, stage_minutes=min(stage_minutes, 200.0),
-                          seed=seed, n_samples=n_samples, band_w=band, rise_w=band, lo_max_w=p_max_w - band,
-                          p_max_w=p_max_w)
-
-
 def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: bool = False,
              excitation: str = "random-levels", progress: bool = True) -> tuple[Any, Any, Path, Path]:
     """Excitation experiment(s) on the simulator, then the NARX fit.
@@ -178,7 +160,7 @@ def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: b
     (dataset used for validation, model, dataset path, model path).
     """
     from thermorust.dataset import generate_dataset
-    from thermorust.excitation import random_levels
+    from thermorust.excitation import random_levels, staircase_for_length
     from thermorust.narx import FitOptions, fit_narx
     from thermorust.simulator import SimulatedPlant
 
@@ -192,9 +174,9 @@ def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: b
         p_max = plant.p_max_w
         if excitation == "both":
             n_half = max(n_samples // 2, 1)
-            plans = [staircase_excitation(h, n_half, seed, p_max_w=p_max), random_levels(h, n_half, seed, p_max_w=p_max)]
+            plans = [staircase_for_length(h, n_half, seed, p_max_w=p_max), random_levels(h, n_half, seed, p_max_w=p_max)]
         elif excitation == "staircase":
-            plans = [staircase_excitation(h, n_samples, seed, p_max_w=p_max)]
+            plans = [staircase_for_length(h, n_samples, seed, p_max_w=p_max)]
         else:
             plans = [random_levels(h, n_samples, seed, p_max_w=p_max)]
         for exc in plans:
@@ -279,6 +261,24 @@ def cmd_identify(args: argparse.Namespace) -> int:
     _, _, ds_path, model_path = identify(config, args.samples, args.seed, Path(args.out), linear=args.linear,
                                          excitation=args.excitation, progress=_progress(args))
     _say(f"wrote {ds_path} and {model_path}")
+    return 0
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    from thermorust.narx import FitOptions, WaveletOptions, fit_narx
+
+    datasets = [_load_dataset(path) for path in args.datasets]
+    wavelet = {k: v for k, v in (("max_units", args.units), ("nonlinear_dims", args.nonlinear_dims)) if v is not None}
+    options = FitOptions(output_lags=args.lags[0], input_lags=args.lags[1], nonlinear=not args.linear,
+                         wavelet=WaveletOptions(**wavelet), refine_iterations=args.refine)
+    with _user_input("--lags/--units/--nonlinear-dims/--refine"):
+        model = fit_narx(datasets, options)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(out)
+    units = [zone["units"] for zone in model.fit_info["zones"]]
+    _say(f"wrote {out}: fitted on {len(datasets)} experiment(s) in {model.fit_info['fit_seconds']:.1f} s, "
+         f"units per zone {units}")
     return 0
 
 
@@ -436,6 +436,19 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, help="directory for dataset.npz and model.json")
     progress_flag(sp)
     sp.set_defaults(func=cmd_identify)
+
+    sp = sub.add_parser("fit", help="fit a NARX model on one or several stored experiments (dataset .npz)")
+    sp.add_argument("datasets", nargs="+", help="dataset files; regressors never span two experiments")
+    sp.add_argument("--out", required=True, help="model file to write (JSON)")
+    sp.add_argument("--linear", action="store_true", help="linear ARX (no wavelet network)")
+    sp.add_argument("--lags", type=_positive_int("--lags"), nargs=2, default=(2, 2), metavar=("NA", "NB"),
+                    help="output and input lags (default 2 2, the paper's)")
+    sp.add_argument("--units", type=_positive_int("--units"),
+                    help="most wavelet units per zone (default: thermorust.narx.WaveletOptions.max_units)")
+    sp.add_argument("--nonlinear-dims", type=_positive_int("--nonlinear-dims"),
+                    help="principal directions the units see (default: WaveletOptions.nonlinear_dims)")
+    sp.add_argument("--refine", type=int, default=0, help="least-squares refinement evaluations per zone (default 0: off)")
+    sp.set_defaults(func=cmd_fit)
 
     sp = sub.add_parser("validate", help="N-step-ahead fits and residual tests of a model on a dataset")
     sp.add_argument("--model", required=True)

@@ -160,3 +160,19 @@ def random_levels(
               "p_max_w": p_max_w, "min_hold_s": min_hold_s, "max_hold_s": max_hold_s,
               "extreme_fraction": extreme_fraction}
     return Excitation(u, float(sample_time_s), int(seed), params, kind="random_levels")
+
+
+def staircase_for_length(n_heaters: int, n_samples: int, seed: int, sample_time_s: float = 6.0,
+                         p_max_w: float = 500.0) -> Any:
+    """The paper's PRBS staircase squeezed into ``n_samples``: every band gets its share.
+
+    With 20000 samples this is the paper's experiment (200-minute stages); a shorter experiment
+    keeps all ten stages (so the model still sees 0..p_max) with shorter stages. The bands scale
+    with the plant's heater limit: [0, p_max/5] up to [4/5 p_max, p_max] (the paper's 100 W at 500 W).
+    """
+    n_stages = 10  # [0,100] .. [400,500] and back, the top held twice
+    stage_minutes = max(n_samples / n_stages * sample_time_s / 60.0, sample_time_s / 60.0)
+    band = p_max_w / 5.0
+    return prbs_staircase(n_heaters, sample_time_s=sample_time_s, stage_minutes=min(stage_minutes, 200.0),
+                          seed=seed, n_samples=n_samples, band_w=band, rise_w=band, lo_max_w=p_max_w - band,
+                          p_max_w=p_max_w)
