@@ -1,6 +1,7 @@
 //! thermorust._core: type and error conversion only; all logic lives in sheet_sim and mpc_core.
 use pyo3::prelude::*;
 
+mod convert;
 mod errors;
 mod mpc;
 mod narx;

@@ -1,12 +1,11 @@
 //! Bindings for the mpc part of thermorust._core: numpy <-> nalgebra, errors -> ValueError.
 use mpc_core::nalgebra::{DMatrix, DVector};
 use mpc_core::{LinearMpc, MpcSettings, StateSpace};
-use numpy::ndarray::Array2;
-use numpy::prelude::*;
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use crate::convert::{to_py1, to_py2, vec1};
 use crate::errors::value_error;
 
 fn mat(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<DMatrix<f64>> {
@@ -18,17 +17,8 @@ fn mat(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<DMatrix<f64>> {
     Ok(DMatrix::from_fn(r, c, |i, j| v[[i, j]]))
 }
 
-fn vec1(a: &PyReadonlyArray1<'_, f64>) -> Vec<f64> {
-    a.as_array().iter().copied().collect()
-}
 
-fn to_py2<'py>(py: Python<'py>, m: &DMatrix<f64>) -> Bound<'py, PyArray2<f64>> {
-    Array2::from_shape_fn((m.nrows(), m.ncols()), |(i, j)| m[(i, j)]).into_pyarray(py)
-}
 
-fn to_py1<'py>(py: Python<'py>, v: &DVector<f64>) -> Bound<'py, PyArray1<f64>> {
-    PyArray1::from_slice(py, v.as_slice())
-}
 
 #[allow(clippy::too_many_arguments)]
 fn model(
