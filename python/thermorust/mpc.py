@@ -48,6 +48,10 @@ class SolverSettings:
     equilibrate: bool = True
     iterative_refinement: bool = False
     verbose: bool = False
+    # "qdldl", "auto", or "faer" (only if the extension was built with mpc_core's faer feature).
+    direct_solve_method: str = "qdldl"
+    static_regularization_constant: float = 1e-8
+    max_threads: int = 1
 
 
 @dataclass
@@ -75,6 +79,13 @@ class MpcSettings:
     screening: bool = True
     fallback: Literal["hold_previous", "all_off"] = "hold_previous"
     solver: SolverSettings = field(default_factory=SolverSettings)
+
+    @classmethod
+    def large_bank(cls, np: int = 5) -> "MpcSettings":
+        """The reduced formulation for hundreds of heaters (Rust ``MpcSettings::large_bank``):
+        Nc = 1 and the output bound on steps 1, 5, 10, 20, Np (those <= Np)."""
+        steps = sorted({k for k in (1, 5, 10, 20, np) if 1 <= k <= np})
+        return cls(np=np, nc=1, constraint_steps=steps)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

@@ -58,11 +58,19 @@ fn horizons(c: &mut Criterion) {
     }
 }
 
+/// Large banks use the reduced formulation `MpcSettings::large_bank(5)`: Nc = 1 (inputs held),
+/// Np = 5, output bound on steps 1 and 5, screening on. The full Np = 30, Nc = 3 formulation took
+/// about 16 s per step at 240 heaters (a dense 720 x 720 KKT block plus ~700 dense output rows in
+/// clarabel's LDL), which made this bench run for minutes. Closed-loop quality of the reduced vs
+/// the full formulation: `cargo run --release -p mpc_core --example formulation_quality`
+/// (figures in controller.rs). Run with `--features faer` to time clarabel's supernodal solver.
 fn scaling(c: &mut Criterion) {
+    let method = if cfg!(feature = "faer") { "faer" } else { "qdldl" };
     for (rows, cols) in [(5usize, 3usize), (10, 6), (15, 9), (16, 15)] {
         let cs = case(rows, cols);
-        let s = MpcSettings::builder().np(30).nc(3).build().unwrap();
-        run(c, "scaling_np30_nc3", BenchmarkId::new("heaters", rows * cols), &cs, s, 10);
+        let mut s = MpcSettings::large_bank(5).unwrap();
+        s.solver.direct_solve_method = method.into();
+        run(c, &format!("scaling_large_bank_np5_nc1_{method}"), BenchmarkId::new("heaters", rows * cols), &cs, s, 10);
     }
 }
 

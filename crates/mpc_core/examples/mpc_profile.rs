@@ -15,6 +15,9 @@ fn main() {
     let mut sv = mpc_core::SolverSettings::default();
     sv.iterative_refinement = std::env::var("REFINE").is_ok();
     sv.equilibrate = std::env::var("EQOFF").is_err();
+    if let Ok(m) = std::env::var("METHOD") {
+        sv.direct_solve_method = m;
+    }
     if let Ok(t) = std::env::var("TOL") {
         let t: f64 = t.parse().unwrap();
         sv.tol_gap_abs = t;

@@ -41,6 +41,79 @@ impl Nonzeros {
     }
 }
 
+/// A split into its dense rows (gathered into a contiguous block, multiplied with gemm) and the
+/// remaining sparse entries. A NARX regressor model has nx/4 dense rows (the Jacobian) and shift
+/// rows with one entry each: W A = W[:, R] A[R, :] + W A_rest. For large banks the gemm runs
+/// several times faster than one axpy per nonzero.
+#[derive(Debug, Clone, Default)]
+struct RowSplit {
+    dense_rows: Vec<usize>,
+    a_dense: DMatrix<f64>,
+    rest: Nonzeros,
+    w_dense: DMatrix<f64>,
+}
+
+impl RowSplit {
+    /// Returns false when no row is dense (the plain sparse product is then as good).
+    fn collect(&mut self, a: &DMatrix<f64>) -> bool {
+        let (n, nx) = (a.nrows(), a.ncols());
+        self.dense_rows.clear();
+        // Column-major pass (contiguous) counting each row's nonzeros.
+        let mut row_nnz = vec![0usize; n];
+        for j in 0..nx {
+            for (i, &v) in a.column(j).iter().enumerate() {
+                row_nnz[i] += (v != 0.0) as usize;
+            }
+        }
+        self.dense_rows.extend((0..n).filter(|&i| row_nnz[i] * 2 > nx));
+        if self.dense_rows.is_empty() || nx < 64 {
+            return false;
+        }
+        let nr = self.dense_rows.len();
+        if self.a_dense.shape() != (nr, nx) {
+            self.a_dense = DMatrix::zeros(nr, nx);
+        }
+        for j in 0..nx {
+            let col = a.column(j);
+            for (q, &i) in self.dense_rows.iter().enumerate() {
+                self.a_dense[(q, j)] = col[i];
+            }
+        }
+        let r = &mut self.rest;
+        r.rows.clear();
+        r.cols.clear();
+        r.vals.clear();
+        let mut is_dense = vec![false; n];
+        for &i in &self.dense_rows {
+            is_dense[i] = true;
+        }
+        for j in 0..nx {
+            for (i, &v) in a.column(j).iter().enumerate() {
+                if v != 0.0 && !is_dense[i] {
+                    r.rows.push(i);
+                    r.cols.push(j);
+                    r.vals.push(v);
+                }
+            }
+        }
+        true
+    }
+
+    /// out = w * A.
+    fn mul_right(&mut self, w: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+        let p = w.nrows();
+        let nr = self.dense_rows.len();
+        if self.w_dense.shape() != (p, nr) {
+            self.w_dense = DMatrix::zeros(p, nr);
+        }
+        for (q, &i) in self.dense_rows.iter().enumerate() {
+            self.w_dense.column_mut(q).copy_from(&w.column(i));
+        }
+        mul_right_sparse(w, &self.rest, out);
+        out.gemm(1.0, &self.w_dense, &self.a_dense, 1.0);
+    }
+}
+
 /// out = w * M for w (p x n, column-major) and M (n x q) given by its nonzeros: each nonzero
 /// M[k, j] adds v * w[:, k] to out[:, j] (contiguous axpys of length p).
 fn mul_right_sparse(w: &DMatrix<f64>, nz: &Nonzeros, out: &mut DMatrix<f64>) {
@@ -77,6 +150,7 @@ pub struct Prediction {
     h: DMatrix<f64>,
     a_nz: Nonzeros,
     b_nz: Nonzeros,
+    a_split: RowSplit,
     x: DVector<f64>,
     x_next: DVector<f64>,
     bu_e: DVector<f64>,
@@ -114,6 +188,7 @@ impl Prediction {
         // ny rows instead of nx, and the sparse shift structure of a NARX regressor model is used
         // when A or B is mostly zero.
         let a_sparse = self.a_nz.collect(&m.a);
+        let a_split = a_sparse && self.a_split.collect(&m.a);
         let b_sparse = self.b_nz.collect(&m.b);
         self.w.copy_from(&m.c);
         self.ystep[0].copy_from(&m.d);
@@ -127,7 +202,9 @@ impl Prediction {
             rest[0].copy_from(&prev[k - 1]);
             rest[0] += &self.h;
             if k < np {
-                if a_sparse {
+                if a_split {
+                    self.a_split.mul_right(&self.w, &mut self.w_next);
+                } else if a_sparse {
                     mul_right_sparse(&self.w, &self.a_nz, &mut self.w_next);
                 } else {
                     self.w_next.gemm(1.0, &self.w, &m.a, 0.0);

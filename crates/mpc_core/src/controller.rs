@@ -85,6 +85,8 @@ pub struct LinearMpc {
 }
 
 const MAX_SCREENING_ROUNDS: usize = 12;
+/// Below this many candidate output rows the full problem is solved directly.
+const SCREENING_MIN_ROWS: usize = 30;
 
 #[derive(Debug, Default)]
 struct SolveStats {
@@ -212,8 +214,9 @@ impl LinearMpc {
     /// The working set of constrained (step, zone) rows, restricted to the candidates.
     fn working_layout(&mut self, full: &QpLayout) -> QpLayout {
         let mut lay = full.clone();
-        let steps = full.steps();
-        if !self.settings.screening || steps.len() <= 2 {
+        // A few candidate rows are cheaper to keep than to screen (screening may re-solve); for
+        // large banks even two constrained steps are hundreds of dense rows.
+        if !self.settings.screening || full.rows_up.len() + full.rows_lo.len() <= SCREENING_MIN_ROWS {
             return lay;
         }
         // The working set may be empty: the first solve then has input constraints only.
@@ -348,6 +351,9 @@ impl LinearMpc {
         cs.verbose = sv.verbose;
         cs.equilibrate_enable = sv.equilibrate;
         cs.iterative_refinement_enable = sv.iterative_refinement;
+        cs.direct_solve_method = sv.direct_solve_method.clone();
+        cs.static_regularization_constant = sv.static_regularization_constant;
+        cs.max_threads = sv.max_threads;
         // In-place data updates need the problem structure untouched.
         cs.presolve_enable = false;
         cs.input_sparse_dropzeros = false;

@@ -223,6 +223,7 @@ pub struct Objective {
     h_du: DMatrix<f64>,
     qy: DMatrix<f64>,
     corr: DMatrix<f64>,
+    phi0_t: DMatrix<f64>,
 }
 
 impl Objective {
@@ -241,12 +242,17 @@ impl Objective {
         }
         // Qa Phi (row scaling) and the weighted free-response residual Qa (Y0 - R).
         self.qphi.copy_from(&pred.phi);
+        // Row scaling Qa Phi, column by column (contiguous).
+        for mut col in self.qphi.column_iter_mut() {
+            for (row, v) in col.iter_mut().enumerate() {
+                *v *= s.alpha.get(row % ny);
+            }
+        }
         let mut constant = 0.0;
         for k in 0..lay.np {
             for i in 0..ny {
                 let row = k * ny + i;
                 let w = s.alpha.get(i);
-                self.qphi.row_mut(row).scale_mut(w);
                 let e = pred.y0[row] - r[i];
                 self.resid[row] = w * e;
                 constant += w * e * e;
@@ -257,10 +263,15 @@ impl Objective {
         //   G_{i+1,j+1} = G_ij - Y_{Np-i}' Qa Y_{Np-j}          (j >= 1)
         //   G_11        = G_00 + Y_0' Qa Y_0 - Y_Np' Qa Y_Np     (Y_m = Ystep_m, Y_0 = D).
         let (nu, nc, np) = (lay.nu, lay.nc, lay.np);
-        let phi0 = pred.phi.columns(0, nu);
+        // Phi_0' materialised: nalgebra's gemm_tr is a loop of dot products, gemm is blocked
+        // (matrixmultiply), several times faster for large banks.
+        if self.phi0_t.shape() != (nu, rows) {
+            self.phi0_t = DMatrix::zeros(nu, rows);
+        }
+        pred.phi.columns(0, nu).transpose_to(&mut self.phi0_t);
         for j in 0..nc {
             let mut blk = self.h_du.view_mut((0, j * nu), (nu, nu));
-            blk.gemm_tr(2.0, &phi0, &self.qphi.columns(j * nu, nu), 0.0);
+            blk.gemm(2.0, &self.phi0_t, &self.qphi.columns(j * nu, nu), 0.0);
         }
         if nc > 1 {
             if self.qy.shape() != (ny, nu) {

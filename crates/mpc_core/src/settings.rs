@@ -106,6 +106,14 @@ pub struct SolverSettings {
     /// clarabel's iterative refinement of each KKT solve (more accurate, slower).
     pub iterative_refinement: bool,
     pub verbose: bool,
+    /// clarabel's KKT factorisation: "qdldl" (default), "auto", or "faer" (supernodal; needs
+    /// mpc_core's `faer` cargo feature, which enables clarabel's `faer-sparse`).
+    pub direct_solve_method: String,
+    /// clarabel's static regularisation constant of the KKT diagonal (clarabel default 1e-8).
+    pub static_regularization_constant: f64,
+    /// Threads of the "faer" factorisation (0 = all cores). Default 1: the controller shares
+    /// the machine and the KKT systems are small.
+    pub max_threads: u32,
 }
 
 impl Default for SolverSettings {
@@ -120,6 +128,9 @@ impl Default for SolverSettings {
             equilibrate: true,
             iterative_refinement: false,
             verbose: false,
+            direct_solve_method: "qdldl".into(),
+            static_regularization_constant: 1e-8,
+            max_threads: 1,
         }
     }
 }
@@ -189,6 +200,18 @@ impl Default for MpcSettings {
 impl MpcSettings {
     pub fn builder() -> MpcSettingsBuilder {
         MpcSettingsBuilder { s: MpcSettings::default() }
+    }
+
+    /// The reduced formulation for large banks (hundreds of heaters): one move (Nc = 1, inputs
+    /// held over the horizon) and the output bound on the steps 1, 5, 10, 20 and Np only (those
+    /// <= Np). The condensed QP then has nu move variables instead of 3 nu, so clarabel's dense
+    /// KKT block is 9x smaller and every dense output row costs a third. Its effect on closed-loop
+    /// quality is measured by `examples/formulation_quality.rs` (figures in controller.rs).
+    pub fn large_bank(np: usize) -> Result<Self, MpcError> {
+        let mut steps: Vec<usize> = [1, 5, 10, 20, np].into_iter().filter(|&k| k >= 1 && k <= np).collect();
+        steps.sort_unstable();
+        steps.dedup();
+        Self::builder().np(np).nc(1).constraint_steps(Some(steps)).build()
     }
 
     pub fn from_json(text: &str) -> Result<Self, MpcError> {
@@ -284,6 +307,19 @@ impl MpcSettings {
                     "settings.solver.time_limit_s = {t}; must be > 0 (None = no limit)"
                 )));
             }
+        }
+        let methods: &[&str] = if cfg!(feature = "faer") { &["qdldl", "auto", "faer"] } else { &["qdldl", "auto"] };
+        if !methods.contains(&sv.direct_solve_method.as_str()) {
+            return Err(MpcError::InvalidValue(format!(
+                "settings.solver.direct_solve_method = {:?}; allowed in this build: {methods:?}",
+                sv.direct_solve_method
+            )));
+        }
+        let reg = sv.static_regularization_constant;
+        if !reg.is_finite() || reg < 0.0 || reg >= 1.0 {
+            return Err(MpcError::InvalidValue(format!(
+                "settings.solver.static_regularization_constant = {reg}; must lie in [0, 1)"
+            )));
         }
         for (name, v) in [("tol_gap_abs", sv.tol_gap_abs), ("tol_gap_rel", sv.tol_gap_rel), ("tol_feas", sv.tol_feas)] {
             if !v.is_finite() || v <= 0.0 || v >= 1.0 {
