@@ -14,6 +14,23 @@
 //!   re-solve; an optimum of the relaxation that satisfies every row is the optimum of the full
 //!   problem, so the result is exact. The working set persists between control steps, so the
 //!   sparsity pattern (and the in-place data update) usually survives; it only grows.
+//! - Cost of a step (measured, 2 shared cores, see the report in the commit log): 15 heaters,
+//!   Np = 30, Nc = 3: ~2 ms, of which ~0.35 ms condensing and ~1.7 ms clarabel (14 iterations,
+//!   ~55% in QDLDL's numeric factorisation of a KKT with a dense 45 x 45 block and ~47 dense
+//!   output rows, ~60k multiply-adds per iteration). clarabel settings (equilibration off,
+//!   tolerances 1e-6/1e-7, faer instead of QDLDL) moved it by less than the machine's noise.
+//! - Large banks: the dense block is (Nc nu)^2 and each dense output row costs (Nc nu)^2 per
+//!   iteration, so `MpcSettings::large_bank(np)` (Nc = 1, bound on steps 1, 5, 10, 20, Np)
+//!   is the formulation for hundreds of heaters; the scaling bench uses `large_bank(5)`.
+//!   Closed loop on the linear test plant (`examples/formulation_quality.rs`, 15 heaters,
+//!   plant gains skewed vs the model, reference 150 +- 5 C, 200 steps):
+//!     full Np30/Nc3:       mean|e| 4.52 C, within 2 C after 18 steps, overshoot 0.25 C
+//!     large_bank(5):       mean|e| 4.97 C, within 2 C after 27 steps, overshoot 0.24 C
+//!     large_bank(10):      mean|e| 6.93 C, never within 2 C in 200 steps, overshoot 0.25 C
+//!     large_bank(20):      mean|e| 11.5 C, never within 2 C
+//!     large_bank(30):      mean|e| 14.9 C, never within 2 C (a held input over a long
+//!                          horizon must keep y_30 <= r, so it heats far too gently)
+//!   i.e. with one move the horizon must be short; Np = 5 costs ~50% longer settling.
 //! - Data updates use clarabel's `update_P/q/A/b` with presolve off; the equilibration computed
 //!   at the first setup is reused. Iterative refinement is off by default (about 1.5x faster here;
 //!   the optimum still matches DAQP to 1e-5 on random problems, see tests/test_mpc_qp.py).

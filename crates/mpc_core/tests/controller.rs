@@ -333,3 +333,31 @@ fn settings_round_trip_through_json() {
     assert_eq!(s, back);
     assert_eq!(MpcSettings::from_json("{}").unwrap(), MpcSettings::default());
 }
+
+#[test]
+fn large_bank_prediction_and_screening_match_references() {
+    // 6 x 4 = 24 zones: nx = 96, so the prediction takes the dense-row (gemm) path.
+    let m = narx_thermal(6, 4, 21.0, 0.2);
+    let n = 24;
+    let r: Vec<f64> = (0..n).map(|i| 120.0 + 2.0 * i as f64).collect();
+    let y: Vec<f64> = r.iter().map(|v| v - 15.0).collect();
+    let u = vec![150.0; n];
+    let x0 = narx_state(&y, &u);
+    let s = MpcSettings::large_bank(5).unwrap();
+    assert_eq!((s.nc, s.constraint_steps.clone()), (1, Some(vec![1, 5])));
+    let mut mpc = LinearMpc::new(s.clone()).unwrap();
+    let qp = mpc.condensed_qp(&m, &x0, &u, &r, None).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let du = DVector::from_fn(n, |_, _| rng.random_range(-50.0..50.0));
+    let sim = simulate(&m, &x0, &u, &du, 5, 1, &vec![0.0; n]);
+    let pred = &qp.y0 + &qp.phi * &du;
+    assert!((pred - &sim).amax() < 1e-9 * (1.0 + sim.amax()));
+    // Two constrained steps x 24 zones = 48 rows: screened, and equal to the full problem.
+    let mut full = LinearMpc::new(MpcSettings { screening: false, ..s }).unwrap();
+    let a = mpc.step(&m, &x0, &u, &r, None).unwrap();
+    let b = full.step(&m, &x0, &u, &r, None).unwrap();
+    assert_eq!((a.status, b.status), (MpcStatus::Solved, MpcStatus::Solved));
+    assert!(mpc.working_rows().0 < 48, "screening did not reduce the rows");
+    let rel = (a.objective - b.objective).abs() / b.objective.abs().max(1.0);
+    assert!(rel < 1e-6, "{} vs {} (rel {rel:e})", a.objective, b.objective);
+}
