@@ -33,6 +33,8 @@ def step(mpc: LinearMpc, m=None, **kw):
         (dict(slack_linear=-1.0), "settings.slack_linear = -1"),
         (dict(fallback="explode"), "unknown variant `explode`"),
         (dict(alpha=float("nan")), "settings.alpha"),
+        (dict(solver=dict(direct_solve_method="mkl")), "settings.solver.direct_solve_method"),
+        (dict(solver=dict(static_regularization_constant=-1.0)), "settings.solver.static_regularization_constant = -1"),
     ],
 )
 def test_bad_settings(settings: dict, message: str) -> None:
@@ -96,3 +98,11 @@ def test_model_as_tuple_and_settings_defaults() -> None:
     assert res.status == "solved"
     with pytest.raises(ValueError, match="expected \\(A, B, C, D, e, f\\)"):
         mpc.step((m.A, m.B), **ARGS)
+
+
+def test_large_bank_settings_solve() -> None:
+    s = MpcSettings.large_bank(5)
+    assert (s.np, s.nc, list(s.constraint_steps)) == (5, 1, [1, 5])
+    res = step(LinearMpc(s))
+    assert res.status == "solved" and not res.fallback
+    assert res.u_sequence.shape == (1, 2)

@@ -8,7 +8,9 @@ fn main() {
     let steps: Option<Vec<usize>> = a.get(4).map(|&s| (1..=np).filter(|k| k % s == 0 || *k == 1).collect());
     let n = rows * cols;
     let models = [narx_thermal(rows, cols, 21.0, 0.0), narx_thermal(rows, cols, 21.0, 0.2)];
-    let r = vec![150.0; n];
+    // PAPER=1: the criterion bench's case (the paper's reference map, repeated).
+    const MAP: [f64; 15] = [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7];
+    let r: Vec<f64> = if std::env::var("PAPER").is_ok() { (0..n).map(|i| MAP[i % 15]).collect() } else { vec![150.0; n] };
     let y: Vec<f64> = r.iter().map(|v| v - 20.0).collect();
     let u = vec![200.0; n];
     let x0 = narx_state(&y, &u);
