@@ -14,17 +14,20 @@
 //!   re-solve; an optimum of the relaxation that satisfies every row is the optimum of the full
 //!   problem, so the result is exact. The working set persists between control steps, so the
 //!   sparsity pattern (and the in-place data update) usually survives; it only grows.
-//! - Cost of a step (measured, 2 shared cores, see the report in the commit log): 15 heaters,
-//!   Np = 30, Nc = 3: ~2 ms, of which ~0.35 ms condensing and ~1.7 ms clarabel (14 iterations,
+//! - Cost of a step (measured, 2 shared cores): 15 heaters, Np = 30, Nc = 3: criterion 2.05 ms
+//!   (4.7 ms under heavy load), of which ~0.35 ms condensing and ~1.7 ms clarabel (14 iterations,
 //!   ~55% in QDLDL's numeric factorisation of a KKT with a dense 45 x 45 block and ~47 dense
 //!   output rows, ~60k multiply-adds per iteration). Tolerances 1e-6/1e-7 save one iteration;
 //!   faer instead of QDLDL is no faster at this size. Equilibration off needs 12 instead of 15
 //!   iterations (~20% faster) but then misses DAQP's optimum by 8e-4 relative on one of the
 //!   Python agreement tests (limit 1e-5), so it stays on.
-//! - 240 heaters, `large_bank(5)`: ~350-520 ms per step with QDLDL (11 iterations, ~40 ms
-//!   each on the dense 240 x 240 block plus ~240 screened output rows); ~100-190 ms with
-//!   `direct_solve_method = "faer"` (cargo feature `faer`, supernodal, ~3-4x faster solve);
-//!   condensing ~70-90 ms of it (W_t A and Phi' Q Phi as gemm). The 100 ms target is not met.
+//! - 240 heaters, `large_bank(5)`: criterion 210 ms per step with QDLDL (11 iterations,
+//!   ~14 ms each on the dense 240 x 240 block plus ~240 screened output rows; 350-520 ms under
+//!   heavy load); 92-145 ms (about 110 typical) with `direct_solve_method = "faer"` (cargo
+//!   feature `faer`, supernodal, ~3x faster solve, ~50 ms). Condensing is ~45-60 ms of it
+//!   (W_t A with A's dense rows as one gemm, Phi'Q Phi as gemm). The 100 ms target is reached
+//!   only sometimes, with faer; the next step would be the NARX output recursion for the step
+//!   response (2 n^3 instead of 4 n^3 per horizon step).
 //! - Large banks: the dense block is (Nc nu)^2 and each dense output row costs (Nc nu)^2 per
 //!   iteration, so `MpcSettings::large_bank(np)` (Nc = 1, bound on steps 1, 5, 10, 20, Np)
 //!   is the formulation for hundreds of heaters; the scaling bench uses `large_bank(5)`.
