@@ -14,6 +14,32 @@
 //!   re-solve; an optimum of the relaxation that satisfies every row is the optimum of the full
 //!   problem, so the result is exact. The working set persists between control steps, so the
 //!   sparsity pattern (and the in-place data update) usually survives; it only grows.
+//! - Cost of a step (measured, 2 shared cores): 15 heaters, Np = 30, Nc = 3: criterion 2.05 ms
+//!   (4.7 ms under heavy load), of which ~0.35 ms condensing and ~1.7 ms clarabel (14 iterations,
+//!   ~55% in QDLDL's numeric factorisation of a KKT with a dense 45 x 45 block and ~47 dense
+//!   output rows, ~60k multiply-adds per iteration). Tolerances 1e-6/1e-7 save one iteration;
+//!   faer instead of QDLDL is no faster at this size. Equilibration off needs 12 instead of 15
+//!   iterations (~20% faster) but then misses DAQP's optimum by 8e-4 relative on one of the
+//!   Python agreement tests (limit 1e-5), so it stays on.
+//! - 240 heaters, `large_bank(5)`: criterion 210 ms per step with QDLDL (11 iterations,
+//!   ~14 ms each on the dense 240 x 240 block plus ~240 screened output rows; 350-520 ms under
+//!   heavy load); 92-145 ms (about 110 typical) with `direct_solve_method = "faer"` (cargo
+//!   feature `faer`, supernodal, ~3x faster solve, ~50 ms). Condensing is ~45-60 ms of it
+//!   (W_t A with A's dense rows as one gemm, Phi'Q Phi as gemm). The 100 ms target is reached
+//!   only sometimes, with faer; the next step would be the NARX output recursion for the step
+//!   response (2 n^3 instead of 4 n^3 per horizon step).
+//! - Large banks: the dense block is (Nc nu)^2 and each dense output row costs (Nc nu)^2 per
+//!   iteration, so `MpcSettings::large_bank(np)` (Nc = 1, bound on steps 1, 5, 10, 20, Np)
+//!   is the formulation for hundreds of heaters; the scaling bench uses `large_bank(5)`.
+//!   Closed loop on the linear test plant (`examples/formulation_quality.rs`, 15 heaters,
+//!   plant gains skewed vs the model, reference 150 +- 5 C, 200 steps):
+//!     full Np30/Nc3:       mean|e| 4.52 C, within 2 C after 18 steps, overshoot 0.25 C
+//!     large_bank(5):       mean|e| 4.97 C, within 2 C after 27 steps, overshoot 0.24 C
+//!     large_bank(10):      mean|e| 6.93 C, never within 2 C in 200 steps, overshoot 0.25 C
+//!     large_bank(20):      mean|e| 11.5 C, never within 2 C
+//!     large_bank(30):      mean|e| 14.9 C, never within 2 C (a held input over a long
+//!                          horizon must keep y_30 <= r, so it heats far too gently)
+//!   i.e. with one move the horizon must be short; Np = 5 costs ~50% longer settling.
 //! - Data updates use clarabel's `update_P/q/A/b` with presolve off; the equilibration computed
 //!   at the first setup is reused. Iterative refinement is off by default (about 1.5x faster here;
 //!   the optimum still matches DAQP to 1e-5 on random problems, see tests/test_mpc_qp.py).
@@ -85,6 +111,8 @@ pub struct LinearMpc {
 }
 
 const MAX_SCREENING_ROUNDS: usize = 12;
+/// Below this many candidate output rows the full problem is solved directly.
+const SCREENING_MIN_ROWS: usize = 30;
 
 #[derive(Debug, Default)]
 struct SolveStats {
@@ -212,8 +240,9 @@ impl LinearMpc {
     /// The working set of constrained (step, zone) rows, restricted to the candidates.
     fn working_layout(&mut self, full: &QpLayout) -> QpLayout {
         let mut lay = full.clone();
-        let steps = full.steps();
-        if !self.settings.screening || steps.len() <= 2 {
+        // A few candidate rows are cheaper to keep than to screen (screening may re-solve); for
+        // large banks even two constrained steps are hundreds of dense rows.
+        if !self.settings.screening || full.rows_up.len() + full.rows_lo.len() <= SCREENING_MIN_ROWS {
             return lay;
         }
         // The working set may be empty: the first solve then has input constraints only.
@@ -348,6 +377,9 @@ impl LinearMpc {
         cs.verbose = sv.verbose;
         cs.equilibrate_enable = sv.equilibrate;
         cs.iterative_refinement_enable = sv.iterative_refinement;
+        cs.direct_solve_method = sv.direct_solve_method.clone();
+        cs.static_regularization_constant = sv.static_regularization_constant;
+        cs.max_threads = sv.max_threads;
         // In-place data updates need the problem structure untouched.
         cs.presolve_enable = false;
         cs.input_sparse_dropzeros = false;
