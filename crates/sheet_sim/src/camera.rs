@@ -262,6 +262,42 @@ impl Camera {
         }
     }
 
+    /// Sum of the counts of pixels (r, c0..c1): the same counts as `row_counts`, laid out for
+    /// SIMD. First the 64-bit hashes of every 4-pixel block the segment touches, then one pass
+    /// over pixels reading 16-bit lane (p - 4 b0) of that hash array; with AVX-512 both loops
+    /// vectorise (64-bit multiply, gathers). Integer-only, so any vector width or order gives
+    /// the same sum.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn row_sum(&self, ts: &[i64], key: u64, r: usize, c0: usize, c1: usize, row_buf: &mut RowBuf, hashes: &mut Vec<u64>) -> u64 {
+        let rb = self.row_base[r];
+        let bg = self.n_elem;
+        if row_buf.key != (rb, c0, c1) {
+            row_buf.key = (rb, c0, c1);
+            row_buf.vals.clear();
+            row_buf.vals.extend(self.col_ix[c0..c1].iter().map(|&ix| if rb == BACKGROUND || ix == BACKGROUND { ts[bg] } else { ts[(rb + ix) as usize] }));
+        }
+        let vals = &row_buf.vals[..];
+        let p0 = r * self.width + c0;
+        let b0 = p0 >> 2;
+        let nb = ((p0 + vals.len() + 3) >> 2) - b0;
+        hashes.clear();
+        // Stored little-endian so the u16 view below reads the lanes row_counts uses on any target.
+        hashes.extend((0..nb).map(|b| block_hash(key, (b0 + b) << 2).to_le()));
+        let hashes = &hashes[..];
+        let noise: &[i32; NOISE_LEN] = self.noise_counts.as_slice().try_into().expect("noise table length");
+        // SAFETY: u16 view of the same initialised memory (alignment 8 >= 2, 4 u16 per u64):
+        // element 4b + i is 16-bit lane i of hash b (after from_le).
+        let lanes: &[u16] = unsafe { std::slice::from_raw_parts(hashes.as_ptr() as *const u16, hashes.len() * 4) };
+        let lanes = &lanes[p0 & 3..];
+        let mut sum: i64 = 0;
+        for (&t, &l) in vals.iter().zip(lanes) {
+            let k = u16::from_le(l) as usize & (NOISE_LEN - 1);
+            sum += ((t + noise[k] as i64) >> FIX_BITS).clamp(0, MONO14_MAX as i64);
+        }
+        sum as u64
+    }
+
     /// Full frame (row-major, height x width) of sheet temperatures in kelvin.
     pub fn render(&self, sheet_k: &[f64], seed: u64, frame: u64) -> Vec<u16> {
         let key = frame_key(seed, frame);
@@ -283,12 +319,24 @@ impl Camera {
     pub fn zone_means_fast(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         #[cfg(target_arch = "x86_64")]
         {
+            if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512dq") && std::arch::is_x86_feature_detected!("avx512vl") && std::arch::is_x86_feature_detected!("avx512bw") {
+                // SAFETY: the CPU supports these AVX-512 subsets (checked above).
+                unsafe { self.zone_means_avx512(sheet_k, seed, frame, out) };
+                return;
+            }
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU supports AVX2 (checked above).
                 unsafe { self.zone_means_avx2(sheet_k, seed, frame, out) };
                 return;
             }
         }
+        self.zone_means_kernel(sheet_k, seed, frame, out)
+    }
+
+    /// AVX-512DQ has a 64-bit multiply, so the block hashes vectorise 8 at a time.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx512bw,avx2")]
+    unsafe fn zone_means_avx512(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         self.zone_means_kernel(sheet_k, seed, frame, out)
     }
 
@@ -303,10 +351,11 @@ impl Camera {
         let key = frame_key(seed, frame);
         let ts = self.scaled(sheet_k);
         let mut buf = RowBuf::new(self.width);
+        let mut hashes = Vec::with_capacity(self.width / 4 + 2);
         for (roi, o) in self.rois.iter().zip(out.iter_mut()) {
             let mut sum: u64 = 0;
             for r in roi.row0..roi.row1 {
-                self.row_counts(&ts, key, r, roi.col0, roi.col1, &mut buf, |c| sum += c as u64);
+                sum += self.row_sum(&ts, key, r, roi.col0, roi.col1, &mut buf, &mut hashes);
             }
             *o = counts_mean_to_c(sum, roi.n_pixels(), self.kelvin_per_count);
         }
