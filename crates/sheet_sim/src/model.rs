@@ -496,6 +496,11 @@ impl Simulator {
     pub fn step(&mut self, h: f64) {
         #[cfg(target_arch = "x86_64")]
         {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked above).
+                unsafe { self.step_avx512(h) };
+                return;
+            }
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU supports AVX2 (checked above).
                 unsafe { self.step_avx2(h) };
@@ -510,6 +515,13 @@ impl Simulator {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn step_avx2(&mut self, h: f64) {
+        self.step_kernel(h)
+    }
+
+    /// The same kernel with 512-bit vectors (same argument: no contraction, so same bits).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn step_avx512(&mut self, h: f64) {
         self.step_kernel(h)
     }
 
