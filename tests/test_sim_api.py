@@ -36,6 +36,19 @@ def test_run_sequence_matches_step_api_bit_for_bit() -> None:
     assert np.all(np.abs(ya[0] - 21.0) < 0.05)
 
 
+def test_long_run_sequence_pipeline_matches_short_sequential_calls() -> None:
+    # 300 rows take the two-thread pipeline (>= 256); 120 + 180 rows each run sequentially.
+    rng = np.random.default_rng(2)
+    u = rng.uniform(0, 500, size=(300, 15))
+    a, b = SimulatedPlant(seed=5), SimulatedPlant(seed=5)
+    ya = a.run_sequence(u, 6.0)
+    yb = np.vstack([b.run_sequence(u[:120], 6.0), b.run_sequence(u[120:], 6.0)])
+    np.testing.assert_array_equal(ya, yb)
+    np.testing.assert_array_equal(a.sheet_temperatures(), b.sheet_temperatures())
+    np.testing.assert_array_equal(a.heater_temperatures(), b.heater_temperatures())
+    np.testing.assert_array_equal(a.zone_temperatures(), b.zone_temperatures())  # same frame counter
+
+
 def test_fast_zone_path_equals_full_frame_path() -> None:
     a, b = SimulatedPlant(seed=11), SimulatedPlant(seed=11)
     for p in (a, b):
