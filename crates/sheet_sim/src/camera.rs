@@ -336,18 +336,18 @@ impl Camera {
     /// AVX-512DQ has a 64-bit multiply, so the block hashes vectorise 8 at a time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx512bw,avx2")]
-    unsafe fn zone_means_avx512(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
+    pub(crate) unsafe fn zone_means_avx512(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         self.zone_means_kernel(sheet_k, seed, frame, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn zone_means_avx2(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
+    pub(crate) unsafe fn zone_means_avx2(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         self.zone_means_kernel(sheet_k, seed, frame, out)
     }
 
     #[inline(always)]
-    fn zone_means_kernel(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
+    pub(crate) fn zone_means_kernel(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         let key = frame_key(seed, frame);
         let ts = self.scaled(sheet_k);
         let mut buf = RowBuf::new(self.width);

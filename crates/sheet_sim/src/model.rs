@@ -765,3 +765,61 @@ impl Simulator {
 const PIPELINE_CHUNK: usize = 64;
 /// Below this, thread start-up and hand-over cost more than the overlap saves.
 const PIPELINE_MIN_SAMPLES: usize = 4 * PIPELINE_CHUNK;
+
+#[cfg(test)]
+mod simd_tiers {
+    use super::*;
+
+    /// Every compiled SIMD tier of the step and of the camera fast path gives the baseline bits.
+    #[test]
+    fn simd_tiers_match_baseline_bit_for_bit() {
+        let mut cfg = PlantConfig::default();
+        cfg.sag.enabled = true;
+        let mut base = Simulator::new(cfg, 9).unwrap();
+        base.set_state(&vec![393.15; base.n_elements()], &vec![700.0; 15]).unwrap();
+        let p: Vec<f64> = (0..15).map(|h| 100.0 + 25.0 * h as f64).collect();
+        base.apply(&p).unwrap();
+        let mut tiers: Vec<(&str, Simulator)> = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                tiers.push(("avx2", base.clone()));
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                tiers.push(("avx512", base.clone()));
+            }
+        }
+        for _ in 0..300 {
+            base.step_kernel(1.0);
+            for (name, s) in tiers.iter_mut() {
+                // SAFETY: each tier was pushed only if the CPU supports it.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    match *name {
+                        "avx2" => s.step_avx2(1.0),
+                        _ => s.step_avx512(1.0),
+                    }
+                }
+            }
+        }
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mut z0 = vec![0.0; 15];
+        base.camera.zone_means_kernel(base.sheet_k(), 9, 3, &mut z0);
+        for (name, s) in &tiers {
+            assert_eq!(bits(s.sheet_k()), bits(base.sheet_k()), "{name} sheet");
+            assert_eq!(bits(s.heater_k()), bits(base.heater_k()), "{name} heaters");
+        }
+        for (name, _) in &tiers {
+            let mut z = vec![0.0; 15];
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                match *name {
+                    "avx2" => base.camera.zone_means_avx2(base.sheet_k(), 9, 3, &mut z),
+                    _ => base.camera.zone_means_avx512(base.sheet_k(), 9, 3, &mut z),
+                }
+            }
+            assert_eq!(bits(&z), bits(&z0), "{name} camera");
+        }
+    }
+}
