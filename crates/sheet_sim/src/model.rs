@@ -776,7 +776,7 @@ mod simd_tiers {
         let mut cfg = PlantConfig::default();
         cfg.sag.enabled = true;
         let mut base = Simulator::new(cfg, 9).unwrap();
-        base.set_state(&vec![393.15; base.n_elements()], &vec![700.0; 15]).unwrap();
+        base.set_state(&vec![393.15; base.n_elements()], &[700.0; 15]).unwrap();
         let p: Vec<f64> = (0..15).map(|h| 100.0 + 25.0 * h as f64).collect();
         base.apply(&p).unwrap();
         let mut tiers: Vec<(&str, Simulator)> = Vec::new();
