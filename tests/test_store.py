@@ -168,3 +168,23 @@ def test_parquet_without_pyarrow_says_how_to_install(tmp_path: Path, monkeypatch
         rid = _new_run(store)
         with pytest.raises(ImportError, match=r"pip install 'thermorust\[export\]'"):
             store.export_parquet(rid, tmp_path / "run.parquet")
+
+
+def test_many_processes_opening_one_new_store_at_once_all_succeed(tmp_path: Path) -> None:
+    # A reader may open the store while the run that creates it is still creating it.
+    import subprocess
+    import sys
+
+    db = tmp_path / "new.sqlite"
+    # Every process imports first, then all open the store at the same instant.
+    code = ("import sys, time; from thermorust.store import RunStore\n"
+            "start = float(sys.argv[2])\n"
+            "while time.time() < start: pass\n"
+            "with RunStore(sys.argv[1]) as s: s.run_ids()\n")
+    start = time.time() + 3.0
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(db), repr(start)], stderr=subprocess.PIPE)
+             for _ in range(12)]
+    errors = [p.communicate(timeout=60)[1].decode() for p in procs]
+    assert [p.returncode for p in procs] == [0] * 12, errors
+    with RunStore(db) as store:
+        assert store.run_ids() == []

@@ -17,6 +17,7 @@ import datetime as _dt
 import hashlib
 import json
 import sqlite3
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -158,22 +159,38 @@ class RunStore:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=30.0)
         try:
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=FULL")
-            self._db.execute("PRAGMA foreign_keys=ON")
-            self._db.executescript(_SCHEMA)
-            row = self._db.execute("SELECT value FROM store_meta WHERE key='schema_version'").fetchone()
+            row = self._initialise()
         except sqlite3.DatabaseError as err:
             self._db.close()
             raise ValueError(f"{str(self.path)!r} is not a thermorust run store: {err}") from None
-        if row is None:
-            self._db.execute("INSERT INTO store_meta VALUES ('schema_version', ?)", (str(STORE_SCHEMA_VERSION),))
-        elif int(row[0]) != STORE_SCHEMA_VERSION:
+        if int(row[0]) != STORE_SCHEMA_VERSION:
             self._db.close()
             raise ValueError(
                 f"run store {str(self.path)!r} has schema_version {row[0]}; this thermorust reads {STORE_SCHEMA_VERSION}"
             )
         self._dims: dict[int, tuple[int, int]] = {}
+
+    def _initialise(self, timeout_s: float = 30.0) -> tuple[str]:
+        """WAL mode, schema, schema version; returns the stored version row.
+
+        Another process (a live run, a reader) may be creating the same new store at this moment.
+        Switching to WAL can answer "database is locked" without waiting on the busy timeout, so
+        creation is retried until ``timeout_s``; INSERT OR IGNORE lets only the first writer win.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._db.execute("PRAGMA journal_mode=WAL")
+                self._db.execute("PRAGMA synchronous=FULL")
+                self._db.execute("PRAGMA foreign_keys=ON")
+                self._db.executescript(_SCHEMA)
+                self._db.execute("INSERT OR IGNORE INTO store_meta VALUES ('schema_version', ?)",
+                                 (str(STORE_SCHEMA_VERSION),))
+                return self._db.execute("SELECT value FROM store_meta WHERE key='schema_version'").fetchone()
+            except sqlite3.OperationalError as err:
+                if "locked" not in str(err) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.01)
 
     # -- context manager ---------------------------------------------------------------------
     def __enter__(self) -> "RunStore":
