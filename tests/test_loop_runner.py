@@ -101,30 +101,37 @@ with RunStore({db!r}) as store:
 """
 
 
-def test_sigkilled_closed_loop_keeps_every_committed_sample_intact(linear_model: Any, tmp_path: Path) -> None:
-    import signal
+def signal_run_after_samples(code: str, db: Path, n_samples: int, sig: int) -> Any:
+    """Run ``code`` in a subprocess; once its run has stored ``n_samples`` samples, send ``sig``."""
     import subprocess
     import sys
     import time
 
-    db = tmp_path / "runs.sqlite"
-    code = KILLED_RUN.format(tests=str(Path(__file__).parent), db=str(db))
     proc = subprocess.Popen([sys.executable, "-c", code])
     try:
         deadline = time.monotonic() + 60
         n = 0
-        while n < 30 and time.monotonic() < deadline and proc.poll() is None:
+        while n < n_samples and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
             if db.exists():
                 with RunStore(db) as store:
                     ids = store.run_ids()
                     n = store.run_info(ids[-1])["n_samples"] if ids else 0
-        assert n >= 30, "the run did not get going"
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
+        assert n >= n_samples, "the run did not get going"
+        proc.send_signal(sig)
+        proc.wait(timeout=20)
     finally:
         if proc.poll() is None:
             proc.kill()
+    return proc
+
+
+def test_sigkilled_closed_loop_keeps_every_committed_sample_intact(linear_model: Any, tmp_path: Path) -> None:
+    import signal
+
+    db = tmp_path / "runs.sqlite"
+    code = KILLED_RUN.format(tests=str(Path(__file__).parent), db=str(db))
+    proc = signal_run_after_samples(code, db, 30, signal.SIGKILL)
     assert proc.returncode == -signal.SIGKILL
     with RunStore(db) as store:
         rid = store.resolve("latest")
@@ -266,28 +273,10 @@ with terminate_on_sigterm(), RunStore({db!r}) as store:
 
 def test_sigterm_turns_heaters_off_and_marks_the_run_interrupted(tmp_path: Path) -> None:
     import signal
-    import subprocess
-    import sys
-    import time
 
     db, marker = tmp_path / "runs.sqlite", tmp_path / "closed.txt"
     code = TERMINATED_RUN.format(tests=str(Path(__file__).parent), db=str(db), marker=str(marker))
-    proc = subprocess.Popen([sys.executable, "-c", code])
-    try:
-        deadline = time.monotonic() + 60
-        n = 0
-        while n < 10 and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.2)
-            if db.exists():
-                with RunStore(db) as store:
-                    ids = store.run_ids()
-                    n = store.run_info(ids[-1])["n_samples"] if ids else 0
-        assert n >= 10, "the run did not get going"
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc = signal_run_after_samples(code, db, 10, signal.SIGTERM)
     assert proc.returncode == 128 + signal.SIGTERM
     assert marker.read_text() == "heaters off"
     with RunStore(db) as store:
