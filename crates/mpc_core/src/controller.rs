@@ -49,11 +49,12 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SupportedConeT};
 use nalgebra::{DMatrix, DVector};
 
+use crate::active_set::{ActiveSetSettings, ActiveSetStatus, BoundFixingSolver, DenseQp};
 use crate::condense::Prediction;
 use crate::error::{check_finite, MpcError};
 use crate::model::StateSpace;
 use crate::qp::{csc_to_dense, CondensedQp, Objective, QpLayout};
-use crate::settings::{Fallback, MpcSettings};
+use crate::settings::{Fallback, MpcSettings, QpMethod};
 use crate::status::MpcStatus;
 
 /// Result of one controller step.
@@ -69,9 +70,14 @@ pub struct MpcSolution {
     /// Predicted outputs y_1..y_Np, Np x ny, for the returned input sequence.
     pub y_pred: DMatrix<f64>,
     pub status: MpcStatus,
-    /// Interior-point iterations, summed over this step's solves.
+    /// The solver whose result this is (clarabel when the active-set solve failed and clarabel
+    /// took over).
+    pub qp_method: QpMethod,
+    /// Solver iterations summed over this step's solves: active-set add/drop steps, or
+    /// clarabel's interior-point iterations.
     pub iterations: u32,
-    /// Wall time of clarabel's solve calls (s).
+    /// Wall time of the QP solves (s): the active-set solve including its Cholesky factor, or
+    /// clarabel's solve calls.
     pub solve_time_s: f64,
     /// Whole step: validation, condensing, QP update and solve (s).
     pub step_time_s: f64,
@@ -83,7 +89,8 @@ pub struct MpcSolution {
     pub objective: f64,
     /// True when this step had to (re)build the clarabel solver instead of updating its data.
     pub solver_rebuilt: bool,
-    /// clarabel solves this step (more than 1 while screening grows its working set).
+    /// QP solves this step (clarabel: more than 1 while screening grows its working set; an
+    /// active-set solve that clarabel had to repeat counts both).
     pub solves: u32,
 }
 
@@ -108,6 +115,8 @@ pub struct LinearMpc {
     working_up: Vec<(usize, usize)>,
     working_lo: Vec<(usize, usize)>,
     setups: usize,
+    dense: DenseQp,
+    active_set: BoundFixingSolver,
 }
 
 const MAX_SCREENING_ROUNDS: usize = 12;
@@ -152,6 +161,8 @@ impl LinearMpc {
             working_up: Vec::new(),
             working_lo: Vec::new(),
             setups: 0,
+            dense: DenseQp::default(),
+            active_set: BoundFixingSolver::default(),
         })
     }
 
@@ -228,11 +239,12 @@ impl LinearMpc {
         let d_nonzero = model.d.iter().any(|v| *v != 0.0);
         let lay = QpLayout::new(s, nu, ny, d_nonzero);
         self.obj.compute(&lay, s, &self.pred, reference);
-        lay.fill_p(&self.obj.h, &mut self.p_colptr, &mut self.p_rowval, &mut self.p_nzval);
         Ok(lay)
     }
 
+    /// clarabel's P, A (CSC) and b for layout `lay`.
     fn fill_constraints(&mut self, lay: &QpLayout, reference: &[f64]) {
+        lay.fill_p(&self.obj.h, &mut self.p_colptr, &mut self.p_rowval, &mut self.p_nzval);
         lay.fill_a(&self.pred.phi, &mut self.a_colptr, &mut self.a_rowval, &mut self.a_nzval);
         lay.fill_b(&self.settings, &self.pred, &self.u_base, reference, &mut self.b);
     }
@@ -341,6 +353,170 @@ impl LinearMpc {
         true
     }
 
+    /// clarabel on the QP in du, with constraint generation over the output rows (screening).
+    fn solve_clarabel(&mut self, lay: &QpLayout, reference: &[f64], stats: &mut SolveStats) -> bool {
+        let mut work = self.working_layout(lay);
+        let mut have_z = self.solve_layout(&work, reference, stats);
+        if have_z && work != *lay {
+            // Constraint generation, bounded; then the full problem as a last resort.
+            let mut feasible = false;
+            for _round in 0..MAX_SCREENING_ROUNDS {
+                if !self.grow_working_set(lay, reference) {
+                    feasible = true;
+                    break;
+                }
+                work = self.working_layout(lay);
+                have_z = self.solve_layout(&work, reference, stats);
+                if !have_z {
+                    break;
+                }
+            }
+            if have_z && !feasible && self.grow_working_set(lay, reference) {
+                self.working_up.clone_from(&lay.rows_up);
+                self.working_lo.clone_from(&lay.rows_lo);
+                have_z = self.solve_layout(lay, reference, stats);
+            }
+        }
+        have_z
+    }
+
+    /// The active-set solver on the QP written in the inputs u (see `fill_dense`); on success
+    /// the solution, converted back to moves du, is in `z_buf`.
+    fn solve_active_set(&mut self, lay: &QpLayout, reference: &[f64], stats: &mut SolveStats) -> bool {
+        self.fill_dense(lay, reference);
+        let sv = &self.settings.solver;
+        self.active_set.inner.settings = ActiveSetSettings {
+            max_iter: sv.active_set_max_iter as usize,
+            tol_feas: sv.active_set_tol_feas,
+            warm_start: sv.active_set_warm_start,
+        };
+        let ts = Instant::now();
+        let st = self.active_set.solve(&self.dense);
+        stats.solve_time_s += ts.elapsed().as_secs_f64();
+        stats.iterations += self.active_set.iterations as u32;
+        stats.solves += 1;
+        stats.status = match st {
+            ActiveSetStatus::Solved => MpcStatus::Solved,
+            ActiveSetStatus::MaxIterations => MpcStatus::MaxIterations,
+            ActiveSetStatus::Infeasible => MpcStatus::PrimalInfeasible,
+            ActiveSetStatus::NotStrictlyConvex | ActiveSetStatus::NumericalError => MpcStatus::NumericalError,
+            ActiveSetStatus::Unsolved => MpcStatus::SolverSetupFailed,
+        };
+        if st != ActiveSetStatus::Solved {
+            return false;
+        }
+        let (nu, nc) = (lay.nu, lay.nc);
+        let z = &self.active_set.z;
+        self.z_buf.clear();
+        for j in 0..nc {
+            for c in 0..nu {
+                let prev = if j == 0 { self.u_base[c] } else { z[(j - 1) * nu + c] };
+                self.z_buf.push(z[j * nu + c] - prev);
+            }
+        }
+        self.z_buf.extend(z.iter().skip(lay.n_du()));
+        true
+    }
+
+    /// The condensed QP in the inputs z = [u_0..u_{Nc-1} | slacks] instead of the moves:
+    /// du = T z - c with du_0 = u_0 - u_base, du_j = u_j - u_{j-1}. Then the input bounds are
+    /// simple bounds (cheap for the active-set method), H_u = T'HT, g_u = T'(g - Hc),
+    /// A_u = A T and b_u = b + A c. All candidate output rows of `lay` are included (the solver
+    /// prices rows itself, so no screening here).
+    fn fill_dense(&mut self, lay: &QpLayout, reference: &[f64]) {
+        let s = &self.settings;
+        let (nu, ny, nc, ndu, n) = (lay.nu, lay.ny, lay.nc, lay.n_du(), lay.n());
+        let n_mv = if lay.move_limits { 2 * (nc - 1) * nu } else { 0 };
+        let (n_up, n_lo) = (lay.rows_up.len(), lay.rows_lo.len());
+        let m = n_mv + n_up + n_lo;
+        let q = &mut self.dense;
+        q.resize(n, m);
+
+        // g - H c (c = u_base on block 0; H has no du-slack cross terms), before H is overwritten.
+        q.g.copy_from(&self.obj.g);
+        let ub = DVector::from_column_slice(&self.u_base);
+        q.g.rows_mut(0, ndu).gemv(-1.0, &self.obj.h.view((0, 0), (ndu, nu)), &ub, 1.0);
+        // Difference blocks in ascending order: block j+1 is still the original when j reads it.
+        q.h.copy_from(&self.obj.h);
+        for j in 0..nc.saturating_sub(1) {
+            for c in 0..nu {
+                let (a, b) = (j * nu + c, (j + 1) * nu + c);
+                for r in 0..ndu {
+                    q.h[(r, a)] -= q.h[(r, b)];
+                }
+            }
+        }
+        for j in 0..nc.saturating_sub(1) {
+            for c in 0..nu {
+                let (a, b) = (j * nu + c, (j + 1) * nu + c);
+                for col in 0..ndu {
+                    q.h[(a, col)] -= q.h[(b, col)];
+                }
+                q.g[a] -= q.g[b];
+            }
+        }
+
+        // Simple bounds: inputs (the first move also within du_max of u_base), slacks >= 0.
+        for j in 0..nc {
+            for c in 0..nu {
+                let (mut lo, mut hi) = (s.u_min.get(c), s.u_max.get(c));
+                if let (0, Some(dm)) = (j, &s.du_max) {
+                    lo = lo.max(self.u_base[c] - dm.get(c));
+                    hi = hi.min(self.u_base[c] + dm.get(c));
+                }
+                q.lb[j * nu + c] = lo;
+                q.ub[j * nu + c] = hi;
+            }
+        }
+        for i in ndu..n {
+            q.lb[i] = 0.0;
+            q.ub[i] = f64::INFINITY;
+        }
+
+        // General rows, one column of A' each: move limits of later moves, then output rows.
+        q.at.fill(0.0);
+        let mut col = 0;
+        if let (true, Some(dm)) = (lay.move_limits, &s.du_max) {
+            for sign in [1.0, -1.0] {
+                for j in 1..nc {
+                    for c in 0..nu {
+                        q.at[(j * nu + c, col)] = sign;
+                        q.at[((j - 1) * nu + c, col)] = -sign;
+                        q.b[col] = dm.get(c);
+                        col += 1;
+                    }
+                }
+            }
+        }
+        // Phi c: the part of each output row that moves to the right-hand side.
+        let phi = &self.pred.phi;
+        let phi_c = phi.columns(0, nu) * &ub;
+        let n_su = lay.n_su();
+        for (rows, sign) in [(&lay.rows_up, 1.0), (&lay.rows_lo, -1.0)] {
+            for &(k, i) in rows.iter() {
+                let row = (k - 1) * ny + i;
+                let mut a = q.at.column_mut(col);
+                for j in 0..nc {
+                    for c in 0..nu {
+                        let next = if j + 1 < nc { phi[(row, (j + 1) * nu + c)] } else { 0.0 };
+                        a[j * nu + c] = sign * (phi[(row, j * nu + c)] - next);
+                    }
+                }
+                let y0 = self.pred.y0[row];
+                q.b[col] = if sign > 0.0 {
+                    a[ndu + i] = -1.0;
+                    reference[i] + s.t_over.get(i) - y0 + phi_c[row]
+                } else {
+                    a[ndu + n_su + i] = -1.0;
+                    let tu = s.t_under.as_ref().map_or(0.0, |t| t.get(i));
+                    -(reference[i] - tu) + y0 - phi_c[row]
+                };
+                col += 1;
+            }
+        }
+        debug_assert_eq!(col, m);
+    }
+
     /// The condensed QP this step would solve, in dense form (for tests and other solvers).
     pub fn condensed_qp(
         &mut self,
@@ -437,27 +613,16 @@ impl LinearMpc {
         let ndu = lay.n_du();
 
         let mut stats = SolveStats::default();
-        let mut work = self.working_layout(&lay);
-        let mut have_z = self.solve_layout(&work, reference, &mut stats);
-        if have_z && work != lay {
-            // Constraint generation, bounded; then the full problem as a last resort.
-            let mut feasible = false;
-            for _round in 0..MAX_SCREENING_ROUNDS {
-                if !self.grow_working_set(&lay, reference) {
-                    feasible = true;
-                    break;
-                }
-                work = self.working_layout(&lay);
-                have_z = self.solve_layout(&work, reference, &mut stats);
-                if !have_z {
-                    break;
-                }
+        let mut qp_method = self.settings.solver.method;
+        let mut have_z = false;
+        if qp_method == QpMethod::ActiveSet {
+            have_z = self.solve_active_set(&lay, reference, &mut stats);
+            if !have_z && self.settings.solver.clarabel_on_failure {
+                qp_method = QpMethod::Clarabel;
             }
-            if have_z && !feasible && self.grow_working_set(&lay, reference) {
-                self.working_up.clone_from(&lay.rows_up);
-                self.working_lo.clone_from(&lay.rows_lo);
-                have_z = self.solve_layout(&lay, reference, &mut stats);
-            }
+        }
+        if qp_method == QpMethod::Clarabel {
+            have_z = self.solve_clarabel(&lay, reference, &mut stats);
         }
         let (status, iterations, solve_time_s, rebuilt, solves) =
             (stats.status, stats.iterations, stats.solve_time_s, stats.rebuilt, stats.solves);
@@ -539,6 +704,7 @@ impl LinearMpc {
             du_sequence: du_seq,
             y_pred,
             status,
+            qp_method,
             iterations,
             solve_time_s,
             step_time_s: t0.elapsed().as_secs_f64(),

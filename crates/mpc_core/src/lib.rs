@@ -1,4 +1,6 @@
-//! mpc_core: condensed linear MPC on clarabel, and the NARX model the controller re-linearizes.
+//! mpc_core: condensed linear MPC (dense active-set solver, clarabel as the interior-point
+//! reference and fallback), and the NARX model the controller re-linearizes.
+pub mod active_set;
 pub mod condense;
 pub mod controller;
 pub mod error;
@@ -13,7 +15,7 @@ pub use error::MpcError;
 pub use controller::{output_disturbance, LinearMpc, MpcSolution};
 pub use model::StateSpace;
 pub use qp::CondensedQp;
-pub use settings::{Fallback, MpcSettings, PerChannel, SolverSettings};
+pub use settings::{Fallback, MpcSettings, PerChannel, QpMethod, SolverSettings};
 pub use status::MpcStatus;
 pub use clarabel;
 pub use nalgebra;

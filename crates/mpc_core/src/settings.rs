@@ -90,10 +90,44 @@ pub enum Fallback {
     AllOff,
 }
 
-/// Interior-point solver (clarabel) limits and tolerances.
+/// Which QP solver a step uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum QpMethod {
+    /// Dense dual active-set (Goldfarb-Idnani, `active_set.rs`) on the QP written in the inputs
+    /// u (input bounds become simple bounds). The fast path for the small dense condensed QP,
+    /// as MATLAB's MPC Toolbox defaults to its active-set KWIK solver; clarabel takes over when it
+    /// fails (`clarabel_on_failure`).
+    #[default]
+    ActiveSet,
+    /// clarabel's interior-point method on the QP in the moves du, with output-row screening.
+    Clarabel,
+}
+
+impl QpMethod {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            QpMethod::ActiveSet => "active_set",
+            QpMethod::Clarabel => "clarabel",
+        }
+    }
+}
+
+/// QP solver choice, limits and tolerances (clarabel's unless named active_set).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SolverSettings {
+    pub method: QpMethod,
+    /// With `method = active_set`: re-solve with clarabel when the active-set solve fails
+    /// (iteration limit, numerical trouble) before falling back to a safe input.
+    pub clarabel_on_failure: bool,
+    /// Add and drop steps of one active-set solve.
+    pub active_set_max_iter: u32,
+    /// Active-set feasibility tolerance: a constraint may miss by tol * (1 + |rhs|).
+    pub active_set_tol_feas: f64,
+    /// Start each active-set solve from the previous step's active set.
+    pub active_set_warm_start: bool,
+    /// clarabel interior-point iterations.
     pub max_iter: u32,
     /// Wall-clock limit of one solve in seconds (None = no limit).
     pub time_limit_s: Option<f64>,
@@ -119,6 +153,11 @@ pub struct SolverSettings {
 impl Default for SolverSettings {
     fn default() -> Self {
         Self {
+            method: QpMethod::ActiveSet,
+            clarabel_on_failure: true,
+            active_set_max_iter: 2000,
+            active_set_tol_feas: 1e-9,
+            active_set_warm_start: true,
             max_iter: 100,
             time_limit_s: None,
             tol_gap_abs: 1e-8,
@@ -300,6 +339,15 @@ impl MpcSettings {
         let sv = &self.solver;
         if sv.max_iter == 0 {
             return Err(MpcError::InvalidValue("settings.solver.max_iter = 0; must be >= 1".into()));
+        }
+        if sv.active_set_max_iter == 0 {
+            return Err(MpcError::InvalidValue("settings.solver.active_set_max_iter = 0; must be >= 1".into()));
+        }
+        let at = sv.active_set_tol_feas;
+        if !at.is_finite() || at <= 0.0 || at >= 1e-3 {
+            return Err(MpcError::InvalidValue(format!(
+                "settings.solver.active_set_tol_feas = {at}; must lie in (0, 1e-3)"
+            )));
         }
         if let Some(t) = sv.time_limit_s {
             if t.is_nan() || t <= 0.0 {

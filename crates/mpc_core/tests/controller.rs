@@ -2,9 +2,13 @@
 //! offset-free closed loop, in-place updates equal fresh solves, fallback, input validation.
 use mpc_core::nalgebra::{DMatrix, DVector};
 use mpc_core::testmodel::{narx_state, narx_thermal};
-use mpc_core::{output_disturbance, Fallback, LinearMpc, MpcError, MpcSettings, MpcStatus, PerChannel, SolverSettings, StateSpace};
+use mpc_core::{output_disturbance, Fallback, LinearMpc, MpcError, MpcSettings, MpcStatus, PerChannel, QpMethod, SolverSettings, StateSpace};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+fn clarabel() -> SolverSettings {
+    SolverSettings { method: QpMethod::Clarabel, ..SolverSettings::default() }
+}
 
 /// A random stable model (spectral norm of A scaled to 0.9) with affine terms.
 fn random_model(rng: &mut ChaCha8Rng, nx: usize, nu: usize, ny: usize, with_d: bool) -> StateSpace {
@@ -192,6 +196,8 @@ fn screening_gives_the_full_problem_optimum() {
     let r: Vec<f64> = (0..15).map(|i| 110.0 + 4.0 * i as f64).collect();
     for (np, nc, t_under) in [(30usize, 3usize, None), (20, 2, Some(5.0)), (12, 5, None)] {
         let base = MpcSettings::builder().np(np).nc(nc).t_over(0.5).t_under(t_under.map(PerChannel::Scalar)).du_max(Some(150.0.into()));
+        let mut active_set = LinearMpc::new(base.clone().build().unwrap()).unwrap();
+        let base = base.solver(clarabel());
         let mut screened = LinearMpc::new(base.clone().screening(true).build().unwrap()).unwrap();
         let mut full = LinearMpc::new(base.screening(false).build().unwrap()).unwrap();
         for k in 0..6 {
@@ -200,8 +206,13 @@ fn screening_gives_the_full_problem_optimum() {
             let x0 = narx_state(&y, &u);
             let a = screened.step(&m, &x0, &u, &r, None).unwrap();
             let b = full.step(&m, &x0, &u, &r, None).unwrap();
+            let c = active_set.step(&m, &x0, &u, &r, None).unwrap();
             assert_eq!(a.status, MpcStatus::Solved);
             assert_eq!(b.status, MpcStatus::Solved);
+            assert_eq!((c.status, c.qp_method), (MpcStatus::Solved, QpMethod::ActiveSet));
+            // The active-set solver (QP in u, all rows) reaches the same optimum as clarabel.
+            let rel_c = (c.objective - b.objective).abs() / b.objective.abs().max(1.0);
+            assert!(rel_c < 1e-6, "active set vs clarabel, np {np} nc {nc} step {k}: rel {rel_c:e}");
             let rel = (a.objective - b.objective).abs() / b.objective.abs().max(1.0);
             assert!(rel < 1e-6, "np {np} nc {nc} step {k}: {} vs {} (rel {rel:e})", a.objective, b.objective);
             assert!((a.max_slack - b.max_slack).abs() < 1e-4 * (1.0 + b.max_slack));
@@ -220,7 +231,7 @@ fn screening_gives_the_full_problem_optimum() {
 fn in_place_updates_match_fresh_solver() {
     let models = [narx_thermal(5, 3, 21.0, 0.0), narx_thermal(5, 3, 21.0, 0.3)];
     let r: Vec<f64> = (0..15).map(|i| 120.0 + 3.0 * i as f64).collect();
-    let s = MpcSettings::builder().np(12).nc(2).screening(false).build().unwrap();
+    let s = MpcSettings::builder().np(12).nc(2).screening(false).solver(clarabel()).build().unwrap();
     let mut reused = LinearMpc::new(s.clone()).unwrap();
     for k in 0..4 {
         let y: Vec<f64> = r.iter().map(|v| v - 10.0 + 8.0 * k as f64).collect();
@@ -245,17 +256,80 @@ fn failed_solve_falls_back_safely() {
     let (m, x0, _, r) = thermal_case();
     let u_prev = vec![600.0, 100.0, -5.0, 250.0];
     for (fb, want) in [(Fallback::HoldPrevious, vec![500.0, 100.0, 0.0, 250.0]), (Fallback::AllOff, vec![0.0; 4])] {
-        let solver = SolverSettings { max_iter: 1, ..SolverSettings::default() };
-        let s = MpcSettings::builder().np(10).nc(2).fallback(fb).solver(solver).build().unwrap();
-        let mut mpc = LinearMpc::new(s).unwrap();
-        let sol = mpc.step(&m, &x0, &u_prev, &r, None).unwrap();
-        assert_eq!(sol.status, MpcStatus::MaxIterations);
-        assert!(sol.fallback);
-        assert_eq!(sol.u.as_slice(), want.as_slice());
-        for j in 0..2 {
-            assert_eq!(sol.u_sequence.row(j).iter().copied().collect::<Vec<_>>(), want);
+        // clarabel alone with one iteration; the active set with one step and no clarabel rescue.
+        let only_clarabel = SolverSettings { max_iter: 1, ..clarabel() };
+        let only_active_set = SolverSettings { active_set_max_iter: 1, clarabel_on_failure: false, ..SolverSettings::default() };
+        for solver in [only_clarabel, only_active_set] {
+            let s = MpcSettings::builder().np(10).nc(2).fallback(fb).solver(solver).build().unwrap();
+            let mut mpc = LinearMpc::new(s).unwrap();
+            let sol = mpc.step(&m, &x0, &u_prev, &r, None).unwrap();
+            assert_eq!(sol.status, MpcStatus::MaxIterations);
+            assert!(sol.fallback);
+            assert_eq!(sol.u.as_slice(), want.as_slice());
+            for j in 0..2 {
+                assert_eq!(sol.u_sequence.row(j).iter().copied().collect::<Vec<_>>(), want);
+            }
         }
     }
+}
+
+#[test]
+fn clarabel_takes_over_when_the_active_set_solve_fails() {
+    let (m, x0, u_prev, r) = thermal_case();
+    let starved = SolverSettings { active_set_max_iter: 1, ..SolverSettings::default() };
+    let s = MpcSettings::builder().np(10).nc(2).solver(starved).build().unwrap();
+    let sol = LinearMpc::new(s).unwrap().step(&m, &x0, &u_prev, &r, None).unwrap();
+    assert_eq!((sol.status, sol.qp_method, sol.fallback), (MpcStatus::Solved, QpMethod::Clarabel, false));
+    assert!(sol.solves >= 2, "the failed active-set solve and clarabel's");
+    let reference = LinearMpc::new(MpcSettings::builder().np(10).nc(2).solver(clarabel()).build().unwrap())
+        .unwrap()
+        .step(&m, &x0, &u_prev, &r, None)
+        .unwrap();
+    assert!((sol.objective - reference.objective).abs() <= 1e-7 * reference.objective.abs().max(1.0));
+}
+
+#[test]
+fn active_set_and_clarabel_agree_over_random_models_and_settings() {
+    // Random models (with and without D), random horizons, move limits and lower bounds, a
+    // warm-started active-set controller against a fresh clarabel one at every step.
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let mut compared = 0;
+    for case in 0..40 {
+        let (nx, nu, ny) = (rng.random_range(1..8), rng.random_range(1..5), rng.random_range(1..5));
+        let m = random_model(&mut rng, nx, nu, ny, case % 2 == 0);
+        let np = rng.random_range(1..15);
+        let nc = rng.random_range(1..=np.min(4));
+        let du_max = (case % 3 == 0).then(|| PerChannel::Scalar(rng.random_range(5.0..50.0)));
+        let t_under = (case % 4 == 0).then(|| PerChannel::Scalar(rng.random_range(0.5..3.0)));
+        let b = MpcSettings::builder().np(np).nc(nc).u_bounds(-20.0, 20.0).beta(1e-2).t_over(0.2).du_max(du_max).t_under(t_under);
+        let mut fast = LinearMpc::new(b.clone().build().unwrap()).unwrap();
+        let slow_settings = b.solver(clarabel()).build().unwrap();
+        let r: Vec<f64> = (0..ny).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let mut x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let mut u_prev: Vec<f64> = (0..nu).map(|_| rng.random_range(-20.0..20.0)).collect();
+        for _step in 0..5 {
+            let a = fast.step(&m, &x0, &u_prev, &r, None).unwrap();
+            let c = LinearMpc::new(slow_settings.clone()).unwrap().step(&m, &x0, &u_prev, &r, None).unwrap();
+            assert_eq!(c.status, MpcStatus::Solved);
+            assert_eq!((a.status, a.qp_method), (MpcStatus::Solved, QpMethod::ActiveSet), "case {case}");
+            // clarabel stops at a 1e-8 duality gap; the active set is exact up to rounding, so
+            // it may sit slightly lower, never higher.
+            let rel = (a.objective - c.objective) / c.objective.abs().max(1.0);
+            assert!(rel.abs() < 1e-5 && rel < 1e-8, "case {case}: active set {} vs clarabel {} (rel {rel:e})", a.objective, c.objective);
+            for j in 0..nc {
+                for i in 0..nu {
+                    assert!(a.u_sequence[(j, i)] >= -20.0 - 1e-9 && a.u_sequence[(j, i)] <= 20.0 + 1e-9);
+                }
+            }
+            // Next step: apply u, move the state.
+            let u = a.u.clone();
+            let x = &m.a * DVector::from_column_slice(&x0) + &m.b * &u + &m.e;
+            x0 = x.iter().copied().collect();
+            u_prev = u.iter().copied().collect();
+            compared += 1;
+        }
+    }
+    assert_eq!(compared, 200);
 }
 
 #[test]
