@@ -82,7 +82,8 @@ def test_solver_failure_falls_back_flagged_and_logged(linear_model: Any, caplog:
     ctrl.reset(np.full(Z, 21.0))
     first = ctrl.step(np.full(Z, 21.0), REF)
     assert not first.fallback and np.max(first.u) > 100.0  # heating: holding it is not "off"
-    ctrl._mpc = make_mpc(ControllerSettings(**{**ctrl.settings.to_dict(), "max_iter": 1}))  # cannot converge
+    starved = {**ctrl.settings.to_dict(), "qp_method": "clarabel", "max_iter": 1}  # cannot converge
+    ctrl._mpc = make_mpc(ControllerSettings(**starved))
     with caplog.at_level(logging.WARNING, logger="thermorust.controller"):
         st = ctrl.step(np.full(Z, 22.0), REF)
     assert st.fallback and st.status != "solved"

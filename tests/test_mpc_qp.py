@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from thermorust.mpc import LinearMpc, MpcSettings, StateSpaceArrays
+from thermorust.mpc import LinearMpc, MpcSettings, SolverSettings, StateSpaceArrays
 
 
 def random_model(rng: np.random.Generator, nx: int, nu: int, ny: int, with_d: bool) -> StateSpaceArrays:
@@ -49,13 +49,14 @@ def problems(draw):
     du_max = draw(st.sampled_from([None, 0.3, 1.0]))
     t_under = draw(st.sampled_from([None, 0.5]))
     steps = draw(st.sampled_from(["all", "some"]))
-    return seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps
+    method = draw(st.sampled_from(["active_set", "clarabel"]))
+    return seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
-    seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps = p
+    seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method = p
     rng = np.random.default_rng(seed)
     m = random_model(rng, nx, nu, ny, with_d)
     constraint_steps = None if steps == "all" else sorted(set(rng.integers(1, np_ + 1, 3).tolist()))
@@ -64,7 +65,7 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
         alpha=rng.uniform(0.5, 2.0, ny).tolist(), beta=rng.uniform(0.01, 0.5, nu).tolist(),
         u_min=-1.0, u_max=1.0, du_max=du_max,
         t_over=0.1, t_under=t_under, constraint_steps=constraint_steps,
-        slack_linear=10.0, slack_quadratic=10.0,
+        slack_linear=10.0, slack_quadratic=10.0, solver=SolverSettings(method=method),
     )
     x0 = rng.uniform(-1, 1, nx)
     u_prev = rng.uniform(-1, 1, nu)
@@ -73,7 +74,7 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
     mpc = LinearMpc(s)
     qp = mpc.condensed_qp(m, x0, u_prev, r, dist)
     res = mpc.step(m, x0, u_prev, r, dist)
-    assert res.status == "solved" and not res.fallback
+    assert res.status == "solved" and not res.fallback and res.qp_method == method
 
     # DAQP on the identical QP (dense active set, not an interior-point method).
     x, fval, exitflag, _ = daqp.solve(qp.H, qp.g, qp.A, qp.b, np.full(qp.b.size, -1e30), np.zeros(qp.b.size, dtype=np.int32))
@@ -170,11 +171,11 @@ def test_closed_loop_offset_free_with_output_disturbance() -> None:
 
 def test_failed_solve_returns_flagged_fallback() -> None:
     m = thermal_plant()
-    mpc = LinearMpc({"np": 10, "nc": 2, "solver": {"max_iter": 1}})
+    mpc = LinearMpc({"np": 10, "nc": 2, "solver": {"method": "clarabel", "max_iter": 1}})
     res = mpc.step(m, [60.0, 70.0], [520.0, 100.0], [120.0, 120.0])
     assert res.fallback and res.status == "max_iterations"
     np.testing.assert_array_equal(res.u, [500.0, 100.0])
-    mpc = LinearMpc({"np": 10, "nc": 2, "fallback": "all_off", "solver": {"max_iter": 1}})
+    mpc = LinearMpc({"np": 10, "nc": 2, "fallback": "all_off", "solver": {"method": "clarabel", "max_iter": 1}})
     res = mpc.step(m, [60.0, 70.0], [300.0, 100.0], [120.0, 120.0])
     assert res.fallback
     np.testing.assert_array_equal(res.u, [0.0, 0.0])
@@ -182,21 +183,27 @@ def test_failed_solve_returns_flagged_fallback() -> None:
 
 
 def test_screening_matches_full_problem_and_daqp() -> None:
-    """Constraint generation returns the optimum of the full QP (all rows), over a heat-up."""
+    """clarabel with constraint generation, clarabel on all rows and the warm-started active set
+    all return DAQP's optimum of the full QP, over a heat-up."""
     m = thermal_plant()
     r = np.array([120.0, 110.0])
-    screened = LinearMpc({"np": 25, "nc": 3, "t_over": 0.2, "du_max": 80.0})
-    full = LinearMpc({"np": 25, "nc": 3, "t_over": 0.2, "du_max": 80.0, "screening": False})
+    base = {"np": 25, "nc": 3, "t_over": 0.2, "du_max": 80.0}
+    active_set = LinearMpc(base)
+    screened = LinearMpc({**base, "solver": {"method": "clarabel"}})
+    full = LinearMpc({**base, "screening": False, "solver": {"method": "clarabel"}})
     x, u = np.full(2, 21.0), np.zeros(2)
     for _ in range(60):
         a = screened.step(m, x, u, r)
         b = full.step(m, x, u, r)
+        c = active_set.step(m, x, u, r)
+        assert c.qp_method == "active_set" and c.status == "solved"
         qp = full.condensed_qp(m, x, u, r)
         _, fval, flag, _ = daqp.solve(qp.H, qp.g, qp.A, qp.b, np.full(qp.b.size, -1e30), np.zeros(qp.b.size, dtype=np.int32))
         assert flag == 1
         ref = fval + qp.constant
         assert abs(a.objective - ref) <= 1e-5 * max(1.0, abs(ref))
         assert abs(b.objective - ref) <= 1e-5 * max(1.0, abs(ref))
+        assert abs(c.objective - ref) <= 1e-5 * max(1.0, abs(ref))
         u = a.u
         x = m.A @ x + m.B @ u + m.e
     assert full.solver_setups == 1

@@ -72,7 +72,7 @@ class MpcController:
         disturbance: Optional[NDArray[np.float64]] = None,
     ) -> dict[str, Any]:
         """Keys: u, u_sequence, du_sequence, y_pred, status, iterations, solve_time_s,
-        step_time_s, fallback, max_slack, objective, solver_rebuilt, solves."""
+        step_time_s, fallback, max_slack, objective, solver_rebuilt, solves, qp_method."""
         ...
     def condensed_qp(
         self,

@@ -103,7 +103,10 @@ class ControllerSettings:
     max_consecutive_fallbacks: int = 3
     disturbance: str = "equation"    # offset-free correction: equation | none
     disturbance_gain: float = 0.5    # filter gain of d in (0, 1]; 1 = newest residual only
-    max_iter: int = 100              # interior-point iterations per solve
+    # QP solver: active_set (dense dual active set, warm started; clarabel re-solves a step it
+    # fails on) or clarabel (interior point only)
+    qp_method: str = "active_set"
+    max_iter: int = 100              # clarabel interior-point iterations per solve
     solver_tol: float = 1e-6         # clarabel gap and feasibility tolerances (C, W scale)
     p_max_w: float = 500.0           # heater upper bound [W] (lower bound 0)
     extra: dict[str, Any] = field(default_factory=dict)  # passed through to the MPC core settings
@@ -120,6 +123,8 @@ class ControllerSettings:
         positive_int("max_consecutive_fallbacks")
         if self.nc > self.np:
             raise ValueError(f"controller setting nc = {self.nc} must be <= np = {self.np}")
+        if self.qp_method not in ("active_set", "clarabel"):
+            raise ValueError(f"controller setting qp_method = {self.qp_method!r} must be 'active_set' or 'clarabel'")
         for name, lo, strict in (("alpha", 0.0, True), ("beta", 0.0, False), ("t_over", 0.0, False),
                                  ("slack_linear", 0.0, False), ("slack_quadratic", 0.0, False),
                                  ("p_max_w", 0.0, True), ("solver_tol", 0.0, True)):
@@ -189,7 +194,7 @@ class ControllerSettings:
             "slack_linear": float(self.slack_linear),
             "slack_quadratic": float(self.slack_quadratic),
             "fallback": self.fallback,
-            "solver": {"max_iter": int(self.max_iter), "tol_gap_abs": float(self.solver_tol),
+            "solver": {"method": self.qp_method, "max_iter": int(self.max_iter), "tol_gap_abs": float(self.solver_tol),
                        "tol_gap_rel": float(self.solver_tol), "tol_feas": float(self.solver_tol)},
         }
         if self.du_max is not None:
@@ -387,7 +392,7 @@ def _rust_or_python(model: Any) -> Any:
 
 
 def make_mpc(settings: ControllerSettings) -> Any:
-    """The MPC part: :class:`thermorust.mpc.LinearMpc` (Rust core, keeps the clarabel solver between
+    """The MPC part: :class:`thermorust.mpc.LinearMpc` (Rust core, keeps its QP solver between
     steps). The output disturbance is already in the xi-model's affine term, so none is passed."""
     from thermorust.mpc import LinearMpc, MpcSettings
 

@@ -37,8 +37,19 @@ PerChannel = Union[float, Sequence[float]]
 
 @dataclass
 class SolverSettings:
-    """clarabel limits and tolerances."""
+    """QP solver choice, limits and tolerances.
 
+    ``method="active_set"`` (default): the dense dual active-set solver of mpc_core, warm
+    started from the previous step; clarabel re-solves a step it fails on when
+    ``clarabel_on_failure``. ``method="clarabel"``: clarabel's interior-point method only. The
+    remaining fields without an ``active_set_`` prefix are clarabel's.
+    """
+
+    method: Literal["active_set", "clarabel"] = "active_set"
+    clarabel_on_failure: bool = True
+    active_set_max_iter: int = 2000
+    active_set_tol_feas: float = 1e-9
+    active_set_warm_start: bool = True
     max_iter: int = 100
     time_limit_s: float | None = None
     tol_gap_abs: float = 1e-8
@@ -147,6 +158,7 @@ class MpcResult:
     """[Np, ny] predicted outputs y_1..y_Np for that sequence."""
     status: str
     iterations: int
+    """Active-set add/drop steps, or clarabel interior-point iterations."""
     solve_time_s: float
     fallback: bool
     max_slack: float
@@ -155,7 +167,9 @@ class MpcResult:
     objective: float
     solver_rebuilt: bool
     solves: int
-    """clarabel solves in this step (> 1 while constraint screening grows its working set)."""
+    """QP solves in this step (clarabel: > 1 while screening grows its working set)."""
+    qp_method: str
+    """Solver that produced this result: "active_set", or "clarabel" (chosen, or taking over)."""
 
 
 @dataclass
@@ -257,7 +271,8 @@ class LinearMpc:
         reference: ArrayLike,
         disturbance: ArrayLike | None = None,
     ) -> CondensedQp:
-        """The exact QP `step` would hand to clarabel, in dense form."""
+        """The condensed QP of this step in the moves du, dense (clarabel solves it as is; the
+        active-set solver solves the same QP written in the inputs u)."""
         return CondensedQp(**self._core.condensed_qp(*self._args(model, x0, u_prev, reference, disturbance)))
 
     @property

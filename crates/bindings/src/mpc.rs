@@ -17,9 +17,6 @@ fn mat(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<DMatrix<f64>> {
     Ok(DMatrix::from_fn(r, c, |i, j| v[[i, j]]))
 }
 
-
-
-
 #[allow(clippy::too_many_arguments)]
 fn model(
     a: PyReadonlyArray2<'_, f64>,
@@ -40,7 +37,8 @@ fn model(
     .map_err(value_error)
 }
 
-/// Stateful controller: keeps the clarabel solver between steps (in-place data updates).
+/// Stateful controller: keeps the QP solver between steps (active-set warm start, or clarabel's
+/// in-place data updates).
 #[pyclass(name = "MpcController", module = "thermorust._core")]
 pub struct PyMpcController {
     inner: LinearMpc,
@@ -92,6 +90,7 @@ impl PyMpcController {
         out.set_item("du_sequence", to_py2(py, &sol.du_sequence))?;
         out.set_item("y_pred", to_py2(py, &sol.y_pred))?;
         out.set_item("status", sol.status.as_str())?;
+        out.set_item("qp_method", sol.qp_method.as_str())?;
         out.set_item("iterations", sol.iterations)?;
         out.set_item("solve_time_s", sol.solve_time_s)?;
         out.set_item("step_time_s", sol.step_time_s)?;
