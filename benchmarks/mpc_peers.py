@@ -1,5 +1,6 @@
-"""The identical condensed MPC QP solved by the Rust step (clarabel, via the bindings), cvxpy with
-CLARABEL written as a Python user would (parametrised problem), OSQP and DAQP.
+"""The identical condensed MPC QP solved by the Rust step (via the bindings; the default active-set
+solver and the clarabel path), cvxpy with CLARABEL written as a Python user would (parametrised
+problem), OSQP and DAQP.
 
     python benchmarks/mpc_peers.py [--zones-rows 5 --zones-cols 3 --np 30 --nc 3] [--json FILE]
 
@@ -7,6 +8,9 @@ The model is the stable coupled thermal model in the NARX shape used by `cargo b
 (2 output lags, 2 input lags, nx = 4 * zones), re-linearized each step (two operating points
 alternate). The Rust time is the whole controller step (condensing + QP update + solve); the peers
 get the condensed QP matrices for free (built outside their timers), so the ratios favour them.
+The Rust active-set solver warm-starts from the previous step, whose QP is the other
+linearization's (as a controller does from one sample to the next); DAQP is called cold.
+Ratios are peer time / Rust (active-set) time.
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from thermorust.mpc import LinearMpc, MpcSettings, StateSpaceArrays
+from thermorust.mpc import LinearMpc, MpcSettings, SolverSettings, StateSpaceArrays
 
 PAPER_MAP = [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7]
 
@@ -88,11 +92,14 @@ def main(argv: list[str] | None = None) -> int:
     qps = [mpc.condensed_qp(m, x0, u_prev, r) for m in models]
 
     results: dict[str, dict[str, float]] = {}
-
-    t_rust, res = median_time(lambda k: mpc.step(models[k % 2], x0, u_prev, r), args.reps)
-    assert res.status == "solved", res.status
-    objs = {"rust_clarabel": [mpc.step(m, x0, u_prev, r).objective for m in models]}
-    results["rust_clarabel"] = {"median_s": t_rust}
+    objs: dict[str, list[float]] = {}
+    for name, method in (("rust", "active_set"), ("rust_clarabel", "clarabel")):
+        ctl = LinearMpc(MpcSettings(np=args.np, nc=args.nc, constraint_steps=steps, solver=SolverSettings(method=method)))
+        t, res = median_time(lambda k: ctl.step(models[k % 2], x0, u_prev, r), args.reps)
+        assert res.status == "solved" and res.qp_method == method, (res.status, res.qp_method)
+        results[name] = {"median_s": t}
+        objs[name] = [ctl.step(m, x0, u_prev, r).objective for m in models]
+    t_rust = results["rust"]["median_s"]
 
     if "daqp" not in skip:
         import daqp
@@ -176,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, v in results.items():
         o = objs.get(name, [])
         print(f"{name:<16} {v['median_s'] * 1e3:>9.3f} ms {v['ratio_vs_rust']:>14.2f}   " + "  ".join(f"{x:.6e}" for x in o))
-    ref = objs["rust_clarabel"]
+    ref = objs["rust"]
     for name, o in objs.items():
         rel = max(abs(a - b) / max(1.0, abs(b)) for a, b in zip(o, ref))
         if rel > 1e-4:

@@ -117,6 +117,8 @@ pub struct LinearMpc {
     setups: usize,
     dense: DenseQp,
     active_set: BoundFixingSolver,
+    phi_c: DVector<f64>,
+    out_rows: Vec<(usize, f64)>,
 }
 
 const MAX_SCREENING_ROUNDS: usize = 12;
@@ -163,6 +165,8 @@ impl LinearMpc {
             setups: 0,
             dense: DenseQp::default(),
             active_set: BoundFixingSolver::default(),
+            phi_c: DVector::zeros(0),
+            out_rows: Vec::new(),
         })
     }
 
@@ -474,14 +478,15 @@ impl LinearMpc {
         }
 
         // General rows, one column of A' each: move limits of later moves, then output rows.
-        q.at.fill(0.0);
         let mut col = 0;
         if let (true, Some(dm)) = (lay.move_limits, &s.du_max) {
             for sign in [1.0, -1.0] {
                 for j in 1..nc {
                     for c in 0..nu {
-                        q.at[(j * nu + c, col)] = sign;
-                        q.at[((j - 1) * nu + c, col)] = -sign;
+                        let mut a = q.at.column_mut(col);
+                        a.fill(0.0);
+                        a[j * nu + c] = sign;
+                        a[(j - 1) * nu + c] = -sign;
                         q.b[col] = dm.get(c);
                         col += 1;
                     }
@@ -490,28 +495,51 @@ impl LinearMpc {
         }
         // Phi c: the part of each output row that moves to the right-hand side.
         let phi = &self.pred.phi;
-        let phi_c = phi.columns(0, nu) * &ub;
-        let n_su = lay.n_su();
+        if self.phi_c.len() != phi.nrows() {
+            self.phi_c = DVector::zeros(phi.nrows());
+        }
+        self.phi_c.gemv(1.0, &phi.columns(0, nu), &ub, 0.0);
+        let (n_su, nslack) = (lay.n_su(), n - ndu);
+        let first_out = col;
         for (rows, sign) in [(&lay.rows_up, 1.0), (&lay.rows_lo, -1.0)] {
             for &(k, i) in rows.iter() {
                 let row = (k - 1) * ny + i;
-                let mut a = q.at.column_mut(col);
-                for j in 0..nc {
-                    for c in 0..nu {
-                        let next = if j + 1 < nc { phi[(row, (j + 1) * nu + c)] } else { 0.0 };
-                        a[j * nu + c] = sign * (phi[(row, j * nu + c)] - next);
-                    }
-                }
                 let y0 = self.pred.y0[row];
+                let mut a = q.at.column_mut(col);
+                a.rows_mut(ndu, nslack).fill(0.0);
                 q.b[col] = if sign > 0.0 {
                     a[ndu + i] = -1.0;
-                    reference[i] + s.t_over.get(i) - y0 + phi_c[row]
+                    reference[i] + s.t_over.get(i) - y0 + self.phi_c[row]
                 } else {
                     a[ndu + n_su + i] = -1.0;
                     let tu = s.t_under.as_ref().map_or(0.0, |t| t.get(i));
-                    -(reference[i] - tu) + y0 - phi_c[row]
+                    -(reference[i] - tu) + y0 - self.phi_c[row]
                 };
                 col += 1;
+            }
+        }
+        // The du part of the output columns: rows of Phi T (column j minus column j + nu, the
+        // next move of the same heater), transposed in blocks of 16 rows so that both the reads
+        // (columns of Phi) and the writes (16 columns of A') stay in cache.
+        self.out_rows.clear();
+        self.out_rows.extend(lay.rows_up.iter().map(|&(k, i)| ((k - 1) * ny + i, 1.0)));
+        self.out_rows.extend(lay.rows_lo.iter().map(|&(k, i)| ((k - 1) * ny + i, -1.0)));
+        let (ps, ld) = (phi.as_slice(), phi.nrows());
+        let ats = q.at.as_mut_slice();
+        for (blk, chunk) in self.out_rows.chunks(16).enumerate() {
+            let c0 = first_out + blk * 16;
+            for j in 0..ndu {
+                let src = &ps[j * ld..(j + 1) * ld];
+                if j + nu < ndu {
+                    let next = &ps[(j + nu) * ld..(j + nu + 1) * ld];
+                    for (t, &(row, sign)) in chunk.iter().enumerate() {
+                        ats[(c0 + t) * n + j] = sign * (src[row] - next[row]);
+                    }
+                } else {
+                    for (t, &(row, sign)) in chunk.iter().enumerate() {
+                        ats[(c0 + t) * n + j] = sign * src[row];
+                    }
+                }
             }
         }
         debug_assert_eq!(col, m);
