@@ -1,9 +1,11 @@
-//! One controller step (condense + update the clarabel QP in place + solve) on a stable coupled
-//! thermal model in the NARX shape (2 output lags, 2 input lags: nx = 4 * zones). Two
-//! linearizations alternate so every step really changes A, B, C, e, f (same sparsity).
+//! One controller step (condense + fill the QP + solve) on a stable coupled thermal model in the
+//! NARX shape (2 output lags, 2 input lags: nx = 4 * zones). Two linearizations alternate so
+//! every step really changes A, B, C, e, f, and the active-set warm start always comes from the
+//! other linearization's QP. Every group runs the default solver (dense active set) and, side by
+//! side, clarabel (`method = clarabel`, in-place data updates, screening) on the same steps.
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use mpc_core::testmodel::{narx_state, narx_thermal};
-use mpc_core::{LinearMpc, MpcSettings, StateSpace};
+use mpc_core::{LinearMpc, MpcSettings, QpMethod, StateSpace};
 use std::hint::black_box;
 use std::time::Duration;
 
@@ -48,29 +50,40 @@ fn run(c: &mut Criterion, group: &str, id: BenchmarkId, cs: &Case, s: MpcSetting
     g.finish();
 }
 
+fn with_clarabel(mut s: MpcSettings) -> MpcSettings {
+    s.solver.method = QpMethod::Clarabel;
+    s
+}
+
 fn horizons(c: &mut Criterion) {
     let cs = case(5, 3);
     for np in [20usize, 30, 50] {
         for nc in [2usize, 3, 5] {
             let s = MpcSettings::builder().np(np).nc(nc).build().unwrap();
-            run(c, "step_15x15_nx60", BenchmarkId::new(format!("np{np}"), format!("nc{nc}")), &cs, s, 30);
+            let id = || BenchmarkId::new(format!("np{np}"), format!("nc{nc}"));
+            run(c, "step_15x15_nx60", id(), &cs, s.clone(), 30);
+            run(c, "step_15x15_nx60_clarabel", id(), &cs, with_clarabel(s), 30);
         }
     }
 }
 
 /// Large banks use the reduced formulation `MpcSettings::large_bank(5)`: Nc = 1 (inputs held),
-/// Np = 5, output bound on steps 1 and 5, screening on. The full Np = 30, Nc = 3 formulation took
-/// about 16 s per step at 240 heaters (a dense 720 x 720 KKT block plus ~700 dense output rows in
-/// clarabel's LDL), which made this bench run for minutes. Closed-loop quality of the reduced vs
+/// Np = 5, output bound on steps 1 and 5. The full Np = 30, Nc = 3 formulation took about 16 s
+/// per step at 240 heaters with clarabel (a dense 720 x 720 KKT block plus ~700 dense output
+/// rows in its LDL), which made this bench run for minutes. Closed-loop quality of the reduced vs
 /// the full formulation: `cargo run --release -p mpc_core --example formulation_quality`
-/// (figures in controller.rs). Run with `--features faer` to time clarabel's supernodal solver.
+/// (figures in controller.rs). With `--features faer` the clarabel group uses its supernodal
+/// solver.
 fn scaling(c: &mut Criterion) {
     let method = if cfg!(feature = "faer") { "faer" } else { "qdldl" };
     for (rows, cols) in [(5usize, 3usize), (10, 6), (15, 9), (16, 15)] {
         let cs = case(rows, cols);
-        let mut s = MpcSettings::large_bank(5).unwrap();
-        s.solver.direct_solve_method = method.into();
-        run(c, &format!("scaling_large_bank_np5_nc1_{method}"), BenchmarkId::new("heaters", rows * cols), &cs, s, 10);
+        let s = MpcSettings::large_bank(5).unwrap();
+        let id = || BenchmarkId::new("heaters", rows * cols);
+        run(c, "scaling_large_bank_np5_nc1", id(), &cs, s.clone(), 10);
+        let mut sc = with_clarabel(s);
+        sc.solver.direct_solve_method = method.into();
+        run(c, &format!("scaling_large_bank_np5_nc1_clarabel_{method}"), id(), &cs, sc, 10);
     }
 }
 
