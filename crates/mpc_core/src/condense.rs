@@ -2,131 +2,123 @@
 //!
 //! Inputs: u_k = u_prev + sum_{j <= min(k, Nc-1)} du_j (held after Nc). With the cumulative step
 //! response Ystep_m = C (sum_{t<m} A^t B) + D (Ystep_0 = D), the effect of du_j on y_k is
-//! Ystep_{k-j} for k >= j. So Phi is block lower-Toeplitz and only Np+1 blocks are computed, by the
-//! recursion Sx_{m+1} = A Sx_m + B (no matrix powers). The free response Y0 (all du = 0) carries
-//! the affine terms e, f and the output disturbance d held over the horizon.
-use nalgebra::{DMatrix, DVector};
+//! Ystep_{k-j} for k >= j. So Phi is block lower-Toeplitz and only Np+1 blocks are computed from
+//! the Markov parameters h_t = C V_t, V_t = A^t B, by the recursion V_{t+1} = A V_t (no matrix
+//! powers). The free response Y0 (all du = 0) carries the affine terms e, f and the output
+//! disturbance d held over the horizon.
+//!
+//! Speed (the NARX regressor shape, see `testmodel`): A has a few dense rows (the Jacobian) and
+//! shift rows with a single entry; B selects one state per input; C equals the dense rows of A.
+//! So A is split once per call into its dense rows (one gemm per step) and the remaining entries
+//! (a few row axpys); zero rows of V_t are tracked and skipped (V_t is zero outside the lag blocks
+//! the inputs have reached); and when C's rows equal the dense rows of A, h_t is read off the
+//! dense part of V_{t+1} = A V_t instead of a second product. Every path is exact for any model,
+//! only the operation count depends on the structure.
+use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut, DVector};
 
 use crate::model::StateSpace;
 
-/// Nonzeros of a dense matrix, row-major order (rebuilt each step: the model changes).
-#[derive(Debug, Clone, Default)]
-struct Nonzeros {
-    rows: Vec<usize>,
-    cols: Vec<usize>,
-    vals: Vec<f64>,
-}
+/// A row is gathered into the dense block when more than 1/8 of it is nonzero: below that, one
+/// row axpy per entry costs less than the row's share of the gemm.
+const DENSE_ROW_FRACTION: usize = 8;
 
-impl Nonzeros {
-    /// Collects the nonzeros; returns false (and collects nothing) when the matrix is dense
-    /// enough that a dense product is faster.
-    fn collect(&mut self, m: &DMatrix<f64>) -> bool {
-        self.rows.clear();
-        self.cols.clear();
-        self.vals.clear();
-        let nnz = m.iter().filter(|v| **v != 0.0).count();
-        if nnz * 2 > m.len() {
-            return false;
-        }
-        for j in 0..m.ncols() {
-            for (i, &v) in m.column(j).iter().enumerate() {
-                if v != 0.0 {
-                    self.rows.push(i);
-                    self.cols.push(j);
-                    self.vals.push(v);
-                }
-            }
-        }
-        true
-    }
-}
-
-/// A split into its dense rows (gathered into a contiguous block, multiplied with gemm) and the
-/// remaining sparse entries. A NARX regressor model has nx/4 dense rows (the Jacobian) and shift
-/// rows with one entry each: W A = W[:, R] A[R, :] + W A_rest. For large banks the gemm runs
-/// several times faster than one axpy per nonzero.
+/// A = (dense rows, gathered) + (remaining entries); rebuilt each call, as the model changes.
 #[derive(Debug, Clone, Default)]
-struct RowSplit {
+struct SplitA {
+    /// Row indices of the dense rows, ascending.
     dense_rows: Vec<usize>,
+    is_dense: Vec<bool>,
+    /// A[dense_rows, :] (nr x nx), contiguous for gemm/gemv.
     a_dense: DMatrix<f64>,
-    rest: Nonzeros,
-    w_dense: DMatrix<f64>,
+    /// Nonzeros (row, col, value) of the other rows.
+    sparse: Vec<(usize, usize, f64)>,
+    row_nnz: Vec<usize>,
 }
 
-impl RowSplit {
-    /// Returns false when no row is dense (the plain sparse product is then as good).
-    fn collect(&mut self, a: &DMatrix<f64>) -> bool {
-        let (n, nx) = (a.nrows(), a.ncols());
-        self.dense_rows.clear();
-        // Column-major pass (contiguous) counting each row's nonzeros.
-        let mut row_nnz = vec![0usize; n];
-        for j in 0..nx {
-            for (i, &v) in a.column(j).iter().enumerate() {
-                row_nnz[i] += (v != 0.0) as usize;
+impl SplitA {
+    fn collect(&mut self, a: &DMatrix<f64>) {
+        let nx = a.nrows();
+        // Plain slices throughout: nalgebra's element iterators are several times slower here.
+        let cols = || a.as_slice().chunks_exact(nx.max(1));
+        // Column-major pass (contiguous, vectorizes) counting each row's nonzeros.
+        self.row_nnz.clear();
+        self.row_nnz.resize(nx, 0);
+        for col in cols() {
+            for (cnt, &v) in self.row_nnz.iter_mut().zip(col) {
+                *cnt += (v != 0.0) as usize;
             }
         }
-        self.dense_rows.extend((0..n).filter(|&i| row_nnz[i] * 2 > nx));
-        if self.dense_rows.is_empty() || nx < 64 {
-            return false;
+        self.dense_rows.clear();
+        self.is_dense.clear();
+        for (i, &cnt) in self.row_nnz.iter().enumerate() {
+            let dense = cnt * DENSE_ROW_FRACTION > nx;
+            self.is_dense.push(dense);
+            if dense {
+                self.dense_rows.push(i);
+            }
         }
         let nr = self.dense_rows.len();
         if self.a_dense.shape() != (nr, nx) {
             self.a_dense = DMatrix::zeros(nr, nx);
         }
-        for j in 0..nx {
-            let col = a.column(j);
-            for (q, &i) in self.dense_rows.iter().enumerate() {
-                self.a_dense[(q, j)] = col[i];
+        self.sparse.clear();
+        for (j, col) in cols().enumerate() {
+            let dst = &mut self.a_dense.as_mut_slice()[j * nr..(j + 1) * nr];
+            for (d, &i) in dst.iter_mut().zip(&self.dense_rows) {
+                *d = col[i];
             }
-        }
-        let r = &mut self.rest;
-        r.rows.clear();
-        r.cols.clear();
-        r.vals.clear();
-        let mut is_dense = vec![false; n];
-        for &i in &self.dense_rows {
-            is_dense[i] = true;
-        }
-        for j in 0..nx {
-            for (i, &v) in a.column(j).iter().enumerate() {
-                if v != 0.0 && !is_dense[i] {
-                    r.rows.push(i);
-                    r.cols.push(j);
-                    r.vals.push(v);
+            // Skipped when every row is dense (a dense model): then there is nothing to find.
+            if nr < nx {
+                for (i, &v) in col.iter().enumerate() {
+                    if v != 0.0 && !self.is_dense[i] {
+                        self.sparse.push((i, j, v));
+                    }
                 }
             }
         }
-        true
     }
 
-    /// out = w * A.
-    fn mul_right(&mut self, w: &DMatrix<f64>, out: &mut DMatrix<f64>) {
-        let p = w.nrows();
-        let nr = self.dense_rows.len();
-        if self.w_dense.shape() != (p, nr) {
-            self.w_dense = DMatrix::zeros(p, nr);
-        }
-        for (q, &i) in self.dense_rows.iter().enumerate() {
-            self.w_dense.column_mut(q).copy_from(&w.column(i));
-        }
-        mul_right_sparse(w, &self.rest, out);
-        out.gemm(1.0, &self.w_dense, &self.a_dense, 1.0);
+    /// True when row q of C is row dense_rows[q] of A (NARX: y_t is the next state's first block),
+    /// so C A^t B is the first ny rows of the dense part of A^{t+1} B.
+    fn c_is_dense_rows(&self, c: &DMatrix<f64>) -> bool {
+        let ny = c.nrows();
+        ny <= self.dense_rows.len() && (0..c.ncols()).all(|j| (0..ny).all(|q| c[(q, j)] == self.a_dense[(q, j)]))
     }
 }
 
-/// out = w * M for w (p x n, column-major) and M (n x q) given by its nonzeros: each nonzero
-/// M[k, j] adds v * w[:, k] to out[:, j] (contiguous axpys of length p).
-fn mul_right_sparse(w: &DMatrix<f64>, nz: &Nonzeros, out: &mut DMatrix<f64>) {
-    out.fill(0.0);
-    let p = w.nrows();
-    let ws = w.as_slice();
-    let os = out.as_mut_slice();
-    for ((&k, &j), &v) in nz.rows.iter().zip(&nz.cols).zip(&nz.vals) {
-        let src = &ws[k * p..(k + 1) * p];
-        let dst = &mut os[j * p..(j + 1) * p];
-        for (d, s) in dst.iter_mut().zip(src) {
-            *d += v * s;
+/// Gathers the columns `cols` of a matrix into a contiguous buffer, skipping the copy when the
+/// column set is the one gathered last (the nonzero rows of V_t stop changing after a few steps).
+#[derive(Debug, Clone, Default)]
+struct ColGather {
+    cols: Vec<usize>,
+    valid: bool,
+    buf: Vec<f64>,
+}
+
+impl ColGather {
+    fn gather(&mut self, m: &DMatrix<f64>, cols: &[usize]) -> DMatrixView<'_, f64> {
+        let p = m.nrows();
+        if !self.valid || self.cols != cols {
+            self.buf.clear();
+            for &j in cols {
+                self.buf.extend_from_slice(m.column(j).as_slice());
+            }
+            self.cols.clear();
+            self.cols.extend_from_slice(cols);
+            self.valid = true;
         }
+        DMatrixView::from_slice(&self.buf, p, cols.len())
+    }
+}
+
+/// out = lhs * rhs into a reusable buffer (out is p x q; an empty inner dimension gives zeros).
+fn gemm_into(out: &mut Vec<f64>, lhs: &DMatrixView<f64>, rhs: &DMatrixView<f64>) {
+    let (p, q) = (lhs.nrows(), rhs.ncols());
+    out.clear();
+    out.resize(p * q, 0.0);
+    let mut o = DMatrixViewMut::from_slice(out, p, q);
+    if lhs.ncols() > 0 {
+        o.gemm(1.0, lhs, rhs, 0.0);
     }
 }
 
@@ -144,22 +136,32 @@ pub struct Prediction {
     pub phi: DMatrix<f64>,
     /// Free response Y0, length Np*ny, same row order as Phi.
     pub y0: DVector<f64>,
-    // scratch: W_t = C A^t (ny x nx), Markov parameter h_t = W_t B (ny x nu)
-    w: DMatrix<f64>,
-    w_next: DMatrix<f64>,
-    h: DMatrix<f64>,
-    a_nz: Nonzeros,
-    b_nz: Nonzeros,
-    a_split: RowSplit,
+    // scratch
+    split: SplitA,
+    /// V_t = A^t B and V_{t+1} (nx x nu); rows outside `nz` are zero.
+    v: DMatrix<f64>,
+    v_next: DMatrix<f64>,
+    /// Rows of V_t that may be nonzero (list and mask).
+    nz: Vec<usize>,
+    nz_mask: Vec<bool>,
+    nz_next: Vec<bool>,
+    /// V_t[nz, :] (k x nu), A_dense[:, nz] and C[:, nz].
+    v_rows: Vec<f64>,
+    a_cols: ColGather,
+    c_cols: ColGather,
+    /// A_dense V_t (nr x nu) and the Markov parameter h_t (ny x nu).
+    av: Vec<f64>,
+    h: Vec<f64>,
     x: DVector<f64>,
     x_next: DVector<f64>,
+    ax: DVector<f64>,
     bu_e: DVector<f64>,
     y_const: DVector<f64>,
 }
 
 impl Prediction {
     fn resize(&mut self, nx: usize, nu: usize, ny: usize, np: usize, nc: usize) {
-        if self.np == np && self.nc == nc && self.nu == nu && self.ny == ny && self.w.ncols() == nx {
+        if self.np == np && self.nc == nc && self.nu == nu && self.ny == ny && self.v.nrows() == nx {
             return;
         }
         self.np = np;
@@ -169,9 +171,8 @@ impl Prediction {
         self.ystep = (0..=np).map(|_| DMatrix::zeros(ny, nu)).collect();
         self.phi = DMatrix::zeros(np * ny, nc * nu);
         self.y0 = DVector::zeros(np * ny);
-        self.w = DMatrix::zeros(ny, nx);
-        self.w_next = DMatrix::zeros(ny, nx);
-        self.h = DMatrix::zeros(ny, nu);
+        self.v = DMatrix::zeros(nx, nu);
+        self.v_next = DMatrix::zeros(nx, nu);
         self.x = DVector::zeros(nx);
         self.x_next = DVector::zeros(nx);
         self.bu_e = DVector::zeros(nx);
@@ -182,50 +183,124 @@ impl Prediction {
     pub fn compute(&mut self, m: &StateSpace, x0: &[f64], u_prev: &[f64], d: &[f64], np: usize, nc: usize) {
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
         self.resize(nx, nu, ny, np, nc);
-        let u = DVector::from_column_slice(u_prev);
+        self.split.collect(&m.a);
+        let nr = self.split.dense_rows.len();
+        let c_from_a = self.split.c_is_dense_rows(&m.c);
+        // The gathered columns belong to the previous model.
+        self.a_cols.valid = false;
+        self.c_cols.valid = false;
 
-        // Step-response blocks from Markov parameters h_t = C A^t B, with W_{t+1} = W_t A:
-        // ny rows instead of nx, and the sparse shift structure of a NARX regressor model is used
-        // when A or B is mostly zero.
-        let a_sparse = self.a_nz.collect(&m.a);
-        let a_split = a_sparse && self.a_split.collect(&m.a);
-        let b_sparse = self.b_nz.collect(&m.b);
-        self.w.copy_from(&m.c);
+        // V_0 = B and its nonzero rows.
+        self.v.copy_from(&m.b);
+        self.nz_mask.clear();
+        self.nz_mask.resize(nx, false);
+        for col in m.b.as_slice().chunks_exact(nx.max(1)) {
+            for (z, &x) in self.nz_mask.iter_mut().zip(col) {
+                *z |= x != 0.0;
+            }
+        }
         self.ystep[0].copy_from(&m.d);
-        for k in 1..=np {
-            if b_sparse {
-                mul_right_sparse(&self.w, &self.b_nz, &mut self.h);
-            } else {
-                self.h.gemm(1.0, &self.w, &m.b, 0.0);
-            }
-            let (prev, rest) = self.ystep.split_at_mut(k);
-            rest[0].copy_from(&prev[k - 1]);
-            rest[0] += &self.h;
-            if k < np {
-                if a_split {
-                    self.a_split.mul_right(&self.w, &mut self.w_next);
-                } else if a_sparse {
-                    mul_right_sparse(&self.w, &self.a_nz, &mut self.w_next);
-                } else {
-                    self.w_next.gemm(1.0, &self.w, &m.a, 0.0);
+        for t in 0..np {
+            // nz = nonzero rows of V_t. The products take the rows lo..hi of V_t (and columns of
+            // A_dense, C) as views when that span holds few zero rows, else gathered copies.
+            self.nz.clear();
+            self.nz.extend((0..nx).filter(|&i| self.nz_mask[i]));
+            let k = self.nz.len();
+            let (lo, hi) = match (self.nz.first(), self.nz.last()) {
+                (Some(&lo), Some(&hi)) => (lo, hi + 1),
+                _ => (0, 0),
+            };
+            let span = (hi - lo) * 4 <= k * 5;
+            if !span {
+                self.v_rows.clear();
+                self.v_rows.resize(k * nu, 0.0);
+                for (dst, col) in self.v_rows.chunks_exact_mut(k).zip(self.v.as_slice().chunks_exact(nx)) {
+                    for (d, &i) in dst.iter_mut().zip(&self.nz) {
+                        *d = col[i];
+                    }
                 }
-                std::mem::swap(&mut self.w, &mut self.w_next);
+            }
+            let v_op = if span { self.v.rows(lo, hi - lo) } else { DMatrixView::from_slice(&self.v_rows, k, nu) };
+
+            // h_t = C V_t, unless it comes out of the dense part of V_{t+1} below.
+            if !c_from_a {
+                let c_op = if span { m.c.columns(lo, hi - lo) } else { self.c_cols.gather(&m.c, &self.nz) };
+                gemm_into(&mut self.h, &c_op, &v_op);
+            }
+            if c_from_a || t + 1 < np {
+                // V_{t+1} = A V_t: dense rows by one gemm over the nonzero rows of V_t ...
+                let a_op = if span {
+                    self.split.a_dense.columns(lo, hi - lo)
+                } else {
+                    self.a_cols.gather(&self.split.a_dense, &self.nz)
+                };
+                gemm_into(&mut self.av, &a_op, &v_op);
+                let av = &self.av;
+                if c_from_a && nr > 0 {
+                    self.h.clear();
+                    for col in av.chunks_exact(nr) {
+                        self.h.extend_from_slice(&col[..ny]);
+                    }
+                }
+                let vn = self.v_next.as_mut_slice();
+                vn.fill(0.0);
+                self.nz_next.clear();
+                self.nz_next.resize(nx, false);
+                if nr > 0 {
+                    for (dst, src) in vn.chunks_exact_mut(nx).zip(av.chunks_exact(nr)) {
+                        for (&i, &x) in self.split.dense_rows.iter().zip(src) {
+                            dst[i] = x;
+                        }
+                    }
+                }
+                if k > 0 {
+                    for &i in &self.split.dense_rows {
+                        self.nz_next[i] = true;
+                    }
+                }
+                // ... the other rows by one row axpy per entry (a shift row is a row copy).
+                let vs = self.v.as_slice();
+                for &(i, j, a_ij) in &self.split.sparse {
+                    if self.nz_mask[j] {
+                        self.nz_next[i] = true;
+                        for c in 0..nu {
+                            vn[c * nx + i] += a_ij * vs[c * nx + j];
+                        }
+                    }
+                }
+                std::mem::swap(&mut self.v, &mut self.v_next);
+                std::mem::swap(&mut self.nz_mask, &mut self.nz_next);
+            }
+            let (prev, rest) = self.ystep.split_at_mut(t + 1);
+            for ((y, &p), &h) in rest[0].as_mut_slice().iter_mut().zip(prev[t].as_slice()).zip(&self.h) {
+                *y = p + h;
             }
         }
 
-        // Phi blocks: (k, j) = Ystep_{k-j} for k >= j, else 0.
-        for k in 1..=np {
-            for j in 0..nc {
-                let mut blk = self.phi.view_mut(((k - 1) * ny, j * nu), (ny, nu));
-                if k >= j {
-                    blk.copy_from(&self.ystep[k - j]);
-                } else {
-                    blk.fill(0.0);
+        // Phi blocks: (k, j) = Ystep_{k-j} for k >= j, else 0. Column block 0 is Ystep_1..Np
+        // stacked; column block j is [0; D; column block 0 shifted down by j blocks].
+        let rows = np * ny;
+        if rows > 0 {
+            let (first, later) = self.phi.as_mut_slice().split_at_mut((nu * rows).min(nc * nu * rows));
+            for (c, col) in first.chunks_exact_mut(rows).enumerate() {
+                for (k, dst) in col.chunks_exact_mut(ny).enumerate() {
+                    dst.copy_from_slice(&self.ystep[k + 1].as_slice()[c * ny..(c + 1) * ny]);
+                }
+            }
+            for (q, col) in later.chunks_exact_mut(rows).enumerate() {
+                let (j, c) = (q / nu + 1, q % nu);
+                let (zero, rest) = col.split_at_mut((j - 1).min(np) * ny);
+                zero.fill(0.0);
+                if j <= np {
+                    rest[..ny].copy_from_slice(&m.d.as_slice()[c * ny..(c + 1) * ny]);
+                    rest[ny..].copy_from_slice(&first[c * rows..c * rows + (np - j) * ny]);
                 }
             }
         }
 
-        // Free response: x_{k+1} = A x_k + (B u_prev + e), y_k = C x_k + (D u_prev + f + d).
+        // Free response: x_{k+1} = A x_k + (B u_prev + e), y_k = C x_k + (D u_prev + f + d), with
+        // the same split of A; when C is the dense rows of A, C x_k is part of A x_k.
+        let u = DVector::from_column_slice(u_prev);
         self.bu_e.copy_from(&m.e);
         self.bu_e.gemv(1.0, &m.b, &u, 1.0);
         self.y_const.copy_from(&m.f);
@@ -233,20 +308,207 @@ impl Prediction {
         for i in 0..ny {
             self.y_const[i] += d[i];
         }
-        self.x.copy_from_slice(x0);
-        for k in 1..=np {
-            self.x_next.copy_from(&self.bu_e);
-            if a_sparse {
-                for ((&r, &c), &v) in self.a_nz.rows.iter().zip(&self.a_nz.cols).zip(&self.a_nz.vals) {
-                    self.x_next[r] += v * self.x[c];
-                }
-            } else {
-                self.x_next.gemv(1.0, &m.a, &self.x, 1.0);
-            }
-            std::mem::swap(&mut self.x, &mut self.x_next);
-            let mut yk = self.y0.rows_mut((k - 1) * ny, ny);
-            yk.copy_from(&self.y_const);
-            yk.gemv(1.0, &m.c, &self.x, 1.0);
+        if self.ax.len() != nr {
+            self.ax = DVector::zeros(nr);
         }
+        self.x.copy_from_slice(x0);
+        for k in 0..=np {
+            if k < np || c_from_a {
+                mat_vec(self.ax.as_mut_slice(), self.split.a_dense.as_slice(), self.x.as_slice(), false);
+            }
+            if k >= 1 {
+                let yk = &mut self.y0.as_mut_slice()[(k - 1) * ny..k * ny];
+                yk.copy_from_slice(self.y_const.as_slice());
+                if c_from_a {
+                    for (y, &v) in yk.iter_mut().zip(self.ax.iter()) {
+                        *y += v;
+                    }
+                } else {
+                    mat_vec(yk, m.c.as_slice(), self.x.as_slice(), true);
+                }
+            }
+            if k < np {
+                let xn = self.x_next.as_mut_slice();
+                xn.copy_from_slice(self.bu_e.as_slice());
+                for (&i, &v) in self.split.dense_rows.iter().zip(self.ax.iter()) {
+                    xn[i] += v;
+                }
+                for &(i, j, a_ij) in &self.split.sparse {
+                    xn[i] += a_ij * self.x[j];
+                }
+                std::mem::swap(&mut self.x, &mut self.x_next);
+            }
+        }
+    }
+}
+
+/// out = M x, or out += M x with `acc`, for column-major M with out.len() rows (column axpys on
+/// plain slices: nalgebra's gemv is slow for the small shapes here).
+fn mat_vec(out: &mut [f64], m: &[f64], x: &[f64], acc: bool) {
+    if !acc {
+        out.fill(0.0);
+    }
+    if out.is_empty() {
+        return;
+    }
+    for (col, &xj) in m.chunks_exact(out.len()).zip(x) {
+        for (o, &a) in out.iter_mut().zip(col) {
+            *o += a * xj;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testmodel::{narx_state, narx_thermal};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Straightforward dense reference: Ystep_m = C (sum_{t<m} A^t B) + D with explicit powers,
+    /// Phi from its definition, Y0 by simulating x_{k+1} = A x_k + B u_prev + e.
+    fn reference(m: &StateSpace, x0: &[f64], u: &[f64], d: &[f64], np: usize, nc: usize) -> (Vec<DMatrix<f64>>, DMatrix<f64>, DVector<f64>) {
+        let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
+        let mut ystep = vec![m.d.clone()];
+        let mut sum = DMatrix::<f64>::zeros(nx, nu);
+        let mut a_pow = DMatrix::<f64>::identity(nx, nx);
+        for _ in 1..=np {
+            sum += &a_pow * &m.b;
+            a_pow = &a_pow * &m.a;
+            ystep.push(&m.c * &sum + &m.d);
+        }
+        let mut phi = DMatrix::zeros(np * ny, nc * nu);
+        for k in 1..=np {
+            for j in 0..nc.min(k + 1) {
+                phi.view_mut(((k - 1) * ny, j * nu), (ny, nu)).copy_from(&ystep[k - j]);
+            }
+        }
+        let u = DVector::from_column_slice(u);
+        let mut x = DVector::from_column_slice(x0);
+        let mut y0 = DVector::zeros(np * ny);
+        for k in 1..=np {
+            x = &m.a * &x + &m.b * &u + &m.e;
+            let y = &m.c * &x + &m.d * &u + &m.f + DVector::from_column_slice(d);
+            y0.rows_mut((k - 1) * ny, ny).copy_from(&y);
+        }
+        (ystep, phi, y0)
+    }
+
+    fn assert_close(what: &str, got: &DMatrix<f64>, want: &DMatrix<f64>) {
+        assert_eq!(got.shape(), want.shape(), "{what}: shape");
+        let scale = want.amax().max(1e-300);
+        let err = (got - want).amax();
+        assert!(err <= 1e-12 * scale, "{what}: max error {err:e} vs scale {scale:e}");
+    }
+
+    fn check(pred: &mut Prediction, m: &StateSpace, x0: &[f64], u: &[f64], d: &[f64], np: usize, nc: usize, name: &str) {
+        pred.compute(m, x0, u, d, np, nc);
+        let (ystep, phi, y0) = reference(m, x0, u, d, np, nc);
+        for (t, (g, w)) in pred.ystep.iter().zip(&ystep).enumerate() {
+            assert_close(&format!("{name} Ystep_{t}"), g, w);
+        }
+        assert_eq!(pred.ystep.len(), np + 1);
+        assert_close(&format!("{name} Phi"), &pred.phi, &phi);
+        assert_close(&format!("{name} Y0"), &DMatrix::from_column_slice(np * m.ny(), 1, pred.y0.as_slice()), &DMatrix::from_column_slice(np * m.ny(), 1, y0.as_slice()));
+    }
+
+    /// Random stable model: entries nonzero with probability `density`, some rows replaced by
+    /// shift rows (a single 1.0, as in a NARX regressor), D optionally nonzero.
+    fn random_model(rng: &mut ChaCha8Rng, nx: usize, nu: usize, ny: usize, density: f64, with_d: bool) -> StateSpace {
+        let mut g = |r: usize, c: usize, p: f64| DMatrix::from_fn(r, c, |_, _| if rng.random_bool(p) { rng.random_range(-1.0..1.0) } else { 0.0 });
+        let mut a = g(nx, nx, density);
+        let b = g(nx, nu, density);
+        let c = g(ny, nx, 1.0);
+        let d = if with_d { g(ny, nu, 1.0) } else { DMatrix::zeros(ny, nu) };
+        let e = g(nx, 1, 1.0).column(0).into_owned();
+        let f = g(ny, 1, 1.0).column(0).into_owned();
+        for i in 0..nx {
+            if rng.random_bool(0.3) {
+                let src = rng.random_range(0..nx);
+                a.row_mut(i).fill(0.0);
+                a[(i, src)] = 1.0;
+            }
+        }
+        let norm = a.clone().svd(false, false).singular_values.max();
+        if norm > 0.95 {
+            a *= 0.95 / norm;
+        }
+        StateSpace::new(a, b, c, d, e, f).unwrap()
+    }
+
+    #[test]
+    fn matches_dense_reference_on_narx_model() {
+        let mut pred = Prediction::default();
+        for (rows, cols, np, nc) in [(5, 3, 30, 3), (2, 2, 7, 2), (1, 1, 4, 4), (3, 2, 5, 1)] {
+            let n = rows * cols;
+            let m = narx_thermal(rows, cols, 21.0, 0.2);
+            let y: Vec<f64> = (0..n).map(|i| 120.0 + 3.0 * i as f64).collect();
+            let u: Vec<f64> = (0..n).map(|i| 200.0 - 5.0 * i as f64).collect();
+            let d: Vec<f64> = (0..n).map(|i| 0.1 * i as f64 - 0.3).collect();
+            check(&mut pred, &m, &narx_state(&y, &u), &u, &d, np, nc, &format!("narx {rows}x{cols}"));
+            // The same model with C no longer equal to A's dense rows (the general C V_t path).
+            let mut m2 = m.clone();
+            m2.c[(0, 0)] += 0.01;
+            check(&mut pred, &m2, &narx_state(&y, &u), &u, &d, np, nc, &format!("narx {rows}x{cols}, C perturbed"));
+        }
+    }
+
+    #[test]
+    fn matches_dense_reference_on_random_models() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut pred = Prediction::default();
+        // Dense, with D != 0, with zeros in A and B, a single state, tiny B/C.
+        let cases: [(usize, usize, usize, f64, bool); 8] = [
+            (7, 3, 2, 1.0, false),
+            (6, 2, 4, 1.0, true),
+            (12, 3, 3, 0.3, true),
+            (40, 5, 4, 0.05, false),
+            (1, 1, 1, 1.0, false),
+            (1, 2, 3, 1.0, true),
+            (3, 1, 1, 0.5, true),
+            (70, 4, 6, 0.6, false),
+        ];
+        for trial in 0..5 {
+            for &(nx, nu, ny, density, with_d) in &cases {
+                let m = random_model(&mut rng, nx, nu, ny, density, with_d);
+                let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let u: Vec<f64> = (0..nu).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let d: Vec<f64> = (0..ny).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let np = rng.random_range(1..15);
+                let nc = rng.random_range(1..=np.min(4));
+                check(&mut pred, &m, &x0, &u, &d, np, nc, &format!("trial {trial} nx={nx} nu={nu} ny={ny} density={density} D={with_d}"));
+            }
+        }
+    }
+
+    #[test]
+    fn zero_b_and_nilpotent_a() {
+        let mut pred = Prediction::default();
+        // B = 0: no row of V_t is ever nonzero, Ystep_m = D.
+        let m = StateSpace::new(
+            DMatrix::from_row_slice(2, 2, &[0.5, 0.1, 0.0, 0.3]),
+            DMatrix::zeros(2, 1),
+            DMatrix::from_row_slice(1, 2, &[1.0, 2.0]),
+            DMatrix::from_row_slice(1, 1, &[0.7]),
+            DVector::from_column_slice(&[0.1, 0.2]),
+            DVector::from_column_slice(&[0.3]),
+        )
+        .unwrap();
+        check(&mut pred, &m, &[1.0, -1.0], &[2.0], &[0.5], 6, 3, "B = 0");
+        // A a pure shift (nilpotent): V_t becomes zero after nx steps.
+        let mut a = DMatrix::zeros(4, 4);
+        for i in 1..4 {
+            a[(i, i - 1)] = 1.0;
+        }
+        let m = StateSpace::new(
+            a,
+            DMatrix::from_row_slice(4, 1, &[1.0, 0.0, 0.0, 0.0]),
+            DMatrix::from_row_slice(1, 4, &[0.1, 0.2, 0.3, 0.4]),
+            DMatrix::zeros(1, 1),
+            DVector::zeros(4),
+            DVector::zeros(1),
+        )
+        .unwrap();
+        check(&mut pred, &m, &[1.0, 2.0, 3.0, 4.0], &[1.0], &[0.0], 8, 2, "shift A");
     }
 }
