@@ -37,52 +37,72 @@ struct SplitA {
 
 impl SplitA {
     fn collect(&mut self, a: &DMatrix<f64>) {
+        // Try the previous call's dense rows first (a re-linearized model keeps its structure):
+        // then A is read once, which matters for large banks (A does not fit in cache).
+        if self.is_dense.len() == a.nrows() && self.fill(a) {
+            return;
+        }
         let nx = a.nrows();
-        // Plain slices throughout: nalgebra's element iterators are several times slower here.
-        let cols = || a.as_slice().chunks_exact(nx.max(1));
-        // Column-major pass (contiguous, vectorizes) counting each row's nonzeros.
+        self.count(a);
+        self.is_dense.clear();
+        self.is_dense.extend(self.row_nnz.iter().map(|&cnt| cnt * DENSE_ROW_FRACTION > nx));
+        let ok = self.fill(a);
+        debug_assert!(ok);
+    }
+
+    /// Nonzeros per row (column-major pass, contiguous; plain slices throughout this type, as
+    /// nalgebra's element iterators are several times slower).
+    fn count(&mut self, a: &DMatrix<f64>) {
         self.row_nnz.clear();
-        self.row_nnz.resize(nx, 0);
-        for col in cols() {
+        self.row_nnz.resize(a.nrows(), 0);
+        for col in a.as_slice().chunks_exact(a.nrows().max(1)) {
             for (cnt, &v) in self.row_nnz.iter_mut().zip(col) {
                 *cnt += (v != 0.0) as usize;
             }
         }
+    }
+
+    /// Gathers the rows marked in `is_dense`, collects the other rows' entries and counts every
+    /// row's nonzeros in one pass; false when the marks do not match the counts.
+    fn fill(&mut self, a: &DMatrix<f64>) -> bool {
+        let nx = a.nrows();
         self.dense_rows.clear();
-        self.is_dense.clear();
-        for (i, &cnt) in self.row_nnz.iter().enumerate() {
-            let dense = cnt * DENSE_ROW_FRACTION > nx;
-            self.is_dense.push(dense);
-            if dense {
-                self.dense_rows.push(i);
-            }
-        }
+        self.dense_rows.extend((0..nx).filter(|&i| self.is_dense[i]));
         let nr = self.dense_rows.len();
         if self.a_dense.shape() != (nr, nx) {
             self.a_dense = DMatrix::zeros(nr, nx);
         }
         self.sparse.clear();
-        for (j, col) in cols().enumerate() {
+        self.row_nnz.clear();
+        self.row_nnz.resize(nx, 0);
+        for (j, col) in a.as_slice().chunks_exact(nx.max(1)).enumerate() {
+            // Branch-free count (vectorizes), then a scan for the few other-row entries, if any.
+            let mut n_sparse = 0;
+            for ((cnt, &dense), &v) in self.row_nnz.iter_mut().zip(&self.is_dense).zip(col) {
+                let nz = (v != 0.0) as usize;
+                *cnt += nz;
+                n_sparse += nz & !(dense as usize);
+            }
+            let mut rows = (0..nx).filter(|&i| col[i] != 0.0 && !self.is_dense[i]);
+            for _ in 0..n_sparse {
+                let i = rows.next().expect("counted above");
+                self.sparse.push((i, j, col[i]));
+            }
             let dst = &mut self.a_dense.as_mut_slice()[j * nr..(j + 1) * nr];
             for (d, &i) in dst.iter_mut().zip(&self.dense_rows) {
                 *d = col[i];
             }
-            // Skipped when every row is dense (a dense model): then there is nothing to find.
-            if nr < nx {
-                for (i, &v) in col.iter().enumerate() {
-                    if v != 0.0 && !self.is_dense[i] {
-                        self.sparse.push((i, j, v));
-                    }
-                }
-            }
         }
+        self.row_nnz.iter().zip(&self.is_dense).all(|(&cnt, &dense)| (cnt * DENSE_ROW_FRACTION > nx) == dense)
     }
 
     /// True when row q of C is row dense_rows[q] of A (NARX: y_t is the next state's first block),
     /// so C A^t B is the first ny rows of the dense part of A^{t+1} B.
     fn c_is_dense_rows(&self, c: &DMatrix<f64>) -> bool {
-        let ny = c.nrows();
-        ny <= self.dense_rows.len() && (0..c.ncols()).all(|j| (0..ny).all(|q| c[(q, j)] == self.a_dense[(q, j)]))
+        let (ny, nr) = (c.nrows(), self.dense_rows.len());
+        ny <= nr
+            && (ny == 0
+                || c.as_slice().chunks_exact(ny).zip(self.a_dense.as_slice().chunks_exact(nr.max(1))).all(|(cc, ac)| cc == &ac[..ny]))
     }
 }
 

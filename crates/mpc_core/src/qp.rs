@@ -224,6 +224,7 @@ pub struct Objective {
     qy: DMatrix<f64>,
     corr: DMatrix<f64>,
     phi0_t: DMatrix<f64>,
+    alpha_w: Vec<f64>,
 }
 
 impl Objective {
@@ -240,12 +241,16 @@ impl Objective {
             self.qphi = DMatrix::zeros(rows, ndu);
             self.resid = DVector::zeros(rows);
         }
-        // Qa Phi (row scaling) and the weighted free-response residual Qa (Y0 - R).
-        self.qphi.copy_from(&pred.phi);
-        // Row scaling Qa Phi, column by column (contiguous).
-        for mut col in self.qphi.column_iter_mut() {
-            for (row, v) in col.iter_mut().enumerate() {
-                *v *= s.alpha.get(row % ny);
+        // Qa Phi (row scaling) and the weighted free-response residual Qa (Y0 - R). Plain slices,
+        // one ny-long weight vector: nalgebra's element iterators and a per-entry `get` were the
+        // bulk of this function's time at small sizes.
+        self.alpha_w.clear();
+        self.alpha_w.extend((0..ny).map(|i| s.alpha.get(i)));
+        if ny > 0 {
+            for (dst, src) in self.qphi.as_mut_slice().chunks_exact_mut(ny).zip(pred.phi.as_slice().chunks_exact(ny)) {
+                for ((d, &p), &w) in dst.iter_mut().zip(src).zip(&self.alpha_w) {
+                    *d = w * p;
+                }
             }
         }
         let mut constant = 0.0;
@@ -268,7 +273,12 @@ impl Objective {
         if self.phi0_t.shape() != (nu, rows) {
             self.phi0_t = DMatrix::zeros(nu, rows);
         }
-        pred.phi.columns(0, nu).transpose_to(&mut self.phi0_t);
+        // (Transposed on slices: writes contiguous, reads strided by `rows`.)
+        for (r, dst) in self.phi0_t.as_mut_slice().chunks_exact_mut(nu.max(1)).enumerate() {
+            for (c, d) in dst.iter_mut().enumerate() {
+                *d = pred.phi.as_slice()[c * rows + r];
+            }
+        }
         for j in 0..nc {
             let mut blk = self.h_du.view_mut((0, j * nu), (nu, nu));
             blk.gemm(2.0, &self.phi0_t, &self.qphi.columns(j * nu, nu), 0.0);
@@ -313,9 +323,14 @@ impl Objective {
                 self.h_du[(idx, idx)] += 2.0 * s.beta.get(c);
             }
         }
-        self.h.fill(0.0);
-        self.h.view_mut((0, 0), (ndu, ndu)).copy_from(&self.h_du);
-        self.g.fill(0.0);
+        // Slice fill/copy (nalgebra's fill and view copy walk element iterators, slowly).
+        self.h.as_mut_slice().fill(0.0);
+        if ndu > 0 {
+            for (dst, src) in self.h.as_mut_slice().chunks_exact_mut(n).zip(self.h_du.as_slice().chunks_exact(ndu)) {
+                dst[..ndu].copy_from_slice(src);
+            }
+        }
+        self.g.as_mut_slice().fill(0.0);
         self.g.rows_mut(0, ndu).gemv_tr(2.0, &pred.phi, &self.resid, 0.0);
         for j in ndu..n {
             self.h[(j, j)] = 2.0 * s.slack_quadratic;
