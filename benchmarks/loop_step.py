@@ -1,8 +1,9 @@
 """NARX-MPC controller step time on paper-sim, with its breakdown, side by side with the paper.
 
 One controller step = re-linearize the NARX model (Rust) + build the xi-model (numpy) + condense
-and solve the QP (Rust, clarabel). The closed loop runs on the nominal simulator; every step's
-wall time and clarabel's own solve time are recorded, and the NARX pieces are timed alone on the
+and solve the QP (Rust; the dense active-set solver by default, `--qp-method clarabel` for the
+interior-point path). The closed loop runs on the nominal simulator; every step's wall time and
+the QP solver's own solve time are recorded, and the NARX pieces are timed alone on the
 same regressors, in Rust and in numpy.
 
     python benchmarks/loop_step.py --model model.json
@@ -56,6 +57,7 @@ def main() -> None:
     ap.add_argument("--model", help="NARX model.json (default: identify one on the simulator)")
     ap.add_argument("--samples", type=int, default=12000)
     ap.add_argument("--repeat", type=int, default=300, help="timing repetitions of the NARX pieces")
+    ap.add_argument("--qp-method", choices=("active_set", "clarabel"), default="active_set")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="thermorust-bench-"))
     if args.model:
@@ -67,7 +69,8 @@ def main() -> None:
         _, _, _, model_path = identify(PlantConfig.default(), args.samples, 0, tmp, progress=False)
     model = NarxModel.load(model_path)
     scenario = load_scenario("paper-sim")
-    ctrl = NarxMpcController(model, ControllerSettings(), model_path=str(model_path))
+    qp_method = args.qp_method
+    ctrl = NarxMpcController(model, ControllerSettings(qp_method=qp_method), model_path=str(model_path))
     counter = _Counting(ctrl.narx)
     ctrl.narx = counter
     with RunStore(tmp / "runs.sqlite") as store:
@@ -100,7 +103,7 @@ def main() -> None:
     print(f"paper-sim closed loop, {run.n_samples} steps, model {model_path} (load average {load[0]:.1f} on "
           f"{os.cpu_count()} cores)")
     print(f"  controller step [ms]       {_stats(step_ms)}")
-    print(f"  clarabel solve [ms]        {_stats(solve_ms)}   ({100 * solve_ms.mean() / step_ms.mean():.0f} % of the step)")
+    print(f"  {'QP solve (' + qp_method + ') [ms]':<26} {_stats(solve_ms)}   ({100 * solve_ms.mean() / step_ms.mean():.0f} % of the step)")
     print(f"  NARX {n_jac:g} jacobian + {n_eval:g} evaluate per step: Rust {lin_rust:.4f} ms   numpy {lin_numpy:.4f} ms   (numpy / Rust = {lin_numpy / lin_rust:.1f}x)")
     print(f"  rest (xi-model, condensing, bindings) {other:.3f} ms")
     print(f"  ratio to the paper's {PAPER_STEP_MS:g} ms: {PAPER_STEP_MS / step_ms.mean():.0f}x faster;"
