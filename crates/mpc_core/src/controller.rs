@@ -1,48 +1,55 @@
-//! The controller: validate, condense, update the clarabel QP in place, solve, fall back safely.
+//! The controller: validate, condense, fill the QP, solve (dense active set, or clarabel), fall
+//! back safely.
 //!
 //! Formulation choices (and why):
 //! - Condensed in the moves du (Nc*nu variables); Phi is block lower-Toeplitz, built from the
-//!   Markov parameters C A^t B (W_{t+1} = W_t A, sparse when A has the NARX shift structure),
-//!   and Phi'Q Phi from its first block row plus rank corrections (see `qp.rs`).
+//!   step responses (V_{t+1} = A V_t, A split into its dense rows and shift entries, see
+//!   `condense.rs`), and Phi'Q Phi from its first block row plus rank corrections (`qp.rs`).
 //! - One slack per zone and bound side for the whole horizon (the worst violation), not one per
 //!   step: ny instead of Np*ny extra variables. Cost: once a violation is unavoidable at some step
 //!   (e.g. the zone already starts above r + T_over), later steps may use the same slack for free.
-//! - The output bounds are dense rows in clarabel's KKT system (one per step and zone). A sparse
-//!   LDL pays about n_du^2 per dense row and iteration, so with all Np*ny rows the solve dominated
-//!   (about 20 ms for 15 zones, Np = 30, Nc = 3). Constraint generation (`screening`, default on)
-//!   keeps a working set of (step, zone) rows: solve, add the worst violated row of each zone,
-//!   re-solve; an optimum of the relaxation that satisfies every row is the optimum of the full
-//!   problem, so the result is exact. The working set persists between control steps, so the
-//!   sparsity pattern (and the in-place data update) usually survives; it only grows.
-//! - Cost of a step (measured, 2 shared cores): 15 heaters, Np = 30, Nc = 3: criterion 2.05 ms
-//!   (4.7 ms under heavy load), of which ~0.35 ms condensing and ~1.7 ms clarabel (14 iterations,
-//!   ~55% in QDLDL's numeric factorisation of a KKT with a dense 45 x 45 block and ~47 dense
-//!   output rows, ~60k multiply-adds per iteration). Tolerances 1e-6/1e-7 save one iteration;
-//!   faer instead of QDLDL is no faster at this size. Equilibration off needs 12 instead of 15
-//!   iterations (~20% faster) but then misses DAQP's optimum by 8e-4 relative on one of the
-//!   Python agreement tests (limit 1e-5), so it stays on.
-//! - 240 heaters, `large_bank(5)`: criterion 210 ms per step with QDLDL (11 iterations,
-//!   ~14 ms each on the dense 240 x 240 block plus ~240 screened output rows; 350-520 ms under
-//!   heavy load); 92-145 ms (about 110 typical) with `direct_solve_method = "faer"` (cargo
-//!   feature `faer`, supernodal, ~3x faster solve, ~50 ms). Condensing is ~45-60 ms of it
-//!   (W_t A with A's dense rows as one gemm, Phi'Q Phi as gemm). The 100 ms target is reached
-//!   only sometimes, with faer; the next step would be the NARX output recursion for the step
-//!   response (2 n^3 instead of 4 n^3 per horizon step).
-//! - Large banks: the dense block is (Nc nu)^2 and each dense output row costs (Nc nu)^2 per
-//!   iteration, so `MpcSettings::large_bank(np)` (Nc = 1, bound on steps 1, 5, 10, 20, Np)
-//!   is the formulation for hundreds of heaters; the scaling bench uses `large_bank(5)`.
-//!   Closed loop on the linear test plant (`examples/formulation_quality.rs`, 15 heaters,
-//!   plant gains skewed vs the model, reference 150 +- 5 C, 200 steps):
+//! - Solver (`SolverSettings::method`). The condensed QP is small and dense: every output row
+//!   touches every move. An interior-point method refactors a dense KKT system ~15 times per
+//!   solve; with clarabel's sparse LDL each dense row costs ~n_du^2 per iteration, so the default
+//!   is a dense dual active-set method (`active_set.rs`, Goldfarb-Idnani, as MATLAB's MPC Toolbox
+//!   defaults to its active-set KWIK solver), with the QP rewritten in the inputs u so the input
+//!   bounds are simple bounds, warm-started from the previous step's active set, and with the
+//!   variables at a bound fixed (bound fixing, KKT-checked). clarabel remains as
+//!   `method = clarabel` and re-solves any step the active-set method fails on
+//!   (`clarabel_on_failure`); both reach the same optimum (tests: against each other and DAQP).
+//! - Cost of a step, criterion (`cargo bench -p mpc_core --bench mpc_step`), 15 heaters,
+//!   nx = 60, Np = 30, Nc = 3, all steps constrained, two linearizations alternating:
+//!   active set 0.27 ms (prediction 0.05, objective 0.05, QP fill 0.03, solve 0.12 ms with two
+//!   bound-fixing rounds, because the warm start comes from the other linearization); clarabel
+//!   1.69 ms (14 iterations, ~55% in QDLDL on a dense 45 x 45 block plus ~40 screened output rows).
+//! - clarabel's output rows are screened (`screening`, default on): solve with a working set of
+//!   (step, zone) rows, add the worst violated row of each zone, re-solve; an optimum of the
+//!   relaxation that satisfies every row is the optimum of the full problem, so the result is
+//!   exact. The working set persists between steps, so the sparsity pattern (and clarabel's
+//!   in-place data update) usually survives. The active-set method prices rows itself (bounds
+//!   every iteration, candidate rows, and all rows once those hold), so it gets all rows.
+//! - clarabel's settings: tolerances 1e-6/1e-7 save one iteration; faer instead of QDLDL is no
+//!   faster at 15 heaters. Equilibration off needs 12 instead of 15 iterations (~20% faster) but
+//!   then misses DAQP's optimum by 8e-4 relative on one of the Python agreement tests (limit
+//!   1e-5), so it stays on. Iterative refinement is off (about 1.5x faster; the optimum still
+//!   matches DAQP to 1e-5). Data updates use `update_P/q/A/b` with presolve off.
+//! - 240 heaters, `large_bank(5)`: criterion 26.6 ms per step with the active set (prediction
+//!   ~10 ms, objective ~3.5 ms), 190 ms with clarabel/QDLDL (~110 ms with the `faer` feature).
+//!   The first, cold step of a closed loop costs more (189 ms at 240 heaters in
+//!   `examples/formulation_quality.rs`: every heater's bound is added one at a time); the median
+//!   over 200 closed-loop steps is 29.8 ms.
+//! - Large banks: the dense block is (Nc nu)^2, so `MpcSettings::large_bank(np)` (Nc = 1, bound
+//!   on steps 1, 5, 10, 20, Np) is the formulation for hundreds of heaters; the scaling bench
+//!   uses `large_bank(5)`. Closed loop on the linear test plant (`examples/formulation_quality.rs`,
+//!   15 heaters, plant gains skewed vs the model, reference 150 +- 5 C, 200 steps):
 //!     full Np30/Nc3:       mean|e| 4.52 C, within 2 C after 18 steps, overshoot 0.25 C
 //!     large_bank(5):       mean|e| 4.97 C, within 2 C after 27 steps, overshoot 0.24 C
 //!     large_bank(10):      mean|e| 6.93 C, never within 2 C in 200 steps, overshoot 0.25 C
 //!     large_bank(20):      mean|e| 11.5 C, never within 2 C
 //!     large_bank(30):      mean|e| 14.9 C, never within 2 C (a held input over a long
 //!                          horizon must keep y_30 <= r, so it heats far too gently)
-//!   i.e. with one move the horizon must be short; Np = 5 costs ~50% longer settling.
-//! - Data updates use clarabel's `update_P/q/A/b` with presolve off; the equilibration computed
-//!   at the first setup is reused. Iterative refinement is off by default (about 1.5x faster here;
-//!   the optimum still matches DAQP to 1e-5 on random problems, see tests/test_mpc_qp.py).
+//!   i.e. with one move the horizon must be short; Np = 5 costs ~50% longer settling. At 240
+//!   heaters large_bank(5) gives mean|e| 4.32 C, within 2 C after 28 steps, overshoot 0.27 C.
 use std::time::Instant;
 
 use clarabel::algebra::CscMatrix;

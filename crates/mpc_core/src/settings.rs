@@ -203,6 +203,7 @@ pub struct MpcSettings {
     /// all constrained steps: the slack is the worst violation over the horizon.
     pub slack_linear: f64,
     pub slack_quadratic: f64,
+    /// clarabel only (the active-set method prices rows itself).
     /// Constraint generation over the prediction steps: solve with a small working set of
     /// constrained steps, add the steps whose bounds the plan violates, re-solve. The result is
     /// the optimum of the full problem (a relaxation's optimum that is feasible for the full
@@ -243,8 +244,9 @@ impl MpcSettings {
 
     /// The reduced formulation for large banks (hundreds of heaters): one move (Nc = 1, inputs
     /// held over the horizon) and the output bound on the steps 1, 5, 10, 20 and Np only (those
-    /// <= Np). The condensed QP then has nu move variables instead of 3 nu, so clarabel's dense
-    /// KKT block is 9x smaller and every dense output row costs a third. Its effect on closed-loop
+    /// <= Np). The condensed QP then has nu move variables instead of 3 nu, so its dense Hessian
+    /// is 9x smaller (the active-set method's factorisation 27x cheaper) and every dense output
+    /// row costs a third. Its effect on closed-loop
     /// quality is measured by `examples/formulation_quality.rs` (figures in controller.rs).
     pub fn large_bank(np: usize) -> Result<Self, MpcError> {
         let mut steps: Vec<usize> = [1, 5, 10, 20, np].into_iter().filter(|&k| k >= 1 && k <= np).collect();
