@@ -283,9 +283,13 @@ impl ActiveSetSolver {
         // Right-looking column Cholesky in J's buffer (lower triangle), axpy-based: vectorises.
         let l = &mut self.j;
         l.copy_from(h);
+        // A pivot this small relative to H's diagonal means H is singular to working precision
+        // (e.g. a zero move weight with heaters of identical effect): the dual method's J would
+        // blow up, so report it and let the caller use another solver.
+        let min_pivot = 1e-13 * (0..n).map(|k| h[(k, k)].abs()).fold(0.0, f64::max).max(f64::MIN_POSITIVE);
         for k in 0..n {
             let pivot = l[(k, k)];
-            if !(pivot > 0.0) || !pivot.is_finite() {
+            if !(pivot > min_pivot) || !pivot.is_finite() {
                 return false;
             }
             let dkk = pivot.sqrt();

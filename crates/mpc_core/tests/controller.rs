@@ -435,3 +435,17 @@ fn large_bank_prediction_and_screening_match_references() {
     let rel = (a.objective - b.objective).abs() / b.objective.abs().max(1.0);
     assert!(rel < 1e-6, "{} vs {} (rel {rel:e})", a.objective, b.objective);
 }
+
+#[test]
+fn a_qp_that_is_not_strictly_convex_goes_to_clarabel() {
+    // No quadratic slack penalty: the slack directions have zero curvature, which the dual
+    // active-set method cannot take; clarabel solves the step instead.
+    let (m, x0, u_prev, r) = thermal_case();
+    let s = MpcSettings::builder().np(10).nc(2).slack_penalty(1e3, 0.0).build().unwrap();
+    let sol = LinearMpc::new(s.clone()).unwrap().step(&m, &x0, &u_prev, &r, None).unwrap();
+    assert_eq!((sol.status, sol.qp_method, sol.fallback), (MpcStatus::Solved, QpMethod::Clarabel, false));
+    let mut no_rescue = s;
+    no_rescue.solver.clarabel_on_failure = false;
+    let sol = LinearMpc::new(no_rescue).unwrap().step(&m, &x0, &u_prev, &r, None).unwrap();
+    assert_eq!((sol.status, sol.fallback), (MpcStatus::NumericalError, true));
+}
