@@ -53,7 +53,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 class MpcController:
-    """Stateful condensed linear MPC (clarabel); settings as JSON (see thermorust.mpc.MpcSettings)."""
+    """Stateful condensed linear MPC (dense active set, or clarabel); settings as JSON (see
+    thermorust.mpc.MpcSettings)."""
 
     def __init__(self, settings_json: str) -> None: ...
     def settings_json(self) -> str: ...

@@ -1,4 +1,5 @@
-"""Linear MPC (paper eq. 7) on the Rust core: condensed QP solved by clarabel.
+"""Linear MPC (paper eq. 7) on the Rust core: the condensed QP, solved by a dense active-set
+method (default) or by clarabel's interior-point method.
 
     mpc = LinearMpc(MpcSettings(np=30, nc=3, alpha=1.0, beta=1e-4))
     res = mpc.step(model, x0, u_prev, reference, disturbance=d)
@@ -6,8 +7,10 @@
 
 `model` is a :class:`StateSpaceArrays` (x+ = A x + B u + e, y = C x + D u + f), any object with
 attributes ``A, B, C, D, e, f``, or a sequence ``(A, B, C, D, e, f)``. The controller keeps its
-clarabel solver between steps and only updates the QP data when the sparsity pattern is
+solver between steps: the active-set method starts from the previous step's active set; clarabel
+(``SolverSettings(method="clarabel")``) only updates its QP data when the sparsity pattern is
 unchanged (same dimensions and settings), which is the case for a model re-linearized each step.
+``MpcResult.qp_method`` says which solver produced a result.
 """
 from __future__ import annotations
 
@@ -277,7 +280,8 @@ class LinearMpc:
 
     @property
     def solver_setups(self) -> int:
-        """How many times the clarabel solver was built (stays 1 when data updates are reused)."""
+        """How many times a clarabel solver was built (0 while the active-set method solves every
+        step; stays 1 on the clarabel path when data updates are reused)."""
         return int(self._core.solver_setups())
 
 
