@@ -116,6 +116,8 @@ pub struct ActiveSetSolver {
     /// Constraints taken over from the previous solve (after dropping those with negative
     /// multipliers).
     pub warm_started: usize,
+    /// With status Infeasible: the violated constraint that the active ones made unsatisfiable.
+    pub blocking: Option<Constraint>,
     active: Vec<Constraint>,
     /// Multipliers of `active` (>= 0 at the optimum).
     mult: Vec<f64>,
@@ -482,6 +484,7 @@ impl ActiveSetSolver {
         self.iterations = 0;
         self.full_scans = 0;
         self.warm_started = 0;
+        self.blocking = None;
         let same_size = self.j.shape() == (n, n) && self.row_norm.len() == m;
         // The previous active set moves to `warm` (both buffers keep their allocation).
         std::mem::swap(&mut self.active, &mut self.active_scratch);
@@ -577,6 +580,7 @@ impl ActiveSetSolver {
                 let (s_p, _) = self.slack(qp, p);
                 let t2 = if dd > 1e-20 * dnorm2.max(f64::MIN_POSITIVE) { -s_p / dd } else { f64::INFINITY };
                 if !t1.is_finite() && !t2.is_finite() {
+                    self.blocking = Some(p);
                     return ActiveSetStatus::Infeasible;
                 }
                 let t = t1.min(t2);
@@ -631,6 +635,8 @@ pub struct BoundFixingSolver {
     pub rounds: usize,
     /// Variables fixed at a bound in the final round.
     pub fixed_count: usize,
+    /// Rounds of the last call whose reduced problem was infeasible (fixed variables freed).
+    pub infeasible_rounds: usize,
     reduced: DenseQp,
     fixed: Vec<Fixed>,
     free: Vec<usize>,
@@ -660,6 +666,7 @@ impl BoundFixingSolver {
         let n = qp.n();
         self.iterations = 0;
         self.rounds = 0;
+        self.infeasible_rounds = 0;
         let finite = qp.h.iter().chain(qp.g.iter()).chain(qp.at.iter()).chain(qp.b.iter()).all(|v| v.is_finite())
             && qp.lb.iter().chain(qp.ub.iter()).all(|v| !v.is_nan());
         if !finite {
@@ -672,6 +679,7 @@ impl BoundFixingSolver {
             self.fixed.clear();
             self.fixed.resize(n, Fixed::Free);
             self.active_full.clear();
+            self.guess_from_unconstrained(qp);
         } else {
             // Fix the bounds that were active (and are still finite).
             self.fixed.iter_mut().for_each(|f| *f = Fixed::Free);
@@ -691,6 +699,21 @@ impl BoundFixingSolver {
             self.status = self.solve_rounds(qp);
         }
         self.status
+    }
+
+    /// Cold start: fix the bounds that the unconstrained optimum violates. Only a guess (the
+    /// rounds release what is wrong), but in a heat-up it fixes every saturated heater at once
+    /// instead of the dual method adding their bounds one O(n^2) step at a time.
+    fn guess_from_unconstrained(&mut self, qp: &DenseQp) {
+        let Some(chol) = qp.h.clone().cholesky() else { return };
+        let z = chol.solve(&(-&qp.g));
+        for i in 0..qp.n() {
+            if z[i] < qp.lb[i] && qp.lb[i].is_finite() {
+                self.fixed[i] = Fixed::AtLower;
+            } else if z[i] > qp.ub[i] && qp.ub[i].is_finite() {
+                self.fixed[i] = Fixed::AtUpper;
+            }
+        }
     }
 
     fn solve_rounds(&mut self, qp: &DenseQp) -> ActiveSetStatus {
@@ -718,6 +741,10 @@ impl BoundFixingSolver {
                 self.inner.solve_from(&self.reduced, &[])
             };
             self.iterations += self.inner.iterations;
+            if st == ActiveSetStatus::Infeasible && self.release_blocking(qp) && self.rounds < MAX_ROUNDS {
+                self.infeasible_rounds += 1;
+                continue;
+            }
             if st != ActiveSetStatus::Solved {
                 return st;
             }
@@ -783,6 +810,27 @@ impl BoundFixingSolver {
                 self.fixed[i] == Fixed::Free
             });
         }
+    }
+
+    /// A reduced problem can be infeasible only through its fixed variables (e.g. soft output
+    /// rows with their slacks fixed at 0): frees the fixed variables of the row that blocked and
+    /// of the rows active when it did. Returns false when there is none to free.
+    fn release_blocking(&mut self, qp: &DenseQp) -> bool {
+        let Some(blocking) = self.inner.blocking else { return false };
+        let rows = std::iter::once(blocking)
+            .chain(self.inner.active_set().map(|(c, _)| c))
+            .filter_map(|c| if let Constraint::Row(r) = c { Some(r) } else { None });
+        let mut released = false;
+        for row in rows {
+            let a = qp.at.column(row);
+            for i in 0..qp.n() {
+                if self.fixed[i] != Fixed::Free && a[i] != 0.0 {
+                    self.fixed[i] = Fixed::Free;
+                    released = true;
+                }
+            }
+        }
+        released
     }
 
     /// The QP in the free variables: H_FF, g_F + H_FB z_B, rows A_F with b - A_B z_B.
@@ -1017,6 +1065,47 @@ mod tests {
         }
         // Fixing happened, and so did releasing (the fixed set was sometimes wrong).
         assert!(fixed > 500 && released > 10, "fixed {fixed} released-in {released} of {rounds} rounds");
+    }
+
+    #[test]
+    fn bound_fixing_frees_fixed_slacks_when_their_rows_tighten() {
+        // Soft rows a_i'x - s_i <= b_i with s >= 0, as the MPC output bounds. First solve: rows
+        // slack, every s_i = 0 (fixed in the next solve). Then b drops below what the box on x
+        // allows, so the reduced problem with s fixed is infeasible and the slacks must be freed.
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let (nx, ns) = (10, 5);
+        let n = nx + ns;
+        let mut qp = DenseQp::default();
+        qp.resize(n, ns);
+        let f = DMatrix::from_fn(nx + 2, nx, |_, _| rng.random_range(-1.0..1.0));
+        qp.h.view_mut((0, 0), (nx, nx)).copy_from(&(f.transpose() * &f + DMatrix::identity(nx, nx)));
+        for i in nx..n {
+            qp.h[(i, i)] = 10.0;
+            qp.g[i] = 5.0;
+            qp.lb[i] = 0.0;
+        }
+        for i in 0..nx {
+            qp.g[i] = rng.random_range(-3.0..3.0);
+            qp.lb[i] = -1.0;
+            qp.ub[i] = 1.0;
+        }
+        for r in 0..ns {
+            for i in 0..nx {
+                qp.at[(i, r)] = rng.random_range(0.5..1.0);
+            }
+            qp.at[(nx + r, r)] = -1.0;
+            qp.b[r] = 100.0;
+        }
+        let mut bf = BoundFixingSolver::default();
+        assert_eq!(bf.solve(&qp), ActiveSetStatus::Solved);
+        qp.b.fill(-20.0);
+        assert_eq!(bf.solve(&qp), ActiveSetStatus::Solved);
+        assert!(bf.infeasible_rounds >= 1, "the fixed slacks made the reduced problem infeasible");
+        assert_kkt_of(&qp, &bf.z, bf.active_set());
+        let mut plain = ActiveSetSolver::new(ActiveSetSettings { warm_start: false, ..Default::default() });
+        assert_eq!(plain.solve(&qp), ActiveSetStatus::Solved);
+        assert!((&bf.z - &plain.z).amax() < 1e-8);
+        assert!(bf.z.rows(nx, ns).min() > 1.0, "every slack is in use");
     }
 
     #[test]
