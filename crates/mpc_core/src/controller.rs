@@ -35,9 +35,9 @@
 //!   matches DAQP to 1e-5). Data updates use `update_P/q/A/b` with presolve off.
 //! - 240 heaters, `large_bank(5)`: criterion 26.6 ms per step with the active set (prediction
 //!   ~10 ms, objective ~3.5 ms), 190 ms with clarabel/QDLDL (~110 ms with the `faer` feature).
-//!   The first, cold step of a closed loop costs more (189 ms at 240 heaters in
-//!   `examples/formulation_quality.rs`: every heater's bound is added one at a time); the median
-//!   over 200 closed-loop steps is 29.8 ms.
+//!   In a closed loop (`examples/formulation_quality.rs -- 16 15 200 reduced 5`) the median
+//!   step is 28.6 ms and the slowest 52.9 ms (the steps where heaters leave saturation and the
+//!   output bounds take over, ~500 add/drop steps).
 //! - Large banks: the dense block is (Nc nu)^2, so `MpcSettings::large_bank(np)` (Nc = 1, bound
 //!   on steps 1, 5, 10, 20, Np) is the formulation for hundreds of heaters; the scaling bench
 //!   uses `large_bank(5)`. Closed loop on the linear test plant (`examples/formulation_quality.rs`,

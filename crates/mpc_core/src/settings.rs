@@ -129,7 +129,8 @@ pub struct SolverSettings {
     pub active_set_warm_start: bool,
     /// clarabel interior-point iterations.
     pub max_iter: u32,
-    /// Wall-clock limit of one solve in seconds (None = no limit).
+    /// Wall-clock limit of one clarabel solve in seconds (None = no limit). The active-set
+    /// method is bounded by `active_set_max_iter` instead.
     pub time_limit_s: Option<f64>,
     pub tol_gap_abs: f64,
     pub tol_gap_rel: f64,
