@@ -137,6 +137,11 @@ pub struct ActiveSetSolver {
     pub(crate) trusted_data: bool,
 }
 
+/// lb > ub, or a bound no finite value meets (lb = +inf, ub = -inf).
+fn bounds_inconsistent(qp: &DenseQp) -> bool {
+    (0..qp.n()).any(|i| qp.lb[i] > qp.ub[i] || qp.lb[i] == f64::INFINITY || qp.ub[i] == f64::NEG_INFINITY)
+}
+
 /// Givens rotation (c, s, h) with [c s; -s c] [a; b] = [h; 0].
 #[inline]
 fn givens(a: f64, b: f64) -> (f64, f64, f64) {
@@ -430,25 +435,7 @@ impl ActiveSetSolver {
         }
         loop {
             let q = self.active.len();
-            // In the basis z = J w the objective is 1/2|w|^2 + (J'g)'w and the active
-            // constraints read R'w1 = c_W: w1 = R^-T c_W, w2 = -J2'g.
-            self.w.gemv_tr(1.0, &self.j, &qp.g, 0.0); // J'g, kept in d below
-            self.d.copy_from(&self.w);
-            for i in 0..q {
-                let mut v = match self.active[i] {
-                    Constraint::Row(r) => -qp.b[r],
-                    Constraint::Lower(k) => qp.lb[k],
-                    Constraint::Upper(k) => -qp.ub[k],
-                };
-                for k in 0..i {
-                    v -= self.r[(k, i)] * self.w[k];
-                }
-                self.w[i] = v / self.r[(i, i)];
-            }
-            for i in q..n {
-                self.w[i] = -self.d[i];
-            }
-            self.z.gemv(1.0, &self.j, &self.w, 0.0);
+            self.refresh_primal(qp);
             // Multipliers: R u = w1 + J1'g.
             for i in (0..q).rev() {
                 let mut v = self.w[i] + self.d[i];
@@ -464,6 +451,34 @@ impl ActiveSetSolver {
             }
         }
         self.warm_started = self.active.len();
+    }
+
+    /// z = the optimum with the active constraints as equalities, from the factors: in the basis
+    /// z = J w the objective is 1/2|w|^2 + (J'g)'w and the active constraints read R'w1 = c_W,
+    /// so w1 = R^-T c_W, w2 = -J2'g. Leaves w in `w` and J'g in `d`. Called after every add:
+    /// the accumulated steps z += t*step drift off the active constraints by rounding (with
+    /// lb == ub the drift makes the opposite bound look violated and the problem "infeasible").
+    fn refresh_primal(&mut self, qp: &DenseQp) {
+        let (n, q) = (qp.n(), self.active.len());
+        if self.w.len() != n {
+            self.w = DVector::zeros(n);
+        }
+        self.d.gemv_tr(1.0, &self.j, &qp.g, 0.0);
+        for i in 0..q {
+            let mut v = match self.active[i] {
+                Constraint::Row(r) => -qp.b[r],
+                Constraint::Lower(k) => qp.lb[k],
+                Constraint::Upper(k) => -qp.ub[k],
+            };
+            for k in 0..i {
+                v -= self.r[(k, i)] * self.w[k];
+            }
+            self.w[i] = v / self.r[(i, i)];
+        }
+        for i in q..n {
+            self.w[i] = -self.d[i];
+        }
+        self.z.gemv(1.0, &self.j, &self.w, 0.0);
     }
 
     /// Solves the QP; the solution is in `self.z`, the outcome in `self.status`.
@@ -521,7 +536,7 @@ impl ActiveSetSolver {
         if !finite {
             return ActiveSetStatus::NumericalError;
         }
-        if (0..n).any(|i| qp.lb[i] > qp.ub[i]) {
+        if bounds_inconsistent(qp) {
             return ActiveSetStatus::Infeasible;
         }
         if !self.factor(&qp.h) {
@@ -538,6 +553,10 @@ impl ActiveSetSolver {
         loop {
             let Some(p) = self.most_violated(qp) else {
                 self.keep_active_candidates();
+                // NaN compares false with every tolerance: never call a non-finite point solved.
+                if !self.z.iter().all(|v| v.is_finite()) {
+                    return ActiveSetStatus::NumericalError;
+                }
                 return ActiveSetStatus::Solved;
             };
             // Multiplier of p grows from 0; existing ones change along -r.
@@ -597,6 +616,7 @@ impl ActiveSetSolver {
                 if t2 <= t1 {
                     self.add(p);
                     self.mult.push(mult_p);
+                    self.refresh_primal(qp);
                     break;
                 }
                 self.drop_active(l_drop);
@@ -674,6 +694,11 @@ impl BoundFixingSolver {
             return self.status;
         }
         self.inner.trusted_data = true;
+        // Checked here too: a fixed variable never reaches the inner solver's check.
+        if bounds_inconsistent(qp) {
+            self.status = ActiveSetStatus::Infeasible;
+            return self.status;
+        }
         let warm_ok = self.inner.settings.warm_start && self.status == ActiveSetStatus::Solved && self.fixed.len() == n;
         if !warm_ok {
             self.fixed.clear();
@@ -1106,6 +1131,49 @@ mod tests {
         assert_eq!(plain.solve(&qp), ActiveSetStatus::Solved);
         assert!((&bf.z - &plain.z).amax() < 1e-8);
         assert!(bf.z.rows(nx, ns).min() > 1.0, "every slack is in use");
+    }
+
+    #[test]
+    fn fixed_variables_with_ill_conditioned_h_are_not_infeasible() {
+        // lb == ub with H of condition ~1e8: rounding drift in z used to make the opposite
+        // bound look violated (reported Infeasible). Found in review.
+        let mut bad = 0;
+        for seed in 0..200u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let n = 40;
+            let f = DMatrix::from_fn(8, n, |_, _| rng.random_range(-1.0..1.0));
+            let mut qp = DenseQp::default();
+            qp.resize(n, 0);
+            qp.h = f.transpose() * &f + DMatrix::identity(n, n) * 1e-6;
+            qp.g = DVector::from_fn(n, |_, _| rng.random_range(-100.0..100.0));
+            for i in 0..n {
+                (qp.lb[i], qp.ub[i]) = if i % 5 == 0 { (0.3, 0.3) } else { (-1.0, 1.0) };
+            }
+            let mut s = ActiveSetSolver::default();
+            if s.solve(&qp) != ActiveSetStatus::Solved {
+                bad += 1;
+            } else {
+                assert!((0..n).all(|i| s.z[i] >= qp.lb[i] - 1e-9 && s.z[i] <= qp.ub[i] + 1e-9));
+            }
+        }
+        assert_eq!(bad, 0, "z = 0.3 is feasible for every draw");
+    }
+
+    #[test]
+    fn bound_fixing_sees_inconsistent_bounds_of_fixed_variables() {
+        let mut qp = DenseQp::default();
+        qp.resize(2, 0);
+        qp.h = DMatrix::identity(2, 2);
+        qp.g = DVector::from_row_slice(&[10.0, 0.0]);
+        qp.lb[0] = 0.0;
+        qp.ub[0] = 1.0;
+        let mut bf = BoundFixingSolver::default();
+        assert_eq!(bf.solve(&qp), ActiveSetStatus::Solved); // z0 fixed at lb = 0 next time
+        qp.ub[0] = -1.0;
+        assert_eq!(bf.solve(&qp), ActiveSetStatus::Infeasible);
+        qp.ub[0] = 1.0;
+        qp.lb[1] = f64::INFINITY;
+        assert_eq!(ActiveSetSolver::default().solve(&qp), ActiveSetStatus::Infeasible);
     }
 
     #[test]
