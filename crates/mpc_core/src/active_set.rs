@@ -137,6 +137,9 @@ pub struct ActiveSetSolver {
     pub(crate) trusted_data: bool,
 }
 
+/// Adds between recomputations of z from the factors (see `refresh_primal`).
+const REFRESH_EVERY: usize = 8;
+
 /// lb > ub, or a bound no finite value meets (lb = +inf, ub = -inf).
 fn bounds_inconsistent(qp: &DenseQp) -> bool {
     (0..qp.n()).any(|i| qp.lb[i] > qp.ub[i] || qp.lb[i] == f64::INFINITY || qp.ub[i] == f64::NEG_INFINITY)
@@ -430,9 +433,14 @@ impl ActiveSetSolver {
                 self.mult.push(0.0);
             }
         }
-        if self.w.len() != n {
-            self.w = DVector::zeros(n);
-        }
+        self.restore_active_optimum(qp);
+        self.warm_started = self.active.len();
+    }
+
+    /// Moves z to the optimum with the active constraints as equalities and recomputes their
+    /// multipliers from the factors (R u = w1 + J1'g), dropping the most negative until all are
+    /// >= 0: the result is a dual feasible start for the method.
+    fn restore_active_optimum(&mut self, qp: &DenseQp) {
         loop {
             let q = self.active.len();
             self.refresh_primal(qp);
@@ -450,14 +458,14 @@ impl ActiveSetSolver {
                 _ => break,
             }
         }
-        self.warm_started = self.active.len();
     }
 
     /// z = the optimum with the active constraints as equalities, from the factors: in the basis
     /// z = J w the objective is 1/2|w|^2 + (J'g)'w and the active constraints read R'w1 = c_W,
-    /// so w1 = R^-T c_W, w2 = -J2'g. Leaves w in `w` and J'g in `d`. Called after every add:
-    /// the accumulated steps z += t*step drift off the active constraints by rounding (with
-    /// lb == ub the drift makes the opposite bound look violated and the problem "infeasible").
+    /// so w1 = R^-T c_W, w2 = -J2'g. Leaves w in `w` and J'g in `d`. The accumulated steps
+    /// z += t*step drift off the active constraints by rounding (with lb == ub the drift makes the
+    /// opposite bound look violated and the problem "infeasible"), so z is recomputed every
+    /// `REFRESH_EVERY` adds, before declaring the optimum, and before declaring infeasibility.
     fn refresh_primal(&mut self, qp: &DenseQp) {
         let (n, q) = (qp.n(), self.active.len());
         if self.w.len() != n {
@@ -550,8 +558,15 @@ impl ActiveSetSolver {
         }
         self.active_scratch = warm;
 
-        loop {
+        // z came from the factors with no accumulated step since (refresh_primal) when fresh.
+        let (mut fresh, mut adds_since_refresh) = (true, 0usize);
+        'outer: loop {
             let Some(p) = self.most_violated(qp) else {
+                if !fresh {
+                    self.refresh_primal(qp);
+                    fresh = true;
+                    continue;
+                }
                 self.keep_active_candidates();
                 // NaN compares false with every tolerance: never call a non-finite point solved.
                 if !self.z.iter().all(|v| v.is_finite()) {
@@ -599,6 +614,12 @@ impl ActiveSetSolver {
                 let (s_p, _) = self.slack(qp, p);
                 let t2 = if dd > 1e-20 * dnorm2.max(f64::MIN_POSITIVE) { -s_p / dd } else { f64::INFINITY };
                 if !t1.is_finite() && !t2.is_finite() {
+                    if !fresh {
+                        // Possibly rounding: restart from the exact optimum on the active set.
+                        self.restore_active_optimum(qp);
+                        fresh = true;
+                        continue 'outer;
+                    }
                     self.blocking = Some(p);
                     return ActiveSetStatus::Infeasible;
                 }
@@ -608,6 +629,7 @@ impl ActiveSetSolver {
                 }
                 if t2.is_finite() {
                     self.z.axpy(t, &self.step, 1.0);
+                    fresh = false;
                 }
                 for (u, rk) in self.mult.iter_mut().zip(&self.rdir) {
                     *u -= t * rk;
@@ -616,7 +638,11 @@ impl ActiveSetSolver {
                 if t2 <= t1 {
                     self.add(p);
                     self.mult.push(mult_p);
-                    self.refresh_primal(qp);
+                    adds_since_refresh += 1;
+                    if adds_since_refresh >= REFRESH_EVERY {
+                        self.refresh_primal(qp);
+                        (fresh, adds_since_refresh) = (true, 0);
+                    }
                     break;
                 }
                 self.drop_active(l_drop);
