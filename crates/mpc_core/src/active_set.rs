@@ -1203,6 +1203,30 @@ mod tests {
     }
 
     #[test]
+    fn one_solver_across_changing_sizes_and_empty_problems() {
+        // State carried between calls (factors, candidates, fixed set, warm start) must never
+        // leak into a problem of another size.
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let mut bf = BoundFixingSolver::default();
+        let mut plain = ActiveSetSolver::default();
+        for trial in 0..150 {
+            let n = rng.random_range(1..30);
+            let m = if trial % 7 == 0 { 0 } else { rng.random_range(0..60) };
+            let qp = random_qp(&mut rng, n, m, true);
+            for _repeat in 0..2 {
+                assert_eq!(bf.solve(&qp), ActiveSetStatus::Solved, "trial {trial}");
+                assert_kkt_of(&qp, &bf.z, bf.active_set());
+                assert_eq!(plain.solve(&qp), ActiveSetStatus::Solved, "trial {trial}");
+                assert_kkt(&qp, &plain);
+            }
+        }
+        let empty = DenseQp::default();
+        assert_eq!(bf.solve(&empty), ActiveSetStatus::Solved);
+        assert_eq!(bf.z.len(), 0);
+        assert_eq!(plain.solve(&empty), ActiveSetStatus::Solved);
+    }
+
+    #[test]
     fn infeasible_and_nonconvex_are_reported() {
         let mut qp = DenseQp::default();
         qp.resize(2, 2);
