@@ -191,7 +191,8 @@ def test_exception_inside_the_step_gives_the_fallback(linear_model: Any, caplog:
     [({"np": 0}, "np = 0"), ({"nc": 5, "np": 4}, "nc = 5"), ({"beta": -1.0}, "beta"),
      ({"fallback": "warm"}, "fallback"), ({"disturbance": "kalman"}, "disturbance"),
      ({"disturbance_gain": 0.0}, "disturbance_gain"), ({"disturbance_gain": True}, "disturbance_gain = True"),
-     ({"du_max": float("inf")}, "du_max = inf must be a finite"), ({"du_max": True}, "du_max = True")],
+     ({"du_max": float("inf")}, "du_max = inf must be a finite"), ({"du_max": True}, "du_max = True"),
+     ({"qp_method": "osqp"}, "qp_method = .osqp. must be .active_set. or .clarabel.")],
 )
 def test_bad_settings_are_named(kwargs: dict[str, Any], match: str) -> None:
     with pytest.raises(ValueError, match=match):

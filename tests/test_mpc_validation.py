@@ -35,6 +35,9 @@ def step(mpc: LinearMpc, m=None, **kw):
         (dict(alpha=float("nan")), "settings.alpha"),
         (dict(solver=dict(direct_solve_method="mkl")), "settings.solver.direct_solve_method"),
         (dict(solver=dict(static_regularization_constant=-1.0)), "settings.solver.static_regularization_constant = -1"),
+        (dict(solver=dict(method="osqp")), "unknown variant `osqp`, expected `active_set` or `clarabel`"),
+        (dict(solver=dict(active_set_max_iter=0)), "settings.solver.active_set_max_iter = 0"),
+        (dict(solver=dict(active_set_tol_feas=0.0)), "settings.solver.active_set_tol_feas = 0"),
     ],
 )
 def test_bad_settings(settings: dict, message: str) -> None:
