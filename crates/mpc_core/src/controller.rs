@@ -19,9 +19,10 @@
 //!   (`clarabel_on_failure`); both reach the same optimum (tests: against each other and DAQP).
 //! - Cost of a step, criterion (`cargo bench -p mpc_core --bench mpc_step`), 15 heaters,
 //!   nx = 60, Np = 30, Nc = 3, all steps constrained, two linearizations alternating:
-//!   active set 0.27 ms (prediction 0.05, objective 0.05, QP fill 0.03, solve 0.12 ms with two
+//!   active set 0.27 ms (prediction 0.05, objective 0.05, QP fill 0.03, solve 0.13 ms with two
 //!   bound-fixing rounds, because the warm start comes from the other linearization); clarabel
 //!   1.69 ms (14 iterations, ~55% in QDLDL on a dense 45 x 45 block plus ~40 screened output rows).
+//!   Over Np {20, 30, 50} x Nc {2, 3, 5}: active set 0.13-0.79 ms, clarabel 0.54-5.7 ms.
 //! - clarabel's output rows are screened (`screening`, default on): solve with a working set of
 //!   (step, zone) rows, add the worst violated row of each zone, re-solve; an optimum of the
 //!   relaxation that satisfies every row is the optimum of the full problem, so the result is
@@ -33,10 +34,10 @@
 //!   then misses DAQP's optimum by 8e-4 relative on one of the Python agreement tests (limit
 //!   1e-5), so it stays on. Iterative refinement is off (about 1.5x faster; the optimum still
 //!   matches DAQP to 1e-5). Data updates use `update_P/q/A/b` with presolve off.
-//! - 240 heaters, `large_bank(5)`: criterion 26.6 ms per step with the active set (prediction
-//!   ~10 ms, objective ~3.5 ms), 190 ms with clarabel/QDLDL (~110 ms with the `faer` feature).
+//! - 240 heaters, `large_bank(5)`: criterion 28.1 ms per step with the active set (prediction
+//!   ~10 ms, objective ~3.5 ms), 167 ms with clarabel/QDLDL (~110 ms with the `faer` feature).
 //!   In a closed loop (`examples/formulation_quality.rs -- 16 15 200 reduced 5`) the median
-//!   step is 28.6 ms and the slowest 52.9 ms (the steps where heaters leave saturation and the
+//!   step is 31 ms and the slowest 58 ms (the steps where heaters leave saturation and the
 //!   output bounds take over, ~500 add/drop steps).
 //! - Large banks: the dense block is (Nc nu)^2, so `MpcSettings::large_bank(np)` (Nc = 1, bound
 //!   on steps 1, 5, 10, 20, Np) is the formulation for hundreds of heaters; the scaling bench
