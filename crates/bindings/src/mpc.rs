@@ -37,6 +37,33 @@ fn model(
     .map_err(value_error)
 }
 
+/// The per-step arguments of `step` and `condensed_qp`, copied out of numpy.
+struct StepArgs {
+    model: StateSpace,
+    x0: Vec<f64>,
+    u_prev: Vec<f64>,
+    reference: Vec<f64>,
+    disturbance: Option<Vec<f64>>,
+}
+
+impl StepArgs {
+    fn new(
+        model: StateSpace,
+        x0: PyReadonlyArray1<'_, f64>,
+        u_prev: PyReadonlyArray1<'_, f64>,
+        reference: PyReadonlyArray1<'_, f64>,
+        disturbance: Option<PyReadonlyArray1<'_, f64>>,
+    ) -> Self {
+        Self {
+            model,
+            x0: vec1(&x0),
+            u_prev: vec1(&u_prev),
+            reference: vec1(&reference),
+            disturbance: disturbance.as_ref().map(vec1),
+        }
+    }
+}
+
 /// Stateful controller: keeps the QP solver between steps (active-set warm start, or clarabel's
 /// in-place data updates).
 #[pyclass(name = "MpcController", module = "thermorust._core")]
@@ -77,12 +104,10 @@ impl PyMpcController {
         reference: PyReadonlyArray1<'py, f64>,
         disturbance: Option<PyReadonlyArray1<'py, f64>>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let m = model(a, b, c, d, e, f)?;
-        let (x0, u_prev, r) = (vec1(&x0), vec1(&u_prev), vec1(&reference));
-        let dist = disturbance.as_ref().map(vec1);
+        let s = StepArgs::new(model(a, b, c, d, e, f)?, x0, u_prev, reference, disturbance);
         let inner = &mut self.inner;
         let sol = py
-            .detach(|| inner.step(&m, &x0, &u_prev, &r, dist.as_deref()))
+            .detach(|| inner.step(&s.model, &s.x0, &s.u_prev, &s.reference, s.disturbance.as_deref()))
             .map_err(value_error)?;
         let out = PyDict::new(py);
         out.set_item("u", to_py1(py, &sol.u))?;
@@ -119,12 +144,10 @@ impl PyMpcController {
         reference: PyReadonlyArray1<'py, f64>,
         disturbance: Option<PyReadonlyArray1<'py, f64>>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let m = model(a, b, c, d, e, f)?;
-        let (x0, u_prev, r) = (vec1(&x0), vec1(&u_prev), vec1(&reference));
-        let dist = disturbance.as_ref().map(vec1);
+        let s = StepArgs::new(model(a, b, c, d, e, f)?, x0, u_prev, reference, disturbance);
         let qp = self
             .inner
-            .condensed_qp(&m, &x0, &u_prev, &r, dist.as_deref())
+            .condensed_qp(&s.model, &s.x0, &s.u_prev, &s.reference, s.disturbance.as_deref())
             .map_err(value_error)?;
         let out = PyDict::new(py);
         out.set_item("H", to_py2(py, &qp.h))?;
