@@ -299,7 +299,8 @@ impl ActiveSetSolver {
         let min_pivot = 1e-13 * (0..n).map(|k| h[(k, k)].abs()).fold(0.0, f64::max).max(f64::MIN_POSITIVE);
         for k in 0..n {
             let pivot = l[(k, k)];
-            if !(pivot > min_pivot) || !pivot.is_finite() {
+            // Written so that a NaN pivot fails too.
+            if pivot.partial_cmp(&min_pivot) != Some(std::cmp::Ordering::Greater) || !pivot.is_finite() {
                 return false;
             }
             let dkk = pivot.sqrt();
@@ -402,8 +403,8 @@ impl ActiveSetSolver {
 
     /// Makes the constraints of `warm` active (those independent of the ones before them), then
     /// moves to the optimum with them as equalities and drops negative multipliers until all are
-    /// >= 0. The result is the optimum of the QP with only those constraints, the dual feasible
-    /// start the method needs.
+    /// nonnegative. The result is the optimum of the QP with only those constraints, the dual
+    /// feasible start the method needs.
     fn warm_start(&mut self, qp: &DenseQp, warm: &[Constraint]) {
         let n = qp.n();
         for &c in warm {
