@@ -1,5 +1,6 @@
 //! Closed-loop control quality of the full vs the reduced (large-bank) formulation on a linear
-//! plant: `cargo run --release -p mpc_core --example formulation_quality -- ROWS COLS [STEPS] [full|reduced|both] [REDUCED_NP]`.
+//! plant: `cargo run --release -p mpc_core --example formulation_quality -- ROWS COLS [STEPS] [full|reduced|both] [REDUCED_NP] [REDUCED_NC]`
+//! (reduced = `MpcSettings::large_bank(REDUCED_NP)`, with Nc = REDUCED_NC if given).
 //!
 //! Plant: `narx_thermal(rows, cols, 21, 0.2)` (gains skewed by up to +-10%); the controller's
 //! model is the nominal `narx_thermal(rows, cols, 21, 0)`, so offset-free tracking rests on the
@@ -71,6 +72,11 @@ fn main() {
     }
     if which != "full" {
         let np: usize = a.get(4).map_or(30, |v| v.parse().expect("reduced np"));
-        run("reduced", MpcSettings::large_bank(np).unwrap(), rows, cols, steps);
+        let mut s = MpcSettings::large_bank(np).unwrap();
+        if let Some(nc) = a.get(5) {
+            s.nc = nc.parse().expect("reduced nc");
+            s.validate().expect("valid nc");
+        }
+        run("reduced", s, rows, cols, steps);
     }
 }

@@ -49,6 +49,9 @@
 //!     large_bank(20):      mean|e| 11.5 C, never within 2 C
 //!     large_bank(30):      mean|e| 14.9 C, never within 2 C (a held input over a long
 //!                          horizon must keep y_30 <= r, so it heats far too gently)
+//!     large_bank(10), Nc 2: within 2 C after 18 steps but overshoot 1.97 C; Np 20, Nc 2: 1.51 C;
+//!                          Np 20, Nc 3: 0.87 C (the bound holds only on steps 1, 5, 10, 20, so
+//!                          a plan with several moves peaks between them; arguments `reduced NP NC`)
 //!   i.e. with one move the horizon must be short; Np = 5 costs ~50% longer settling. At 240
 //!   heaters large_bank(5) gives mean|e| 4.32 C, within 2 C after 28 steps, overshoot 0.27 C.
 use std::time::Instant;
