@@ -88,6 +88,22 @@ impl DenseQp {
     pub fn m(&self) -> usize {
         self.at.ncols()
     }
+    /// NumericalError for non-finite data (NaN bounds), Infeasible for lb > ub or a bound no
+    /// finite value meets (lb = +inf, ub = -inf).
+    pub fn check(&self) -> Result<(), ActiveSetStatus> {
+        let finite = self.h.iter().chain(self.g.iter()).chain(self.at.iter()).chain(self.b.iter()).all(|v| v.is_finite())
+            && self.lb.iter().chain(self.ub.iter()).all(|v| !v.is_nan());
+        if !finite {
+            return Err(ActiveSetStatus::NumericalError);
+        }
+        let inconsistent = (0..self.n())
+            .any(|i| self.lb[i] > self.ub[i] || self.lb[i] == f64::INFINITY || self.ub[i] == f64::NEG_INFINITY);
+        if inconsistent {
+            return Err(ActiveSetStatus::Infeasible);
+        }
+        Ok(())
+    }
+
     /// Objective 1/2 z'Hz + g'z.
     pub fn objective(&self, z: &DVector<f64>) -> f64 {
         0.5 * z.dot(&(&self.h * z)) + self.g.dot(z)
@@ -133,17 +149,13 @@ pub struct ActiveSetSolver {
     active_scratch: Vec<Constraint>,
     w: DVector<f64>,
     row_slack: DVector<f64>,
-    /// Skip the finite-data check (the caller checked data it derived this QP from).
+    /// Skip the data checks (finite, consistent bounds): the caller checked the problem it
+    /// derived this one from.
     pub(crate) trusted_data: bool,
 }
 
 /// Adds between recomputations of z from the factors (see `refresh_primal`).
 const REFRESH_EVERY: usize = 8;
-
-/// lb > ub, or a bound no finite value meets (lb = +inf, ub = -inf).
-fn bounds_inconsistent(qp: &DenseQp) -> bool {
-    (0..qp.n()).any(|i| qp.lb[i] > qp.ub[i] || qp.lb[i] == f64::INFINITY || qp.ub[i] == f64::NEG_INFINITY)
-}
 
 /// Givens rotation (c, s, h) with [c s; -s c] [a; b] = [h; 0].
 #[inline]
@@ -539,14 +551,10 @@ impl ActiveSetSolver {
         self.row_norm.extend(qp.at.column_iter().map(|c| c.norm().max(f64::MIN_POSITIVE)));
         self.is_active.clear();
         self.is_active.resize(m + 2 * n, false);
-        let finite = self.trusted_data
-            || qp.h.iter().chain(qp.g.iter()).chain(qp.at.iter()).chain(qp.b.iter()).all(|v| v.is_finite())
-            && qp.lb.iter().chain(qp.ub.iter()).all(|v| !v.is_nan());
-        if !finite {
-            return ActiveSetStatus::NumericalError;
-        }
-        if bounds_inconsistent(qp) {
-            return ActiveSetStatus::Infeasible;
+        if !self.trusted_data {
+            if let Err(st) = qp.check() {
+                return st;
+            }
         }
         if !self.factor(&qp.h) {
             return ActiveSetStatus::NotStrictlyConvex;
@@ -714,18 +722,13 @@ impl BoundFixingSolver {
         self.iterations = 0;
         self.rounds = 0;
         self.infeasible_rounds = 0;
-        let finite = qp.h.iter().chain(qp.g.iter()).chain(qp.at.iter()).chain(qp.b.iter()).all(|v| v.is_finite())
-            && qp.lb.iter().chain(qp.ub.iter()).all(|v| !v.is_nan());
-        if !finite {
-            self.status = ActiveSetStatus::NumericalError;
-            return self.status;
+        // Checked on the full problem: a fixed variable never reaches the inner solver, and the
+        // reduced problems are derived from checked data.
+        if let Err(st) = qp.check() {
+            self.status = st;
+            return st;
         }
         self.inner.trusted_data = true;
-        // Checked here too: a fixed variable never reaches the inner solver's check.
-        if bounds_inconsistent(qp) {
-            self.status = ActiveSetStatus::Infeasible;
-            return self.status;
-        }
         let warm_ok = self.inner.settings.warm_start && self.status == ActiveSetStatus::Solved && self.fixed.len() == n;
         if !warm_ok {
             self.fixed.clear();
@@ -854,12 +857,10 @@ impl BoundFixingSolver {
                 return ActiveSetStatus::MaxIterations;
             }
             // Drop the fixed bounds just pushed; keep the reduced active set for the warm start.
-            self.active_full.retain(|(c, _)| matches!(c, Constraint::Row(_)) || {
-                let i = match c {
-                    Constraint::Lower(i) | Constraint::Upper(i) => *i,
-                    Constraint::Row(_) => unreachable!(),
-                };
-                self.fixed[i] == Fixed::Free
+            let fixed = &self.fixed;
+            self.active_full.retain(|(c, _)| match c {
+                Constraint::Row(_) => true,
+                Constraint::Lower(i) | Constraint::Upper(i) => fixed[*i] == Fixed::Free,
             });
         }
     }

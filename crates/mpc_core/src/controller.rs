@@ -206,7 +206,8 @@ impl LinearMpc {
         self.setups
     }
 
-    /// Validates the step inputs, then fills predictions, objective, A (CSC) and b.
+    /// Validates the step inputs, then fills the predictions and the objective (each solver path
+    /// then writes its own constraint data: `fill_constraints` or `fill_dense`).
     fn prepare(
         &mut self,
         model: &StateSpace,
@@ -300,10 +301,9 @@ impl LinearMpc {
             for (q, &(k, i)) in all.iter().enumerate() {
                 let yk = y[(k - 1) * ny + i];
                 let v = if side == 0 {
-                    yk - (reference[i] + s.t_over.get(i))
+                    yk - s.output_upper_limit(reference, i)
                 } else {
-                    let tu = s.t_under.as_ref().map_or(0.0, |t| t.get(i));
-                    (reference[i] - tu) - yk
+                    s.output_lower_limit(reference, i) - yk
                 } - self.z_buf[ndu + slack_off + i];
                 let tol = 1e-7 * (1.0 + reference[i].abs());
                 if v > tol && v > worst[i].0 && work.binary_search(&(k, i)).is_err() {
@@ -520,11 +520,10 @@ impl LinearMpc {
                 a.rows_mut(ndu, nslack).fill(0.0);
                 q.b[col] = if sign > 0.0 {
                     a[ndu + i] = -1.0;
-                    reference[i] + s.t_over.get(i) - y0 + self.phi_c[row]
+                    s.output_upper_limit(reference, i) - y0 + self.phi_c[row]
                 } else {
                     a[ndu + n_su + i] = -1.0;
-                    let tu = s.t_under.as_ref().map_or(0.0, |t| t.get(i));
-                    -(reference[i] - tu) + y0 - self.phi_c[row]
+                    -s.output_lower_limit(reference, i) + y0 - self.phi_c[row]
                 };
                 col += 1;
             }
@@ -715,10 +714,10 @@ impl LinearMpc {
             for i in 0..ny {
                 let yk = y_pred[(k - 1, i)];
                 if lay.upper {
-                    viol = viol.max(yk - (reference[i] + s.t_over.get(i)));
+                    viol = viol.max(yk - s.output_upper_limit(reference, i));
                 }
-                if let Some(tu) = &s.t_under {
-                    viol = viol.max(reference[i] - tu.get(i) - yk);
+                if lay.lower {
+                    viol = viol.max(s.output_lower_limit(reference, i) - yk);
                 }
             }
         }

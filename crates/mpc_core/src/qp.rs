@@ -197,12 +197,10 @@ impl QpLayout {
             }
         }
         for (q, &(k, i)) in self.rows_up.iter().enumerate() {
-            b[self.off_up() + q] = r[i] + s.t_over.get(i) - pred.y0[(k - 1) * ny + i];
+            b[self.off_up() + q] = s.output_upper_limit(r, i) - pred.y0[(k - 1) * ny + i];
         }
-        if let Some(tu) = &s.t_under {
-            for (q, &(k, i)) in self.rows_lo.iter().enumerate() {
-                b[self.off_lo() + q] = -(r[i] - tu.get(i)) + pred.y0[(k - 1) * ny + i];
-            }
+        for (q, &(k, i)) in self.rows_lo.iter().enumerate() {
+            b[self.off_lo() + q] = -s.output_lower_limit(r, i) + pred.y0[(k - 1) * ny + i];
         }
     }
 }

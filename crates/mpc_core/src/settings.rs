@@ -396,6 +396,18 @@ impl MpcSettings {
         Ok(())
     }
 
+    /// Soft upper output bound of zone i: r_i + t_over_i.
+    #[inline]
+    pub fn output_upper_limit(&self, reference: &[f64], i: usize) -> f64 {
+        reference[i] + self.t_over.get(i)
+    }
+
+    /// Soft lower output bound of zone i: r_i - t_under_i (r_i when there is no lower bound).
+    #[inline]
+    pub fn output_lower_limit(&self, reference: &[f64], i: usize) -> f64 {
+        reference[i] - self.t_under.as_ref().map_or(0.0, |t| t.get(i))
+    }
+
     /// The 1-based prediction steps carrying output constraints.
     pub fn constrained_steps(&self) -> Vec<usize> {
         match &self.constraint_steps {
