@@ -20,11 +20,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from thermorust.cli import EXCITATIONS, DEMO_SAMPLES, _parse_overrides, identify, run_scenario
-from thermorust.config import PlantConfig
-from thermorust.metrics import TARGETS
-from thermorust.scenario import load_scenario
-from thermorust.store import RunStore
+from thermorust.cli.app import EXCITATIONS, DEMO_SAMPLES, _parse_overrides, identify, run_scenario
+from thermorust.config.plant import PlantConfig
+from thermorust.analysis.metrics import TARGETS
+from thermorust.config.scenario import load_scenario
+from thermorust.store.run_store import RunStore
 
 COLUMNS = ("avg_error_after_1000s", "max_error_after_1000s", "max_overshoot", "settling_time_s", "step_ms_mean",
            "fallback_steps")

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from thermorust.controller import ControllerSettings, NarxMpcController
-from thermorust.narx import NarxModel
-from thermorust.runner import run_closed_loop
-from thermorust.scenario import load_scenario, simulated_plant
-from thermorust.store import RunStore
+from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
+from thermorust.identification.narx import NarxModel
+from thermorust.experiments.closed_loop import run_closed_loop
+from thermorust.config.scenario import load_scenario, simulated_plant
+from thermorust.store.run_store import RunStore
 
 PAPER_STEP_MS = 90.0
 TARGET_STEP_MS = 1.0
@@ -63,8 +63,8 @@ def main() -> None:
     if args.model:
         model_path = Path(args.model)
     else:
-        from thermorust.cli import identify
-        from thermorust.config import PlantConfig
+        from thermorust.cli.app import identify
+        from thermorust.config.plant import PlantConfig
 
         _, _, _, model_path = identify(PlantConfig.default(), args.samples, 0, tmp, progress=False)
     model = NarxModel.load(model_path)

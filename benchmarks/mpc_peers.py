@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from thermorust.mpc import LinearMpc, MpcSettings, SolverSettings, StateSpaceArrays
+from thermorust.control.mpc.linear import LinearMpc, MpcSettings, SolverSettings, StateSpaceArrays
 
 PAPER_MAP = [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7]
 

@@ -5,7 +5,7 @@
 * SysIdentPy FROLS polynomial NARX, degree 2, one MISO model per zone (own output lags 1..2,
   all heater powers lags 1..2), least squares, AIC order selection among up to --frols-terms terms,
 
-each scored by the same :func:`thermorust.validation.validate` (N-step-ahead, paper measure and
+each scored by the same :func:`thermorust.identification.validation.validate` (N-step-ahead, paper measure and
 MATLAB fit), plus the cost of one evaluate + linearize of the wavelet model in numpy and Rust.
 
     python benchmarks/narx_peers.py --dataset data.npz --json peers.json
@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from thermorust.dataset import Dataset
-from thermorust.narx import FitOptions, NarxModel, fit_narx
-from thermorust.validation import validate
+from thermorust.identification.dataset import Dataset
+from thermorust.identification.narx import FitOptions, NarxModel, fit_narx
+from thermorust.identification.validation import validate
 
 HORIZONS = (1, 10, 30, 50, 80, 100)
 
@@ -120,10 +120,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.dataset:
         ds = Dataset.load(a.dataset)
     else:
-        from thermorust.config import PlantConfig
-        from thermorust.dataset import generate_dataset
-        from thermorust.excitation import prbs_staircase
-        from thermorust.simulator import SimulatedPlant
+        from thermorust.config.plant import PlantConfig
+        from thermorust.identification.dataset import generate_dataset
+        from thermorust.identification.excitation import prbs_staircase
+        from thermorust.plant.simulated import SimulatedPlant
 
         plant = SimulatedPlant(PlantConfig.default(), seed=a.seed)
         ds = generate_dataset(plant, prbs_staircase(plant.n_heaters, seed=a.seed, n_samples=a.samples))

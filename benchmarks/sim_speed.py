@@ -23,8 +23,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from sim_reference import KELVIN, ReferenceCamera, ReferencePlant, zone_means_np  # noqa: E402
 
-from thermorust.config import PlantConfig  # noqa: E402
-from thermorust.simulator import SimulatedPlant  # noqa: E402
+from thermorust.config.plant import PlantConfig  # noqa: E402
+from thermorust.plant.simulated import SimulatedPlant  # noqa: E402
 
 
 def excitation(n: int, n_heaters: int, seed: int = 0) -> np.ndarray:

@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from thermorust.dataset import Dataset
-from thermorust.excitation import prbs_staircase
-from thermorust.narx import FitOptions, fit_narx
+from thermorust.identification.dataset import Dataset
+from thermorust.identification.excitation import prbs_staircase
+from thermorust.identification.narx import FitOptions, fit_narx
 
 Z = 3
 A1, A2 = 1.3, -0.32  # poles 0.97 and 0.33: a 200 s time constant at 6 s

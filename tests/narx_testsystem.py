@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from thermorust.dataset import Dataset
-from thermorust.excitation import prbs_staircase
+from thermorust.identification.dataset import Dataset
+from thermorust.identification.excitation import prbs_staircase
 
 W = np.array([[1.0, 0.35, 0.05], [0.3, 1.0, 0.3], [0.05, 0.35, 1.0]])
 B_DRIVE = 0.0018

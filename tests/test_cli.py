@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from thermorust.cli import main
-from thermorust.metrics import compute_metrics, read_metrics
-from thermorust.store import RunStore, Sample
+from thermorust.cli.app import main
+from thermorust.analysis.metrics import compute_metrics, read_metrics
+from thermorust.store.run_store import RunStore, Sample
 
 
 def _store_with_run(path: Path, n: int = 200, nz: int = 3, nh: int = 3) -> int:
@@ -82,7 +82,7 @@ def test_user_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.Capture
 
 
 def test_an_internal_value_error_is_a_bug_not_a_user_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    import thermorust.cli as cli
+    import thermorust.cli.app as cli
 
     def broken(args: object) -> int:
         raise ValueError("operands could not be broadcast together")
@@ -101,7 +101,7 @@ def test_argparse_rejects_bad_numbers(capsys: pytest.CaptureFixture[str]) -> Non
 
 def _metrics_from_rows(db: Path, run_id: int) -> dict[str, object]:
     """The paper's metrics straight from the store's sample rows (sqlite3 + plain Python), not via
-    thermorust.metrics: a bug there or in RunStore.load_run cannot cancel out."""
+    thermorust.analysis.metrics: a bug there or in RunStore.load_run cannot cancel out."""
     import sqlite3
     import statistics
 
@@ -183,9 +183,9 @@ def test_closed_loop_on_the_simulator_heats_to_the_map_and_settles(tmp_path: Pat
     the loop must reach the map and settle, not just produce files. This seed measured 0.44 C
     overshoot, settling at 390 s and 0.72 C max error at 600 s; the bounds leave margin and are far
     from what a broken loop (wrong timing, wrong sign, saturated or idle heaters) gives."""
-    from thermorust.cli import identify, run_scenario
-    from thermorust.config import PlantConfig
-    from thermorust.scenario import load_scenario
+    from thermorust.cli.app import identify, run_scenario
+    from thermorust.config.plant import PlantConfig
+    from thermorust.config.scenario import load_scenario
 
     config = PlantConfig.default()
     _, model, _, model_path = identify(config, 3000, 0, tmp_path, progress=False)
@@ -219,7 +219,7 @@ def test_simulate_writes_a_csv(tmp_path: Path) -> None:
 
 
 def test_random_level_excitation_is_seeded_bounded_and_held() -> None:
-    from thermorust.excitation import random_levels
+    from thermorust.identification.excitation import random_levels
 
     a = random_levels(4, 3000, seed=7)
     b = random_levels(4, 3000, seed=7)
@@ -240,7 +240,7 @@ def test_random_level_excitation_is_seeded_bounded_and_held() -> None:
 
 
 def test_staircase_follows_the_plant_heater_limit() -> None:
-    from thermorust.excitation import staircase_for_length
+    from thermorust.identification.excitation import staircase_for_length
 
     s = staircase_for_length(3, 1000, seed=2, p_max_w=300.0)
     assert s.powers_w.min() == 0.0 and s.powers_w.max() == 300.0
@@ -263,7 +263,7 @@ def test_report_command_warns_about_a_run_that_never_finished(tmp_path: Path,
 
 
 def test_report_flags_incomplete_runs_and_shows_targets_only_for_paper_sim(tmp_path: Path) -> None:
-    from thermorust.report import run_p_max_w, write_report
+    from thermorust.analysis.report import run_p_max_w, write_report
 
     db = tmp_path / "runs.sqlite"
     with RunStore(db) as store:

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from thermorust.dataset import Dataset, DatasetFileError, generate_dataset, load_datasets
-from thermorust.excitation import prbs_staircase
+from thermorust.identification.dataset import Dataset, DatasetFileError, generate_dataset, load_datasets
+from thermorust.identification.excitation import prbs_staircase
 
 
 def _ds(n: int = 50, seed: int = 0) -> Dataset:

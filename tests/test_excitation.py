@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from thermorust.excitation import prbs_staircase, stage_lower_bounds
+from thermorust.identification.excitation import prbs_staircase, stage_lower_bounds
 
 
 def test_default_is_the_papers_experiment() -> None:

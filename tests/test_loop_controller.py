@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from loop_harness import REF, Z, ModelPlant, arx_step, fit_linear_model
-from thermorust.controller import ControllerSettings, NarxMpcController, make_mpc
+from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController, make_mpc
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def test_solver_failure_falls_back_flagged_and_logged(linear_model: Any, caplog:
     assert not first.fallback and np.max(first.u) > 100.0  # heating: holding it is not "off"
     starved = {**ctrl.settings.to_dict(), "qp_method": "clarabel", "max_iter": 1}  # cannot converge
     ctrl._mpc = make_mpc(ControllerSettings(**starved))
-    with caplog.at_level(logging.WARNING, logger="thermorust.controller"):
+    with caplog.at_level(logging.WARNING, logger="thermorust.control.mpc.narx_mpc"):
         st = ctrl.step(np.full(Z, 22.0), REF)
     assert st.fallback and st.status != "solved"
     assert np.array_equal(st.u, first.u)  # hold_previous: the last applied input
@@ -179,7 +179,7 @@ def test_exception_inside_the_step_gives_the_fallback(linear_model: Any, caplog:
             raise FloatingPointError("singular Jacobian")
 
     ctrl._core = Broken()
-    with caplog.at_level(logging.ERROR, logger="thermorust.controller"):
+    with caplog.at_level(logging.ERROR, logger="thermorust.control.mpc.narx_mpc"):
         st = ctrl.step(np.full(Z, 22.0), REF)
     assert st.fallback and "singular Jacobian" in st.status
     assert np.array_equal(st.u, np.zeros(Z))

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from loop_harness import REF, ModelPlant, fit_linear_model
-from thermorust.controller import ControllerSettings, NarxMpcController
-from thermorust.metrics import compute_metrics
-from thermorust.runner import run_closed_loop
-from thermorust.scenario import Scenario
-from thermorust.store import RunStore
+from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
+from thermorust.analysis.metrics import compute_metrics
+from thermorust.experiments.closed_loop import run_closed_loop
+from thermorust.config.scenario import Scenario
+from thermorust.store.run_store import RunStore
 
 
 @pytest.fixture(scope="module")
@@ -90,10 +90,10 @@ KILLED_RUN = """
 import sys
 sys.path.insert(0, {tests!r})
 import loop_harness as t
-from thermorust.controller import ControllerSettings, NarxMpcController
-from thermorust.runner import run_closed_loop
-from thermorust.scenario import Scenario
-from thermorust.store import RunStore
+from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
+from thermorust.experiments.closed_loop import run_closed_loop
+from thermorust.config.scenario import Scenario
+from thermorust.store.run_store import RunStore
 model = t.fit_linear_model()
 scenario = Scenario(name="long", reference_c=tuple(t.REF), duration_s=60000.0, snapshot_times_s=())
 with RunStore({db!r}) as store:
@@ -250,11 +250,11 @@ TERMINATED_RUN = """
 import sys
 sys.path.insert(0, {tests!r})
 import loop_harness as t
-from thermorust.cli import terminate_on_sigterm
-from thermorust.controller import ControllerSettings, NarxMpcController
-from thermorust.runner import run_closed_loop
-from thermorust.scenario import Scenario
-from thermorust.store import RunStore
+from thermorust.cli.app import terminate_on_sigterm
+from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
+from thermorust.experiments.closed_loop import run_closed_loop
+from thermorust.config.scenario import Scenario
+from thermorust.store.run_store import RunStore
 
 class MarkedPlant(t.ModelPlant):
     def close(self):

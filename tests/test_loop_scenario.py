@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from thermorust.scenario import Scenario, builtin_names, load_scenario
+from thermorust.config.scenario import Scenario, builtin_names, load_scenario
 
 PAPER_SIM = [165.5, 130.3, 118.2, 167.5, 127.6, 117, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167, 136.3, 119.7]
 PAPER_LAB = [83, 66, 51, 84, 70, 55, 85, 75, 56, 85, 71, 54, 83, 66, 53]
@@ -70,7 +70,7 @@ def test_unknown_name_lists_the_shipped_ones() -> None:
 
 
 def test_plant_overrides_and_ambient_reach_the_simulator_config(tmp_path: Path) -> None:
-    from thermorust.scenario import plant_config, simulated_plant
+    from thermorust.config.scenario import plant_config, simulated_plant
 
     body = GOOD.replace("[50.0, 60.0]", "[50.0] ") + "ambient_c = 25.0\n[plant.environment]\nh_top_w_m2k = 7.5\n"
     body = body.replace("reference_c = [50.0] ", "reference_c = " + str([60.0] * 15))

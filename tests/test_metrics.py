@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from thermorust.metrics import METRIC_KEYS, compute_metrics, read_metrics, settling_time, write_metrics
+from thermorust.analysis.metrics import METRIC_KEYS, compute_metrics, read_metrics, settling_time, write_metrics
 
 
 def test_settling_time_is_first_time_after_which_all_zones_stay_in_band() -> None:
@@ -97,7 +97,7 @@ def test_metrics_json_roundtrip_keeps_key_order(tmp_path) -> None:
 
 
 def test_after_1000s_has_one_definition_for_metrics_and_figures() -> None:
-    from thermorust.metrics import late_mask
+    from thermorust.analysis.metrics import late_mask
 
     t = np.array([994.0, 999.9999999, 1000.0, 1006.0])  # a summed 6 s clock may land a hair low
     assert late_mask(t).tolist() == [False, True, True, True]

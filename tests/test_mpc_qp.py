@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from thermorust.mpc import LinearMpc, MpcSettings, SolverSettings, StateSpaceArrays
+from thermorust.control.mpc.linear import LinearMpc, MpcSettings, SolverSettings, StateSpaceArrays
 
 
 def random_model(rng: np.random.Generator, nx: int, nu: int, ny: int, with_d: bool) -> StateSpaceArrays:
@@ -150,7 +150,7 @@ def test_unreachable_bound_uses_slack_reachable_does_not() -> None:
 
 
 def test_closed_loop_offset_free_with_output_disturbance() -> None:
-    from thermorust.mpc import output_disturbance
+    from thermorust.control.mpc.linear import output_disturbance
 
     m = thermal_plant()
     d_true = np.array([4.0, -3.0])

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from thermorust.mpc import LinearMpc, MpcSettings, StateSpaceArrays
+from thermorust.control.mpc.linear import LinearMpc, MpcSettings, StateSpaceArrays
 
 
 def model() -> StateSpaceArrays:

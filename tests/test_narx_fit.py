@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from narx_testsystem import A1, A2, B1, B2, C0, linear_dataset, make_dataset
-from thermorust.dataset import Dataset
-from thermorust.narx import FitOptions, WaveletOptions, fit_narx
-from thermorust.validation import validate
+from thermorust.identification.dataset import Dataset
+from thermorust.identification.narx import FitOptions, WaveletOptions, fit_narx
+from thermorust.identification.validation import validate
 
 
 def _arx_coefficients(model) -> np.ndarray:  # type: ignore[no-untyped-def]

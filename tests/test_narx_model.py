@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from narx_testsystem import linear_dataset, make_dataset
-from thermorust.narx import FitOptions, ModelFileError, NarxModel, WaveletOptions, fit_narx
+from thermorust.identification.narx import FitOptions, ModelFileError, NarxModel, WaveletOptions, fit_narx
 
 
 @pytest.fixture(scope="module", params=["level", "increment"])

@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 
-from thermorust.config import PlantConfig
-from thermorust.dataset import Dataset, generate_dataset
-from thermorust.excitation import prbs_staircase
-from thermorust.narx import FitOptions, NarxModel, WaveletOptions, fit_narx
-from thermorust.simulator import SimulatedPlant
-from thermorust.validation import validate
+from thermorust.config.plant import PlantConfig
+from thermorust.identification.dataset import Dataset, generate_dataset
+from thermorust.identification.excitation import prbs_staircase
+from thermorust.identification.narx import FitOptions, NarxModel, WaveletOptions, fit_narx
+from thermorust.plant.simulated import SimulatedPlant
+from thermorust.identification.validation import validate
 
 
 def test_identify_the_simulator_end_to_end(tmp_path: Path) -> None:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from narx_testsystem import linear_dataset, make_dataset
-from thermorust.narx import FitOptions, WaveletOptions, fit_narx
-from thermorust.validation import correlation, matlab_fit, n_step_predictions, paper_fit, validate, write_validation
+from thermorust.identification.narx import FitOptions, WaveletOptions, fit_narx
+from thermorust.identification.validation import correlation, matlab_fit, n_step_predictions, paper_fit, validate, write_validation
 
 
 def test_fit_measures_closed_form() -> None:
@@ -73,7 +73,7 @@ def test_validate_reports_and_figures(tmp_path: Path) -> None:
 
 
 def test_command_line_fit_and_validate(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
-    from thermorust.cli import main
+    from thermorust.cli.app import main
 
     make_dataset(n_stage=60, noise=0.02, seed=3).save(tmp_path / "exp0.npz")
     make_dataset(n_stage=60, noise=0.02, seed=4).save(tmp_path / "exp1.npz")

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from thermorust.camera import zone_means, zone_rois
-from thermorust.config import PAPER_SIM_REFERENCE_C, PlantConfig
-from thermorust.plant import Plant
-from thermorust.simulator import SimulatedPlant, steady_state_powers
+from thermorust.plant.camera import zone_means, zone_rois
+from thermorust.config.plant import PAPER_SIM_REFERENCE_C, PlantConfig
+from thermorust.plant.protocol import Plant
+from thermorust.plant.simulated import SimulatedPlant, steady_state_powers
 
 
 def test_implements_plant_protocol() -> None:

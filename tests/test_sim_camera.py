@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from thermorust.camera import kelvin_to_counts, zone_means, zone_rois
-from thermorust.config import PlantConfig
-from thermorust.simulator import SimulatedPlant
+from thermorust.plant.camera import kelvin_to_counts, zone_means, zone_rois
+from thermorust.config.plant import PlantConfig
+from thermorust.plant.simulated import SimulatedPlant
 
 K = 273.15
 
@@ -89,7 +89,7 @@ def test_zone_means_rejects_bad_frames() -> None:
 
 
 def test_counts_to_celsius_agrees_with_zone_means_on_the_plant_scale() -> None:
-    from thermorust.camera import counts_to_celsius, zone_means
+    from thermorust.plant.camera import counts_to_celsius, zone_means
 
     cfg = PlantConfig.default().replace(camera={"kelvin_per_count": 0.03})  # 0.02 would saturate Mono14 at 54.5 C
     p = SimulatedPlant(cfg)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from thermorust import _core
-from thermorust.config import PAPER_LAB_REFERENCE_C, PAPER_SIM_REFERENCE_C, PlantConfig
-from thermorust.simulator import SimulatedPlant, steady_state_powers
+from thermorust.config.plant import PAPER_LAB_REFERENCE_C, PAPER_SIM_REFERENCE_C, PlantConfig
+from thermorust.plant.simulated import SimulatedPlant, steady_state_powers
 
 
 def test_python_defaults_equal_rust_defaults() -> None:

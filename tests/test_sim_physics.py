@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from thermorust import _core
-from thermorust.config import PAPER_SIM_REFERENCE_C, PlantConfig
-from thermorust.simulator import SimulatedPlant, steady_state, steady_state_powers
+from thermorust.config.plant import PAPER_SIM_REFERENCE_C, PlantConfig
+from thermorust.plant.simulated import SimulatedPlant, steady_state, steady_state_powers
 
 
 def test_energy_in_minus_out_equals_stored() -> None:

@@ -6,8 +6,8 @@ import pytest
 from sim_reference import KELVIN, ReferenceCamera, ReferencePlant, view_factors, zone_means_np
 
 from thermorust import _core
-from thermorust.config import PlantConfig
-from thermorust.simulator import SimulatedPlant
+from thermorust.config.plant import PlantConfig
+from thermorust.plant.simulated import SimulatedPlant
 
 
 def _start(cfg: PlantConfig, seed: int, sheet_c: float) -> tuple[SimulatedPlant, ReferencePlant]:

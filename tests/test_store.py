@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from thermorust.store import RunStore, Sample, sha256_file
+from thermorust.store.run_store import RunStore, Sample, sha256_file
 
 NZ, NH = 3, 2
 
@@ -100,7 +100,7 @@ WRITER = textwrap.dedent(
     import sys, time
     sys.path.insert(0, {tests!r})
     from test_store import _new_run, _sample
-    from thermorust.store import RunStore
+    from thermorust.store.run_store import RunStore
     store = RunStore({db!r})
     rid = _new_run(store)
     k = 0
@@ -177,7 +177,7 @@ def test_many_processes_opening_one_new_store_at_once_all_succeed(tmp_path: Path
 
     db = tmp_path / "new.sqlite"
     # Every process imports first, then all open the store at the same instant.
-    code = ("import sys, time; from thermorust.store import RunStore\n"
+    code = ("import sys, time; from thermorust.store.run_store import RunStore\n"
             "start = float(sys.argv[2])\n"
             "while time.time() < start: pass\n"
             "with RunStore(sys.argv[1]) as s: s.run_ids()\n")

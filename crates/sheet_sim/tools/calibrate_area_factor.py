@@ -6,8 +6,8 @@ The default 1.4 is the round value above the 15 % headroom line (see tests/test_
 """
 import numpy as np
 
-from thermorust.config import PAPER_SIM_REFERENCE_C, PlantConfig
-from thermorust.simulator import steady_state
+from thermorust.config.plant import PAPER_SIM_REFERENCE_C, PlantConfig
+from thermorust.plant.simulated import steady_state
 
 base = PlantConfig.default()
 print(f"{'area_factor':>11s} {'busiest [W]':>11s} {'least [W]':>10s} {'headroom':>9s}  reachable")

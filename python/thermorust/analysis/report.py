@@ -9,9 +9,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from thermorust.graphics import save_run_figures
-from thermorust.metrics import METRIC_KEYS, PAPER_NARX_MPC, TARGETS, compute_metrics
-from thermorust.store import RunData, RunStore
+from thermorust.analysis.graphics import save_run_figures
+from thermorust.analysis.metrics import METRIC_KEYS, PAPER_NARX_MPC, TARGETS, compute_metrics
+from thermorust.store.run_store import RunData, RunStore
 
 _LABELS = {
     "avg_error_after_1000s": ("average error after 1000 s", "\u00b0C"),
@@ -98,7 +98,7 @@ PAPER_ZONE1_FIT = {1: 98.58, 10: 97.59, 30: 94.41, 50: 91.47, 80: 87.78, 100: 85
 
 
 def _validation_section(validation: dict[str, Any]) -> list[str]:
-    """N-step-ahead fits of the NARX validation (thermorust.validation) beside the paper's zone 1."""
+    """N-step-ahead fits of the NARX validation (thermorust.identification.validation) beside the paper's zone 1."""
     out = ["## Model validation (NARX, held-out test segment)", ""]
     n_step = validation.get("n_step")
     summary = validation.get("summary")

@@ -111,7 +111,7 @@ def _positive_float(name: str):
 
 
 def _plant_config(path: str | None) -> Any:
-    from thermorust.config import PlantConfig
+    from thermorust.config.plant import PlantConfig
 
     if path is None:
         return PlantConfig.default()
@@ -122,7 +122,7 @@ def _plant_config(path: str | None) -> Any:
 
 
 def _load_model(path: str) -> Any:
-    from thermorust.narx import NarxModel
+    from thermorust.identification.narx import NarxModel
 
     if not Path(path).is_file():
         raise CliError(f"--model {path!r}: no such file")
@@ -131,7 +131,7 @@ def _load_model(path: str) -> Any:
 
 
 def _load_dataset(path: str) -> Any:
-    from thermorust.dataset import Dataset
+    from thermorust.identification.dataset import Dataset
 
     if not Path(path).is_file():
         raise CliError(f"--dataset {path!r}: no such file")
@@ -140,7 +140,7 @@ def _load_dataset(path: str) -> Any:
 
 
 def _open_store(path: str, must_exist: bool = False) -> Any:
-    from thermorust.store import RunStore
+    from thermorust.store.run_store import RunStore
 
     if must_exist and not Path(path).is_file():
         raise CliError(f"--store {path!r}: no such run store (run `thermorust run` first)")
@@ -159,10 +159,10 @@ def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: b
     experiments of n_samples / 2 each, fitted together without joining them). Returns
     (dataset used for validation, model, dataset path, model path).
     """
-    from thermorust.dataset import generate_dataset
-    from thermorust.excitation import random_levels, staircase_for_length
-    from thermorust.narx import FitOptions, fit_narx
-    from thermorust.simulator import SimulatedPlant
+    from thermorust.identification.dataset import generate_dataset
+    from thermorust.identification.excitation import random_levels, staircase_for_length
+    from thermorust.identification.narx import FitOptions, fit_narx
+    from thermorust.plant.simulated import SimulatedPlant
 
     if excitation not in EXCITATIONS:  # argparse checks the CLI's choices; this guards Python callers
         raise ValueError(f"excitation = {excitation!r}; allowed: {', '.join(EXCITATIONS)}")
@@ -203,9 +203,9 @@ def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: b
 def run_scenario(scenario: Any, model: Any, model_path: str | Path, store: Any, *, config: Any = None,
                  overrides: dict[str, Any] | None = None, progress: bool = True) -> Any:
     """One closed loop of ``scenario`` on the simulator with the NARX-MPC controller."""
-    from thermorust.controller import ControllerSettings, NarxMpcController
-    from thermorust.runner import check_compatible, run_closed_loop
-    from thermorust.scenario import simulated_plant
+    from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
+    from thermorust.experiments.closed_loop import check_compatible, run_closed_loop
+    from thermorust.config.scenario import simulated_plant
 
     with _user_input(f"scenario {scenario.name!r} [plant]"):
         plant = simulated_plant(scenario, config)
@@ -225,8 +225,8 @@ def run_scenario(scenario: Any, model: Any, model_path: str | Path, store: Any, 
 
 def write_run_outputs(store: Any, run_id: int, out_dir: Path, validation: dict[str, Any] | None = None) -> Path:
     """metrics.json (recomputed from the store) and report.md + figures."""
-    from thermorust.metrics import write_metrics
-    from thermorust.report import run_metrics, write_report
+    from thermorust.analysis.metrics import write_metrics
+    from thermorust.analysis.report import run_metrics, write_report
 
     run = store.load_run(run_id)
     metrics = run_metrics(run)
@@ -238,7 +238,7 @@ def write_run_outputs(store: Any, run_id: int, out_dir: Path, validation: dict[s
 
 # ----------------------------------------------------------------------------- commands
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from thermorust.simulator import SimulatedPlant
+    from thermorust.plant.simulated import SimulatedPlant
 
     config = _plant_config(args.config)
     n = int(round(args.duration / args.sample_time))
@@ -265,7 +265,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    from thermorust.narx import FitOptions, WaveletOptions, fit_narx
+    from thermorust.identification.narx import FitOptions, WaveletOptions, fit_narx
 
     datasets = [_load_dataset(path) for path in args.datasets]
     wavelet = {k: v for k, v in (("max_units", args.units), ("nonlinear_dims", args.nonlinear_dims)) if v is not None}
@@ -283,7 +283,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from thermorust.validation import validate, write_validation
+    from thermorust.identification.validation import validate, write_validation
 
     model = _load_model(args.model)
     dataset = _load_dataset(args.dataset)
@@ -297,7 +297,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from thermorust.scenario import load_scenario
+    from thermorust.config.scenario import load_scenario
 
     with _user_input(f"scenario {args.scenario!r}"):
         scenario = load_scenario(args.scenario)
@@ -352,9 +352,9 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from thermorust.config import PlantConfig
-    from thermorust.scenario import load_scenario
-    from thermorust.validation import validate, write_validation
+    from thermorust.config.plant import PlantConfig
+    from thermorust.config.scenario import load_scenario
+    from thermorust.identification.validation import validate, write_validation
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -444,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--lags", type=_positive_int("--lags"), nargs=2, default=(2, 2), metavar=("NA", "NB"),
                     help="output and input lags (default 2 2, the paper's)")
     sp.add_argument("--units", type=_positive_int("--units"),
-                    help="most wavelet units per zone (default: thermorust.narx.WaveletOptions.max_units)")
+                    help="most wavelet units per zone (default: thermorust.identification.narx.WaveletOptions.max_units)")
     sp.add_argument("--nonlinear-dims", type=_positive_int("--nonlinear-dims"),
                     help="principal directions the units see (default: WaveletOptions.nonlinear_dims)")
     sp.add_argument("--refine", type=int, default=0, help="least-squares refinement evaluations per zone (default 0: off)")

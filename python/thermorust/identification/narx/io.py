@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from thermorust.narx.model import NarxModel
-from thermorust.narx.wavenet import OutputFunction, UnitSet
+from thermorust.identification.narx.model import NarxModel
+from thermorust.identification.narx.wavenet import OutputFunction, UnitSet
 
 FORMAT = "thermorust.narx"
 VERSION = 1

@@ -1,6 +1,6 @@
 """Figures of a closed-loop run, laid out like the paper's (Figs. of section VI).
 
-Every function takes arrays (or a :class:`~thermorust.store.RunData`) and returns a matplotlib
+Every function takes arrays (or a :class:`~thermorust.store.run_store.RunData`) and returns a matplotlib
 ``Figure``; :func:`save_run_figures` writes the set as PNG. The non-interactive Agg backend is used
 so reports render on headless lab PCs and CI.
 """
@@ -17,8 +17,8 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from thermorust.metrics import late_mask  # noqa: E402
-from thermorust.store import RunData  # noqa: E402
+from thermorust.analysis.metrics import late_mask  # noqa: E402
+from thermorust.store.run_store import RunData  # noqa: E402
 
 
 def _colors(n: int) -> list[tuple[float, float, float, float]]:

@@ -204,7 +204,7 @@ class ControllerSettings:
 
 
 class NarxMpcController:
-    """The paper's controller on a :class:`thermorust.narx.NarxModel`.
+    """The paper's controller on a :class:`thermorust.identification.narx.NarxModel`.
 
     ``reset(y0)`` before the first step (the plant is taken at rest: past outputs = y0, past
     inputs = 0); then ``step(y, reference)`` once per sample returns the :class:`ControlStep`.
@@ -392,8 +392,8 @@ def _rust_or_python(model: Any) -> Any:
 
 
 def make_mpc(settings: ControllerSettings) -> Any:
-    """The MPC part: :class:`thermorust.mpc.LinearMpc` (Rust core, keeps its QP solver between
+    """The MPC part: :class:`thermorust.control.mpc.linear.LinearMpc` (Rust core, keeps its QP solver between
     steps). The output disturbance is already in the xi-model's affine term, so none is passed."""
-    from thermorust.mpc import LinearMpc, MpcSettings
+    from thermorust.control.mpc.linear import LinearMpc, MpcSettings
 
     return LinearMpc(MpcSettings.from_dict(settings.mpc_settings()))

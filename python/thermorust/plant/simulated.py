@@ -1,4 +1,4 @@
-"""The simulated plant: the Rust sheet/heater/camera model behind the :class:`~thermorust.plant.Plant` interface."""
+"""The simulated plant: the Rust sheet/heater/camera model behind the :class:`~thermorust.plant.protocol.Plant` interface."""
 from __future__ import annotations
 
 from typing import Any
@@ -7,8 +7,8 @@ import numpy as np
 import numpy.typing as npt
 
 from thermorust import _core
-from thermorust.camera import zone_means
-from thermorust.config import PlantConfig
+from thermorust.plant.camera import zone_means
+from thermorust.config.plant import PlantConfig
 
 
 def _powers_1d(powers_w: npt.ArrayLike, n: int) -> npt.NDArray[np.float64]:

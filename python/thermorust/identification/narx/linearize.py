@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:
-    from thermorust.narx.model import NarxModel
+    from thermorust.identification.narx.model import NarxModel
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from thermorust import _core
-from thermorust.config import PlantConfig
+from thermorust.config.plant import PlantConfig
 
 KELVIN = 273.15
 

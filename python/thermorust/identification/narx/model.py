@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from thermorust.narx.wavenet import OutputFunction
+from thermorust.identification.narx.wavenet import OutputFunction
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -213,25 +213,25 @@ class NarxModel:
 
     # ---------------------------------------------------------- linearization
     def linearize(self, regressor: npt.ArrayLike) -> tuple[FloatArray, ...]:
-        """Affine state-space model at X_op: see :func:`thermorust.narx.linearize.linearize`."""
-        from thermorust.narx.linearize import linearize
+        """Affine state-space model at X_op: see :func:`thermorust.identification.narx.linearize.linearize`."""
+        from thermorust.identification.narx.linearize import linearize
 
         return linearize(self, regressor)
 
     # ---------------------------------------------------------------- files
     def to_dict(self) -> dict[str, Any]:
-        from thermorust.narx.io import model_to_dict
+        from thermorust.identification.narx.io import model_to_dict
 
         return model_to_dict(self)
 
     def to_json(self) -> str:
-        from thermorust.narx.io import model_to_json
+        from thermorust.identification.narx.io import model_to_json
 
         return model_to_json(self)
 
     @staticmethod
     def from_json(text: str) -> "NarxModel":
-        from thermorust.narx.io import model_from_json
+        from thermorust.identification.narx.io import model_from_json
 
         return model_from_json(text)
 
@@ -240,7 +240,7 @@ class NarxModel:
 
     @staticmethod
     def load(path: str | Path) -> "NarxModel":
-        from thermorust.narx.io import model_from_json
+        from thermorust.identification.narx.io import model_from_json
 
         return model_from_json(Path(path).read_text(encoding="utf-8"), source=str(path))
 

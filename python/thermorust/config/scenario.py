@@ -15,7 +15,7 @@ map run on the simulator); users write their own files with the same schema::
                                                # those within duration_s)
     seed = 0                     # simulator noise seed
 
-    [plant]                      # optional: overrides of thermorust.config.PlantConfig keys
+    [plant]                      # optional: overrides of thermorust.config.plant.PlantConfig keys
     [controller]                 # optional: overrides of ControllerSettings fields
 
 Unknown keys and impossible values raise ``ValueError`` naming the key, the value and what is
@@ -214,7 +214,7 @@ def _validate(s: Scenario) -> None:
         raise ValueError(f"seed = {s.seed!r} must be a non-negative integer")
     if not isinstance(s.controller, dict):
         raise ValueError(f"[controller] must be a table, got {s.controller!r}")
-    from thermorust.controller import ControllerSettings
+    from thermorust.control.mpc.narx_mpc import ControllerSettings
 
     try:  # checked here so that the error names the scenario file, not the run
         ControllerSettings.from_dict(s.controller)
@@ -224,7 +224,7 @@ def _validate(s: Scenario) -> None:
 
 def builtin_names() -> list[str]:
     """Names of the scenarios shipped with the package."""
-    folder = resources.files("thermorust") / "scenarios"
+    folder = resources.files("thermorust.config") / "scenarios"
     return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
@@ -237,7 +237,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     names = builtin_names()
     if text not in names:
         raise ValueError(f"scenario {text!r} is neither a shipped scenario {names} nor an existing .toml file")
-    resource = resources.files("thermorust") / "scenarios" / f"{text}.toml"
+    resource = resources.files("thermorust.config") / "scenarios" / f"{text}.toml"
     data = tomllib.loads(resource.read_text(encoding="utf-8"))
     return Scenario.from_dict(data, source=f"shipped scenario {text!r}")
 
@@ -260,7 +260,7 @@ def _deep_merge(base: dict[str, Any], overrides: dict[str, Any], where: str) -> 
 def plant_config(scenario: Scenario, base: Any = None) -> Any:
     """The simulator configuration of a scenario: ``base`` (default: the nominal plant) with the
     scenario's [plant] overrides and its ambient temperature."""
-    from thermorust.config import PlantConfig
+    from thermorust.config.plant import PlantConfig
 
     base = PlantConfig.default() if base is None else base
     data = _deep_merge(base.to_dict(), scenario.plant, "")
@@ -272,7 +272,7 @@ def plant_config(scenario: Scenario, base: Any = None) -> Any:
 
 
 def simulated_plant(scenario: Scenario, base: Any = None) -> Any:
-    """A fresh :class:`thermorust.simulator.SimulatedPlant` for the scenario (its seed)."""
-    from thermorust.simulator import SimulatedPlant
+    """A fresh :class:`thermorust.plant.simulated.SimulatedPlant` for the scenario (its seed)."""
+    from thermorust.plant.simulated import SimulatedPlant
 
     return SimulatedPlant(plant_config(scenario, base), seed=scenario.seed)

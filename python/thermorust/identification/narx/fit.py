@@ -2,7 +2,7 @@
 
 Each experiment contributes regressors built from its own samples only (no regressor ever spans
 two experiments). Training uses the first ``train_fraction`` of every experiment, so the
-held-out tail is what :func:`thermorust.validation.validate` tests on.
+held-out tail is what :func:`thermorust.identification.validation.validate` tests on.
 """
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from typing import Any, Protocol, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from thermorust.narx.model import TARGETS, NarxModel, build_regressors
-from thermorust.narx.wavenet import (
+from thermorust.identification.narx.model import TARGETS, NarxModel, build_regressors
+from thermorust.identification.narx.wavenet import (
     OutputFunction,
     UnitSet,
     WaveletOptions,
@@ -28,7 +28,7 @@ FloatArray = npt.NDArray[np.float64]
 
 
 class Experiment(Protocol):
-    """What the fit needs from a dataset (thermorust.dataset.Dataset satisfies it)."""
+    """What the fit needs from a dataset (thermorust.identification.dataset.Dataset satisfies it)."""
 
     @property
     def inputs_w(self) -> FloatArray: ...
@@ -155,7 +155,7 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
         )
         f = OutputFunction(float(coef[0]), basis.r.copy(), basis.p.copy(), coef[1:npl].copy(), basis.q_mat.copy(), s_units, w_units)
         if opts.refine_iterations and f.n_units:
-            from thermorust.narx.refine import refine_output
+            from thermorust.identification.narx.refine import refine_output
 
             f = refine_output(f, xs, targ[:, j], opts.refine_iterations)
         resid = f.evaluate(xs) - targ[:, j]

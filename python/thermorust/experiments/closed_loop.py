@@ -1,6 +1,6 @@
 """The closed-loop runner: plant <-> controller at the scenario's sample time, logged to a run store.
 
-The runner knows only the :class:`~thermorust.plant.Plant` protocol, so the same code drives the
+The runner knows only the :class:`~thermorust.plant.protocol.Plant` protocol, so the same code drives the
 simulator and the lab rig. Timing per sample k (t_k = k * Ts):
 
 1. read the zone temperatures y_k through the camera path (``plant.zone_temperatures()``);
@@ -20,12 +20,12 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from thermorust.camera import counts_to_celsius
-from thermorust.controller import ControlStep
-from thermorust.metrics import compute_metrics
-from thermorust.plant import Plant
-from thermorust.scenario import Scenario
-from thermorust.store import RunStore, Sample
+from thermorust.plant.camera import counts_to_celsius
+from thermorust.control.mpc.narx_mpc import ControlStep
+from thermorust.analysis.metrics import compute_metrics
+from thermorust.plant.protocol import Plant
+from thermorust.config.scenario import Scenario
+from thermorust.store.run_store import RunStore, Sample
 
 log = logging.getLogger(__name__)
 

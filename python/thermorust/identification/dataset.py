@@ -11,7 +11,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from thermorust.excitation import Excitation
+from thermorust.identification.excitation import Excitation
 
 SCHEMA = "thermorust.dataset"
 SCHEMA_VERSION = 1
@@ -134,7 +134,7 @@ def generate_dataset(plant: Any, excitation: Excitation, *, plant_seed: int | No
     """Run the excitation on a plant and record the camera zone temperatures.
 
     A plant with ``run_sequence`` (the simulator) runs the whole sequence in Rust; any other
-    :class:`thermorust.plant.Plant` is driven sample by sample (measure, then apply).
+    :class:`thermorust.plant.protocol.Plant` is driven sample by sample (measure, then apply).
     ``plant_seed`` is recorded in the file (default: the plant's ``seed`` attribute, else -1).
     """
     u = np.asarray(excitation.powers_w, dtype=np.float64)

@@ -7,7 +7,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
 
-from thermorust.narx.wavenet import OutputFunction, UnitSet
+from thermorust.identification.narx.wavenet import OutputFunction, UnitSet
 
 FloatArray = npt.NDArray[np.float64]
 

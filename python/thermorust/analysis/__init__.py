@@ -1,0 +1,1 @@
+"""Read-only consumers of the run store: metrics, reports and figures."""

@@ -1,0 +1,1 @@
+"""Controllers: the Controller protocol and ControlStep record, NARX-MPC (``mpc/``) and baselines."""

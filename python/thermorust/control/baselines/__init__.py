@@ -1,0 +1,1 @@
+"""Baseline controllers on the same Controller protocol (decentralized PI, learned policies)."""

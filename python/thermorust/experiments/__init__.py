@@ -1,0 +1,1 @@
+"""Experiments: the closed-loop runner and the identify -> fit -> validate -> run -> report pipeline."""

@@ -1,0 +1,1 @@
+"""System identification: excitation experiments, datasets, the NARX model and its validation."""
