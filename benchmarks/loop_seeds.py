@@ -20,7 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from thermorust.cli.app import EXCITATIONS, DEMO_SAMPLES, _parse_overrides, identify, run_scenario
+from thermorust.config.overrides import parse_overrides
+from thermorust.experiments.pipeline import DEMO_SAMPLES, EXCITATIONS, identify, run_scenario
 from thermorust.config.plant import PlantConfig
 from thermorust.analysis.metrics import TARGETS
 from thermorust.config.scenario import load_scenario
@@ -44,7 +45,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")
     ap.add_argument("--json", help="write every row to this JSON file")
     args = ap.parse_args()
-    overrides = _parse_overrides(args.set)
+    overrides = parse_overrides(args.set)
     config = PlantConfig.default()
     scenario = load_scenario(args.scenario)
     tmp = Path(tempfile.mkdtemp(prefix="thermorust-seeds-"))
@@ -56,7 +57,8 @@ def main() -> None:
         for seed in args.seeds:
             t0 = time.perf_counter()
             out = tmp / f"{kind}-{seed}"
-            _, model, _, model_path = identify(config, args.samples, seed, out, excitation=kind, progress=False)
+            ident = identify(config, args.samples, seed, out, excitation=kind)
+            model, model_path = ident.model, ident.model_path
             with RunStore(out / "runs.sqlite") as store:
                 res = run_scenario(scenario, model, model_path, store, config=config, overrides=overrides,
                                    progress=False)

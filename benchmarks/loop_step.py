@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
+from thermorust.config.controller import ControllerSettings
+from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.identification.narx import NarxModel
 from thermorust.experiments.closed_loop import run_closed_loop
 from thermorust.config.scenario import load_scenario, simulated_plant
@@ -63,10 +64,10 @@ def main() -> None:
     if args.model:
         model_path = Path(args.model)
     else:
-        from thermorust.cli.app import identify
+        from thermorust.experiments.pipeline import identify
         from thermorust.config.plant import PlantConfig
 
-        _, _, _, model_path = identify(PlantConfig.default(), args.samples, 0, tmp, progress=False)
+        model_path = identify(PlantConfig.default(), args.samples, 0, tmp).model_path
     model = NarxModel.load(model_path)
     scenario = load_scenario("paper-sim")
     qp_method = args.qp_method

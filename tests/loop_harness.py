@@ -14,6 +14,7 @@ import numpy as np
 from thermorust.identification.dataset import Dataset
 from thermorust.identification.excitation import prbs_staircase
 from thermorust.identification.narx import FitOptions, fit_narx
+from thermorust.plant.protocol import PlantBase
 
 Z = 3
 A1, A2 = 1.3, -0.32  # poles 0.97 and 0.33: a 200 s time constant at 6 s
@@ -37,7 +38,7 @@ def fit_linear_model() -> Any:
     return fit_narx(Dataset(u, y, 6.0), FitOptions(nonlinear=False, train_fraction=1.0))
 
 
-class ModelPlant:
+class ModelPlant(PlantBase):
     """Plant protocol on top of a NARX model: T(t+1) = F(X_{t+1}) + bias (whole samples only)."""
 
     def __init__(self, model: Any, bias: np.ndarray | None = None, ts: float = 6.0) -> None:
@@ -86,11 +87,5 @@ class ModelPlant:
         self._cmd = np.zeros(self.n_heaters)
         self.applied.append(self._cmd)
         self.closed += 1
-
-    def __enter__(self) -> "ModelPlant":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 

@@ -183,12 +183,13 @@ def test_closed_loop_on_the_simulator_heats_to_the_map_and_settles(tmp_path: Pat
     the loop must reach the map and settle, not just produce files. This seed measured 0.44 C
     overshoot, settling at 390 s and 0.72 C max error at 600 s; the bounds leave margin and are far
     from what a broken loop (wrong timing, wrong sign, saturated or idle heaters) gives."""
-    from thermorust.cli.app import identify, run_scenario
+    from thermorust.experiments.pipeline import identify, run_scenario
     from thermorust.config.plant import PlantConfig
     from thermorust.config.scenario import load_scenario
 
     config = PlantConfig.default()
-    _, model, _, model_path = identify(config, 3000, 0, tmp_path, progress=False)
+    ident = identify(config, 3000, 0, tmp_path)
+    model, model_path = ident.model, ident.model_path
     scenario = load_scenario("paper-sim").with_overrides(duration_s=600.0)
     db = tmp_path / "runs.sqlite"
     with RunStore(db) as store:

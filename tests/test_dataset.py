@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from thermorust.plant.protocol import PlantBase
+
 from thermorust.identification.dataset import Dataset, DatasetFileError, generate_dataset, load_datasets
 from thermorust.identification.excitation import prbs_staircase
 
@@ -61,8 +63,8 @@ def test_invalid_contents_rejected() -> None:
         Dataset(np.zeros((5, 2)), np.zeros((5, 2)), 6.0, plant_config_json="{bad")
 
 
-class _FirstOrderPlant:
-    """Sample-by-sample plant (no run_sequence): T+ = T + 0.1 (21 + 0.1 P - T) per 6 s."""
+class _FirstOrderPlant(PlantBase):
+    """Sample-by-sample plant (no run_sequence capability): T+ = T + 0.1 (21 + 0.1 P - T) per 6 s."""
 
     n_heaters = 2
     n_zones = 2
@@ -90,6 +92,7 @@ def test_generate_on_a_sample_by_sample_plant_follows_the_timing_convention() ->
     # y[k+1] depends on u[k] (measured before u[k+1] is applied)
     assert np.allclose(y[1:], y[:-1] + 0.1 * (21.0 + 0.1 * u[:-1] - y[:-1]))
     assert json.loads(ds.excitation_json)["seed"] == 3
+    assert ds.plant_seed == -1 and json.loads(ds.plant_config_json) == {}  # a plant without seed or configuration
 
 
 def test_generate_rejects_out_of_range_excitation() -> None:

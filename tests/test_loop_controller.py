@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from loop_harness import REF, Z, ModelPlant, arx_step, fit_linear_model
-from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController, make_mpc
+from thermorust.config.controller import ControllerSettings
+from thermorust.control.mpc.narx_mpc import NarxMpcController, make_mpc
 
 
 @pytest.fixture(scope="module")
@@ -47,11 +48,11 @@ def test_fitted_linear_model_is_the_arx_system(linear_model: Any) -> None:
 def test_one_step_prediction_equals_the_next_measurement(linear_model: Any) -> None:
     ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
     ys, us, steps = _loop(ctrl, ModelPlant(linear_model), 60)
-    preds = np.array([s.predicted_c for s in steps[:-1]])
+    preds = np.array([s.signals["predicted_c"] for s in steps[:-1]])
     assert np.max(np.abs(preds - ys[1:])) < 1e-6
     assert all(not s.fallback and s.status == "solved" for s in steps)
     assert np.all(us >= 0) and np.all(us <= 500)
-    assert np.max(np.abs(np.array([s.disturbance_c for s in steps]))) < 1e-6  # plant == model
+    assert np.max(np.abs(np.array([s.signals["disturbance_c"] for s in steps]))) < 1e-6  # plant == model
 
 
 def test_constant_bias_is_removed_by_the_disturbance_estimate(linear_model: Any) -> None:
@@ -59,7 +60,7 @@ def test_constant_bias_is_removed_by_the_disturbance_estimate(linear_model: Any)
     plant = ModelPlant(linear_model, bias)
     ys, _, steps = _loop(NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)), plant, 200)
     assert np.max(np.abs(ys[-20:] - REF)) < 0.05
-    assert steps[-1].disturbance_c == pytest.approx(bias, abs=1e-6)
+    assert steps[-1].signals["disturbance_c"] == pytest.approx(bias, abs=1e-6)
     ys_none, _, _ = _loop(NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, disturbance="none")),
                           plant, 200)
     assert np.max(np.abs(ys_none[-20:] - REF)) > 0.15  # without it the bias shows as an offset
@@ -83,7 +84,7 @@ def test_solver_failure_falls_back_flagged_and_logged(linear_model: Any, caplog:
     first = ctrl.step(np.full(Z, 21.0), REF)
     assert not first.fallback and np.max(first.u) > 100.0  # heating: holding it is not "off"
     starved = {**ctrl.settings.to_dict(), "qp_method": "clarabel", "max_iter": 1}  # cannot converge
-    ctrl._mpc = make_mpc(ControllerSettings(**starved))
+    ctrl.mpc = make_mpc(ControllerSettings(**starved))
     with caplog.at_level(logging.WARNING, logger="thermorust.control.mpc.narx_mpc"):
         st = ctrl.step(np.full(Z, 22.0), REF)
     assert st.fallback and st.status != "solved"
@@ -107,7 +108,7 @@ class _NanModel:
 
 def test_one_nan_from_the_model_does_not_stop_the_controller(linear_model: Any) -> None:
     ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
-    ctrl._core = wrapped = _NanModel(ctrl._core)
+    ctrl.narx = wrapped = _NanModel(ctrl.narx)
     plant = ModelPlant(linear_model, bias=np.array([0.4, -0.3, 0.2]))
     plant.reset()
     ctrl.reset(plant.zone_temperatures())
@@ -119,17 +120,17 @@ def test_one_nan_from_the_model_does_not_stop_the_controller(linear_model: Any) 
         plant.apply(st.u)
         plant.advance(6.0)
     assert steps[10].fallback and "non-finite" in steps[10].status
-    assert np.all(np.isfinite(steps[10].disturbance_c))  # the estimate kept its last finite value
-    assert np.array_equal(steps[10].disturbance_c, steps[9].disturbance_c)
+    assert np.all(np.isfinite(steps[10].signals["disturbance_c"]))  # the estimate kept its last finite value
+    assert np.array_equal(steps[10].signals["disturbance_c"], steps[9].signals["disturbance_c"])
     assert not any(s.fallback for s in steps[11:])  # recovered at the next sample
-    assert all(np.all(np.isfinite(s.disturbance_c)) and np.all(np.isfinite(s.u)) for s in steps)
+    assert all(np.all(np.isfinite(s.signals["disturbance_c"])) and np.all(np.isfinite(s.u)) for s in steps)
 
 
 def test_a_non_finite_solver_output_gives_the_fallback(linear_model: Any) -> None:
     ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
     ctrl.reset(np.full(Z, 21.0))
     first = ctrl.step(np.full(Z, 21.0), REF)
-    real = ctrl._mpc
+    real = ctrl.mpc
 
     class NanSolver:
         def step(self, *args: Any) -> Any:
@@ -138,10 +139,10 @@ def test_a_non_finite_solver_output_gives_the_fallback(linear_model: Any) -> Non
             res = real.step(*args)
             return dataclasses.replace(res, u=np.full(Z, np.nan))
 
-    ctrl._mpc = NanSolver()
+    ctrl.mpc = NanSolver()
     st = ctrl.step(np.full(Z, 22.0), REF)
     assert st.fallback and "non-finite input" in st.status and np.array_equal(st.u, first.u)
-    ctrl._mpc = real
+    ctrl.mpc = real
     assert not ctrl.step(np.full(Z, 22.5), REF).fallback
 
 
@@ -150,8 +151,8 @@ def test_repeated_fallbacks_end_in_all_heaters_off(linear_model: Any) -> None:
     ctrl.reset(np.full(Z, 21.0))
     first = ctrl.step(np.full(Z, 21.0), REF)
     assert np.max(first.u) > 100.0
-    wrapped = _NanModel(ctrl._core)
-    ctrl._core = wrapped
+    wrapped = _NanModel(ctrl.narx)
+    ctrl.narx = wrapped
     wrapped.nan = True
     held = [ctrl.step(np.full(Z, 22.0), REF) for _ in range(5)]
     assert all(s.fallback for s in held)
@@ -165,7 +166,7 @@ def test_repeated_fallbacks_end_in_all_heaters_off(linear_model: Any) -> None:
         ControllerSettings(max_consecutive_fallbacks=0)
 
 
-def test_exception_inside_the_step_gives_the_fallback(linear_model: Any, caplog: pytest.LogCaptureFixture) -> None:
+def test_numerical_failure_inside_the_step_gives_the_fallback(linear_model: Any, caplog: pytest.LogCaptureFixture) -> None:
     ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, fallback="all_off"))
     ctrl.reset(np.full(Z, 21.0))
     st = ctrl.step(np.full(Z, 21.0), REF)
@@ -178,12 +179,40 @@ def test_exception_inside_the_step_gives_the_fallback(linear_model: Any, caplog:
         def jacobian(self, x: Any) -> Any:
             raise FloatingPointError("singular Jacobian")
 
-    ctrl._core = Broken()
+    ctrl.narx = Broken()
     with caplog.at_level(logging.ERROR, logger="thermorust.control.mpc.narx_mpc"):
         st = ctrl.step(np.full(Z, 22.0), REF)
     assert st.fallback and "singular Jacobian" in st.status
     assert np.array_equal(st.u, np.zeros(Z))
     assert any("fallback" in r.message for r in caplog.records)
+
+
+def test_a_programming_error_inside_the_step_propagates(linear_model: Any) -> None:
+    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
+    ctrl.reset(np.full(Z, 21.0))
+
+    class WrongShape:
+        def evaluate(self, x: Any) -> Any:
+            return np.zeros(Z + 1)  # a bug, not a numerical failure
+
+        def jacobian(self, x: Any) -> Any:
+            return np.zeros((Z + 1, x.shape[0]))
+
+    ctrl.narx = WrongShape()
+    with pytest.raises(ValueError):
+        ctrl.step(np.full(Z, 22.0), REF)
+
+
+def test_a_model_without_its_rust_twin_is_refused_not_substituted(linear_model: Any) -> None:
+    class NoTwin:
+        def __getattr__(self, name: str) -> Any:
+            return getattr(linear_model, name)
+
+        def to_rust(self) -> Any:
+            raise ImportError("thermorust._core was built without WaveletNarx")
+
+    with pytest.raises(ImportError, match="WaveletNarx"):
+        NarxMpcController(NoTwin())
 
 
 @pytest.mark.parametrize(

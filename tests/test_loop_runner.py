@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from loop_harness import REF, ModelPlant, fit_linear_model
-from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
+from thermorust.config.controller import ControllerSettings
+from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.analysis.metrics import compute_metrics
 from thermorust.experiments.closed_loop import run_closed_loop
 from thermorust.config.scenario import Scenario
@@ -53,11 +54,11 @@ class _Exploding:
     def __init__(self, inner: NarxMpcController, at: int, exc: BaseException) -> None:
         self.inner, self.at, self.exc, self.k = inner, at, exc, 0
 
+    def __getattr__(self, name: str) -> Any:  # the Controller protocol's properties, from the wrapped one
+        return getattr(self.inner, name)
+
     def reset(self, y0: Any) -> None:
         self.inner.reset(y0)
-
-    def describe(self) -> dict[str, Any]:
-        return self.inner.describe()
 
     def step(self, y: Any, r: Any) -> Any:
         if self.k == self.at:
@@ -90,7 +91,8 @@ KILLED_RUN = """
 import sys
 sys.path.insert(0, {tests!r})
 import loop_harness as t
-from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
+from thermorust.config.controller import ControllerSettings
+from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.experiments.closed_loop import run_closed_loop
 from thermorust.config.scenario import Scenario
 from thermorust.store.run_store import RunStore
@@ -149,7 +151,7 @@ def test_sigkilled_closed_loop_keeps_every_committed_sample_intact(linear_model:
         y = plant.zone_temperatures()
         st = ctrl.step(y, REF)
         assert np.array_equal(run.temperatures_c[k], y) and np.array_equal(run.powers_w[k], st.u), k
-        assert np.array_equal(run.disturbance_c[k], st.disturbance_c), k
+        assert np.array_equal(run.signals["disturbance_c"][k], st.signals["disturbance_c"]), k
         plant.apply(st.u)
         plant.advance(6.0)
 
@@ -251,7 +253,8 @@ import sys
 sys.path.insert(0, {tests!r})
 import loop_harness as t
 from thermorust.cli.app import terminate_on_sigterm
-from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
+from thermorust.config.controller import ControllerSettings
+from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.experiments.closed_loop import run_closed_loop
 from thermorust.config.scenario import Scenario
 from thermorust.store.run_store import RunStore

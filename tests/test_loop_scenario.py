@@ -70,7 +70,8 @@ def test_unknown_name_lists_the_shipped_ones() -> None:
 
 
 def test_plant_overrides_and_ambient_reach_the_simulator_config(tmp_path: Path) -> None:
-    from thermorust.config.scenario import plant_config, simulated_plant
+    from thermorust.config.scenario import plant_config
+    from thermorust.plant.simulated import simulated_plant
 
     body = GOOD.replace("[50.0, 60.0]", "[50.0] ") + "ambient_c = 25.0\n[plant.environment]\nh_top_w_m2k = 7.5\n"
     body = body.replace("reference_c = [50.0] ", "reference_c = " + str([60.0] * 15))

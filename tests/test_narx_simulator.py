@@ -19,8 +19,9 @@ def test_identify_the_simulator_end_to_end(tmp_path: Path) -> None:
     plant = SimulatedPlant(PlantConfig.default(), seed=0)
     # 10 stages of 20 minutes (200 samples each): the full staircase, compressed
     ex = prbs_staircase(plant.n_heaters, stage_minutes=20.0, min_hold_s=60.0, seed=1)
-    ds = generate_dataset(plant, ex, plant_seed=0)
+    ds = generate_dataset(plant, ex)
     assert ds.outputs_c.shape == (2000, plant.n_zones)
+    assert ds.plant_seed == 0  # the plant's own seed, recorded without being passed (was -1)
     assert json.loads(ds.plant_config_json) == json.loads(json.dumps(plant.config.to_dict()))
     ds.save(tmp_path / "exp.npz")
     ds = Dataset.load(tmp_path / "exp.npz")

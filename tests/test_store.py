@@ -3,48 +3,59 @@ from __future__ import annotations
 
 import csv
 import math
+import sqlite3
 import signal
 import subprocess
 import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from thermorust.store.run_store import RunStore, Sample, sha256_file
+from thermorust.store.signals import SignalSpec
 
 NZ, NH = 3, 2
+# A controller's declared signals: a per-zone vector with gaps, a per-heater one, two scalars.
+SIGNALS = {
+    "predicted_c": SignalSpec("zones", "C", column="Tnext_pred{i}_c"),
+    "integrator_w": SignalSpec("heaters", "W", column="I{i}_w"),
+    "iterations": SignalSpec("scalar", "1", dtype="int"),
+    "solve_time_s": SignalSpec("scalar", "s"),
+}
 
 
 def _sample(k: int) -> Sample:
     # Values with long mantissas, so a lossy round trip shows.
     rng = np.random.default_rng(k)
+    signals: dict[str, Any] = {"integrator_w": rng.uniform(-50, 50, NH), "iterations": k % 17,
+                               "solve_time_s": 1e-4 * (k + 1) / 3}
+    if k % 2:
+        signals["predicted_c"] = rng.normal(100, 30, NZ)
     return Sample(
         k=k, time_s=6.0 * k,
         temperatures_c=rng.normal(100, 30, NZ), reference_c=np.array([150.0, 1.0 / 3.0, 120.125]),
-        powers_w=rng.uniform(0, 500, NH), predicted_c=rng.normal(100, 30, NZ) if k % 2 else None,
-        disturbance_c=rng.normal(0, 1, NZ), status="solved" if k % 5 else "max_iterations",
-        iterations=k % 17, solve_time_s=1e-4 * (k + 1), step_time_s=2e-4 * (k + 1), fallback=k % 5 == 0,
-        max_slack=0.1 * k,
+        powers_w=rng.uniform(0, 500, NH), status="solved" if k % 5 else "max_iterations",
+        step_time_s=2e-4 * (k + 1), fallback=k % 5 == 0, signals=signals,
     )
 
 
 def _new_run(store: RunStore, model: Path | None = None) -> int:
     return store.create_run(scenario={"name": "t", "duration_s": 60.0}, plant_config={"grid": [30, 20]},
                             controller={"np": 20}, n_zones=NZ, n_heaters=NH, sample_time_s=6.0,
-                            model_path=model)
+                            model_path=model, signals=SIGNALS)
 
 
 def _same(a: Sample, b: Sample) -> None:
-    assert (a.k, a.time_s, a.status, a.iterations, a.fallback) == (b.k, b.time_s, b.status, b.iterations, b.fallback)
-    assert (a.solve_time_s, a.step_time_s, a.max_slack) == (b.solve_time_s, b.step_time_s, b.max_slack)
-    for name in ("temperatures_c", "reference_c", "powers_w", "predicted_c", "disturbance_c"):
-        x, y = getattr(a, name), getattr(b, name)
-        assert (x is None) == (y is None), name
-        if x is not None:
-            assert np.array_equal(x, y), name
+    assert (a.k, a.time_s, a.status, a.fallback, a.step_time_s) == (b.k, b.time_s, b.status, b.fallback, b.step_time_s)
+    for name in ("temperatures_c", "reference_c", "powers_w"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert sorted(a.signals) == sorted(b.signals)
+    for name in a.signals:
+        assert np.array_equal(np.asarray(a.signals[name]), np.asarray(b.signals[name])), name
 
 
 def test_roundtrip_is_exact_and_metadata_kept(tmp_path: Path) -> None:
@@ -67,7 +78,9 @@ def test_roundtrip_is_exact_and_metadata_kept(tmp_path: Path) -> None:
             _same(s, _sample(k))
         run = store.load_run(rid)
         assert run.temperatures_c.shape == (12, NZ) and run.powers_w.shape == (12, NH)
-        assert np.isnan(run.predicted_c[0]).all() and not np.isnan(run.predicted_c[1]).any()
+        assert np.isnan(run.signals["predicted_c"][0]).all() and not np.isnan(run.signals["predicted_c"][1]).any()
+        assert run.signals["integrator_w"].shape == (12, NH) and run.signals["iterations"].shape == (12,)
+        assert run.signal_specs == SIGNALS and info["signals"]["iterations"]["dtype"] == "int"
         [(t, kind, f)] = run.snapshots
         assert t == 100.0 and kind == "sheet_c" and np.array_equal(f, np.arange(6).reshape(2, 3) + 0.5)
 
@@ -86,8 +99,14 @@ def test_bad_samples_and_ids_are_rejected(tmp_path: Path) -> None:
             store.resolve("last")
         with pytest.raises(ValueError, match="status"):
             store.finish_run(rid, "done")
+        with pytest.raises(ValueError, match="signal 'gain' is not declared"):
+            store.append_sample(rid, Sample(**{**bad.__dict__, "signals": {"gain": 1.0}}))
+        with pytest.raises(ValueError, match=r"signal integrator_w must have shape \(2,\)"):
+            store.append_sample(rid, Sample(**{**bad.__dict__, "signals": {"integrator_w": np.zeros(3)}}))
+        with pytest.raises(ValueError, match="'iterations' = nan must be finite"):
+            store.append_sample(rid, Sample(**{**bad.__dict__, "signals": {"iterations": math.nan}}))
         store.append_sample(rid, bad)
-        with pytest.raises(Exception):  # duplicate k: the primary key refuses it
+        with pytest.raises(sqlite3.IntegrityError, match="UNIQUE"):  # duplicate k: the primary key refuses it
             store.append_sample(rid, bad)
         assert store.run_info(rid)["n_samples"] == 1
     (tmp_path / "junk.sqlite").write_bytes(b"not a database at all" * 100)
@@ -150,14 +169,20 @@ def test_csv_and_parquet_exports_match_the_store(tmp_path: Path) -> None:
             assert float(row["time_s"]) == s.time_s
             assert [float(row[f"T{z + 1}_c"]) for z in range(NZ)] == s.temperatures_c.tolist()
             assert [float(row[f"P{h + 1}_w"]) for h in range(NH)] == s.powers_w.tolist()
-            if s.predicted_c is None:
+            if "predicted_c" not in s.signals:
                 assert math.isnan(float(row["Tnext_pred1_c"]))
+            else:
+                assert [float(row[f"Tnext_pred{z + 1}_c"]) for z in range(NZ)] == s.signals["predicted_c"].tolist()
+            assert [float(row[f"I{h + 1}_w"]) for h in range(NH)] == s.signals["integrator_w"].tolist()
+            assert row["iterations"] == str(s.signals["iterations"]) and float(row["solve_time_s"]) == s.signals["solve_time_s"]
             assert row["status"] == s.status and int(row["fallback"]) == int(s.fallback)
         import pyarrow.parquet as pq
 
         t = pq.read_table(store.export_parquet(rid, tmp_path / "run.parquet"))
         assert t.num_rows == 5
         assert t.column("P2_w").to_pylist() == [s.powers_w[1] for s in store.iter_samples(rid)]
+        assert t.column("iterations").to_pylist() == [k % 17 for k in range(5)]
+        assert t.column("Tnext_pred1_c").to_pylist()[0] is None or math.isnan(t.column("Tnext_pred1_c").to_pylist()[0])
         assert b"thermorust_run" in t.schema.metadata
 
 

@@ -1,16 +1,10 @@
-"""``thermorust`` command line: simulate, identify, validate, run, report, export, demo.
+"""``thermorust`` command line: simulate, identify, fit, validate, run, report, export, demo.
 
-Every command prints where it wrote its files. Bad arguments exit with status 2 and one line
-``thermorust: error: ...`` naming the argument.
-
-Identification experiment: by default ``random-levels`` (independent random power levels per
-heater, held 30-300 s, 30 % of them at 0 or 500 W); ``--excitation staircase`` gives the paper's
-PRBS staircase (section V-A) squeezed into ``--samples``. On paper-sim with the default controller,
-models from 12000 samples, seeds 0-4 (``python benchmarks/loop_seeds.py``): random levels gave
-0.026-0.039 C average and 0.14-0.19 C maximum error after 1000 s, 0.09-0.26 C overshoot and
-372-408 s settling; the staircase 0.062-0.55 C average and 0.25-2.6 C maximum error (seed 3
-misses the 1 C target), 0.09-0.51 C overshoot and 384-396 s.
+A thin layer: each command parses its arguments, calls :mod:`thermorust.experiments.pipeline`
+or the module that owns the work, and prints where it wrote its files. Bad arguments exit with
+status 2 and one line ``thermorust: error: ...`` naming the argument.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,31 +14,23 @@ import logging
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+from thermorust.config.overrides import parse_overrides
+from thermorust.config.plant import PlantConfig
+from thermorust.errors import UserInputError, user_input
+from thermorust.experiments import pipeline
+from thermorust.experiments.pipeline import DEMO_SAMPLES, EXCITATIONS, FULL_SAMPLES
+from thermorust.identification.dataset import Dataset
+from thermorust.identification.narx import FitOptions, NarxModel, WaveletOptions, fit_narx
+from thermorust.identification.validation import validate, write_validation
+from thermorust.plant.simulated import SimulatedPlant
+from thermorust.store.run_store import RunStore
+
 DEFAULT_STORE = "thermorust-runs.sqlite"
-FULL_SAMPLES = 20000  # the paper's identification experiment (6 s x 20000 = 33 h)
-DEMO_SAMPLES = 12000  # enough for the random-level experiment; keeps the demo well under 3 minutes
-
-
-class CliError(Exception):
-    """A user error: printed as one line, exit status 2."""
-
-
-@contextlib.contextmanager
-def _user_input(what: str) -> Iterator[None]:
-    """ValueErrors raised while reading the user's input are user errors (exit 2), named by ``what``;
-    ValueErrors anywhere else are bugs and keep their traceback."""
-    try:
-        yield
-    except CliError:
-        raise
-    except (ValueError, FileNotFoundError) as err:
-        raise CliError(f"{what}: {err}") from err
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -60,28 +46,15 @@ def _parse_powers(text: str, n: int, p_max: float) -> np.ndarray:
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
-        raise CliError(f"--power {text!r} must be one number or {n} comma-separated numbers (W)") from None
+        raise UserInputError(f"--power {text!r} must be one number or {n} comma-separated numbers (W)") from None
     if len(values) == 1:
         values = values * n
     if len(values) != n:
-        raise CliError(f"--power has {len(values)} values; give one or {n} (one per heater)")
+        raise UserInputError(f"--power has {len(values)} values; give one or {n} (one per heater)")
     arr = np.asarray(values)
     if not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr > p_max):
-        raise CliError(f"--power values must lie within [0, {p_max:g}] W, got {values}")
+        raise UserInputError(f"--power values must lie within [0, {p_max:g}] W, got {values}")
     return arr
-
-
-def _parse_overrides(items: Sequence[str] | None) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items or []:
-        if "=" not in item:
-            raise CliError(f"--set {item!r} must look like KEY=VALUE (e.g. --set beta=1e-4)")
-        key, value = item.split("=", 1)
-        try:
-            out[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key.strip()] = value
-    return out
 
 
 def _positive_int(name: str):  # argparse type factory
@@ -110,140 +83,41 @@ def _positive_float(name: str):
     return parse
 
 
-def _plant_config(path: str | None) -> Any:
-    from thermorust.config.plant import PlantConfig
-
+def _plant_config(path: str | None) -> PlantConfig:
     if path is None:
         return PlantConfig.default()
     if not Path(path).is_file():
-        raise CliError(f"--config {path!r}: no such file")
-    with _user_input(f"--config {path!r}"):
+        raise UserInputError(f"--config {path!r}: no such file")
+    with user_input(f"--config {path!r}"):
         return PlantConfig.from_toml(path)
 
 
-def _load_model(path: str) -> Any:
-    from thermorust.identification.narx import NarxModel
-
+def _load_model(path: str) -> NarxModel:
     if not Path(path).is_file():
-        raise CliError(f"--model {path!r}: no such file")
-    with _user_input(f"--model {path!r}"):
+        raise UserInputError(f"--model {path!r}: no such file")
+    with user_input(f"--model {path!r}"):
         return NarxModel.load(path)
 
 
-def _load_dataset(path: str) -> Any:
-    from thermorust.identification.dataset import Dataset
-
+def _load_dataset(path: str) -> Dataset:
     if not Path(path).is_file():
-        raise CliError(f"--dataset {path!r}: no such file")
-    with _user_input(f"--dataset {path!r}"):
+        raise UserInputError(f"--dataset {path!r}: no such file")
+    with user_input(f"--dataset {path!r}"):
         return Dataset.load(path)
 
 
-def _open_store(path: str, must_exist: bool = False) -> Any:
-    from thermorust.store.run_store import RunStore
-
+def _open_store(path: str, must_exist: bool = False) -> RunStore:
     if must_exist and not Path(path).is_file():
-        raise CliError(f"--store {path!r}: no such run store (run `thermorust run` first)")
+        raise UserInputError(f"--store {path!r}: no such run store (run `thermorust run` first)")
     return RunStore(path)
-
-
-# ----------------------------------------------------------------------------- pipeline steps
-EXCITATIONS = ("random-levels", "staircase", "both")
-
-
-def identify(config: Any, n_samples: int, seed: int, out_dir: Path, *, linear: bool = False,
-             excitation: str = "random-levels", progress: bool = True) -> tuple[Any, Any, Path, Path]:
-    """Excitation experiment(s) on the simulator, then the NARX fit.
-
-    ``excitation``: ``random-levels`` (default), ``staircase`` (the paper's), or ``both`` (two
-    experiments of n_samples / 2 each, fitted together without joining them). Returns
-    (dataset used for validation, model, dataset path, model path).
-    """
-    from thermorust.identification.dataset import generate_dataset
-    from thermorust.identification.excitation import random_levels, staircase_for_length
-    from thermorust.identification.narx import FitOptions, fit_narx
-    from thermorust.plant.simulated import SimulatedPlant
-
-    if excitation not in EXCITATIONS:  # argparse checks the CLI's choices; this guards Python callers
-        raise ValueError(f"excitation = {excitation!r}; allowed: {', '.join(EXCITATIONS)}")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    datasets = []
-    with SimulatedPlant(config, seed=seed) as plant:
-        h = plant.n_heaters
-        p_max = plant.p_max_w
-        if excitation == "both":
-            n_half = max(n_samples // 2, 1)
-            plans = [staircase_for_length(h, n_half, seed, p_max_w=p_max), random_levels(h, n_half, seed, p_max_w=p_max)]
-        elif excitation == "staircase":
-            plans = [staircase_for_length(h, n_samples, seed, p_max_w=p_max)]
-        else:
-            plans = [random_levels(h, n_samples, seed, p_max_w=p_max)]
-        for exc in plans:
-            plant.reset()
-            datasets.append(generate_dataset(plant, exc))
-    if progress:
-        hours = sum(e.n_samples * e.sample_time_s for e in plans) / 3600
-        _say(f"  identification experiment ({excitation}): {sum(e.n_samples for e in plans)} samples "
-             f"({hours:.1f} h simulated) in {time.perf_counter() - t0:.1f} s")
-    ds_path = out_dir / "dataset.npz"
-    datasets[-1].save(ds_path)  # the last experiment: its tail is the validation test set
-    for i, ds in enumerate(datasets[:-1]):
-        ds.save(out_dir / f"dataset_{i + 1}.npz")
-    dataset = datasets[-1]
-    t0 = time.perf_counter()
-    model = fit_narx(datasets, FitOptions(nonlinear=not linear))
-    if progress:
-        _say(f"  NARX fit in {time.perf_counter() - t0:.1f} s")
-    model_path = out_dir / "model.json"
-    model.save(model_path)
-    return dataset, model, ds_path, model_path
-
-
-def run_scenario(scenario: Any, model: Any, model_path: str | Path, store: Any, *, config: Any = None,
-                 overrides: dict[str, Any] | None = None, progress: bool = True) -> Any:
-    """One closed loop of ``scenario`` on the simulator with the NARX-MPC controller."""
-    from thermorust.control.mpc.narx_mpc import ControllerSettings, NarxMpcController
-    from thermorust.experiments.closed_loop import check_compatible, run_closed_loop
-    from thermorust.config.scenario import simulated_plant
-
-    with _user_input(f"scenario {scenario.name!r} [plant]"):
-        plant = simulated_plant(scenario, config)
-    with plant:  # closed even if the controller cannot be built
-        # the heater bound comes from the plant unless the scenario or the user sets it (lower only)
-        with _user_input("controller settings (scenario [controller] and --set)"):
-            settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides({**scenario.controller,
-                                                                                 **(overrides or {})})
-        if settings.p_max_w > plant.p_max_w:
-            raise CliError(f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater limit "
-                           f"{plant.p_max_w:g} W")
-        controller = NarxMpcController(model, settings, model_path=str(model_path))
-        with _user_input("model and scenario"):
-            check_compatible(plant, controller, scenario)
-        return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)
-
-
-def write_run_outputs(store: Any, run_id: int, out_dir: Path, validation: dict[str, Any] | None = None) -> Path:
-    """metrics.json (recomputed from the store) and report.md + figures."""
-    from thermorust.analysis.metrics import write_metrics
-    from thermorust.analysis.report import run_metrics, write_report
-
-    run = store.load_run(run_id)
-    metrics = run_metrics(run)
-    metrics.update({"run_id": run_id, "scenario": run.info["scenario_name"], "status": run.info["status"],
-                    "n_samples": run.n_samples, "store": str(store.path)})
-    write_metrics(metrics, out_dir / "metrics.json")
-    return write_report(store, run_id, out_dir, validation=validation)
 
 
 # ----------------------------------------------------------------------------- commands
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from thermorust.plant.simulated import SimulatedPlant
-
     config = _plant_config(args.config)
     n = int(round(args.duration / args.sample_time))
     if abs(n * args.sample_time - args.duration) > 1e-9 or n < 1:
-        raise CliError(f"--duration {args.duration} must be a positive multiple of --sample-time {args.sample_time}")
+        raise UserInputError(f"--duration {args.duration} must be a positive multiple of --sample-time {args.sample_time}")
     with SimulatedPlant(config, seed=args.seed) as plant:
         powers = _parse_powers(args.power, plant.n_heaters, plant.p_max_w)
         y = np.asarray(plant.run_sequence(np.tile(powers, (n, 1)), sample_time_s=args.sample_time))
@@ -256,22 +130,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _say_if(args: argparse.Namespace) -> Callable[[str], None]:
+    return _say if _progress(args) else (lambda _: None)
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     config = _plant_config(args.config)
-    _, _, ds_path, model_path = identify(config, args.samples, args.seed, Path(args.out), linear=args.linear,
-                                         excitation=args.excitation, progress=_progress(args))
-    _say(f"wrote {ds_path} and {model_path}")
+    ident = pipeline.identify(config, args.samples, args.seed, Path(args.out), linear=args.linear,
+                              excitation=args.excitation, say=_say_if(args))
+    _say(f"wrote {ident.dataset_path} and {ident.model_path}")
     return 0
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    from thermorust.identification.narx import FitOptions, WaveletOptions, fit_narx
-
     datasets = [_load_dataset(path) for path in args.datasets]
     wavelet = {k: v for k, v in (("max_units", args.units), ("nonlinear_dims", args.nonlinear_dims)) if v is not None}
     options = FitOptions(output_lags=args.lags[0], input_lags=args.lags[1], nonlinear=not args.linear,
                          wavelet=WaveletOptions(**wavelet), refine_iterations=args.refine)
-    with _user_input("--lags/--units/--nonlinear-dims/--refine"):
+    with user_input("--lags/--units/--nonlinear-dims/--refine"):
         model = fit_narx(datasets, options)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -283,11 +159,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from thermorust.identification.validation import validate, write_validation
-
     model = _load_model(args.model)
     dataset = _load_dataset(args.dataset)
-    with _user_input("--model/--dataset"):
+    with user_input("--model/--dataset"):
         result = validate(model, dataset)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -297,23 +171,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from thermorust.config.scenario import load_scenario
-
-    with _user_input(f"scenario {args.scenario!r}"):
-        scenario = load_scenario(args.scenario)
-    if args.duration is not None:
-        with _user_input(f"--duration {args.duration:g}"):
-            scenario = scenario.with_overrides(duration_s=args.duration)
+    scenario = pipeline.load_scenario_for_run(args.scenario, args.duration)
     model = _load_model(args.model)
     config = _plant_config(args.config) if args.config else None
-    overrides = _parse_overrides(args.set)
+    overrides = parse_overrides(args.set)
     out = Path(args.out) if args.out else None
     with _open_store(args.store) as store:
-        result = run_scenario(scenario, model, args.model, store, config=config, overrides=overrides,
-                              progress=_progress(args))
+        result = pipeline.run_scenario(scenario, model, args.model, store, config=config, overrides=overrides,
+                                       progress=_progress(args))
         _say(f"run {result.run_id} ({result.status}, {result.n_samples} samples) stored in {store.path}")
         if out is not None:
-            report = write_run_outputs(store, result.run_id, out)
+            report = pipeline.write_run_outputs(store, result.run_id, out)
             _say(f"wrote {out / 'metrics.json'} and {report}")
     _say(json.dumps(result.metrics))
     return 0
@@ -324,12 +192,12 @@ def cmd_report(args: argparse.Namespace) -> int:
     validation = None
     if args.validation:
         if not Path(args.validation).is_file():
-            raise CliError(f"--validation {args.validation!r}: no such file")
+            raise UserInputError(f"--validation {args.validation!r}: no such file")
         validation = json.loads(Path(args.validation).read_text(encoding="utf-8"))
     with _open_store(args.store, must_exist=True) as store:
-        with _user_input(f"run {args.run!r}"):
+        with user_input(f"run {args.run!r}"):
             run_id = store.resolve(args.run)
-        report = write_run_outputs(store, run_id, out, validation)
+        report = pipeline.write_run_outputs(store, run_id, out, validation)
         status = store.run_info(run_id)["status"]
     if status != "completed":
         print(f"thermorust: warning: run {run_id} is incomplete (status {status!r}; 'running' means its process "
@@ -340,71 +208,26 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     with _open_store(args.store, must_exist=True) as store:
-        with _user_input(f"run {args.run!r}"):
+        with user_input(f"run {args.run!r}"):
             run_id = store.resolve(args.run)
         fmt = args.format or ("parquet" if str(args.out).endswith(".parquet") else "csv")
         try:
             path = store.export_parquet(run_id, args.out) if fmt == "parquet" else store.export_csv(run_id, args.out)
         except ImportError as err:  # pyarrow is optional
-            raise CliError(str(err)) from err
+            raise UserInputError(str(err)) from err
     _say(f"wrote run {run_id} to {path}")
     return 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from thermorust.config.plant import PlantConfig
-    from thermorust.config.scenario import load_scenario
-    from thermorust.identification.validation import validate, write_validation
-
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
-    progress = _progress(args)
-    with _user_input(f"scenario {args.scenario!r}"):
-        scenario = load_scenario(args.scenario)
-    if args.duration is not None:
-        with _user_input(f"--duration {args.duration:g}"):
-            scenario = scenario.with_overrides(duration_s=args.duration)
-    config = PlantConfig.default()
-    stages = ["identify", "validate", "closed loop", "report"]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(stages), desc="demo", unit="stage")
-
-    def done(stage: str) -> None:
-        if bar is not None:
-            bar.set_postfix_str(stage)
-            bar.update(1)
-
-    try:
-        dataset, model, ds_path, model_path = identify(config, args.samples, args.seed, out,
-                                                       excitation=args.excitation, progress=progress)
-        done("identify")
-        validation = validate(model, dataset)
-        write_validation(validation, out)
-        done("validate")
-        validation_doc = _read_json(out / "validation.json")
-        with _open_store(str(out / "runs.sqlite")) as store:
-            result = run_scenario(scenario, model, model_path, store, config=config,
-                                  overrides=_parse_overrides(args.set), progress=progress)
-            done("closed loop")
-            report = write_run_outputs(store, result.run_id, out, validation_doc)
-            done("report")
-    finally:
-        if bar is not None:
-            bar.close()
-    _say(f"demo finished in {time.perf_counter() - t_start:.1f} s: {out / 'metrics.json'}, "
-         f"{out / 'validation.json'}, {report}")
-    _say(json.dumps(result.metrics))
+    result = pipeline.demo(out, samples=args.samples, scenario=args.scenario, excitation=args.excitation,
+                           duration_s=args.duration, seed=args.seed, overrides=parse_overrides(args.set),
+                           progress=_progress(args), say=_say_if(args))
+    _say(f"demo finished in {result.seconds:.1f} s: {out / 'metrics.json'}, {out / 'validation.json'}, "
+         f"{result.report_path}")
+    _say(json.dumps(result.run.metrics))
     return 0
-
-
-def _read_json(path: Path) -> dict[str, Any] | None:
-    if not path.is_file():
-        return None
-    return json.loads(path.read_text(encoding="utf-8"))
 
 
 # ----------------------------------------------------------------------------- parser
@@ -525,7 +348,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with terminate_on_sigterm():
             return int(args.func(args))
-    except CliError as err:
+    except UserInputError as err:
         print(f"thermorust: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

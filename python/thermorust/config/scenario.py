@@ -34,6 +34,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from thermorust.config.plant import PlantConfig
+
 SCHEMA_VERSION = 1
 _KNOWN_KEYS = {
     "schema_version",
@@ -257,11 +259,9 @@ def _deep_merge(base: dict[str, Any], overrides: dict[str, Any], where: str) -> 
     return out
 
 
-def plant_config(scenario: Scenario, base: Any = None) -> Any:
+def plant_config(scenario: Scenario, base: PlantConfig | None = None) -> PlantConfig:
     """The simulator configuration of a scenario: ``base`` (default: the nominal plant) with the
     scenario's [plant] overrides and its ambient temperature."""
-    from thermorust.config.plant import PlantConfig
-
     base = PlantConfig.default() if base is None else base
     data = _deep_merge(base.to_dict(), scenario.plant, "")
     env = data.get("environment")
@@ -269,10 +269,3 @@ def plant_config(scenario: Scenario, base: Any = None) -> Any:
         raise ValueError("the plant configuration has no environment.ambient_c to set from the scenario")
     env["ambient_c"] = scenario.ambient_c
     return PlantConfig.from_dict(data)
-
-
-def simulated_plant(scenario: Scenario, base: Any = None) -> Any:
-    """A fresh :class:`thermorust.plant.simulated.SimulatedPlant` for the scenario (its seed)."""
-    from thermorust.plant.simulated import SimulatedPlant
-
-    return SimulatedPlant(plant_config(scenario, base), seed=scenario.seed)

@@ -1,7 +1,8 @@
 """The closed-loop runner: plant <-> controller at the scenario's sample time, logged to a run store.
 
-The runner knows only the :class:`~thermorust.plant.protocol.Plant` protocol, so the same code drives the
-simulator and the lab rig. Timing per sample k (t_k = k * Ts):
+The runner knows only the :class:`~thermorust.plant.protocol.Plant` and
+:class:`~thermorust.control.protocol.Controller` protocols, so the same code drives the simulator
+and the lab rig with any controller. Timing per sample k (t_k = k * Ts):
 
 1. read the zone temperatures y_k through the camera path (``plant.zone_temperatures()``);
 2. the controller decides u_k from y_k and the history it keeps;
@@ -15,31 +16,18 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
-from thermorust.plant.camera import counts_to_celsius
-from thermorust.control.mpc.narx_mpc import ControlStep
 from thermorust.analysis.metrics import compute_metrics
-from thermorust.plant.protocol import Plant
 from thermorust.config.scenario import Scenario
+from thermorust.control.protocol import Controller, check_signals
+from thermorust.plant.camera import counts_to_celsius
+from thermorust.plant.protocol import Capability, Plant
 from thermorust.store.run_store import RunStore, Sample
 
 log = logging.getLogger(__name__)
-
-
-class Controller(Protocol):
-    """What the runner needs from a controller (NarxMpcController implements it)."""
-
-    def reset(self, y0: npt.NDArray[np.float64]) -> None: ...
-
-    def step(self, y: npt.NDArray[np.float64], reference: npt.NDArray[np.float64]) -> ControlStep: ...
-
-    def describe(self) -> dict[str, Any]:
-        """Settings and model identity for the run log (JSON-serialisable)."""
-        ...
 
 
 @dataclass
@@ -51,44 +39,35 @@ class RunResult:
     store_path: Path
 
 
-def check_compatible(plant: Plant, controller: Any, scenario: Scenario) -> None:
+def check_compatible(plant: Plant, controller: Controller, scenario: Scenario) -> None:
     """Refuse, before anything is logged, a run whose plant, controller/model and scenario disagree."""
     problems = []
     if plant.n_zones != scenario.n_zones:
         problems.append(f"scenario {scenario.name!r} has {scenario.n_zones} zone references but the plant has "
                         f"{plant.n_zones} zones")
-    for name in ("n_zones", "n_heaters"):
-        have = getattr(controller, name, None)
-        if have is not None and int(have) != int(getattr(plant, name)):
-            problems.append(f"the controller's model has {name} = {have} but the plant has {getattr(plant, name)}")
-    ts = getattr(controller, "sample_time_s", None)
+    for name, have, want in (("n_zones", controller.n_zones, plant.n_zones),
+                             ("n_heaters", controller.n_heaters, plant.n_heaters)):
+        if int(have) != int(want):
+            problems.append(f"the controller's model has {name} = {have} but the plant has {want}")
+    ts = controller.sample_time_s
     if ts is not None and abs(float(ts) - scenario.sample_time_s) > 1e-9 * scenario.sample_time_s:
         problems.append(f"the controller's model was identified at sample_time_s = {float(ts):g} s but scenario "
                         f"{scenario.name!r} runs at sample_time_s = {scenario.sample_time_s:g} s")
-    settings = getattr(controller, "settings", None)
-    p_max = getattr(settings, "p_max_w", None)
-    if p_max is not None and float(p_max) > float(plant.p_max_w) * (1 + 1e-12):
-        problems.append(f"controller setting p_max_w = {float(p_max):g} W exceeds the plant's heater limit "
-                        f"p_max_w = {float(plant.p_max_w):g} W")
+    if float(controller.p_max_w) > float(plant.p_max_w) * (1 + 1e-12):
+        problems.append(f"controller setting p_max_w = {float(controller.p_max_w):g} W exceeds the plant's heater "
+                        f"limit p_max_w = {float(plant.p_max_w):g} W")
+    missing = sorted(c.value for c in controller.requires - plant.capabilities)
+    if missing:
+        problems.append(f"the controller needs {missing} from the plant, which {type(plant).__name__} does not "
+                        f"provide (its capabilities: {sorted(c.value for c in plant.capabilities)})")
     if problems:
         raise ValueError("; ".join(problems))
 
 
-def _plant_config_dict(plant: Plant) -> dict[str, Any]:
-    cfg = getattr(plant, "config", None)
-    if cfg is not None and hasattr(cfg, "to_dict"):
-        try:
-            return dict(cfg.to_dict())
-        except Exception as err:  # metadata only: never stop a run for it
-            log.warning("could not serialise the plant configuration: %s", err)
-    return {}
-
-
 def _snapshot(store: RunStore, run_id: int, plant: Plant, t: float, kelvin_per_count: float) -> None:
     store.add_snapshot(run_id, t, "camera_c", counts_to_celsius(plant.read_frame(), kelvin_per_count))
-    sheet = getattr(plant, "sheet_temperatures", None)
-    if callable(sheet):
-        store.add_snapshot(run_id, t, "sheet_c", np.asarray(sheet(), dtype=np.float64))
+    if Capability.SHEET_TEMPERATURES in plant.capabilities:
+        store.add_snapshot(run_id, t, "sheet_c", np.asarray(plant.sheet_temperatures(), dtype=np.float64))
 
 
 def _advance_to(plant: Plant, t0: float, t_target: float) -> None:
@@ -114,11 +93,11 @@ def run_closed_loop(
     kpc = plant.kelvin_per_count
     ts = scenario.sample_time_s
     reference = scenario.reference()
-    describe = controller.describe() if hasattr(controller, "describe") else {}
     run_id = store.create_run(
         scenario=scenario.to_dict(),
-        plant_config=_plant_config_dict(plant),
-        controller=describe,
+        plant_config=plant.configuration(),
+        controller=controller.describe(),
+        signals=controller.signals,
         n_zones=plant.n_zones,
         n_heaters=plant.n_heaters,
         sample_time_s=ts,
@@ -146,13 +125,13 @@ def run_closed_loop(
             while pending and pending[0] <= t + 1e-9:  # snapshot at t = 0, or missed by rounding
                 _snapshot(store, run_id, plant, pending.pop(0), kpc)
             step = controller.step(y, reference)
+            check_signals(step, controller.signals, plant.n_zones, plant.n_heaters)
             plant.apply(step.u)
             store.append_sample(
                 run_id,
                 Sample(k=k, time_s=float(t), temperatures_c=y, reference_c=reference, powers_w=step.u,
-                       predicted_c=step.predicted_c, disturbance_c=step.disturbance_c, status=step.status,
-                       iterations=step.iterations, solve_time_s=step.solve_time_s, step_time_s=step.step_time_s,
-                       fallback=step.fallback, max_slack=step.max_slack),
+                       status=step.status, step_time_s=step.step_time_s, fallback=step.fallback,
+                       signals=step.signals),
             )
             n_samples += 1
             if k == scenario.n_steps:

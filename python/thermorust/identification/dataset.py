@@ -12,6 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from thermorust.identification.excitation import Excitation
+from thermorust.plant.protocol import Capability, Plant
 
 SCHEMA = "thermorust.dataset"
 SCHEMA_VERSION = 1
@@ -130,12 +131,13 @@ def load_datasets(paths: Iterable[str | Path]) -> list[Dataset]:
     return out
 
 
-def generate_dataset(plant: Any, excitation: Excitation, *, plant_seed: int | None = None) -> Dataset:
+def generate_dataset(plant: Plant, excitation: Excitation) -> Dataset:
     """Run the excitation on a plant and record the camera zone temperatures.
 
-    A plant with ``run_sequence`` (the simulator) runs the whole sequence in Rust; any other
-    :class:`thermorust.plant.protocol.Plant` is driven sample by sample (measure, then apply).
-    ``plant_seed`` is recorded in the file (default: the plant's ``seed`` attribute, else -1).
+    A plant declaring ``Capability.RUN_SEQUENCE`` (the simulator) runs the whole sequence in one
+    call; any other :class:`~thermorust.plant.protocol.Plant` is driven sample by sample
+    (measure, then apply). The plant's seed (-1 for a physical plant) and configuration are
+    recorded in the file.
     """
     u = np.asarray(excitation.powers_w, dtype=np.float64)
     if u.ndim != 2 or u.shape[1] != plant.n_heaters:
@@ -143,7 +145,7 @@ def generate_dataset(plant: Any, excitation: Excitation, *, plant_seed: int | No
     if np.any(u < 0) or np.any(u > plant.p_max_w):
         raise ValueError(f"excitation powers must be within [0, {plant.p_max_w}] W")
     ts = float(excitation.sample_time_s)
-    if hasattr(plant, "run_sequence"):
+    if Capability.RUN_SEQUENCE in plant.capabilities:
         y = np.asarray(plant.run_sequence(u, sample_time_s=ts), dtype=np.float64)
     else:
         y = np.empty((u.shape[0], plant.n_zones))
@@ -151,11 +153,9 @@ def generate_dataset(plant: Any, excitation: Excitation, *, plant_seed: int | No
             y[k] = plant.zone_temperatures()
             plant.apply(u[k])
             plant.advance(ts)
-    cfg = getattr(plant, "config", None)
-    cfg_json = json.dumps(cfg.to_dict()) if cfg is not None and hasattr(cfg, "to_dict") else "{}"
-    pseed = plant_seed if plant_seed is not None else getattr(plant, "seed", -1)
-    return Dataset(u, y, ts, cfg_json, int(excitation.seed), int(pseed) if isinstance(pseed, int) else -1,
-                   excitation.to_json())
+    plant_seed = plant.seed
+    return Dataset(u, y, ts, json.dumps(plant.configuration()), int(excitation.seed),
+                   -1 if plant_seed is None else int(plant_seed), excitation.to_json())
 
 
 def as_dataset_list(datasets: Dataset | Sequence[Dataset]) -> list[Dataset]:

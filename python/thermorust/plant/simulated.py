@@ -7,8 +7,10 @@ import numpy as np
 import numpy.typing as npt
 
 from thermorust import _core
-from thermorust.plant.camera import zone_means
 from thermorust.config.plant import PlantConfig
+from thermorust.config.scenario import Scenario, plant_config
+from thermorust.plant.camera import zone_means
+from thermorust.plant.protocol import Capability, PlantBase
 
 
 def _powers_1d(powers_w: npt.ArrayLike, n: int) -> npt.NDArray[np.float64]:
@@ -18,7 +20,7 @@ def _powers_1d(powers_w: npt.ArrayLike, n: int) -> npt.NDArray[np.float64]:
     return p
 
 
-class SimulatedPlant:
+class SimulatedPlant(PlantBase):
     """Sheet under a heater bank, observed by an A35-like camera, integrated in Rust.
 
     State starts at ambient with heaters off. ``seed`` fixes the camera noise: frame k of a
@@ -32,7 +34,8 @@ class SimulatedPlant:
             raise ValueError(f"invalid config: {type(config).__name__}, expected PlantConfig or None")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2**64:
             raise ValueError(f"invalid seed = {seed!r}: allowed an integer in [0, 2**64)")
-        self._sim = _core.SheetSimulator(self._config.to_json(), int(seed))
+        self._seed = int(seed)
+        self._sim = _core.SheetSimulator(self._config.to_json(), self._seed)
         self._rois = np.asarray(self._sim.rois())
         self._closed = False
 
@@ -40,6 +43,17 @@ class SimulatedPlant:
     @property
     def config(self) -> PlantConfig:
         return self._config
+
+    @property
+    def capabilities(self) -> frozenset[Capability]:
+        return frozenset(Capability)
+
+    @property
+    def seed(self) -> int:
+        return self._seed
+
+    def configuration(self) -> dict[str, Any]:
+        return self._config.to_dict()
 
     @property
     def n_heaters(self) -> int:
@@ -110,12 +124,6 @@ class SimulatedPlant:
         self._sim.apply(np.zeros(self.n_heaters))
         self._closed = True
 
-    def __enter__(self) -> "SimulatedPlant":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     # --- simulator extras ------------------------------------------------------------------
     def sheet_temperatures(self) -> npt.NDArray[np.float64]:
         """True (noise-free) sheet temperatures, deg C, shape (ny, nx)."""
@@ -162,6 +170,12 @@ class SimulatedPlant:
         if p.ndim != 2 or p.shape[1] != self.n_heaters:
             raise ValueError(f"invalid powers_w: shape {p.shape}, expected (n_samples, {self.n_heaters})")
         return np.asarray(self._sim.run_sequence(p, float(sample_time_s)))
+
+
+def simulated_plant(scenario: Scenario, base: PlantConfig | None = None) -> SimulatedPlant:
+    """A fresh simulated plant for the scenario: ``base`` (default: the nominal plant) with the
+    scenario's [plant] overrides and ambient temperature, seeded by the scenario's seed."""
+    return SimulatedPlant(plant_config(scenario, base), seed=scenario.seed)
 
 
 def steady_state(config: PlantConfig | None, zone_refs_c: npt.ArrayLike) -> dict[str, Any]:

@@ -18,189 +18,41 @@ Timing (sample k at t_k = k Ts, NARX regressor X_t = [T(t-1..t-na), u(t-1..t-nb)
   not through the autoregression would predict a drift of about d / (1 - sum of AR gains)).
 
 A failed or non-finite solve never leaves the heaters undefined: the MPC core returns its
-fallback input (hold the previous input, or all off), and any exception in the step gives the
-same fallback here; both are flagged in the returned step and logged.
+fallback input (hold the previous input, or all off), and a numerical failure in the step (a
+non-finite linearization, estimate or input: ``ArithmeticError``, ``numpy.linalg.LinAlgError``)
+gives the same fallback here; both are flagged in the returned step and logged. Any other
+exception is a bug or a bad argument and propagates (the runner still turns every heater off).
 """
+
 from __future__ import annotations
 
-import dataclasses
 import logging
-import math
 import time
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 import numpy.typing as npt
 
+from thermorust.config.controller import ControllerSettings
+from thermorust.control.mpc.linear import LinearMpc, MpcSettings
+from thermorust.control.protocol import ControlStep, SignalSpec
+from thermorust.plant.protocol import Capability
+
 log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 
+# Failures of the numbers, not of the program: these fall back to the safe input.
+NUMERICAL_FAILURES: tuple[type[BaseException], ...] = (ArithmeticError, np.linalg.LinAlgError)
 
-@dataclass(frozen=True)
-class ControlStep:
-    """What a controller returns for one sample."""
-
-    u: npt.NDArray[np.float64]
-    predicted_c: npt.NDArray[np.float64] | None = None  # model prediction of y_{k+1}
-    disturbance_c: npt.NDArray[np.float64] | None = None
-    status: str = "solved"
-    iterations: int = 0
-    solve_time_s: float = 0.0
-    step_time_s: float = 0.0
-    fallback: bool = False
-    max_slack: float = 0.0
-
-
-DISTURBANCE_MODELS = ("equation", "none")
-FALLBACKS = ("hold_previous", "all_off")
-# MPC core settings these fields own: `extra` may not override them (u_max above the plant's
-# limit, or a horizon the xi-model was not built for, would slip past the checks here).
-_OWNED_MPC_KEYS = ("np", "nc", "alpha", "beta", "u_min", "u_max", "du_max", "output_upper", "t_over",
-                   "constraint_steps", "slack_linear", "slack_quadratic", "fallback", "solver")
-
-
-@dataclass(frozen=True)
-class ControllerSettings:
-    """NARX-MPC settings. Defaults are tuned on ``paper-sim``.
-
-    Costs are in deg C^2 (tracking) and W^2 (moves): beta = 1e-4 makes a 100 W move cost as much
-    as a 1 deg C error held for one step.
-
-    The figures below are from ``benchmarks/loop_seeds.py`` (paper-sim, nominal plant, models from
-    12000-sample random-level experiments, seeds 0-4 unless said; 2-core machine under load,
-    2026-12-14); rerun it with the ``--set`` shown to check them.
-
-    Why nc = 1 (one move, then held over the 2-minute horizon): the NARX model cannot see the
-    heat stored in the ceramic heaters (their surface lags the command by ~100-230 s), so it
-    under-predicts how far a zone keeps rising after its neighbours are cut. With nc >= 2 the QP
-    plans "full power now, off later" and trusts that prediction: ``--set nc=3 --seeds 0 1 2``
-    gave 2.9-4.5 C overshoot (and a 2.1-2.7 ms step). A held input must stay safe over the whole
-    horizon, which cuts earlier: the defaults gave 0.09-0.26 C overshoot, 0.026-0.039 C average
-    and 0.14-0.19 C maximum error after 1000 s, settling 372-408 s, 0.80-0.83 ms per step.
-    The output bound is imposed at steps 1, 5 and 20, not all 20: all 20 steps
-    (``--set constraint_steps=[1,...,20]``) gave slightly less overshoot (0.03-0.14 C), the same
-    errors and settling within 0.01 C / 0 s, but a 3.1-4.3 ms step (7x more output rows).
-    disturbance_gain = 0.5 low-pass filters the one-step residual: 0.05 lags the start-up
-    transient (``--set disturbance_gain=0.05 --seeds 0 1 2``: 2.7-5.1 C overshoot); 1.0 gave
-    0.06-0.20 C on seeds 0-2, as good as 0.5 there; 0.5 is kept as a margin against noisier
-    models' residuals, which the autoregression amplifies over the horizon.
-    """
-
-    np: int = 20                 # prediction horizon [samples] (20 x 6 s = 2 min)
-    nc: int = 1                  # control horizon [moves]; inputs held after nc (see the class notes)
-    alpha: float = 1.0           # tracking weight [1/C^2]
-    beta: float = 1e-4           # move weight [1/W^2]
-    # prediction steps (1-based) that carry the soft output bound; None = 1, np/4 and np
-    constraint_steps: tuple[int, ...] | None = None
-    t_over: float = 0.0          # allowed overshoot above the reference [C] (paper: 0)
-    slack_linear: float = 1e3    # soft output bound penalty, linear part
-    slack_quadratic: float = 1e3  # soft output bound penalty, quadratic part
-    du_max: float | None = None  # optional move limit [W per sample]
-    fallback: str = "hold_previous"  # input applied when a solve fails: hold_previous | all_off
-    # after this many consecutive failed steps every heater goes off, whatever `fallback` says:
-    # holding a 500 W command while every solve fails would heat the sheet without feedback
-    max_consecutive_fallbacks: int = 3
-    disturbance: str = "equation"    # offset-free correction: equation | none
-    disturbance_gain: float = 0.5    # filter gain of d in (0, 1]; 1 = newest residual only
-    # QP solver: active_set (dense dual active set, warm started; clarabel re-solves a step it
-    # fails on) or clarabel (interior point only)
-    qp_method: str = "active_set"
-    max_iter: int = 100              # clarabel interior-point iterations per solve
-    solver_tol: float = 1e-6         # clarabel gap and feasibility tolerances (C, W scale)
-    p_max_w: float = 500.0           # heater upper bound [W] (lower bound 0)
-    extra: dict[str, Any] = field(default_factory=dict)  # passed through to the MPC core settings
-
-    def __post_init__(self) -> None:
-        def positive_int(name: str) -> None:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 1")
-
-        positive_int("np")
-        positive_int("nc")
-        positive_int("max_iter")
-        positive_int("max_consecutive_fallbacks")
-        if self.nc > self.np:
-            raise ValueError(f"controller setting nc = {self.nc} must be <= np = {self.np}")
-        if self.qp_method not in ("active_set", "clarabel"):
-            raise ValueError(f"controller setting qp_method = {self.qp_method!r} must be 'active_set' or 'clarabel'")
-        for name, lo, strict in (("alpha", 0.0, True), ("beta", 0.0, False), ("t_over", 0.0, False),
-                                 ("slack_linear", 0.0, False), ("slack_quadratic", 0.0, False),
-                                 ("p_max_w", 0.0, True), ("solver_tol", 0.0, True)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo or (strict and v == lo):
-                raise ValueError(f"controller setting {name} = {v!r} must be a finite number {'>' if strict else '>='} {lo}")
-        if self.constraint_steps is not None:
-            steps = self.constraint_steps
-            if (isinstance(steps, (str, bytes)) or not hasattr(steps, "__iter__") or not steps
-                    or not all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= self.np for k in steps)):
-                raise ValueError(
-                    f"controller setting constraint_steps = {steps!r} must be a non-empty list of steps in 1..np = {self.np}"
-                )
-            object.__setattr__(self, "constraint_steps", tuple(sorted(set(steps))))
-        if self.du_max is not None and (isinstance(self.du_max, bool) or not isinstance(self.du_max, (int, float))
-                                        or not math.isfinite(self.du_max) or not self.du_max > 0):
-            raise ValueError(f"controller setting du_max = {self.du_max!r} must be a finite number > 0 or absent")
-        if not isinstance(self.extra, dict):
-            raise ValueError(f"controller setting extra = {self.extra!r} must be a table")
-        owned = sorted(set(self.extra) & set(_OWNED_MPC_KEYS))
-        if owned:
-            raise ValueError(f"controller setting extra may not set {owned}: use the controller settings "
-                             f"themselves (p_max_w for u_max; u_min is 0)")
-        if self.fallback not in FALLBACKS:
-            raise ValueError(f"controller setting fallback = {self.fallback!r}; allowed: {FALLBACKS}")
-        if self.disturbance not in DISTURBANCE_MODELS:
-            raise ValueError(f"controller setting disturbance = {self.disturbance!r}; allowed: {DISTURBANCE_MODELS}")
-        if isinstance(self.disturbance_gain, bool) or not (isinstance(self.disturbance_gain, (int, float))
-                                                           and 0.0 < self.disturbance_gain <= 1.0):
-            raise ValueError(f"controller setting disturbance_gain = {self.disturbance_gain!r} must be in (0, 1]")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "ControllerSettings":
-        """From a scenario's [controller] table; unknown keys are a ValueError naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"unknown controller setting(s) {unknown}; allowed: {sorted(names)}")
-        return cls(**data)
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        if d["constraint_steps"] is not None:
-            d["constraint_steps"] = list(d["constraint_steps"])
-        return d
-
-    def with_overrides(self, overrides: dict[str, Any]) -> "ControllerSettings":
-        return ControllerSettings.from_dict({**self.to_dict(), **overrides})
-
-    def output_constraint_steps(self) -> tuple[int, ...]:
-        if self.constraint_steps is not None:
-            return self.constraint_steps
-        return tuple(sorted({1, max(1, int(round(self.np * 0.25))), self.np}))
-
-    def mpc_settings(self) -> dict[str, Any]:
-        """The MPC core's settings (JSON schema of mpc_core::MpcSettings)."""
-        s: dict[str, Any] = {
-            "np": self.np,
-            "nc": self.nc,
-            "alpha": float(self.alpha),
-            "beta": float(self.beta),
-            "u_min": 0.0,
-            "u_max": float(self.p_max_w),
-            "output_upper": True,
-            "t_over": float(self.t_over),
-            "constraint_steps": list(self.output_constraint_steps()),
-            "slack_linear": float(self.slack_linear),
-            "slack_quadratic": float(self.slack_quadratic),
-            "fallback": self.fallback,
-            "solver": {"method": self.qp_method, "max_iter": int(self.max_iter), "tol_gap_abs": float(self.solver_tol),
-                       "tol_gap_rel": float(self.solver_tol), "tol_feas": float(self.solver_tol)},
-        }
-        if self.du_max is not None:
-            s["du_max"] = float(self.du_max)
-        s.update(self.extra)
-        return s
+NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
+    "predicted_c": SignalSpec("zones", "C", "model prediction, made at this sample, of the next sample's zone "
+                              "temperatures", column="Tnext_pred{i}_c"),
+    "disturbance_c": SignalSpec("zones", "C", "output-disturbance estimate held over the horizon", column="d{i}_c"),
+    "iterations": SignalSpec("scalar", "1", "QP solver iterations (active-set add/drop steps or interior-point "
+                             "iterations)", column="iterations", dtype="int"),
+    "solve_time_s": SignalSpec("scalar", "s", "wall time of the QP solve", column="solve_time_s"),
+    "max_slack": SignalSpec("scalar", "C", "largest slack of the soft output bound", column="max_slack"),
+}
 
 
 class NarxMpcController:
@@ -219,7 +71,7 @@ class NarxMpcController:
         self.n_heaters = int(model.n_heaters)
         self.na = int(model.output_lags)
         self.nb = int(model.input_lags)
-        self._core = _rust_or_python(model)
+        self._core = model.to_rust()
         self._mpc = make_mpc(self.settings)
         z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
         self._nxi = z * na + h * (nb - 1)
@@ -270,6 +122,28 @@ class NarxMpcController:
     @narx.setter
     def narx(self, core: Any) -> None:
         self._core = core
+
+    @property
+    def mpc(self) -> Any:
+        """The linear MPC each step solves (:class:`LinearMpc`). Settable, e.g. to a solver with
+        other limits; it must keep the settings' horizon."""
+        return self._mpc
+
+    @mpc.setter
+    def mpc(self, mpc: Any) -> None:
+        self._mpc = mpc
+
+    @property
+    def p_max_w(self) -> float:
+        return float(self.settings.p_max_w)
+
+    @property
+    def requires(self) -> frozenset[Capability]:
+        return frozenset()  # zone temperatures only: what the camera gives
+
+    @property
+    def signals(self) -> Mapping[str, SignalSpec]:
+        return NARX_MPC_SIGNALS
 
     @property
     def sample_time_s(self) -> float:
@@ -334,7 +208,7 @@ class NarxMpcController:
             next_guess = useq[1] if (not fallback and useq.shape[0] > 1) else u
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError(f"MPC returned a non-finite input {u.tolist()}")
-        except Exception as err:  # numerical trouble anywhere in the step: fall back, never undefined
+        except NUMERICAL_FAILURES as err:  # numerical trouble in the step: fall back, never undefined
             log.exception("controller step failed; applying the %s fallback input", s.fallback)
             self._d_hat = d_saved
             u = u_prev if s.fallback == "hold_previous" else np.zeros(h)
@@ -355,11 +229,12 @@ class NarxMpcController:
         self._y_hist = np.vstack([y[None, :], self._y_hist[:-1]])
         self._u_hist = np.vstack([u[None, :], self._u_hist[:-1]])
         self._u_guess = np.clip(np.asarray(next_guess, dtype=np.float64), 0.0, s.p_max_w)
-        return ControlStep(
-            u=u, predicted_c=pred, disturbance_c=self._d_hat.copy(), status=status, iterations=iterations,
-            solve_time_s=solve_time, step_time_s=time.perf_counter() - t_start, fallback=fallback,
-            max_slack=max_slack,
-        )
+        signals: dict[str, float | int | FloatArray] = {"disturbance_c": self._d_hat.copy(), "iterations": iterations,
+                                                  "solve_time_s": solve_time, "max_slack": max_slack}
+        if pred is not None:
+            signals["predicted_c"] = pred
+        return ControlStep(u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start,
+                           signals=signals)
 
     def _xi_model(self, c_op: FloatArray, f_aff: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """xi+ = A xi + B u + e from T(t+1) = C X_{t+1} + f_aff, X_{t+1} = [xi outputs, u, xi inputs]."""
@@ -375,25 +250,7 @@ class NarxMpcController:
         return a, b, e
 
 
-class _PythonNarx:
-    """The NARX model's own (numpy) jacobian/evaluate, for models without a Rust twin."""
-
-    def __init__(self, model: Any) -> None:
-        self.jacobian = model.jacobian
-        self.evaluate = model.predict
-
-
-def _rust_or_python(model: Any) -> Any:
-    try:
-        return model.to_rust()
-    except (ImportError, AttributeError) as err:
-        log.warning("no Rust twin of the NARX model (%s); linearizing in numpy, which is slower", err)
-        return _PythonNarx(model)
-
-
-def make_mpc(settings: ControllerSettings) -> Any:
-    """The MPC part: :class:`thermorust.control.mpc.linear.LinearMpc` (Rust core, keeps its QP solver between
-    steps). The output disturbance is already in the xi-model's affine term, so none is passed."""
-    from thermorust.control.mpc.linear import LinearMpc, MpcSettings
-
+def make_mpc(settings: ControllerSettings) -> LinearMpc:
+    """The MPC part: :class:`LinearMpc` (Rust core, keeps its QP solver between steps). The
+    output disturbance is already in the xi-model's affine term, so none is passed."""
     return LinearMpc(MpcSettings.from_dict(settings.mpc_settings()))

@@ -1,0 +1,189 @@
+"""The main job as a library: identify -> fit -> validate -> closed loop -> report.
+
+The CLI, the benchmarks and the tests call these functions; the CLI only parses arguments and
+prints. Inputs a user gave (configurations, scenarios, overrides) that cannot be used raise
+:class:`~thermorust.errors.UserInputError` naming the input.
+
+Identification experiment: by default ``random-levels`` (independent random power levels per
+heater, held 30-300 s, 30 % of them at 0 or 500 W); ``staircase`` is the paper's PRBS staircase
+(section V-A) squeezed into the sample count; ``both`` fits the two together. How the kinds
+compare in closed loop is measured in ``benchmarks/RESULTS.md`` (controller tuning study).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from thermorust.analysis.metrics import write_metrics
+from thermorust.analysis.report import run_metrics, write_report
+from thermorust.config.controller import ControllerSettings
+from thermorust.config.plant import PlantConfig
+from thermorust.config.scenario import Scenario, load_scenario
+from thermorust.control.mpc.narx_mpc import NarxMpcController
+from thermorust.errors import UserInputError, user_input
+from thermorust.experiments.closed_loop import RunResult, check_compatible, run_closed_loop
+from thermorust.identification.dataset import Dataset, generate_dataset
+from thermorust.identification.excitation import random_levels, staircase_for_length
+from thermorust.identification.narx import FitOptions, NarxModel, fit_narx
+from thermorust.identification.validation import validate, write_validation
+from thermorust.plant.simulated import SimulatedPlant, simulated_plant
+from thermorust.store.run_store import RunStore
+
+EXCITATIONS = ("random-levels", "staircase", "both")
+FULL_SAMPLES = 20000  # the paper's identification experiment (6 s x 20000 = 33 h)
+DEMO_SAMPLES = 12000  # enough for the random-level experiment; keeps the demo well under 3 minutes
+
+Say = Callable[[str], None]
+
+
+def _quiet(_: str) -> None:
+    pass
+
+
+@dataclass
+class Identified:
+    """What :func:`identify` made: the dataset whose tail validates the model, and both files."""
+
+    dataset: Dataset
+    model: NarxModel
+    dataset_path: Path
+    model_path: Path
+
+
+def identify(config: PlantConfig, n_samples: int, seed: int, out_dir: Path, *, linear: bool = False,
+             excitation: str = "random-levels", say: Say = _quiet) -> Identified:
+    """Excitation experiment(s) on the simulator, then the NARX fit.
+
+    ``excitation``: ``random-levels`` (default), ``staircase`` (the paper's), or ``both`` (two
+    experiments of n_samples / 2 each, fitted together without joining them). Writes
+    ``dataset.npz`` (the last experiment; ``dataset_1.npz`` the first of two) and ``model.json``.
+    """
+    if excitation not in EXCITATIONS:
+        raise UserInputError(f"excitation = {excitation!r}; allowed: {', '.join(EXCITATIONS)}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    datasets = []
+    with SimulatedPlant(config, seed=seed) as plant:
+        h = plant.n_heaters
+        p_max = plant.p_max_w
+        if excitation == "both":
+            n_half = max(n_samples // 2, 1)
+            plans = [staircase_for_length(h, n_half, seed, p_max_w=p_max), random_levels(h, n_half, seed, p_max_w=p_max)]
+        elif excitation == "staircase":
+            plans = [staircase_for_length(h, n_samples, seed, p_max_w=p_max)]
+        else:
+            plans = [random_levels(h, n_samples, seed, p_max_w=p_max)]
+        for exc in plans:
+            plant.reset()
+            datasets.append(generate_dataset(plant, exc))
+    hours = sum(e.n_samples * e.sample_time_s for e in plans) / 3600
+    say(f"  identification experiment ({excitation}): {sum(e.n_samples for e in plans)} samples "
+        f"({hours:.1f} h simulated) in {time.perf_counter() - t0:.1f} s")
+    ds_path = out_dir / "dataset.npz"
+    datasets[-1].save(ds_path)  # the last experiment: its tail is the validation test set
+    for i, ds in enumerate(datasets[:-1]):
+        ds.save(out_dir / f"dataset_{i + 1}.npz")
+    t0 = time.perf_counter()
+    model = fit_narx(datasets, FitOptions(nonlinear=not linear))
+    say(f"  NARX fit in {time.perf_counter() - t0:.1f} s")
+    model_path = out_dir / "model.json"
+    model.save(model_path)
+    return Identified(datasets[-1], model, ds_path, model_path)
+
+
+def narx_mpc_for(scenario: Scenario, plant: SimulatedPlant, model: NarxModel, model_path: str | Path,
+                 overrides: dict[str, Any] | None = None) -> NarxMpcController:
+    """The NARX-MPC controller of a scenario: the shipped settings, the heater bound of the plant,
+    then the scenario's [controller] table, then ``overrides`` (e.g. the CLI's ``--set``)."""
+    with user_input("controller settings (scenario [controller] and --set)"):
+        settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides({**scenario.controller,
+                                                                             **(overrides or {})})
+    if settings.p_max_w > plant.p_max_w:
+        raise UserInputError(f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater "
+                             f"limit {plant.p_max_w:g} W")
+    controller = NarxMpcController(model, settings, model_path=str(model_path))
+    with user_input("model and scenario"):
+        check_compatible(plant, controller, scenario)
+    return controller
+
+
+def run_scenario(scenario: Scenario, model: NarxModel, model_path: str | Path, store: RunStore, *,
+                 config: PlantConfig | None = None, overrides: dict[str, Any] | None = None,
+                 progress: bool = False) -> RunResult:
+    """One closed loop of ``scenario`` on the simulator with the NARX-MPC controller."""
+    with user_input(f"scenario {scenario.name!r} [plant]"):
+        plant = simulated_plant(scenario, config)
+    with plant:  # closed even if the controller cannot be built
+        controller = narx_mpc_for(scenario, plant, model, model_path, overrides)
+        return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)
+
+
+def write_run_outputs(store: RunStore, run_id: int, out_dir: Path, validation: dict[str, Any] | None = None) -> Path:
+    """metrics.json (recomputed from the store) and report.md + figures; returns the report path."""
+    run = store.load_run(run_id)
+    metrics = run_metrics(run)
+    metrics.update({"run_id": run_id, "scenario": run.info["scenario_name"], "status": run.info["status"],
+                    "n_samples": run.n_samples, "store": str(store.path)})
+    write_metrics(metrics, out_dir / "metrics.json")
+    return write_report(store, run_id, out_dir, validation=validation)
+
+
+def load_scenario_for_run(name_or_path: str, duration_s: float | None = None) -> Scenario:
+    """A shipped or user scenario, optionally shortened or lengthened to ``duration_s``."""
+    with user_input(f"scenario {name_or_path!r}"):
+        scenario = load_scenario(name_or_path)
+    if duration_s is not None:
+        with user_input(f"--duration {duration_s:g}"):
+            scenario = scenario.with_overrides(duration_s=duration_s)
+    return scenario
+
+
+@dataclass
+class DemoResult:
+    out_dir: Path
+    run: RunResult
+    report_path: Path
+    seconds: float
+
+
+def demo(out_dir: Path, *, samples: int = DEMO_SAMPLES, scenario: str = "paper-sim", excitation: str = "random-levels",
+         duration_s: float | None = None, seed: int = 0, overrides: dict[str, Any] | None = None,
+         progress: bool = False, say: Say = _quiet) -> DemoResult:
+    """The whole pipeline on the nominal simulated plant, everything written into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    chosen = load_scenario_for_run(scenario, duration_s)
+    config = PlantConfig.default()
+    stages = ["identify", "validate", "closed loop", "report"]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(stages), desc="demo", unit="stage")
+
+    def done(stage: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(stage)
+            bar.update(1)
+
+    try:
+        ident = identify(config, samples, seed, out_dir, excitation=excitation, say=say)
+        done("identify")
+        validation = validate(ident.model, ident.dataset)
+        write_validation(validation, out_dir)
+        done("validate")
+        validation_doc = json.loads((out_dir / "validation.json").read_text(encoding="utf-8"))
+        with RunStore(out_dir / "runs.sqlite") as store:
+            result = run_scenario(chosen, ident.model, ident.model_path, store, config=config, overrides=overrides,
+                                  progress=progress)
+            done("closed loop")
+            report = write_run_outputs(store, result.run_id, out_dir, validation_doc)
+            done("report")
+    finally:
+        if bar is not None:
+            bar.close()
+    return DemoResult(out_dir, result, report, time.perf_counter() - t_start)
