@@ -12,6 +12,7 @@ same regressors, in Rust and in numpy.
 Prints mean / p50 / p99 in ms, the share of each part, and the ratios to the paper's 90 ms and
 to this project's 1 ms target. Numbers depend on machine load: the load average is printed too.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from thermorust.config.controller import ControllerSettings
-from thermorust.control.mpc.narx_mpc import NarxMpcController
-from thermorust.identification.narx import NarxModel
-from thermorust.experiments.closed_loop import run_closed_loop
 from thermorust.config.scenario import load_scenario, simulated_plant
+from thermorust.control.mpc.narx_mpc import NarxMpcController
+from thermorust.experiments.closed_loop import run_closed_loop
+from thermorust.identification.narx import NarxModel
 from thermorust.store.run_store import RunStore
 
 PAPER_STEP_MS = 90.0
@@ -64,8 +65,8 @@ def main() -> None:
     if args.model:
         model_path = Path(args.model)
     else:
-        from thermorust.experiments.pipeline import identify
         from thermorust.config.plant import PlantConfig
+        from thermorust.experiments.pipeline import identify
 
         model_path = identify(PlantConfig.default(), args.samples, 0, tmp).model_path
     model = NarxModel.load(model_path)
@@ -84,7 +85,7 @@ def main() -> None:
     core, xs = counter.inner, []
     na, nb = model.output_lags, model.input_lags
     for k in range(max(na, nb), run.n_samples, max(1, run.n_samples // 50)):
-        xs.append(model.regressor(run.temperatures_c[k - na:k], run.powers_w[k - nb:k]))
+        xs.append(model.regressor(run.temperatures_c[k - na : k], run.powers_w[k - nb : k]))
     n_jac = counter.calls["jacobian"] / run.n_samples  # calls per step, as the controller made them
     n_eval = counter.calls["evaluate"] / run.n_samples
     reps = max(1, args.repeat // len(xs))
@@ -101,14 +102,24 @@ def main() -> None:
     other = step_ms.mean() - solve_ms.mean() - lin_rust
 
     load = os.getloadavg()
-    print(f"paper-sim closed loop, {run.n_samples} steps, model {model_path} (load average {load[0]:.1f} on "
-          f"{os.cpu_count()} cores)")
+    print(
+        f"paper-sim closed loop, {run.n_samples} steps, model {model_path} (load average {load[0]:.1f} on "
+        f"{os.cpu_count()} cores)"
+    )
     print(f"  controller step [ms]       {_stats(step_ms)}")
-    print(f"  {'QP solve (' + qp_method + ') [ms]':<26} {_stats(solve_ms)}   ({100 * solve_ms.mean() / step_ms.mean():.0f} % of the step)")
-    print(f"  NARX {n_jac:g} jacobian + {n_eval:g} evaluate per step: Rust {lin_rust:.4f} ms   numpy {lin_numpy:.4f} ms   (numpy / Rust = {lin_numpy / lin_rust:.1f}x)")
+    print(
+        f"  {'QP solve (' + qp_method + ') [ms]':<26} {_stats(solve_ms)}   "
+        f"({100 * solve_ms.mean() / step_ms.mean():.0f} % of the step)"
+    )
+    print(
+        f"  NARX {n_jac:g} jacobian + {n_eval:g} evaluate per step: Rust {lin_rust:.4f} ms   "
+        f"numpy {lin_numpy:.4f} ms   (numpy / Rust = {lin_numpy / lin_rust:.1f}x)"
+    )
     print(f"  rest (xi-model, condensing, bindings) {other:.3f} ms")
-    print(f"  ratio to the paper's {PAPER_STEP_MS:g} ms: {PAPER_STEP_MS / step_ms.mean():.0f}x faster;"
-          f" to the {TARGET_STEP_MS:g} ms target: {step_ms.mean() / TARGET_STEP_MS:.2f}x")
+    print(
+        f"  ratio to the paper's {PAPER_STEP_MS:g} ms: {PAPER_STEP_MS / step_ms.mean():.0f}x faster;"
+        f" to the {TARGET_STEP_MS:g} ms target: {step_ms.mean() / TARGET_STEP_MS:.2f}x"
+    )
     print(f"  metrics: {res.metrics}")
 
 

@@ -12,6 +12,7 @@ The Rust active-set solver warm-starts from the previous step, whose QP is the o
 linearization's (as a controller does from one sample to the next); DAQP is called cold.
 Ratios are peer time / Rust (active-set) time.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,8 @@ import json
 import statistics
 import sys
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -94,8 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, dict[str, float]] = {}
     objs: dict[str, list[float]] = {}
     for name, method in (("rust", "active_set"), ("rust_clarabel", "clarabel")):
-        ctl = LinearMpc(MpcSettings(np=args.np, nc=args.nc, constraint_steps=steps, solver=SolverSettings(method=method)))
-        t, res = median_time(lambda k: ctl.step(models[k % 2], x0, u_prev, r), args.reps)
+        ctl = LinearMpc(
+            MpcSettings(np=args.np, nc=args.nc, constraint_steps=steps, solver=SolverSettings(method=method))
+        )
+        t, res = median_time(lambda k, ctl=ctl: ctl.step(models[k % 2], x0, u_prev, r), args.reps)
         assert res.status == "solved" and res.qp_method == method, (res.status, res.qp_method)
         results[name] = {"median_s": t}
         objs[name] = [ctl.step(m, x0, u_prev, r).objective for m in models]
@@ -118,8 +122,18 @@ def main(argv: list[str] | None = None) -> int:
 
         prob = osqp.OSQP()
         q0 = qps[0]
-        prob.setup(sp.csc_matrix(np.triu(q0.H)), q0.g, sp.csc_matrix(q0.A), np.full(q0.b.size, -np.inf), q0.b,
-                   verbose=False, eps_abs=1e-6, eps_rel=1e-6, polish=True, max_iter=20000)
+        prob.setup(
+            sp.csc_matrix(np.triu(q0.H)),
+            q0.g,
+            sp.csc_matrix(q0.A),
+            np.full(q0.b.size, -np.inf),
+            q0.b,
+            verbose=False,
+            eps_abs=1e-6,
+            eps_rel=1e-6,
+            polish=True,
+            max_iter=20000,
+        )
 
         def run_osqp(k: int) -> Any:
             q = qps[k % 2]
@@ -175,25 +189,37 @@ def main(argv: list[str] | None = None) -> int:
         results["cvxpy_clarabel"] = {"median_s": t}
         objs["cvxpy_clarabel"] = [run_cvxpy(k) for k in range(2)]
 
-    for name, v in results.items():
+    for v in results.values():
         v["ratio_vs_rust"] = v["median_s"] / t_rust
-    print(f"MPC step, {n} heaters x {n} zones, nx = {4 * n}, Np = {args.np}, Nc = {args.nc}, "
-          f"constrained steps = {'all' if steps is None else steps}; median of {args.reps} steps")
+    print(
+        f"MPC step, {n} heaters x {n} zones, nx = {4 * n}, Np = {args.np}, Nc = {args.nc}, "
+        f"constrained steps = {'all' if steps is None else steps}; median of {args.reps} steps"
+    )
     print(f"{'solver':<16} {'median':>12} {'ratio vs rust':>14}   objective (two linearizations)")
     for name, v in results.items():
         o = objs.get(name, [])
-        print(f"{name:<16} {v['median_s'] * 1e3:>9.3f} ms {v['ratio_vs_rust']:>14.2f}   " + "  ".join(f"{x:.6e}" for x in o))
+        print(
+            f"{name:<16} {v['median_s'] * 1e3:>9.3f} ms {v['ratio_vs_rust']:>14.2f}   "
+            + "  ".join(f"{x:.6e}" for x in o)
+        )
     ref = objs["rust"]
     for name, o in objs.items():
-        rel = max(abs(a - b) / max(1.0, abs(b)) for a, b in zip(o, ref))
+        rel = max(abs(a - b) / max(1.0, abs(b)) for a, b in zip(o, ref, strict=False))
         if rel > 1e-4:
             print(f"WARNING: {name} objective differs from rust by {rel:.2e} (relative)", file=sys.stderr)
     if args.json:
         payload = {
             "version": 1,
             "schema": "thermorust.bench.mpc_peers/1",
-            "config": {"heaters": n, "zones": n, "nx": 4 * n, "np": args.np, "nc": args.nc,
-                       "constraint_steps": steps, "reps": args.reps},
+            "config": {
+                "heaters": n,
+                "zones": n,
+                "nx": 4 * n,
+                "np": args.np,
+                "nc": args.nc,
+                "constraint_steps": steps,
+                "reps": args.reps,
+            },
             "median_s": {k: v["median_s"] for k, v in results.items()},
             "ratio_vs_rust": {k: v["ratio_vs_rust"] for k, v in results.items()},
         }

@@ -11,6 +11,7 @@ MATLAB fit), plus the cost of one evaluate + linearize of the wavelet model in n
     python benchmarks/narx_peers.py --dataset data.npz --json peers.json
     python benchmarks/narx_peers.py --samples 20000        # generate on the nominal simulator
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,15 +31,24 @@ HORIZONS = (1, 10, 30, 50, 80, 100)
 class PolyMisoNarx:
     """SysIdentPy FROLS models, one per zone, simulated jointly in numpy (batched N-step)."""
 
-    def __init__(self, n_zones: int, n_heaters: int, terms: list[np.ndarray], theta: list[np.ndarray],
-                 y_off: np.ndarray, y_sc: np.ndarray, u_off: np.ndarray, u_sc: np.ndarray) -> None:
+    def __init__(
+        self,
+        n_zones: int,
+        n_heaters: int,
+        terms: list[np.ndarray],
+        theta: list[np.ndarray],
+        y_off: np.ndarray,
+        y_sc: np.ndarray,
+        u_off: np.ndarray,
+        u_sc: np.ndarray,
+    ) -> None:
         self.n_zones, self.n_heaters = n_zones, n_heaters
         self.max_lag = 2
         self.terms, self.theta = terms, theta
         self.y_off, self.y_sc, self.u_off, self.u_sc = y_off, y_sc, u_off, u_sc
 
     @staticmethod
-    def fit(ds: Dataset, train_fraction: float = 0.75, n_info_values: int = 10) -> "PolyMisoNarx":
+    def fit(ds: Dataset, train_fraction: float = 0.75, n_info_values: int = 10) -> PolyMisoNarx:
         from sysidentpy.basis_function import Polynomial
         from sysidentpy.model_structure_selection import FROLS
         from sysidentpy.parameter_estimation import LeastSquares
@@ -51,9 +61,15 @@ class PolyMisoNarx:
         us = (u - u_off) / u_sc
         terms, theta = [], []
         for j in range(ds.n_zones):
-            m = FROLS(ylag=2, xlag=[[1, 2]] * ds.n_heaters, basis_function=Polynomial(degree=2),
-                      estimator=LeastSquares(), order_selection=True, n_info_values=n_info_values,
-                      info_criteria="aic")
+            m = FROLS(
+                ylag=2,
+                xlag=[[1, 2]] * ds.n_heaters,
+                basis_function=Polynomial(degree=2),
+                estimator=LeastSquares(),
+                order_selection=True,
+                n_info_values=n_info_values,
+                info_criteria="aic",
+            )
             m.fit(X=us, y=((y[:, j] - y_off[j]) / y_sc[j])[:, None])
             terms.append(np.asarray(m.final_model))
             theta.append(np.asarray(m.theta).ravel())
@@ -75,7 +91,7 @@ class PolyMisoNarx:
             us = [us_all[:, k - 1], us_all[:, k - 2]]
             for j in range(self.n_zones):
                 acc = np.zeros(b)
-                for row, th in zip(self.terms[j], self.theta[j]):
+                for row, th in zip(self.terms[j], self.theta[j], strict=False):
                     val: np.ndarray | float = th
                     for code in row:
                         val = val * self._factor(code, ys, us, j)
@@ -88,8 +104,10 @@ def table(name: str, r: dict[str, Any], fit_s: float) -> str:
     lines = [f"{name}  (fit {fit_s:.1f} s)", "   N | paper min  paper mean | MATLAB min  MATLAB mean"]
     for h in map(str, r["horizons"]):
         s = r["summary"][h]
-        lines.append(f"{h:>4} | {s['paper_fit_min']:9.2f}  {s['paper_fit_mean']:10.2f} | "
-                     f"{s['matlab_fit_min']:10.2f}  {s['matlab_fit_mean']:11.2f}")
+        lines.append(
+            f"{h:>4} | {s['paper_fit_min']:9.2f}  {s['paper_fit_mean']:10.2f} | "
+            f"{s['matlab_fit_min']:10.2f}  {s['matlab_fit_mean']:11.2f}"
+        )
     return "\n".join(lines)
 
 
@@ -112,9 +130,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=20000, help="samples to generate when no --dataset")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--skip-sysidentpy", action="store_true")
-    ap.add_argument("--frols-terms", type=int, default=10,
-                    help="SysIdentPy n_info_values: most terms tried per zone (AIC picks among them); "
-                         "FROLS cost grows fast with it (~25 s per zone at 10 on 15000 samples)")
+    ap.add_argument(
+        "--frols-terms",
+        type=int,
+        default=10,
+        help="SysIdentPy n_info_values: most terms tried per zone (AIC picks among them); "
+        "FROLS cost grows fast with it (~25 s per zone at 10 on 15000 samples)",
+    )
     ap.add_argument("--json", help="write all results to this file")
     a = ap.parse_args(argv)
     if a.dataset:
@@ -135,22 +157,33 @@ def main(argv: list[str] | None = None) -> int:
         fit_s = time.perf_counter() - t
         r = validate(m, ds, HORIZONS)
         print(table(name, r, fit_s), "\n")
-        out[name] = {"fit_seconds": fit_s, "summary": r["summary"], "n_step": r["n_step"],
-                     "units": [z["units"] for z in m.fit_info["zones"]]}
+        out[name] = {
+            "fit_seconds": fit_s,
+            "summary": r["summary"],
+            "n_step": r["n_step"],
+            "units": [z["units"] for z in m.fit_info["zones"]],
+        }
         if name == "wavelet NARX":
             x, _ = m.build_regressors(ds.outputs_c, ds.inputs_w)
             cost = eval_cost(m, x[len(x) // 2])
             out["eval_cost"] = cost
-            print("one evaluate + jacobian + linearize: numpy {numpy_linearize_us:.1f} us, Rust {rust_linearize_us:.1f} us "
-                  "(numpy / Rust = {ratio_numpy_over_rust:.1f}x; Rust time includes the Python call)\n".format(**cost))
+            print(
+                "one evaluate + jacobian + linearize: numpy {numpy_linearize_us:.1f} us, "
+                "Rust {rust_linearize_us:.1f} us "
+                "(numpy / Rust = {ratio_numpy_over_rust:.1f}x; Rust time includes the Python call)\n".format(**cost)
+            )
     if not a.skip_sysidentpy:
         t = time.perf_counter()
         pm = PolyMisoNarx.fit(ds, n_info_values=a.frols_terms)
         fit_s = time.perf_counter() - t
         r = validate(pm, ds, HORIZONS)
         print(table("SysIdentPy FROLS polynomial NARX (degree 2, MISO per zone)", r, fit_s), "\n")
-        out["sysidentpy FROLS"] = {"fit_seconds": fit_s, "summary": r["summary"], "n_step": r["n_step"],
-                                   "terms": [int(t.shape[0]) for t in pm.terms]}
+        out["sysidentpy FROLS"] = {
+            "fit_seconds": fit_s,
+            "summary": r["summary"],
+            "n_step": r["n_step"],
+            "terms": [int(t.shape[0]) for t in pm.terms],
+        }
     if a.json:
         with open(a.json, "w", encoding="utf-8") as f:
             json.dump(out, f, indent=1)

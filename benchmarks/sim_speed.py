@@ -9,6 +9,7 @@ slice (scaled).
 
     python benchmarks/sim_speed.py [--samples 20000] [--numpy-samples 300] [--json FILE]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -21,8 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from sim_reference import KELVIN, ReferenceCamera, ReferencePlant, zone_means_np  # noqa: E402
-
+from sim_reference import ReferenceCamera, ReferencePlant, zone_means_np  # noqa: E402
 from thermorust.config.plant import PlantConfig  # noqa: E402
 from thermorust.plant.simulated import SimulatedPlant  # noqa: E402
 
@@ -97,23 +97,45 @@ def main() -> None:
     ex_scale = a.samples / n_ex
 
     steps = int(round(ts / plant.dt_s))
-    print(f"job: {a.samples} samples x {ts} s, 30 x 20 grid, internal dt {plant.dt_s} s ({steps} steps/sample), camera zone means every sample")
+    print(
+        f"job: {a.samples} samples x {ts} s, 30 x 20 grid, internal dt {plant.dt_s} s ({steps} steps/sample), "
+        "camera zone means every sample"
+    )
     print(f"{'run':44s} {'wall [s]':>10s} {'cpu [s]':>10s}")
     print(f"{'rust':44s} {rust_wall:10.3f} {rust_cpu:10.3f}")
     print(f"{f'numpy reference ({n_np} samples x {scale:.1f})':44s} {np_wall * scale:10.3f} {np_cpu * scale:10.3f}")
     print(f"{'rust, sag (Chebyshev VF every step)':44s} {sag_wall:10.3f} {sag_cpu:10.3f}")
-    print(f"{f'rust, sag (exact C-13 every step, {n_ex} x {ex_scale:.1f})':44s} {ex_wall * ex_scale:10.3f} {ex_cpu * ex_scale:10.3f}")
+    print(
+        f"{f'rust, sag (exact C-13 every step, {n_ex} x {ex_scale:.1f})':44s} "
+        f"{ex_wall * ex_scale:10.3f} {ex_cpu * ex_scale:10.3f}"
+    )
     ratio = np_wall * scale / rust_wall
     print(f"numpy / rust (wall): {ratio:.1f}x; max |zone diff| rust vs numpy on the slice: {max_diff:.2e} C")
-    print(f"sag runs: coldest zone sample {sag_min_zone:.1f} C (glass transition {cfg.sag.glass_transition_c} C), final sag {sag.sag_amplitude_m * 1000:.1f} mm")
+    print(
+        f"sag runs: coldest zone sample {sag_min_zone:.1f} C (glass transition {cfg.sag.glass_transition_c} C), "
+        f"final sag {sag.sag_amplitude_m * 1000:.1f} mm"
+    )
     print("targets: rust <= 2 s, >= 30x numpy, sag <= 20 s")
     if a.json:
-        a.json.write_text(json.dumps({
-            "rust_s": rust_wall, "numpy_s": np_wall * scale, "ratio": ratio, "rust_sag_s": sag_wall,
-            "rust_sag_exact_s": ex_wall * ex_scale, "rust_cpu_s": rust_cpu, "numpy_cpu_s": np_cpu * scale,
-            "rust_sag_cpu_s": sag_cpu, "samples": a.samples, "numpy_samples": n_np,
-            "numpy_scaled": True, "max_zone_diff_c": max_diff,
-        }, indent=2))
+        a.json.write_text(
+            json.dumps(
+                {
+                    "rust_s": rust_wall,
+                    "numpy_s": np_wall * scale,
+                    "ratio": ratio,
+                    "rust_sag_s": sag_wall,
+                    "rust_sag_exact_s": ex_wall * ex_scale,
+                    "rust_cpu_s": rust_cpu,
+                    "numpy_cpu_s": np_cpu * scale,
+                    "rust_sag_cpu_s": sag_cpu,
+                    "samples": a.samples,
+                    "numpy_samples": n_np,
+                    "numpy_scaled": True,
+                    "max_zone_diff_c": max_diff,
+                },
+                indent=2,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ The fitted model comes from a noise-free linear ARX system, so the linear fit is
 rounding; :class:`ModelPlant` advances that model itself (plant == model), optionally with an
 output bias. Shared by the loop tests (a plain module, imported, not a test module).
 """
+
 from __future__ import annotations
 
 import functools
@@ -87,5 +88,3 @@ class ModelPlant(PlantBase):
         self._cmd = np.zeros(self.n_heaters)
         self.applied.append(self._cmd)
         self.closed += 1
-
-

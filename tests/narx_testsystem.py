@@ -4,6 +4,7 @@ T(t) = T(t-1) + 0.5 (T(t-1) - T(t-2)) + b W g(u(t-1)) - kappa ((T(t-1) + 273.15)
 with g(u) = 500 (u / 500)^0.7 (saturating heater), W a coupling matrix (neighbouring zones see
 each other's heaters): radiative loss and heater curve make it nonlinear, second order in T.
 """
+
 from __future__ import annotations
 
 import numpy as np

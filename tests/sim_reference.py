@@ -5,6 +5,7 @@ element x heater pairs at once, explicit Euler with the same fixed step, exact v
 recomputed every step under sag, and the counter-based camera. Used by the agreement tests
 and by benchmarks/sim_speed.py as the numpy baseline.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -19,18 +20,18 @@ F64 = npt.NDArray[np.float64]
 
 def view_factors(elem: F64, heat: F64, z: F64) -> F64:
     """F_{i->h} for element rects elem (N, 4) = (x0, x1, y0, y1), heater rects (H, 4), gaps z (N,)."""
-    x = elem[:, None, [0, 1], None, None, None]   # i
-    y = elem[:, None, None, [2, 3], None, None]   # j
+    x = elem[:, None, [0, 1], None, None, None]  # i
+    y = elem[:, None, None, [2, 3], None, None]  # j
     eta = heat[None, :, None, None, [2, 3], None]  # k
-    xi = heat[None, :, None, None, None, [0, 1]]   # l
+    xi = heat[None, :, None, None, None, [0, 1]]  # l
     u = x - xi
     v = y - eta
-    z2 = (z ** 2)[:, None, None, None, None, None]
+    z2 = (z**2)[:, None, None, None, None, None]
     su = np.sqrt(u * u + z2)
     sv = np.sqrt(v * v + z2)
     g = v * su * np.arctan(v / su) + u * sv * np.arctan(u / sv) - 0.5 * z2 * np.log(u * u + v * v + z2)
     sign = np.array([1.0, -1.0])
-    s = (sign[:, None, None, None] * sign[None, :, None, None] * sign[None, None, :, None] * sign[None, None, None, :])
+    s = sign[:, None, None, None] * sign[None, :, None, None] * sign[None, None, :, None] * sign[None, None, None, :]
     area = (elem[:, 1] - elem[:, 0]) * (elem[:, 3] - elem[:, 2])
     return (g * s).sum(axis=(2, 3, 4, 5)) / (2 * np.pi * area[:, None])
 
@@ -89,7 +90,9 @@ class ReferencePlant:
         h = self.cfg["heaters"]
         f = self.view_factors_now()
         t = self.t
-        q_rad = self.alpha * h["emissivity"] * SIGMA * h["area_factor"] * self.area * (f @ self.theta**4 - f.sum(1) * t**4)
+        q_rad = (
+            self.alpha * h["emissivity"] * SIGMA * h["area_factor"] * self.area * (f @ self.theta**4 - f.sum(1) * t**4)
+        )
         q_conv = -self.h_a * (t - self.ta)
         q_loss = -self.alpha * SIGMA * self.area * (2.0 - f.sum(1)) * (t**4 - self.ta**4)
         tg = t.reshape(self.ny, self.nx)
@@ -130,13 +133,35 @@ def _mix64(z: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
 
 
 def _norm_quantile(p: F64) -> F64:
-    a = [-3.969683028665376e01, 2.209460984245205e02, -2.759285104469687e02, 1.383577518672690e02, -3.066479806614716e01, 2.506628277459239e00]
-    b = [-5.447609879822406e01, 1.615858368580409e02, -1.556989798598866e02, 6.680131188771972e01, -1.328068155288572e01]
-    c = [-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e00, -2.549732539343734e00, 4.374664141464968e00, 2.938163982698783e00]
+    a = [
+        -3.969683028665376e01,
+        2.209460984245205e02,
+        -2.759285104469687e02,
+        1.383577518672690e02,
+        -3.066479806614716e01,
+        2.506628277459239e00,
+    ]
+    b = [
+        -5.447609879822406e01,
+        1.615858368580409e02,
+        -1.556989798598866e02,
+        6.680131188771972e01,
+        -1.328068155288572e01,
+    ]
+    c = [
+        -7.784894002430293e-03,
+        -3.223964580411365e-01,
+        -2.400758277161838e00,
+        -2.549732539343734e00,
+        4.374664141464968e00,
+        2.938163982698783e00,
+    ]
     d = [7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e00, 3.754408661907416e00]
 
     def tail(q: F64) -> F64:
-        return (((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1.0)
+        return (((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / (
+            (((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1.0
+        )
 
     out = np.empty_like(p)
     lo, hi = p < 0.02425, p > 1 - 0.02425
@@ -145,7 +170,11 @@ def _norm_quantile(p: F64) -> F64:
     out[hi] = -tail(np.sqrt(-2 * np.log(1 - p[hi])))
     q = p[mid] - 0.5
     r = q * q
-    out[mid] = (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * q / (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0)
+    out[mid] = (
+        (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5])
+        * q
+        / (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0)
+    )
     return out
 
 
@@ -171,7 +200,7 @@ class ReferenceCamera:
         self.bg_k = cfg["environment"]["ambient_c"] + KELVIN
         p = np.arange(self.w * self.h, dtype=np.uint64)
         self._block = (p >> np.uint64(2)) * _GOLDEN
-        self._lane = (np.uint64(16) * (p & np.uint64(3)))
+        self._lane = np.uint64(16) * (p & np.uint64(3))
 
     def frame(self, sheet_k: F64, seed: int, index: int) -> npt.NDArray[np.uint16]:
         with np.errstate(over="ignore"):

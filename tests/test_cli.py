@@ -1,4 +1,5 @@
 """The thermorust CLI: argument errors, report/export of a stored run, and the demo end to end."""
+
 from __future__ import annotations
 
 import csv
@@ -8,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from thermorust.cli.app import main
 from thermorust.analysis.metrics import compute_metrics, read_metrics
+from thermorust.cli.app import main
 from thermorust.store.run_store import RunStore, Sample
 
 
@@ -17,13 +18,29 @@ def _store_with_run(path: Path, n: int = 200, nz: int = 3, nh: int = 3) -> int:
     """A run whose samples follow a first-order approach to the references (known metrics)."""
     r = np.array([150.0, 120.0, 100.0])[:nz]
     with RunStore(path) as store:
-        rid = store.create_run(scenario={"name": "synthetic", "description": "first-order approach"},
-                               plant_config={}, controller={"np": 30}, n_zones=nz, n_heaters=nh, sample_time_s=6.0)
+        rid = store.create_run(
+            scenario={"name": "synthetic", "description": "first-order approach"},
+            plant_config={},
+            controller={"np": 30},
+            n_zones=nz,
+            n_heaters=nh,
+            sample_time_s=6.0,
+        )
         for k in range(n):
             t = 6.0 * k
             y = r - (r - 21.0) * np.exp(-t / 150.0)
-            store.append_sample(rid, Sample(k=k, time_s=t, temperatures_c=y, reference_c=r,
-                                            powers_w=np.full(nh, 250.0), step_time_s=1e-3, status="solved"))
+            store.append_sample(
+                rid,
+                Sample(
+                    k=k,
+                    time_s=t,
+                    temperatures_c=y,
+                    reference_c=r,
+                    powers_w=np.full(nh, 250.0),
+                    step_time_s=1e-3,
+                    status="solved",
+                ),
+            )
         store.add_snapshot(rid, 100.0, "camera_c", np.random.default_rng(0).normal(100, 5, (16, 20)))
         store.finish_run(rid, "completed")
     return rid
@@ -71,8 +88,9 @@ def test_report_and_export_of_a_stored_run(tmp_path: Path) -> None:
         (["run", "paper-sim", "--model", "{tmp}/m.json", "--duration", "61"], "--duration 61: "),
     ],
 )
-def test_user_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str],
-                                          match: str) -> None:
+def test_user_errors_exit_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], match: str
+) -> None:
     db = tmp_path / "runs.sqlite"
     _store_with_run(db, n=5)
     argv = [a.format(db=db, tmp=tmp_path) for a in argv]
@@ -106,11 +124,13 @@ def _metrics_from_rows(db: Path, run_id: int) -> dict[str, object]:
     import statistics
 
     con = sqlite3.connect(db)
-    rows = con.execute("SELECT time_s, temperatures_c, reference_c, step_time_s, fallback FROM samples "
-                       "WHERE run_id = ? ORDER BY k", (run_id,)).fetchall()
+    rows = con.execute(
+        "SELECT time_s, temperatures_c, reference_c, step_time_s, fallback FROM samples WHERE run_id = ? ORDER BY k",
+        (run_id,),
+    ).fetchall()
     con.close()
-    errs = [[r - y for y, r in zip(json.loads(ty), json.loads(tr))] for _, ty, tr, _, _ in rows]
-    late = [abs(e) for (t, *_), es in zip(rows, errs) if t >= 1000.0 - 1e-6 for e in es]
+    errs = [[r - y for y, r in zip(json.loads(ty), json.loads(tr), strict=False)] for _, ty, tr, _, _ in rows]
+    late = [abs(e) for (t, *_), es in zip(rows, errs, strict=False) if t >= 1000.0 - 1e-6 for e in es]
     settle = None
     for i in range(len(rows) - 1, -1, -1):  # walk back from the end while every zone is inside +-10 C
         if max(abs(e) for e in errs[i]) > 10.0:
@@ -135,19 +155,57 @@ def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path, capsys:
     """Small demo (identify, fit, validate, closed loop, report), then `run` with its model."""
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--samples", "1200", "--duration", "120", "--no-progress"]) == 0
-    for name in ("metrics.json", "validation.json", "report.md", "model.json", "zone_errors.png",
-                 "heater_inputs.png", "sheet_maps_sheet.png", "runs.sqlite"):
+    for name in (
+        "metrics.json",
+        "validation.json",
+        "report.md",
+        "model.json",
+        "zone_errors.png",
+        "heater_inputs.png",
+        "sheet_maps_sheet.png",
+        "runs.sqlite",
+    ):
         assert (out / name).is_file(), name
     assert "Model validation" in (out / "report.md").read_text()
     v = json.loads((out / "validation.json").read_text())
     assert v["n_zones"] == 15
-    assert main(["validate", "--model", str(out / "model.json"), "--dataset", str(out / "dataset.npz"),
-                 "--out", str(tmp_path / "val")]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                "--model",
+                str(out / "model.json"),
+                "--dataset",
+                str(out / "dataset.npz"),
+                "--out",
+                str(tmp_path / "val"),
+            ]
+        )
+        == 0
+    )
     assert json.loads((tmp_path / "val" / "validation.json").read_text()) == v  # same model, same data
     run_out = tmp_path / "run"
     db = tmp_path / "runs.sqlite"
-    assert main(["run", "paper-sim", "--model", str(out / "model.json"), "--duration", "60", "--store", str(db),
-                 "--out", str(run_out), "--no-progress", "--set", "np=10"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "paper-sim",
+                "--model",
+                str(out / "model.json"),
+                "--duration",
+                "60",
+                "--store",
+                str(db),
+                "--out",
+                str(run_out),
+                "--no-progress",
+                "--set",
+                "np=10",
+            ]
+        )
+        == 0
+    )
     for metrics_file, store_path in ((out / "metrics.json", out / "runs.sqlite"), (run_out / "metrics.json", db)):
         m = read_metrics(metrics_file)
         with RunStore(store_path) as store:
@@ -169,10 +227,28 @@ def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path, capsys:
     # A heater limit above the plant's is refused before any run is logged.
     capsys.readouterr()
     db2 = tmp_path / "refused.sqlite"
-    for setting, match in (("p_max_w=600", "p_max_w = 600 W exceeds the plant's heater limit 500 W"),
-                           ('extra={"u_max": 600}', "extra may not set ['u_max']")):
-        assert main(["run", "paper-sim", "--model", str(out / "model.json"), "--duration", "60", "--store", str(db2),
-                     "--no-progress", "--set", setting]) == 2
+    for setting, match in (
+        ("p_max_w=600", "p_max_w = 600 W exceeds the plant's heater limit 500 W"),
+        ('extra={"u_max": 600}', "extra may not set ['u_max']"),
+    ):
+        assert (
+            main(
+                [
+                    "run",
+                    "paper-sim",
+                    "--model",
+                    str(out / "model.json"),
+                    "--duration",
+                    "60",
+                    "--store",
+                    str(db2),
+                    "--no-progress",
+                    "--set",
+                    setting,
+                ]
+            )
+            == 2
+        )
         assert match in capsys.readouterr().err
         with RunStore(db2) as store:
             assert store.run_ids() == []
@@ -183,9 +259,9 @@ def test_closed_loop_on_the_simulator_heats_to_the_map_and_settles(tmp_path: Pat
     the loop must reach the map and settle, not just produce files. This seed measured 0.44 C
     overshoot, settling at 390 s and 0.72 C max error at 600 s; the bounds leave margin and are far
     from what a broken loop (wrong timing, wrong sign, saturated or idle heaters) gives."""
-    from thermorust.experiments.pipeline import identify, run_scenario
     from thermorust.config.plant import PlantConfig
     from thermorust.config.scenario import load_scenario
+    from thermorust.experiments.pipeline import identify, run_scenario
 
     config = PlantConfig.default()
     ident = identify(config, 3000, 0, tmp_path)
@@ -246,19 +322,26 @@ def test_staircase_follows_the_plant_heater_limit() -> None:
     s = staircase_for_length(3, 1000, seed=2, p_max_w=300.0)
     assert s.powers_w.min() == 0.0 and s.powers_w.max() == 300.0
     assert json.loads(s.to_json())["kind"] == "prbs_staircase"
-    assert np.array_equal(staircase_for_length(3, 1000, seed=2).powers_w,
-                          staircase_for_length(3, 1000, seed=2, p_max_w=500.0).powers_w)
+    assert np.array_equal(
+        staircase_for_length(3, 1000, seed=2).powers_w, staircase_for_length(3, 1000, seed=2, p_max_w=500.0).powers_w
+    )
     assert staircase_for_length(3, 1000, seed=2).powers_w.max() == 500.0
 
 
-def test_report_command_warns_about_a_run_that_never_finished(tmp_path: Path,
-                                                             capsys: pytest.CaptureFixture[str]) -> None:
+def test_report_command_warns_about_a_run_that_never_finished(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     db = tmp_path / "runs.sqlite"
     with RunStore(db) as store:
-        rid = store.create_run(scenario={"name": "x"}, plant_config={}, controller={}, n_zones=1, n_heaters=1,
-                               sample_time_s=6.0)
-        store.append_sample(rid, Sample(k=0, time_s=0.0, temperatures_c=np.array([30.0]),
-                                        reference_c=np.array([100.0]), powers_w=np.zeros(1)))
+        rid = store.create_run(
+            scenario={"name": "x"}, plant_config={}, controller={}, n_zones=1, n_heaters=1, sample_time_s=6.0
+        )
+        store.append_sample(
+            rid,
+            Sample(
+                k=0, time_s=0.0, temperatures_c=np.array([30.0]), reference_c=np.array([100.0]), powers_w=np.zeros(1)
+            ),
+        )
     assert main(["report", "latest", "--store", str(db), "--out", str(tmp_path / "r")]) == 0
     assert "run 1 is incomplete (status 'running'" in capsys.readouterr().err
 
@@ -268,19 +351,43 @@ def test_report_flags_incomplete_runs_and_shows_targets_only_for_paper_sim(tmp_p
 
     db = tmp_path / "runs.sqlite"
     with RunStore(db) as store:
-        rid = store.create_run(scenario={"name": "paper-sim"}, plant_config={"heaters": {"p_max_w": 300.0}},
-                               controller={"p_max_w": 300.0}, n_zones=2, n_heaters=2, sample_time_s=6.0)
+        rid = store.create_run(
+            scenario={"name": "paper-sim"},
+            plant_config={"heaters": {"p_max_w": 300.0}},
+            controller={"p_max_w": 300.0},
+            n_zones=2,
+            n_heaters=2,
+            sample_time_s=6.0,
+        )
         for k in range(4):
-            store.append_sample(rid, Sample(k=k, time_s=6.0 * k, temperatures_c=np.array([30.0, 31.0]),
-                                            reference_c=np.array([100.0, 100.0]), powers_w=np.full(2, 300.0),
-                                            step_time_s=1e-3, status="solved"))
+            store.append_sample(
+                rid,
+                Sample(
+                    k=k,
+                    time_s=6.0 * k,
+                    temperatures_c=np.array([30.0, 31.0]),
+                    reference_c=np.array([100.0, 100.0]),
+                    powers_w=np.full(2, 300.0),
+                    step_time_s=1e-3,
+                    status="solved",
+                ),
+            )
         # never finished: what a SIGKILLed process leaves behind
         text = write_report(store, rid, tmp_path / "a").read_text()
         info = store.run_info(rid)
-        other = store.create_run(scenario={"name": "my-map"}, plant_config={}, controller={}, n_zones=2,
-                                 n_heaters=2, sample_time_s=6.0)
-        store.append_sample(other, Sample(k=0, time_s=0.0, temperatures_c=np.array([30.0, 31.0]),
-                                          reference_c=np.array([100.0, 100.0]), powers_w=np.zeros(2)))
+        other = store.create_run(
+            scenario={"name": "my-map"}, plant_config={}, controller={}, n_zones=2, n_heaters=2, sample_time_s=6.0
+        )
+        store.append_sample(
+            other,
+            Sample(
+                k=0,
+                time_s=0.0,
+                temperatures_c=np.array([30.0, 31.0]),
+                reference_c=np.array([100.0, 100.0]),
+                powers_w=np.zeros(2),
+            ),
+        )
         store.finish_run(other, "completed")
         text_other = write_report(store, other, tmp_path / "b").read_text()
     assert "incomplete: the run never finished" in text and "sample 3 (t = 18 s)" in text

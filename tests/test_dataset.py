@@ -1,4 +1,5 @@
 """Dataset npz: exact round trip, schema/version checks, generation on plants."""
+
 from __future__ import annotations
 
 import json
@@ -7,10 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from thermorust.plant.protocol import PlantBase
-
 from thermorust.identification.dataset import Dataset, DatasetFileError, generate_dataset, load_datasets
 from thermorust.identification.excitation import prbs_staircase
+from thermorust.plant.protocol import PlantBase
 
 
 def _ds(n: int = 50, seed: int = 0) -> Dataset:
@@ -31,9 +31,17 @@ def test_round_trip_is_exact(tmp_path: Path) -> None:
 
 def test_wrong_version_schema_and_missing_fields(tmp_path: Path) -> None:
     ds = _ds()
-    base = dict(schema=np.array("thermorust.dataset"), schema_version=np.array(1), inputs_w=ds.inputs_w,
-                outputs_c=ds.outputs_c, sample_time_s=np.array(6.0), plant_config_json=np.array("{}"),
-                seed=np.array(0), plant_seed=np.array(0), excitation_json=np.array("{}"))
+    base = dict(
+        schema=np.array("thermorust.dataset"),
+        schema_version=np.array(1),
+        inputs_w=ds.inputs_w,
+        outputs_c=ds.outputs_c,
+        sample_time_s=np.array(6.0),
+        plant_config_json=np.array("{}"),
+        seed=np.array(0),
+        plant_seed=np.array(0),
+        excitation_json=np.array("{}"),
+    )
     np.savez(tmp_path / "v2.npz", **{**base, "schema_version": np.array(2)})
     with pytest.raises(DatasetFileError, match="schema_version = 2"):
         Dataset.load(tmp_path / "v2.npz")

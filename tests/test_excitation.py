@@ -1,4 +1,5 @@
 """PRBS staircase: schedule, binary levels, hold time, seeding, parameter errors."""
+
 from __future__ import annotations
 
 import json
@@ -80,8 +81,16 @@ def test_bad_parameters_are_named(kwargs: dict, name: str) -> None:
 )
 def test_powers_stay_within_the_stage_band(lo_start: float, band: float, rise: float, hold: int, seed: int) -> None:
     lo_max = 300.0
-    ex = prbs_staircase(3, lo_start_w=lo_start, band_w=band, rise_w=rise, lo_max_w=lo_max,
-                        stage_minutes=5.0, min_hold_s=6.0 * hold, seed=seed)
+    ex = prbs_staircase(
+        3,
+        lo_start_w=lo_start,
+        band_w=band,
+        rise_w=rise,
+        lo_max_w=lo_max,
+        stage_minutes=5.0,
+        min_hold_s=6.0 * hold,
+        seed=seed,
+    )
     los = stage_lower_bounds(lo_start, rise, lo_max)
     lo = np.repeat(np.asarray(los), 50)
     assert ex.powers_w.shape == (lo.shape[0], 3)

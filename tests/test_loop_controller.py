@@ -6,6 +6,7 @@ one-step prediction must equal the next measurement (this pins the timing: an of
 regressor or in which input acts when breaks it), and with a constant output bias the
 equation-error disturbance estimate must remove the steady-state error.
 """
+
 from __future__ import annotations
 
 import logging
@@ -14,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from loop_harness import REF, Z, ModelPlant, arx_step, fit_linear_model
+from loop_harness import REF, ModelPlant, Z, arx_step, fit_linear_model
 from thermorust.config.controller import ControllerSettings
 from thermorust.control.mpc.narx_mpc import NarxMpcController, make_mpc
 
@@ -61,15 +62,18 @@ def test_constant_bias_is_removed_by_the_disturbance_estimate(linear_model: Any)
     ys, _, steps = _loop(NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)), plant, 200)
     assert np.max(np.abs(ys[-20:] - REF)) < 0.05
     assert steps[-1].signals["disturbance_c"] == pytest.approx(bias, abs=1e-6)
-    ys_none, _, _ = _loop(NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, disturbance="none")),
-                          plant, 200)
+    ys_none, _, _ = _loop(
+        NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, disturbance="none")), plant, 200
+    )
     assert np.max(np.abs(ys_none[-20:] - REF)) > 0.15  # without it the bias shows as an offset
 
 
-@pytest.mark.parametrize("settings", [ControllerSettings(),
-                                      ControllerSettings(np=30, nc=3, constraint_steps=tuple(range(1, 31)))])
-def test_reference_is_tracked_without_overshoot_on_the_nominal_model(linear_model: Any,
-                                                                      settings: ControllerSettings) -> None:
+@pytest.mark.parametrize(
+    "settings", [ControllerSettings(), ControllerSettings(np=30, nc=3, constraint_steps=tuple(range(1, 31)))]
+)
+def test_reference_is_tracked_without_overshoot_on_the_nominal_model(
+    linear_model: Any, settings: ControllerSettings
+) -> None:
     ys, us, _ = _loop(NarxMpcController(linear_model, settings), ModelPlant(linear_model), 150)
     assert np.max(ys - REF) < 0.05  # plant == model: the soft bound y <= r holds
     assert np.max(np.abs(ys[-10:] - REF)) < 0.05
@@ -166,7 +170,9 @@ def test_repeated_fallbacks_end_in_all_heaters_off(linear_model: Any) -> None:
         ControllerSettings(max_consecutive_fallbacks=0)
 
 
-def test_numerical_failure_inside_the_step_gives_the_fallback(linear_model: Any, caplog: pytest.LogCaptureFixture) -> None:
+def test_numerical_failure_inside_the_step_gives_the_fallback(
+    linear_model: Any, caplog: pytest.LogCaptureFixture
+) -> None:
     ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, fallback="all_off"))
     ctrl.reset(np.full(Z, 21.0))
     st = ctrl.step(np.full(Z, 21.0), REF)
@@ -217,11 +223,18 @@ def test_a_model_without_its_rust_twin_is_refused_not_substituted(linear_model: 
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"np": 0}, "np = 0"), ({"nc": 5, "np": 4}, "nc = 5"), ({"beta": -1.0}, "beta"),
-     ({"fallback": "warm"}, "fallback"), ({"disturbance": "kalman"}, "disturbance"),
-     ({"disturbance_gain": 0.0}, "disturbance_gain"), ({"disturbance_gain": True}, "disturbance_gain = True"),
-     ({"du_max": float("inf")}, "du_max = inf must be a finite"), ({"du_max": True}, "du_max = True"),
-     ({"qp_method": "osqp"}, "qp_method = .osqp. must be .active_set. or .clarabel.")],
+    [
+        ({"np": 0}, "np = 0"),
+        ({"nc": 5, "np": 4}, "nc = 5"),
+        ({"beta": -1.0}, "beta"),
+        ({"fallback": "warm"}, "fallback"),
+        ({"disturbance": "kalman"}, "disturbance"),
+        ({"disturbance_gain": 0.0}, "disturbance_gain"),
+        ({"disturbance_gain": True}, "disturbance_gain = True"),
+        ({"du_max": float("inf")}, "du_max = inf must be a finite"),
+        ({"du_max": True}, "du_max = True"),
+        ({"qp_method": "osqp"}, "qp_method = .osqp. must be .active_set. or .clarabel."),
+    ],
 )
 def test_bad_settings_are_named(kwargs: dict[str, Any], match: str) -> None:
     with pytest.raises(ValueError, match=match):

@@ -1,4 +1,5 @@
 """Closed-loop runner: sample timing, logging, snapshots, and heaters off on every exit path."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,11 +9,11 @@ import numpy as np
 import pytest
 
 from loop_harness import REF, ModelPlant, fit_linear_model
-from thermorust.config.controller import ControllerSettings
-from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.analysis.metrics import compute_metrics
-from thermorust.experiments.closed_loop import run_closed_loop
+from thermorust.config.controller import ControllerSettings
 from thermorust.config.scenario import Scenario
+from thermorust.control.mpc.narx_mpc import NarxMpcController
+from thermorust.experiments.closed_loop import run_closed_loop
 from thermorust.store.run_store import RunStore
 
 
@@ -68,8 +69,9 @@ class _Exploding:
 
 
 @pytest.mark.parametrize("exc, status", [(RuntimeError("camera lost"), "failed"), (KeyboardInterrupt(), "interrupted")])
-def test_failures_leave_heaters_off_and_the_log_consistent(linear_model: Any, tmp_path: Path,
-                                                           exc: BaseException, status: str) -> None:
+def test_failures_leave_heaters_off_and_the_log_consistent(
+    linear_model: Any, tmp_path: Path, exc: BaseException, status: str
+) -> None:
     plant = ModelPlant(linear_model)
     ctrl = _Exploding(NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)), 5, exc)
     with RunStore(tmp_path / "r.sqlite") as store:
@@ -158,12 +160,15 @@ def test_sigkilled_closed_loop_keeps_every_committed_sample_intact(linear_model:
 
 @pytest.mark.parametrize(
     "case, match",
-    [("sample_time", "identified at sample_time_s = 6 s but scenario 't' runs at sample_time_s = 3 s"),
-     ("heaters", "n_heaters = 3 but the plant has 4"),
-     ("p_max", "p_max_w = 600 W exceeds the plant's heater limit p_max_w = 500 W")],
+    [
+        ("sample_time", "identified at sample_time_s = 6 s but scenario 't' runs at sample_time_s = 3 s"),
+        ("heaters", "n_heaters = 3 but the plant has 4"),
+        ("p_max", "p_max_w = 600 W exceeds the plant's heater limit p_max_w = 500 W"),
+    ],
 )
-def test_incompatible_model_or_limits_are_refused_before_a_run_is_created(linear_model: Any, tmp_path: Path,
-                                                                           case: str, match: str) -> None:
+def test_incompatible_model_or_limits_are_refused_before_a_run_is_created(
+    linear_model: Any, tmp_path: Path, case: str, match: str
+) -> None:
     plant = ModelPlant(linear_model)
     settings = ControllerSettings(np=20, nc=3, p_max_w=600.0 if case == "p_max" else 500.0)
     ctrl = NarxMpcController(linear_model, settings)
@@ -197,8 +202,12 @@ def test_close_raising_still_finishes_the_run_and_surfaces_the_error(linear_mode
     plant = _ClosingFails(linear_model)
     with RunStore(tmp_path / "r.sqlite") as store:
         with pytest.raises(OSError, match="serial port gone"):
-            run_closed_loop(plant, NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)),
-                            _scenario(duration=30.0, snaps=()), store)
+            run_closed_loop(
+                plant,
+                NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)),
+                _scenario(duration=30.0, snaps=()),
+                store,
+            )
         info = store.run_info(store.resolve("latest"))
     assert info["status"] == "failed" and info["n_samples"] == 6 and info["metrics"] is not None
 
@@ -241,10 +250,14 @@ class _FineCamera(ModelPlant):
 def test_snapshots_use_the_plant_camera_scale(linear_model: Any, tmp_path: Path) -> None:
     plant = _FineCamera(linear_model)
     with RunStore(tmp_path / "r.sqlite") as store:
-        res = run_closed_loop(plant, NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)),
-                              _scenario(duration=30.0, snaps=(0.0, 12.0)), store)
+        res = run_closed_loop(
+            plant,
+            NarxMpcController(linear_model, ControllerSettings(np=20, nc=3)),
+            _scenario(duration=30.0, snaps=(0.0, 12.0)),
+            store,
+        )
         run = store.load_run(res.run_id)
-    for (t, _, frame), k in zip(run.snapshots, (0, 2)):
+    for (t, _, frame), k in zip(run.snapshots, (0, 2), strict=False):
         assert frame[0] == pytest.approx(run.temperatures_c[k], abs=0.006), t
 
 

@@ -1,4 +1,5 @@
 """Scenario files: the shipped ones load, bad files fail with the key named."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """Metrics on hand-made signals whose answers are known in closed form."""
+
 from __future__ import annotations
 
 import json
@@ -15,27 +16,29 @@ from thermorust.analysis.metrics import METRIC_KEYS, compute_metrics, read_metri
 def test_settling_time_is_first_time_after_which_all_zones_stay_in_band() -> None:
     t = np.arange(11, dtype=float) * 6.0
     err = np.zeros((11, 2))
-    err[:4, 0] = 20.0          # zone 1 enters the band at sample 4 ...
-    err[6, 1] = -10.5          # ... but zone 2 leaves it once at sample 6
+    err[:4, 0] = 20.0  # zone 1 enters the band at sample 4 ...
+    err[6, 1] = -10.5  # ... but zone 2 leaves it once at sample 6
     assert settling_time(t, err, 10.0) == 42.0
-    err[6, 1] = -10.0          # the band is closed: exactly 10 C is inside
+    err[6, 1] = -10.0  # the band is closed: exactly 10 C is inside
     assert settling_time(t, err, 10.0) == 24.0
     assert settling_time(t, np.zeros((11, 2))) == 0.0
-    err[-1, 0] = 11.0          # outside at the end: never settled
+    err[-1, 0] = 11.0  # outside at the end: never settled
     assert settling_time(t, err) is None
 
 
 def test_errors_after_1000s_overshoot_and_steps() -> None:
     t = np.array([0.0, 500.0, 994.0, 1000.0, 1006.0, 1500.0])
     r = np.array([100.0, 50.0])
-    y = np.array([
-        [21.0, 21.0],
-        [103.0, 40.0],    # overshoot 3 in zone 1 before 1000 s counts
-        [100.0, 80.0],    # 30 above in zone 2 at 994 s: the largest overshoot, not in the late set
-        [99.0, 50.5],     # |e| = 1, 0.5
-        [100.0, 48.0],    # 0, 2
-        [101.5, 50.0],    # 1.5, 0
-    ])
+    y = np.array(
+        [
+            [21.0, 21.0],
+            [103.0, 40.0],  # overshoot 3 in zone 1 before 1000 s counts
+            [100.0, 80.0],  # 30 above in zone 2 at 994 s: the largest overshoot, not in the late set
+            [99.0, 50.5],  # |e| = 1, 0.5
+            [100.0, 48.0],  # 0, 2
+            [101.5, 50.0],  # 1.5, 0
+        ]
+    )
     step = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 100.0]) * 1e-3
     fb = np.array([0, 0, 1, 0, 1, 0])
     m = compute_metrics(t, y, r, step, fb)
@@ -71,8 +74,9 @@ def test_bad_shapes_are_rejected_with_names() -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(arrays(np.float64, st.tuples(st.integers(1, 30), st.integers(1, 4)),
-              elements=st.floats(-25, 25, allow_nan=False)))
+@given(
+    arrays(np.float64, st.tuples(st.integers(1, 30), st.integers(1, 4)), elements=st.floats(-25, 25, allow_nan=False))
+)
 def test_settling_time_definition_holds(err: np.ndarray) -> None:
     t = np.arange(err.shape[0]) * 6.0
     ts = settling_time(t, err, 10.0)

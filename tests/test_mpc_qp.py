@@ -1,4 +1,5 @@
 """The condensed MPC QP: Rust/clarabel optimum against DAQP on the very same QP, bounds, closed form."""
+
 from __future__ import annotations
 
 import daqp
@@ -61,11 +62,19 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
     m = random_model(rng, nx, nu, ny, with_d)
     constraint_steps = None if steps == "all" else sorted(set(rng.integers(1, np_ + 1, 3).tolist()))
     s = MpcSettings(
-        np=np_, nc=nc,
-        alpha=rng.uniform(0.5, 2.0, ny).tolist(), beta=rng.uniform(0.01, 0.5, nu).tolist(),
-        u_min=-1.0, u_max=1.0, du_max=du_max,
-        t_over=0.1, t_under=t_under, constraint_steps=constraint_steps,
-        slack_linear=10.0, slack_quadratic=10.0, solver=SolverSettings(method=method),
+        np=np_,
+        nc=nc,
+        alpha=rng.uniform(0.5, 2.0, ny).tolist(),
+        beta=rng.uniform(0.01, 0.5, nu).tolist(),
+        u_min=-1.0,
+        u_max=1.0,
+        du_max=du_max,
+        t_over=0.1,
+        t_under=t_under,
+        constraint_steps=constraint_steps,
+        slack_linear=10.0,
+        slack_quadratic=10.0,
+        solver=SolverSettings(method=method),
     )
     x0 = rng.uniform(-1, 1, nx)
     u_prev = rng.uniform(-1, 1, nu)
@@ -77,7 +86,9 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
     assert res.status == "solved" and not res.fallback and res.qp_method == method
 
     # DAQP on the identical QP (dense active set, not an interior-point method).
-    x, fval, exitflag, _ = daqp.solve(qp.H, qp.g, qp.A, qp.b, np.full(qp.b.size, -1e30), np.zeros(qp.b.size, dtype=np.int32))
+    x, fval, exitflag, _ = daqp.solve(
+        qp.H, qp.g, qp.A, qp.b, np.full(qp.b.size, -1e30), np.zeros(qp.b.size, dtype=np.int32)
+    )
     assert exitflag == 1
     ref = fval + qp.constant
     assert abs(res.objective - ref) <= 1e-5 * max(1.0, abs(ref)), (res.objective, ref)
@@ -112,7 +123,9 @@ def test_unconstrained_equals_closed_form_least_squares() -> None:
     m = random_model(rng, nx, nu, ny, True)
     alpha, beta = np.array([1.0, 3.0]), np.array([0.1, 0.2, 0.05])
     x0, u_prev, r, dist = rng.normal(size=nx), rng.normal(size=nu), rng.normal(size=ny), rng.normal(size=ny)
-    mpc = LinearMpc(MpcSettings(np=np_, nc=nc, alpha=alpha.tolist(), beta=beta.tolist(), u_min=-1e9, u_max=1e9, output_upper=False))
+    mpc = LinearMpc(
+        MpcSettings(np=np_, nc=nc, alpha=alpha.tolist(), beta=beta.tolist(), u_min=-1e9, u_max=1e9, output_upper=False)
+    )
     res = mpc.step(m, x0, u_prev, r, dist)
     y0 = simulate(m, x0, u_prev, np.zeros((nc, nu)), np_, dist).ravel()
     cols = []
@@ -134,7 +147,9 @@ def thermal_plant() -> StateSpaceArrays:
     """Two coupled first-order zones (6 s sample), ambient 21 C, gains in C/W."""
     a = np.array([[0.95, 0.01], [0.01, 0.95]])
     b = np.array([[0.02, 0.004], [0.004, 0.02]])
-    return StateSpaceArrays(A=a, B=b, C=np.eye(2), D=np.zeros((2, 2)), e=(np.eye(2) - a) @ np.full(2, 21.0), f=np.zeros(2))
+    return StateSpaceArrays(
+        A=a, B=b, C=np.eye(2), D=np.zeros((2, 2)), e=(np.eye(2) - a) @ np.full(2, 21.0), f=np.zeros(2)
+    )
 
 
 def test_unreachable_bound_uses_slack_reachable_does_not() -> None:
@@ -198,7 +213,9 @@ def test_screening_matches_full_problem_and_daqp() -> None:
         c = active_set.step(m, x, u, r)
         assert c.qp_method == "active_set" and c.status == "solved"
         qp = full.condensed_qp(m, x, u, r)
-        _, fval, flag, _ = daqp.solve(qp.H, qp.g, qp.A, qp.b, np.full(qp.b.size, -1e30), np.zeros(qp.b.size, dtype=np.int32))
+        _, fval, flag, _ = daqp.solve(
+            qp.H, qp.g, qp.A, qp.b, np.full(qp.b.size, -1e30), np.zeros(qp.b.size, dtype=np.int32)
+        )
         assert flag == 1
         ref = fval + qp.constant
         assert abs(a.objective - ref) <= 1e-5 * max(1.0, abs(ref))

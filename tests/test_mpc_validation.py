@@ -1,4 +1,5 @@
 """LinearMpc input validation: every bad input is a ValueError naming the parameter and value."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -8,7 +9,9 @@ from thermorust.control.mpc.linear import LinearMpc, MpcSettings, StateSpaceArra
 
 
 def model() -> StateSpaceArrays:
-    return StateSpaceArrays(A=0.9 * np.eye(3), B=np.ones((3, 2)), C=np.ones((2, 3)), D=np.zeros((2, 2)), e=np.zeros(3), f=np.zeros(2))
+    return StateSpaceArrays(
+        A=0.9 * np.eye(3), B=np.ones((3, 2)), C=np.ones((2, 3)), D=np.zeros((2, 2)), e=np.zeros(3), f=np.zeros(2)
+    )
 
 
 ARGS = dict(x0=np.zeros(3), u_prev=np.zeros(2), reference=np.ones(2))

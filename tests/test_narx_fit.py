@@ -1,5 +1,6 @@
 """NARX fitting: exact linear ARX recovery, experiment boundaries, the wavelet network beating
 ARX on a known nonlinear system, option errors."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -84,8 +85,8 @@ def test_refinement_does_not_increase_training_error() -> None:
     m1 = fit_narx(ds, FitOptions(train_fraction=1.0, wavelet=base.wavelet, refine_iterations=6))
     e0 = [z["train_rmse_c"] for z in m0.fit_info["zones"]]
     e1 = [z["train_rmse_c"] for z in m1.fit_info["zones"]]
-    assert all(b <= a * (1 + 1e-12) for a, b in zip(e0, e1))
-    assert any(b < a * 0.9999 for a, b in zip(e0, e1))
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(e0, e1, strict=False))
+    assert any(b < a * 0.9999 for a, b in zip(e0, e1, strict=False))
 
 
 @pytest.mark.parametrize(

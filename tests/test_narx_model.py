@@ -1,4 +1,5 @@
 """NARX model: regressor layout, JSON file, analytic Jacobian, linearization, Rust vs numpy."""
+
 from __future__ import annotations
 
 import json
@@ -60,7 +61,12 @@ def test_json_round_trip_is_exact(fitted: tuple[NarxModel, np.ndarray], tmp_path
         (lambda d: d["scaling"].update(y_scale=[1.0]), "scaling.y_scale"),
         (lambda d: d["scaling"].update(u_scale=[0.0, 1.0, 1.0]), "u_scale"),
         (lambda d: d["outputs"][1].update(r=[0.0]), r"outputs\[1\].r"),
-        (lambda d: d["outputs"][0]["wavelets"].update(dilation=[-1.0] * len(d["outputs"][0]["wavelets"]["dilation"])), "dilation"),
+        (
+            lambda d: d["outputs"][0]["wavelets"].update(
+                dilation=[-1.0] * len(d["outputs"][0]["wavelets"]["dilation"])
+            ),
+            "dilation",
+        ),
         (lambda d: d.update(target="speed"), "target"),
         (lambda d: d.update(output_lags=0), "output_lags"),
         (lambda d: d.update(outputs=d["outputs"][:2]), "outputs"),
@@ -113,7 +119,7 @@ def test_rust_matches_numpy(fitted: tuple[NarxModel, np.ndarray], idx: int, shif
     y = m.predict(x)
     assert np.max(np.abs(r.evaluate(x) - y)) <= 1e-10 * max(1.0, np.max(np.abs(y)))
     assert np.max(np.abs(r.jacobian(x) - m.jacobian(x))) <= 1e-10
-    for a, b in zip(r.linearize(x), m.linearize(x)):
+    for a, b in zip(r.linearize(x), m.linearize(x), strict=False):
         assert a.shape == b.shape
         assert np.max(np.abs(a - b), initial=0.0) <= 1e-10 * max(1.0, np.max(np.abs(b), initial=0.0))
 

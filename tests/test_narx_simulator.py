@@ -1,5 +1,6 @@
 """End to end on the real simulator (short experiment): excitation -> dataset file -> fit ->
 model file -> validation, and the Rust model agreeing with numpy on simulator regressors."""
+
 from __future__ import annotations
 
 import json
@@ -11,8 +12,8 @@ from thermorust.config.plant import PlantConfig
 from thermorust.identification.dataset import Dataset, generate_dataset
 from thermorust.identification.excitation import prbs_staircase
 from thermorust.identification.narx import FitOptions, NarxModel, WaveletOptions, fit_narx
-from thermorust.plant.simulated import SimulatedPlant
 from thermorust.identification.validation import validate
+from thermorust.plant.simulated import SimulatedPlant
 
 
 def test_identify_the_simulator_end_to_end(tmp_path: Path) -> None:

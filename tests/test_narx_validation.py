@@ -1,4 +1,5 @@
 """Validation measures, residual correlation bands, N-step prediction bookkeeping, outputs."""
+
 from __future__ import annotations
 
 import json
@@ -9,7 +10,14 @@ import pytest
 
 from narx_testsystem import linear_dataset, make_dataset
 from thermorust.identification.narx import FitOptions, WaveletOptions, fit_narx
-from thermorust.identification.validation import correlation, matlab_fit, n_step_predictions, paper_fit, validate, write_validation
+from thermorust.identification.validation import (
+    correlation,
+    matlab_fit,
+    n_step_predictions,
+    paper_fit,
+    validate,
+    write_validation,
+)
 
 
 def test_fit_measures_closed_form() -> None:
@@ -77,11 +85,37 @@ def test_command_line_fit_and_validate(tmp_path: Path, capsys) -> None:  # type:
 
     make_dataset(n_stage=60, noise=0.02, seed=3).save(tmp_path / "exp0.npz")
     make_dataset(n_stage=60, noise=0.02, seed=4).save(tmp_path / "exp1.npz")
-    assert main(["fit", str(tmp_path / "exp0.npz"), str(tmp_path / "exp1.npz"), "--out", str(tmp_path / "m.json"),
-                 "--units", "3", "--nonlinear-dims", "2"]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                str(tmp_path / "exp0.npz"),
+                str(tmp_path / "exp1.npz"),
+                "--out",
+                str(tmp_path / "m.json"),
+                "--units",
+                "3",
+                "--nonlinear-dims",
+                "2",
+            ]
+        )
+        == 0
+    )
     assert "2 experiment(s)" in capsys.readouterr().out
-    assert main(["validate", "--model", str(tmp_path / "m.json"), "--dataset", str(tmp_path / "exp0.npz"),
-                 "--out", str(tmp_path / "v")]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                "--model",
+                str(tmp_path / "m.json"),
+                "--dataset",
+                str(tmp_path / "exp0.npz"),
+                "--out",
+                str(tmp_path / "v"),
+            ]
+        )
+        == 0
+    )
     js = json.loads((tmp_path / "v" / "validation.json").read_text())
     assert js["horizons"] == [1, 10, 30, 50, 80, 100]
     model = json.loads((tmp_path / "m.json").read_text())

@@ -1,11 +1,12 @@
 """SimulatedPlant API: Plant protocol, run_sequence semantics, fast/full camera path identity."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from thermorust.plant.camera import zone_means, zone_rois
 from thermorust.config.plant import PAPER_SIM_REFERENCE_C, PlantConfig
+from thermorust.plant.camera import zone_means, zone_rois
 from thermorust.plant.protocol import Plant
 from thermorust.plant.simulated import SimulatedPlant, steady_state_powers
 

@@ -1,4 +1,5 @@
 """Camera: uniform fields, NETD, quantisation, ROI construction, zone_means validation."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -6,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from thermorust.plant.camera import kelvin_to_counts, zone_means, zone_rois
 from thermorust.config.plant import PlantConfig
+from thermorust.plant.camera import kelvin_to_counts, zone_means, zone_rois
 from thermorust.plant.simulated import SimulatedPlant
 
 K = 273.15
@@ -99,5 +100,6 @@ def test_counts_to_celsius_agrees_with_zone_means_on_the_plant_scale() -> None:
     pixels_c = counts_to_celsius(frame, p.kelvin_per_count)
     r0, r1, c0, c1 = p.rois[0]
     assert float(np.mean(pixels_c[r0:r1, c0:c1], dtype=np.float64)) == pytest.approx(
-        zone_means(frame, p.rois, p.kelvin_per_count)[0], abs=1e-4)
+        zone_means(frame, p.rois, p.kelvin_per_count)[0], abs=1e-4
+    )
     assert abs(float(np.mean(pixels_c[r0:r1, c0:c1])) - 120.0) < 0.05

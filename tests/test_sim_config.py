@@ -1,4 +1,5 @@
 """PlantConfig: defaults agree with Rust, round-trips, TOML, and every bad input is named."""
+
 from __future__ import annotations
 
 import json
@@ -22,7 +23,7 @@ def test_round_trip_dict_json_and_toml(tmp_path: Path) -> None:
     assert PlantConfig.from_json(cfg.to_json()) == cfg
     assert json.loads(_core.validate_config_json(cfg.to_json())) == cfg.to_dict()
     p = tmp_path / "plant.toml"
-    p.write_text('schema_version = 1\n[sheet]\nnx = 40\n[sag]\nenabled = true\n')
+    p.write_text("schema_version = 1\n[sheet]\nnx = 40\n[sag]\nenabled = true\n")
     assert PlantConfig.from_toml(p) == cfg
 
 

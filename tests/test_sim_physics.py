@@ -1,4 +1,5 @@
 """Physics seen through the Python API: energy closure, feasibility, view factors, stability."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,10 +1,11 @@
 """The Rust simulator against the independent numpy implementation of the same equations."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from sim_reference import KELVIN, ReferenceCamera, ReferencePlant, view_factors, zone_means_np
 
+from sim_reference import KELVIN, ReferenceCamera, ReferencePlant, view_factors, zone_means_np
 from thermorust import _core
 from thermorust.config.plant import PlantConfig
 from thermorust.plant.simulated import SimulatedPlant
@@ -26,9 +27,7 @@ def _start(cfg: PlantConfig, seed: int, sheet_c: float) -> tuple[SimulatedPlant,
 
 
 # Sag recomputes exact view factors every numpy step: a 15 x 10 grid keeps that affordable.
-@pytest.mark.parametrize(
-    "sag,exact,grid", [(False, False, (30, 20)), (True, False, (15, 10)), (True, True, (15, 10))]
-)
+@pytest.mark.parametrize("sag,exact,grid", [(False, False, (30, 20)), (True, False, (15, 10)), (True, True, (15, 10))])
 def test_rust_matches_numpy_over_1000_steps(sag: bool, exact: bool, grid: tuple[int, int]) -> None:
     cfg = PlantConfig.default().replace(
         sag={"enabled": sag, "exact_view_factors": exact}, sheet={"nx": grid[0], "ny": grid[1]}

@@ -1,10 +1,11 @@
 """Run store: exact round trip, crash safety under SIGKILL, CSV and Parquet export."""
+
 from __future__ import annotations
 
 import csv
 import math
-import sqlite3
 import signal
+import sqlite3
 import subprocess
 import sys
 import textwrap
@@ -31,22 +32,37 @@ SIGNALS = {
 def _sample(k: int) -> Sample:
     # Values with long mantissas, so a lossy round trip shows.
     rng = np.random.default_rng(k)
-    signals: dict[str, Any] = {"integrator_w": rng.uniform(-50, 50, NH), "iterations": k % 17,
-                               "solve_time_s": 1e-4 * (k + 1) / 3}
+    signals: dict[str, Any] = {
+        "integrator_w": rng.uniform(-50, 50, NH),
+        "iterations": k % 17,
+        "solve_time_s": 1e-4 * (k + 1) / 3,
+    }
     if k % 2:
         signals["predicted_c"] = rng.normal(100, 30, NZ)
     return Sample(
-        k=k, time_s=6.0 * k,
-        temperatures_c=rng.normal(100, 30, NZ), reference_c=np.array([150.0, 1.0 / 3.0, 120.125]),
-        powers_w=rng.uniform(0, 500, NH), status="solved" if k % 5 else "max_iterations",
-        step_time_s=2e-4 * (k + 1), fallback=k % 5 == 0, signals=signals,
+        k=k,
+        time_s=6.0 * k,
+        temperatures_c=rng.normal(100, 30, NZ),
+        reference_c=np.array([150.0, 1.0 / 3.0, 120.125]),
+        powers_w=rng.uniform(0, 500, NH),
+        status="solved" if k % 5 else "max_iterations",
+        step_time_s=2e-4 * (k + 1),
+        fallback=k % 5 == 0,
+        signals=signals,
     )
 
 
 def _new_run(store: RunStore, model: Path | None = None) -> int:
-    return store.create_run(scenario={"name": "t", "duration_s": 60.0}, plant_config={"grid": [30, 20]},
-                            controller={"np": 20}, n_zones=NZ, n_heaters=NH, sample_time_s=6.0,
-                            model_path=model, signals=SIGNALS)
+    return store.create_run(
+        scenario={"name": "t", "duration_s": 60.0},
+        plant_config={"grid": [30, 20]},
+        controller={"np": 20},
+        n_zones=NZ,
+        n_heaters=NH,
+        sample_time_s=6.0,
+        model_path=model,
+        signals=SIGNALS,
+    )
 
 
 def _same(a: Sample, b: Sample) -> None:
@@ -165,7 +181,7 @@ def test_csv_and_parquet_exports_match_the_store(tmp_path: Path) -> None:
         with open(p, newline="") as fh:
             rows = list(csv.DictReader(fh))
         assert len(rows) == 5
-        for row, s in zip(rows, store.iter_samples(rid)):
+        for row, s in zip(rows, store.iter_samples(rid), strict=False):
             assert float(row["time_s"]) == s.time_s
             assert [float(row[f"T{z + 1}_c"]) for z in range(NZ)] == s.temperatures_c.tolist()
             assert [float(row[f"P{h + 1}_w"]) for h in range(NH)] == s.powers_w.tolist()
@@ -174,7 +190,10 @@ def test_csv_and_parquet_exports_match_the_store(tmp_path: Path) -> None:
             else:
                 assert [float(row[f"Tnext_pred{z + 1}_c"]) for z in range(NZ)] == s.signals["predicted_c"].tolist()
             assert [float(row[f"I{h + 1}_w"]) for h in range(NH)] == s.signals["integrator_w"].tolist()
-            assert row["iterations"] == str(s.signals["iterations"]) and float(row["solve_time_s"]) == s.signals["solve_time_s"]
+            assert (
+                row["iterations"] == str(s.signals["iterations"])
+                and float(row["solve_time_s"]) == s.signals["solve_time_s"]
+            )
             assert row["status"] == s.status and int(row["fallback"]) == int(s.fallback)
         import pyarrow.parquet as pq
 
@@ -202,13 +221,16 @@ def test_many_processes_opening_one_new_store_at_once_all_succeed(tmp_path: Path
 
     db = tmp_path / "new.sqlite"
     # Every process imports first, then all open the store at the same instant.
-    code = ("import sys, time; from thermorust.store.run_store import RunStore\n"
-            "start = float(sys.argv[2])\n"
-            "while time.time() < start: pass\n"
-            "with RunStore(sys.argv[1]) as s: s.run_ids()\n")
+    code = (
+        "import sys, time; from thermorust.store.run_store import RunStore\n"
+        "start = float(sys.argv[2])\n"
+        "while time.time() < start: pass\n"
+        "with RunStore(sys.argv[1]) as s: s.run_ids()\n"
+    )
     start = time.time() + 3.0
-    procs = [subprocess.Popen([sys.executable, "-c", code, str(db), repr(start)], stderr=subprocess.PIPE)
-             for _ in range(12)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code, str(db), repr(start)], stderr=subprocess.PIPE) for _ in range(12)
+    ]
     errors = [p.communicate(timeout=60)[1].decode() for p in procs]
     assert [p.returncode for p in procs] == [0] * 12, errors
     with RunStore(db) as store:

@@ -55,7 +55,7 @@ def test_a_version_1_store_exports_the_same_csv_after_migration(v1_store: Path, 
     old = _old_csv()
     assert len(new) == len(old) == 181
     assert sorted(new[0]) == sorted(old[0])  # same columns (order: core columns, then signals)
-    for k, (a, b) in enumerate(zip(new, old)):
+    for k, (a, b) in enumerate(zip(new, old, strict=False)):
         bad = [c for c in b if not _same_cell(a[c], b[c])]
         assert not bad, (k, bad[:5])
 
@@ -68,7 +68,9 @@ def test_a_version_1_store_reports_the_same_metrics(v1_store: Path, tmp_path: Pa
         assert sorted(run.signals) == ["disturbance_c", "iterations", "max_slack", "predicted_c", "solve_time_s"]
         assert run_metrics(run) == stored
     with sqlite3.connect(v1_store) as db:
-        assert db.execute("SELECT value FROM store_meta WHERE key='schema_version'").fetchone() == (str(SCHEMA_VERSION),)
+        assert db.execute("SELECT value FROM store_meta WHERE key='schema_version'").fetchone() == (
+            str(SCHEMA_VERSION),
+        )
         cols = [r[1] for r in db.execute("PRAGMA table_info(samples)")]
         assert "predicted_c" not in cols and "signals_json" in cols
 
@@ -84,7 +86,9 @@ def test_migration_is_done_once_and_a_newer_store_is_refused(v1_store: Path) -> 
         RunStore(v1_store)
 
 
-def test_a_failed_migration_leaves_the_version_1_store_untouched(v1_store: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_failed_migration_leaves_the_version_1_store_untouched(
+    v1_store: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     import thermorust.store.schema as schema
 
     def broken(db: sqlite3.Connection) -> None:

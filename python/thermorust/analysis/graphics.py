@@ -4,10 +4,11 @@ Every function takes arrays (or a :class:`~thermorust.store.run_store.RunData`) 
 ``Figure``; :func:`save_run_figures` writes the set as PNG. The non-interactive Agg backend is used
 so reports render on headless lab PCs and CI.
 """
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 
@@ -27,14 +28,17 @@ def _colors(n: int) -> list[tuple[float, float, float, float]]:
 
 
 def zone_errors_figure(
-    time_s: npt.ArrayLike, temperatures_c: npt.ArrayLike, reference_c: npt.ArrayLike, band_c: float = 10.0,
+    time_s: npt.ArrayLike,
+    temperatures_c: npt.ArrayLike,
+    reference_c: npt.ArrayLike,
+    band_c: float = 10.0,
     settling_time_s: float | None = None,
 ) -> Figure:
     """Error r_i - T_i(t) of every zone with the +-band (paper: +-10 C)."""
     t = np.asarray(time_s, dtype=float)
     err = np.asarray(reference_c, dtype=float) - np.asarray(temperatures_c, dtype=float)
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
-    for z, c in zip(range(err.shape[1]), _colors(err.shape[1])):
+    for z, c in zip(range(err.shape[1]), _colors(err.shape[1]), strict=False):
         ax.plot(t, err[:, z], color=c, lw=1.1, label=f"Z{z + 1}")
     ax.axhline(band_c, color="k", ls="--", lw=0.9)
     ax.axhline(-band_c, color="k", ls="--", lw=0.9, label=f"\u00b1{band_c:g} \u00b0C")
@@ -59,7 +63,7 @@ def zone_error_zoom_figure(
         return None
     err = np.asarray(reference_c, dtype=float) - np.asarray(temperatures_c, dtype=float)
     fig, ax = plt.subplots(figsize=(8, 3.5), constrained_layout=True)
-    for z, c in zip(range(err.shape[1]), _colors(err.shape[1])):
+    for z, c in zip(range(err.shape[1]), _colors(err.shape[1]), strict=False):
         ax.plot(t[late], err[late, z], color=c, lw=1.1, label=f"Z{z + 1}")
     ax.axhline(0.0, color="0.6", lw=0.6)
     ax.set_xlabel("time [s]")
@@ -75,7 +79,7 @@ def heater_inputs_figure(time_s: npt.ArrayLike, powers_w: npt.ArrayLike, p_max_w
     t = np.asarray(time_s, dtype=float)
     p = np.asarray(powers_w, dtype=float)
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
-    for h, c in zip(range(p.shape[1]), _colors(p.shape[1])):
+    for h, c in zip(range(p.shape[1]), _colors(p.shape[1]), strict=False):
         ax.step(t, p[:, h], where="post", color=c, lw=1.0, label=f"H{h + 1}")
     ax.set_ylim(-0.03 * p_max_w, 1.05 * p_max_w)
     ax.set_xlabel("time [s]")
@@ -92,7 +96,7 @@ def temperatures_figure(time_s: npt.ArrayLike, temperatures_c: npt.ArrayLike, re
     y = np.asarray(temperatures_c, dtype=float)
     r = np.asarray(reference_c, dtype=float)
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
-    for z, c in zip(range(y.shape[1]), _colors(y.shape[1])):
+    for z, c in zip(range(y.shape[1]), _colors(y.shape[1]), strict=False):
         ax.plot(t, y[:, z], color=c, lw=1.1, label=f"Z{z + 1}")
         ax.plot(t, r[:, z], color=c, lw=0.8, ls="--")
     ax.set_xlabel("time [s]")
@@ -111,7 +115,7 @@ def sheet_maps_figure(snapshots: Sequence[tuple[float, npt.ArrayLike]], title: s
     lo = min(float(np.min(f)) for f in fields)
     hi = max(float(np.max(f)) for f in fields)
     im = None
-    for ax, (t, _), f in zip(axes[0], snapshots, fields):
+    for ax, (t, _), f in zip(axes[0], snapshots, fields, strict=False):
         im = ax.imshow(f, origin="lower", cmap="inferno", vmin=lo, vmax=hi, aspect="auto")
         ax.set_title(f"t = {t:g} s")
         ax.set_xticks([])
@@ -122,8 +126,9 @@ def sheet_maps_figure(snapshots: Sequence[tuple[float, npt.ArrayLike]], title: s
     return fig
 
 
-def save_run_figures(run: RunData, out_dir: str | Path, p_max_w: float = 500.0,
-                     settling_time_s: float | None = None) -> dict[str, Path]:
+def save_run_figures(
+    run: RunData, out_dir: str | Path, p_max_w: float = 500.0, settling_time_s: float | None = None
+) -> dict[str, Path]:
     """Write the run's figures into ``out_dir``; returns {figure name: path}."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -138,8 +143,10 @@ def save_run_figures(run: RunData, out_dir: str | Path, p_max_w: float = 500.0,
         written[name] = path
 
     if run.n_samples:
-        save("zone_errors", zone_errors_figure(run.time_s, run.temperatures_c, run.reference_c,
-                                               settling_time_s=settling_time_s))
+        save(
+            "zone_errors",
+            zone_errors_figure(run.time_s, run.temperatures_c, run.reference_c, settling_time_s=settling_time_s),
+        )
         save("zone_errors_after_1000s", zone_error_zoom_figure(run.time_s, run.temperatures_c, run.reference_c))
         save("heater_inputs", heater_inputs_figure(run.time_s, run.powers_w, p_max_w))
         save("zone_temperatures", temperatures_figure(run.time_s, run.temperatures_c, run.reference_c))

@@ -12,6 +12,7 @@ With e_i(t) = r_i - T_i(t) over zones i and samples t:
 Metrics that a run cannot define (a run shorter than 1000 s, a run that never settles) are
 ``None`` (``null`` in JSON), never a made-up number.
 """
+
 from __future__ import annotations
 
 import json

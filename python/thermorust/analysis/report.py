@@ -3,6 +3,7 @@
 The metrics are recomputed from the samples in the run store, so a report never disagrees with
 the log it describes.
 """
+
 from __future__ import annotations
 
 import json
@@ -85,8 +86,10 @@ def _status_note(info: dict[str, Any], run: RunData) -> list[str]:
     last = f"sample {int(run.k[-1])} (t = {float(run.time_s[-1]):g} s)" if run.n_samples else "no sample"
     status = info["status"]
     if status == "running":
-        text = (f"**incomplete: the run never finished** (status still 'running', last logged {last}): the process "
-                "died (e.g. SIGKILL, power loss) or is still running. Metrics cover the logged samples only.")
+        text = (
+            f"**incomplete: the run never finished** (status still 'running', last logged {last}): the process "
+            "died (e.g. SIGKILL, power loss) or is still running. Metrics cover the logged samples only."
+        )
     elif status in ("failed", "interrupted"):
         text = f"**incomplete: the run {status}** after {last}. Metrics cover the logged samples only."
     else:
@@ -103,8 +106,11 @@ def _validation_section(validation: dict[str, Any]) -> list[str]:
     n_step = validation.get("n_step")
     summary = validation.get("summary")
     if isinstance(n_step, dict) and isinstance(summary, dict):
-        out += ["| N (steps ahead) | paper fit zone 1 [%] | paper fit mean / min [%] | MATLAB fit mean / min [%] "
-                "| paper's zone 1 [%] |", "|---|---|---|---|---|"]
+        out += [
+            "| N (steps ahead) | paper fit zone 1 [%] | paper fit mean / min [%] | MATLAB fit mean / min [%] "
+            "| paper's zone 1 [%] |",
+            "|---|---|---|---|---|",
+        ]
         for h, row in summary.items():
             z1 = n_step.get(h, {}).get("paper_fit", [None])[0]
             paper = PAPER_ZONE1_FIT.get(int(h))
@@ -118,8 +124,11 @@ def _validation_section(validation: dict[str, Any]) -> list[str]:
         if isinstance(res, dict):
             share = res.get("autocorrelation_share_inside")
             if isinstance(share, list) and share:
-                out += [f"Residual autocorrelation inside the 99 % band: {100 * sum(share) / len(share):.0f} % of "
-                        f"lags (mean over zones).", ""]
+                out += [
+                    f"Residual autocorrelation inside the 99 % band: {100 * sum(share) / len(share):.0f} % of "
+                    f"lags (mean over zones).",
+                    "",
+                ]
     else:
         out += ["```json", json.dumps(validation, indent=1, default=str)[:4000], "```", ""]
     return out
@@ -155,7 +164,7 @@ def write_report(
         *_status_note(info, run),
         "## Metrics",
         "",
-        "Recomputed from the stored samples. Errors are r - T over all zones; \"after 1000 s\" uses every",
+        'Recomputed from the stored samples. Errors are r - T over all zones; "after 1000 s" uses every',
         "sample with t >= 1000 s; settling is the first time after which every zone stays within",
         "\u00b110 \u00b0C. The paper's step time (90 ms) was measured on the authors' setup; ours is the wall",
         "time of one controller step (linearize + condense + QP solve), monotonic clock, this machine.",
@@ -176,7 +185,7 @@ def write_report(
         lines += ["## Figures", ""]
         for name, path in figures.items():
             lines += [f"![{name}]({path.name})", ""]
-    fallbacks = [int(k) for k, f in zip(run.k, run.fallback) if f]
+    fallbacks = [int(k) for k, f in zip(run.k, run.fallback, strict=False) if f]
     if fallbacks:
         lines += ["## Fallback steps", "", f"Samples where the fallback input was applied: {fallbacks[:50]}", ""]
     path = out / "report.md"

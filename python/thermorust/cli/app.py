@@ -14,8 +14,9 @@ import logging
 import signal
 import sys
 import threading
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -117,7 +118,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     config = _plant_config(args.config)
     n = int(round(args.duration / args.sample_time))
     if abs(n * args.sample_time - args.duration) > 1e-9 or n < 1:
-        raise UserInputError(f"--duration {args.duration} must be a positive multiple of --sample-time {args.sample_time}")
+        raise UserInputError(
+            f"--duration {args.duration} must be a positive multiple of --sample-time {args.sample_time}"
+        )
     with SimulatedPlant(config, seed=args.seed) as plant:
         powers = _parse_powers(args.power, plant.n_heaters, plant.p_max_w)
         y = np.asarray(plant.run_sequence(np.tile(powers, (n, 1)), sample_time_s=args.sample_time))
@@ -136,8 +139,15 @@ def _say_if(args: argparse.Namespace) -> Callable[[str], None]:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     config = _plant_config(args.config)
-    ident = pipeline.identify(config, args.samples, args.seed, Path(args.out), linear=args.linear,
-                              excitation=args.excitation, say=_say_if(args))
+    ident = pipeline.identify(
+        config,
+        args.samples,
+        args.seed,
+        Path(args.out),
+        linear=args.linear,
+        excitation=args.excitation,
+        say=_say_if(args),
+    )
     _say(f"wrote {ident.dataset_path} and {ident.model_path}")
     return 0
 
@@ -145,16 +155,23 @@ def cmd_identify(args: argparse.Namespace) -> int:
 def cmd_fit(args: argparse.Namespace) -> int:
     datasets = [_load_dataset(path) for path in args.datasets]
     wavelet = {k: v for k, v in (("max_units", args.units), ("nonlinear_dims", args.nonlinear_dims)) if v is not None}
-    options = FitOptions(output_lags=args.lags[0], input_lags=args.lags[1], nonlinear=not args.linear,
-                         wavelet=WaveletOptions(**wavelet), refine_iterations=args.refine)
+    options = FitOptions(
+        output_lags=args.lags[0],
+        input_lags=args.lags[1],
+        nonlinear=not args.linear,
+        wavelet=WaveletOptions(**wavelet),
+        refine_iterations=args.refine,
+    )
     with user_input("--lags/--units/--nonlinear-dims/--refine"):
         model = fit_narx(datasets, options)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(out)
     units = [zone["units"] for zone in model.fit_info["zones"]]
-    _say(f"wrote {out}: fitted on {len(datasets)} experiment(s) in {model.fit_info['fit_seconds']:.1f} s, "
-         f"units per zone {units}")
+    _say(
+        f"wrote {out}: fitted on {len(datasets)} experiment(s) in {model.fit_info['fit_seconds']:.1f} s, "
+        f"units per zone {units}"
+    )
     return 0
 
 
@@ -177,8 +194,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.set)
     out = Path(args.out) if args.out else None
     with _open_store(args.store) as store:
-        result = pipeline.run_scenario(scenario, model, args.model, store, config=config, overrides=overrides,
-                                       progress=_progress(args))
+        result = pipeline.run_scenario(
+            scenario, model, args.model, store, config=config, overrides=overrides, progress=_progress(args)
+        )
         _say(f"run {result.run_id} ({result.status}, {result.n_samples} samples) stored in {store.path}")
         if out is not None:
             report = pipeline.write_run_outputs(store, result.run_id, out)
@@ -200,8 +218,11 @@ def cmd_report(args: argparse.Namespace) -> int:
         report = pipeline.write_run_outputs(store, run_id, out, validation)
         status = store.run_info(run_id)["status"]
     if status != "completed":
-        print(f"thermorust: warning: run {run_id} is incomplete (status {status!r}; 'running' means its process "
-              "died or is still running): metrics cover the logged samples only", file=sys.stderr)
+        print(
+            f"thermorust: warning: run {run_id} is incomplete (status {status!r}; 'running' means its process "
+            "died or is still running): metrics cover the logged samples only",
+            file=sys.stderr,
+        )
     _say(f"wrote {report} and {out / 'metrics.json'}")
     return 0
 
@@ -221,11 +242,21 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    result = pipeline.demo(out, samples=args.samples, scenario=args.scenario, excitation=args.excitation,
-                           duration_s=args.duration, seed=args.seed, overrides=parse_overrides(args.set),
-                           progress=_progress(args), say=_say_if(args))
-    _say(f"demo finished in {result.seconds:.1f} s: {out / 'metrics.json'}, {out / 'validation.json'}, "
-         f"{result.report_path}")
+    result = pipeline.demo(
+        out,
+        samples=args.samples,
+        scenario=args.scenario,
+        excitation=args.excitation,
+        duration_s=args.duration,
+        seed=args.seed,
+        overrides=parse_overrides(args.set),
+        progress=_progress(args),
+        say=_say_if(args),
+    )
+    _say(
+        f"demo finished in {result.seconds:.1f} s: {out / 'metrics.json'}, {out / 'validation.json'}, "
+        f"{result.report_path}"
+    )
     _say(json.dumps(result.run.metrics))
     return 0
 
@@ -250,12 +281,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("identify", help="identification experiment on the simulator + NARX fit")
     sp.add_argument("--config", help="plant configuration TOML (default: the nominal plant)")
-    sp.add_argument("--samples", type=_positive_int("--samples"), default=FULL_SAMPLES,
-                    help=f"experiment length in 6 s samples (default {FULL_SAMPLES}, the paper's)")
+    sp.add_argument(
+        "--samples",
+        type=_positive_int("--samples"),
+        default=FULL_SAMPLES,
+        help=f"experiment length in 6 s samples (default {FULL_SAMPLES}, the paper's)",
+    )
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--linear", action="store_true", help="fit the linear ARX model instead of the wavelet NARX")
-    sp.add_argument("--excitation", choices=EXCITATIONS, default="random-levels",
-                    help="identification input: random-levels (default), the paper's staircase, or both")
+    sp.add_argument(
+        "--excitation",
+        choices=EXCITATIONS,
+        default="random-levels",
+        help="identification input: random-levels (default), the paper's staircase, or both",
+    )
     sp.add_argument("--out", required=True, help="directory for dataset.npz and model.json")
     progress_flag(sp)
     sp.set_defaults(func=cmd_identify)
@@ -264,13 +303,27 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("datasets", nargs="+", help="dataset files; regressors never span two experiments")
     sp.add_argument("--out", required=True, help="model file to write (JSON)")
     sp.add_argument("--linear", action="store_true", help="linear ARX (no wavelet network)")
-    sp.add_argument("--lags", type=_positive_int("--lags"), nargs=2, default=(2, 2), metavar=("NA", "NB"),
-                    help="output and input lags (default 2 2, the paper's)")
-    sp.add_argument("--units", type=_positive_int("--units"),
-                    help="most wavelet units per zone (default: thermorust.identification.narx.WaveletOptions.max_units)")
-    sp.add_argument("--nonlinear-dims", type=_positive_int("--nonlinear-dims"),
-                    help="principal directions the units see (default: WaveletOptions.nonlinear_dims)")
-    sp.add_argument("--refine", type=int, default=0, help="least-squares refinement evaluations per zone (default 0: off)")
+    sp.add_argument(
+        "--lags",
+        type=_positive_int("--lags"),
+        nargs=2,
+        default=(2, 2),
+        metavar=("NA", "NB"),
+        help="output and input lags (default 2 2, the paper's)",
+    )
+    sp.add_argument(
+        "--units",
+        type=_positive_int("--units"),
+        help="most wavelet units per zone (default: thermorust.identification.narx.WaveletOptions.max_units)",
+    )
+    sp.add_argument(
+        "--nonlinear-dims",
+        type=_positive_int("--nonlinear-dims"),
+        help="principal directions the units see (default: WaveletOptions.nonlinear_dims)",
+    )
+    sp.add_argument(
+        "--refine", type=int, default=0, help="least-squares refinement evaluations per zone (default 0: off)"
+    )
     sp.set_defaults(func=cmd_fit)
 
     sp = sub.add_parser("validate", help="N-step-ahead fits and residual tests of a model on a dataset")
@@ -306,8 +359,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("demo", help="the whole pipeline: identify, fit, validate, closed loop, report")
     sp.add_argument("--out", required=True, help="directory for everything the demo writes")
-    sp.add_argument("--samples", type=_positive_int("--samples"), default=DEMO_SAMPLES,
-                    help=f"identification samples (default {DEMO_SAMPLES} = 20 h simulated; the paper used 20000)")
+    sp.add_argument(
+        "--samples",
+        type=_positive_int("--samples"),
+        default=DEMO_SAMPLES,
+        help=f"identification samples (default {DEMO_SAMPLES} = 20 h simulated; the paper used 20000)",
+    )
     sp.add_argument("--scenario", default="paper-sim")
     sp.add_argument("--excitation", choices=EXCITATIONS, default="random-levels")
     sp.add_argument("--duration", type=_positive_float("--duration"), help="override the closed-loop length (s)")
@@ -343,8 +400,9 @@ def terminate_on_sigterm() -> Iterator[None]:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.ERROR, format="%(levelname)s %(name)s: %(message)s"
+    )
     try:
         with terminate_on_sigterm():
             return int(args.func(args))

@@ -5,15 +5,17 @@ range checks), so Python and Rust cannot disagree on what a valid plant is. Defa
 paper's Table I, the robustness study's nominal values and a fit of the heater element model to
 Ceramicx FTE-500 curves (``crates/sheet_sim/tools/fit_heater.py``).
 """
+
 from __future__ import annotations
 
 import dataclasses
 import json
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from thermorust import _core
 
@@ -21,13 +23,39 @@ SCHEMA_VERSION = 1
 
 #: The paper's simulator reference map, zones 1..15 (zone index = 3*row + col), deg C.
 PAPER_SIM_REFERENCE_C: tuple[float, ...] = (
-    165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8,
-    166.9, 129.8, 117.1, 167.0, 136.3, 119.7,
+    165.5,
+    130.3,
+    118.2,
+    167.5,
+    127.6,
+    117.0,
+    165.4,
+    125.5,
+    114.8,
+    166.9,
+    129.8,
+    117.1,
+    167.0,
+    136.3,
+    119.7,
 )
 #: The paper's lab-rig reference map (ambient 21 C), zones 1..15, deg C.
 PAPER_LAB_REFERENCE_C: tuple[float, ...] = (
-    83.0, 66.0, 51.0, 84.0, 70.0, 55.0, 85.0, 75.0, 56.0,
-    85.0, 71.0, 54.0, 83.0, 66.0, 53.0,
+    83.0,
+    66.0,
+    51.0,
+    84.0,
+    70.0,
+    55.0,
+    85.0,
+    75.0,
+    56.0,
+    85.0,
+    71.0,
+    54.0,
+    83.0,
+    66.0,
+    53.0,
 )
 
 
@@ -165,11 +193,11 @@ class PlantConfig:
         _core.validate_config_json(self.to_json())
 
     @classmethod
-    def default(cls) -> "PlantConfig":
+    def default(cls) -> PlantConfig:
         return cls()
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "PlantConfig":
+    def from_dict(cls, d: Mapping[str, Any]) -> PlantConfig:
         """Build from a (possibly partial) nested dict; missing keys take defaults."""
         if not isinstance(d, Mapping):
             raise ValueError(f"invalid config: expected a mapping, got {type(d).__name__}")
@@ -192,12 +220,12 @@ class PlantConfig:
         return cls(**kwargs)
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "PlantConfig":
+    def from_toml(cls, path: str | Path) -> PlantConfig:
         with open(path, "rb") as f:
             return cls.from_dict(tomllib.load(f))
 
     @classmethod
-    def from_json(cls, text: str) -> "PlantConfig":
+    def from_json(cls, text: str) -> PlantConfig:
         return cls.from_dict(json.loads(text))
 
     def to_dict(self) -> dict[str, Any]:
@@ -206,7 +234,7 @@ class PlantConfig:
     def to_json(self) -> str:
         return json.dumps(self.to_dict())
 
-    def replace(self, **sections: Mapping[str, Any]) -> "PlantConfig":
+    def replace(self, **sections: Mapping[str, Any]) -> PlantConfig:
         """Copy with some fields changed, e.g. ``cfg.replace(sheet={"nx": 60})``."""
         d = self.to_dict()
         for section, changes in sections.items():

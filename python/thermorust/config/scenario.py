@@ -21,6 +21,7 @@ map run on the simulator); users write their own files with the same schema::
 Unknown keys and impossible values raise ``ValueError`` naming the key, the value and what is
 allowed.
 """
+
 from __future__ import annotations
 
 import copy
@@ -64,8 +65,8 @@ class Scenario:
     duration_s: float = 1500.0
     sample_time_s: float = 6.0
     ambient_c: float = 21.0
-    # None: the paper's 100, 200 and 900 s, those that fall within the run
-    snapshot_times_s: tuple[float, ...] | None = None
+    # None: the paper's 100, 200 and 900 s that fall within the run, resolved when validated
+    snapshot_times_s: tuple[float, ...] = None  # type: ignore[assignment]  # None is replaced in __post_init__
     seed: int = 0
     description: str = ""
     plant: dict[str, Any] = field(default_factory=dict)
@@ -101,7 +102,7 @@ class Scenario:
             "controller": copy.deepcopy(self.controller),
         }
 
-    def with_overrides(self, **changes: Any) -> "Scenario":
+    def with_overrides(self, **changes: Any) -> Scenario:
         """A copy with some fields replaced (validated again)."""
         data = self.to_dict()
         for key, value in changes.items():
@@ -114,7 +115,7 @@ class Scenario:
         return Scenario.from_dict(data)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], source: str = "scenario") -> "Scenario":
+    def from_dict(cls, data: dict[str, Any], source: str = "scenario") -> Scenario:
         if not isinstance(data, dict):
             raise ValueError(f"{source}: expected a table of scenario keys, got {type(data).__name__}")
         unknown = sorted(set(data) - _KNOWN_KEYS)
@@ -123,7 +124,8 @@ class Scenario:
         version = data.get("schema_version")
         if version != SCHEMA_VERSION:
             raise ValueError(
-                f"{source}: schema_version = {version!r} is not supported; this thermorust reads schema_version = {SCHEMA_VERSION}"
+                f"{source}: schema_version = {version!r} is not supported; "
+                f"this thermorust reads schema_version = {SCHEMA_VERSION}"
             )
         for required in ("name", "reference_c"):
             if required not in data:
@@ -143,7 +145,7 @@ class Scenario:
             raise ValueError(f"{source}: {err}") from None
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "Scenario":
+    def from_toml(cls, path: str | Path) -> Scenario:
         path = Path(path)
         try:
             text = path.read_text(encoding="utf-8")

@@ -11,8 +11,9 @@ another's columns.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -87,8 +88,10 @@ def check_signals(step: ControlStep, specs: Mapping[str, SignalSpec], n_zones: i
     for name, value in step.signals.items():
         spec = specs.get(name)
         if spec is None:
-            raise ValueError(f"control step carries signal {name!r}, which the controller does not declare "
-                             f"(declared: {sorted(specs)})")
+            raise ValueError(
+                f"control step carries signal {name!r}, which the controller does not declare "
+                f"(declared: {sorted(specs)})"
+            )
         a = np.asarray(value, dtype=np.float64).reshape(-1)
         n = spec.length(n_zones, n_heaters)
         if a.shape != (n,):

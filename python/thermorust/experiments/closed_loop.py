@@ -11,6 +11,7 @@ and the lab rig with any controller. Timing per sample k (t_k = k * Ts):
 The run records n_steps + 1 samples (t = 0 .. duration). Whatever happens (a finished run, an
 exception, Ctrl-C) the heaters end off: ``plant.close()`` runs in ``finally``.
 """
+
 from __future__ import annotations
 
 import logging
@@ -43,23 +44,32 @@ def check_compatible(plant: Plant, controller: Controller, scenario: Scenario) -
     """Refuse, before anything is logged, a run whose plant, controller/model and scenario disagree."""
     problems = []
     if plant.n_zones != scenario.n_zones:
-        problems.append(f"scenario {scenario.name!r} has {scenario.n_zones} zone references but the plant has "
-                        f"{plant.n_zones} zones")
-    for name, have, want in (("n_zones", controller.n_zones, plant.n_zones),
-                             ("n_heaters", controller.n_heaters, plant.n_heaters)):
+        problems.append(
+            f"scenario {scenario.name!r} has {scenario.n_zones} zone references but the plant has {plant.n_zones} zones"
+        )
+    for name, have, want in (
+        ("n_zones", controller.n_zones, plant.n_zones),
+        ("n_heaters", controller.n_heaters, plant.n_heaters),
+    ):
         if int(have) != int(want):
             problems.append(f"the controller's model has {name} = {have} but the plant has {want}")
     ts = controller.sample_time_s
     if ts is not None and abs(float(ts) - scenario.sample_time_s) > 1e-9 * scenario.sample_time_s:
-        problems.append(f"the controller's model was identified at sample_time_s = {float(ts):g} s but scenario "
-                        f"{scenario.name!r} runs at sample_time_s = {scenario.sample_time_s:g} s")
+        problems.append(
+            f"the controller's model was identified at sample_time_s = {float(ts):g} s but scenario "
+            f"{scenario.name!r} runs at sample_time_s = {scenario.sample_time_s:g} s"
+        )
     if float(controller.p_max_w) > float(plant.p_max_w) * (1 + 1e-12):
-        problems.append(f"controller setting p_max_w = {float(controller.p_max_w):g} W exceeds the plant's heater "
-                        f"limit p_max_w = {float(plant.p_max_w):g} W")
+        problems.append(
+            f"controller setting p_max_w = {float(controller.p_max_w):g} W exceeds the plant's heater "
+            f"limit p_max_w = {float(plant.p_max_w):g} W"
+        )
     missing = sorted(c.value for c in controller.requires - plant.capabilities)
     if missing:
-        problems.append(f"the controller needs {missing} from the plant, which {type(plant).__name__} does not "
-                        f"provide (its capabilities: {sorted(c.value for c in plant.capabilities)})")
+        problems.append(
+            f"the controller needs {missing} from the plant, which {type(plant).__name__} does not "
+            f"provide (its capabilities: {sorted(c.value for c in plant.capabilities)})"
+        )
     if problems:
         raise ValueError("; ".join(problems))
 
@@ -129,9 +139,17 @@ def run_closed_loop(
             plant.apply(step.u)
             store.append_sample(
                 run_id,
-                Sample(k=k, time_s=float(t), temperatures_c=y, reference_c=reference, powers_w=step.u,
-                       status=step.status, step_time_s=step.step_time_s, fallback=step.fallback,
-                       signals=step.signals),
+                Sample(
+                    k=k,
+                    time_s=float(t),
+                    temperatures_c=y,
+                    reference_c=reference,
+                    powers_w=step.u,
+                    status=step.status,
+                    step_time_s=step.step_time_s,
+                    fallback=step.fallback,
+                    signals=step.signals,
+                ),
             )
             n_samples += 1
             if k == scenario.n_steps:
@@ -163,8 +181,9 @@ def run_closed_loop(
         try:
             if n_samples:
                 run = store.load_run(run_id)
-                metrics = compute_metrics(run.time_s, run.temperatures_c, run.reference_c, run.step_time_s,
-                                          run.fallback)
+                metrics = compute_metrics(
+                    run.time_s, run.temperatures_c, run.reference_c, run.step_time_s, run.fallback
+                )
         except Exception:
             log.exception("could not compute the metrics of run %d", run_id)
         try:
@@ -175,5 +194,4 @@ def run_closed_loop(
             log.error("closed-loop run %d ended with status %s after %d samples", run_id, status, n_samples)
         if close_error is not None and primary is None:
             raise close_error
-    return RunResult(run_id=run_id, status=status, metrics=metrics or {}, n_samples=n_samples,
-                     store_path=store.path)
+    return RunResult(run_id=run_id, status=status, metrics=metrics or {}, n_samples=n_samples, store_path=store.path)

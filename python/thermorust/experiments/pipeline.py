@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from thermorust.analysis.metrics import write_metrics
 from thermorust.analysis.report import run_metrics, write_report
@@ -54,8 +55,16 @@ class Identified:
     model_path: Path
 
 
-def identify(config: PlantConfig, n_samples: int, seed: int, out_dir: Path, *, linear: bool = False,
-             excitation: str = "random-levels", say: Say = _quiet) -> Identified:
+def identify(
+    config: PlantConfig,
+    n_samples: int,
+    seed: int,
+    out_dir: Path,
+    *,
+    linear: bool = False,
+    excitation: str = "random-levels",
+    say: Say = _quiet,
+) -> Identified:
     """Excitation experiment(s) on the simulator, then the NARX fit.
 
     ``excitation``: ``random-levels`` (default), ``staircase`` (the paper's), or ``both`` (two
@@ -72,7 +81,10 @@ def identify(config: PlantConfig, n_samples: int, seed: int, out_dir: Path, *, l
         p_max = plant.p_max_w
         if excitation == "both":
             n_half = max(n_samples // 2, 1)
-            plans = [staircase_for_length(h, n_half, seed, p_max_w=p_max), random_levels(h, n_half, seed, p_max_w=p_max)]
+            plans = [
+                staircase_for_length(h, n_half, seed, p_max_w=p_max),
+                random_levels(h, n_half, seed, p_max_w=p_max),
+            ]
         elif excitation == "staircase":
             plans = [staircase_for_length(h, n_samples, seed, p_max_w=p_max)]
         else:
@@ -81,8 +93,10 @@ def identify(config: PlantConfig, n_samples: int, seed: int, out_dir: Path, *, l
             plant.reset()
             datasets.append(generate_dataset(plant, exc))
     hours = sum(e.n_samples * e.sample_time_s for e in plans) / 3600
-    say(f"  identification experiment ({excitation}): {sum(e.n_samples for e in plans)} samples "
-        f"({hours:.1f} h simulated) in {time.perf_counter() - t0:.1f} s")
+    say(
+        f"  identification experiment ({excitation}): {sum(e.n_samples for e in plans)} samples "
+        f"({hours:.1f} h simulated) in {time.perf_counter() - t0:.1f} s"
+    )
     ds_path = out_dir / "dataset.npz"
     datasets[-1].save(ds_path)  # the last experiment: its tail is the validation test set
     for i, ds in enumerate(datasets[:-1]):
@@ -95,25 +109,39 @@ def identify(config: PlantConfig, n_samples: int, seed: int, out_dir: Path, *, l
     return Identified(datasets[-1], model, ds_path, model_path)
 
 
-def narx_mpc_for(scenario: Scenario, plant: SimulatedPlant, model: NarxModel, model_path: str | Path,
-                 overrides: dict[str, Any] | None = None) -> NarxMpcController:
+def narx_mpc_for(
+    scenario: Scenario,
+    plant: SimulatedPlant,
+    model: NarxModel,
+    model_path: str | Path,
+    overrides: dict[str, Any] | None = None,
+) -> NarxMpcController:
     """The NARX-MPC controller of a scenario: the shipped settings, the heater bound of the plant,
     then the scenario's [controller] table, then ``overrides`` (e.g. the CLI's ``--set``)."""
     with user_input("controller settings (scenario [controller] and --set)"):
-        settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides({**scenario.controller,
-                                                                             **(overrides or {})})
+        settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides(
+            {**scenario.controller, **(overrides or {})}
+        )
     if settings.p_max_w > plant.p_max_w:
-        raise UserInputError(f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater "
-                             f"limit {plant.p_max_w:g} W")
+        raise UserInputError(
+            f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater limit {plant.p_max_w:g} W"
+        )
     controller = NarxMpcController(model, settings, model_path=str(model_path))
     with user_input("model and scenario"):
         check_compatible(plant, controller, scenario)
     return controller
 
 
-def run_scenario(scenario: Scenario, model: NarxModel, model_path: str | Path, store: RunStore, *,
-                 config: PlantConfig | None = None, overrides: dict[str, Any] | None = None,
-                 progress: bool = False) -> RunResult:
+def run_scenario(
+    scenario: Scenario,
+    model: NarxModel,
+    model_path: str | Path,
+    store: RunStore,
+    *,
+    config: PlantConfig | None = None,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = False,
+) -> RunResult:
     """One closed loop of ``scenario`` on the simulator with the NARX-MPC controller."""
     with user_input(f"scenario {scenario.name!r} [plant]"):
         plant = simulated_plant(scenario, config)
@@ -126,8 +154,15 @@ def write_run_outputs(store: RunStore, run_id: int, out_dir: Path, validation: d
     """metrics.json (recomputed from the store) and report.md + figures; returns the report path."""
     run = store.load_run(run_id)
     metrics = run_metrics(run)
-    metrics.update({"run_id": run_id, "scenario": run.info["scenario_name"], "status": run.info["status"],
-                    "n_samples": run.n_samples, "store": str(store.path)})
+    metrics.update(
+        {
+            "run_id": run_id,
+            "scenario": run.info["scenario_name"],
+            "status": run.info["status"],
+            "n_samples": run.n_samples,
+            "store": str(store.path),
+        }
+    )
     write_metrics(metrics, out_dir / "metrics.json")
     return write_report(store, run_id, out_dir, validation=validation)
 
@@ -150,9 +185,18 @@ class DemoResult:
     seconds: float
 
 
-def demo(out_dir: Path, *, samples: int = DEMO_SAMPLES, scenario: str = "paper-sim", excitation: str = "random-levels",
-         duration_s: float | None = None, seed: int = 0, overrides: dict[str, Any] | None = None,
-         progress: bool = False, say: Say = _quiet) -> DemoResult:
+def demo(
+    out_dir: Path,
+    *,
+    samples: int = DEMO_SAMPLES,
+    scenario: str = "paper-sim",
+    excitation: str = "random-levels",
+    duration_s: float | None = None,
+    seed: int = 0,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = False,
+    say: Say = _quiet,
+) -> DemoResult:
     """The whole pipeline on the nominal simulated plant, everything written into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -178,8 +222,9 @@ def demo(out_dir: Path, *, samples: int = DEMO_SAMPLES, scenario: str = "paper-s
         done("validate")
         validation_doc = json.loads((out_dir / "validation.json").read_text(encoding="utf-8"))
         with RunStore(out_dir / "runs.sqlite") as store:
-            result = run_scenario(chosen, ident.model, ident.model_path, store, config=config, overrides=overrides,
-                                  progress=progress)
+            result = run_scenario(
+                chosen, ident.model, ident.model_path, store, config=config, overrides=overrides, progress=progress
+            )
             done("closed loop")
             report = write_run_outputs(store, result.run_id, out_dir, validation_doc)
             done("report")

@@ -1,12 +1,14 @@
 """Identification datasets: one experiment = inputs, camera zone temperatures, sample time,
 plant configuration, seed. Stored as versioned npz (allow_pickle=False, strings as unicode
 arrays). Several datasets are several experiments; the fit never joins them into one record."""
+
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -69,16 +71,23 @@ class Dataset:
     def plant_config(self) -> dict[str, Any]:
         return json.loads(self.plant_config_json)
 
-    def split(self, train_fraction: float = 0.75) -> tuple["Dataset", "Dataset"]:
+    def split(self, train_fraction: float = 0.75) -> tuple[Dataset, Dataset]:
         """(first train_fraction, rest) as two datasets of the same experiment."""
         if not 0.0 < train_fraction < 1.0:
             raise ValueError(f"train_fraction = {train_fraction}; must be in (0, 1)")
         k = int(np.floor(train_fraction * self.n_samples))
         return self.slice(0, k), self.slice(k, self.n_samples)
 
-    def slice(self, start: int, stop: int) -> "Dataset":
-        return Dataset(self.inputs_w[start:stop], self.outputs_c[start:stop], self.sample_time_s,
-                       self.plant_config_json, self.seed, self.plant_seed, self.excitation_json)
+    def slice(self, start: int, stop: int) -> Dataset:
+        return Dataset(
+            self.inputs_w[start:stop],
+            self.outputs_c[start:stop],
+            self.sample_time_s,
+            self.plant_config_json,
+            self.seed,
+            self.plant_seed,
+            self.excitation_json,
+        )
 
     def save(self, path: str | Path) -> None:
         np.savez_compressed(
@@ -95,12 +104,21 @@ class Dataset:
         )
 
     @staticmethod
-    def load(path: str | Path) -> "Dataset":
+    def load(path: str | Path) -> Dataset:
         try:
             with np.load(path, allow_pickle=False) as f:
                 keys = set(f.files)
-                need = {"schema", "schema_version", "inputs_w", "outputs_c", "sample_time_s",
-                        "plant_config_json", "seed", "plant_seed", "excitation_json"}
+                need = {
+                    "schema",
+                    "schema_version",
+                    "inputs_w",
+                    "outputs_c",
+                    "sample_time_s",
+                    "plant_config_json",
+                    "seed",
+                    "plant_seed",
+                    "excitation_json",
+                }
                 if "schema" in keys and str(f["schema"]) != SCHEMA:
                     raise DatasetFileError(f"{path}: schema = {str(f['schema'])!r}; expected {SCHEMA!r}")
                 if "schema_version" in keys and int(f["schema_version"]) != SCHEMA_VERSION:
@@ -111,9 +129,13 @@ class Dataset:
                 if missing:
                     raise DatasetFileError(f"{path}: missing arrays {sorted(missing)}")
                 return Dataset(
-                    f["inputs_w"].astype(np.float64), f["outputs_c"].astype(np.float64),
-                    float(f["sample_time_s"]), str(f["plant_config_json"]), int(f["seed"]),
-                    int(f["plant_seed"]), str(f["excitation_json"]),
+                    f["inputs_w"].astype(np.float64),
+                    f["outputs_c"].astype(np.float64),
+                    float(f["sample_time_s"]),
+                    str(f["plant_config_json"]),
+                    int(f["seed"]),
+                    int(f["plant_seed"]),
+                    str(f["excitation_json"]),
                 )
         except DatasetFileError:
             raise
@@ -154,8 +176,15 @@ def generate_dataset(plant: Plant, excitation: Excitation) -> Dataset:
             plant.apply(u[k])
             plant.advance(ts)
     plant_seed = plant.seed
-    return Dataset(u, y, ts, json.dumps(plant.configuration()), int(excitation.seed),
-                   -1 if plant_seed is None else int(plant_seed), excitation.to_json())
+    return Dataset(
+        u,
+        y,
+        ts,
+        json.dumps(plant.configuration()),
+        int(excitation.seed),
+        -1 if plant_seed is None else int(plant_seed),
+        excitation.to_json(),
+    )
 
 
 def as_dataset_list(datasets: Dataset | Sequence[Dataset]) -> list[Dataset]:

@@ -13,6 +13,7 @@ stage), so a model fitted on it alone extrapolates at the down-steps. A second, 
 experiment, ``prbs_staircase(band_w=500, rise_w=0, lo_max_w=0, min_hold_s=120)``, fitted together
 with the staircase (``fit_narx([staircase, wide])``) covers that corner.
 """
+
 from __future__ import annotations
 
 import json
@@ -111,8 +112,11 @@ def prbs_staircase(
     bits = rng.integers(0, 2, size=(n_clocks, n_heaters)).astype(np.float64)
     bits = np.repeat(bits, hold, axis=0)[:n]
     powers = lo[:, None] + band_w * bits
-    params = asdict(StaircaseParams(n_heaters, sample_time_s, lo_start_w, band_w, rise_w, lo_max_w,
-                                    stage_minutes, min_hold_s, seed, n_samples))
+    params = asdict(
+        StaircaseParams(
+            n_heaters, sample_time_s, lo_start_w, band_w, rise_w, lo_max_w, stage_minutes, min_hold_s, seed, n_samples
+        )
+    )
     return Excitation(powers, float(sample_time_s), int(seed), params)
 
 
@@ -154,16 +158,24 @@ def random_levels(
                 level = float(rng.choice([0.0, p_max_w]))
             else:
                 level = float(rng.uniform(0.0, p_max_w))
-            u[k:k + hold, h] = level
+            u[k : k + hold, h] = level
             k += hold
-    params = {"n_heaters": n_heaters, "n_samples": n_samples, "seed": seed, "sample_time_s": sample_time_s,
-              "p_max_w": p_max_w, "min_hold_s": min_hold_s, "max_hold_s": max_hold_s,
-              "extreme_fraction": extreme_fraction}
+    params = {
+        "n_heaters": n_heaters,
+        "n_samples": n_samples,
+        "seed": seed,
+        "sample_time_s": sample_time_s,
+        "p_max_w": p_max_w,
+        "min_hold_s": min_hold_s,
+        "max_hold_s": max_hold_s,
+        "extreme_fraction": extreme_fraction,
+    }
     return Excitation(u, float(sample_time_s), int(seed), params, kind="random_levels")
 
 
-def staircase_for_length(n_heaters: int, n_samples: int, seed: int, sample_time_s: float = 6.0,
-                         p_max_w: float = 500.0) -> Any:
+def staircase_for_length(
+    n_heaters: int, n_samples: int, seed: int, sample_time_s: float = 6.0, p_max_w: float = 500.0
+) -> Any:
     """The paper's PRBS staircase squeezed into ``n_samples``: every band gets its share.
 
     With 20000 samples this is the paper's experiment (200-minute stages); a shorter experiment
@@ -173,6 +185,14 @@ def staircase_for_length(n_heaters: int, n_samples: int, seed: int, sample_time_
     n_stages = 10  # [0,100] .. [400,500] and back, the top held twice
     stage_minutes = max(n_samples / n_stages * sample_time_s / 60.0, sample_time_s / 60.0)
     band = p_max_w / 5.0
-    return prbs_staircase(n_heaters, sample_time_s=sample_time_s, stage_minutes=min(stage_minutes, 200.0),
-                          seed=seed, n_samples=n_samples, band_w=band, rise_w=band, lo_max_w=p_max_w - band,
-                          p_max_w=p_max_w)
+    return prbs_staircase(
+        n_heaters,
+        sample_time_s=sample_time_s,
+        stage_minutes=min(stage_minutes, 200.0),
+        seed=seed,
+        n_samples=n_samples,
+        band_w=band,
+        rise_w=band,
+        lo_max_w=p_max_w - band,
+        p_max_w=p_max_w,
+    )

@@ -10,11 +10,13 @@
   autocorrelation; +-2.58 sqrt(sum_k r_e(k) r_u(k) / N) for the cross-correlation, the variance
   of a sample cross-correlation of two independent series), and the share of lags inside.
 """
+
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -91,7 +93,8 @@ def validate(
     u_all = np.asarray(dataset.inputs_w, dtype=np.float64)
     if y_all.shape[1] != model.n_zones or u_all.shape[1] != model.n_heaters:
         raise ValueError(
-            f"dataset has {y_all.shape[1]} zones / {u_all.shape[1]} heaters; the model {model.n_zones} / {model.n_heaters}"
+            f"dataset has {y_all.shape[1]} zones / {u_all.shape[1]} heaters; "
+            f"the model {model.n_zones} / {model.n_heaters}"
         )
     k0 = int(np.floor((1.0 - test_fraction) * y_all.shape[0]))
     y, u = y_all[k0:], u_all[k0:]
@@ -215,10 +218,16 @@ def write_validation(result: dict[str, Any], out_dir: str | Path) -> dict[str, P
         for j in range(z):
             ax = axes[j // cols][j % cols]
             r = np.asarray(res[key][j])
-            b = res["autocorrelation_band"] if band is None else res["cross_correlation_band"][j][j % result["n_heaters"]]
+            b = (
+                res["autocorrelation_band"]
+                if band is None
+                else res["cross_correlation_band"][j][j % result["n_heaters"]]
+            )
             ax.stem(lags, r, basefmt=" ", markerfmt=".")
             ax.axhspan(-b, b, color="tab:cyan", alpha=0.25)
-            ax.set_title(f"zone {j + 1}" + ("" if band is None else f", input {j % result['n_heaters'] + 1}"), fontsize=8)
+            ax.set_title(
+                f"zone {j + 1}" + ("" if band is None else f", input {j % result['n_heaters'] + 1}"), fontsize=8
+            )
             ax.tick_params(labelsize=6)
         for ax in axes.ravel()[z:]:
             ax.axis("off")

@@ -3,6 +3,7 @@
 Frames are ``uint16[H, W]`` temperature-linear Mono14 counts (FLIR A35: PixelFormat Mono14,
 TemperatureLinearMode on, TemperatureLinearResolution High), kelvin = counts * 0.04.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,7 +28,9 @@ def zone_means(frame: npt.ArrayLike, rois: npt.ArrayLike, kelvin_per_count: floa
     r = np.asarray(rois)
     if r.ndim != 2 or not np.issubdtype(r.dtype, np.integer):
         raise ValueError(f"invalid rois: dtype {r.dtype}, shape {r.shape}: allowed integer (n_zones, 4)")
-    return np.asarray(_core.zone_means(np.ascontiguousarray(f), np.ascontiguousarray(r, dtype=np.int64), float(kelvin_per_count)))
+    return np.asarray(
+        _core.zone_means(np.ascontiguousarray(f), np.ascontiguousarray(r, dtype=np.int64), float(kelvin_per_count))
+    )
 
 
 def kelvin_to_counts(kelvin: npt.ArrayLike, kelvin_per_count: float = 0.04) -> npt.NDArray[np.uint16]:

@@ -13,13 +13,13 @@ guarantees that on every exit path.
 from __future__ import annotations
 
 import enum
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, Self, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
 
 
-class Capability(str, enum.Enum):
+class Capability(enum.StrEnum):
     """Optional abilities a plant may declare."""
 
     HEATER_TEMPERATURES = "heater_temperatures"  # heater surface temperatures (adaptive MPC needs them)
@@ -110,7 +110,7 @@ class Plant(Protocol):
     def close(self) -> None:
         """All heaters off and resources released. Idempotent."""
 
-    def __enter__(self) -> Plant: ...
+    def __enter__(self) -> Self: ...
 
     def __exit__(self, *exc: object) -> None: ...
 
@@ -141,7 +141,7 @@ class PlantBase:
     def run_sequence(self, powers_w: npt.ArrayLike, sample_time_s: float = 6.0) -> npt.NDArray[np.float64]:
         raise UnsupportedCapability(self, Capability.RUN_SEQUENCE)
 
-    def __enter__(self) -> PlantBase:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

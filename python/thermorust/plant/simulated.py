@@ -1,4 +1,6 @@
-"""The simulated plant: the Rust sheet/heater/camera model behind the :class:`~thermorust.plant.protocol.Plant` interface."""
+"""The simulated plant: the Rust sheet/heater/camera model behind the
+:class:`~thermorust.plant.protocol.Plant` interface."""
+
 from __future__ import annotations
 
 from typing import Any

@@ -36,8 +36,13 @@ def table(store: RunStore, run_id: int) -> tuple[list[str], list[list[Any]], dic
     info = store.run_info(run_id)
     nz, nh = int(info["n_zones"]), int(info["n_heaters"])
     specs = store.signal_specs(run_id)
-    cols = (["k", "time_s"] + [f"T{z + 1}_c" for z in range(nz)] + [f"r{z + 1}_c" for z in range(nz)]
-            + [f"P{h + 1}_w" for h in range(nh)] + ["status", "step_time_s", "fallback"])
+    cols = (
+        ["k", "time_s"]
+        + [f"T{z + 1}_c" for z in range(nz)]
+        + [f"r{z + 1}_c" for z in range(nz)]
+        + [f"P{h + 1}_w" for h in range(nh)]
+        + ["status", "step_time_s", "fallback"]
+    )
     types = {c: "float" for c in cols}
     types.update(k="int", status="str", fallback="int")
     for name, spec in specs.items():
@@ -48,8 +53,16 @@ def table(store: RunStore, run_id: int) -> tuple[list[str], list[list[Any]], dic
         raise ValueError(f"run {run_id}: the declared signal columns repeat a column name: {cols}")
     rows: list[list[Any]] = []
     for s in store.iter_samples(run_id):
-        row: list[Any] = [s.k, s.time_s, *s.temperatures_c.tolist(), *s.reference_c.tolist(), *s.powers_w.tolist(),
-                          s.status, s.step_time_s, int(s.fallback)]
+        row: list[Any] = [
+            s.k,
+            s.time_s,
+            *s.temperatures_c.tolist(),
+            *s.reference_c.tolist(),
+            *s.powers_w.tolist(),
+            s.status,
+            s.step_time_s,
+            int(s.fallback),
+        ]
         for name, spec in specs.items():
             n = spec.length(nz, nh)
             value = s.signals.get(name)
@@ -81,10 +94,10 @@ def export_parquet(store: RunStore, run_id: int, path: str | Path) -> Path:
             "Parquet export needs pyarrow, which is not installed: pip install 'thermorust[export]' (or pyarrow)"
         ) from None
     cols, rows, types = table(store, run_id)
-    columns = list(zip(*rows)) if rows else [() for _ in cols]
+    columns = list(zip(*rows, strict=False)) if rows else [() for _ in cols]
     arrow_type = {"str": pa.string(), "int": pa.int64(), "float": pa.float64()}
     arrays = {}
-    for name, values in zip(cols, columns):
+    for name, values in zip(cols, columns, strict=False):
         kind = types[name]
         if kind == "int":  # a missing count is null, not NaN
             values = tuple(None if isinstance(v, float) and math.isnan(v) else v for v in values)

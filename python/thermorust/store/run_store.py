@@ -23,15 +23,16 @@ import logging
 import math
 import sqlite3
 import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from thermorust.store.signals import SignalSpec, SignalValue
 from thermorust.store.schema import SCHEMA, SCHEMA_VERSION, migrate
+from thermorust.store.signals import SignalSpec, SignalValue
 
 log = logging.getLogger(__name__)
 STORE_SCHEMA_VERSION = SCHEMA_VERSION
@@ -89,7 +90,7 @@ def sha256_file(path: str | Path) -> str:
 
 
 def _utc_now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
 def _vec(name: str, value: npt.ArrayLike, n: int) -> str:
@@ -166,8 +167,7 @@ class RunStore:
                 self.db.execute("PRAGMA synchronous=FULL")
                 self.db.execute("PRAGMA foreign_keys=ON")
                 self.db.executescript(SCHEMA)  # IF NOT EXISTS: an older store keeps its tables as they are
-                self.db.execute("INSERT OR IGNORE INTO store_meta VALUES ('schema_version', ?)",
-                                (str(SCHEMA_VERSION),))
+                self.db.execute("INSERT OR IGNORE INTO store_meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
                 row = self.db.execute("SELECT value FROM store_meta WHERE key='schema_version'").fetchone()
                 return int(row[0])
             except sqlite3.OperationalError as err:
@@ -318,7 +318,7 @@ class RunStore:
         row = cur.fetchone()
         if row is None:
             raise ValueError(f"run {run_id} does not exist in {str(self.path)!r}")
-        info = dict(zip([d[0] for d in cur.description], row))
+        info = dict(zip([d[0] for d in cur.description], row, strict=False))
         for key in ("scenario_json", "plant_config_json", "controller_json", "metrics_json", "signals_json"):
             text = info.pop(key)
             info[key[: -len("_json")]] = None if text is None else json.loads(text)
@@ -335,7 +335,8 @@ class RunStore:
         ):
             raw = json.loads(row[8])
             signals: dict[str, SignalValue] = {
-                name: (v if specs[name].size == "scalar" else np.asarray(v, dtype=np.float64)) for name, v in raw.items()
+                name: (v if specs[name].size == "scalar" else np.asarray(v, dtype=np.float64))
+                for name, v in raw.items()
             }
             yield Sample(
                 k=int(row[0]),

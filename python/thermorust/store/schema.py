@@ -67,15 +67,37 @@ CREATE TABLE IF NOT EXISTS snapshots (
 
 # The signals a version-1 run carried, declared as the NARX-MPC controller declares them.
 V1_SIGNALS = {
-    "predicted_c": {"size": "zones", "unit": "C", "column": "Tnext_pred{i}_c",
-                    "description": "model prediction, made at this sample, of the next sample's zone temperatures"},
-    "disturbance_c": {"size": "zones", "unit": "C", "column": "d{i}_c",
-                      "description": "output-disturbance estimate held over the horizon"},
-    "iterations": {"size": "scalar", "unit": "1", "column": "iterations", "dtype": "int",
-                   "description": "QP solver iterations"},
-    "solve_time_s": {"size": "scalar", "unit": "s", "column": "solve_time_s", "description": "wall time of the QP solve"},
-    "max_slack": {"size": "scalar", "unit": "C", "column": "max_slack",
-                  "description": "largest slack of the soft output bound"},
+    "predicted_c": {
+        "size": "zones",
+        "unit": "C",
+        "column": "Tnext_pred{i}_c",
+        "description": "model prediction, made at this sample, of the next sample's zone temperatures",
+    },
+    "disturbance_c": {
+        "size": "zones",
+        "unit": "C",
+        "column": "d{i}_c",
+        "description": "output-disturbance estimate held over the horizon",
+    },
+    "iterations": {
+        "size": "scalar",
+        "unit": "1",
+        "column": "iterations",
+        "dtype": "int",
+        "description": "QP solver iterations",
+    },
+    "solve_time_s": {
+        "size": "scalar",
+        "unit": "s",
+        "column": "solve_time_s",
+        "description": "wall time of the QP solve",
+    },
+    "max_slack": {
+        "size": "scalar",
+        "unit": "C",
+        "column": "max_slack",
+        "description": "largest slack of the soft output bound",
+    },
 }
 
 
@@ -109,7 +131,7 @@ def _v1_to_v2(db: sqlite3.Connection) -> None:
         " predicted_c, disturbance_c, iterations, solve_time_s, max_slack FROM samples_v1 ORDER BY run_id, k"
     )
     out = []
-    for (*core, predicted, disturbance, iterations, solve_time_s, max_slack) in rows:
+    for *core, predicted, disturbance, iterations, solve_time_s, max_slack in rows:
         signals: dict[str, object] = {"iterations": int(iterations), "solve_time_s": float(solve_time_s)}
         if max_slack is not None:  # a NaN slack was stored as NULL
             signals["max_slack"] = float(max_slack)

@@ -6,8 +6,9 @@ and its export column name); the store records, per sample, the values the step 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Literal, Mapping
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -36,10 +37,20 @@ class SignalSpec:
         return {"scalar": 1, "zones": n_zones, "heaters": n_heaters}[self.size]
 
     def to_dict(self) -> dict[str, str]:
-        return {"size": self.size, "unit": self.unit, "description": self.description, "column": self.column,
-                "dtype": self.dtype}
+        return {
+            "size": self.size,
+            "unit": self.unit,
+            "description": self.description,
+            "column": self.column,
+            "dtype": self.dtype,
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> SignalSpec:
-        return cls(size=d["size"], unit=d["unit"], description=d.get("description", ""), column=d.get("column", ""),
-                   dtype=d.get("dtype", "float"))
+        return cls(
+            size=d["size"],
+            unit=d["unit"],
+            description=d.get("description", ""),
+            column=d.get("column", ""),
+            dtype=d.get("dtype", "float"),
+        )

@@ -12,12 +12,14 @@ solver between steps: the active-set method starts from the previous step's acti
 unchanged (same dimensions and settings), which is the case for a model re-linearized each step.
 ``MpcResult.qp_method`` says which solver produced a result.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, Mapping, Sequence, Union
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -35,7 +37,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-PerChannel = Union[float, Sequence[float]]
+PerChannel = float | Sequence[float]
 
 
 @dataclass
@@ -95,7 +97,7 @@ class MpcSettings:
     solver: SolverSettings = field(default_factory=SolverSettings)
 
     @classmethod
-    def large_bank(cls, np: int = 5) -> "MpcSettings":
+    def large_bank(cls, np: int = 5) -> MpcSettings:
         """The reduced formulation for hundreds of heaters (Rust ``MpcSettings::large_bank``):
         Nc = 1 and the output bound on steps 1, 5, 10, 20, Np (those <= Np)."""
         steps = sorted({k for k in (1, 5, 10, 20, np) if 1 <= k <= np})
@@ -109,11 +111,13 @@ class MpcSettings:
         return _jsonable(d, "settings")
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "MpcSettings":
+    def from_dict(cls, d: Mapping[str, Any]) -> MpcSettings:
         d = dict(d)
         unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
-            raise ValueError(f"unknown MPC settings {sorted(unknown)}; allowed: {[f.name for f in dataclasses.fields(cls)]}")
+            raise ValueError(
+                f"unknown MPC settings {sorted(unknown)}; allowed: {[f.name for f in dataclasses.fields(cls)]}"
+            )
         solver = d.pop("solver", None)
         if isinstance(solver, Mapping):
             names = {f.name for f in dataclasses.fields(SolverSettings)}
@@ -195,7 +199,7 @@ class CondensedQp:
         return float(0.5 * z @ self.H @ z + self.g @ z + self.constant)
 
 
-ModelLike = Union[StateSpaceArrays, Sequence[ArrayLike], Any]
+ModelLike = StateSpaceArrays | Sequence[ArrayLike] | Any
 
 
 def _model_arrays(model: ModelLike) -> tuple[FloatArray, ...]:
@@ -213,7 +217,7 @@ def _model_arrays(model: ModelLike) -> tuple[FloatArray, ...]:
                 raise ValueError(f"model has no attribute {name!r}; pass StateSpaceArrays or (A, B, C, D, e, f)")
             parts.append(v)
     out = []
-    for name, v, nd in zip(("A", "B", "C", "D", "e", "f"), parts, (2, 2, 2, 2, 1, 1)):
+    for name, v, nd in zip(("A", "B", "C", "D", "e", "f"), parts, (2, 2, 2, 2, 1, 1), strict=False):
         a = np.ascontiguousarray(v, dtype=np.float64)
         if a.ndim != nd:
             raise ValueError(f"model matrix {name} has {a.ndim} dimensions (shape {a.shape}); expected {nd}")

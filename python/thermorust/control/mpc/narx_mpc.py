@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -45,11 +46,20 @@ FloatArray = npt.NDArray[np.float64]
 NUMERICAL_FAILURES: tuple[type[BaseException], ...] = (ArithmeticError, np.linalg.LinAlgError)
 
 NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
-    "predicted_c": SignalSpec("zones", "C", "model prediction, made at this sample, of the next sample's zone "
-                              "temperatures", column="Tnext_pred{i}_c"),
+    "predicted_c": SignalSpec(
+        "zones",
+        "C",
+        "model prediction, made at this sample, of the next sample's zone temperatures",
+        column="Tnext_pred{i}_c",
+    ),
     "disturbance_c": SignalSpec("zones", "C", "output-disturbance estimate held over the horizon", column="d{i}_c"),
-    "iterations": SignalSpec("scalar", "1", "QP solver iterations (active-set add/drop steps or interior-point "
-                             "iterations)", column="iterations", dtype="int"),
+    "iterations": SignalSpec(
+        "scalar",
+        "1",
+        "QP solver iterations (active-set add/drop steps or interior-point iterations)",
+        column="iterations",
+        dtype="int",
+    ),
     "solve_time_s": SignalSpec("scalar", "s", "wall time of the QP solve", column="solve_time_s"),
     "max_slack": SignalSpec("scalar", "C", "largest slack of the soft output bound", column="max_slack"),
 }
@@ -62,8 +72,9 @@ class NarxMpcController:
     inputs = 0); then ``step(y, reference)`` once per sample returns the :class:`ControlStep`.
     """
 
-    def __init__(self, model: Any, settings: ControllerSettings | None = None, *,
-                 model_path: str | None = None) -> None:
+    def __init__(
+        self, model: Any, settings: ControllerSettings | None = None, *, model_path: str | None = None
+    ) -> None:
         self.settings = settings or ControllerSettings()
         self.model = model
         self.model_path = model_path
@@ -79,12 +90,12 @@ class NarxMpcController:
         self._a = np.zeros((self._nxi, self._nxi))
         self._b = np.zeros((self._nxi, h))
         for k in range(1, na):
-            self._a[k * z:(k + 1) * z, (k - 1) * z:k * z] = np.eye(z)
+            self._a[k * z : (k + 1) * z, (k - 1) * z : k * z] = np.eye(z)
         oy = z * na
         if nb >= 2:
-            self._b[oy:oy + h, :] = np.eye(h)
+            self._b[oy : oy + h, :] = np.eye(h)
             for k in range(1, nb - 1):
-                self._a[oy + k * h:oy + (k + 1) * h, oy + (k - 1) * h:oy + k * h] = np.eye(h)
+                self._a[oy + k * h : oy + (k + 1) * h, oy + (k - 1) * h : oy + k * h] = np.eye(h)
         self._c = np.zeros((z, self._nxi))
         self._c[:, :z] = np.eye(z)
         self._d = np.zeros((z, h))
@@ -95,12 +106,16 @@ class NarxMpcController:
     def reset(self, y0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> None:
         """Start a run at rest: T(t-j) = y0 for every lag, u(t-j) = u0 (default 0)."""
         y0 = self._check_y(y0)
-        u0 = np.zeros(self.n_heaters) if u0 is None else np.clip(np.asarray(u0, dtype=np.float64), 0, self.settings.p_max_w)
-        self._y_hist = np.tile(y0, (self.na, 1))        # rows: T(t-1), ..., T(t-na)   (newest first)
-        self._u_hist = np.tile(u0, (self.nb, 1))        # rows: u(t-1), ..., u(t-nb)
+        u0 = (
+            np.zeros(self.n_heaters)
+            if u0 is None
+            else np.clip(np.asarray(u0, dtype=np.float64), 0, self.settings.p_max_w)
+        )
+        self._y_hist = np.tile(y0, (self.na, 1))  # rows: T(t-1), ..., T(t-na)   (newest first)
+        self._u_hist = np.tile(u0, (self.nb, 1))  # rows: u(t-1), ..., u(t-nb)
         self._d_hat = np.zeros(self.n_zones)
-        self._u_guess = u0.copy()                       # previous plan's move for this sample
-        self._n_fallbacks = 0                           # consecutive failed steps so far
+        self._u_guess = u0.copy()  # previous plan's move for this sample
+        self._n_fallbacks = 0  # consecutive failed steps so far
 
     def _check_y(self, y: npt.ArrayLike) -> FloatArray:
         a = np.asarray(y, dtype=np.float64)
@@ -152,9 +167,14 @@ class NarxMpcController:
 
     def describe(self) -> dict[str, Any]:
         # constraint_steps: the steps actually constrained (the default None resolved)
-        return {**self.settings.to_dict(), "constraint_steps": list(self.settings.output_constraint_steps()),
-                "controller": "narx-mpc", "model_path": self.model_path,
-                "output_lags": self.na, "input_lags": self.nb}
+        return {
+            **self.settings.to_dict(),
+            "constraint_steps": list(self.settings.output_constraint_steps()),
+            "controller": "narx-mpc",
+            "model_path": self.model_path,
+            "output_lags": self.na,
+            "input_lags": self.nb,
+        }
 
     # ------------------------------------------------------------------- step
     def step(self, y: npt.ArrayLike, reference: npt.ArrayLike) -> ControlStep:
@@ -170,16 +190,16 @@ class NarxMpcController:
         d_saved = self._d_hat.copy()
         pred = None
         try:
-            x_t = self._regressor(self._y_hist, self._u_hist)       # X_t: predicts T(t)
+            x_t = self._regressor(self._y_hist, self._u_hist)  # X_t: predicts T(t)
             # X_op = [T(t), ..., T(t-na+1), u_guess(t), u(t-1), ..., u(t-nb+1)]: the regressor the
             # first prediction uses; xi_t is X_op without u_guess.
             oy = z * self.na
             x_op = np.empty_like(x_t)
             x_op[:z] = y
-            x_op[z:oy] = x_t[:oy - z]
-            x_op[oy:oy + h] = self._u_guess
-            x_op[oy + h:] = x_t[oy:x_t.shape[0] - h]
-            xi = np.concatenate((x_op[:oy], x_op[oy + h:]))
+            x_op[z:oy] = x_t[: oy - z]
+            x_op[oy : oy + h] = self._u_guess
+            x_op[oy + h :] = x_t[oy : x_t.shape[0] - h]
+            xi = np.concatenate((x_op[:oy], x_op[oy + h :]))
             # Linearization at X_op: C = dF/dX, f = F(X_op) - C X_op (the affine term of paper eq. 6)
             c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
@@ -212,7 +232,13 @@ class NarxMpcController:
             log.exception("controller step failed; applying the %s fallback input", s.fallback)
             self._d_hat = d_saved
             u = u_prev if s.fallback == "hold_previous" else np.zeros(h)
-            status, fallback, iterations, solve_time, max_slack = f"error: {type(err).__name__}: {err}", True, 0, 0.0, 0.0
+            status, fallback, iterations, solve_time, max_slack = (
+                f"error: {type(err).__name__}: {err}",
+                True,
+                0,
+                0.0,
+                0.0,
+            )
             pred = None
             next_guess = u
         else:
@@ -229,12 +255,17 @@ class NarxMpcController:
         self._y_hist = np.vstack([y[None, :], self._y_hist[:-1]])
         self._u_hist = np.vstack([u[None, :], self._u_hist[:-1]])
         self._u_guess = np.clip(np.asarray(next_guess, dtype=np.float64), 0.0, s.p_max_w)
-        signals: dict[str, float | int | FloatArray] = {"disturbance_c": self._d_hat.copy(), "iterations": iterations,
-                                                  "solve_time_s": solve_time, "max_slack": max_slack}
+        signals: dict[str, float | int | FloatArray] = {
+            "disturbance_c": self._d_hat.copy(),
+            "iterations": iterations,
+            "solve_time_s": solve_time,
+            "max_slack": max_slack,
+        }
         if pred is not None:
             signals["predicted_c"] = pred
-        return ControlStep(u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start,
-                           signals=signals)
+        return ControlStep(
+            u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start, signals=signals
+        )
 
     def _xi_model(self, c_op: FloatArray, f_aff: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """xi+ = A xi + B u + e from T(t+1) = C X_{t+1} + f_aff, X_{t+1} = [xi outputs, u, xi inputs]."""
@@ -242,9 +273,9 @@ class NarxMpcController:
         oy = z * na
         a = self._a.copy()
         b = self._b.copy()
-        a[:z, :oy] = c_op[:, :oy]                 # dT(t+1)/dT(t..t-na+1)
-        a[:z, oy:] = c_op[:, oy + h:]             # dT(t+1)/du(t-1..t-nb+1)
-        b[:z, :] = c_op[:, oy:oy + h]             # dT(t+1)/du(t)
+        a[:z, :oy] = c_op[:, :oy]  # dT(t+1)/dT(t..t-na+1)
+        a[:z, oy:] = c_op[:, oy + h :]  # dT(t+1)/du(t-1..t-nb+1)
+        b[:z, :] = c_op[:, oy : oy + h]  # dT(t+1)/du(t)
         e = np.zeros(self._nxi)
         e[:z] = f_aff
         return a, b, e

@@ -1,4 +1,5 @@
 """NARX identification: wavelet-network MIMO NARX (and linear ARX), its file, linearization."""
+
 from thermorust.identification.narx.fit import FitOptions, fit_narx
 from thermorust.identification.narx.io import ModelFileError
 from thermorust.identification.narx.linearize import linearize, shift_matrices

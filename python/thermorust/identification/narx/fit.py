@@ -4,11 +4,13 @@ Each experiment contributes regressors built from its own samples only (no regre
 two experiments). Training uses the first ``train_fraction`` of every experiment, so the
 held-out tail is what :func:`thermorust.identification.validation.validate` tests on.
 """
+
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -56,9 +58,7 @@ class FitOptions:
 
     def validate(self) -> None:
         if self.output_lags < 1 or self.input_lags < 1:
-            raise ValueError(
-                f"output_lags = {self.output_lags}, input_lags = {self.input_lags}; both must be >= 1"
-            )
+            raise ValueError(f"output_lags = {self.output_lags}, input_lags = {self.input_lags}; both must be >= 1")
         if self.target not in TARGETS:
             raise ValueError(f"target = {self.target!r}; allowed: {TARGETS}")
         if not 0.0 < self.train_fraction <= 1.0:
@@ -71,9 +71,10 @@ class FitOptions:
 
 
 def _experiments(datasets: Experiment | Sequence[Experiment]) -> list[Experiment]:
-    if hasattr(datasets, "inputs_w"):
-        return [datasets]  # type: ignore[list-item]
-    out = list(datasets)  # type: ignore[arg-type]
+    if isinstance(datasets, Sequence):
+        out = list(datasets)
+    else:
+        out = [datasets]
     if not out:
         raise ValueError("datasets is empty; give at least one experiment")
     return out
@@ -145,28 +146,33 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
             # least squares on [lin, Phi_S]: units from the Gram system of the orthogonalised
             # candidates, then the linear part from what they leave
             g_ss = gram[np.ix_(sel, sel)]
-            a_units = np.linalg.lstsq(g_ss, hmat[sel, j], rcond=1e-12)[0]
+            a_units = np.asarray(np.linalg.lstsq(g_ss, hmat[sel, j], rcond=1e-12)[0], dtype=np.float64)
             rest = rest - phi[:, sel] @ a_units
         theta_lin = (q_lin.T @ rest) / lin_norms
         coef = np.concatenate([theta_lin, a_units])
         s_units, w_units = (
-            units_from_selection(basis, sel, coef[npl:]) if sel
+            units_from_selection(basis, sel, coef[npl:])
+            if sel
             else (UnitSet.empty(basis.q_mat.shape[1]), UnitSet.empty(basis.q_mat.shape[1]))
         )
-        f = OutputFunction(float(coef[0]), basis.r.copy(), basis.p.copy(), coef[1:npl].copy(), basis.q_mat.copy(), s_units, w_units)
+        f = OutputFunction(
+            float(coef[0]), basis.r.copy(), basis.p.copy(), coef[1:npl].copy(), basis.q_mat.copy(), s_units, w_units
+        )
         if opts.refine_iterations and f.n_units:
             from thermorust.identification.narx.refine import refine_output
 
             f = refine_output(f, xs, targ[:, j], opts.refine_iterations)
         resid = f.evaluate(xs) - targ[:, j]
         outputs.append(f)
-        zone_info.append({
-            "units": f.n_units,
-            "scaling_functions": len(f.scaling),
-            "wavelets": len(f.wavelets),
-            "gcv_min": float(min(gcv)) if gcv else None,
-            "train_rmse_c": float(np.sqrt(np.mean(resid**2)) * y_sc[j]),
-        })
+        zone_info.append(
+            {
+                "units": f.n_units,
+                "scaling_functions": len(f.scaling),
+                "wavelets": len(f.wavelets),
+                "gcv_min": float(min(gcv)) if gcv else None,
+                "train_rmse_c": float(np.sqrt(np.mean(resid**2)) * y_sc[j]),
+            }
+        )
     info = {
         "n_train_samples": n_samples,
         "n_experiments": len(exps),

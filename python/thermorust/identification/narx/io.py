@@ -1,15 +1,18 @@
 """Versioned JSON model file. Floats are written with repr (json's default), so a save/load
 round trip is exact; every array is shape-checked on load and a bad file names the bad field."""
+
 from __future__ import annotations
 
 import json
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from thermorust.identification.narx.model import NarxModel
 from thermorust.identification.narx.wavenet import OutputFunction, UnitSet
+
+if TYPE_CHECKING:  # the model calls this module; at run time nothing here imports it back
+    from thermorust.identification.narx.model import NarxModel
 
 FORMAT = "thermorust.narx"
 VERSION = 1
@@ -45,7 +48,7 @@ def model_to_dict(model: NarxModel) -> dict[str, Any]:
                 "offset": float(f.offset),
                 "r": f.r.tolist(),
                 "P": f.p.tolist(),
-                "L": f.l.tolist(),
+                "L": f.l_coef.tolist(),
                 "Q": f.q_mat.tolist(),
                 "scaling_functions": _units(f.scaling),
                 "wavelets": _units(f.wavelets),
@@ -73,7 +76,7 @@ def _array(value: Any, shape: tuple[int | None, ...], where: str) -> np.ndarray:
         raise ModelFileError(f"model file: {where} is not a numeric array ({exc})") from None
     if arr.size == 0 and len(shape) == 2 and shape[1] is not None:
         arr = arr.reshape(0, shape[1]) if shape[0] in (None, 0) else arr
-    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=False)):
         raise ModelFileError(f"model file: {where} has shape {arr.shape}; expected {shape} (None = any)")
     if not np.all(np.isfinite(arr)):
         raise ModelFileError(f"model file: {where} contains NaN or infinite values")
@@ -96,7 +99,8 @@ def _load_units(d: Any, q: int, where: str) -> UnitSet:
     return UnitSet(coef, dil, cen)
 
 
-def model_from_dict(d: Any, source: str = "<string>") -> NarxModel:
+def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
+    """The validated constructor arguments of :class:`NarxModel` from a model file's JSON object."""
     if not isinstance(d, dict):
         raise ModelFileError(f"model file {source}: top level must be a JSON object")
     fmt = d.get("format")
@@ -133,24 +137,32 @@ def model_from_dict(d: Any, source: str = "<string>") -> NarxModel:
         r = _array(_get(o, "r", w), (n,), w + "r")
         p_raw = _get(o, "P", w)
         p = _array(p_raw, (n, None), w + "P") if len(p_raw) else np.zeros((n, 0))
-        l = _array(_get(o, "L", w), (p.shape[1],), w + "L")
+        l_coef = _array(_get(o, "L", w), (p.shape[1],), w + "L")
         q_raw = _get(o, "Q", w)
         qm = _array(q_raw, (n, None), w + "Q") if len(q_raw) else np.zeros((n, 0))
         q = qm.shape[1]
         s_units = _load_units(_get(o, "scaling_functions", w), q, w + "scaling_functions.")
         w_units = _load_units(_get(o, "wavelets", w), q, w + "wavelets.")
-        functions.append(OutputFunction(float(off), r, p, l, qm, s_units, w_units))
+        functions.append(OutputFunction(float(off), r, p, l_coef, qm, s_units, w_units))
     info = d.get("fit_info", {})
-    try:
-        return NarxModel(nz, nh, na, nb, float(ts), target, y_off, y_sc, u_off, u_sc, functions,
-                         info if isinstance(info, dict) else {})
-    except ValueError as exc:
-        raise ModelFileError(f"model file {source}: {exc}") from None
+    return dict(
+        n_zones=nz,
+        n_heaters=nh,
+        output_lags=na,
+        input_lags=nb,
+        sample_time_s=float(ts),
+        target=target,
+        y_offset=y_off,
+        y_scale=y_sc,
+        u_offset=u_off,
+        u_scale=u_sc,
+        outputs=functions,
+        fit_info=info if isinstance(info, dict) else {},
+    )
 
 
-def model_from_json(text: str, source: str = "<string>") -> NarxModel:
+def parse_model_json(text: str, source: str = "<string>") -> Any:
     try:
-        d = json.loads(text)
+        return json.loads(text)
     except json.JSONDecodeError as exc:
         raise ModelFileError(f"model file {source}: not valid JSON ({exc})") from None
-    return model_from_dict(d, source)

@@ -9,6 +9,7 @@ C = F_X(X_op), f = F(X_op) - C X_op. Substituting y_t into the shift:
 (the StateSpace convention x+ = A x + B u + e, y = C x + D u + f). The affine terms keep the
 prediction right away from equilibrium: at x = X_op the model's y equals F(X_op) exactly.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -38,7 +39,7 @@ def shift_matrices(n_zones: int, n_heaters: int, na: int, nb: int) -> tuple[Floa
     return s, b1, b2
 
 
-def linearize(model: "NarxModel", regressor: npt.ArrayLike) -> tuple[FloatArray, ...]:
+def linearize(model: NarxModel, regressor: npt.ArrayLike) -> tuple[FloatArray, ...]:
     """(A, B, C, D, e, f) of the affine state-space model at X_op = regressor (physical units)."""
     x_op = np.asarray(regressor, dtype=np.float64)
     if x_op.shape != (model.n_regressors,):

@@ -8,6 +8,7 @@ and T(t) = F(X_t). Internally every regressor entry and output is scaled, (v - o
 with the offsets and scales of the training data. With ``target == "increment"`` each output
 function models the scaled increment T_j(t) - T_j(t-1) and the model adds T_j(t-1) back.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -17,6 +18,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from thermorust._core import WaveletNarx
+from thermorust.identification.narx import io
+from thermorust.identification.narx.linearize import linearize
 from thermorust.identification.narx.wavenet import OutputFunction
 
 FloatArray = npt.NDArray[np.float64]
@@ -55,9 +59,7 @@ class NarxModel:
         if self.target not in TARGETS:
             raise ValueError(f"target = {self.target!r}; allowed: {TARGETS}")
         if self.output_lags < 1 or self.input_lags < 1:
-            raise ValueError(
-                f"output_lags = {self.output_lags}, input_lags = {self.input_lags}; both must be >= 1"
-            )
+            raise ValueError(f"output_lags = {self.output_lags}, input_lags = {self.input_lags}; both must be >= 1")
         for name, arr, n in (
             ("y_offset", self.y_offset, self.n_zones),
             ("y_scale", self.y_scale, self.n_zones),
@@ -146,7 +148,9 @@ class NarxModel:
         single = x.ndim == 1
         x2 = x[None, :] if single else x
         if x2.ndim != 2 or x2.shape[1] != self.n_regressors:
-            raise ValueError(f"regressor has shape {x.shape}; expected ({self.n_regressors},) or (N, {self.n_regressors})")
+            raise ValueError(
+                f"regressor has shape {x.shape}; expected ({self.n_regressors},) or (N, {self.n_regressors})"
+            )
         if not np.all(np.isfinite(x2)):
             raise ValueError("regressor contains NaN or infinite values")
         return x2, single
@@ -214,40 +218,37 @@ class NarxModel:
     # ---------------------------------------------------------- linearization
     def linearize(self, regressor: npt.ArrayLike) -> tuple[FloatArray, ...]:
         """Affine state-space model at X_op: see :func:`thermorust.identification.narx.linearize.linearize`."""
-        from thermorust.identification.narx.linearize import linearize
-
         return linearize(self, regressor)
 
     # ---------------------------------------------------------------- files
     def to_dict(self) -> dict[str, Any]:
-        from thermorust.identification.narx.io import model_to_dict
-
-        return model_to_dict(self)
+        return io.model_to_dict(self)
 
     def to_json(self) -> str:
-        from thermorust.identification.narx.io import model_to_json
+        return io.model_to_json(self)
 
-        return model_to_json(self)
+    @classmethod
+    def from_dict(cls, d: Any, source: str = "<string>") -> NarxModel:
+        """From a model file's JSON object; a bad file raises ModelFileError naming the field."""
+        fields = io.model_fields_from_dict(d, source)
+        try:
+            return cls(**fields)
+        except ValueError as exc:
+            raise io.ModelFileError(f"model file {source}: {exc}") from None
 
-    @staticmethod
-    def from_json(text: str) -> "NarxModel":
-        from thermorust.identification.narx.io import model_from_json
-
-        return model_from_json(text)
+    @classmethod
+    def from_json(cls, text: str, source: str = "<string>") -> NarxModel:
+        return cls.from_dict(io.parse_model_json(text, source), source)
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(self.to_json(), encoding="utf-8")
 
-    @staticmethod
-    def load(path: str | Path) -> "NarxModel":
-        from thermorust.identification.narx.io import model_from_json
+    @classmethod
+    def load(cls, path: str | Path) -> NarxModel:
+        return cls.from_json(Path(path).read_text(encoding="utf-8"), source=str(path))
 
-        return model_from_json(Path(path).read_text(encoding="utf-8"), source=str(path))
-
-    def to_rust(self) -> Any:
+    def to_rust(self) -> WaveletNarx:
         """The same model as ``thermorust._core.WaveletNarx`` (evaluate, jacobian, linearize in Rust)."""
-        from thermorust._core import WaveletNarx
-
         return WaveletNarx.from_json(self.to_json())
 
 

@@ -1,6 +1,7 @@
 """Optional iterative refinement of one wavelet-network output (MATLAB's "Iterative" option):
 every parameter (offset, linear weights, unit coefficients, log-dilations, centres) is adjusted by
 scipy's trust-region least squares on the one-step error, with the analytic Jacobian."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,14 +14,14 @@ FloatArray = npt.NDArray[np.float64]
 
 
 def _pack(f: OutputFunction) -> FloatArray:
-    parts = [np.array([f.offset]), f.l]
+    parts = [np.array([f.offset]), f.l_coef]
     for u in (f.scaling, f.wavelets):
         parts += [u.coefficient, np.log(u.dilation), u.centre.ravel()]
     return np.concatenate(parts)
 
 
 def _unpack(f: OutputFunction, theta: FloatArray) -> OutputFunction:
-    q, p = f.q, f.l.shape[0]
+    q, p = f.q, f.l_coef.shape[0]
     pos = 1 + p
     sets = []
     for u in (f.scaling, f.wavelets):
@@ -67,7 +68,7 @@ def refine_output(f: OutputFunction, xs: FloatArray, target: FloatArray, max_nfe
     # overflow exp() and the units would leave the data
     lo = np.full(theta0.shape, -np.inf)
     hi = np.full(theta0.shape, np.inf)
-    pos = 1 + f.l.shape[0]
+    pos = 1 + f.l_coef.shape[0]
     for u in (f.scaling, f.wavelets):
         k = len(u)
         lo[pos + k : pos + 2 * k] = theta0[pos + k : pos + 2 * k] - 4.0

@@ -12,6 +12,7 @@ populated first); forward orthogonal least squares selects units after the linea
 GCV-type criterion picks the count. The OLS runs in the Gram domain so that the candidate matrix
 is built once and shared by every output (all zones have the same regressor vector).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ class UnitSet:
     centre: FloatArray
 
     @staticmethod
-    def empty(q: int) -> "UnitSet":
+    def empty(q: int) -> UnitSet:
         return UnitSet(np.zeros(0), np.zeros(0), np.zeros((0, q)))
 
     def __len__(self) -> int:
@@ -45,7 +46,7 @@ class OutputFunction:
     offset: float
     r: FloatArray  # (n,)
     p: FloatArray  # (n, p)
-    l: FloatArray  # (p,)
+    l_coef: FloatArray  # (p,) the linear coefficients L of the paper
     q_mat: FloatArray  # (n, q)
     scaling: UnitSet
     wavelets: UnitSet
@@ -54,9 +55,9 @@ class OutputFunction:
     def __post_init__(self) -> None:
         self.r = np.asarray(self.r, dtype=np.float64)
         self.p = np.asarray(self.p, dtype=np.float64).reshape(self.r.shape[0], -1)
-        self.l = np.asarray(self.l, dtype=np.float64).reshape(-1)
+        self.l_coef = np.asarray(self.l_coef, dtype=np.float64).reshape(-1)
         self.q_mat = np.asarray(self.q_mat, dtype=np.float64).reshape(self.r.shape[0], -1)
-        self._theta = self.p @ self.l
+        self._theta = self.p @ self.l_coef
 
     @property
     def n_inputs(self) -> int:
@@ -162,8 +163,17 @@ def build_basis(x: FloatArray, opts: WaveletOptions, nonlinear: bool) -> SharedB
         qdim = min(qdim, int(opts.nonlinear_dims))
     if not nonlinear or qdim == 0:
         q0 = np.zeros((n, 0))
-        return SharedBasis(r, p, q0, np.zeros((n_samples, 0)), np.zeros((0, 0)), np.zeros(0), np.zeros(0, dtype=bool),
-                           lin_basis, lin_norms)
+        return SharedBasis(
+            r,
+            p,
+            q0,
+            np.zeros((n_samples, 0)),
+            np.zeros((0, 0)),
+            np.zeros(0),
+            np.zeros(0, dtype=bool),
+            lin_basis,
+            lin_norms,
+        )
     # whitening: unit variance along every retained principal direction
     q_mat = vt[:qdim].T / (s[:qdim] / np.sqrt(n_samples))
     z = xc @ q_mat
@@ -270,6 +280,8 @@ def units_from_selection(basis: SharedBasis, idx: list[int], coef: FloatArray) -
     def pick(mask: npt.NDArray[np.bool_]) -> UnitSet:
         if not mask.any():
             return UnitSet.empty(q)
-        return UnitSet(coef[mask].copy(), basis.cand_dilation[idx_a[mask]].copy(), basis.cand_centre[idx_a[mask]].copy())
+        return UnitSet(
+            coef[mask].copy(), basis.cand_dilation[idx_a[mask]].copy(), basis.cand_centre[idx_a[mask]].copy()
+        )
 
     return pick(~w), pick(w)
