@@ -3,7 +3,7 @@
 For every excitation kind and seed: run the identification experiment on the simulator, fit the
 NARX model, run the ``paper-sim`` closed loop with the default controller settings (or ``--set``
 overrides) and record the paper's metrics. Prints one row per model plus the range per kind;
-``--json FILE`` writes every row. The figures quoted in the controller and CLI docstrings come
+``--json FILE`` writes every row. The controller tuning figures in ``benchmarks/RESULTS.md`` come
 from this script:
 
     python benchmarks/loop_seeds.py                         # random-levels, staircase; seeds 0-4

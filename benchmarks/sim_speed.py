@@ -1,7 +1,7 @@
 """Simulator speed: the identification-sized job in Rust and in the numpy reference, side by side.
 
 Job: 20000 samples of 6 s on a 30 x 20 grid, camera zone temperatures every sample, inputs a
-band-stepped random binary sequence (DESIGN.md section 3). The numpy reference
+band-stepped random binary sequence (docs/design.md section 3). The numpy reference
 (tests/sim_reference.py, same equations, vectorised) runs a shorter slice and is scaled
 linearly to the full job; the output says so. Sag runs use the default Chebyshev view
 factors re-evaluated every internal step, and the exact C-13 recomputation every step on a

@@ -1,4 +1,4 @@
-"""Independent, vectorised numpy implementation of the sheet_sim equations (DESIGN.md section 2).
+"""Independent, vectorised numpy implementation of the sheet_sim equations (docs/design.md section 2).
 
 Written from the equations, not from the Rust code paths: view factors (C-13) for all
 element x heater pairs at once, explicit Euler with the same fixed step, exact view factors

@@ -31,7 +31,7 @@ def test_paper_map_reachable_with_15_percent_headroom() -> None:
     assert np.all(pw >= 0.0)
     assert pw.max() <= 0.85 * cfg.heaters.p_max_w, pw.max()
     np.testing.assert_allclose(steady_state_powers(cfg, PAPER_SIM_REFERENCE_C), pw)
-    # With the bare face area (area_factor 1) the corners are out of reach, as DESIGN.md says.
+    # With the bare face area (area_factor 1) the corners are out of reach (docs/design.md section 2).
     bare = cfg.replace(heaters={"area_factor": 1.0})
     try:
         steady_state_powers(bare, PAPER_SIM_REFERENCE_C)

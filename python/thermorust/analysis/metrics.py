@@ -1,4 +1,4 @@
-"""Closed-loop performance metrics of the paper (section VI-B, DESIGN.md section 5).
+"""Closed-loop performance metrics of the paper (section VI-B; docs/design.md section 5).
 
 With e_i(t) = r_i - T_i(t) over zones i and samples t:
 

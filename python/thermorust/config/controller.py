@@ -40,24 +40,17 @@ class ControllerSettings:
     Costs are in deg C^2 (tracking) and W^2 (moves): beta = 1e-4 makes a 100 W move cost as much
     as a 1 deg C error held for one step.
 
-    The figures below are from ``benchmarks/loop_seeds.py`` (paper-sim, nominal plant, models from
-    12000-sample random-level experiments, seeds 0-4 unless said; 2-core machine under load,
-    2026-12-14); rerun it with the ``--set`` shown to check them.
-
     Why nc = 1 (one move, then held over the 2-minute horizon): the NARX model cannot see the
-    heat stored in the ceramic heaters (their surface lags the command by ~100-230 s), so it
-    under-predicts how far a zone keeps rising after its neighbours are cut. With nc >= 2 the QP
-    plans "full power now, off later" and trusts that prediction: ``--set nc=3 --seeds 0 1 2``
-    gave 2.9-4.5 C overshoot (and a 2.1-2.7 ms step). A held input must stay safe over the whole
-    horizon, which cuts earlier: the defaults gave 0.09-0.26 C overshoot, 0.026-0.039 C average
-    and 0.14-0.19 C maximum error after 1000 s, settling 372-408 s, 0.80-0.83 ms per step.
-    The output bound is imposed at steps 1, 5 and 20, not all 20: all 20 steps
-    (``--set constraint_steps=[1,...,20]``) gave slightly less overshoot (0.03-0.14 C), the same
-    errors and settling within 0.01 C / 0 s, but a 3.1-4.3 ms step (7x more output rows).
-    disturbance_gain = 0.5 low-pass filters the one-step residual: 0.05 lags the start-up
-    transient (``--set disturbance_gain=0.05 --seeds 0 1 2``: 2.7-5.1 C overshoot); 1.0 gave
-    0.06-0.20 C on seeds 0-2, as good as 0.5 there; 0.5 is kept as a margin against noisier
-    models' residuals, which the autoregression amplifies over the horizon.
+    heat stored in the ceramic heaters (their surface lags the command by minutes), so it
+    under-predicts how far a zone keeps rising after its neighbours are cut; with nc >= 2 the QP
+    plans "full power now, off later" and trusts that prediction, and overshoots. A held input
+    must stay safe over the whole horizon, which cuts earlier. The output bound is imposed at
+    steps 1, np/4 and np rather than at all np steps: nearly the same overshoot for far fewer QP
+    rows. disturbance_gain = 0.5 low-pass filters the one-step residual: much lower lags the
+    start-up transient; 0.5 keeps a margin against noisy residuals, which the autoregression
+    amplifies over the horizon. The measurements behind each choice, with the
+    ``benchmarks/loop_seeds.py --set ...`` command for each, are in ``benchmarks/RESULTS.md``
+    (controller tuning study).
     """
 
     np: int = 20  # prediction horizon [samples] (20 x 6 s = 2 min)

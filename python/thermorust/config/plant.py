@@ -87,7 +87,7 @@ class HeaterConfig:
     offset_x_m: float = 0.0
     offset_y_m: float = 0.0
     emissivity: float = 0.95
-    #: effective radiating area / face area; 1.4 reaches the paper map with 15.7 % headroom
+    #: effective radiating area / face area; 1.4 reaches the paper map with power headroom (benchmarks/RESULTS.md)
     area_factor: float = 1.4
     p_max_w: float = 500.0
     #: loss a (theta^4 - Ta^4) + b (theta - Ta) and thermal mass: fit to Ceramicx curves
