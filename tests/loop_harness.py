@@ -64,8 +64,14 @@ class ModelPlant(PlantBase):
         self._pending = 0.0
 
     def apply(self, powers_w: Any) -> None:
+        """Validated as the Plant protocol asks (shape, finite, 0..p_max_w), with ValueError."""
         p = np.asarray(powers_w, dtype=float)
-        assert p.shape == (self.n_heaters,) and np.all(p >= 0) and np.all(p <= 500.0), p
+        if p.shape != (self.n_heaters,):
+            raise ValueError(f"invalid powers_w: shape {p.shape}, expected ({self.n_heaters},)")
+        bad = np.flatnonzero(~(np.isfinite(p) & (p >= 0.0) & (p <= self.p_max_w)))
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"invalid powers_w[{i}] = {p[i]}: allowed finite value in [0, {self.p_max_w:g}] W")
         self._cmd = p.copy()
         self.applied.append(self._cmd)
 
