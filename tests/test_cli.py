@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from thermorust.analysis.metrics import compute_metrics, read_metrics
+from thermorust.analysis.metrics import METRIC_KEYS, read_metrics
 from thermorust.cli.app import main
 from thermorust.store.run_store import RunStore, Sample
 
@@ -54,9 +54,12 @@ def test_report_and_export_of_a_stored_run(tmp_path: Path) -> None:
     m = read_metrics(out / "metrics.json")
     with RunStore(db) as store:
         run = store.load_run(rid)
-    expect = compute_metrics(run.time_s, run.temperatures_c, run.reference_c, run.step_time_s, run.fallback)
+    expect = _metrics_from_rows(db, rid)
+    assert set(expect) == set(METRIC_KEYS)
     for key, value in expect.items():
-        assert m[key] == pytest.approx(value) if value is not None else m[key] is None
+        assert (m[key] is None) if value is None else m[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    # the run is 1194 s long and settles: every metric is defined, and all steps took 1 ms
+    assert None not in expect.values() and expect["step_ms_p99"] == pytest.approx(1.0)
     # the settling time of a first-order approach is where (r - 21) e^{-t/150} first drops to 10
     tau_settle = 150.0 * np.log((150.0 - 21.0) / 10.0)
     assert tau_settle <= m["settling_time_s"] < tau_settle + 6.0
@@ -129,23 +132,25 @@ def _metrics_from_rows(db: Path, run_id: int) -> dict[str, object]:
         (run_id,),
     ).fetchall()
     con.close()
-    errs = [[r - y for y, r in zip(json.loads(ty), json.loads(tr), strict=False)] for _, ty, tr, _, _ in rows]
-    late = [abs(e) for (t, *_), es in zip(rows, errs, strict=False) if t >= 1000.0 - 1e-6 for e in es]
+    errs = [[r - y for y, r in zip(json.loads(ty), json.loads(tr), strict=True)] for _, ty, tr, _, _ in rows]
+    late = [abs(e) for (t, *_), es in zip(rows, errs, strict=True) if t >= 1000.0 - 1e-6 for e in es]
     settle = None
     for i in range(len(rows) - 1, -1, -1):  # walk back from the end while every zone is inside +-10 C
         if max(abs(e) for e in errs[i]) > 10.0:
             break
         settle = rows[i][0]
-    ms = sorted(r[3] * 1e3 for r in rows)
-    pos = 0.99 * (len(ms) - 1)  # linear interpolation between order statistics
-    p99 = ms[int(pos)] + (ms[min(int(pos) + 1, len(ms) - 1)] - ms[int(pos)]) * (pos - int(pos))
+    ms = sorted(r[3] * 1e3 for r in rows if r[3] is not None)
+    p99 = None
+    if ms:
+        pos = 0.99 * (len(ms) - 1)  # linear interpolation between order statistics (Hyndman & Fan 7)
+        p99 = ms[int(pos)] + (ms[min(int(pos) + 1, len(ms) - 1)] - ms[int(pos)]) * (pos - int(pos))
     return {
         "avg_error_after_1000s": statistics.fmean(late) if late else None,
         "max_error_after_1000s": max(late) if late else None,
         "max_overshoot": max(0.0, max(-e for es in errs for e in es)),
         "settling_time_s": settle,
-        "step_ms_mean": statistics.fmean(ms),
-        "step_ms_p50": statistics.median(ms),
+        "step_ms_mean": statistics.fmean(ms) if ms else None,
+        "step_ms_p50": statistics.median(ms) if ms else None,
         "step_ms_p99": p99,
         "fallback_steps": sum(r[4] for r in rows),
     }
@@ -213,8 +218,10 @@ def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path, capsys:
             info = store.run_info(m["run_id"])
         assert info["status"] == "completed" and info["model_sha256"] and info["plant_kind"] == "SimulatedPlant"
         independent = _metrics_from_rows(store_path, m["run_id"])
-        for key, value in independent.items():
-            assert (m[key] is None) if value is None else m[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        for stored in (m, info["metrics"]):  # metrics.json and the run store's own copy
+            for key, value in independent.items():
+                got = stored[key]
+                assert (got is None) if value is None else got == pytest.approx(value, rel=1e-9, abs=1e-12), key
         assert m["fallback_steps"] == 0
         assert np.all((run.powers_w >= 0) & (run.powers_w <= 500))
     assert info["controller"]["np"] == 10 and run.n_samples == 11

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from loop_harness import REF, ModelPlant, fit_linear_model
-from thermorust.analysis.metrics import compute_metrics
+from thermorust.analysis.metrics import METRIC_KEYS
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.scenario import Scenario
 from thermorust.control.mpc.narx_mpc import NarxMpcController
@@ -24,6 +24,39 @@ def linear_model() -> Any:
 
 def _scenario(duration: float = 120.0, snaps: tuple[float, ...] = (0.0, 10.0, 60.0)) -> Scenario:
     return Scenario(name="t", reference_c=tuple(REF), duration_s=duration, snapshot_times_s=snaps)
+
+
+def _metrics_by_hand(run: Any) -> dict[str, Any]:
+    """The paper's metrics from the stored arrays with plain loops (not thermorust.analysis.metrics):
+    e = r - T; mean / max |e| over samples with t >= 1000 s (1 us slack), max(0, T - r), the first
+    sample time after which every zone stays within +-10 C, step-time mean and percentiles by
+    linear interpolation between order statistics; None where a run cannot define them."""
+    n, z = run.temperatures_c.shape
+    ref = [[float(run.reference_c[k][i]) for i in range(z)] for k in range(n)]
+    err = [[ref[k][i] - float(run.temperatures_c[k][i]) for i in range(z)] for k in range(n)]
+    late = [abs(err[k][i]) for k in range(n) if run.time_s[k] >= 1000.0 - 1e-6 for i in range(z)]
+    settle = None
+    for k in range(n - 1, -1, -1):  # walk back from the end while every zone is inside the band
+        if any(abs(e) > 10.0 for e in err[k]):
+            break
+        settle = float(run.time_s[k])
+    ms = sorted(float(s) * 1e3 for s in run.step_time_s)
+
+    def pct(q: float) -> float:
+        h = (len(ms) - 1) * q / 100.0
+        lo = int(h)
+        return ms[lo] if lo + 1 >= len(ms) else ms[lo] + (h - lo) * (ms[lo + 1] - ms[lo])
+
+    return {
+        "avg_error_after_1000s": sum(late) / len(late) if late else None,
+        "max_error_after_1000s": max(late) if late else None,
+        "max_overshoot": max(max(0.0, -e) for row in err for e in row),
+        "settling_time_s": settle,
+        "step_ms_mean": sum(ms) / len(ms) if ms else None,
+        "step_ms_p50": pct(50) if ms else None,
+        "step_ms_p99": pct(99) if ms else None,
+        "fallback_steps": sum(1 for f in run.fallback if f),
+    }
 
 
 def test_run_logs_every_sample_and_ends_with_heaters_off(linear_model: Any, tmp_path: Path) -> None:
@@ -42,8 +75,14 @@ def test_run_logs_every_sample_and_ends_with_heaters_off(linear_model: Any, tmp_
     t10 = run.snapshots[1][2]
     # the 10 s frame shows the zone temperatures after sample 1 (the harness steps whole samples)
     assert t10[0] == pytest.approx(run.temperatures_c[1], abs=0.03)
-    expect = compute_metrics(run.time_s, run.temperatures_c, run.reference_c, run.step_time_s, run.fallback)
-    assert res.metrics == expect == run.info["metrics"]
+    expect = _metrics_by_hand(run)
+    assert set(expect) == set(METRIC_KEYS)
+    for got in (res.metrics, run.info["metrics"]):  # what the runner returned and what the store holds
+        for key, value in expect.items():
+            assert (got[key] is None) if value is None else got[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    # a 120 s run: nothing "after 1000 s" exists (None), yet the fast harness plant settles in it
+    assert expect["avg_error_after_1000s"] is None and expect["max_error_after_1000s"] is None
+    assert expect["settling_time_s"] is not None and 0.0 < expect["settling_time_s"] < 120.0
     assert run.info["status"] == "completed" and run.info["plant_kind"] == "ModelPlant"
     assert run.info["controller"]["np"] == 20 and np.all(run.step_time_s > 0)
     assert run.info["controller"]["constraint_steps"] == [1, 5, 20]  # the steps used, not None
@@ -78,9 +117,13 @@ def test_failures_leave_heaters_off_and_the_log_consistent(
         with pytest.raises(type(exc)):
             run_closed_loop(plant, ctrl, _scenario(), store)
         info = store.run_info(store.resolve("latest"))
+        run = store.load_run(store.resolve("latest"))
     assert plant.closed == 1 and np.array_equal(plant.applied[-1], np.zeros(3))
     assert info["status"] == status and info["n_samples"] == 5
-    assert info["metrics"]["max_overshoot"] is not None
+    # the metrics of the samples logged before the failure, stored with the failed run
+    for key, value in _metrics_by_hand(run).items():
+        got = info["metrics"][key]
+        assert (got is None) if value is None else got == pytest.approx(value, rel=1e-9, abs=1e-12), key
 
 
 def test_zone_count_mismatch_is_refused(linear_model: Any, tmp_path: Path) -> None:

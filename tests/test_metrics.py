@@ -26,6 +26,25 @@ def test_settling_time_is_first_time_after_which_all_zones_stay_in_band() -> Non
     assert settling_time(t, err) is None
 
 
+def _percentile_by_hand(values: list[float], q: float) -> float:
+    """Hyndman & Fan definition 7 (linear interpolation between order statistics, the default of
+    R, Excel PERCENTILE.INC and NumPy): 1-based position h = (n - 1) q / 100 + 1 in the sorted
+    values, x_floor(h) + (h - floor(h)) (x_floor(h)+1 - x_floor(h))."""
+    x = sorted(values)
+    h = (len(x) - 1) * q / 100.0 + 1.0
+    lo = int(h)  # floor: h >= 1
+    if lo >= len(x):
+        return x[-1]
+    return x[lo - 1] + (h - lo) * (x[lo] - x[lo - 1])
+
+
+def test_percentile_by_hand_on_hand_checked_values() -> None:
+    # [1, 2, 3, 4, 5, 100]: p50 at h = 3.5 -> 3 + 0.5 (4 - 3) = 3.5; p99 at h = 5.95 -> 5 + 0.95 (100 - 5)
+    assert _percentile_by_hand([5, 1, 100, 3, 2, 4], 50) == 3.5
+    assert _percentile_by_hand([5, 1, 100, 3, 2, 4], 99) == pytest.approx(95.25)
+    assert _percentile_by_hand([7.0], 99) == 7.0 and _percentile_by_hand([1.0, 3.0], 100) == 3.0
+
+
 def test_errors_after_1000s_overshoot_and_steps() -> None:
     t = np.array([0.0, 500.0, 994.0, 1000.0, 1006.0, 1500.0])
     r = np.array([100.0, 50.0])
@@ -46,11 +65,24 @@ def test_errors_after_1000s_overshoot_and_steps() -> None:
     assert m["max_error_after_1000s"] == pytest.approx(2.0)
     assert m["max_overshoot"] == pytest.approx(30.0)
     assert m["settling_time_s"] == 1000.0
+    # 1, 2, 3, 4, 5, 100 ms: mean 115 / 6; p50 and p99 by definition 7 of Hyndman & Fan (see
+    # _percentile_by_hand): h = 3.5 -> 3 + 0.5 (4 - 3) = 3.5, h = 5.95 -> 5 + 0.95 (100 - 5) = 95.25
     assert m["step_ms_mean"] == pytest.approx(115.0 / 6)
     assert m["step_ms_p50"] == pytest.approx(3.5)
-    assert m["step_ms_p99"] == pytest.approx(np.percentile([1, 2, 3, 4, 5, 100], 99))
+    assert m["step_ms_p99"] == pytest.approx(95.25)
     assert m["fallback_steps"] == 2
     assert set(METRIC_KEYS) <= set(m)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(1e-4, 1.0, allow_nan=False), min_size=1, max_size=40))
+def test_step_statistics_follow_their_definitions(step_s: list[float]) -> None:
+    n = len(step_s)
+    m = compute_metrics(np.arange(n) * 6.0, np.zeros((n, 1)), [0.0], step_s, np.zeros(n))
+    ms = [s * 1e3 for s in step_s]
+    assert m["step_ms_mean"] == pytest.approx(sum(ms) / n, rel=1e-12)
+    assert m["step_ms_p50"] == pytest.approx(_percentile_by_hand(ms, 50), rel=1e-12)
+    assert m["step_ms_p99"] == pytest.approx(_percentile_by_hand(ms, 99), rel=1e-12)
 
 
 def test_time_varying_reference_and_undefined_metrics() -> None:

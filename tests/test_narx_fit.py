@@ -8,11 +8,11 @@ import pytest
 
 from narx_testsystem import A1, A2, B1, B2, C0, linear_dataset, make_dataset
 from thermorust.identification.dataset import Dataset
-from thermorust.identification.narx import FitOptions, WaveletOptions, fit_narx
+from thermorust.identification.narx import FitOptions, NarxModel, WaveletOptions, fit_narx
 from thermorust.identification.validation import validate
 
 
-def _arx_coefficients(model) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _arx_coefficients(model: NarxModel) -> tuple[np.ndarray, np.ndarray]:
     """[T(t-1), T(t-2), u(t-1), u(t-2)] coefficients and constant, from the Jacobian (exact for ARX)."""
     x = np.zeros(model.n_regressors)
     jac = model.jacobian(x)
@@ -65,9 +65,41 @@ def test_wavelet_network_beats_arx_on_a_nonlinear_system() -> None:
     assert np.all(np.asarray(r_wn["n_step"]["1"]["paper_fit"]) > 99.8)
     # known system: ARX ~88, wavelet network ~95 at N = 100 (measured); demand a clear margin
     assert np.all(f_wn > f_arx + 2.0), (f_arx, f_wn)
-    # the unit count is chosen by GCV, and more units never raise the training error
-    gcv = wn.fit_info["zones"][0]["gcv_min"]
-    assert gcv is not None and gcv > 0
+
+
+def test_more_units_never_raise_the_training_error_and_gcv_picks_the_count() -> None:
+    ds = make_dataset(n_stage=100, noise=0.02)
+    y_scale = ds.outputs_c.std(axis=0)  # the fit scales each output by its training std (train_fraction 1)
+    caps, penalty = (1, 2, 4, 8, 16, 64), 2.0
+    fits = [
+        fit_narx(
+            ds,
+            FitOptions(
+                train_fraction=1.0, wavelet=WaveletOptions(max_units=cap, nonlinear_dims=3, gcv_penalty=penalty)
+            ),
+        )
+        for cap in caps
+    ]
+    for j in range(3):
+        zones = [f.fit_info["zones"][j] for f in fits]
+        units = [z["units"] for z in zones]
+        rmse = [z["train_rmse_c"] for z in zones]
+        gcv = [z["gcv_min"] for z in zones]
+        # forward selection is greedy, so a larger cap only extends the sequence of candidate sets:
+        # more units are kept, never fewer, and each extra unit can only lower the least-squares error
+        assert all(u <= cap for u, cap in zip(units, caps, strict=True)), units
+        assert units == sorted(units) and units[0] == 1, units
+        assert all(b <= a * (1 + 1e-9) for a, b in zip(rmse, rmse[1:], strict=False)), rmse
+        assert rmse[-1] < 0.8 * rmse[0], rmse  # the units do explain something: not vacuous
+        assert units[-1] < 64  # GCV stopped before the cap: the count is chosen, not the cap
+        # GCV(k) = RSS_k / N / (1 - penalty (n_fixed + k) / N)^2 on the scaled output, from the
+        # training error and the count of linear terms (constant + principal directions)
+        for f, z in zip(fits, zones, strict=True):
+            n = f.fit_info["n_train_samples"]
+            n_fixed = 1 + f.fit_info["linear_dims"]
+            want = (z["train_rmse_c"] / y_scale[j]) ** 2 / (1 - penalty * (n_fixed + z["units"]) / n) ** 2
+            assert z["gcv_min"] == pytest.approx(want, rel=1e-9)
+        assert all(g > 0 for g in gcv) and all(b <= a for a, b in zip(gcv, gcv[1:], strict=False)), gcv
 
 
 def test_gcv_stops_adding_units_on_a_linear_system() -> None:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -72,7 +74,9 @@ def test_json_round_trip_is_exact(fitted: tuple[NarxModel, np.ndarray], tmp_path
         (lambda d: d.update(outputs=d["outputs"][:2]), "outputs"),
     ],
 )
-def test_malformed_files_give_clear_errors(fitted: tuple[NarxModel, np.ndarray], mutate, match: str) -> None:  # type: ignore[no-untyped-def]
+def test_malformed_files_give_clear_errors(
+    fitted: tuple[NarxModel, np.ndarray], mutate: Callable[[dict[str, Any]], object], match: str
+) -> None:
     m, _ = fitted
     d = json.loads(m.to_json())
     mutate(d)

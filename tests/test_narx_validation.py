@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+from statistics import NormalDist
+from typing import Any
 
 import numpy as np
 import pytest
 
 from narx_testsystem import linear_dataset, make_dataset
+from thermorust.identification.dataset import Dataset
 from thermorust.identification.narx import FitOptions, WaveletOptions, fit_narx
 from thermorust.identification.validation import (
     correlation,
@@ -72,7 +76,15 @@ def test_validate_reports_and_figures(tmp_path: Path) -> None:
     assert fits[0] > fits[1] > fits[2]
     res = r["residuals"]
     assert len(res["lags"]) == 51 and np.allclose(np.asarray(res["autocorrelation"])[:, 25], 1.0)
-    assert 0.0 <= min(res["autocorrelation_share_inside"]) <= 1.0
+    # the 99 % band and the share of lags inside it, recomputed from their definitions: two-sided
+    # normal quantile (stdlib, not the module's constant) over sqrt(number of one-step residuals)
+    n_res = r["test_samples"] - m.max_lag
+    band = NormalDist().inv_cdf(0.995) / math.sqrt(n_res)
+    assert res["autocorrelation_band"] == pytest.approx(band, rel=1e-12)
+    for j, acf in enumerate(res["autocorrelation"]):
+        off_zero = [abs(v) for lag, v in zip(res["lags"], acf, strict=True) if lag != 0]
+        share = sum(v <= band for v in off_zero) / len(off_zero)
+        assert res["autocorrelation_share_inside"][j] == pytest.approx(share, abs=1e-12), j
     paths = write_validation(r, tmp_path / "val")
     js = json.loads(paths["json"].read_text())
     assert js["summary"]["1"]["paper_fit_min"] == r["summary"]["1"]["paper_fit_min"]
@@ -80,7 +92,62 @@ def test_validate_reports_and_figures(tmp_path: Path) -> None:
         assert paths[key].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_command_line_fit_and_validate(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+class _ZeroPredictor:
+    """A stand-in model whose every prediction is 0: its one-step residuals are the data itself,
+    so the residual statistics of ``validate`` can be checked on series with known correlation."""
+
+    max_lag = 1
+    n_heaters = 1
+
+    def __init__(self, n_zones: int) -> None:
+        self.n_zones = n_zones
+
+    def simulate_batch(self, y0: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return np.zeros((y0.shape[0], u.shape[1], self.n_zones))
+
+
+def _share_inside_by_hand(e: np.ndarray, max_lag: int = 25) -> float:
+    """Share of the lags 1..max_lag (and their mirror images) whose sample autocorrelation lies in
+    the 99 % white-noise band +-z_0.995 / sqrt(N), written out from the definition."""
+    e = e - e.mean()
+    n = e.size
+    band = NormalDist().inv_cdf(0.995) / math.sqrt(n)
+    den = float(np.dot(e, e))
+    inside = sum(abs(float(np.dot(e[k:], e[:-k])) / den) <= band for k in range(1, max_lag + 1))
+    return 2 * inside / (2 * max_lag)  # r(-k) = r(k): each lag counts on both sides
+
+
+def _residual_shares(y: np.ndarray) -> tuple[list[float], list[float]]:
+    """(validate's shares, hand-computed shares) for residuals equal to y's test segment."""
+    n, z = y.shape
+    r: dict[str, Any] = validate(_ZeroPredictor(z), Dataset(np.zeros((n, 1)), y, 6.0), horizons=(1,))
+    e = y[r["test_start_index"] + _ZeroPredictor.max_lag :]  # one-step residuals = y (prediction 0)
+    return r["residuals"]["autocorrelation_share_inside"], [_share_inside_by_hand(e[:, j]) for j in range(z)]
+
+
+def test_white_residuals_fall_inside_the_99_percent_band() -> None:
+    # 20 independent white series, 2000 test samples each: every off-zero lag is inside with
+    # probability 0.99, so the mean share over 20 x 50 lags is 0.99 +- 0.003 (1 sd)
+    y = np.random.default_rng(5).normal(size=(8000, 20))
+    share, by_hand = _residual_shares(y)
+    assert share == pytest.approx(by_hand, abs=1e-12)
+    assert 0.975 <= float(np.mean(share)) <= 1.0, share
+    assert min(share) >= 0.9, share  # 6 of 50 lags outside would have probability ~1e-6 per series
+
+
+def test_autocorrelated_residuals_fall_outside_the_band() -> None:
+    # AR(1) with phi = 0.95: r(k) ~ 0.95^k >= 0.28 for k <= 25, the band is 2.58 / sqrt(2000) ~ 0.058
+    rng = np.random.default_rng(6)
+    w = rng.normal(size=(8000, 3))
+    y = np.zeros_like(w)
+    for k in range(1, y.shape[0]):
+        y[k] = 0.95 * y[k - 1] + w[k]
+    share, by_hand = _residual_shares(y)
+    assert share == pytest.approx(by_hand, abs=1e-12)
+    assert max(share) <= 0.1, share
+
+
+def test_command_line_fit_and_validate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from thermorust.cli.app import main
 
     make_dataset(n_stage=60, noise=0.02, seed=3).save(tmp_path / "exp0.npz")

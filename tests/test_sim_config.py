@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,7 @@ def test_dt_above_stability_limit_is_named() -> None:
     SimulatedPlant(PlantConfig.default().replace(solver={"dt_s": 0.99 * limit}))
 
 
-def _err(fn, *a) -> str:  # type: ignore[no-untyped-def]
+def _err(fn: Callable[..., object], *a: object) -> str:
     with pytest.raises(ValueError) as e:
         fn(*a)
     return str(e.value)
