@@ -1,0 +1,222 @@
+"""The ``thermorust`` commands: each parses nothing itself, calls the library and prints."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from thermorust.config.overrides import parse_overrides
+from thermorust.config.plant import PlantConfig
+from thermorust.errors import UserInputError, user_input
+from thermorust.experiments import pipeline
+from thermorust.identification.dataset import Dataset
+from thermorust.identification.narx import FitOptions, NarxModel, WaveletOptions, fit_narx
+from thermorust.identification.validation import validate, write_validation
+from thermorust.plant.simulated import SimulatedPlant
+from thermorust.store.run_store import RunStore
+
+
+# ----------------------------------------------------------------------------- helpers
+def _progress(args: argparse.Namespace) -> bool:
+    return not getattr(args, "no_progress", False)
+
+
+def _say(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def _parse_powers(text: str, n: int, p_max: float) -> np.ndarray:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UserInputError(f"--power {text!r} must be one number or {n} comma-separated numbers (W)") from None
+    if len(values) == 1:
+        values = values * n
+    if len(values) != n:
+        raise UserInputError(f"--power has {len(values)} values; give one or {n} (one per heater)")
+    arr = np.asarray(values)
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr > p_max):
+        raise UserInputError(f"--power values must lie within [0, {p_max:g}] W, got {values}")
+    return arr
+
+
+def _plant_config(path: str | None) -> PlantConfig:
+    if path is None:
+        return PlantConfig.default()
+    if not Path(path).is_file():
+        raise UserInputError(f"--config {path!r}: no such file")
+    with user_input(f"--config {path!r}"):
+        return PlantConfig.from_toml(path)
+
+
+def _load_model(path: str) -> NarxModel:
+    if not Path(path).is_file():
+        raise UserInputError(f"--model {path!r}: no such file")
+    with user_input(f"--model {path!r}"):
+        return NarxModel.load(path)
+
+
+def _load_dataset(path: str) -> Dataset:
+    if not Path(path).is_file():
+        raise UserInputError(f"--dataset {path!r}: no such file")
+    with user_input(f"--dataset {path!r}"):
+        return Dataset.load(path)
+
+
+def _open_store(path: str, must_exist: bool = False) -> RunStore:
+    if must_exist and not Path(path).is_file():
+        raise UserInputError(f"--store {path!r}: no such run store (run `thermorust run` first)")
+    return RunStore(path)
+
+
+# ----------------------------------------------------------------------------- commands
+def cmd_simulate(args: argparse.Namespace) -> int:
+    config = _plant_config(args.config)
+    n = int(round(args.duration / args.sample_time))
+    if abs(n * args.sample_time - args.duration) > 1e-9 or n < 1:
+        raise UserInputError(
+            f"--duration {args.duration} must be a positive multiple of --sample-time {args.sample_time}"
+        )
+    with SimulatedPlant(config, seed=args.seed) as plant:
+        powers = _parse_powers(args.power, plant.n_heaters, plant.p_max_w)
+        y = np.asarray(plant.run_sequence(np.tile(powers, (n, 1)), sample_time_s=args.sample_time))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    t = np.arange(n) * args.sample_time
+    header = "time_s," + ",".join(f"T{z + 1}_c" for z in range(y.shape[1]))
+    np.savetxt(out, np.column_stack([t, y]), delimiter=",", header=header, comments="", fmt="%.6g")
+    _say(f"wrote {out} ({n} samples; final zone temperatures {np.round(y[-1], 1).tolist()})")
+    return 0
+
+
+def _say_if(args: argparse.Namespace) -> Callable[[str], None]:
+    return _say if _progress(args) else (lambda _: None)
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    config = _plant_config(args.config)
+    ident = pipeline.identify(
+        config,
+        args.samples,
+        args.seed,
+        Path(args.out),
+        linear=args.linear,
+        excitation=args.excitation,
+        say=_say_if(args),
+    )
+    _say(f"wrote {ident.dataset_path} and {ident.model_path}")
+    return 0
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    datasets = [_load_dataset(path) for path in args.datasets]
+    wavelet = {k: v for k, v in (("max_units", args.units), ("nonlinear_dims", args.nonlinear_dims)) if v is not None}
+    options = FitOptions(
+        output_lags=args.lags[0],
+        input_lags=args.lags[1],
+        nonlinear=not args.linear,
+        wavelet=WaveletOptions(**wavelet),
+        refine_iterations=args.refine,
+    )
+    with user_input("--lags/--units/--nonlinear-dims/--refine"):
+        model = fit_narx(datasets, options)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(out)
+    units = [zone["units"] for zone in model.fit_info["zones"]]
+    _say(
+        f"wrote {out}: fitted on {len(datasets)} experiment(s) in {model.fit_info['fit_seconds']:.1f} s, "
+        f"units per zone {units}"
+    )
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    model = _load_model(args.model)
+    dataset = _load_dataset(args.dataset)
+    with user_input("--model/--dataset"):
+        result = validate(model, dataset)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_validation(result, out)
+    _say(f"wrote validation results into {out}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    scenario = pipeline.load_scenario_for_run(args.scenario, args.duration)
+    model = _load_model(args.model)
+    config = _plant_config(args.config) if args.config else None
+    overrides = parse_overrides(args.set)
+    out = Path(args.out) if args.out else None
+    with _open_store(args.store) as store:
+        result = pipeline.run_scenario(
+            scenario, model, args.model, store, config=config, overrides=overrides, progress=_progress(args)
+        )
+        _say(f"run {result.run_id} ({result.status}, {result.n_samples} samples) stored in {store.path}")
+        if out is not None:
+            report = pipeline.write_run_outputs(store, result.run_id, out)
+            _say(f"wrote {out / 'metrics.json'} and {report}")
+    _say(json.dumps(result.metrics))
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    validation = None
+    if args.validation:
+        if not Path(args.validation).is_file():
+            raise UserInputError(f"--validation {args.validation!r}: no such file")
+        validation = json.loads(Path(args.validation).read_text(encoding="utf-8"))
+    with _open_store(args.store, must_exist=True) as store:
+        with user_input(f"run {args.run!r}"):
+            run_id = store.resolve(args.run)
+        report = pipeline.write_run_outputs(store, run_id, out, validation)
+        status = store.run_info(run_id)["status"]
+    if status != "completed":
+        print(
+            f"thermorust: warning: run {run_id} is incomplete (status {status!r}; 'running' means its process "
+            "died or is still running): metrics cover the logged samples only",
+            file=sys.stderr,
+        )
+    _say(f"wrote {report} and {out / 'metrics.json'}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    with _open_store(args.store, must_exist=True) as store:
+        with user_input(f"run {args.run!r}"):
+            run_id = store.resolve(args.run)
+        fmt = args.format or ("parquet" if str(args.out).endswith(".parquet") else "csv")
+        try:
+            path = store.export_parquet(run_id, args.out) if fmt == "parquet" else store.export_csv(run_id, args.out)
+        except ImportError as err:  # pyarrow is optional
+            raise UserInputError(str(err)) from err
+    _say(f"wrote run {run_id} to {path}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    result = pipeline.demo(
+        out,
+        samples=args.samples,
+        scenario=args.scenario,
+        excitation=args.excitation,
+        duration_s=args.duration,
+        seed=args.seed,
+        overrides=parse_overrides(args.set),
+        progress=_progress(args),
+        say=_say_if(args),
+    )
+    _say(
+        f"demo finished in {result.seconds:.1f} s: {out / 'metrics.json'}, {out / 'validation.json'}, "
+        f"{result.report_path}"
+    )
+    _say(json.dumps(result.run.metrics))
+    return 0
