@@ -15,8 +15,8 @@ import pytest
 pytest.importorskip("serial", reason="the heater link needs pyserial: pip install 'thermorust[rig]'")
 pytest.importorskip("cobs", reason="the heater link needs cobs: pip install 'thermorust[rig]'")
 
-from thermorust.rig import simavr  # noqa: E402
-from thermorust.rig.virtual import VirtualHeaterDevice  # noqa: E402
+from thermorust.rig import simavr
+from thermorust.rig.virtual import VirtualHeaterDevice
 
 
 def _require() -> bool:
@@ -29,9 +29,7 @@ def firmware(tmp_path_factory: pytest.TempPathFactory) -> simavr.FirmwareBuild:
     if simavr.firmware_dir() is None:
         missing.append("firmware/ sources (run from a source checkout)")
     if missing:
-        msg = (
-            f"firmware tests need {', '.join(missing)}: apt-get install {' '.join(simavr.DEBIAN_PACKAGES)}"
-        )
+        msg = f"firmware tests need {', '.join(missing)}: apt-get install {' '.join(simavr.DEBIAN_PACKAGES)}"
         if _require():
             pytest.fail(msg + " (THERMORUST_REQUIRE_FIRMWARE is set)")
         pytest.skip(msg)

@@ -8,7 +8,6 @@ import pytest
 from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from thermorust.rig import protocol as P
 from thermorust.rig.fuzz import invalid_chunks, sample_commands
 
@@ -46,7 +45,7 @@ COBS_VECTORS = [
     (b"\x11\x22\x33\x44", b"\x05\x11\x22\x33\x44"),
     (b"\x11\x00\x00\x00", b"\x02\x11\x01\x01\x01"),
     (bytes(range(1, 255)), b"\xff" + bytes(range(1, 255))),
-    (bytes(range(0, 255)), b"\x01\xff" + bytes(range(1, 255))),
+    (bytes(range(255)), b"\x01\xff" + bytes(range(1, 255))),
     (bytes(range(1, 256)), b"\xff" + bytes(range(1, 255)) + b"\x02\xff"),
 ]
 
@@ -136,7 +135,9 @@ def test_classification_of_each_error() -> None:
 
 
 def test_reply_round_trip() -> None:
-    status = P.Status(3, tuple(range(15)), 123456, 7, 8, 2, P.ErrorCode.BAD_CRC, P.OffReason.ERROR, 8, 3000, 255, 60, 99)
+    status = P.Status(
+        3, tuple(range(15)), 123456, 7, 8, 2, P.ErrorCode.BAD_CRC, P.OffReason.ERROR, 8, 3000, 255, 60, 99
+    )
     wire = P.pack_status(status)
     assert len(wire) - 1 <= P.MAX_ENCODED + 2
     assert P.parse_reply(P.decode_frame(wire[:-1])) == status

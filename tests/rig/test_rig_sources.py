@@ -12,7 +12,6 @@ from enum import IntEnum
 from pathlib import Path
 
 import pytest
-
 from thermorust.rig import burst
 from thermorust.rig import protocol as P
 from thermorust.rig.calibration import PowerCalibration
@@ -24,7 +23,7 @@ ENUMS: dict[str, type[IntEnum]] = {"CMD_": P.Command, "REPLY_": P.ReplyType, "ER
 
 def header_constants() -> dict[str, int]:
     text = (FW / "protocol.h").read_text()
-    return {m[1]: int(m[2], 0) for m in re.finditer(r"^#define THR_(\w+)\s+(0x[0-9A-Fa-f]+|\d+)\b", text, re.M)}
+    return {m[1]: int(m[2], 0) for m in re.finditer(r"^#define THR_(\w+)\s+(0x[0-9A-Fa-f]+|\d+)\b", text, re.MULTILINE)}
 
 
 def python_value(name: str) -> int | None:
@@ -49,7 +48,12 @@ def test_protocol_constants_match_firmware_header() -> None:
 def test_payload_lengths_match_firmware() -> None:
     c = header_constants()
     assert P.COMMAND_PAYLOAD_LEN[P.Command.SET_LEVELS] == c["N_HEATERS"]
-    assert P.REPLY_PAYLOAD_LEN == {0x80: c["ACK_LEN"], 0x81: c["NACK_LEN"], 0x82: c["VERSION_LEN"], 0x83: c["STATUS_LEN"]}
+    assert P.REPLY_PAYLOAD_LEN == {
+        0x80: c["ACK_LEN"],
+        0x81: c["NACK_LEN"],
+        0x82: c["VERSION_LEN"],
+        0x83: c["STATUS_LEN"],
+    }
     # the firmware's send buffer holds the longest reply
     sketch = (FW / "thermorust_heaters.ino").read_text()
     assert "raw[THR_HEADER_LEN + THR_STATUS_LEN + THR_CRC_LEN]" in sketch
@@ -57,7 +61,9 @@ def test_payload_lengths_match_firmware() -> None:
 
 def pin_table() -> list[tuple[int, int, str, int]]:
     text = (FW / "pins.h").read_text()
-    return [(int(a), int(b), c, int(d)) for a, b, c, d in re.findall(r"HEATER\((\d+),\s*(\d+),\s*([A-L]),\s*(\d)\)", text)]
+    return [
+        (int(a), int(b), c, int(d)) for a, b, c, d in re.findall(r"HEATER\((\d+),\s*(\d+),\s*([A-L]),\s*(\d)\)", text)
+    ]
 
 
 def test_pin_table_matches_the_mega_variant() -> None:
@@ -68,9 +74,14 @@ def test_pin_table_matches_the_mega_variant() -> None:
     if not variant.is_file():
         pytest.skip(f"no Arduino Mega variant at {variant}: apt-get install arduino-core-avr")
     # the variant's port table comments read "P<port> <bit> ** <pin> **"
-    mapping = {int(pin): (port, int(bit)) for port, bit, pin in re.findall(r"P([A-L]) (\d) \*\* (\d+) \*\*", variant.read_text())}
+    mapping = {
+        int(pin): (port, int(bit))
+        for port, bit, pin in re.findall(r"P([A-L]) (\d) \*\* (\d+) \*\*", variant.read_text())
+    }
     for _, apin, port, bit in table:
-        assert mapping[apin] == (port, bit), f"Arduino pin {apin} is P{mapping[apin][0]}{mapping[apin][1]}, not P{port}{bit}"
+        assert mapping[apin] == (port, bit), (
+            f"Arduino pin {apin} is P{mapping[apin][0]}{mapping[apin][1]}, not P{port}{bit}"
+        )
     # avoid the serial, SPI and I2C pins and the LED
     assert not {apin for _, apin, _, _ in table} & {0, 1, 13, 20, 21, 50, 51, 52, 53}
 
@@ -130,7 +141,8 @@ def test_burst_spreads_on_slots_evenly_and_staggers() -> None:
     assert len(set(starts)) > 1
     # with every heater at 50 %, at most 9 of 15 switch on in the same slot (all 15 without the stagger)
     worst = max(
-        sum(burst.heater_on(127, s, h, w, 15) and not burst.heater_on(127, s - 1, h, w, 15) for h in range(15)) for s in range(1, w)
+        sum(burst.heater_on(127, s, h, w, 15) and not burst.heater_on(127, s - 1, h, w, 15) for h in range(15))
+        for s in range(1, w)
     )
     assert worst <= 9
 

@@ -7,12 +7,10 @@ import random
 import time
 
 import pytest
-
 from thermorust.rig import protocol as P
-from thermorust.rig.link import HeaterLink, LinkClosed, LinkTimeout, NackError, ProtocolMismatch
 from thermorust.rig.fuzz import invalid_chunks
+from thermorust.rig.link import HeaterLink, LinkClosed, LinkTimeout, NackError, ProtocolMismatch
 from thermorust.rig.virtual import VirtualHeaterDevice
-
 
 
 def test_round_trip(vdev: VirtualHeaterDevice) -> None:
@@ -38,10 +36,9 @@ def test_version_mismatch_is_refused() -> None:
 
 
 def test_hello_retries_through_boot() -> None:
-    with VirtualHeaterDevice(boot_delay_s=0.4) as dev:
-        with HeaterLink(dev.port, keepalive_s=None) as link:
-            assert link.stats.hello_attempts >= 3
-            assert link.version is not None
+    with VirtualHeaterDevice(boot_delay_s=0.4) as dev, HeaterLink(dev.port, keepalive_s=None) as link:
+        assert link.stats.hello_attempts >= 3
+        assert link.version is not None
 
 
 def test_no_firmware_gives_clear_timeout() -> None:
@@ -64,7 +61,10 @@ def test_retry_after_lost_reply() -> None:
             return None
         return reply
 
-    with VirtualHeaterDevice(reply_filter=drop_first_ack) as dev, HeaterLink(dev.port, keepalive_s=None, reply_timeout_s=0.05) as link:
+    with (
+        VirtualHeaterDevice(reply_filter=drop_first_ack) as dev,
+        HeaterLink(dev.port, keepalive_s=None, reply_timeout_s=0.05) as link,
+    ):
         link.set_levels([9] * 15)
         assert dropped and link.stats.retries == 1 and link.stats.timeouts == 1
         assert dev.levels == [9] * 15
@@ -77,21 +77,22 @@ def test_refused_argument_raises(vdev: VirtualHeaterDevice) -> None:
             link.configure(3000, 255, 55)
         assert info.value.error == P.ErrorCode.BAD_ARGUMENT
         st = link.status()
-        assert st.levels == (0,) * 15 and st.off_reason == P.OffReason.ERROR and st.last_error == P.ErrorCode.BAD_ARGUMENT
+        assert (
+            st.levels == (0,) * 15 and st.off_reason == P.OffReason.ERROR and st.last_error == P.ErrorCode.BAD_ARGUMENT
+        )
 
 
 def test_silence_and_keepalive_in_scaled_time() -> None:
     # device clock 20x the wall clock: the default 3 s timeout passes in 0.15 s of wall time
-    with VirtualHeaterDevice(time_scale=20.0) as dev:
-        with HeaterLink(dev.port, keepalive_s=0.05) as link:
-            link.set_levels([255] * 15)
-            time.sleep(0.4)  # 8 s of device time, kept alive
-            assert dev.levels == [255] * 15 and link.stats.keepalives >= 4
-            link._ka_stop.set()  # the host goes silent
-            time.sleep(0.3)
-            assert not any(dev.heater_states()) and dev.off_reason == P.OffReason.SILENCE
-            assert link.keepalive().off_reason == P.OffReason.SILENCE
-            assert link.stats.firmware_off_events == 1 and link.levels == (0,) * 15
+    with VirtualHeaterDevice(time_scale=20.0) as dev, HeaterLink(dev.port, keepalive_s=0.05) as link:
+        link.set_levels([255] * 15)
+        time.sleep(0.4)  # 8 s of device time, kept alive
+        assert dev.levels == [255] * 15 and link.stats.keepalives >= 4
+        link._ka_stop.set()  # the host goes silent
+        time.sleep(0.3)
+        assert not any(dev.heater_states()) and dev.off_reason == P.OffReason.SILENCE
+        assert link.keepalive().off_reason == P.OffReason.SILENCE
+        assert link.stats.firmware_off_events == 1 and link.levels == (0,) * 15
 
 
 def test_hang_resets_with_heaters_off() -> None:

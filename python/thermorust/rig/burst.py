@@ -33,7 +33,9 @@ def heater_on(level: int, slot: int, heater: int, window: int, n_heaters: int) -
     return n != 0 and is_on(position, n, window)
 
 
-def pattern(level: int, heater: int, window: int, n_heaters: int, start_slot: int = 0, count: int | None = None) -> list[bool]:
+def pattern(
+    level: int, heater: int, window: int, n_heaters: int, start_slot: int = 0, count: int | None = None
+) -> list[bool]:
     """SSR states over ``count`` slots (default one window) from ``start_slot``."""
     count = window if count is None else count
     return [heater_on(level, start_slot + k, heater, window, n_heaters) for k in range(count)]

@@ -43,7 +43,7 @@ class PowerCalibration:
         w = min(max(float(watts), float(t.watts[0])), float(t.watts[-1]))
         i = min(max(bisect.bisect_right(list(t.watts), w) - 1, 0), len(t.watts) - 2)
         w0, w1, l0, l1 = t.watts[i], t.watts[i + 1], t.levels[i], t.levels[i + 1]
-        return int(round(l0 + (w - w0) * (l1 - l0) / (w1 - w0)))
+        return round(l0 + (w - w0) * (l1 - l0) / (w1 - w0))
 
     def levels_for(self, watts: Sequence[float]) -> list[int]:
         return [self.level(w, h) for h, w in enumerate(watts)]

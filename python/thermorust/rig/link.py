@@ -12,6 +12,7 @@ port and what happened.
 
 from __future__ import annotations
 
+import contextlib
 import statistics
 import threading
 import time
@@ -19,16 +20,24 @@ import weakref
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import serial
-import serial.tools.list_ports
+import serial  # type: ignore[import-untyped]
+import serial.tools.list_ports  # type: ignore[import-untyped]
 
 from thermorust.rig import protocol as P
 from thermorust.rig.calibration import PowerCalibration
 
+if TYPE_CHECKING:
+    from typing_extensions import Self
+
 #: USB VID:PID of Arduino Mega 2560 boards (Arduino LLC and Arduino SRL, R1..R3 USB firmware).
-MEGA_2560_USB_IDS: tuple[tuple[int, int], ...] = ((0x2341, 0x0010), (0x2341, 0x0042), (0x2A03, 0x0010), (0x2A03, 0x0042))
+MEGA_2560_USB_IDS: tuple[tuple[int, int], ...] = (
+    (0x2341, 0x0010),
+    (0x2341, 0x0042),
+    (0x2A03, 0x0010),
+    (0x2A03, 0x0042),
+)
 
 #: Gaps between version queries after opening: first at once (no reset, or a board whose sketch
 #: is already up), then backing off; a gap past the bootloader's receive timeout lets it start
@@ -193,7 +202,9 @@ class HeaterLink:
                     f"(firmware {'.'.join(map(str, self.version.firmware))}); flash the firmware of this thermorust",
                 )
             if self.version.n_heaters != P.N_HEATERS:
-                raise ProtocolMismatch(self.port, f"firmware drives {self.version.n_heaters} heaters, expected {P.N_HEATERS}")
+                raise ProtocolMismatch(
+                    self.port, f"firmware drives {self.version.n_heaters} heaters, expected {P.N_HEATERS}"
+                )
             if any(v is not None for v in self._config):
                 t, w, hz = self._config
                 self.configure(
@@ -206,7 +217,9 @@ class HeaterLink:
             raise
         if self.keepalive_s:
             self._ka_stop.clear()
-            self._ka_thread = threading.Thread(target=self._keepalive_loop, name=f"heater-keepalive {self.port}", daemon=True)
+            self._ka_thread = threading.Thread(
+                target=self._keepalive_loop, name=f"heater-keepalive {self.port}", daemon=True
+            )
             self._ka_thread.start()
         return self
 
@@ -237,14 +250,14 @@ class HeaterLink:
     @staticmethod
     def _emergency_stop(ser: Any) -> None:
         """Garbage-collected while open: one STOP, no reply awaited."""
-        try:
+        with contextlib.suppress(Exception):  # best effort at interpreter exit
             ser.write(b"\x00" + P.encode_frame(0, P.Command.STOP))
             ser.close()
-        except Exception:  # noqa: BLE001 - best effort at interpreter exit
-            pass
 
-    def __enter__(self) -> HeaterLink:
-        return self.open() if self._ser is None else self
+    def __enter__(self) -> Self:
+        if self._ser is None:
+            self.open()
+        return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -367,7 +380,9 @@ class HeaterLink:
         timeout_s: float | None = None,
         avoid_bang: bool = False,
     ) -> P.Reply:
-        expect = {P.Command.HELLO: P.ReplyType.VERSION, P.Command.GET_STATUS: P.ReplyType.STATUS}.get(cmd, P.ReplyType.ACK)
+        expect = {P.Command.HELLO: P.ReplyType.VERSION, P.Command.GET_STATUS: P.ReplyType.STATUS}.get(
+            cmd, P.ReplyType.ACK
+        )
         retries = self.retries if retries is None else retries
         timeout_s = self.reply_timeout_s if timeout_s is None else timeout_s
         with self._lock:

@@ -16,7 +16,7 @@ import struct
 from dataclasses import dataclass
 from enum import IntEnum
 
-from cobs import cobs
+from cobs import cobs  # type: ignore[import-untyped]
 
 PROTOCOL_VERSION = 1
 FIRMWARE_MAJOR = 0
@@ -172,7 +172,9 @@ def check_command(frame: Frame, test_build: bool = False) -> None:
         raise FrameError(ErrorCode.BAD_LENGTH, frame.seq, frame.type, f"{len(frame.payload)} payload bytes")
     if frame.type == Command.CONFIGURE:
         timeout_ms, window, hz = struct.unpack("<HHB", frame.payload)
-        if not (MIN_SILENCE_MS <= timeout_ms <= MAX_SILENCE_MS and MIN_WINDOW <= window <= MAX_WINDOW and hz in (50, 60)):
+        if not (
+            MIN_SILENCE_MS <= timeout_ms <= MAX_SILENCE_MS and MIN_WINDOW <= window <= MAX_WINDOW and hz in (50, 60)
+        ):
             raise FrameError(ErrorCode.BAD_ARGUMENT, frame.seq, frame.type, f"{timeout_ms} ms, {window}, {hz} Hz")
 
 
@@ -309,7 +311,9 @@ def parse_reply(frame: Frame) -> Reply:
 
 
 def pack_ack(seq: int, acked_type: int, off_reason: int, last_error: int, uptime_ms: int) -> bytes:
-    return encode_frame(seq, ReplyType.ACK, struct.pack("<BBBI", acked_type, off_reason, last_error, uptime_ms & 0xFFFFFFFF))
+    return encode_frame(
+        seq, ReplyType.ACK, struct.pack("<BBBI", acked_type, off_reason, last_error, uptime_ms & 0xFFFFFFFF)
+    )
 
 
 def pack_nack(seq: int, error: int, offending_type: int) -> bytes:

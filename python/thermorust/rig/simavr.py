@@ -16,11 +16,24 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing_extensions import Self
 
 CPU_HZ = 16_000_000
 
 #: Debian packages the firmware build and the harness need.
-DEBIAN_PACKAGES = ("gcc-avr", "avr-libc", "arduino-core-avr", "simavr", "libsimavr-dev", "libelf-dev", "gcc", "pkg-config")
+DEBIAN_PACKAGES = (
+    "gcc-avr",
+    "avr-libc",
+    "arduino-core-avr",
+    "simavr",
+    "libsimavr-dev",
+    "libelf-dev",
+    "gcc",
+    "pkg-config",
+)
 
 ARDUINO_AVR = Path(os.environ.get("ARDUINO_AVR", "/usr/share/arduino/hardware/arduino/avr"))
 
@@ -34,7 +47,9 @@ def firmware_dir() -> Path | None:
 
 def missing_tools() -> list[str]:
     """What is missing to build and simulate the firmware (empty: all there)."""
-    missing = [t for t in ("avr-gcc", "avr-g++", "avr-objcopy", "avr-size", "cc", "pkg-config") if shutil.which(t) is None]
+    missing = [
+        t for t in ("avr-gcc", "avr-g++", "avr-objcopy", "avr-size", "cc", "pkg-config") if shutil.which(t) is None
+    ]
     if not (ARDUINO_AVR / "cores" / "arduino" / "Arduino.h").is_file():
         missing.append(f"arduino-core-avr ({ARDUINO_AVR})")
     if not any(Path(p, "simavr", "sim_avr.h").is_file() for p in ("/usr/include", "/usr/local/include")):
@@ -58,7 +73,7 @@ def build(out_dir: Path, source: Path | None = None) -> FirmwareBuild:
     if src is None:
         raise FileNotFoundError("firmware/ not found: build from a source checkout")
     out_dir.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.run(["bash", str(src / "build.sh"), str(out_dir)], capture_output=True, text=True)
+    proc = subprocess.run(["bash", str(src / "build.sh"), str(out_dir)], capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"firmware build failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
     return FirmwareBuild(
@@ -112,7 +127,12 @@ class SimulatedFirmware:
         if self.fast:
             args.append("--fast")
         self._proc = subprocess.Popen(
-            [*args, str(self.elf)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1
+            [*args, str(self.elf)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            bufsize=1,
         )
         assert self._proc.stdout is not None
         for line in self._proc.stdout:
@@ -154,8 +174,10 @@ class SimulatedFirmware:
             ev.exit = ev.exit or "eof"
             self._cond.notify_all()
 
-    def __enter__(self) -> SimulatedFirmware:
-        return self.start() if self._proc is None else self
+    def __enter__(self) -> Self:
+        if self._proc is None:
+            self.start()
+        return self
 
     def __exit__(self, *exc: object) -> None:
         self.stop()

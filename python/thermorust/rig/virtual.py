@@ -17,9 +17,13 @@ import threading
 import time
 import tty
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from thermorust.rig import burst
 from thermorust.rig import protocol as P
+
+if TYPE_CHECKING:
+    from typing_extensions import Self
 
 WDRF = 0x08  # MCUSR bit of a watchdog reset
 PORF = 0x01
@@ -219,8 +223,9 @@ class VirtualHeaterDevice:
         if self._master >= 0:
             self.unplug()
 
-    def __enter__(self) -> VirtualHeaterDevice:
-        return self.start()
+    def __enter__(self) -> Self:
+        self.start()
+        return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
