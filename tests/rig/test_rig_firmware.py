@@ -176,6 +176,7 @@ def test_watchdog_resets_hung_firmware_with_heaters_off(
         t0 = link.test_hang(disable_interrupts).uptime_ms
         assert sim.wait_for(lambda ev: ev.resets, 5.0), "no watchdog reset"
         reset_ms = sim.events.resets[0] / MS
+        assert sim.wait_for(lambda ev: any(m == 0 and c > t0 * MS for c, m in ev.pins), 5.0), "heaters never went off"
         assert P.WATCHDOG_MS - 20 <= reset_ms - t0 <= P.WATCHDOG_MS + 60, reset_ms - t0
         off = next(c for c, m in sim.pins_snapshot() if m == 0 and c > t0 * MS) / MS
         if disable_interrupts:
