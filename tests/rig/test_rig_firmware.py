@@ -209,11 +209,7 @@ def test_time_proportioning_on_pins(sim_fast: SimulatedFirmware) -> None:
     for h, level in enumerate(levels):
         for w in range(2):
             frac = sum(measured[h][w * window : (w + 1) * window]) / window
-            assert abs(frac - level / 255) <= 1 / (2 * 255) + 1e-9 or abs(frac - level / 255) <= 1 / window, (
-                h,
-                level,
-                frac,
-            )
+            assert abs(frac - level / 255) <= 1 / window, (h, level, frac)  # within one half-cycle
     # the host's burst.py describes the same schedule, up to where the firmware's slot count stands
     matches = [
         s0
@@ -262,3 +258,23 @@ def test_fuzz_real_firmware(sim_fast: SimulatedFirmware) -> None:
     assert sim.events.resets == []
     offs = sum(1 for (_, m), (_, prev) in zip(sim.events.pins[1:], sim.events.pins[:-1]) if m == 0 and prev)
     assert offs == enables and sim.mask_at(sim.cycle) == 0
+
+
+def test_sixty_hz_slots_on_pins(sim_fast: SimulatedFirmware) -> None:
+    """At 60 Hz the slots are 8.333 ms and a window of 120 slots holds round(level * 120 / 255) on-slots."""
+    sim = sim_fast
+    window, level = 120, 60
+    with HeaterLink(sim.pty, keepalive_s=None, silence_timeout_ms=60000, window_halfcycles=window, mains_hz=60) as link:
+        link.set_levels([level] * 15)
+        start = sim.cycle
+        sim.wait_cycle(start + int(3.2 * CPU_HZ), 60.0)
+    slot = CPU_HZ / 120
+    pins = [(c, m & 1) for c, m in sim.pins_snapshot() if c > start]
+    edges = [c for (c, m), (_, prev) in zip(pins[1:], pins[:-1]) if m != prev]
+    assert len(edges) > 20
+    assert all(abs((b - edges[0]) / slot - round((b - edges[0]) / slot)) < 0.02 for b in edges)
+    first = edges[0]
+    mids = [int(first + (k + 0.5) * slot) for k in range(2 * window)]
+    on = sim.sample(0, mids)
+    n = burst.on_slots(level, window)
+    assert sum(on[:window]) == n and sum(on[window:]) == n

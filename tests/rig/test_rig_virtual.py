@@ -156,3 +156,44 @@ def test_fuzz_over_the_pty(vdev: VirtualHeaterDevice) -> None:
             v = P.classify(chunk)
             assert P.parse_reply(P.decode_frame(got[0])) == P.Nack(v.seq, v.error, v.type)
     assert vdev.frames_rejected == len(chunks)
+
+
+def test_hello_frames_hold_no_bang() -> None:
+    link = HeaterLink("/dev/null", keepalive_s=None)
+    for _ in range(600):
+        seq = link._next_seq(avoid_bang=True, cmd=P.Command.HELLO)
+        assert 0x21 not in P.encode_frame(seq, P.Command.HELLO)
+
+
+def test_discovery_by_usb_id(monkeypatch: pytest.MonkeyPatch) -> None:
+    from types import SimpleNamespace
+
+    import thermorust.rig.link as link_mod
+
+    ports = [
+        SimpleNamespace(device="/dev/ttyACM3", vid=0x2341, pid=0x0042),
+        SimpleNamespace(device="/dev/ttyUSB0", vid=0x1A86, pid=0x7523),
+    ]
+    monkeypatch.setattr(link_mod.serial.tools.list_ports, "comports", lambda: ports)
+    assert link_mod.find_ports() == ["/dev/ttyACM3"]
+    assert link_mod.find_ports([link_mod.parse_vid_pid("1a86:7523")]) == ["/dev/ttyUSB0"]
+    with pytest.raises(link_mod.LinkError, match="no serial port with USB id 2a03:0043"):
+        HeaterLink(usb_ids=[(0x2A03, 0x0043)]).open()
+
+
+def test_import_guard_names_the_extra() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, importlib.abc\n"
+        "class Block(importlib.abc.MetaPathFinder):\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'serial' or name.startswith('serial.'):\n"
+        "            raise ImportError('blocked', name=name)\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import thermorust.rig\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False, env=os.environ)
+    assert proc.returncode != 0
+    assert "pip install 'thermorust[rig]'" in proc.stderr and "serial is missing" in proc.stderr
