@@ -89,7 +89,9 @@ def main() -> None:
     args = ap.parse_args()
     out: dict[str, object] = {}
     with VirtualHeaterDevice() as dev:
-        out["virtual_device"] = round_trips(dev.port, args.commands)
+        out["virtual_device_instant"] = round_trips(dev.port, args.commands)
+    with VirtualHeaterDevice(baud=P.BAUD) as dev:
+        out["virtual_device_115200"] = round_trips(dev.port, args.commands)
     missing = simavr.missing_tools()
     if missing:
         out["firmware"] = f"skipped: missing {', '.join(missing)}"

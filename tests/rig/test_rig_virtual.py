@@ -197,3 +197,11 @@ def test_import_guard_names_the_extra() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False, env=os.environ)
     assert proc.returncode != 0
     assert "pip install 'thermorust[rig]'" in proc.stderr and "serial is missing" in proc.stderr
+
+
+def test_virtual_device_models_wire_time() -> None:
+    with VirtualHeaterDevice(baud=P.BAUD) as dev, HeaterLink(dev.port, keepalive_s=None) as link:
+        for _ in range(20):
+            link.set_levels([1] * 15)
+        rtt = sorted(link.stats.rtt_s)[len(link.stats.rtt_s) // 2]
+        assert rtt >= (23 + 12) * 10 / P.BAUD  # a SET_LEVELS frame and its ACK on the wire

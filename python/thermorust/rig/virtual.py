@@ -40,12 +40,14 @@ class VirtualHeaterDevice:
         time_scale: float = 1.0,
         boot_delay_s: float = 0.0,
         reply_filter: Callable[[bytes], bytes | None] | None = None,
+        baud: int | None = None,
     ) -> None:
         self.protocol_version = protocol_version
         self.test_build = test_build
         self.time_scale = time_scale
         self.boot_delay_s = boot_delay_s
         self.reply_filter = reply_filter  # tests: drop (None) or alter a reply on its way out
+        self.baud = baud  # None: bytes move instantly; else each reply waits for the frame's and its own wire time
         self._master, self._slave = os.openpty()
         tty.setraw(self._master)
         self.port = os.ttyname(self._slave)
@@ -178,6 +180,8 @@ class VirtualHeaterDevice:
                 if reply is not None and self.reply_filter is not None:
                     reply = self.reply_filter(reply)
                 if reply is not None:
+                    if self.baud:
+                        time.sleep((len(chunk) + 1 + len(reply)) * 10 / self.baud)  # 8N1: 10 bits a byte
                     os.write(self._master, reply)
             elif len(self._rx) <= P.MAX_ENCODED:
                 self._rx.append(b)
