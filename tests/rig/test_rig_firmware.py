@@ -12,6 +12,7 @@ import random
 
 import pytest
 import serial
+
 from thermorust.rig import burst
 from thermorust.rig import protocol as P
 from thermorust.rig.fuzz import invalid_chunks
@@ -191,7 +192,8 @@ def test_watchdog_resets_hung_firmware_with_heaters_off(
 
 
 def test_time_proportioning_on_pins(sim_fast: SimulatedFirmware) -> None:
-    """Levels 0, 1, 127, 254, 255: on-fraction per window within one half-cycle; phases staggered; same schedule as burst.py."""
+    """Levels 0, 1, 127, 254, 255: on-fraction per window within one half-cycle; phases staggered;
+    the same schedule as burst.py."""
     sim = sim_fast
     levels = [0, 1, 127, 254, 255] + [127] * 10
     with HeaterLink(sim.pty, keepalive_s=None, silence_timeout_ms=60000) as link:
@@ -201,7 +203,7 @@ def test_time_proportioning_on_pins(sim_fast: SimulatedFirmware) -> None:
         slot_cycles = CPU_HZ // (2 * P.DEFAULT_MAINS_HZ)
         sim.wait_cycle(start + (2 * window + 20) * slot_cycles, 60.0)
     pins = [(c, m) for c, m in sim.pins_snapshot() if c > start]
-    edges = [c for (c, m), (_, prev) in zip(pins[1:], pins[:-1]) if m != prev]
+    edges = [c for (c, m), (_, prev) in zip(pins[1:], pins[:-1], strict=False) if m != prev]
     phase = sorted(c % slot_cycles for c in edges)[len(edges) // 2]
     first = (start // slot_cycles + 2) * slot_cycles + phase
     mids = [first + k * slot_cycles + slot_cycles // 2 for k in range(2 * window)]
@@ -233,7 +235,8 @@ def fuzz_frames() -> int:
 
 
 def test_fuzz_real_firmware(sim_fast: SimulatedFirmware) -> None:
-    """Random, truncated, bit-flipped and oversized frames, unpaced: each nacked as classify() says, no reset, heaters off."""
+    """Random, truncated, bit-flipped and oversized frames, unpaced: each nacked as classify() says,
+    no reset, heaters off."""
     sim = sim_fast
     n = fuzz_frames()
     chunks = invalid_chunks(random.Random(2024), n)
@@ -256,7 +259,9 @@ def test_fuzz_real_firmware(sim_fast: SimulatedFirmware) -> None:
     assert isinstance(st, P.Status)
     assert st.frames_rejected == n and st.watchdog_trips == 0 and st.levels == (0,) * 15
     assert sim.events.resets == []
-    offs = sum(1 for (_, m), (_, prev) in zip(sim.events.pins[1:], sim.events.pins[:-1]) if m == 0 and prev)
+    offs = sum(
+        1 for (_, m), (_, prev) in zip(sim.events.pins[1:], sim.events.pins[:-1], strict=False) if m == 0 and prev
+    )
     assert offs == enables and sim.mask_at(sim.cycle) == 0
 
 
@@ -270,7 +275,7 @@ def test_sixty_hz_slots_on_pins(sim_fast: SimulatedFirmware) -> None:
         sim.wait_cycle(start + int(3.2 * CPU_HZ), 60.0)
     slot = CPU_HZ / 120
     pins = [(c, m & 1) for c, m in sim.pins_snapshot() if c > start]
-    edges = [c for (c, m), (_, prev) in zip(pins[1:], pins[:-1]) if m != prev]
+    edges = [c for (c, m), (_, prev) in zip(pins[1:], pins[:-1], strict=False) if m != prev]
     assert len(edges) > 20
     assert all(abs((b - edges[0]) / slot - round((b - edges[0]) / slot)) < 0.02 for b in edges)
     first = edges[0]

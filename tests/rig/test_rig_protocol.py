@@ -8,6 +8,7 @@ import pytest
 from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from thermorust.rig import protocol as P
 from thermorust.rig.fuzz import invalid_chunks, sample_commands
 

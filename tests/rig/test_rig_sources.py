@@ -12,6 +12,7 @@ from enum import IntEnum
 from pathlib import Path
 
 import pytest
+
 from thermorust.rig import burst
 from thermorust.rig import protocol as P
 from thermorust.rig.calibration import PowerCalibration
@@ -95,7 +96,8 @@ int main(void) {
     for (unsigned w = 0; w < 4; w++)
         for (unsigned level = 0; level < 256; level += (level < 4 || level > 250) ? 1 : 7)
             for (unsigned h = 0; h < THR_N_HEATERS; h += 7) {
-                unsigned n = thr_burst_on_slots(level, windows[w]), off = thr_burst_offset(h, THR_N_HEATERS, windows[w]);
+                unsigned n = thr_burst_on_slots(level, windows[w]);
+                unsigned off = thr_burst_offset(h, THR_N_HEATERS, windows[w]);
                 printf("%u %u %u %u %u ", windows[w], level, h, n, off);
                 for (unsigned k = 0; k < windows[w]; k++) putchar(n && thr_burst_is_on(k, n, windows[w]) ? '1' : '0');
                 putchar('\n');
@@ -135,7 +137,10 @@ def test_burst_fraction_within_half_a_slot(window: int) -> None:
 def test_burst_spreads_on_slots_evenly_and_staggers() -> None:
     w = 255
     pat = burst.pattern(51, 0, w, P.N_HEATERS)  # 20 %: one slot in five
-    gaps = {b - a for a, b in zip([k for k, x in enumerate(pat) if x], [k for k, x in enumerate(pat) if x][1:])}
+    gaps = {
+        b - a
+        for a, b in zip([k for k, x in enumerate(pat) if x], [k for k, x in enumerate(pat) if x][1:], strict=False)
+    }
     assert gaps == {5}
     starts = [next(s for s in range(w) if burst.heater_on(127, s, h, w, P.N_HEATERS)) for h in range(P.N_HEATERS)]
     assert len(set(starts)) > 1

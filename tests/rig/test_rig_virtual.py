@@ -7,6 +7,7 @@ import random
 import time
 
 import pytest
+
 from thermorust.rig import protocol as P
 from thermorust.rig.fuzz import invalid_chunks
 from thermorust.rig.link import HeaterLink, LinkClosed, LinkTimeout, NackError, ProtocolMismatch

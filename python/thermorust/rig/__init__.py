@@ -7,8 +7,8 @@ Needs the ``rig`` extra (pyserial, cobs): ``pip install 'thermorust[rig]'``.
 from __future__ import annotations
 
 try:
-    import cobs  # type: ignore[import-untyped]  # noqa: F401
-    import serial  # type: ignore[import-untyped]  # noqa: F401
+    import cobs  # noqa: F401  # imported only to check that the [rig] extra is installed
+    import serial  # noqa: F401  # imported only to check that the [rig] extra is installed
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError(
         f"thermorust.rig needs pyserial and cobs ({exc.name} is missing): pip install 'thermorust[rig]'"

@@ -23,9 +23,9 @@ class PowerCalibration:
     def __post_init__(self) -> None:
         if len(self.levels) != len(self.watts) or len(self.levels) < 2:
             raise ValueError("calibration needs matching level and watt lists of two points or more")
-        if self.levels[0] != 0 or any(b <= a for a, b in zip(self.levels, self.levels[1:])):
+        if self.levels[0] != 0 or any(b <= a for a, b in zip(self.levels, self.levels[1:], strict=False)):
             raise ValueError("calibration levels must start at 0 and increase strictly")
-        if any(b <= a for a, b in zip(self.watts, self.watts[1:])):
+        if any(b <= a for a, b in zip(self.watts, self.watts[1:], strict=False)):
             raise ValueError("calibration watts must increase strictly")
         if self.levels[-1] > 255:
             raise ValueError("calibration levels must be within 0..255")

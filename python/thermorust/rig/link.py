@@ -22,14 +22,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-import serial  # type: ignore[import-untyped]
-import serial.tools.list_ports  # type: ignore[import-untyped]
+import serial
+import serial.tools.list_ports
 
 from thermorust.rig import protocol as P
 from thermorust.rig.calibration import PowerCalibration
 
 if TYPE_CHECKING:
-    from typing_extensions import Self
+    from typing import Self
 
 #: USB VID:PID of Arduino Mega 2560 boards (Arduino LLC and Arduino SRL, R1..R3 USB firmware).
 MEGA_2560_USB_IDS: tuple[tuple[int, int], ...] = (

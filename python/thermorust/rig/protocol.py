@@ -16,7 +16,7 @@ import struct
 from dataclasses import dataclass
 from enum import IntEnum
 
-from cobs import cobs  # type: ignore[import-untyped]
+from cobs import cobs
 
 PROTOCOL_VERSION = 1
 FIRMWARE_MAJOR = 0

@@ -14,12 +14,13 @@ import shutil
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from typing_extensions import Self
+    from typing import Self
 
 CPU_HZ = 16_000_000
 
@@ -213,7 +214,7 @@ class SimulatedFirmware:
         with self._cond:
             return self.events.cycle
 
-    def wait_for(self, predicate, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
+    def wait_for(self, predicate: Callable[[Events], object], timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s
         with self._cond:
             while not predicate(self.events):

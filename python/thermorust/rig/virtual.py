@@ -23,7 +23,7 @@ from thermorust.rig import burst
 from thermorust.rig import protocol as P
 
 if TYPE_CHECKING:
-    from typing_extensions import Self
+    from typing import Self
 
 WDRF = 0x08  # MCUSR bit of a watchdog reset
 PORF = 0x01
