@@ -59,7 +59,7 @@ fn horizons(c: &mut Criterion) {
     let cs = case(5, 3);
     for np in [20usize, 30, 50] {
         for nc in [2usize, 3, 5] {
-            let s = MpcSettings::builder().np(np).nc(nc).build().unwrap();
+            let s = MpcSettings::criterion_bench().into_builder().np(np).nc(nc).build().unwrap();
             let id = || BenchmarkId::new(format!("np{np}"), format!("nc{nc}"));
             run(c, "step_15x15_nx60", id(), &cs, s.clone(), 30);
             run(c, "step_15x15_nx60_clarabel", id(), &cs, with_clarabel(s), 30);

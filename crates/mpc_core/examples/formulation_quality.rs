@@ -68,7 +68,7 @@ fn main() {
     let steps: usize = a.get(2).map_or(120, |v| v.parse().expect("steps"));
     let which = a.get(3).map_or("both", |v| v.as_str());
     if which != "reduced" {
-        run("full", MpcSettings::builder().np(30).nc(3).build().unwrap(), rows, cols, steps);
+        run("full", MpcSettings::criterion_bench(), rows, cols, steps);
     }
     if which != "full" {
         let np: usize = a.get(4).map_or(30, |v| v.parse().expect("reduced np"));

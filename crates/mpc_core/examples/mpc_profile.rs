@@ -1,11 +1,14 @@
 //! Prints per-step timing breakdown: `cargo run --release -p mpc_core --example mpc_profile -- ROWS COLS NP NC [STEPS]`.
 use mpc_core::testmodel::{narx_state, narx_thermal};
-use mpc_core::{LinearMpc, MpcSettings};
+use mpc_core::{ConstraintSteps, LinearMpc, MpcSettings};
 
 fn main() {
     let a: Vec<usize> = std::env::args().skip(1).map(|s| s.parse().expect("integer")).collect();
     let (rows, cols, np, nc) = (a[0], a[1], a[2], a[3]);
-    let steps: Option<Vec<usize>> = a.get(4).map(|&s| (1..=np).filter(|k| k % s == 0 || *k == 1).collect());
+    let steps: ConstraintSteps = match a.get(4) {
+        Some(&s) => ConstraintSteps::Steps((1..=np).filter(|k| k % s == 0 || *k == 1).collect()),
+        None => ConstraintSteps::All,
+    };
     let n = rows * cols;
     let models = [narx_thermal(rows, cols, 21.0, 0.0), narx_thermal(rows, cols, 21.0, 0.2)];
     // PAPER=1: the criterion bench's case (the paper's reference map, repeated).
@@ -14,7 +17,7 @@ fn main() {
     let y: Vec<f64> = r.iter().map(|v| v - 20.0).collect();
     let u = vec![200.0; n];
     let x0 = narx_state(&y, &u);
-    let mut sv = mpc_core::SolverSettings::default();
+    let mut sv = mpc_core::SolverSettings::criterion_bench();
     sv.iterative_refinement = std::env::var("REFINE").is_ok();
     sv.equilibrate = std::env::var("EQOFF").is_err();
     if let Ok(m) = std::env::var("METHOD") {
@@ -26,7 +29,7 @@ fn main() {
         sv.tol_gap_rel = t;
         sv.tol_feas = t;
     }
-    let s = MpcSettings::builder().np(np).nc(nc).constraint_steps(steps).output_upper(std::env::var("NOOUT").is_err()).solver(sv).build().unwrap();
+    let s = MpcSettings::criterion_bench().into_builder().np(np).nc(nc).constraint_steps(steps).output_upper(std::env::var("NOOUT").is_err()).solver(sv).build().unwrap();
     let mut mpc = LinearMpc::new(s).unwrap();
     let mut st = vec![];
     let mut so = vec![];

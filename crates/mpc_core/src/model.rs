@@ -44,18 +44,17 @@ impl StateSpace {
         ];
         for (name, got, want) in checks {
             if got != want {
-                return Err(MpcError::Dimension(format!(
-                    "model matrix {name} has shape {got:?}, expected {want:?} (nx={nx}, nu={nu}, ny={ny})"
-                )));
+                return Err(MpcError::dimension(
+                    format!("model matrix {name}"),
+                    format!("shape {got:?}"),
+                    format!("{want:?} (nx={nx}, nu={nu}, ny={ny})"),
+                ));
             }
         }
         for (name, m) in [("A", &self.a), ("B", &self.b), ("C", &self.c), ("D", &self.d)] {
             if let Some(p) = m.iter().position(|v| !v.is_finite()) {
                 let (i, j) = (p % m.nrows(), p / m.nrows());
-                return Err(MpcError::InvalidValue(format!(
-                    "model matrix {name}[{i}, {j}] = {}; all entries must be finite numbers",
-                    m[(i, j)]
-                )));
+                return Err(MpcError::NotFinite { what: format!("model matrix {name}[{i}, {j}]"), value: m[(i, j)] });
             }
         }
         crate::error::check_finite("e", self.e.as_slice())?;

@@ -101,13 +101,10 @@ pub struct WaveletNarx {
     groups: Vec<Group>,
 }
 
-fn bad(msg: String) -> MpcError {
-    MpcError::InvalidValue(format!("narx model: {msg}"))
-}
 
 fn vector(name: &str, v: &[f64], len: usize) -> Result<DVector<f64>, MpcError> {
     if v.len() != len {
-        return Err(MpcError::Dimension(format!("narx model: {name} has {} entries, expected {len}", v.len())));
+        return Err(MpcError::dimension(format!("narx model: {name}"), format!("{} entries", v.len()), len));
     }
     check_finite(name, v)?;
     Ok(DVector::from_column_slice(v))
@@ -116,15 +113,12 @@ fn vector(name: &str, v: &[f64], len: usize) -> Result<DVector<f64>, MpcError> {
 /// Row-major nested list -> matrix with `rows` rows; `cols = None` takes the first row's length.
 fn matrix(name: &str, m: &[Vec<f64>], rows: usize, cols: Option<usize>) -> Result<DMatrix<f64>, MpcError> {
     if m.len() != rows {
-        return Err(MpcError::Dimension(format!("narx model: {name} has {} rows, expected {rows}", m.len())));
+        return Err(MpcError::dimension(format!("narx model: {name}"), format!("{} rows", m.len()), rows));
     }
     let c = cols.unwrap_or_else(|| m.first().map_or(0, |r| r.len()));
     for (i, row) in m.iter().enumerate() {
         if row.len() != c {
-            return Err(MpcError::Dimension(format!(
-                "narx model: {name} row {i} has {} entries, expected {c}",
-                row.len()
-            )));
+            return Err(MpcError::dimension(format!("narx model: {name} row {i}"), format!("{} entries", row.len()), c));
         }
         check_finite(name, row)?;
     }
@@ -135,16 +129,18 @@ impl WaveletNarx {
     /// Parses and validates the model file text (format "thermorust.narx", version 1).
     pub fn from_json(text: &str) -> Result<Self, MpcError> {
         let head: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| bad(format!("not valid JSON ({e})")))?;
+            serde_json::from_str(text).map_err(|e| MpcError::ModelFormat(format!("not valid JSON ({e})")))?;
         match head.get("format").and_then(|v| v.as_str()) {
             Some(FORMAT) => {}
-            other => return Err(bad(format!("format = {other:?}, expected {FORMAT:?}"))),
+            other => return Err(MpcError::model("format", format!("{other:?}"), format!("{FORMAT:?}"))),
         }
         match head.get("version").and_then(|v| v.as_u64()) {
             Some(v) if v == VERSION as u64 => {}
-            other => return Err(bad(format!("version = {other:?}, this build reads version {VERSION}"))),
+            other => {
+                return Err(MpcError::model("version", format!("{other:?}"), format!("{VERSION} (this build reads version {VERSION})")))
+            }
         }
-        let m: ModelJson = serde_json::from_value(head).map_err(|e| bad(format!("malformed file ({e})")))?;
+        let m: ModelJson = serde_json::from_value(head).map_err(|e| MpcError::ModelFormat(format!("malformed file ({e})")))?;
         Self::from_parsed(m)
     }
 
@@ -152,25 +148,31 @@ impl WaveletNarx {
         debug_assert_eq!(m.format, FORMAT);
         debug_assert_eq!(m.version, VERSION);
         let (nz, nh, na, nb) = (m.n_zones, m.n_heaters, m.output_lags, m.input_lags);
-        if nz == 0 || nh == 0 || na == 0 || nb == 0 {
-            return Err(bad(format!(
-                "n_zones = {nz}, n_heaters = {nh}, output_lags = {na}, input_lags = {nb}; all must be >= 1"
-            )));
+        for (name, v) in [("n_zones", nz), ("n_heaters", nh), ("output_lags", na), ("input_lags", nb)] {
+            if v == 0 {
+                return Err(MpcError::model(
+                    name,
+                    v,
+                    format!(">= 1 (n_zones = {nz}, n_heaters = {nh}, output_lags = {na}, input_lags = {nb} must all be >= 1)"),
+                ));
+            }
         }
         if !(m.sample_time_s.is_finite() && m.sample_time_s > 0.0) {
-            return Err(bad(format!("sample_time_s = {}, must be > 0", m.sample_time_s)));
+            return Err(MpcError::model("sample_time_s", m.sample_time_s, "a finite number > 0"));
         }
         let increment = match m.target.as_str() {
             "level" => false,
             "increment" => true,
-            t => return Err(bad(format!("target = {t:?}, allowed: \"level\", \"increment\""))),
+            t => return Err(MpcError::model("target", format!("{t:?}"), "\"level\", \"increment\"")),
         };
         let y_offset = vector("scaling.y_offset", &m.scaling.y_offset, nz)?;
         let y_scale = vector("scaling.y_scale", &m.scaling.y_scale, nz)?;
         let u_offset = vector("scaling.u_offset", &m.scaling.u_offset, nh)?;
         let u_scale = vector("scaling.u_scale", &m.scaling.u_scale, nh)?;
-        if y_scale.iter().chain(u_scale.iter()).any(|&s| s <= 0.0) {
-            return Err(bad("scaling.y_scale and scaling.u_scale must be > 0".into()));
+        for (name, v) in [("scaling.y_scale", &y_scale), ("scaling.u_scale", &u_scale)] {
+            if let Some(i) = v.iter().position(|&s| s <= 0.0) {
+                return Err(MpcError::model(format!("{name}[{i}]"), v[i], "> 0 (scaling.y_scale and scaling.u_scale must be > 0)"));
+            }
         }
         let n = nz * na + nh * nb;
         let x_offset = DVector::from_iterator(
@@ -182,16 +184,17 @@ impl WaveletNarx {
             (0..na).flat_map(|_| y_scale.iter().copied()).chain((0..nb).flat_map(|_| u_scale.iter().copied())),
         );
         if m.outputs.len() != nz {
-            return Err(MpcError::Dimension(format!(
-                "narx model: {} output functions for n_zones = {nz}",
-                m.outputs.len()
-            )));
+            return Err(MpcError::dimension(
+                "narx model: outputs",
+                format!("{} output functions", m.outputs.len()),
+                format!("one per zone (n_zones = {nz})"),
+            ));
         }
         let mut groups: Vec<Group> = Vec::new();
         for (j, o) in m.outputs.iter().enumerate() {
             let w = |s: &str| format!("outputs[{j}].{s}");
             if !o.offset.is_finite() {
-                return Err(bad(format!("{} = {} is not finite", w("offset"), o.offset)));
+                return Err(MpcError::model(w("offset"), o.offset, "a finite number"));
             }
             let r = vector(&w("r"), &o.r, n)?;
             let p = matrix(&w("P"), &o.p, n, None)?;
@@ -207,8 +210,8 @@ impl WaveletNarx {
                 let k = u.coefficient.len();
                 vector(&w(&format!("{name}.coefficient")), &u.coefficient, k)?;
                 vector(&w(&format!("{name}.dilation")), &u.dilation, k)?;
-                if u.dilation.iter().any(|&b| b <= 0.0) {
-                    return Err(bad(format!("{} must be > 0", w(&format!("{name}.dilation")))));
+                if let Some(i) = u.dilation.iter().position(|&b| b <= 0.0) {
+                    return Err(MpcError::model(w(&format!("{name}.dilation[{i}]")), u.dilation[i], "> 0"));
                 }
                 matrix(&w(&format!("{name}.centre")), &u.centre, k, Some(qd))?;
                 coef.extend_from_slice(&u.coefficient);
@@ -217,7 +220,11 @@ impl WaveletNarx {
             }
             let k = ks + kw;
             if k > 0 && qd == 0 {
-                return Err(bad(format!("{} has units but Q has no columns", w(""))));
+                return Err(MpcError::model(
+                    w("Q"),
+                    "a matrix with no columns",
+                    format!(">= 1 column, since outputs[{j}] has {k} units"),
+                ));
             }
             let centres = DMatrix::from_fn(k, qd, |i, c| cen[i][c]);
             let centre_sq = DVector::from_fn(k, |i, _| centres.row(i).norm_squared());
@@ -271,10 +278,11 @@ impl WaveletNarx {
     fn scaled(&self, regressor: &[f64]) -> Result<DVector<f64>, MpcError> {
         let n = self.n_regressors();
         if regressor.len() != n {
-            return Err(MpcError::Dimension(format!(
-                "regressor has {} entries, expected {n} (n_zones*output_lags + n_heaters*input_lags)",
-                regressor.len()
-            )));
+            return Err(MpcError::dimension(
+                "regressor",
+                format!("{} entries", regressor.len()),
+                format!("{n} (n_zones*output_lags + n_heaters*input_lags)"),
+            ));
         }
         check_finite("regressor", regressor)?;
         Ok(DVector::from_fn(n, |i, _| (regressor[i] - self.x_offset[i]) / self.x_scale[i]))
@@ -399,13 +407,11 @@ impl WaveletNarx {
     pub fn regressor(&self, y_hist: &DMatrix<f64>, u_hist: &DMatrix<f64>) -> Result<DVector<f64>, MpcError> {
         let (z, h) = (self.n_zones, self.n_heaters);
         if y_hist.ncols() != z || u_hist.ncols() != h || y_hist.nrows() < self.output_lags || u_hist.nrows() < self.input_lags {
-            return Err(MpcError::Dimension(format!(
-                "y_hist is {:?} and u_hist {:?}; need (>= {}, {z}) and (>= {}, {h})",
-                y_hist.shape(),
-                u_hist.shape(),
-                self.output_lags,
-                self.input_lags
-            )));
+            return Err(MpcError::dimension(
+                "(y_hist, u_hist)",
+                format!("shapes {:?} and {:?}", y_hist.shape(), u_hist.shape()),
+                format!("(>= {}, {z}) and (>= {}, {h})", self.output_lags, self.input_lags),
+            ));
         }
         let mut x = DVector::zeros(self.n_regressors());
         for k in 0..self.output_lags {
@@ -428,12 +434,11 @@ impl WaveletNarx {
     pub fn shift(&self, regressor: &[f64], y: &[f64], u: &[f64]) -> Result<DVector<f64>, MpcError> {
         let (n, z, h) = (self.n_regressors(), self.n_zones, self.n_heaters);
         if regressor.len() != n || y.len() != z || u.len() != h {
-            return Err(MpcError::Dimension(format!(
-                "shift: regressor {}, y {}, u {} entries; expected {n}, {z}, {h}",
-                regressor.len(),
-                y.len(),
-                u.len()
-            )));
+            return Err(MpcError::dimension(
+                "shift (regressor, y, u)",
+                format!("{}, {}, {} entries", regressor.len(), y.len(), u.len()),
+                format!("{n}, {z}, {h}"),
+            ));
         }
         let oy = z * self.output_lags;
         let mut x = DVector::zeros(n);

@@ -2,12 +2,22 @@
 //! offset-free closed loop, in-place updates equal fresh solves, fallback, input validation.
 use mpc_core::nalgebra::{DMatrix, DVector};
 use mpc_core::testmodel::{narx_state, narx_thermal};
-use mpc_core::{output_disturbance, Fallback, LinearMpc, MpcError, MpcSettings, MpcStatus, PerChannel, QpMethod, SolverSettings, StateSpace};
+use mpc_core::settings::MpcSettingsBuilder;
+use mpc_core::{
+    output_disturbance, ConstraintSteps, Fallback, LinearMpc, MpcError, MpcSettings, MpcStatus, PerChannel, QpMethod,
+    SolverSettings, StateSpace,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// The tests run on the criterion configuration (Np 30, Nc 3, every step constrained,
+/// clarabel tolerances 1e-8) unless they set a field themselves.
+fn bench() -> MpcSettingsBuilder {
+    MpcSettings::criterion_bench().into_builder()
+}
+
 fn clarabel() -> SolverSettings {
-    SolverSettings { method: QpMethod::Clarabel, ..SolverSettings::default() }
+    SolverSettings { method: QpMethod::Clarabel, ..SolverSettings::criterion_bench() }
 }
 
 /// A random stable model (spectral norm of A scaled to 0.9) with affine terms.
@@ -44,7 +54,7 @@ fn simulate(m: &StateSpace, x0: &[f64], u_prev: &[f64], du: &DVector<f64>, np: u
 }
 
 fn unconstrained(np: usize, nc: usize, alpha: PerChannel, beta: PerChannel) -> MpcSettings {
-    MpcSettings::builder()
+    bench()
         .np(np)
         .nc(nc)
         .alpha(alpha)
@@ -124,7 +134,7 @@ fn thermal_case() -> (StateSpace, Vec<f64>, Vec<f64>, Vec<f64>) {
 #[test]
 fn reachable_bound_leaves_slack_zero_and_bounds_hold() {
     let (m, x0, u, r) = thermal_case();
-    let s = MpcSettings::builder().np(20).nc(3).t_over(1.0).du_max(Some(80.0.into())).build().unwrap();
+    let s = bench().np(20).nc(3).t_over(1.0).du_max(Some(80.0.into())).build().unwrap();
     let mut mpc = LinearMpc::new(s).unwrap();
     let sol = mpc.step(&m, &x0, &u, &r, None).unwrap();
     assert_eq!(sol.status, MpcStatus::Solved);
@@ -152,7 +162,7 @@ fn unreachable_bound_uses_slack_and_still_solves() {
     let y: Vec<f64> = r.iter().map(|v| v + 30.0).collect();
     let u = vec![300.0; 4];
     let x0 = narx_state(&y, &u);
-    let mut mpc = LinearMpc::new(MpcSettings::builder().np(15).nc(2).build().unwrap()).unwrap();
+    let mut mpc = LinearMpc::new(bench().np(15).nc(2).build().unwrap()).unwrap();
     let sol = mpc.step(&m, &x0, &u, &r, None).unwrap();
     assert_eq!(sol.status, MpcStatus::Solved);
     assert!(!sol.fallback);
@@ -169,7 +179,7 @@ fn closed_loop_with_output_disturbance_has_zero_steady_state_error() {
     let plant = narx_thermal(2, 2, 21.0, 0.1);
     let d_true = DVector::from_vec(vec![3.0, -2.0, 5.0, 1.0]);
     let r = vec![150.0, 140.0, 145.0, 135.0];
-    let s = MpcSettings::builder().np(20).nc(3).t_over(2.0).build().unwrap();
+    let s = bench().np(20).nc(3).t_over(2.0).build().unwrap();
     let mut mpc = LinearMpc::new(s).unwrap();
     let mut x = DVector::from_vec(narx_state(&[21.0; 4], &[0.0; 4]));
     let mut u = vec![0.0; 4];
@@ -195,7 +205,7 @@ fn screening_gives_the_full_problem_optimum() {
     let m = narx_thermal(5, 3, 21.0, 0.2);
     let r: Vec<f64> = (0..15).map(|i| 110.0 + 4.0 * i as f64).collect();
     for (np, nc, t_under) in [(30usize, 3usize, None), (20, 2, Some(5.0)), (12, 5, None)] {
-        let base = MpcSettings::builder().np(np).nc(nc).t_over(0.5).t_under(t_under.map(PerChannel::Scalar)).du_max(Some(150.0.into()));
+        let base = bench().np(np).nc(nc).t_over(0.5).t_under(t_under.map(PerChannel::Scalar)).du_max(Some(150.0.into()));
         let mut active_set = LinearMpc::new(base.clone().build().unwrap()).unwrap();
         let base = base.solver(clarabel());
         let mut screened = LinearMpc::new(base.clone().screening(true).build().unwrap()).unwrap();
@@ -231,7 +241,7 @@ fn screening_gives_the_full_problem_optimum() {
 fn in_place_updates_match_fresh_solver() {
     let models = [narx_thermal(5, 3, 21.0, 0.0), narx_thermal(5, 3, 21.0, 0.3)];
     let r: Vec<f64> = (0..15).map(|i| 120.0 + 3.0 * i as f64).collect();
-    let s = MpcSettings::builder().np(12).nc(2).screening(false).solver(clarabel()).build().unwrap();
+    let s = bench().np(12).nc(2).screening(false).solver(clarabel()).build().unwrap();
     let mut reused = LinearMpc::new(s.clone()).unwrap();
     for k in 0..4 {
         let y: Vec<f64> = r.iter().map(|v| v - 10.0 + 8.0 * k as f64).collect();
@@ -258,9 +268,9 @@ fn failed_solve_falls_back_safely() {
     for (fb, want) in [(Fallback::HoldPrevious, vec![500.0, 100.0, 0.0, 250.0]), (Fallback::AllOff, vec![0.0; 4])] {
         // clarabel alone with one iteration; the active set with one step and no clarabel rescue.
         let only_clarabel = SolverSettings { max_iter: 1, ..clarabel() };
-        let only_active_set = SolverSettings { active_set_max_iter: 1, clarabel_on_failure: false, ..SolverSettings::default() };
+        let only_active_set = SolverSettings { active_set_max_iter: 1, clarabel_on_failure: false, ..SolverSettings::criterion_bench() };
         for solver in [only_clarabel, only_active_set] {
-            let s = MpcSettings::builder().np(10).nc(2).fallback(fb).solver(solver).build().unwrap();
+            let s = bench().np(10).nc(2).fallback(fb).solver(solver).build().unwrap();
             let mut mpc = LinearMpc::new(s).unwrap();
             let sol = mpc.step(&m, &x0, &u_prev, &r, None).unwrap();
             assert_eq!(sol.status, MpcStatus::MaxIterations);
@@ -276,12 +286,12 @@ fn failed_solve_falls_back_safely() {
 #[test]
 fn clarabel_takes_over_when_the_active_set_solve_fails() {
     let (m, x0, u_prev, r) = thermal_case();
-    let starved = SolverSettings { active_set_max_iter: 1, ..SolverSettings::default() };
-    let s = MpcSettings::builder().np(10).nc(2).solver(starved).build().unwrap();
+    let starved = SolverSettings { active_set_max_iter: 1, ..SolverSettings::criterion_bench() };
+    let s = bench().np(10).nc(2).solver(starved).build().unwrap();
     let sol = LinearMpc::new(s).unwrap().step(&m, &x0, &u_prev, &r, None).unwrap();
     assert_eq!((sol.status, sol.qp_method, sol.fallback), (MpcStatus::Solved, QpMethod::Clarabel, false));
     assert!(sol.solves >= 2, "the failed active-set solve and clarabel's");
-    let reference = LinearMpc::new(MpcSettings::builder().np(10).nc(2).solver(clarabel()).build().unwrap())
+    let reference = LinearMpc::new(bench().np(10).nc(2).solver(clarabel()).build().unwrap())
         .unwrap()
         .step(&m, &x0, &u_prev, &r, None)
         .unwrap();
@@ -301,7 +311,7 @@ fn active_set_and_clarabel_agree_over_random_models_and_settings() {
         let nc = rng.random_range(1..=np.min(4));
         let du_max = (case % 3 == 0).then(|| PerChannel::Scalar(rng.random_range(5.0..50.0)));
         let t_under = (case % 4 == 0).then(|| PerChannel::Scalar(rng.random_range(0.5..3.0)));
-        let b = MpcSettings::builder().np(np).nc(nc).u_bounds(-20.0, 20.0).beta(1e-2).t_over(0.2).du_max(du_max).t_under(t_under);
+        let b = bench().np(np).nc(nc).u_bounds(-20.0, 20.0).beta(1e-2).t_over(0.2).du_max(du_max).t_under(t_under);
         let mut fast = LinearMpc::new(b.clone().build().unwrap()).unwrap();
         let slow_settings = b.solver(clarabel()).build().unwrap();
         let r: Vec<f64> = (0..ny).map(|_| rng.random_range(-3.0..3.0)).collect();
@@ -337,7 +347,7 @@ fn overflowing_data_falls_back_without_panicking() {
     let (m, x0, u, r) = thermal_case();
     let mut big = m.clone();
     big.c *= 1e200;
-    let mut mpc = LinearMpc::new(MpcSettings::builder().np(10).nc(2).build().unwrap()).unwrap();
+    let mut mpc = LinearMpc::new(bench().np(10).nc(2).build().unwrap()).unwrap();
     let sol = mpc.step(&big, &x0, &u, &r, None).unwrap();
     assert!(sol.fallback);
     assert_eq!(sol.status, MpcStatus::NumericalError);
@@ -354,7 +364,7 @@ fn err_text(r: Result<impl std::fmt::Debug, MpcError>) -> String {
 #[test]
 fn invalid_input_gives_clear_errors() {
     let (m, x0, u, r) = thermal_case();
-    let mut mpc = LinearMpc::new(MpcSettings::builder().np(10).nc(2).build().unwrap()).unwrap();
+    let mut mpc = LinearMpc::new(bench().np(10).nc(2).build().unwrap()).unwrap();
     assert!(err_text(mpc.step(&m, &x0[..5], &u, &r, None)).contains("x0 has length 5, expected 16"));
     assert!(err_text(mpc.step(&m, &x0, &u[..3], &r, None)).contains("u_prev has length 3"));
     assert!(err_text(mpc.step(&m, &x0, &u, &r[..1], None)).contains("reference has length 1"));
@@ -386,26 +396,64 @@ fn invalid_input_gives_clear_errors() {
     assert!(StateSpace::new(DMatrix::zeros(2, 3), DMatrix::zeros(2, 1), DMatrix::zeros(1, 2), DMatrix::zeros(1, 1), DVector::zeros(2), DVector::zeros(1)).is_err());
 
     // Settings.
-    let e = err_text(MpcSettings::builder().np(5).nc(6).build());
+    let e = err_text(bench().np(5).nc(6).build());
     assert!(e.contains("settings.nc = 6") && e.contains("np = 5"), "{e}");
-    assert!(err_text(MpcSettings::builder().alpha(-1.0).build()).contains("settings.alpha[0] = -1"));
-    assert!(err_text(MpcSettings::builder().beta(vec![0.1, -0.2]).build()).contains("settings.beta[1] = -0.2"));
-    assert!(err_text(MpcSettings::builder().u_bounds(10.0, 5.0).build()).contains("u_min[0] = 10 > settings.u_max[0] = 5"));
-    assert!(err_text(MpcSettings::builder().np(10).constraint_steps(Some(vec![0, 3])).build()).contains("constraint_steps[0] = 0"));
-    assert!(err_text(MpcSettings::builder().np(10).constraint_steps(Some(vec![4, 3])).build()).contains("strictly increasing"));
-    assert!(err_text(MpcSettings::builder().du_max(Some(0.0.into())).build()).contains("du_max[0] = 0"));
+    assert!(err_text(bench().alpha(-1.0).build()).contains("settings.alpha[0] = -1"));
+    assert!(err_text(bench().beta(vec![0.1, -0.2]).build()).contains("settings.beta[1] = -0.2"));
+    assert!(err_text(bench().u_bounds(10.0, 5.0).build()).contains("settings.u_min[0] = 10; allowed: <= settings.u_max[0] = 5"));
+    assert!(err_text(bench().np(10).constraint_steps(vec![0, 3]).build()).contains("constraint_steps[0] = 0"));
+    assert!(err_text(bench().np(10).constraint_steps(vec![4, 3]).build()).contains("strictly increasing"));
+    assert!(err_text(bench().du_max(Some(0.0.into())).build()).contains("du_max[0] = 0"));
     // Per-channel lengths are checked against the model.
-    let mut m2 = LinearMpc::new(MpcSettings::builder().np(10).nc(2).alpha(vec![1.0, 2.0]).build().unwrap()).unwrap();
+    let mut m2 = LinearMpc::new(bench().np(10).nc(2).alpha(vec![1.0, 2.0]).build().unwrap()).unwrap();
     assert!(err_text(m2.step(&m, &x0, &u, &r, None)).contains("settings.alpha has 2 entries"));
     assert!(err_text(MpcSettings::from_json(r#"{"np": 10, "bogus": 1}"#)).contains("unknown field `bogus`"));
 }
 
 #[test]
 fn settings_round_trip_through_json() {
-    let s = MpcSettings::builder().np(17).nc(4).beta(vec![0.1, 0.2]).du_max(Some(50.0.into())).constraint_steps(Some(vec![1, 5, 17])).build().unwrap();
+    let s = bench().np(17).nc(4).beta(vec![0.1, 0.2]).du_max(Some(50.0.into())).constraint_steps(vec![1, 5, 17]).build().unwrap();
     let back = MpcSettings::from_json(&s.to_json()).unwrap();
     assert_eq!(s, back);
     assert_eq!(MpcSettings::from_json("{}").unwrap(), MpcSettings::default());
+    for steps in [ConstraintSteps::All, ConstraintSteps::FirstQuarterLast] {
+        let s = bench().constraint_steps(steps).build().unwrap();
+        assert_eq!(MpcSettings::from_json(&s.to_json()).unwrap(), s);
+    }
+}
+
+#[test]
+fn shipped_defaults_and_the_criterion_configuration() {
+    let d = MpcSettings::default();
+    assert_eq!((d.np, d.nc), (20, 1));
+    assert_eq!((d.alpha.clone(), d.beta.clone()), (PerChannel::Scalar(1.0), PerChannel::Scalar(1e-4)));
+    assert_eq!((d.u_min.clone(), d.u_max.clone()), (PerChannel::Scalar(0.0), PerChannel::Scalar(500.0)));
+    assert_eq!(d.constraint_steps, ConstraintSteps::FirstQuarterLast);
+    assert_eq!(d.constrained_steps(), vec![1, 5, 20]);
+    assert_eq!((d.slack_linear, d.slack_quadratic, d.fallback), (1e3, 1e3, Fallback::HoldPrevious));
+    let sv = &d.solver;
+    assert_eq!((sv.method, sv.max_iter), (QpMethod::ActiveSet, 100));
+    assert_eq!((sv.tol_gap_abs, sv.tol_gap_rel, sv.tol_feas), (1e-6, 1e-6, 1e-6));
+    // The rule follows np: a user who changes np keeps a valid setting.
+    assert_eq!(bench().np(12).build().unwrap().constrained_steps(), (1..=12).collect::<Vec<_>>());
+    assert_eq!(MpcSettings::builder().np(12).build().unwrap().constrained_steps(), vec![1, 3, 12]);
+    let c = MpcSettings::criterion_bench();
+    assert_eq!((c.np, c.nc, c.constraint_steps.clone()), (30, 3, ConstraintSteps::All));
+    assert_eq!(c.solver.tol_feas, 1e-8);
+    assert_eq!(MpcSettings { np: 20, nc: 1, constraint_steps: ConstraintSteps::FirstQuarterLast, solver: d.solver.clone(), ..c }, d);
+    // JSON: the rule names, a list, and a clear refusal of null.
+    let s = MpcSettings::from_json(r#"{"constraint_steps": "all"}"#).unwrap();
+    assert_eq!(s.constrained_steps(), (1..=20).collect::<Vec<_>>());
+    let s = MpcSettings::from_json(r#"{"np": 8, "constraint_steps": "first_quarter_last"}"#).unwrap();
+    assert_eq!(s.constrained_steps(), vec![1, 2, 8]);
+    let e = err_text(MpcSettings::from_json(r#"{"constraint_steps": null}"#));
+    assert!(e.contains("settings.constraint_steps = null") && e.contains("\"all\""), "{e}");
+    let e = err_text(MpcSettings::from_json(r#"{"np": 4, "constraint_steps": [1, 5]}"#));
+    assert!(e.contains("settings.constraint_steps[1] = 5") && e.contains("1..=4"), "{e}");
+    assert!(matches!(
+        MpcSettings::builder().nc(0).build(),
+        Err(MpcError::InvalidSetting { ref field, ref value, .. }) if field == "nc" && value == "0"
+    ));
 }
 
 #[test]
@@ -418,7 +466,7 @@ fn large_bank_prediction_and_screening_match_references() {
     let u = vec![150.0; n];
     let x0 = narx_state(&y, &u);
     let s = MpcSettings::large_bank(5).unwrap();
-    assert_eq!((s.nc, s.constraint_steps.clone()), (1, Some(vec![1, 5])));
+    assert_eq!((s.nc, s.constraint_steps.clone()), (1, ConstraintSteps::Steps(vec![1, 5])));
     let mut mpc = LinearMpc::new(s.clone()).unwrap();
     let qp = mpc.condensed_qp(&m, &x0, &u, &r, None).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -441,7 +489,7 @@ fn a_qp_that_is_not_strictly_convex_goes_to_clarabel() {
     // No quadratic slack penalty: the slack directions have zero curvature, which the dual
     // active-set method cannot take; clarabel solves the step instead.
     let (m, x0, u_prev, r) = thermal_case();
-    let s = MpcSettings::builder().np(10).nc(2).slack_penalty(1e3, 0.0).build().unwrap();
+    let s = bench().np(10).nc(2).slack_penalty(1e3, 0.0).build().unwrap();
     let sol = LinearMpc::new(s.clone()).unwrap().step(&m, &x0, &u_prev, &r, None).unwrap();
     assert_eq!((sol.status, sol.qp_method, sol.fallback), (MpcStatus::Solved, QpMethod::Clarabel, false));
     let mut no_rescue = s;
