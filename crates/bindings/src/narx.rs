@@ -6,9 +6,6 @@ use pyo3::prelude::*;
 use crate::convert::{to_py1, to_py2, vec1};
 use crate::errors::value_error;
 
-
-
-
 type Linearized<'py> = (
     Bound<'py, PyArray2<f64>>,
     Bound<'py, PyArray2<f64>>,
@@ -52,13 +49,21 @@ impl PyWaveletNarx {
         self.inner.sample_time_s()
     }
 
-    fn evaluate<'py>(&self, py: Python<'py>, regressor: PyReadonlyArray1<'_, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    fn evaluate<'py>(
+        &self,
+        py: Python<'py>,
+        regressor: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let x = vec1(&regressor);
         let y = self.inner.evaluate(&x).map_err(value_error)?;
         Ok(to_py1(py, &y))
     }
 
-    fn jacobian<'py>(&self, py: Python<'py>, regressor: PyReadonlyArray1<'_, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        regressor: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let x = vec1(&regressor);
         let j = self.inner.jacobian(&x).map_err(value_error)?;
         Ok(to_py2(py, &j))
@@ -68,7 +73,14 @@ impl PyWaveletNarx {
     fn linearize<'py>(&self, py: Python<'py>, regressor: PyReadonlyArray1<'_, f64>) -> PyResult<Linearized<'py>> {
         let x = vec1(&regressor);
         let ss = self.inner.linearize(&x).map_err(value_error)?;
-        Ok((to_py2(py, &ss.a), to_py2(py, &ss.b), to_py2(py, &ss.c), to_py2(py, &ss.d), to_py1(py, &ss.e), to_py1(py, &ss.f)))
+        Ok((
+            to_py2(py, &ss.a),
+            to_py2(py, &ss.b),
+            to_py2(py, &ss.c),
+            to_py2(py, &ss.d),
+            to_py1(py, &ss.e),
+            to_py1(py, &ss.f),
+        ))
     }
 
     /// X_{t+1} from X_t, y_t and u_t.

@@ -15,19 +15,31 @@ fn slice1<'a>(name: &str, a: &'a PyReadonlyArray1<'_, f64>) -> PyResult<&'a [f64
     a.as_slice().map_err(|_| value_error(format!("invalid {name}: must be a contiguous float64 array")))
 }
 
-fn array2<'py, T: numpy::Element>(py: Python<'py>, rows: usize, cols: usize, v: Vec<T>) -> PyResult<Bound<'py, PyArray2<T>>> {
+fn array2<'py, T: numpy::Element>(
+    py: Python<'py>,
+    rows: usize,
+    cols: usize,
+    v: Vec<T>,
+) -> PyResult<Bound<'py, PyArray2<T>>> {
     Ok(Array2::from_shape_vec((rows, cols), v).map_err(value_error)?.into_pyarray(py))
 }
 
 fn rois_from_array(rois: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<Roi>> {
     let a = rois.as_array();
     if a.ncols() != 4 {
-        return Err(value_error(format!("invalid rois: shape ({}, {}), expected (n_zones, 4) as (row0, row1, col0, col1)", a.nrows(), a.ncols())));
+        return Err(value_error(format!(
+            "invalid rois: shape ({}, {}), expected (n_zones, 4) as (row0, row1, col0, col1)",
+            a.nrows(),
+            a.ncols()
+        )));
     }
     let mut out = Vec::with_capacity(a.nrows());
     for (z, r) in a.rows().into_iter().enumerate() {
         if r.iter().any(|&v| v < 0) {
-            return Err(value_error(format!("invalid rois[{z}] = {:?}: allowed non-negative pixel indices", r.to_vec())));
+            return Err(value_error(format!(
+                "invalid rois[{z}] = {:?}: allowed non-negative pixel indices",
+                r.to_vec()
+            )));
         }
         out.push(Roi { row0: r[0] as usize, row1: r[1] as usize, col0: r[2] as usize, col1: r[3] as usize });
     }
@@ -67,11 +79,11 @@ impl SheetSimulator {
     }
     #[getter]
     fn dt_s(&self) -> f64 {
-        self.inner.dt
+        self.inner.dt_s()
     }
     #[getter]
     fn stability_limit_s(&self) -> f64 {
-        self.inner.dt_limit
+        self.inner.stability_limit_s()
     }
     #[getter]
     fn frame_index(&self) -> u64 {
@@ -105,15 +117,15 @@ impl SheetSimulator {
 
     /// One explicit step of length h (tests); h must be in (0, dt].
     fn step(&mut self, h: f64) -> PyResult<()> {
-        if !(h.is_finite() && h > 0.0 && h <= self.inner.dt) {
-            return Err(value_error(format!("invalid h = {h}: allowed (0, {}] s", self.inner.dt)));
+        if !(h.is_finite() && h > 0.0 && h <= self.inner.dt_s()) {
+            return Err(value_error(format!("invalid h = {h}: allowed (0, {}] s", self.inner.dt_s())));
         }
         self.inner.step(h);
         Ok(())
     }
 
     fn read_frame<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<u16>>> {
-        let (h, w) = (self.inner.camera.height, self.inner.camera.width);
+        let (h, w) = (self.inner.camera().height, self.inner.camera().width);
         let f = self.inner.read_frame();
         array2(py, h, w, f)
     }
@@ -127,7 +139,7 @@ impl SheetSimulator {
     /// Sheet temperatures in deg C, shape (ny, nx).
     fn sheet_temperatures<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let v = self.inner.sheet_k().iter().map(|t| t - KELVIN).collect();
-        array2(py, self.inner.geo.ny, self.inner.geo.nx, v)
+        array2(py, self.inner.geometry().ny, self.inner.geometry().nx, v)
     }
 
     fn heater_temperatures<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
@@ -142,11 +154,20 @@ impl SheetSimulator {
     }
 
     #[pyo3(signature = (powers_w, sample_time_s = 6.0))]
-    fn run_sequence<'py>(&mut self, py: Python<'py>, powers_w: PyReadonlyArray2<'py, f64>, sample_time_s: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn run_sequence<'py>(
+        &mut self,
+        py: Python<'py>,
+        powers_w: PyReadonlyArray2<'py, f64>,
+        sample_time_s: f64,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let a = powers_w.as_array();
         let nh = self.inner.n_heaters();
         if a.ncols() != nh {
-            return Err(value_error(format!("invalid powers_w: shape ({}, {}), expected (n_samples, {nh})", a.nrows(), a.ncols())));
+            return Err(value_error(format!(
+                "invalid powers_w: shape ({}, {}), expected (n_samples, {nh})",
+                a.nrows(),
+                a.ncols()
+            )));
         }
         let n = a.nrows();
         let flat: Vec<f64> = a.iter().copied().collect();
@@ -157,11 +178,11 @@ impl SheetSimulator {
 
     /// F_{i->h}, shape (ny*nx, n_heaters), at the current sag.
     fn view_factors<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        array2(py, self.inner.n_elements(), self.inner.n_heaters(), self.inner.coupling.view_factors_element_major())
+        array2(py, self.inner.n_elements(), self.inner.n_heaters(), self.inner.coupling().view_factors_element_major())
     }
 
     fn rois<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
-        rois_to_array(py, &self.inner.camera.rois)
+        rois_to_array(py, &self.inner.camera().rois)
     }
 
     /// Cumulative energies in J since reset (sheet terms into the sheet, heater terms into heaters).
@@ -201,7 +222,12 @@ fn rois_from_config_json<'py>(py: Python<'py>, config_json: &str) -> PyResult<Bo
 /// (row0, row1, col0, col1) half-open -> deg C.
 #[pyfunction]
 #[pyo3(signature = (frame, rois, kelvin_per_count = 0.04))]
-fn zone_means<'py>(py: Python<'py>, frame: PyReadonlyArray2<'py, u16>, rois: PyReadonlyArray2<'py, i64>, kelvin_per_count: f64) -> PyResult<Bound<'py, PyArray1<f64>>> {
+fn zone_means<'py>(
+    py: Python<'py>,
+    frame: PyReadonlyArray2<'py, u16>,
+    rois: PyReadonlyArray2<'py, i64>,
+    kelvin_per_count: f64,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let a = frame.as_array();
     let (h, w) = (a.nrows(), a.ncols());
     let r = rois_from_array(&rois)?;
@@ -218,7 +244,9 @@ fn zone_means<'py>(py: Python<'py>, frame: PyReadonlyArray2<'py, u16>, rois: PyR
 fn view_factor_parallel(r1: [f64; 4], r2: [f64; 4], z: f64) -> PyResult<f64> {
     for (name, r) in [("r1", r1), ("r2", r2)] {
         if !(r.iter().all(|v| v.is_finite()) && r[1] > r[0] && r[3] > r[2]) {
-            return Err(value_error(format!("invalid {name} = {r:?}: allowed finite (x0, x1, y0, y1) with x1 > x0, y1 > y0")));
+            return Err(value_error(format!(
+                "invalid {name} = {r:?}: allowed finite (x0, x1, y0, y1) with x1 > x0, y1 > y0"
+            )));
         }
     }
     if !(z.is_finite() && z > 0.0) {
@@ -234,7 +262,11 @@ fn view_factor_parallel(r1: [f64; 4], r2: [f64; 4], z: f64) -> PyResult<f64> {
 type SteadyArrays<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>);
 
 #[pyfunction]
-fn steady_state<'py>(py: Python<'py>, config_json: &str, zone_refs_c: PyReadonlyArray1<'py, f64>) -> PyResult<SteadyArrays<'py>> {
+fn steady_state<'py>(
+    py: Python<'py>,
+    config_json: &str,
+    zone_refs_c: PyReadonlyArray1<'py, f64>,
+) -> PyResult<SteadyArrays<'py>> {
     let cfg = parse(config_json)?;
     let refs = slice1("zone_refs_c", &zone_refs_c)?.to_vec();
     let ss = py.detach(|| steady::steady_state(&cfg, &refs)).map_err(value_error)?;
@@ -247,7 +279,11 @@ fn steady_state<'py>(py: Python<'py>, config_json: &str, zone_refs_c: PyReadonly
 }
 
 #[pyfunction]
-fn steady_state_powers<'py>(py: Python<'py>, config_json: &str, zone_refs_c: PyReadonlyArray1<'py, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+fn steady_state_powers<'py>(
+    py: Python<'py>,
+    config_json: &str,
+    zone_refs_c: PyReadonlyArray1<'py, f64>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let cfg = parse(config_json)?;
     let refs = slice1("zone_refs_c", &zone_refs_c)?.to_vec();
     let p = py.detach(|| steady::steady_state_powers(&cfg, &refs)).map_err(value_error)?;

@@ -9,9 +9,8 @@ use mpc_core::{LinearMpc, MpcSettings, QpMethod, StateSpace};
 use std::hint::black_box;
 use std::time::Duration;
 
-const PAPER_MAP: [f64; 15] = [
-    165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7,
-];
+const PAPER_MAP: [f64; 15] =
+    [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7];
 
 struct Case {
     models: [StateSpace; 2],

@@ -60,11 +60,15 @@ fn bench(c: &mut Criterion) {
     for q in [4usize, 60] {
         let m = WaveletNarx::from_json(&model_json(15, q, 30)).expect("valid model");
         let x: Vec<f64> = (0..60).map(|i| if i < 30 { 120.0 + i as f64 } else { 250.0 }).collect();
-        g.bench_function(BenchmarkId::new("evaluate", format!("q{q}")), |b| b.iter(|| m.evaluate(black_box(&x)).unwrap()));
+        g.bench_function(BenchmarkId::new("evaluate", format!("q{q}")), |b| {
+            b.iter(|| m.evaluate(black_box(&x)).unwrap())
+        });
         g.bench_function(BenchmarkId::new("evaluate_jacobian", format!("q{q}")), |b| {
             b.iter(|| m.evaluate_with_jacobian(black_box(&x)).unwrap())
         });
-        g.bench_function(BenchmarkId::new("linearize", format!("q{q}")), |b| b.iter(|| m.linearize(black_box(&x)).unwrap()));
+        g.bench_function(BenchmarkId::new("linearize", format!("q{q}")), |b| {
+            b.iter(|| m.linearize(black_box(&x)).unwrap())
+        });
     }
     g.finish();
 }

@@ -11,9 +11,8 @@ use mpc_core::testmodel::{narx_state, narx_thermal};
 use mpc_core::{output_disturbance, LinearMpc, MpcSettings};
 use nalgebra::DVector;
 
-const PAPER_MAP: [f64; 15] = [
-    165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7,
-];
+const PAPER_MAP: [f64; 15] =
+    [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7];
 
 fn run(name: &str, s: MpcSettings, rows: usize, cols: usize, steps: usize) {
     let n = rows * cols;

@@ -12,8 +12,10 @@ fn main() {
     let n = rows * cols;
     let models = [narx_thermal(rows, cols, 21.0, 0.0), narx_thermal(rows, cols, 21.0, 0.2)];
     // PAPER=1: the criterion bench's case (the paper's reference map, repeated).
-    const MAP: [f64; 15] = [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7];
-    let r: Vec<f64> = if std::env::var("PAPER").is_ok() { (0..n).map(|i| MAP[i % 15]).collect() } else { vec![150.0; n] };
+    const MAP: [f64; 15] =
+        [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7];
+    let r: Vec<f64> =
+        if std::env::var("PAPER").is_ok() { (0..n).map(|i| MAP[i % 15]).collect() } else { vec![150.0; n] };
     let y: Vec<f64> = r.iter().map(|v| v - 20.0).collect();
     let u = vec![200.0; n];
     let x0 = narx_state(&y, &u);
@@ -29,7 +31,15 @@ fn main() {
         sv.tol_gap_rel = t;
         sv.tol_feas = t;
     }
-    let s = MpcSettings::criterion_bench().into_builder().np(np).nc(nc).constraint_steps(steps).output_upper(std::env::var("NOOUT").is_err()).solver(sv).build().unwrap();
+    let s = MpcSettings::criterion_bench()
+        .into_builder()
+        .np(np)
+        .nc(nc)
+        .constraint_steps(steps)
+        .output_upper(std::env::var("NOOUT").is_err())
+        .solver(sv)
+        .build()
+        .unwrap();
     let mut mpc = LinearMpc::new(s).unwrap();
     let mut st = vec![];
     let mut so = vec![];
@@ -45,8 +55,13 @@ fn main() {
         }
         st.push(sol.step_time_s);
         so.push(sol.solve_time_s);
-        if k == 3 { println!("{:?}", mpc.linear_solver_info()); }
-        if k < 20 { print!("rows {:?} ", mpc.working_rows()); println!("rebuilt {} status {} iters {} step {:.3} ms solve {:.3} ms condensed_qp(dense) {:.3} ms slack {:.2e} u0 {:.2}", sol.solver_rebuilt, sol.status, sol.iterations, sol.step_time_s*1e3, sol.solve_time_s*1e3, tq*1e3, sol.max_slack, sol.u[0]); }
+        if k == 3 {
+            println!("{:?}", mpc.linear_solver_info());
+        }
+        if k < 20 {
+            print!("rows {:?} ", mpc.working_rows());
+            println!("rebuilt {} status {} iters {} step {:.3} ms solve {:.3} ms condensed_qp(dense) {:.3} ms slack {:.2e} u0 {:.2}", sol.solver_rebuilt, sol.status, sol.iterations, sol.step_time_s*1e3, sol.solve_time_s*1e3, tq*1e3, sol.max_slack, sol.u[0]);
+        }
     }
     if std::env::var("STEPS_ONLY").is_ok() {
         for k in 0..2000 {
@@ -81,11 +96,23 @@ fn main() {
             t[2] += (t3 - t2).as_secs_f64();
             t[3] += (t4 - t3).as_secs_f64();
         }
-        println!("mean us: predict {:.1} objective {:.1} fill A+P {:.1} fill b {:.1}", t[0] / reps as f64 * 1e6, t[1] / reps as f64 * 1e6, t[2] / reps as f64 * 1e6, t[3] / reps as f64 * 1e6);
+        println!(
+            "mean us: predict {:.1} objective {:.1} fill A+P {:.1} fill b {:.1}",
+            t[0] / reps as f64 * 1e6,
+            t[1] / reps as f64 * 1e6,
+            t[2] / reps as f64 * 1e6,
+            t[3] / reps as f64 * 1e6
+        );
     }
     st.sort_by(|a, b| a.partial_cmp(b).unwrap());
     so.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    println!("median step {:.3} ms, median solve {:.3} ms, min step {:.3} ms, min solve {:.3} ms", st[10] * 1e3, so[10] * 1e3, st[0] * 1e3, so[0] * 1e3);
+    println!(
+        "median step {:.3} ms, median solve {:.3} ms, min step {:.3} ms, min solve {:.3} ms",
+        st[10] * 1e3,
+        so[10] * 1e3,
+        st[0] * 1e3,
+        so[0] * 1e3
+    );
 }
 
 #[allow(dead_code)]

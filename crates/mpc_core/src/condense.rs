@@ -102,7 +102,10 @@ impl SplitA {
         let (ny, nr) = (c.nrows(), self.dense_rows.len());
         ny <= nr
             && (ny == 0
-                || c.as_slice().chunks_exact(ny).zip(self.a_dense.as_slice().chunks_exact(nr.max(1))).all(|(cc, ac)| cc == &ac[..ny]))
+                || c.as_slice()
+                    .chunks_exact(ny)
+                    .zip(self.a_dense.as_slice().chunks_exact(nr.max(1)))
+                    .all(|(cc, ac)| cc == &ac[..ny]))
     }
 }
 
@@ -325,8 +328,8 @@ impl Prediction {
         self.bu_e.gemv(1.0, &m.b, &u, 1.0);
         self.y_const.copy_from(&m.f);
         self.y_const.gemv(1.0, &m.d, &u, 1.0);
-        for i in 0..ny {
-            self.y_const[i] += d[i];
+        for (y, &di) in self.y_const.iter_mut().zip(d) {
+            *y += di;
         }
         if self.ax.len() != nr {
             self.ax = DVector::zeros(nr);
@@ -387,7 +390,14 @@ mod tests {
 
     /// Straightforward dense reference: Ystep_m = C (sum_{t<m} A^t B) + D with explicit powers,
     /// Phi from its definition, Y0 by simulating x_{k+1} = A x_k + B u_prev + e.
-    fn reference(m: &StateSpace, x0: &[f64], u: &[f64], d: &[f64], np: usize, nc: usize) -> (Vec<DMatrix<f64>>, DMatrix<f64>, DVector<f64>) {
+    fn reference(
+        m: &StateSpace,
+        x0: &[f64],
+        u: &[f64],
+        d: &[f64],
+        np: usize,
+        nc: usize,
+    ) -> (Vec<DMatrix<f64>>, DMatrix<f64>, DVector<f64>) {
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
         let mut ystep = vec![m.d.clone()];
         let mut sum = DMatrix::<f64>::zeros(nx, nu);
@@ -421,7 +431,18 @@ mod tests {
         assert!(err <= 1e-12 * scale, "{what}: max error {err:e} vs scale {scale:e}");
     }
 
-    fn check(pred: &mut Prediction, m: &StateSpace, x0: &[f64], u: &[f64], d: &[f64], np: usize, nc: usize, name: &str) {
+    // A test helper: every call spells out its case (model, state, inputs, horizons).
+    #[allow(clippy::too_many_arguments)]
+    fn check(
+        pred: &mut Prediction,
+        m: &StateSpace,
+        x0: &[f64],
+        u: &[f64],
+        d: &[f64],
+        np: usize,
+        nc: usize,
+        name: &str,
+    ) {
         pred.compute(m, x0, u, d, np, nc);
         let (ystep, phi, y0) = reference(m, x0, u, d, np, nc);
         for (t, (g, w)) in pred.ystep.iter().zip(&ystep).enumerate() {
@@ -429,13 +450,19 @@ mod tests {
         }
         assert_eq!(pred.ystep.len(), np + 1);
         assert_close(&format!("{name} Phi"), &pred.phi, &phi);
-        assert_close(&format!("{name} Y0"), &DMatrix::from_column_slice(np * m.ny(), 1, pred.y0.as_slice()), &DMatrix::from_column_slice(np * m.ny(), 1, y0.as_slice()));
+        assert_close(
+            &format!("{name} Y0"),
+            &DMatrix::from_column_slice(np * m.ny(), 1, pred.y0.as_slice()),
+            &DMatrix::from_column_slice(np * m.ny(), 1, y0.as_slice()),
+        );
     }
 
     /// Random stable model: entries nonzero with probability `density`, some rows replaced by
     /// shift rows (a single 1.0, as in a NARX regressor), D optionally nonzero.
     fn random_model(rng: &mut ChaCha8Rng, nx: usize, nu: usize, ny: usize, density: f64, with_d: bool) -> StateSpace {
-        let mut g = |r: usize, c: usize, p: f64| DMatrix::from_fn(r, c, |_, _| if rng.random_bool(p) { rng.random_range(-1.0..1.0) } else { 0.0 });
+        let mut g = |r: usize, c: usize, p: f64| {
+            DMatrix::from_fn(r, c, |_, _| if rng.random_bool(p) { rng.random_range(-1.0..1.0) } else { 0.0 })
+        };
         let mut a = g(nx, nx, density);
         let b = g(nx, nu, density);
         let c = g(ny, nx, 1.0);
@@ -496,7 +523,16 @@ mod tests {
                 let d: Vec<f64> = (0..ny).map(|_| rng.random_range(-1.0..1.0)).collect();
                 let np = rng.random_range(1..15);
                 let nc = rng.random_range(1..=np.min(4));
-                check(&mut pred, &m, &x0, &u, &d, np, nc, &format!("trial {trial} nx={nx} nu={nu} ny={ny} density={density} D={with_d}"));
+                check(
+                    &mut pred,
+                    &m,
+                    &x0,
+                    &u,
+                    &d,
+                    np,
+                    nc,
+                    &format!("trial {trial} nx={nx} nu={nu} ny={ny} density={density} D={with_d}"),
+                );
             }
         }
     }

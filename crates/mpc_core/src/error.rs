@@ -35,11 +35,7 @@ impl MpcError {
     }
 
     /// `Dimension` from anything printable.
-    pub fn dimension(
-        what: impl Into<String>,
-        got: impl std::fmt::Display,
-        expected: impl std::fmt::Display,
-    ) -> Self {
+    pub fn dimension(what: impl Into<String>, got: impl std::fmt::Display, expected: impl std::fmt::Display) -> Self {
         MpcError::Dimension { what: what.into(), got: got.to_string(), expected: expected.to_string() }
     }
 

@@ -34,7 +34,8 @@ impl StateSpace {
         let nx = self.a.nrows();
         let nu = self.b.ncols();
         let ny = self.c.nrows();
-        let checks: [(&str, (usize, usize), (usize, usize)); 6] = [
+        type Shape = (usize, usize);
+        let checks: [(&str, Shape, Shape); 6] = [
             ("A", self.a.shape(), (nx, nx)),
             ("B", self.b.shape(), (nx, nu)),
             ("C", self.c.shape(), (ny, nx)),

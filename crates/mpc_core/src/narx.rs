@@ -101,7 +101,6 @@ pub struct WaveletNarx {
     groups: Vec<Group>,
 }
 
-
 fn vector(name: &str, v: &[f64], len: usize) -> Result<DVector<f64>, MpcError> {
     if v.len() != len {
         return Err(MpcError::dimension(format!("narx model: {name}"), format!("{} entries", v.len()), len));
@@ -118,7 +117,11 @@ fn matrix(name: &str, m: &[Vec<f64>], rows: usize, cols: Option<usize>) -> Resul
     let c = cols.unwrap_or_else(|| m.first().map_or(0, |r| r.len()));
     for (i, row) in m.iter().enumerate() {
         if row.len() != c {
-            return Err(MpcError::dimension(format!("narx model: {name} row {i}"), format!("{} entries", row.len()), c));
+            return Err(MpcError::dimension(
+                format!("narx model: {name} row {i}"),
+                format!("{} entries", row.len()),
+                c,
+            ));
         }
         check_finite(name, row)?;
     }
@@ -137,10 +140,15 @@ impl WaveletNarx {
         match head.get("version").and_then(|v| v.as_u64()) {
             Some(v) if v == VERSION as u64 => {}
             other => {
-                return Err(MpcError::model("version", format!("{other:?}"), format!("{VERSION} (this build reads version {VERSION})")))
+                return Err(MpcError::model(
+                    "version",
+                    format!("{other:?}"),
+                    format!("{VERSION} (this build reads version {VERSION})"),
+                ))
             }
         }
-        let m: ModelJson = serde_json::from_value(head).map_err(|e| MpcError::ModelFormat(format!("malformed file ({e})")))?;
+        let m: ModelJson =
+            serde_json::from_value(head).map_err(|e| MpcError::ModelFormat(format!("malformed file ({e})")))?;
         Self::from_parsed(m)
     }
 
@@ -171,7 +179,11 @@ impl WaveletNarx {
         let u_scale = vector("scaling.u_scale", &m.scaling.u_scale, nh)?;
         for (name, v) in [("scaling.y_scale", &y_scale), ("scaling.u_scale", &u_scale)] {
             if let Some(i) = v.iter().position(|&s| s <= 0.0) {
-                return Err(MpcError::model(format!("{name}[{i}]"), v[i], "> 0 (scaling.y_scale and scaling.u_scale must be > 0)"));
+                return Err(MpcError::model(
+                    format!("{name}[{i}]"),
+                    v[i],
+                    "> 0 (scaling.y_scale and scaling.u_scale must be > 0)",
+                ));
             }
         }
         let n = nz * na + nh * nb;
@@ -309,11 +321,8 @@ impl WaveletNarx {
                     for u in 0..k {
                         let rho = (zz - 2.0 * cz[u] + zf.centre_sq[u]).max(0.0) * zf.b2[u];
                         let ex = (-0.5 * rho).exp();
-                        let (v, dfac) = if u < zf.n_scaling {
-                            (ex, 1.0)
-                        } else {
-                            ((qd as f64 - rho) * ex, 2.0 + qd as f64 - rho)
-                        };
+                        let (v, dfac) =
+                            if u < zf.n_scaling { (ex, 1.0) } else { ((qd as f64 - rho) * ex, 2.0 + qd as f64 - rho) };
                         val += zf.coef[u] * v;
                         if want_grad {
                             // d/dz: -b^2 (z - c) e * (1 | 2 + q - rho)
@@ -406,7 +415,11 @@ impl WaveletNarx {
     /// X_t from histories whose LAST row is the most recent (t-1): y_hist (rows x Z), u_hist (rows x H).
     pub fn regressor(&self, y_hist: &DMatrix<f64>, u_hist: &DMatrix<f64>) -> Result<DVector<f64>, MpcError> {
         let (z, h) = (self.n_zones, self.n_heaters);
-        if y_hist.ncols() != z || u_hist.ncols() != h || y_hist.nrows() < self.output_lags || u_hist.nrows() < self.input_lags {
+        if y_hist.ncols() != z
+            || u_hist.ncols() != h
+            || y_hist.nrows() < self.output_lags
+            || u_hist.nrows() < self.input_lags
+        {
             return Err(MpcError::dimension(
                 "(y_hist, u_hist)",
                 format!("shapes {:?} and {:?}", y_hist.shape(), u_hist.shape()),
@@ -483,8 +496,22 @@ mod tests {
         let v: serde_json::Value = serde_json::from_str(m).unwrap();
         let f = |v: &serde_json::Value| v.as_f64().unwrap();
         let sc = &v["scaling"];
-        let xo = [f(&sc["y_offset"][0]), f(&sc["y_offset"][1]), f(&sc["y_offset"][0]), f(&sc["y_offset"][1]), f(&sc["u_offset"][0]), f(&sc["u_offset"][0])];
-        let xsc = [f(&sc["y_scale"][0]), f(&sc["y_scale"][1]), f(&sc["y_scale"][0]), f(&sc["y_scale"][1]), f(&sc["u_scale"][0]), f(&sc["u_scale"][0])];
+        let xo = [
+            f(&sc["y_offset"][0]),
+            f(&sc["y_offset"][1]),
+            f(&sc["y_offset"][0]),
+            f(&sc["y_offset"][1]),
+            f(&sc["u_offset"][0]),
+            f(&sc["u_offset"][0]),
+        ];
+        let xsc = [
+            f(&sc["y_scale"][0]),
+            f(&sc["y_scale"][1]),
+            f(&sc["y_scale"][0]),
+            f(&sc["y_scale"][1]),
+            f(&sc["u_scale"][0]),
+            f(&sc["u_scale"][0]),
+        ];
         let xs: Vec<f64> = (0..6).map(|i| (x[i] - xo[i]) / xsc[i]).collect();
         (0..2)
             .map(|j| {

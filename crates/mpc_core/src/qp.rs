@@ -56,10 +56,18 @@ impl QpLayout {
         self.nc * self.nu
     }
     pub fn n_su(&self) -> usize {
-        if self.upper { self.ny } else { 0 }
+        if self.upper {
+            self.ny
+        } else {
+            0
+        }
     }
     pub fn n_sl(&self) -> usize {
-        if self.lower { self.ny } else { 0 }
+        if self.lower {
+            self.ny
+        } else {
+            0
+        }
     }
     pub fn n(&self) -> usize {
         self.n_du() + self.n_su() + self.n_sl()
@@ -68,7 +76,11 @@ impl QpLayout {
         self.nc * self.nu
     }
     fn n_mv(&self) -> usize {
-        if self.move_limits { self.nc * self.nu } else { 0 }
+        if self.move_limits {
+            self.nc * self.nu
+        } else {
+            0
+        }
     }
     /// Candidate steps (1-based) that carry any output row.
     pub fn steps(&self) -> Vec<usize> {
@@ -137,10 +149,9 @@ impl QpLayout {
                 colptr.push(rowval.len());
             }
         }
-        for (side, rows, off, soff) in [
-            (self.upper, &self.rows_up, self.off_up(), 0),
-            (self.lower, &self.rows_lo, self.off_lo(), self.n_su()),
-        ] {
+        for (side, rows, off, soff) in
+            [(self.upper, &self.rows_up, self.off_up(), 0), (self.lower, &self.rows_lo, self.off_lo(), self.n_su())]
+        {
             if !side {
                 continue;
             }
@@ -253,10 +264,10 @@ impl Objective {
         }
         let mut constant = 0.0;
         for k in 0..lay.np {
-            for i in 0..ny {
+            for (i, &ri) in r.iter().enumerate().take(ny) {
                 let row = k * ny + i;
                 let w = s.alpha.get(i);
-                let e = pred.y0[row] - r[i];
+                let e = pred.y0[row] - ri;
                 self.resid[row] = w * e;
                 constant += w * e * e;
             }

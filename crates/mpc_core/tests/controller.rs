@@ -1,8 +1,10 @@
 //! Controller properties: closed-form optimum without constraints, soft bounds and slack,
 //! offset-free closed loop, in-place updates equal fresh solves, fallback, input validation.
+// Index loops over zones and heaters mirror the formulas these tests check against.
+#![allow(clippy::needless_range_loop)]
 use mpc_core::nalgebra::{DMatrix, DVector};
-use mpc_core::testmodel::{narx_state, narx_thermal};
 use mpc_core::settings::MpcSettingsBuilder;
+use mpc_core::testmodel::{narx_state, narx_thermal};
 use mpc_core::{
     output_disturbance, ConstraintSteps, Fallback, LinearMpc, MpcError, MpcSettings, MpcStatus, PerChannel, QpMethod,
     SolverSettings, StateSpace,
@@ -35,7 +37,15 @@ fn random_model(rng: &mut ChaCha8Rng, nx: usize, nu: usize, ny: usize, with_d: b
 }
 
 /// Predictions by plain forward simulation (independent of the condensing code).
-fn simulate(m: &StateSpace, x0: &[f64], u_prev: &[f64], du: &DVector<f64>, np: usize, nc: usize, dist: &[f64]) -> DVector<f64> {
+fn simulate(
+    m: &StateSpace,
+    x0: &[f64],
+    u_prev: &[f64],
+    du: &DVector<f64>,
+    np: usize,
+    nc: usize,
+    dist: &[f64],
+) -> DVector<f64> {
     let (nu, ny) = (m.nu(), m.ny());
     let mut x = DVector::from_column_slice(x0);
     let mut u = DVector::from_column_slice(u_prev);
@@ -54,15 +64,7 @@ fn simulate(m: &StateSpace, x0: &[f64], u_prev: &[f64], du: &DVector<f64>, np: u
 }
 
 fn unconstrained(np: usize, nc: usize, alpha: PerChannel, beta: PerChannel) -> MpcSettings {
-    bench()
-        .np(np)
-        .nc(nc)
-        .alpha(alpha)
-        .beta(beta)
-        .u_bounds(-1e9, 1e9)
-        .output_upper(false)
-        .build()
-        .unwrap()
+    bench().np(np).nc(nc).alpha(alpha).beta(beta).u_bounds(-1e9, 1e9).output_upper(false).build().unwrap()
 }
 
 #[test]
@@ -168,7 +170,10 @@ fn unreachable_bound_uses_slack_and_still_solves() {
     assert!(!sol.fallback);
     assert!(sol.max_slack > 1.0, "slack {}", sol.max_slack);
     // The slack equals the worst violation of the returned plan.
-    let worst = (0..15).flat_map(|k| (0..4).map(move |i| (k, i))).map(|(k, i)| sol.y_pred[(k, i)] - r[i]).fold(f64::MIN, f64::max);
+    let worst = (0..15)
+        .flat_map(|k| (0..4).map(move |i| (k, i)))
+        .map(|(k, i)| sol.y_pred[(k, i)] - r[i])
+        .fold(f64::MIN, f64::max);
     assert!((sol.max_slack - worst).abs() < 1e-5 * worst.abs().max(1.0), "{} vs {worst}", sol.max_slack);
     // Cooling as fast as possible: all heaters off.
     assert!(sol.u.iter().all(|v| *v < 1e-5), "u {:?}", sol.u);
@@ -205,7 +210,8 @@ fn screening_gives_the_full_problem_optimum() {
     let m = narx_thermal(5, 3, 21.0, 0.2);
     let r: Vec<f64> = (0..15).map(|i| 110.0 + 4.0 * i as f64).collect();
     for (np, nc, t_under) in [(30usize, 3usize, None), (20, 2, Some(5.0)), (12, 5, None)] {
-        let base = bench().np(np).nc(nc).t_over(0.5).t_under(t_under.map(PerChannel::Scalar)).du_max(Some(150.0.into()));
+        let base =
+            bench().np(np).nc(nc).t_over(0.5).t_under(t_under.map(PerChannel::Scalar)).du_max(Some(150.0.into()));
         let mut active_set = LinearMpc::new(base.clone().build().unwrap()).unwrap();
         let base = base.solver(clarabel());
         let mut screened = LinearMpc::new(base.clone().screening(true).build().unwrap()).unwrap();
@@ -251,7 +257,12 @@ fn in_place_updates_match_fresh_solver() {
         let b = LinearMpc::new(s.clone()).unwrap().step(&models[k % 2], &x0, &u, &r, None).unwrap();
         assert_eq!(a.status, MpcStatus::Solved);
         assert_eq!(a.solver_rebuilt, k == 0);
-        assert!((a.objective - b.objective).abs() <= 1e-7 * b.objective.abs().max(1.0), "{} vs {}", a.objective, b.objective);
+        assert!(
+            (a.objective - b.objective).abs() <= 1e-7 * b.objective.abs().max(1.0),
+            "{} vs {}",
+            a.objective,
+            b.objective
+        );
         // Same optimum. The plan is only as sharp as the objective is curved: heater combinations
         // that barely move any zone cost only beta * du^2, so u agrees to a fraction of a watt.
         for c in 0..15 {
@@ -268,7 +279,8 @@ fn failed_solve_falls_back_safely() {
     for (fb, want) in [(Fallback::HoldPrevious, vec![500.0, 100.0, 0.0, 250.0]), (Fallback::AllOff, vec![0.0; 4])] {
         // clarabel alone with one iteration; the active set with one step and no clarabel rescue.
         let only_clarabel = SolverSettings { max_iter: 1, ..clarabel() };
-        let only_active_set = SolverSettings { active_set_max_iter: 1, clarabel_on_failure: false, ..SolverSettings::criterion_bench() };
+        let only_active_set =
+            SolverSettings { active_set_max_iter: 1, clarabel_on_failure: false, ..SolverSettings::criterion_bench() };
         for solver in [only_clarabel, only_active_set] {
             let s = bench().np(10).nc(2).fallback(fb).solver(solver).build().unwrap();
             let mut mpc = LinearMpc::new(s).unwrap();
@@ -325,7 +337,12 @@ fn active_set_and_clarabel_agree_over_random_models_and_settings() {
             // clarabel stops at a 1e-8 duality gap; the active set is exact up to rounding, so
             // it may sit slightly lower, never higher.
             let rel = (a.objective - c.objective) / c.objective.abs().max(1.0);
-            assert!(rel.abs() < 1e-5 && rel < 1e-8, "case {case}: active set {} vs clarabel {} (rel {rel:e})", a.objective, c.objective);
+            assert!(
+                rel.abs() < 1e-5 && rel < 1e-8,
+                "case {case}: active set {} vs clarabel {} (rel {rel:e})",
+                a.objective,
+                c.objective
+            );
             for j in 0..nc {
                 for i in 0..nu {
                     assert!(a.u_sequence[(j, i)] >= -20.0 - 1e-9 && a.u_sequence[(j, i)] <= 20.0 + 1e-9);
@@ -393,14 +410,23 @@ fn invalid_input_gives_clear_errors() {
     let mut mm = m.clone();
     mm.b = DMatrix::zeros(16, 3);
     assert!(err_text(mpc.step(&mm, &x0, &u, &r, None)).contains("model matrix D has shape (4, 4), expected (4, 3)"));
-    assert!(StateSpace::new(DMatrix::zeros(2, 3), DMatrix::zeros(2, 1), DMatrix::zeros(1, 2), DMatrix::zeros(1, 1), DVector::zeros(2), DVector::zeros(1)).is_err());
+    assert!(StateSpace::new(
+        DMatrix::zeros(2, 3),
+        DMatrix::zeros(2, 1),
+        DMatrix::zeros(1, 2),
+        DMatrix::zeros(1, 1),
+        DVector::zeros(2),
+        DVector::zeros(1)
+    )
+    .is_err());
 
     // Settings.
     let e = err_text(bench().np(5).nc(6).build());
     assert!(e.contains("settings.nc = 6") && e.contains("np = 5"), "{e}");
     assert!(err_text(bench().alpha(-1.0).build()).contains("settings.alpha[0] = -1"));
     assert!(err_text(bench().beta(vec![0.1, -0.2]).build()).contains("settings.beta[1] = -0.2"));
-    assert!(err_text(bench().u_bounds(10.0, 5.0).build()).contains("settings.u_min[0] = 10; allowed: <= settings.u_max[0] = 5"));
+    assert!(err_text(bench().u_bounds(10.0, 5.0).build())
+        .contains("settings.u_min[0] = 10; allowed: <= settings.u_max[0] = 5"));
     assert!(err_text(bench().np(10).constraint_steps(vec![0, 3]).build()).contains("constraint_steps[0] = 0"));
     assert!(err_text(bench().np(10).constraint_steps(vec![4, 3]).build()).contains("strictly increasing"));
     assert!(err_text(bench().du_max(Some(0.0.into())).build()).contains("du_max[0] = 0"));
@@ -412,7 +438,14 @@ fn invalid_input_gives_clear_errors() {
 
 #[test]
 fn settings_round_trip_through_json() {
-    let s = bench().np(17).nc(4).beta(vec![0.1, 0.2]).du_max(Some(50.0.into())).constraint_steps(vec![1, 5, 17]).build().unwrap();
+    let s = bench()
+        .np(17)
+        .nc(4)
+        .beta(vec![0.1, 0.2])
+        .du_max(Some(50.0.into()))
+        .constraint_steps(vec![1, 5, 17])
+        .build()
+        .unwrap();
     let back = MpcSettings::from_json(&s.to_json()).unwrap();
     assert_eq!(s, back);
     assert_eq!(MpcSettings::from_json("{}").unwrap(), MpcSettings::default());
@@ -440,7 +473,16 @@ fn shipped_defaults_and_the_criterion_configuration() {
     let c = MpcSettings::criterion_bench();
     assert_eq!((c.np, c.nc, c.constraint_steps.clone()), (30, 3, ConstraintSteps::All));
     assert_eq!(c.solver.tol_feas, 1e-8);
-    assert_eq!(MpcSettings { np: 20, nc: 1, constraint_steps: ConstraintSteps::FirstQuarterLast, solver: d.solver.clone(), ..c }, d);
+    assert_eq!(
+        MpcSettings {
+            np: 20,
+            nc: 1,
+            constraint_steps: ConstraintSteps::FirstQuarterLast,
+            solver: d.solver.clone(),
+            ..c
+        },
+        d
+    );
     // JSON: the rule names, a list, and a clear refusal of null.
     let s = MpcSettings::from_json(r#"{"constraint_steps": "all"}"#).unwrap();
     assert_eq!(s.constrained_steps(), (1..=20).collect::<Vec<_>>());

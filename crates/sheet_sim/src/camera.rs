@@ -56,11 +56,34 @@ fn block_hash(key: u64, p: usize) -> u64 {
 #[allow(clippy::excessive_precision)] // published coefficients, kept verbatim
 /// Acklam's rational approximation of the standard normal quantile (|rel err| < 1.2e-9).
 fn norm_quantile(p: f64) -> f64 {
-    const A: [f64; 6] = [-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00];
-    const B: [f64; 5] = [-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02, 6.680131188771972e+01, -1.328068155288572e+01];
-    const C: [f64; 6] = [-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00, -2.549732539343734e+00, 4.374664141464968e+00, 2.938163982698783e+00];
+    const A: [f64; 6] = [
+        -3.969683028665376e+01,
+        2.209460984245205e+02,
+        -2.759285104469687e+02,
+        1.383577518672690e+02,
+        -3.066479806614716e+01,
+        2.506628277459239e+00,
+    ];
+    const B: [f64; 5] = [
+        -5.447609879822406e+01,
+        1.615858368580409e+02,
+        -1.556989798598866e+02,
+        6.680131188771972e+01,
+        -1.328068155288572e+01,
+    ];
+    const C: [f64; 6] = [
+        -7.784894002430293e-03,
+        -3.223964580411365e-01,
+        -2.400758277161838e+00,
+        -2.549732539343734e+00,
+        4.374664141464968e+00,
+        2.938163982698783e+00,
+    ];
     const D: [f64; 4] = [7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00];
-    let tail = |q: f64| (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5]) / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0);
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
     if p < 0.02425 {
         tail((-2.0 * p.ln()).sqrt())
     } else if p > 1.0 - 0.02425 {
@@ -68,7 +91,8 @@ fn norm_quantile(p: f64) -> f64 {
     } else {
         let q = p - 0.5;
         let r = q * q;
-        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
     }
 }
 
@@ -132,8 +156,10 @@ pub fn rois_from_config(cfg: &PlantConfig) -> Result<Vec<Roi>> {
             let cy = (zr as f64 + 0.5) / z.rows as f64;
             let hx = 0.5 * z.roi_fraction_x / z.cols as f64;
             let hy = 0.5 * z.roi_fraction_y / z.rows as f64;
-            let (col0, col1) = centre_range(c.sheet_left_px + px_w * (cx - hx), c.sheet_left_px + px_w * (cx + hx), c.width_px);
-            let (row0, row1) = centre_range(c.sheet_top_px + px_h * (cy - hy), c.sheet_top_px + px_h * (cy + hy), c.height_px);
+            let (col0, col1) =
+                centre_range(c.sheet_left_px + px_w * (cx - hx), c.sheet_left_px + px_w * (cx + hx), c.width_px);
+            let (row0, row1) =
+                centre_range(c.sheet_top_px + px_h * (cy - hy), c.sheet_top_px + px_h * (cy + hy), c.height_px);
             if col1 <= col0 || row1 <= row0 {
                 return Err(invalid(
                     "zones.roi_fraction_x/y",
@@ -217,14 +243,29 @@ impl Camera {
     /// Pixels come in aligned blocks of 4 sharing one 64-bit hash (16 bits each).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn row_counts(&self, ts: &[i64], key: u64, r: usize, c0: usize, c1: usize, row_buf: &mut RowBuf, mut sink: impl FnMut(u16)) {
+    fn row_counts(
+        &self,
+        ts: &[i64],
+        key: u64,
+        r: usize,
+        c0: usize,
+        c1: usize,
+        row_buf: &mut RowBuf,
+        mut sink: impl FnMut(u16),
+    ) {
         let rb = self.row_base[r];
         let bg = self.n_elem;
         // Consecutive frame rows usually see the same sheet row: gather its temperatures once.
         if row_buf.key != (rb, c0, c1) {
             row_buf.key = (rb, c0, c1);
             row_buf.vals.clear();
-            row_buf.vals.extend(self.col_ix[c0..c1].iter().map(|&ix| if rb == BACKGROUND || ix == BACKGROUND { ts[bg] } else { ts[(rb + ix) as usize] }));
+            row_buf.vals.extend(self.col_ix[c0..c1].iter().map(|&ix| {
+                if rb == BACKGROUND || ix == BACKGROUND {
+                    ts[bg]
+                } else {
+                    ts[(rb + ix) as usize]
+                }
+            }));
         }
         let row_buf = &row_buf.vals;
         let noise: &[i32; NOISE_LEN] = self.noise_counts.as_slice().try_into().expect("noise table length");
@@ -269,13 +310,28 @@ impl Camera {
     /// the same sum.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn row_sum(&self, ts: &[i64], key: u64, r: usize, c0: usize, c1: usize, row_buf: &mut RowBuf, hashes: &mut Vec<u64>) -> u64 {
+    fn row_sum(
+        &self,
+        ts: &[i64],
+        key: u64,
+        r: usize,
+        c0: usize,
+        c1: usize,
+        row_buf: &mut RowBuf,
+        hashes: &mut Vec<u64>,
+    ) -> u64 {
         let rb = self.row_base[r];
         let bg = self.n_elem;
         if row_buf.key != (rb, c0, c1) {
             row_buf.key = (rb, c0, c1);
             row_buf.vals.clear();
-            row_buf.vals.extend(self.col_ix[c0..c1].iter().map(|&ix| if rb == BACKGROUND || ix == BACKGROUND { ts[bg] } else { ts[(rb + ix) as usize] }));
+            row_buf.vals.extend(self.col_ix[c0..c1].iter().map(|&ix| {
+                if rb == BACKGROUND || ix == BACKGROUND {
+                    ts[bg]
+                } else {
+                    ts[(rb + ix) as usize]
+                }
+            }));
         }
         let vals = &row_buf.vals[..];
         let p0 = r * self.width + c0;
@@ -319,7 +375,11 @@ impl Camera {
     pub fn zone_means_fast(&self, sheet_k: &[f64], seed: u64, frame: u64, out: &mut [f64]) {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512dq") && std::arch::is_x86_feature_detected!("avx512vl") && std::arch::is_x86_feature_detected!("avx512bw") {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+                && std::arch::is_x86_feature_detected!("avx512bw")
+            {
                 // SAFETY: the CPU supports these AVX-512 subsets (checked above).
                 unsafe { self.zone_means_avx512(sheet_k, seed, frame, out) };
                 return;
@@ -395,7 +455,11 @@ fn counts_mean_to_c(sum: u64, n: usize, kelvin_per_count: f64) -> f64 {
 /// transport would carry them).
 pub fn zone_means(frame: &[u16], height: usize, width: usize, rois: &[Roi], kelvin_per_count: f64) -> Result<Vec<f64>> {
     if height == 0 || width == 0 || frame.len() != height * width {
-        return Err(invalid("frame", format!("{} pixels for {height} x {width}", frame.len()), "non-empty height x width array"));
+        return Err(invalid(
+            "frame",
+            format!("{} pixels for {height} x {width}", frame.len()),
+            "non-empty height x width array",
+        ));
     }
     if !(kelvin_per_count.is_finite() && kelvin_per_count > 0.0) {
         return Err(invalid("kelvin_per_count", kelvin_per_count, "finite value > 0"));

@@ -187,7 +187,13 @@ impl Default for EnvironmentConfig {
 
 impl Default for SagConfig {
     fn default() -> Self {
-        SagConfig { enabled: false, max_m: 0.03, glass_transition_c: 80.0, softening_scale_k: 40.0, exact_view_factors: false }
+        SagConfig {
+            enabled: false,
+            max_m: 0.03,
+            glass_transition_c: 80.0,
+            softening_scale_k: 40.0,
+            exact_view_factors: false,
+        }
     }
 }
 

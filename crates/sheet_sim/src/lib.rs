@@ -1,5 +1,5 @@
 //! sheet_sim: radiation/conduction/convection model of a thermoplastic sheet heated by an IR
-//! heater bank (DESIGN.md section 2), with an A35-like radiometric camera.
+//! heater bank (`docs/design.md`, physics), with an A35-like radiometric camera.
 pub mod camera;
 pub mod config;
 pub mod error;

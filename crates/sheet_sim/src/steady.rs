@@ -18,16 +18,16 @@ pub struct SteadyState {
 fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut DVector<f64>) -> Result<usize> {
     let n = sim.n_elements();
     let nh = sim.n_heaters();
-    let (nx, ny) = (sim.geo.nx, sim.geo.ny);
-    let cfg = &sim.cfg;
+    let (nx, ny) = (sim.geometry().nx, sim.geometry().ny);
+    let cfg = sim.config();
     let s = &cfg.sheet;
-    let a_i = sim.geo.dx * sim.geo.dy;
-    let cx = s.conductivity_w_mk * s.thickness_m * sim.geo.dy / sim.geo.dx;
-    let cy = s.conductivity_w_mk * s.thickness_m * sim.geo.dx / sim.geo.dy;
+    let a_i = sim.geometry().dx * sim.geometry().dy;
+    let cx = s.conductivity_w_mk * s.thickness_m * sim.geometry().dy / sim.geometry().dx;
+    let cy = s.conductivity_w_mk * s.thickness_m * sim.geometry().dx / sim.geometry().dy;
     let h_a = (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i;
     let ta = cfg.ambient_k();
     let ta4 = ta.powi(4);
-    let zw = sim.camera.zone_weights();
+    let zw = sim.camera().zone_weights();
     let m = n + nh;
     let residual = |x: &DVector<f64>, r: &mut DVector<f64>, jac: Option<&mut DMatrix<f64>>| {
         let mut jac = jac;
@@ -119,12 +119,20 @@ pub fn steady_state(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<SteadyStat
     let n = sim.n_elements();
     let nh = sim.n_heaters();
     if sim.n_zones() != nh {
-        return Err(invalid("zones.rows*zones.cols", sim.n_zones(), format!("= n_heaters = {nh} for the steady-state inverse")));
+        return Err(invalid(
+            "zones.rows*zones.cols",
+            sim.n_zones(),
+            format!("= n_heaters = {nh} for the steady-state inverse"),
+        ));
     }
     check_len("zone_refs_c", zone_refs_c.len(), nh)?;
     for (z, &v) in zone_refs_c.iter().enumerate() {
         if !(v.is_finite() && v > cfg.environment.ambient_c && v < 2000.0) {
-            return Err(invalid(&format!("zone_refs_c[{z}]"), v, format!("finite value in ({}, 2000) C", cfg.environment.ambient_c)));
+            return Err(invalid(
+                &format!("zone_refs_c[{z}]"),
+                v,
+                format!("finite value in ({}, 2000) C", cfg.environment.ambient_c),
+            ));
         }
     }
     let refs_k: Vec<f64> = zone_refs_c.iter().map(|v| v + KELVIN).collect();
@@ -132,8 +140,8 @@ pub fn steady_state(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<SteadyStat
     let mut x = DVector::zeros(n + nh);
     let (zr, zc) = (cfg.zones.rows, cfg.zones.cols);
     for i in 0..n {
-        let (ix, iy) = (i % sim.geo.nx, i / sim.geo.nx);
-        let z = (iy * zr / sim.geo.ny) * zc + ix * zc / sim.geo.nx;
+        let (ix, iy) = (i % sim.geometry().nx, i / sim.geometry().nx);
+        let z = (iy * zr / sim.geometry().ny) * zc + ix * zc / sim.geometry().nx;
         x[i] = refs_k[z];
     }
     for h in 0..nh {
@@ -141,7 +149,7 @@ pub fn steady_state(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<SteadyStat
     }
     let mut iters = 0;
     let mut s_prev = f64::NAN;
-    let mut cp = sim.coupling.clone();
+    let mut cp = sim.coupling().clone();
     for _ in 0..60 {
         iters += solve_fixed_coupling(&sim, &cp, &refs_k, &mut x)?;
         if !cfg.sag.enabled {
@@ -153,12 +161,13 @@ pub fn steady_state(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<SteadyStat
             break;
         }
         s_prev = s;
-        cp = Coupling::new(cfg, &sim.geo, s);
+        cp = Coupling::new(cfg, sim.geometry(), s);
     }
     let h = &cfg.heaters;
     let ta = cfg.ambient_k();
     let heater_k: Vec<f64> = (0..nh).map(|i| x[n + i]).collect();
-    let powers_w = heater_k.iter().map(|&th| h.loss_rad_w_k4 * (th.powi(4) - ta.powi(4)) + h.loss_lin_w_k * (th - ta)).collect();
+    let powers_w =
+        heater_k.iter().map(|&th| h.loss_rad_w_k4 * (th.powi(4) - ta.powi(4)) + h.loss_lin_w_k * (th - ta)).collect();
     Ok(SteadyState { powers_w, sheet_k: x.rows(0, n).iter().copied().collect(), heater_k, newton_iterations: iters })
 }
 
@@ -174,7 +183,11 @@ pub fn steady_state_powers(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<Vec
         .map(|(h, p)| format!("heater {h}: {p:.1} W"))
         .collect();
     if !bad.is_empty() {
-        return Err(invalid("zone_refs_c", format!("{zone_refs_c:?}"), format!("a map reachable with powers in [0, {pmax}] W; needs {}", bad.join(", "))));
+        return Err(invalid(
+            "zone_refs_c",
+            format!("{zone_refs_c:?}"),
+            format!("a map reachable with powers in [0, {pmax}] W; needs {}", bad.join(", ")),
+        ));
     }
     Ok(ss.powers_w)
 }

@@ -25,13 +25,13 @@ fn sag_moves_the_sheet_away_and_lowers_absorbed_power() {
     let mut cfg = PlantConfig::default();
     cfg.sag.enabled = true;
     let mut sim = Simulator::new(cfg.clone(), 0).unwrap();
-    let flat_sum: f64 = sim.coupling.f.iter().sum();
+    let flat_sum: f64 = sim.coupling().f.iter().sum();
     let t = vec![273.15 + 160.0; sim.n_elements()];
     sim.set_state(&t, &[700.0; 15]).unwrap();
     let s = sim.sag_amplitude_m();
     let expect = cfg.sag.max_m * (1.0 - (-(160.0 - cfg.sag.glass_transition_c) / cfg.sag.softening_scale_k).exp());
     assert!((s - expect).abs() < 1e-15);
-    let sag_sum: f64 = sim.coupling.f.iter().sum();
+    let sag_sum: f64 = sim.coupling().f.iter().sum();
     assert!(sag_sum < flat_sum);
     // Below the glass transition there is no sag at all.
     let t = vec![273.15 + 70.0; sim.n_elements()];
@@ -58,7 +58,7 @@ fn sixteen_by_fifteen_bank_on_a_large_sheet() {
     let mut sim = Simulator::new(cfg.clone(), 1).unwrap();
     assert_eq!((sim.n_heaters(), sim.n_zones()), (240, 240));
     // Heater index = row * cols + col: heater 15 is the first of row 1, one pitch further in y.
-    let (h0, h15) = (sim.geo.heaters[0], sim.geo.heaters[15]);
+    let (h0, h15) = (sim.geometry().heaters[0], sim.geometry().heaters[15]);
     assert!((h15.y0 - h0.y0 - 0.1).abs() < 1e-12 && (h15.x0 - h0.x0).abs() < 1e-12);
     let mut p = vec![0.0; 240];
     p[7 * 15 + 7] = 500.0;

@@ -43,7 +43,7 @@ fn full_energy_balance_closes() {
         cfg.sag.enabled = sag;
         let mut sim = Simulator::new(cfg, 0).unwrap();
         let e0 = sheet_energy(&sim);
-        let h0: f64 = sim.heater_k().iter().sum::<f64>() * sim.cfg.heaters.heat_capacity_j_k;
+        let h0: f64 = sim.heater_k().iter().sum::<f64>() * sim.config().heaters.heat_capacity_j_k;
         let mut s = 7u64;
         for _ in 0..40 {
             let p: Vec<f64> = (0..15).map(|_| 500.0 * lcg(&mut s)).collect();
@@ -55,7 +55,7 @@ fn full_energy_balance_closes() {
         let net = l.sheet_radiation + l.sheet_convection + l.sheet_loss + l.sheet_conduction;
         assert!(stored > 1e5, "sheet barely heated: {stored} J");
         assert!(((stored - net) / stored).abs() < 1e-6, "sag {sag}: stored {stored} vs in-out {net}");
-        let h_stored = sim.heater_k().iter().sum::<f64>() * sim.cfg.heaters.heat_capacity_j_k - h0;
+        let h_stored = sim.heater_k().iter().sum::<f64>() * sim.config().heaters.heat_capacity_j_k - h0;
         let h_net = l.heater_power + l.heater_loss;
         assert!(((h_stored - h_net) / h_stored).abs() < 1e-6, "heaters: {h_stored} vs {h_net}");
         if sag {
@@ -78,12 +78,15 @@ fn sinusoidal_perturbation_decays_at_discrete_laplacian_rate() {
     let (dx, dy) = (cfg.sheet.length_x_m / nx as f64, cfg.sheet.width_y_m / ny as f64);
     let (m, n) = (5.0, 3.0);
     let shape: Vec<f64> = (0..nx * ny)
-        .map(|i| (PI * m * ((i % nx) as f64 + 0.5) / nx as f64).cos() * (PI * n * ((i / nx) as f64 + 0.5) / ny as f64).cos())
+        .map(|i| {
+            (PI * m * ((i % nx) as f64 + 0.5) / nx as f64).cos() * (PI * n * ((i / nx) as f64 + 0.5) / ny as f64).cos()
+        })
         .collect();
     let t0: Vec<f64> = shape.iter().map(|s| 400.0 + 10.0 * s).collect();
     sim.set_state(&t0, &[300.0; 15]).unwrap();
     let kappa = cfg.sheet.conductivity_w_mk / (cfg.sheet.density_kg_m3 * cfg.sheet.specific_heat_j_kgk);
-    let lam = (2.0 - 2.0 * (PI * m / nx as f64).cos()) / (dx * dx) + (2.0 - 2.0 * (PI * n / ny as f64).cos()) / (dy * dy);
+    let lam =
+        (2.0 - 2.0 * (PI * m / nx as f64).cos()) / (dx * dx) + (2.0 - 2.0 * (PI * n / ny as f64).cos()) / (dy * dy);
     let t_end = 1.0 / (kappa * lam); // one e-folding
     sim.advance(t_end).unwrap();
     let norm: f64 = shape.iter().map(|s| s * s).sum();
@@ -138,7 +141,7 @@ fn heater_transients_match_ceramicx_curve() {
 #[test]
 fn dt_above_stability_limit_is_an_error() {
     let sim = Simulator::new(PlantConfig::default(), 0).unwrap();
-    let limit = sim.dt_limit;
+    let limit = sim.stability_limit_s();
     assert!(limit > 1.0 && limit < 1e3);
     let mut cfg = PlantConfig::default();
     cfg.solver.dt_s = limit * 1.01;
@@ -152,7 +155,7 @@ fn dt_above_stability_limit_is_an_error() {
     let mut sim = Simulator::new(cfg, 0).unwrap();
     sim.apply(&[500.0; 15]).unwrap();
     sim.advance(3000.0).unwrap();
-    let tmax = heater_steady_k(&sim.cfg, 500.0);
+    let tmax = heater_steady_k(sim.config(), 500.0);
     assert!(sim.heater_k().iter().all(|&t| (t - tmax).abs() < 0.5));
     assert!(sim.sheet_k().iter().all(|&t| t > 290.0 && t < tmax));
 }
@@ -173,7 +176,7 @@ fn camera_uniform_field_and_noise() {
     let mut sim = Simulator::new(cfg, 3).unwrap();
     sim.set_state(&vec![t; sim.n_elements()], &[300.0; 15]).unwrap();
     let f = sim.read_frame();
-    let roi = sim.camera.rois[7];
+    let roi = sim.camera().rois[7];
     let vals: Vec<f64> = (roi.row0..roi.row1)
         .flat_map(|r| (roi.col0..roi.col1).map(move |c| (r, c)))
         .map(|(r, c)| f[r * 320 + c] as f64 * 0.04)

@@ -18,8 +18,16 @@ fn bits(v: &[f64]) -> Vec<u64> {
 
 fn state(sim: &Simulator) -> (Vec<u64>, Vec<u64>, Vec<u64>, u64, u64, u64) {
     let l = sim.ledger();
-    let ledger = [l.sheet_radiation, l.sheet_convection, l.sheet_loss, l.sheet_conduction, l.heater_power, l.heater_loss];
-    (bits(sim.sheet_k()), bits(sim.heater_k()), bits(&ledger), sim.time_s().to_bits(), sim.frame_index(), sim.sag_amplitude_m().to_bits())
+    let ledger =
+        [l.sheet_radiation, l.sheet_convection, l.sheet_loss, l.sheet_conduction, l.heater_power, l.heater_loss];
+    (
+        bits(sim.sheet_k()),
+        bits(sim.heater_k()),
+        bits(&ledger),
+        sim.time_s().to_bits(),
+        sim.frame_index(),
+        sim.sag_amplitude_m().to_bits(),
+    )
 }
 
 fn check(cfg: PlantConfig, n: usize, ts: f64, hot: bool) {

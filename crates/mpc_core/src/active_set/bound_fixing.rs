@@ -213,9 +213,13 @@ impl BoundFixingSolver {
     /// of the rows active when it did. Returns false when there is none to free.
     fn release_blocking(&mut self, qp: &DenseQp) -> bool {
         let Some(blocking) = self.inner.blocking else { return false };
-        let rows = std::iter::once(blocking)
-            .chain(self.inner.active_set().map(|(c, _)| c))
-            .filter_map(|c| if let Constraint::Row(r) = c { Some(r) } else { None });
+        let rows = std::iter::once(blocking).chain(self.inner.active_set().map(|(c, _)| c)).filter_map(|c| {
+            if let Constraint::Row(r) = c {
+                Some(r)
+            } else {
+                None
+            }
+        });
         let mut released = false;
         for row in rows {
             let a = qp.at.column(row);

@@ -1,8 +1,20 @@
 //! The factorization of the dual method: Cholesky H = L L' with J = L^-T formed in place, and
 //! the Givens-rotation updates of J and R when a constraint joins or leaves the active set.
 //!
-//! Why hand-written and not nalgebra's `Cholesky` / `GivensRotation`: see the note at the end
-//! of this header (measured by the ignored test `factorization::tests::timing_vs_nalgebra`).
+//! Why hand-written and not nalgebra's `Cholesky` / `GivensRotation` (measured on a shared
+//! 2-core machine under load, two runs, by the ignored test `tests::timing_vs_nalgebra`:
+//! `cargo test -p mpc_core --release --lib timing_vs_nalgebra -- --ignored --nocapture`):
+//! - Cholesky + J = L^-T: the hand-written factor works in the solver's buffers and inverts L
+//!   column by column from the diagonal down (skipping the known zeros); nalgebra's
+//!   `Cholesky::new` + `solve_lower_triangular_mut` on the identity took 1.15-1.3x as long at
+//!   n = 30 (the shipped QP), 1.2-1.4x at n = 60 (the criterion QP) and 1.3-2.0x at n = 480
+//!   (large bank): kept.
+//! - Givens: nalgebra's `GivensRotation::cancel_y` + `rotate_rows` was as fast or faster
+//!   (0.6-0.8x the time at n = 30 and 60, 0.94-1.0x at n = 480), because `f64::hypot` (overflow
+//!   safe) costs more than its plain sqrt(a^2 + b^2). It is still hand-written because the
+//!   switch changes the rounding (and the sign convention of R's diagonal) of every solve on
+//!   the default path, whose closed-loop results must stay bit-identical; the rotations are a
+//!   small share of a step (one add is n - q rotations of O(n) each, against the O(n^3) factor).
 use nalgebra::DMatrix;
 
 use super::dual::ActiveSetSolver;
@@ -149,5 +161,115 @@ impl ActiveSetSolver {
         let f = self.flag(c);
         self.is_active[f] = false;
         self.mult.remove(l);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::linalg::givens::GivensRotation;
+    use nalgebra::{Cholesky, DVector, Vector2};
+    use std::time::Instant;
+
+    /// An SPD matrix like the MPC Hessians (dense, diagonally weighted).
+    fn spd(n: usize) -> DMatrix<f64> {
+        let f = DMatrix::from_fn(n + 3, n, |i, j| ((i * 7 + j * 13) % 17) as f64 / 17.0 - 0.4);
+        f.transpose() * f + DMatrix::identity(n, n) * 1e-2
+    }
+
+    /// nalgebra's equivalent of `factor`: Cholesky, then J = L^-T by a triangular solve.
+    fn factor_nalgebra(h: &DMatrix<f64>, buf: &mut DMatrix<f64>, j: &mut DMatrix<f64>) -> bool {
+        buf.copy_from(h);
+        let Some(chol) = Cholesky::new(std::mem::take(buf)) else { return false };
+        let l = chol.unpack();
+        j.fill_with_identity();
+        let ok = l.solve_lower_triangular_mut(j);
+        j.transpose_mut();
+        *buf = l;
+        ok
+    }
+
+    /// Both factorizations give the same J up to rounding.
+    #[test]
+    fn factor_matches_nalgebra() {
+        for n in [1, 5, 30, 61] {
+            let h = spd(n);
+            let mut s = ActiveSetSolver { j: DMatrix::zeros(n, n), r: DMatrix::zeros(n, n), ..Default::default() };
+            assert!(s.factor(&h));
+            let (mut buf, mut j) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n));
+            assert!(factor_nalgebra(&h, &mut buf, &mut j));
+            assert!((&s.j - &j).amax() < 1e-9 * j.amax(), "n = {n}");
+            // J' H J = I.
+            let e = s.j.transpose() * &h * &s.j - DMatrix::identity(n, n);
+            assert!(e.amax() < 1e-9, "n = {n}");
+        }
+    }
+
+    /// Timing of the hand-written factorization and Givens updates against nalgebra's, at the
+    /// sizes of the shipped (n = 30), criterion (n = 60) and large-bank (n = 480) QPs:
+    /// `cargo test -p mpc_core --release --lib timing_vs_nalgebra -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "timing, run by hand"]
+    fn timing_vs_nalgebra() {
+        for n in [30usize, 60, 480] {
+            let reps = (2_000_000 / (n * n * n / 10 + 1)).clamp(3, 20_000);
+            let h = spd(n);
+            let mut s = ActiveSetSolver { j: DMatrix::zeros(n, n), r: DMatrix::zeros(n, n), ..Default::default() };
+            let t = Instant::now();
+            for _ in 0..reps {
+                assert!(s.factor(std::hint::black_box(&h)));
+            }
+            let ours = t.elapsed().as_secs_f64() / reps as f64;
+            let (mut buf, mut j) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n));
+            let t = Instant::now();
+            for _ in 0..reps {
+                assert!(factor_nalgebra(std::hint::black_box(&h), &mut buf, &mut j));
+            }
+            let theirs = t.elapsed().as_secs_f64() / reps as f64;
+            // Givens: zero d[1..] into J by n - 1 column rotations (one `add` with q = 0).
+            let d0 = DVector::from_fn(n, |i, _| 1.0 + (i % 5) as f64);
+            let greps = (20_000_000 / (n * n + 1)).clamp(10, 100_000);
+            let mut jm = s.j.clone();
+            let mut d = d0.clone();
+            let t = Instant::now();
+            for _ in 0..greps {
+                d.copy_from(&d0);
+                for k in (1..n).rev() {
+                    let (cs, sn, hh) = givens(d[k - 1], d[k]);
+                    if sn != 0.0 {
+                        let (x, y) = two_columns(&mut jm, k - 1, k);
+                        rotate(x, y, cs, sn);
+                    }
+                    d[k - 1] = hh;
+                    d[k] = 0.0;
+                }
+            }
+            let g_ours = t.elapsed().as_secs_f64() / greps as f64;
+            std::hint::black_box(&jm);
+            let mut jm = s.j.clone();
+            let t = Instant::now();
+            for _ in 0..greps {
+                d.copy_from(&d0);
+                for k in (1..n).rev() {
+                    if let Some((rot, r)) = GivensRotation::cancel_y(&Vector2::new(d[k - 1], d[k])) {
+                        // J <- J G' on columns (k-1, k): the same update as `rotate`.
+                        rot.inverse().rotate_rows(&mut jm.fixed_columns_mut::<2>(k - 1));
+                        d[k - 1] = r;
+                        d[k] = 0.0;
+                    }
+                }
+            }
+            let g_theirs = t.elapsed().as_secs_f64() / greps as f64;
+            std::hint::black_box(&jm);
+            println!(
+                "n = {n}: factor hand-written {:.1} us, nalgebra {:.1} us ({:.2}x); givens add hand-written {:.2} us, nalgebra {:.2} us ({:.2}x)",
+                ours * 1e6,
+                theirs * 1e6,
+                theirs / ours,
+                g_ours * 1e6,
+                g_theirs * 1e6,
+                g_theirs / g_ours
+            );
+        }
     }
 }

@@ -74,8 +74,9 @@ impl DenseQp {
     /// NumericalError for non-finite data (NaN bounds), Infeasible for lb > ub or a bound no
     /// finite value meets (lb = +inf, ub = -inf).
     pub fn check(&self) -> Result<(), ActiveSetStatus> {
-        let finite = self.h.iter().chain(self.g.iter()).chain(self.at.iter()).chain(self.b.iter()).all(|v| v.is_finite())
-            && self.lb.iter().chain(self.ub.iter()).all(|v| !v.is_nan());
+        let finite =
+            self.h.iter().chain(self.g.iter()).chain(self.at.iter()).chain(self.b.iter()).all(|v| v.is_finite())
+                && self.lb.iter().chain(self.ub.iter()).all(|v| !v.is_nan());
         if !finite {
             return Err(ActiveSetStatus::NumericalError);
         }

@@ -76,7 +76,7 @@ impl ActiveSetBackend {
 
         // g - H c (c = u_base on block 0; H has no du-slack cross terms), before H is overwritten.
         q.g.copy_from(&d.obj.g);
-        let ub = DVector::from_column_slice(&d.u_base);
+        let ub = DVector::from_column_slice(d.u_base);
         q.g.rows_mut(0, ndu).gemv(-1.0, &d.obj.h.view((0, 0), (ndu, nu)), &ub, 1.0);
         // Difference blocks in ascending order: block j+1 is still the original when j reads it.
         q.h.copy_from(&d.obj.h);

@@ -207,22 +207,23 @@ impl ClarabelBackend {
     }
 
     fn clarabel_settings(sv: &SolverSettings) -> DefaultSettings<f64> {
-        let mut cs = DefaultSettings::<f64>::default();
-        cs.max_iter = sv.max_iter;
-        cs.time_limit = sv.time_limit_s.unwrap_or(f64::INFINITY);
-        cs.tol_gap_abs = sv.tol_gap_abs;
-        cs.tol_gap_rel = sv.tol_gap_rel;
-        cs.tol_feas = sv.tol_feas;
-        cs.verbose = sv.verbose;
-        cs.equilibrate_enable = sv.equilibrate;
-        cs.iterative_refinement_enable = sv.iterative_refinement;
-        cs.direct_solve_method = sv.direct_solve_method.clone();
-        cs.static_regularization_constant = sv.static_regularization_constant;
-        cs.max_threads = sv.max_threads;
-        // In-place data updates need the problem structure untouched.
-        cs.presolve_enable = false;
-        cs.input_sparse_dropzeros = false;
-        cs
+        DefaultSettings::<f64> {
+            max_iter: sv.max_iter,
+            time_limit: sv.time_limit_s.unwrap_or(f64::INFINITY),
+            tol_gap_abs: sv.tol_gap_abs,
+            tol_gap_rel: sv.tol_gap_rel,
+            tol_feas: sv.tol_feas,
+            verbose: sv.verbose,
+            equilibrate_enable: sv.equilibrate,
+            iterative_refinement_enable: sv.iterative_refinement,
+            direct_solve_method: sv.direct_solve_method.clone(),
+            static_regularization_constant: sv.static_regularization_constant,
+            max_threads: sv.max_threads,
+            // In-place data updates need the problem structure untouched.
+            presolve_enable: false,
+            input_sparse_dropzeros: false,
+            ..DefaultSettings::default()
+        }
     }
 
     /// Builds a new solver or updates the existing one. Returns (ok, rebuilt).
@@ -247,7 +248,14 @@ impl ClarabelBackend {
         let a = CscMatrix::new(m, n, self.a_colptr.clone(), self.a_rowval.clone(), self.a_nzval.clone());
         let cones = [SupportedConeT::NonnegativeConeT(m)];
         self.setups += 1;
-        match DefaultSolver::new(&p, d.obj.g.as_slice(), &a, &self.b, &cones, Self::clarabel_settings(&d.settings.solver)) {
+        match DefaultSolver::new(
+            &p,
+            d.obj.g.as_slice(),
+            &a,
+            &self.b,
+            &cones,
+            Self::clarabel_settings(&d.settings.solver),
+        ) {
             Ok(s) => {
                 self.solver = Some(s);
                 self.layout = Some(lay.clone());

@@ -126,10 +126,7 @@ pub(crate) struct SolveStats {
 
 impl std::fmt::Debug for LinearMpc {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("LinearMpc")
-            .field("settings", &self.settings)
-            .field("setups", &self.clarabel.setups())
-            .finish()
+        f.debug_struct("LinearMpc").field("settings", &self.settings).field("setups", &self.clarabel.setups()).finish()
     }
 }
 
@@ -231,13 +228,8 @@ impl LinearMpc {
         disturbance: Option<&[f64]>,
     ) -> Result<CondensedQp, MpcError> {
         let lay = self.prepare(model, x0, u_prev, reference, disturbance)?;
-        let data = StepData {
-            settings: &self.settings,
-            pred: &self.pred,
-            obj: &self.obj,
-            u_base: &self.u_base,
-            reference,
-        };
+        let data =
+            StepData { settings: &self.settings, pred: &self.pred, obj: &self.obj, u_base: &self.u_base, reference };
         self.clarabel.fill_constraints(&data, &lay);
         let (a, b) = self.clarabel.dense_constraints(&lay);
         Ok(CondensedQp {
@@ -275,13 +267,8 @@ impl LinearMpc {
         let mut stats = SolveStats::default();
         let mut qp_method = self.settings.solver.method;
         let mut have_z = false;
-        let data = StepData {
-            settings: &self.settings,
-            pred: &self.pred,
-            obj: &self.obj,
-            u_base: &self.u_base,
-            reference,
-        };
+        let data =
+            StepData { settings: &self.settings, pred: &self.pred, obj: &self.obj, u_base: &self.u_base, reference };
         if qp_method == QpMethod::ActiveSet {
             have_z = self.active_set.solve(&data, &lay, &mut stats, &mut self.z_buf);
             if !have_z && self.settings.solver.clarabel_on_failure {
@@ -385,7 +372,12 @@ impl LinearMpc {
 
 /// Output-disturbance estimate d = y_measured - (C x + D u + f): the offset the model misses now,
 /// held over the horizon for offset-free tracking.
-pub fn output_disturbance(model: &StateSpace, x: &[f64], u: &[f64], y_measured: &[f64]) -> Result<DVector<f64>, MpcError> {
+pub fn output_disturbance(
+    model: &StateSpace,
+    x: &[f64],
+    u: &[f64],
+    y_measured: &[f64],
+) -> Result<DVector<f64>, MpcError> {
     model.validate()?;
     for (name, v, n) in [("x", x, model.nx()), ("u", u, model.nu()), ("y_measured", y_measured, model.ny())] {
         if v.len() != n {

@@ -170,11 +170,7 @@ impl MpcSettings {
         for i in 0..n_lo.max(n_hi) {
             let (lo, hi) = (self.u_min.get(i.min(n_lo - 1)), self.u_max.get(i.min(n_hi - 1)));
             if lo > hi {
-                return Err(MpcError::setting(
-                    format!("u_min[{i}]"),
-                    lo,
-                    format!("<= settings.u_max[{i}] = {hi}"),
-                ));
+                return Err(MpcError::setting(format!("u_min[{i}]"), lo, format!("<= settings.u_max[{i}] = {hi}")));
             }
         }
         self.constraint_steps.validate(self.np)?;
@@ -216,7 +212,7 @@ impl MpcSettings {
             ));
         }
         let reg = sv.static_regularization_constant;
-        if !reg.is_finite() || reg < 0.0 || reg >= 1.0 {
+        if !reg.is_finite() || !(0.0..1.0).contains(&reg) {
             return Err(MpcError::setting("solver.static_regularization_constant", reg, "a number in [0, 1)"));
         }
         for (name, v) in [("tol_gap_abs", sv.tol_gap_abs), ("tol_gap_rel", sv.tol_gap_rel), ("tol_feas", sv.tol_feas)] {

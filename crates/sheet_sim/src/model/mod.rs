@@ -1,0 +1,257 @@
+//! The sheet + heater bank model of `docs/design.md` (physics), integrated by explicit Euler with
+//! a fixed internal step checked against a Gershgorin bound of the linearised dynamics.
+//!
+//! Files by role: `geometry.rs`, `coupling.rs` (view factors and radiative coefficients),
+//! `sag.rs` (sag amplitude and the view-factor table), `stepping.rs` (stability limit, the Euler
+//! step and its SIMD dispatch) and `pipeline.rs` (`run_sequence`). The `Simulator` keeps its
+//! configuration and everything derived from it private: read them through the accessors.
+use crate::camera::Camera;
+use crate::config::PlantConfig;
+use crate::error::{check_len, invalid, Result};
+
+mod coupling;
+mod geometry;
+mod pipeline;
+mod sag;
+mod stepping;
+
+pub use coupling::Coupling;
+pub use geometry::Geometry;
+pub use sag::{sag_amplitude, SagTable, SAG_CHEB_DEGREE};
+pub use stepping::{heater_steady_k, stability_limit};
+
+/// Cumulative energies (J) since reset; sign: into the sheet / heaters is positive.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EnergyLedger {
+    pub sheet_radiation: f64,
+    pub sheet_convection: f64,
+    pub sheet_loss: f64,
+    pub sheet_conduction: f64,
+    pub heater_power: f64,
+    pub heater_loss: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    cfg: PlantConfig,
+    geo: Geometry,
+    coupling: Coupling,
+    camera: Camera,
+    /// Internal step (s), `cfg.solver.dt_s`.
+    dt: f64,
+    /// Explicit stability limit of this configuration (s).
+    dt_limit: f64,
+    cap: f64,
+    cx: f64,
+    cy: f64,
+    h_a: f64,
+    ta: f64,
+    ta4: f64,
+    /// Sheet temperatures (K), row-major [iy][ix].
+    t: Vec<f64>,
+    /// Heater surface temperatures (K).
+    theta: Vec<f64>,
+    powers: Vec<f64>,
+    time: f64,
+    sag_s: f64,
+    seed: u64,
+    frame: u64,
+    ledger: EnergyLedger,
+    theta4: Vec<f64>,
+    q_rad: Vec<f64>,
+    q_conv: Vec<f64>,
+    q_loss: Vec<f64>,
+    q_cond: Vec<f64>,
+    sag_table: Option<SagTable>,
+    f_scratch: Vec<f64>,
+}
+
+impl Simulator {
+    pub fn new(cfg: PlantConfig, seed: u64) -> Result<Self> {
+        cfg.validate()?;
+        let geo = Geometry::new(&cfg);
+        let coupling = Coupling::new(&cfg, &geo, 0.0);
+        let dt_limit = stability_limit(&cfg, &geo, &coupling);
+        let dt = cfg.solver.dt_s;
+        if dt > dt_limit {
+            return Err(invalid(
+                "solver.dt_s",
+                dt,
+                format!("(0, {dt_limit:.6}] s (explicit stability limit of this configuration)"),
+            ));
+        }
+        let camera = Camera::new(&cfg)?;
+        let s = &cfg.sheet;
+        let a_i = geo.dx * geo.dy;
+        let n = cfg.n_elements();
+        let nh = cfg.n_heaters();
+        let ta = cfg.ambient_k();
+        Ok(Simulator {
+            cap: s.density_kg_m3 * s.specific_heat_j_kgk * s.thickness_m * a_i,
+            cx: s.conductivity_w_mk * s.thickness_m * geo.dy / geo.dx,
+            cy: s.conductivity_w_mk * s.thickness_m * geo.dx / geo.dy,
+            h_a: (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i,
+            ta,
+            ta4: ta.powi(4),
+            t: vec![ta; n],
+            theta: vec![ta; nh],
+            powers: vec![0.0; nh],
+            time: 0.0,
+            sag_s: 0.0,
+            seed,
+            frame: 0,
+            ledger: EnergyLedger::default(),
+            theta4: vec![0.0; nh],
+            q_rad: vec![0.0; n],
+            q_conv: vec![0.0; n],
+            q_loss: vec![0.0; n],
+            q_cond: vec![0.0; n],
+            sag_table: if cfg.sag.enabled && !cfg.sag.exact_view_factors && cfg.sag.max_m > 0.0 {
+                Some(SagTable::new(&cfg, &geo))
+            } else {
+                None
+            },
+            f_scratch: Vec::new(),
+            cfg,
+            geo,
+            coupling,
+            camera,
+            dt,
+            dt_limit,
+        })
+    }
+
+    /// The validated configuration the simulator was built from.
+    pub fn config(&self) -> &PlantConfig {
+        &self.cfg
+    }
+    /// Element grid, heater faces and sag shape.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geo
+    }
+    /// The radiative coupling at the current sag.
+    pub fn coupling(&self) -> &Coupling {
+        &self.coupling
+    }
+    /// The camera model (frame size, zone regions of interest).
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+    /// Internal integration step (s).
+    pub fn dt_s(&self) -> f64 {
+        self.dt
+    }
+    /// Explicit stability limit of this configuration (s); `dt_s() <= stability_limit_s()`.
+    pub fn stability_limit_s(&self) -> f64 {
+        self.dt_limit
+    }
+    pub fn n_heaters(&self) -> usize {
+        self.theta.len()
+    }
+    pub fn n_zones(&self) -> usize {
+        self.camera.rois.len()
+    }
+    pub fn n_elements(&self) -> usize {
+        self.t.len()
+    }
+    pub fn time_s(&self) -> f64 {
+        self.time
+    }
+    pub fn sheet_k(&self) -> &[f64] {
+        &self.t
+    }
+    pub fn heater_k(&self) -> &[f64] {
+        &self.theta
+    }
+    pub fn powers(&self) -> &[f64] {
+        &self.powers
+    }
+    pub fn ledger(&self) -> EnergyLedger {
+        self.ledger
+    }
+    pub fn sag_amplitude_m(&self) -> f64 {
+        self.sag_s
+    }
+    pub fn frame_index(&self) -> u64 {
+        self.frame
+    }
+    /// Per-element heat capacity rho A dz cp (J/K).
+    pub fn element_capacity(&self) -> f64 {
+        self.cap
+    }
+
+    /// Initial state: everything at ambient, heaters off, clock and frame counter at zero.
+    pub fn reset(&mut self) {
+        self.t.fill(self.ta);
+        self.theta.fill(self.ta);
+        self.powers.fill(0.0);
+        self.time = 0.0;
+        self.frame = 0;
+        self.ledger = EnergyLedger::default();
+        if self.sag_s != 0.0 {
+            self.sag_s = 0.0;
+            self.coupling = Coupling::new(&self.cfg, &self.geo, 0.0);
+        }
+    }
+
+    /// Set arbitrary state (tests, warm starts). Temperatures in K.
+    pub fn set_state(&mut self, sheet_k: &[f64], heater_k: &[f64]) -> Result<()> {
+        check_len("sheet_k", sheet_k.len(), self.t.len())?;
+        check_len("heater_k", heater_k.len(), self.theta.len())?;
+        for (name, v) in sheet_k.iter().map(|v| ("sheet_k", v)).chain(heater_k.iter().map(|v| ("heater_k", v))) {
+            if !(v.is_finite() && *v > 0.0 && *v < 5000.0) {
+                return Err(invalid(name, v, "finite temperature in (0, 5000) K"));
+            }
+        }
+        self.t.copy_from_slice(sheet_k);
+        self.theta.copy_from_slice(heater_k);
+        self.update_sag();
+        Ok(())
+    }
+
+    pub fn validate_powers(&self, p: &[f64]) -> Result<()> {
+        check_len("powers_w", p.len(), self.theta.len())?;
+        let pmax = self.cfg.heaters.p_max_w;
+        for (h, &v) in p.iter().enumerate() {
+            if !(v.is_finite() && (0.0..=pmax).contains(&v)) {
+                return Err(invalid(&format!("powers_w[{h}]"), v, format!("finite value in [0, {pmax}] W")));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn apply(&mut self, p: &[f64]) -> Result<()> {
+        self.validate_powers(p)?;
+        self.powers.copy_from_slice(p);
+        Ok(())
+    }
+
+    fn check_seconds(seconds: f64) -> Result<()> {
+        if seconds.is_finite() && (0.0..=1e9).contains(&seconds) {
+            Ok(())
+        } else {
+            Err(invalid("seconds", seconds, "finite value in [0, 1e9] s"))
+        }
+    }
+
+    /// Integrate `seconds` with the current powers: whole internal steps, then one shorter step
+    /// for any remainder (never longer than dt, so stability holds).
+    pub fn advance(&mut self, seconds: f64) -> Result<()> {
+        Self::check_seconds(seconds)?;
+        self.advance_unchecked(seconds);
+        Ok(())
+    }
+
+    /// Capture one camera frame (advances the frame counter).
+    pub fn read_frame(&mut self) -> Vec<u16> {
+        let f = self.camera.render(&self.t, self.seed, self.frame);
+        self.frame += 1;
+        f
+    }
+
+    /// Zone temperatures (deg C) of a fresh frame, bit-identical to zone_means(read_frame()).
+    pub fn zone_temperatures(&mut self, out: &mut [f64]) {
+        self.camera.zone_means_fast(&self.t, self.seed, self.frame, out);
+        self.frame += 1;
+    }
+}

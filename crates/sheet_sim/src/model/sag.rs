@@ -1,0 +1,92 @@
+//! Sag: the amplitude s(T_mean) and the Chebyshev table of view factors in the local gap.
+use std::f64::consts::PI;
+
+use super::geometry::Geometry;
+use crate::config::PlantConfig;
+use crate::viewfactor::parallel_rect;
+
+/// Sag amplitude s(T_mean) in m.
+pub fn sag_amplitude(cfg: &PlantConfig, t_mean_c: f64) -> f64 {
+    let g = &cfg.sag;
+    if !g.enabled || t_mean_c <= g.glass_transition_c {
+        0.0
+    } else {
+        g.max_m * (1.0 - (-(t_mean_c - g.glass_transition_c) / g.softening_scale_k).exp())
+    }
+}
+
+/// Chebyshev interpolant in the local gap of every F_{i->h} over [d, d + sag.max_m]. F is
+/// analytic in z with its nearest singularities at z = +-i u (u an edge offset), so the
+/// Bernstein-ellipse ratio is >= (d + s/2)/(s/2) and degree SAG_CHEB_DEGREE is exact to
+/// ~1e-14 (tested against C-13) at a fraction of the cost.
+pub const SAG_CHEB_DEGREE: usize = 10;
+
+#[derive(Debug, Clone)]
+pub struct SagTable {
+    z0: f64,
+    z1: f64,
+    /// [k][heater][element]
+    coef: Vec<f64>,
+}
+
+impl SagTable {
+    pub fn new(cfg: &PlantConfig, geo: &Geometry) -> Self {
+        let n = cfg.n_elements();
+        let nh = cfg.n_heaters();
+        let m = SAG_CHEB_DEGREE + 1;
+        let (z0, z1) = (cfg.heaters.gap_m, cfg.heaters.gap_m + cfg.sag.max_m);
+        let nodes: Vec<f64> = (0..m).map(|j| (PI * (j as f64 + 0.5) / m as f64).cos()).collect();
+        let mut coef = vec![0.0; m * nh * n];
+        let mut vals = vec![0.0; m];
+        for i in 0..n {
+            let e = geo.element(i);
+            for (h, hr) in geo.heaters.iter().enumerate() {
+                for (v, &x) in vals.iter_mut().zip(&nodes) {
+                    *v = parallel_rect(&e, hr, 0.5 * (z0 + z1) + 0.5 * (z1 - z0) * x);
+                }
+                for k in 0..m {
+                    let mut c = 0.0;
+                    for (j, v) in vals.iter().enumerate() {
+                        c += v * (PI * k as f64 * (j as f64 + 0.5) / m as f64).cos();
+                    }
+                    coef[(k * nh + h) * n + i] = c * if k == 0 { 1.0 } else { 2.0 } / m as f64;
+                }
+            }
+        }
+        SagTable { z0, z1, coef }
+    }
+
+    /// Heater-major view factors at gaps d + s * shape_i.
+    #[inline(always)]
+    pub fn eval(&self, geo: &Geometry, s: f64, nh: usize, f: &mut Vec<f64>) {
+        let n = geo.sag_shape.len();
+        let m = SAG_CHEB_DEGREE + 1;
+        // T_k(x_i) for every element, k-major.
+        let mut tk = vec![0.0; m * n];
+        for (i, &sh) in geo.sag_shape.iter().enumerate() {
+            let z = self.z0 + s * sh;
+            let x = ((2.0 * z - self.z0 - self.z1) / (self.z1 - self.z0)).clamp(-1.0, 1.0);
+            tk[i] = 1.0;
+            tk[n + i] = x;
+        }
+        // T_k = 2 x T_{k-1} - T_{k-2}, with x = T_1.
+        for k in 2..m {
+            let (lo, hi) = tk.split_at_mut(k * n);
+            let (a, b, x) = (&lo[(k - 2) * n..(k - 1) * n], &lo[(k - 1) * n..], &lo[n..2 * n]);
+            for (((t, &pp), &p), &xv) in hi[..n].iter_mut().zip(a).zip(b).zip(x) {
+                *t = 2.0 * xv * p - pp;
+            }
+        }
+        f.clear();
+        f.resize(n * nh, 0.0);
+        for k in 0..m {
+            let t = &tk[k * n..(k + 1) * n];
+            for h in 0..nh {
+                let c = &self.coef[(k * nh + h) * n..(k * nh + h + 1) * n];
+                for ((fv, &cv), &tv) in f[h * n..(h + 1) * n].iter_mut().zip(c).zip(t) {
+                    *fv += cv * tv;
+                }
+            }
+        }
+    }
+}
