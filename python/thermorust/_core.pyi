@@ -54,7 +54,8 @@ from numpy.typing import NDArray
 
 class MpcController:
     """Stateful condensed linear MPC (dense active set, or clarabel); settings as JSON (see
-    thermorust.mpc.MpcSettings)."""
+    thermorust.mpc.MpcSettings). Missing fields take ``mpc_default_settings()``'s values;
+    ``constraint_steps`` is "all", "first_quarter_last" or a list of steps (null is refused)."""
 
     def __init__(self, settings_json: str) -> None: ...
     def settings_json(self) -> str: ...
@@ -90,6 +91,27 @@ class MpcController:
     ) -> dict[str, Any]:
         """Keys: H, g, constant, A, b, y0, phi, n_du, n_slack_upper, n_slack_lower."""
         ...
+
+def mpc_default_settings() -> str:
+    """JSON of Rust ``MpcSettings::default()``: the shipped controller settings, every field
+    including the nested ``solver`` table. The one home of these defaults."""
+    ...
+
+def mpc_criterion_settings() -> str:
+    """JSON of ``MpcSettings::criterion_bench()``: Np 30, Nc 3, constraint_steps "all",
+    clarabel tolerances 1e-8 (the criterion bench's case)."""
+    ...
+
+def mpc_large_bank_settings(np: int) -> str:
+    """JSON of ``MpcSettings::large_bank(np)``: Nc 1, output bound on steps 1, 5, 10, 20, np
+    (those <= np), otherwise as the criterion settings. ValueError for np = 0."""
+    ...
+
+def mpc_resolved_constraint_steps(settings_json: str) -> list[int]:
+    """The 1-based prediction steps carrying the output bounds for these settings (missing
+    fields take the defaults): ``constraint_steps`` ("all", "first_quarter_last" or a list)
+    resolved for the settings' np, after validation (ValueError otherwise, e.g. for null)."""
+    ...
 
 def mpc_output_disturbance(
     a: NDArray[np.float64],

@@ -4,9 +4,10 @@ use mpc_core::{LinearMpc, MpcSettings, StateSpace};
 use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use pyo3::types::PyList;
 
 use crate::convert::{to_py1, to_py2, vec1};
-use crate::errors::value_error;
+use crate::errors::{mpc_error, value_error};
 
 fn mat(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<DMatrix<f64>> {
     let v = a.as_array();
@@ -34,7 +35,7 @@ fn model(
         DVector::from_vec(vec1(&e)),
         DVector::from_vec(vec1(&f)),
     )
-    .map_err(value_error)
+    .map_err(mpc_error)
 }
 
 /// The per-step arguments of `step` and `condensed_qp`, copied out of numpy.
@@ -75,8 +76,8 @@ pub struct PyMpcController {
 impl PyMpcController {
     #[new]
     fn new(settings_json: &str) -> PyResult<Self> {
-        let s = MpcSettings::from_json(settings_json).map_err(value_error)?;
-        Ok(Self { inner: LinearMpc::new(s).map_err(value_error)? })
+        let s = MpcSettings::from_json(settings_json).map_err(mpc_error)?;
+        Ok(Self { inner: LinearMpc::new(s).map_err(mpc_error)? })
     }
 
     /// The validated settings with every default filled in, as JSON.
@@ -108,7 +109,7 @@ impl PyMpcController {
         let inner = &mut self.inner;
         let sol = py
             .detach(|| inner.step(&s.model, &s.x0, &s.u_prev, &s.reference, s.disturbance.as_deref()))
-            .map_err(value_error)?;
+            .map_err(mpc_error)?;
         let out = PyDict::new(py);
         out.set_item("u", to_py1(py, &sol.u))?;
         out.set_item("u_sequence", to_py2(py, &sol.u_sequence))?;
@@ -148,7 +149,7 @@ impl PyMpcController {
         let qp = self
             .inner
             .condensed_qp(&s.model, &s.x0, &s.u_prev, &s.reference, s.disturbance.as_deref())
-            .map_err(value_error)?;
+            .map_err(mpc_error)?;
         let out = PyDict::new(py);
         out.set_item("H", to_py2(py, &qp.h))?;
         out.set_item("g", to_py1(py, &qp.g))?;
@@ -181,12 +182,45 @@ fn output_disturbance<'py>(
     y_measured: PyReadonlyArray1<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let m = model(a, b, c, d, e, f)?;
-    let dv = mpc_core::output_disturbance(&m, &vec1(&x), &vec1(&u), &vec1(&y_measured)).map_err(value_error)?;
+    let dv = mpc_core::output_disturbance(&m, &vec1(&x), &vec1(&u), &vec1(&y_measured)).map_err(mpc_error)?;
     Ok(to_py1(py, &dv))
+}
+
+/// JSON of `MpcSettings::default()`: the shipped controller settings, every field (the nested
+/// solver settings included). The one home of these defaults; Python reads them from here.
+#[pyfunction]
+fn mpc_default_settings() -> String {
+    MpcSettings::default().to_json()
+}
+
+/// JSON of `MpcSettings::criterion_bench()`: the criterion configuration (Np 30, Nc 3, every
+/// step constrained, clarabel tolerances 1e-8).
+#[pyfunction]
+fn mpc_criterion_settings() -> String {
+    MpcSettings::criterion_bench().to_json()
+}
+
+/// JSON of `MpcSettings::large_bank(np)`: the reduced formulation for hundreds of heaters.
+#[pyfunction]
+fn mpc_large_bank_settings(np: usize) -> PyResult<String> {
+    Ok(MpcSettings::large_bank(np).map_err(mpc_error)?.to_json())
+}
+
+/// The 1-based prediction steps that carry the output bounds for these settings (JSON as for
+/// `MpcController`; missing fields take the defaults), after validation: `constraint_steps`
+/// resolved for the settings' `np`.
+#[pyfunction]
+fn mpc_resolved_constraint_steps<'py>(py: Python<'py>, settings_json: &str) -> PyResult<Bound<'py, PyList>> {
+    let s = MpcSettings::from_json(settings_json).map_err(mpc_error)?;
+    PyList::new(py, s.constrained_steps())
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyMpcController>()?;
     m.add_function(wrap_pyfunction!(output_disturbance, m)?)?;
+    m.add_function(wrap_pyfunction!(mpc_default_settings, m)?)?;
+    m.add_function(wrap_pyfunction!(mpc_criterion_settings, m)?)?;
+    m.add_function(wrap_pyfunction!(mpc_large_bank_settings, m)?)?;
+    m.add_function(wrap_pyfunction!(mpc_resolved_constraint_steps, m)?)?;
     Ok(())
 }

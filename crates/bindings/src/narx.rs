@@ -4,7 +4,7 @@ use numpy::{PyArray1, PyArray2, PyReadonlyArray1};
 use pyo3::prelude::*;
 
 use crate::convert::{to_py1, to_py2, vec1};
-use crate::errors::value_error;
+use crate::errors::mpc_error;
 
 type Linearized<'py> = (
     Bound<'py, PyArray2<f64>>,
@@ -25,7 +25,7 @@ pub struct PyWaveletNarx {
 impl PyWaveletNarx {
     #[staticmethod]
     fn from_json(text: &str) -> PyResult<Self> {
-        Ok(Self { inner: WaveletNarx::from_json(text).map_err(value_error)? })
+        Ok(Self { inner: WaveletNarx::from_json(text).map_err(mpc_error)? })
     }
 
     #[getter]
@@ -55,7 +55,7 @@ impl PyWaveletNarx {
         regressor: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let x = vec1(&regressor);
-        let y = self.inner.evaluate(&x).map_err(value_error)?;
+        let y = self.inner.evaluate(&x).map_err(mpc_error)?;
         Ok(to_py1(py, &y))
     }
 
@@ -65,14 +65,14 @@ impl PyWaveletNarx {
         regressor: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let x = vec1(&regressor);
-        let j = self.inner.jacobian(&x).map_err(value_error)?;
+        let j = self.inner.jacobian(&x).map_err(mpc_error)?;
         Ok(to_py2(py, &j))
     }
 
     /// (A, B, C, D, e, f): x+ = A x + B u + e, y = C x + D u + f at the operating regressor.
     fn linearize<'py>(&self, py: Python<'py>, regressor: PyReadonlyArray1<'_, f64>) -> PyResult<Linearized<'py>> {
         let x = vec1(&regressor);
-        let ss = self.inner.linearize(&x).map_err(value_error)?;
+        let ss = self.inner.linearize(&x).map_err(mpc_error)?;
         Ok((
             to_py2(py, &ss.a),
             to_py2(py, &ss.b),
@@ -91,7 +91,7 @@ impl PyWaveletNarx {
         y: PyReadonlyArray1<'_, f64>,
         u: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let x = self.inner.shift(&vec1(&regressor), &vec1(&y), &vec1(&u)).map_err(value_error)?;
+        let x = self.inner.shift(&vec1(&regressor), &vec1(&y), &vec1(&u)).map_err(mpc_error)?;
         Ok(to_py1(py, &x))
     }
 }

@@ -1,5 +1,5 @@
 //! Bindings for the sim part of thermorust._core: conversion only, all logic in sheet_sim.
-use crate::errors::value_error;
+use crate::errors::{sim_error, value_error};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
@@ -8,7 +8,7 @@ use sheet_sim::config::KELVIN;
 use sheet_sim::{steady, viewfactor, PlantConfig, Roi, Simulator};
 
 fn parse(config_json: &str) -> PyResult<PlantConfig> {
-    PlantConfig::from_json(config_json).map_err(value_error)
+    PlantConfig::from_json(config_json).map_err(sim_error)
 }
 
 fn slice1<'a>(name: &str, a: &'a PyReadonlyArray1<'_, f64>) -> PyResult<&'a [f64]> {
@@ -62,7 +62,7 @@ impl SheetSimulator {
     #[new]
     #[pyo3(signature = (config_json, seed = 0))]
     fn new(config_json: &str, seed: u64) -> PyResult<Self> {
-        Ok(SheetSimulator { inner: Simulator::new(parse(config_json)?, seed).map_err(value_error)? })
+        Ok(SheetSimulator { inner: Simulator::new(parse(config_json)?, seed).map_err(sim_error)? })
     }
 
     #[getter]
@@ -103,7 +103,7 @@ impl SheetSimulator {
     }
 
     fn apply(&mut self, powers_w: PyReadonlyArray1<'_, f64>) -> PyResult<()> {
-        self.inner.apply(slice1("powers_w", &powers_w)?).map_err(value_error)
+        self.inner.apply(slice1("powers_w", &powers_w)?).map_err(sim_error)
     }
 
     fn powers(&self, py: Python<'_>) -> Py<PyArray1<f64>> {
@@ -112,7 +112,7 @@ impl SheetSimulator {
 
     fn advance(&mut self, py: Python<'_>, seconds: f64) -> PyResult<()> {
         let sim = &mut self.inner;
-        py.detach(|| sim.advance(seconds)).map_err(value_error)
+        py.detach(|| sim.advance(seconds)).map_err(sim_error)
     }
 
     /// One explicit step of length h (tests); h must be in (0, dt].
@@ -150,7 +150,7 @@ impl SheetSimulator {
     fn set_state(&mut self, sheet_c: PyReadonlyArray2<'_, f64>, heater_c: PyReadonlyArray1<'_, f64>) -> PyResult<()> {
         let s: Vec<f64> = sheet_c.as_array().iter().map(|t| t + KELVIN).collect();
         let h: Vec<f64> = slice1("heater_c", &heater_c)?.iter().map(|t| t + KELVIN).collect();
-        self.inner.set_state(&s, &h).map_err(value_error)
+        self.inner.set_state(&s, &h).map_err(sim_error)
     }
 
     #[pyo3(signature = (powers_w, sample_time_s = 6.0))]
@@ -172,7 +172,7 @@ impl SheetSimulator {
         let n = a.nrows();
         let flat: Vec<f64> = a.iter().copied().collect();
         let sim = &mut self.inner;
-        let out = py.detach(|| sim.run_sequence(&flat, sample_time_s)).map_err(value_error)?;
+        let out = py.detach(|| sim.run_sequence(&flat, sample_time_s)).map_err(sim_error)?;
         array2(py, n, self.inner.n_zones(), out)
     }
 
@@ -214,7 +214,7 @@ fn validate_config_json(config_json: &str) -> PyResult<String> {
 #[pyfunction]
 fn rois_from_config_json<'py>(py: Python<'py>, config_json: &str) -> PyResult<Bound<'py, PyArray2<i64>>> {
     let cfg = parse(config_json)?;
-    let rois = sheet_sim::rois_from_config(&cfg).map_err(value_error)?;
+    let rois = sheet_sim::rois_from_config(&cfg).map_err(sim_error)?;
     rois_to_array(py, &rois)
 }
 
@@ -235,7 +235,7 @@ fn zone_means<'py>(
         Some(s) => sheet_sim::zone_means(s, h, w, &r, kelvin_per_count),
         None => sheet_sim::zone_means(&a.iter().copied().collect::<Vec<_>>(), h, w, &r, kelvin_per_count),
     }
-    .map_err(value_error)?;
+    .map_err(sim_error)?;
     Ok(PyArray1::from_vec(py, v))
 }
 
@@ -269,7 +269,7 @@ fn steady_state<'py>(
 ) -> PyResult<SteadyArrays<'py>> {
     let cfg = parse(config_json)?;
     let refs = slice1("zone_refs_c", &zone_refs_c)?.to_vec();
-    let ss = py.detach(|| steady::steady_state(&cfg, &refs)).map_err(value_error)?;
+    let ss = py.detach(|| steady::steady_state(&cfg, &refs)).map_err(sim_error)?;
     let sheet = ss.sheet_k.iter().map(|t| t - KELVIN).collect();
     Ok((
         PyArray1::from_vec(py, ss.powers_w),
@@ -286,7 +286,7 @@ fn steady_state_powers<'py>(
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let cfg = parse(config_json)?;
     let refs = slice1("zone_refs_c", &zone_refs_c)?.to_vec();
-    let p = py.detach(|| steady::steady_state_powers(&cfg, &refs)).map_err(value_error)?;
+    let p = py.detach(|| steady::steady_state_powers(&cfg, &refs)).map_err(sim_error)?;
     Ok(PyArray1::from_vec(py, p))
 }
 

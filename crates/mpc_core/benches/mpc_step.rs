@@ -67,11 +67,11 @@ fn horizons(c: &mut Criterion) {
 }
 
 /// Large banks use the reduced formulation `MpcSettings::large_bank(5)`: Nc = 1 (inputs held),
-/// Np = 5, output bound on steps 1 and 5. The full Np = 30, Nc = 3 formulation took about 16 s
-/// per step at 240 heaters with clarabel (a dense 720 x 720 KKT block plus ~700 dense output
-/// rows in its LDL), which made this bench run for minutes. Closed-loop quality of the reduced vs
-/// the full formulation: `cargo run --release -p mpc_core --example formulation_quality`
-/// (figures in controller.rs). With `--features faer` the clarabel group uses its supernodal
+/// Np = 5, output bound on steps 1 and 5. The full Np = 30, Nc = 3 formulation at 240 heaters
+/// puts a dense 720 x 720 KKT block plus ~700 dense output rows into clarabel's LDL, which made
+/// this bench run for minutes. Closed-loop quality of the reduced vs the full formulation:
+/// `cargo run --release -p mpc_core --example formulation_quality` (figures in
+/// `benchmarks/RESULTS.md`). With `--features faer` the clarabel group uses its supernodal
 /// solver.
 fn scaling(c: &mut Criterion) {
     let method = if cfg!(feature = "faer") { "faer" } else { "qdldl" };

@@ -93,7 +93,8 @@ pub struct SagConfig {
     pub glass_transition_c: f64,
     pub softening_scale_k: f64,
     /// true: exact C-13 view factors recomputed at every step; false: the same view factors
-    /// from a per-pair Chebyshev interpolant in the gap (agrees to ~1e-13, ~20x faster).
+    /// from a per-pair Chebyshev interpolant in the gap (agrees to ~1e-13, tested; much faster,
+    /// timings in `benchmarks/RESULTS.md`).
     pub exact_view_factors: bool,
 }
 
@@ -165,7 +166,7 @@ impl Default for HeaterConfig {
             emissivity: 0.95,
             area_factor: 1.4,
             p_max_w: 500.0,
-            // tools/fit_heater.py: steady within 4 %, transients within 13 % of the curves.
+            // Fitted to the datasheet curves by tools/fit_heater.py (which reports the fit).
             loss_rad_w_k4: 8.401e-10,
             loss_lin_w_k: 0.3456,
             heat_capacity_j_k: 164.9,

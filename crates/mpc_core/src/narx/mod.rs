@@ -101,6 +101,11 @@ pub struct WaveletNarx {
     groups: Vec<Group>,
 }
 
+/// A JSON value as it appears in the file ("missing" when absent).
+fn json_value(v: Option<&serde_json::Value>) -> String {
+    v.map_or_else(|| "missing".to_string(), |v| v.to_string())
+}
+
 fn vector(name: &str, v: &[f64], len: usize) -> Result<DVector<f64>, MpcError> {
     if v.len() != len {
         return Err(MpcError::dimension(format!("narx model: {name}"), format!("{} entries", v.len()), len));
@@ -135,14 +140,14 @@ impl WaveletNarx {
             serde_json::from_str(text).map_err(|e| MpcError::ModelFormat(format!("not valid JSON ({e})")))?;
         match head.get("format").and_then(|v| v.as_str()) {
             Some(FORMAT) => {}
-            other => return Err(MpcError::model("format", format!("{other:?}"), format!("{FORMAT:?}"))),
+            _ => return Err(MpcError::model("format", json_value(head.get("format")), format!("{FORMAT:?}"))),
         }
         match head.get("version").and_then(|v| v.as_u64()) {
             Some(v) if v == VERSION as u64 => {}
-            other => {
+            _ => {
                 return Err(MpcError::model(
                     "version",
-                    format!("{other:?}"),
+                    json_value(head.get("version")),
                     format!("{VERSION} (this build reads version {VERSION})"),
                 ))
             }
@@ -464,183 +469,4 @@ impl WaveletNarx {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A hand-written 2-zone, 1-heater model with one scaling function and one wavelet per zone.
-    fn model_json(target: &str) -> String {
-        // n = 2*2 + 1*2 = 6 regressors; Q has q = 2 columns.
-        let q = "[[0.5,0.1],[0.2,-0.3],[0.0,0.4],[0.1,0.1],[-0.2,0.3],[0.3,0.0]]";
-        let p = "[[1,0],[0,1],[0,0],[0,0],[0,0],[0,0]]";
-        let out = |a: f64| {
-            format!(
-                r#"{{"offset":{a},"r":[0.1,0.2,0.3,0.4,0.5,0.6],"P":{p},"L":[0.7,-0.2],"Q":{q},
-                "scaling_functions":{{"coefficient":[{a}],"dilation":[0.8],"centre":[[0.1,-0.2]]}},
-                "wavelets":{{"coefficient":[-0.3],"dilation":[1.3],"centre":[[0.4,0.2]]}}}}"#
-            )
-        };
-        format!(
-            r#"{{"format":"thermorust.narx","version":1,"n_zones":2,"n_heaters":1,"output_lags":2,
-            "input_lags":2,"sample_time_s":6.0,"target":"{target}",
-            "scaling":{{"y_offset":[100.0,90.0],"y_scale":[30.0,20.0],"u_offset":[250.0],"u_scale":[140.0]}},
-            "outputs":[{},{}]}}"#,
-            out(0.25),
-            out(-0.5)
-        )
-    }
-
-    const X: [f64; 6] = [120.0, 95.0, 118.0, 93.0, 300.0, 200.0];
-
-    /// Direct transcription of the formula, independent of the optimised path.
-    fn reference(m: &str, x: &[f64]) -> Vec<f64> {
-        let v: serde_json::Value = serde_json::from_str(m).unwrap();
-        let f = |v: &serde_json::Value| v.as_f64().unwrap();
-        let sc = &v["scaling"];
-        let xo = [
-            f(&sc["y_offset"][0]),
-            f(&sc["y_offset"][1]),
-            f(&sc["y_offset"][0]),
-            f(&sc["y_offset"][1]),
-            f(&sc["u_offset"][0]),
-            f(&sc["u_offset"][0]),
-        ];
-        let xsc = [
-            f(&sc["y_scale"][0]),
-            f(&sc["y_scale"][1]),
-            f(&sc["y_scale"][0]),
-            f(&sc["y_scale"][1]),
-            f(&sc["u_scale"][0]),
-            f(&sc["u_scale"][0]),
-        ];
-        let xs: Vec<f64> = (0..6).map(|i| (x[i] - xo[i]) / xsc[i]).collect();
-        (0..2)
-            .map(|j| {
-                let o = &v["outputs"][j];
-                let xc: Vec<f64> = (0..6).map(|i| xs[i] - f(&o["r"][i])).collect();
-                let mut g = f(&o["offset"]);
-                // (x - r) P L
-                for i in 0..6 {
-                    for c in 0..2 {
-                        g += xc[i] * f(&o["P"][i][c]) * f(&o["L"][c]);
-                    }
-                }
-                let z: Vec<f64> = (0..2).map(|c| (0..6).map(|i| xc[i] * f(&o["Q"][i][c])).sum()).collect();
-                for (key, wav) in [("scaling_functions", false), ("wavelets", true)] {
-                    let u = &o[key];
-                    let b = f(&u["dilation"][0]);
-                    let rho: f64 = (0..2).map(|c| (b * (z[c] - f(&u["centre"][0][c]))).powi(2)).sum();
-                    let val = if wav { (2.0 - rho) * (-rho / 2.0).exp() } else { (-rho / 2.0).exp() };
-                    g += f(&u["coefficient"][0]) * val;
-                }
-                if v["target"] == "increment" {
-                    g += xs[j];
-                }
-                f(&sc["y_offset"][j]) + f(&sc["y_scale"][j]) * g
-            })
-            .collect()
-    }
-
-    #[test]
-    fn evaluate_matches_formula() {
-        for t in ["level", "increment"] {
-            let js = model_json(t);
-            let m = WaveletNarx::from_json(&js).unwrap();
-            let y = m.evaluate(&X).unwrap();
-            let r = reference(&js, &X);
-            for j in 0..2 {
-                assert!((y[j] - r[j]).abs() < 1e-12 * (1.0 + r[j].abs()), "{t}: {} vs {}", y[j], r[j]);
-            }
-        }
-    }
-
-    #[test]
-    fn jacobian_matches_central_differences() {
-        for t in ["level", "increment"] {
-            let m = WaveletNarx::from_json(&model_json(t)).unwrap();
-            let jac = m.jacobian(&X).unwrap();
-            for i in 0..6 {
-                let hstep = 1e-5 * X[i].abs().max(1.0);
-                let mut xp = X;
-                let mut xm = X;
-                xp[i] += hstep;
-                xm[i] -= hstep;
-                let d = (m.evaluate(&xp).unwrap() - m.evaluate(&xm).unwrap()) / (2.0 * hstep);
-                for j in 0..2 {
-                    assert!((d[j] - jac[(j, i)]).abs() < 1e-6, "{t} d y{j}/d x{i}: fd {} vs {}", d[j], jac[(j, i)]);
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn linearized_model_reproduces_one_step_at_operating_point() {
-        let m = WaveletNarx::from_json(&model_json("level")).unwrap();
-        let ss = m.linearize(&X).unwrap();
-        let x = DVector::from_column_slice(&X);
-        let y_lin = &ss.c * &x + &ss.f;
-        let y_nl = m.evaluate(&X).unwrap();
-        assert!((y_lin - &y_nl).amax() < 1e-10);
-        // next state from the linear model = shift of the nonlinear step
-        let u = [310.0];
-        let x_next = &ss.a * &x + &ss.b * DVector::from_column_slice(&u) + &ss.e;
-        let want = m.shift(&X, y_nl.as_slice(), &u).unwrap();
-        assert!((x_next - want).amax() < 1e-10);
-    }
-
-    #[test]
-    fn regressor_and_shift_layout() {
-        let m = WaveletNarx::from_json(&model_json("level")).unwrap();
-        let y = DMatrix::from_row_slice(3, 2, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
-        let u = DMatrix::from_row_slice(2, 1, &[7.0, 8.0]);
-        let x = m.regressor(&y, &u).unwrap();
-        assert_eq!(x.as_slice(), &[5.0, 6.0, 3.0, 4.0, 8.0, 7.0]);
-        let xn = m.shift(x.as_slice(), &[9.0, 10.0], &[11.0]).unwrap();
-        assert_eq!(xn.as_slice(), &[9.0, 10.0, 5.0, 6.0, 11.0, 8.0]);
-    }
-
-    proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
-        /// Anywhere in (and well outside) the operating range: analytic = numerical Jacobian,
-        /// optimised evaluation = the formula.
-        #[test]
-        fn jacobian_and_value_hold_everywhere(
-            t in proptest::collection::vec(20.0f64..250.0, 4),
-            u in proptest::collection::vec(0.0f64..500.0, 2),
-            inc in proptest::bool::ANY,
-        ) {
-            let js = model_json(if inc { "increment" } else { "level" });
-            let m = WaveletNarx::from_json(&js).unwrap();
-            let x = [t[0], t[1], t[2], t[3], u[0], u[1]];
-            let (y, jac) = m.evaluate_with_jacobian(&x).unwrap();
-            let r = reference(&js, &x);
-            for j in 0..2 {
-                proptest::prop_assert!((y[j] - r[j]).abs() < 1e-10 * (1.0 + r[j].abs()));
-            }
-            for i in 0..6 {
-                let h = 1e-5 * x[i].abs().max(1.0);
-                let (mut xp, mut xm) = (x, x);
-                xp[i] += h;
-                xm[i] -= h;
-                let d = (m.evaluate(&xp).unwrap() - m.evaluate(&xm).unwrap()) / (2.0 * h);
-                for j in 0..2 {
-                    proptest::prop_assert!((d[j] - jac[(j, i)]).abs() < 1e-6, "d y{}/d x{}: {} vs {}", j, i, d[j], jac[(j, i)]);
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn bad_files_are_rejected_with_clear_errors() {
-        let good = model_json("level");
-        let err = |s: &str| WaveletNarx::from_json(s).unwrap_err().to_string();
-        assert!(err("{not json").contains("not valid JSON"));
-        assert!(err(&good.replace("\"version\":1", "\"version\":2")).contains("version"));
-        assert!(err(&good.replace("thermorust.narx", "other")).contains("format"));
-        assert!(err(&good.replace("\"level\"", "\"speed\"")).contains("target"));
-        assert!(err(&good.replace("\"y_scale\":[30.0,20.0]", "\"y_scale\":[30.0]")).contains("y_scale"));
-        assert!(err(&good.replace("\"dilation\":[0.8]", "\"dilation\":[-0.8]")).contains("dilation"));
-        let m = WaveletNarx::from_json(&good).unwrap();
-        assert!(m.evaluate(&[1.0; 5]).unwrap_err().to_string().contains("expected 6"));
-        assert!(m.evaluate(&[f64::NAN; 6]).unwrap_err().to_string().contains("not finite"));
-    }
-}
+mod tests;
