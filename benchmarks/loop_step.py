@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from thermorust.config.controller import ControllerSettings
+from thermorust.config.mpc import SolverSettings
 from thermorust.config.scenario import load_scenario, simulated_plant
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.experiments.closed_loop import run_closed_loop
@@ -72,7 +73,8 @@ def main() -> None:
     model = NarxModel.load(model_path)
     scenario = load_scenario("paper-sim")
     qp_method = args.qp_method
-    ctrl = NarxMpcController(model, ControllerSettings(qp_method=qp_method), model_path=str(model_path))
+    settings = ControllerSettings(solver=SolverSettings(method=qp_method))
+    ctrl = NarxMpcController(model, settings, model_path=str(model_path))
     counter = _Counting(ctrl.narx)
     ctrl.narx = counter
     with RunStore(tmp / "runs.sqlite") as store:

@@ -236,7 +236,7 @@ def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path, capsys:
     db2 = tmp_path / "refused.sqlite"
     for setting, match in (
         ("p_max_w=600", "p_max_w = 600 W exceeds the plant's heater limit 500 W"),
-        ('extra={"u_max": 600}', "extra may not set ['u_max']"),
+        ("u_max=600", "unknown controller setting(s) ['u_max']"),
     ):
         assert (
             main(

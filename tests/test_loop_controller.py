@@ -87,8 +87,8 @@ def test_solver_failure_falls_back_flagged_and_logged(linear_model: Any, caplog:
     ctrl.reset(np.full(Z, 21.0))
     first = ctrl.step(np.full(Z, 21.0), REF)
     assert not first.fallback and np.max(first.u) > 100.0  # heating: holding it is not "off"
-    starved = {**ctrl.settings.to_dict(), "qp_method": "clarabel", "max_iter": 1}  # cannot converge
-    ctrl.mpc = make_mpc(ControllerSettings(**starved))
+    starved = ctrl.settings.with_overrides({"solver": {"method": "clarabel", "max_iter": 1}})  # cannot converge
+    ctrl.mpc = make_mpc(starved)
     with caplog.at_level(logging.WARNING, logger="thermorust.control.mpc.narx_mpc"):
         st = ctrl.step(np.full(Z, 22.0), REF)
     assert st.fallback and st.status != "solved"
@@ -231,9 +231,12 @@ def test_a_model_without_its_rust_twin_is_refused_not_substituted(linear_model: 
         ({"disturbance": "kalman"}, "disturbance"),
         ({"disturbance_gain": 0.0}, "disturbance_gain"),
         ({"disturbance_gain": True}, "disturbance_gain = True"),
-        ({"du_max": float("inf")}, "du_max = inf must be a finite"),
+        ({"du_max": float("inf")}, "du_max = inf; must be a finite"),
         ({"du_max": True}, "du_max = True"),
-        ({"qp_method": "osqp"}, "qp_method = .osqp. must be .active_set. or .clarabel."),
+        ({"solver": {"method": "osqp"}}, "osqp"),
+        ({"solver": {"max_itr": 5}}, r"unknown controller.solver setting\(s\) \['max_itr'\]"),
+        ({"constraint_steps": None}, "constraint_steps"),
+        ({"constraint_steps": [0, 5]}, r"constraint_steps\[0\]"),
     ],
 )
 def test_bad_settings_are_named(kwargs: dict[str, Any], match: str) -> None:

@@ -227,12 +227,14 @@ def test_incompatible_model_or_limits_are_refused_before_a_run_is_created(
     assert plant.applied == []  # the plant was never commanded
 
 
-def test_extra_may_not_bypass_the_heater_limit() -> None:
-    with pytest.raises(ValueError, match=r"extra may not set \['u_max'\]"):
-        ControllerSettings(extra={"u_max": 600.0})
-    with pytest.raises(ValueError, match="u_min"):
-        ControllerSettings(extra={"u_min": -10.0})
-    assert ControllerSettings(extra={"screening": False}).mpc_settings()["screening"] is False
+def test_the_heater_bounds_have_one_key_each() -> None:
+    # u_max and u_min are not controller settings: p_max_w is the upper bound, 0 the lower one
+    for key, value in (("u_max", 600.0), ("u_min", -10.0)):
+        with pytest.raises(ValueError, match=rf"unknown controller setting\(s\) \['{key}'\]"):
+            ControllerSettings.from_dict({key: value})
+    mpc = ControllerSettings(p_max_w=400.0).mpc_settings()
+    assert (mpc["u_min"], mpc["u_max"]) == (0.0, 400.0)
+    assert ControllerSettings(screening=False).mpc_settings()["screening"] is False
 
 
 class _ClosingFails(ModelPlant):

@@ -56,7 +56,7 @@ def test_user_file_roundtrip(tmp_path: Path) -> None:
         (GOOD + "plant = 3\n", r"\[plant\]"),
         ("schema_version = 1\nname = [", "not valid TOML"),
         (GOOD + "[controller]\nhorizon = 3\n", r"scenario file .*s\.toml.*\[controller\].*'horizon'"),
-        (GOOD + "[controller]\ndu_max = inf\n", r"scenario file .*\[controller\].*du_max = inf must be a finite"),
+        (GOOD + "[controller]\ndu_max = inf\n", r"scenario file .*\[controller\].*du_max = inf; must be a finite"),
         (GOOD + "[controller]\ndisturbance_gain = true\n", r"\[controller\].*disturbance_gain = True"),
     ],
 )

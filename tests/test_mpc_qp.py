@@ -60,7 +60,7 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
     seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method = p
     rng = np.random.default_rng(seed)
     m = random_model(rng, nx, nu, ny, with_d)
-    constraint_steps = None if steps == "all" else sorted(set(rng.integers(1, np_ + 1, 3).tolist()))
+    constraint_steps = "all" if steps == "all" else sorted(set(rng.integers(1, np_ + 1, 3).tolist()))
     s = MpcSettings(
         np=np_,
         nc=nc,
@@ -74,7 +74,7 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
         constraint_steps=constraint_steps,
         slack_linear=10.0,
         slack_quadratic=10.0,
-        solver=SolverSettings(method=method),
+        solver=SolverSettings(method=method, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9),  # checked to 1e-5
     )
     x0 = rng.uniform(-1, 1, nx)
     u_prev = rng.uniform(-1, 1, nu)
@@ -100,7 +100,7 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
         assert np.all(np.abs(res.du_sequence) <= du_max + 1e-7)
     y_sim = simulate(m, x0, u_prev, res.du_sequence, np_, dist)
     np.testing.assert_allclose(res.y_pred, y_sim, rtol=1e-9, atol=1e-9)
-    ks = np.arange(np_) if constraint_steps is None else np.array(constraint_steps) - 1
+    ks = np.arange(np_) if constraint_steps == "all" else np.array(constraint_steps) - 1
     viol_up = (res.y_pred[ks] - (r + 0.1)).max(axis=0)
     viol = np.maximum(viol_up, 0.0)
     if t_under is not None:
@@ -202,10 +202,12 @@ def test_screening_matches_full_problem_and_daqp() -> None:
     all return DAQP's optimum of the full QP, over a heat-up."""
     m = thermal_plant()
     r = np.array([120.0, 110.0])
-    base = {"np": 25, "nc": 3, "t_over": 0.2, "du_max": 80.0}
+    # the output bound on every step, and clarabel at 1e-8 (the shipped 1e-6 is looser than this check)
+    base = {"np": 25, "nc": 3, "t_over": 0.2, "du_max": 80.0, "constraint_steps": "all"}
+    tight = {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8}
     active_set = LinearMpc(base)
-    screened = LinearMpc({**base, "solver": {"method": "clarabel"}})
-    full = LinearMpc({**base, "screening": False, "solver": {"method": "clarabel"}})
+    screened = LinearMpc({**base, "solver": {"method": "clarabel", **tight}})
+    full = LinearMpc({**base, "screening": False, "solver": {"method": "clarabel", **tight}})
     x, u = np.full(2, 21.0), np.zeros(2)
     for _ in range(60):
         a = screened.step(m, x, u, r)

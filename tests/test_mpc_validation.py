@@ -51,7 +51,7 @@ def test_bad_settings(settings: dict, message: str) -> None:
 def test_unknown_setting_is_rejected() -> None:
     with pytest.raises(ValueError, match="unknown MPC settings"):
         LinearMpc({"horizon": 3})
-    with pytest.raises(ValueError, match="unknown solver settings"):
+    with pytest.raises(ValueError, match=r"unknown solver setting\(s\) \[.iters.\]"):
         LinearMpc({"solver": {"iters": 3}})
 
 
@@ -100,7 +100,7 @@ def test_model_as_tuple_and_settings_defaults() -> None:
     m = model()
     mpc = LinearMpc()
     res = mpc.step((m.A, m.B, m.C, m.D, m.e, m.f), **ARGS)
-    assert res.u_sequence.shape == (3, 2) and res.y_pred.shape == (30, 2)
+    assert res.u_sequence.shape == (1, 2) and res.y_pred.shape == (20, 2)  # the shipped Np 20, Nc 1
     assert res.status == "solved"
     with pytest.raises(ValueError, match="expected \\(A, B, C, D, e, f\\)"):
         mpc.step((m.A, m.B), **ARGS)

@@ -1,10 +1,16 @@
 """Type stubs for the private Rust extension module thermorust._core."""
 
+from typing import Any
+
+import numpy as np
+import numpy as _np
+import numpy.typing as _npt
+import numpy.typing as npt
+from numpy.typing import NDArray
+
 __version__: str
 
 # --- sim ---
-import numpy as np
-import numpy.typing as npt
 
 class SheetSimulator:
     def __init__(self, config_json: str, seed: int = 0) -> None: ...
@@ -56,9 +62,6 @@ def steady_state(
 def steady_state_powers(config_json: str, zone_refs_c: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]: ...
 
 # --- mpc ---
-from typing import Any
-
-from numpy.typing import NDArray
 
 class MpcController:
     """Stateful condensed linear MPC (dense active set, or clarabel); settings as JSON (see
@@ -134,8 +137,6 @@ def mpc_output_disturbance(
 ) -> NDArray[np.float64]: ...
 
 # --- narx ---
-import numpy as _np
-import numpy.typing as _npt
 
 class WaveletNarx:
     """Rust NARX wavelet-network model; build with ``NarxModel.to_rust()`` or ``from_json``."""

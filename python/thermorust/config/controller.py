@@ -1,36 +1,26 @@
 """NARX-MPC controller settings: the ``[controller]`` table of a scenario.
 
-Costs are in deg C^2 (tracking) and W^2 (moves). Why the shipped values are what they are is
-measured in ``benchmarks/RESULTS.md`` (section "Controller tuning").
+The fields the MPC core owns (horizons, weights, bounds, constraint steps, the QP solver) take
+their defaults from the Rust core (``MpcSettings::default()``, read through the bindings by
+:mod:`thermorust.config.mpc`); the NARX-MPC's own fields (disturbance estimate, the all-off rule)
+are defined here. Costs are in deg C^2 (tracking) and W^2 (moves).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from thermorust import _core
+from thermorust.config.mpc import DEFAULT_U_MAX, ConstraintSteps, MpcSettings, PerChannel, SolverSettings, jsonable
+
+_CORE = MpcSettings()  # the Rust core's defaults
 DISTURBANCE_MODELS = ("equation", "none")
 FALLBACKS = ("hold_previous", "all_off")
-# MPC core settings these fields own: `extra` may not override them (u_max above the plant's
-# limit, or a horizon the xi-model was not built for, would slip past the checks here).
-_OWNED_MPC_KEYS = (
-    "np",
-    "nc",
-    "alpha",
-    "beta",
-    "u_min",
-    "u_max",
-    "du_max",
-    "output_upper",
-    "t_over",
-    "constraint_steps",
-    "slack_linear",
-    "slack_quadratic",
-    "fallback",
-    "solver",
-)
+QP_METHODS = ("active_set", "clarabel")
 
 
 @dataclass(frozen=True)
@@ -53,100 +43,60 @@ class ControllerSettings:
     (controller tuning study).
     """
 
-    np: int = 20  # prediction horizon [samples] (20 x 6 s = 2 min)
-    nc: int = 1  # control horizon [moves]; inputs held after nc (see the class notes)
-    alpha: float = 1.0  # tracking weight [1/C^2]
-    beta: float = 1e-4  # move weight [1/W^2]
-    # prediction steps (1-based) that carry the soft output bound; None = 1, np/4 and np
-    constraint_steps: tuple[int, ...] | None = None
-    t_over: float = 0.0  # allowed overshoot above the reference [C] (paper: 0)
-    slack_linear: float = 1e3  # soft output bound penalty, linear part
-    slack_quadratic: float = 1e3  # soft output bound penalty, quadratic part
-    du_max: float | None = None  # optional move limit [W per sample]
-    fallback: str = "hold_previous"  # input applied when a solve fails: hold_previous | all_off
+    np: int = _CORE.np  # prediction horizon [samples] (20 x 6 s = 2 min)
+    nc: int = _CORE.nc  # control horizon [moves]; inputs held after nc (see the class notes)
+    alpha: PerChannel = _CORE.alpha  # tracking weight [1/C^2], scalar or per zone
+    beta: PerChannel = _CORE.beta  # move weight [1/W^2], scalar or per heater
+    # prediction steps that carry the soft output bound: "first_quarter_last", "all" or a list
+    constraint_steps: ConstraintSteps = _CORE.constraint_steps
+    t_over: PerChannel = _CORE.t_over  # allowed overshoot above the reference [C] (paper: 0)
+    t_under: PerChannel | None = _CORE.t_under  # optional soft lower band below the reference [C]
+    slack_linear: float = _CORE.slack_linear  # soft output bound penalty, linear part
+    slack_quadratic: float = _CORE.slack_quadratic  # soft output bound penalty, quadratic part
+    du_max: PerChannel | None = _CORE.du_max  # optional move limit [W per sample]
+    screening: bool = _CORE.screening  # clarabel path: solve with the likely-active rows first
+    fallback: str = _CORE.fallback  # input applied when a solve fails: hold_previous | all_off
+    p_max_w: float = DEFAULT_U_MAX  # heater upper bound [W] (lower bound 0)
+    solver: SolverSettings = field(default_factory=SolverSettings)  # [controller.solver] table
     # after this many consecutive failed steps every heater goes off, whatever `fallback` says:
     # holding a 500 W command while every solve fails would heat the sheet without feedback
     max_consecutive_fallbacks: int = 3
     disturbance: str = "equation"  # offset-free correction: equation | none
     disturbance_gain: float = 0.5  # filter gain of d in (0, 1]; 1 = newest residual only
-    # QP solver: active_set (dense dual active set, warm started; clarabel re-solves a step it
-    # fails on) or clarabel (interior point only)
-    qp_method: str = "active_set"
-    max_iter: int = 100  # clarabel interior-point iterations per solve
-    solver_tol: float = 1e-6  # clarabel gap and feasibility tolerances (C, W scale)
-    p_max_w: float = 500.0  # heater upper bound [W] (lower bound 0)
-    extra: dict[str, Any] = field(default_factory=dict)  # passed through to the MPC core settings
 
     def __post_init__(self) -> None:
-        def positive_int(name: str) -> None:
+        if isinstance(self.solver, dict):
+            object.__setattr__(self, "solver", SolverSettings.from_dict(self.solver, "controller.solver"))
+        if not isinstance(self.solver, SolverSettings):
+            raise ValueError(f"controller setting solver = {self.solver!r} must be a table of solver settings")
+        if isinstance(self.constraint_steps, list):
+            object.__setattr__(self, "constraint_steps", tuple(self.constraint_steps))
+        for name in ("np", "nc", "max_consecutive_fallbacks"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 1")
-
-        positive_int("np")
-        positive_int("nc")
-        positive_int("max_iter")
-        positive_int("max_consecutive_fallbacks")
-        if self.nc > self.np:
-            raise ValueError(f"controller setting nc = {self.nc} must be <= np = {self.np}")
-        if self.qp_method not in ("active_set", "clarabel"):
-            raise ValueError(f"controller setting qp_method = {self.qp_method!r} must be 'active_set' or 'clarabel'")
-        for name, lo, strict in (
-            ("alpha", 0.0, True),
-            ("beta", 0.0, False),
-            ("t_over", 0.0, False),
-            ("slack_linear", 0.0, False),
-            ("slack_quadratic", 0.0, False),
-            ("p_max_w", 0.0, True),
-            ("solver_tol", 0.0, True),
-        ):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not math.isfinite(v)
-                or v < lo
-                or (strict and v == lo)
-            ):
-                raise ValueError(
-                    f"controller setting {name} = {v!r} must be a finite number {'>' if strict else '>='} {lo}"
-                )
-        if self.constraint_steps is not None:
-            steps = self.constraint_steps
-            if (
-                isinstance(steps, (str, bytes))
-                or not hasattr(steps, "__iter__")
-                or not steps
-                or not all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= self.np for k in steps)
-            ):
-                raise ValueError(
-                    f"controller setting constraint_steps = {steps!r} must be a non-empty list of steps "
-                    f"in 1..np = {self.np}"
-                )
-            object.__setattr__(self, "constraint_steps", tuple(sorted(set(steps))))
-        if self.du_max is not None and (
-            isinstance(self.du_max, bool)
-            or not isinstance(self.du_max, (int, float))
-            or not math.isfinite(self.du_max)
-            or not self.du_max > 0
-        ):
-            raise ValueError(f"controller setting du_max = {self.du_max!r} must be a finite number > 0 or absent")
-        if not isinstance(self.extra, dict):
-            raise ValueError(f"controller setting extra = {self.extra!r} must be a table")
-        owned = sorted(set(self.extra) & set(_OWNED_MPC_KEYS))
-        if owned:
-            raise ValueError(
-                f"controller setting extra may not set {owned}: use the controller settings "
-                f"themselves (p_max_w for u_max; u_min is 0)"
-            )
-        if self.fallback not in FALLBACKS:
-            raise ValueError(f"controller setting fallback = {self.fallback!r}; allowed: {FALLBACKS}")
+        p = self.p_max_w
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not math.isfinite(p) or p <= 0:
+            raise ValueError(f"controller setting p_max_w = {p!r} must be a finite number > 0")
         if self.disturbance not in DISTURBANCE_MODELS:
             raise ValueError(f"controller setting disturbance = {self.disturbance!r}; allowed: {DISTURBANCE_MODELS}")
-        if isinstance(self.disturbance_gain, bool) or not (
-            isinstance(self.disturbance_gain, (int, float)) and 0.0 < self.disturbance_gain <= 1.0
-        ):
-            raise ValueError(f"controller setting disturbance_gain = {self.disturbance_gain!r} must be in (0, 1]")
+        g = self.disturbance_gain
+        if isinstance(g, bool) or not (isinstance(g, (int, float)) and 0.0 < g <= 1.0):
+            raise ValueError(f"controller setting disturbance_gain = {g!r} must be in (0, 1]")
+        # JSON would carry a wrong type or name to the Rust core as a bare serde message: name them here
+        for name in ("alpha", "beta", "t_over", "t_under", "slack_linear", "slack_quadratic", "du_max"):
+            v = getattr(self, name)
+            values = v if isinstance(v, (list, tuple)) else [v]
+            if v is not None and any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in values):
+                raise ValueError(f"controller setting {name} = {v!r} must be a number or a list of numbers")
+        if self.fallback not in FALLBACKS:
+            raise ValueError(f"controller setting fallback = {self.fallback!r}; allowed: {FALLBACKS}")
+        if self.solver.method not in QP_METHODS:
+            raise ValueError(f"controller setting solver.method = {self.solver.method!r}; allowed: {QP_METHODS}")
+        try:  # the Rust core validates what it owns; its message names the field and the value
+            _core.MpcController(json.dumps(self.mpc_settings()))
+        except ValueError as err:  # also a non-finite number, named by mpc_settings
+            raise ValueError(f"controller setting {err}") from None
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ControllerSettings:
@@ -158,43 +108,42 @@ class ControllerSettings:
         return cls(**data)
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        if d["constraint_steps"] is not None:
-            d["constraint_steps"] = list(d["constraint_steps"])
-        return d
+        return jsonable(dataclasses.asdict(self), "controller")
 
     def with_overrides(self, overrides: dict[str, Any]) -> ControllerSettings:
-        return ControllerSettings.from_dict({**self.to_dict(), **overrides})
+        """A copy with ``overrides`` applied; a ``solver`` table is merged into the current one."""
+        data = self.to_dict()
+        for key, value in overrides.items():
+            if key == "solver" and isinstance(value, dict):
+                data["solver"] = {**data["solver"], **value}
+            else:
+                data[key] = value
+        return ControllerSettings.from_dict(data)
 
     def output_constraint_steps(self) -> tuple[int, ...]:
-        if self.constraint_steps is not None:
-            return self.constraint_steps
-        return tuple(sorted({1, max(1, int(round(self.np * 0.25))), self.np}))
+        """The prediction steps that carry the output bound, as the Rust core resolves them."""
+        return tuple(MpcSettings.from_dict(self.mpc_settings()).resolved_constraint_steps())
 
     def mpc_settings(self) -> dict[str, Any]:
         """The MPC core's settings (JSON schema of mpc_core::MpcSettings)."""
-        s: dict[str, Any] = {
+        s = {
             "np": self.np,
             "nc": self.nc,
-            "alpha": float(self.alpha),
-            "beta": float(self.beta),
+            "alpha": self.alpha,
+            "beta": self.beta,
             "u_min": 0.0,
-            "u_max": float(self.p_max_w),
+            "u_max": self.p_max_w,
+            "du_max": self.du_max,
             "output_upper": True,
-            "t_over": float(self.t_over),
-            "constraint_steps": list(self.output_constraint_steps()),
-            "slack_linear": float(self.slack_linear),
-            "slack_quadratic": float(self.slack_quadratic),
+            "t_over": self.t_over,
+            "t_under": self.t_under,
+            "constraint_steps": list(self.constraint_steps)
+            if isinstance(self.constraint_steps, tuple)
+            else self.constraint_steps,
+            "slack_linear": self.slack_linear,
+            "slack_quadratic": self.slack_quadratic,
+            "screening": self.screening,
             "fallback": self.fallback,
-            "solver": {
-                "method": self.qp_method,
-                "max_iter": int(self.max_iter),
-                "tol_gap_abs": float(self.solver_tol),
-                "tol_gap_rel": float(self.solver_tol),
-                "tol_feas": float(self.solver_tol),
-            },
+            "solver": dataclasses.asdict(self.solver),
         }
-        if self.du_max is not None:
-            s["du_max"] = float(self.du_max)
-        s.update(self.extra)
-        return s
+        return jsonable(s, "")

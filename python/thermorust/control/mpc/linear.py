@@ -1,7 +1,7 @@
 """Linear MPC (paper eq. 7) on the Rust core: the condensed QP, solved by a dense active-set
 method (default) or by clarabel's interior-point method.
 
-    mpc = LinearMpc(MpcSettings(np=30, nc=3, alpha=1.0, beta=1e-4))
+    mpc = LinearMpc(MpcSettings(np=30, nc=3, alpha=1.0, beta=1e-4))  # thermorust.config.mpc
     res = mpc.step(model, x0, u_prev, reference, disturbance=d)
     apply(res.u)
 
@@ -15,16 +15,16 @@ unchanged (same dimensions and settings), which is the case for a model re-linea
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from thermorust import _core
+from thermorust.config.mpc import MpcSettings, SolverSettings
 
 __all__ = [
     "CondensedQp",
@@ -37,110 +37,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-PerChannel = float | Sequence[float]
-
-
-@dataclass
-class SolverSettings:
-    """QP solver choice, limits and tolerances.
-
-    ``method="active_set"`` (default): the dense dual active-set solver of mpc_core, warm
-    started from the previous step; clarabel re-solves a step it fails on when
-    ``clarabel_on_failure``. ``method="clarabel"``: clarabel's interior-point method only. The
-    remaining fields without an ``active_set_`` prefix are clarabel's.
-    """
-
-    method: Literal["active_set", "clarabel"] = "active_set"
-    clarabel_on_failure: bool = True
-    active_set_max_iter: int = 2000
-    active_set_tol_feas: float = 1e-9
-    active_set_warm_start: bool = True
-    max_iter: int = 100
-    time_limit_s: float | None = None
-    tol_gap_abs: float = 1e-8
-    tol_gap_rel: float = 1e-8
-    tol_feas: float = 1e-8
-    accept_almost_solved: bool = False
-    equilibrate: bool = True
-    iterative_refinement: bool = False
-    verbose: bool = False
-    # "qdldl", "auto", or "faer" (only if the extension was built with mpc_core's faer feature).
-    direct_solve_method: str = "qdldl"
-    static_regularization_constant: float = 1e-8
-    max_threads: int = 1
-
-
-@dataclass
-class MpcSettings:
-    """Controller settings; validated by the Rust core (errors name the field and the value).
-
-    Per-channel fields take a scalar (all channels) or one value per zone (alpha, t_over,
-    t_under) or per heater (beta, u_min, u_max, du_max). ``constraint_steps`` are the 1-based
-    prediction steps that carry the soft output bounds (None = all Np steps).
-    """
-
-    np: int = 30
-    nc: int = 3
-    alpha: PerChannel = 1.0
-    beta: PerChannel = 1e-4
-    u_min: PerChannel = 0.0
-    u_max: PerChannel = 500.0
-    du_max: PerChannel | None = None
-    output_upper: bool = True
-    t_over: PerChannel = 0.0
-    t_under: PerChannel | None = None
-    constraint_steps: Sequence[int] | None = None
-    slack_linear: float = 1e3
-    slack_quadratic: float = 1e3
-    screening: bool = True
-    fallback: Literal["hold_previous", "all_off"] = "hold_previous"
-    solver: SolverSettings = field(default_factory=SolverSettings)
-
-    @classmethod
-    def large_bank(cls, np: int = 5) -> MpcSettings:
-        """The reduced formulation for hundreds of heaters (Rust ``MpcSettings::large_bank``):
-        Nc = 1 and the output bound on steps 1, 5, 10, 20, Np (those <= Np)."""
-        steps = sorted({k for k in (1, 5, 10, 20, np) if 1 <= k <= np})
-        return cls(np=np, nc=1, constraint_steps=steps)
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        t = d["solver"].get("time_limit_s")
-        if t is not None and t == float("inf"):
-            d["solver"]["time_limit_s"] = None
-        return _jsonable(d, "settings")
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> MpcSettings:
-        d = dict(d)
-        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
-        if unknown:
-            raise ValueError(
-                f"unknown MPC settings {sorted(unknown)}; allowed: {[f.name for f in dataclasses.fields(cls)]}"
-            )
-        solver = d.pop("solver", None)
-        if isinstance(solver, Mapping):
-            names = {f.name for f in dataclasses.fields(SolverSettings)}
-            bad = set(solver) - names
-            if bad:
-                raise ValueError(f"unknown solver settings {sorted(bad)}; allowed: {sorted(names)}")
-            solver = SolverSettings(**solver)
-        return cls(**d, solver=solver if solver is not None else SolverSettings())
-
-
-def _jsonable(v: Any, path: str) -> Any:
-    """Plain JSON values; NaN/inf are refused here because JSON cannot carry them."""
-    if isinstance(v, dict):
-        return {k: _jsonable(x, f"{path}.{k}") for k, x in v.items()}
-    if isinstance(v, np.ndarray):
-        v = v.tolist()
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x, f"{path}[{i}]") for i, x in enumerate(v)]
-    if isinstance(v, (np.floating, np.integer, np.bool_)):
-        v = v.item()
-    if isinstance(v, float) and not np.isfinite(v):
-        raise ValueError(f"{path} = {v}; must be a finite number")
-    return v
 
 
 @dataclass
