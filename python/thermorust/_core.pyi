@@ -2,8 +2,8 @@
 
 from typing import Any
 
-import numpy as np
 import numpy as _np
+import numpy as np
 import numpy.typing as _npt
 import numpy.typing as npt
 from numpy.typing import NDArray
