@@ -78,11 +78,11 @@ def test_a_version_1_store_reports_the_same_metrics(v1_store: Path, tmp_path: Pa
 def test_migration_is_done_once_and_a_newer_store_is_refused(v1_store: Path) -> None:
     with RunStore(v1_store):
         pass
-    with RunStore(v1_store) as store:  # already version 2: opens without migrating again
+    with RunStore(v1_store) as store:  # already current: opens without migrating again
         assert store.run_info(1)["n_samples"] == 181
     with sqlite3.connect(v1_store) as db:
         db.execute("UPDATE store_meta SET value='99' WHERE key='schema_version'")
-    with pytest.raises(ValueError, match="schema_version 99; this thermorust reads versions 1..2"):
+    with pytest.raises(ValueError, match=f"schema_version 99; this thermorust reads versions 1..{SCHEMA_VERSION}"):
         RunStore(v1_store)
 
 

@@ -1,4 +1,4 @@
-"""``thermorust`` command line: simulate, identify, fit, validate, run, report, export, demo.
+"""``thermorust`` command line: simulate, identify, fit, validate, run, report, export, demo, watch.
 
 A thin layer: each command (:mod:`thermorust.cli.commands`) calls
 :mod:`thermorust.experiments.pipeline` or the module that owns the work, and prints where it
@@ -28,6 +28,7 @@ from thermorust.cli.commands import (
     cmd_run,
     cmd_simulate,
     cmd_validate,
+    cmd_watch,
 )
 from thermorust.errors import UserInputError
 from thermorust.experiments.pipeline import DEMO_SAMPLES, EXCITATIONS, FULL_SAMPLES
@@ -156,6 +157,18 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--format", choices=["csv", "parquet"], help="default: from the file suffix")
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_export)
+
+    sp = sub.add_parser("watch", help="live page of a run in the browser (127.0.0.1), with a stop button")
+    sp.add_argument("run", nargs="?", default="latest", help="run id, or 'latest' (default: follows the newest run)")
+    sp.add_argument("--store", default=DEFAULT_STORE, help=f"run store (default ./{DEFAULT_STORE})")
+    sp.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0 picks a free one)")
+    sp.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, this machine only)")
+    sp.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow a --host that is not a loopback address; the stop button then needs the printed token",
+    )
+    sp.set_defaults(func=cmd_watch)
 
     sp = sub.add_parser("demo", help="the whole pipeline: identify, fit, validate, closed loop, report")
     sp.add_argument("--out", required=True, help="directory for everything the demo writes")

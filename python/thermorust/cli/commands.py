@@ -220,3 +220,24 @@ def cmd_demo(args: argparse.Namespace) -> int:
     )
     _say(json.dumps(result.run.metrics))
     return 0
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    from thermorust.watch import Watcher
+
+    if not Path(args.store).is_file():
+        raise UserInputError(f"--store {args.store!r}: no such run store (start `thermorust run` first)")
+    with user_input("thermorust watch"):
+        watcher = Watcher(args.store, args.run, host=args.host, port=args.port, allow_remote=args.allow_remote)
+    with watcher:
+        what = "the latest run (follows a newer one)" if args.run == "latest" else f"run {args.run}"
+        _say(f"watching {what} of {args.store} at {watcher.url}")
+        if watcher.server.remote:
+            _say("listening beyond this machine: the stop button needs the token carried after '#' in that URL")
+        _say("Ctrl-C ends the watcher (the run goes on)")
+        try:
+            watcher.serve_forever()
+        except (KeyboardInterrupt, SystemExit) as stop:  # Ctrl-C, or SIGTERM (SystemExit(143) from main)
+            _say("watcher ended; the run, if any, goes on (this command never turns heaters on or off)")
+            return 143 if isinstance(stop, SystemExit) else 0
+    return 0

@@ -10,6 +10,10 @@ and the lab rig with any controller. Timing per sample k (t_k = k * Ts):
 
 The run records n_steps + 1 samples (t = 0 .. duration). Whatever happens (a finished run, an
 exception, Ctrl-C) the heaters end off: ``plant.close()`` runs in ``finally``.
+
+Once per period, after reading y_k, the runner polls the store for an operator's stop request
+(``thermorust watch`` writes it). On a request every heater goes off at once, sample k is logged
+with zero powers and status ``stopped``, and the run ends with status ``stopped by operator``.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from thermorust.plant.protocol import Capability, Plant
 from thermorust.store.run_store import RunStore, Sample
 
 log = logging.getLogger(__name__)
+STOPPED_BY_OPERATOR = "stopped by operator"
 
 
 @dataclass
@@ -89,6 +94,16 @@ def _advance_to(plant: Plant, t0: float, t_target: float) -> None:
         plant.advance(dt)
 
 
+def _stop(plant: Plant, store: RunStore, run_id: int, k: int, t: float, y: Any, reference: Any) -> None:
+    """The operator's stop: every heater off now, and sample k logged with the zero command."""
+    off = np.zeros(plant.n_heaters)
+    plant.apply(off)
+    store.append_sample(
+        run_id, Sample(k=k, time_s=t, temperatures_c=y, reference_c=reference, powers_w=off, status="stopped")
+    )
+    log.warning("run %d: stop requested by the operator; heaters off at sample %d (t = %.1f s)", run_id, k, t)
+
+
 def run_closed_loop(
     plant: Plant,
     controller: Controller,
@@ -118,6 +133,7 @@ def run_closed_loop(
     primary: BaseException | None = None
     n_samples = 0
     pending = list(scenario.snapshot_times_s)
+    stopped = False
     try:
         plant.reset()
         t0 = plant.time_s
@@ -134,6 +150,11 @@ def run_closed_loop(
                 y = np.asarray(plant.zone_temperatures(), dtype=np.float64)
             while pending and pending[0] <= t + 1e-9:  # snapshot at t = 0, or missed by rounding
                 _snapshot(store, run_id, plant, pending.pop(0), kpc)
+            if store.stop_requested(run_id) is not None:
+                stopped = True
+                _stop(plant, store, run_id, k, float(t), y, reference)
+                n_samples += 1
+                break
             step = controller.step(y, reference)
             check_signals(step, controller.signals, plant.n_zones, plant.n_heaters)
             plant.apply(step.u)
@@ -161,7 +182,7 @@ def run_closed_loop(
                 _advance_to(plant, t0, ts_snap)
                 _snapshot(store, run_id, plant, ts_snap, kpc)
             _advance_to(plant, t0, t_end)
-        status = "completed"
+        status = STOPPED_BY_OPERATOR if stopped else "completed"
     except BaseException as err:
         primary = err
         status = "interrupted" if isinstance(err, (KeyboardInterrupt, SystemExit)) else "failed"
@@ -190,7 +211,7 @@ def run_closed_loop(
             store.finish_run(run_id, status, metrics)
         except Exception:
             log.exception("could not mark run %d as %s in the store", run_id, status)
-        if status != "completed":
+        if status not in ("completed", STOPPED_BY_OPERATOR):
             log.error("closed-loop run %d ended with status %s after %d samples", run_id, status, n_samples)
         if close_error is not None and primary is None:
             raise close_error

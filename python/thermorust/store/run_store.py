@@ -36,7 +36,7 @@ from thermorust.store.signals import SignalSpec, SignalValue
 
 log = logging.getLogger(__name__)
 STORE_SCHEMA_VERSION = SCHEMA_VERSION
-RUN_STATUSES = ("running", "completed", "failed", "interrupted")
+RUN_STATUSES = ("running", "completed", "failed", "interrupted", "stopped by operator")
 
 
 @dataclass(frozen=True)
@@ -294,6 +294,27 @@ class RunStore:
                 "UPDATE runs SET status=?, finished_utc=?, metrics_json=? WHERE run_id=?",
                 (status, _utc_now(), None if metrics is None else json.dumps(metrics), run_id),
             )
+
+    # -- the operator's stop request (schema version 3) ---------------------------------------
+    def request_stop(self, run_id: int, source: str) -> bool:
+        """Ask the runner of a running run to turn every heater off and end the run; the runner
+        polls :meth:`stop_requested` once per sample period. Returns False if the run is not
+        running (nothing is written) or already has a request (the first one is kept)."""
+        self._run_dims(run_id)
+        with self.db:
+            self.db.execute("BEGIN IMMEDIATE")
+            (status,) = self.db.execute("SELECT status FROM runs WHERE run_id=?", (run_id,)).fetchone()
+            if status != "running":
+                return False
+            cur = self.db.execute(
+                "INSERT OR IGNORE INTO stop_requests VALUES (?,?,?)", (run_id, _utc_now(), str(source))
+            )
+            return cur.rowcount == 1
+
+    def stop_requested(self, run_id: int) -> dict[str, str] | None:
+        """The stop request of a run (requested_utc, source), or None."""
+        row = self.db.execute("SELECT requested_utc, source FROM stop_requests WHERE run_id=?", (run_id,)).fetchone()
+        return None if row is None else {"requested_utc": str(row[0]), "source": str(row[1])}
 
     # -- reading -----------------------------------------------------------------------------
     def run_ids(self) -> list[int]:

@@ -5,6 +5,10 @@ powers, status, step time, fallback flag) plus a JSON object of the controller's
 each run row declares its signals (name -> size, unit, description, CSV column). Version 1 had
 NARX-MPC columns (predicted_c, disturbance_c, iterations, solve_time_s, max_slack) in every
 sample row; :func:`migrate` moves them into named signals, in one transaction.
+
+Version 3 adds ``stop_requests``: at most one row per run, written by an operator's tool (the
+live view, ``thermorust watch``) and polled by the closed-loop runner once per sample period.
+A version-2 store gains the empty table when opened.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ from __future__ import annotations
 import json
 import sqlite3
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 SAMPLES_DDL = """
 CREATE TABLE IF NOT EXISTS samples (
@@ -27,6 +31,14 @@ CREATE TABLE IF NOT EXISTS samples (
     fallback INTEGER NOT NULL,
     signals_json TEXT NOT NULL DEFAULT '{}',
     PRIMARY KEY (run_id, k)
+);
+"""
+
+STOP_REQUESTS_DDL = """
+CREATE TABLE IF NOT EXISTS stop_requests (
+    run_id INTEGER PRIMARY KEY REFERENCES runs(run_id),
+    requested_utc TEXT NOT NULL,
+    source TEXT NOT NULL
 );
 """
 
@@ -63,6 +75,7 @@ CREATE TABLE IF NOT EXISTS snapshots (
 );
 """
     + SAMPLES_DDL
+    + STOP_REQUESTS_DDL
 )
 
 # The signals a version-1 run carried, declared as the NARX-MPC controller declares them.
@@ -114,6 +127,9 @@ def migrate(db: sqlite3.Connection, version: int) -> int:
         current = int(db.execute("SELECT value FROM store_meta WHERE key='schema_version'").fetchone()[0])
         if current == 1:
             _v1_to_v2(db)
+            current = 2
+        if current == 2:
+            _v2_to_v3(db)
         db.execute("COMMIT")
     except BaseException:
         db.execute("ROLLBACK")
@@ -141,4 +157,9 @@ def _v1_to_v2(db: sqlite3.Connection) -> None:
         out.append((*core, json.dumps(signals)))
     db.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?)", out)
     db.execute("DROP TABLE samples_v1")
-    db.execute("UPDATE store_meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
+    db.execute("UPDATE store_meta SET value = '2' WHERE key = 'schema_version'")
+
+
+def _v2_to_v3(db: sqlite3.Connection) -> None:
+    db.execute(STOP_REQUESTS_DDL)
+    db.execute("UPDATE store_meta SET value = '3' WHERE key = 'schema_version'")

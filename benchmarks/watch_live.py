@@ -1,0 +1,187 @@
+"""The live view's three figures (issue 16): page load of a 20000-sample run, update latency after a
+stored sample, and the watcher's CPU share while a run goes on.
+
+    python benchmarks/watch_live.py [--samples 20000] [--live 30] [--period 1.0]
+
+Needs Debian's chromium and chromium-driver and selenium. A run of ``--samples`` synthetic samples
+(15 zones, first-order responses towards the paper's reference map, 15 heaters) is written
+straight into a fresh store, marked running; ``thermorust watch`` serves it as a separate process
+on 127.0.0.1; headless Chromium loads the page:
+
+- page load: navigation start to the end of the first draw (charts, sheet map, table), as the page
+  records it in ``window.__watch.firstDrawMs``; ``cold`` is a fresh browser profile (plotly.js
+  compiled for the first time), ``warm`` a reload;
+- update latency: the script appends one sample every ``--period`` s (a committed transaction, as
+  the runner does) and notes the wall time of each commit; the page notes (``Date.now()``) when it
+  shows each sample; latency = shown - committed, over ``--live`` samples;
+- CPU share: the watcher process's user + system CPU time (``/proc/PID/stat``) over the live part,
+  divided by the wall time, with the page open and polling. The rig stores a sample every 6 s; the
+  default period of 1 s is six times as busy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from thermorust.config.plant import PlantConfig  # noqa: E402 (after sys.path: tests/ holds the browser helper)
+from thermorust.store.run_store import RunStore, Sample  # noqa: E402 (as above)
+from watch_harness import open_chromium, wait_for  # noqa: E402 (as above)
+
+REF = [165.5, 130.3, 118.2, 167.5, 127.6, 117, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167, 136.3, 119.7]
+TS = 6.0
+
+
+def synthetic(k: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = k[:, None] * TS
+    ref = np.broadcast_to(np.asarray(REF), (k.size, 15))
+    temps = 21 + (ref - 21) * (1 - np.exp(-t / 300.0)) + rng.normal(0, 0.3, (k.size, 15))
+    powers = np.clip(250 + 200 * np.sin(t / 900.0 + np.arange(15)) + rng.normal(0, 20, (k.size, 15)), 0, 500)
+    return temps, ref, powers
+
+
+def make_store(path: Path, n: int) -> int:
+    with RunStore(path) as store:
+        run_id = store.create_run(
+            scenario={"name": "bench-live", "duration_s": (n + 10000) * TS, "sample_time_s": TS},
+            plant_config=PlantConfig.default().to_dict(),  # the nominal zone grid
+            controller={"kind": "benchmark writer"},
+            n_zones=15,
+            n_heaters=15,
+            sample_time_s=TS,
+            plant_kind="synthetic",
+        )
+        k = np.arange(n)
+        temps, ref, powers = synthetic(k, np.random.default_rng(0))
+        rows = [
+            (run_id, int(i), float(i * TS), json.dumps(temps[i].tolist()), json.dumps(ref[i].tolist()),
+             json.dumps(powers[i].tolist()), "ok", 0.0, 0, "{}")
+            for i in range(n)
+        ]  # fmt: skip
+        # one transaction for the fixture; the live part below writes one committed sample at a time
+        with store.db:
+            store.db.execute("BEGIN")
+            store.db.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?)", rows)
+        return run_id
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+DRAWN = "return window.__watch && window.__watch.firstDrawMs"
+CLI = "import sys; from thermorust.cli import main; sys.exit(main())"
+
+
+def page_load(url: str, repeats: int) -> tuple[list[float], list[float]]:
+    cold, warm = [], []
+    for _ in range(repeats):
+        drv = open_chromium()
+        try:
+            for i in range(3):
+                drv.get(url)
+                ms = wait_for(lambda d=drv: d.execute_script(DRAWN), 30, "draw")
+                (cold if i == 0 else warm).append(float(ms))
+        finally:
+            drv.quit()
+    return cold, warm
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--samples", type=int, default=20000)
+    ap.add_argument("--live", type=int, default=30, help="samples appended while the page is open")
+    ap.add_argument("--period", type=float, default=1.0, help="wall seconds between appended samples")
+    ap.add_argument("--repeats", type=int, default=3, help="fresh browsers for the page-load figure")
+    ap.add_argument("--screenshot", help="PNG of the page at the end")
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="watch-bench-"))
+    db = tmp / "runs.sqlite"
+    t0 = time.perf_counter()
+    run_id = make_store(db, args.samples)
+    print(f"store: {args.samples} samples written in {time.perf_counter() - t0:.1f} s ({db})")
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "python")}
+    watcher = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from thermorust.cli import main; sys.exit(main())",
+            "watch",
+            "--store",
+            str(db),
+            "--port",
+            str(port),
+            str(run_id),
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert watcher.stdout is not None
+        print(watcher.stdout.readline().strip())
+        url = f"http://127.0.0.1:{port}/"
+        cold, warm = page_load(url, args.repeats)
+        print(f"page load, {args.samples} samples: cold {', '.join(f'{v:.0f}' for v in cold)} ms; "
+              f"warm {', '.join(f'{v:.0f}' for v in warm)} ms (median {statistics.median(warm):.0f} ms)")  # fmt: skip
+
+        drv = open_chromium()
+        try:
+            drv.get(url)
+            wait_for(lambda: drv.execute_script(DRAWN), 30, "draw")
+            rng = np.random.default_rng(1)
+            committed: dict[int, float] = {}
+            c0, w0 = cpu_s(watcher.pid), time.monotonic()
+            with RunStore(db) as store:
+                for i in range(args.live):
+                    k = args.samples + i
+                    temps, ref, powers = synthetic(np.array([k]), rng)
+                    store.append_sample(run_id, Sample(k, k * TS, temps[0], ref[0], powers[0]))
+                    committed[k] = time.time() * 1000.0
+                    time.sleep(args.period)
+            c1, w1 = cpu_s(watcher.pid), time.monotonic()
+            last = args.samples + args.live - 1
+            wait_for(lambda: drv.execute_script(f"return window.__watch.shownK >= {last}"), 10, "the last sample")
+            shown = {int(k): float(v) for k, v in drv.execute_script("return window.__watch.shownAt").items()}
+            lat = [shown[k] - committed[k] for k in committed if k in shown]
+            missed = [k for k in committed if k not in shown]
+            print(
+                f"update latency over {len(lat)} samples (every {args.period:g} s): "
+                f"median {statistics.median(lat):.0f} ms, max {max(lat):.0f} ms; "
+                f"samples never shown on their own: {len(missed)}"
+            )
+            share = 100.0 * (c1 - c0) / (w1 - w0)
+            print(f"watcher CPU: {c1 - c0:.2f} s over {w1 - w0:.1f} s = {share:.2f} % of a core (the page polls 2/s)")
+            if args.screenshot:
+                drv.save_screenshot(args.screenshot)
+                print(f"screenshot: {args.screenshot}")
+        finally:
+            drv.quit()
+    finally:
+        watcher.terminate()
+        watcher.wait(timeout=10)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
