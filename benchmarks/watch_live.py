@@ -22,7 +22,6 @@ on 127.0.0.1; headless Chromium loads the page:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import socket
 import statistics
@@ -36,45 +35,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from thermorust.config.plant import PlantConfig  # noqa: E402 (after sys.path: tests/ holds the browser helper)
-from thermorust.store.run_store import RunStore, Sample  # noqa: E402 (as above)
-from watch_harness import open_chromium, wait_for  # noqa: E402 (as above)
-
-REF = [165.5, 130.3, 118.2, 167.5, 127.6, 117, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167, 136.3, 119.7]
-TS = 6.0
-
-
-def synthetic(k: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    t = k[:, None] * TS
-    ref = np.broadcast_to(np.asarray(REF), (k.size, 15))
-    temps = 21 + (ref - 21) * (1 - np.exp(-t / 300.0)) + rng.normal(0, 0.3, (k.size, 15))
-    powers = np.clip(250 + 200 * np.sin(t / 900.0 + np.arange(15)) + rng.normal(0, 20, (k.size, 15)), 0, 500)
-    return temps, ref, powers
-
-
-def make_store(path: Path, n: int) -> int:
-    with RunStore(path) as store:
-        run_id = store.create_run(
-            scenario={"name": "bench-live", "duration_s": (n + 10000) * TS, "sample_time_s": TS},
-            plant_config=PlantConfig.default().to_dict(),  # the nominal zone grid
-            controller={"kind": "benchmark writer"},
-            n_zones=15,
-            n_heaters=15,
-            sample_time_s=TS,
-            plant_kind="synthetic",
-        )
-        k = np.arange(n)
-        temps, ref, powers = synthetic(k, np.random.default_rng(0))
-        rows = [
-            (run_id, int(i), float(i * TS), json.dumps(temps[i].tolist()), json.dumps(ref[i].tolist()),
-             json.dumps(powers[i].tolist()), "ok", 0.0, 0, "{}")
-            for i in range(n)
-        ]  # fmt: skip
-        # one transaction for the fixture; the live part below writes one committed sample at a time
-        with store.db:
-            store.db.execute("BEGIN")
-            store.db.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?)", rows)
-        return run_id
+from thermorust.store.run_store import RunStore, Sample  # noqa: E402 (after sys.path: tests/ holds the helpers)
+from watch_harness import TS, open_chromium, synthetic, synthetic_store, wait_for  # noqa: E402 (as above)
 
 
 def free_port() -> int:
@@ -117,7 +79,7 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="watch-bench-"))
     db = tmp / "runs.sqlite"
     t0 = time.perf_counter()
-    run_id = make_store(db, args.samples)
+    run_id = synthetic_store(db, args.samples)
     print(f"store: {args.samples} samples written in {time.perf_counter() - t0:.1f} s ({db})")
     port = free_port()
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "python")}

@@ -8,20 +8,63 @@ wall time per sample so a browser can watch samples arrive.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
 from collections.abc import Iterator, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from thermorust.config.plant import PlantConfig
 from thermorust.control.protocol import ControlStep
 from thermorust.plant.protocol import Capability
+from thermorust.store.run_store import RunStore
 from thermorust.store.signals import SignalSpec
 
 CHROMIUM_PACKAGES = "chromium chromium-driver"
+
+
+REF = [165.5, 130.3, 118.2, 167.5, 127.6, 117, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167, 136.3, 119.7]
+TS = 6.0
+
+
+def synthetic(k: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = k[:, None] * TS
+    ref = np.broadcast_to(np.asarray(REF), (k.size, 15))
+    temps = 21 + (ref - 21) * (1 - np.exp(-t / 300.0)) + rng.normal(0, 0.3, (k.size, 15))
+    powers = np.clip(250 + 200 * np.sin(t / 900.0 + np.arange(15)) + rng.normal(0, 20, (k.size, 15)), 0, 500)
+    return temps, ref, powers
+
+
+def synthetic_store(path: Path, n: int) -> int:
+    """A store with one running run of ``n`` synthetic samples (15 zones and heaters, the nominal
+    zone grid), written in one transaction (fast); returns the run id."""
+    with RunStore(path) as store:
+        run_id = store.create_run(
+            scenario={"name": "bench-live", "duration_s": (n + 10000) * TS, "sample_time_s": TS},
+            plant_config=PlantConfig.default().to_dict(),  # the nominal zone grid
+            controller={"kind": "benchmark writer"},
+            n_zones=15,
+            n_heaters=15,
+            sample_time_s=TS,
+            plant_kind="synthetic",
+        )
+        k = np.arange(n)
+        temps, ref, powers = synthetic(k, np.random.default_rng(0))
+        rows = [
+            (run_id, int(i), float(i * TS), json.dumps(temps[i].tolist()), json.dumps(ref[i].tolist()),
+             json.dumps(powers[i].tolist()), "ok", 0.0, 0, "{}")
+            for i in range(n)
+        ]  # fmt: skip
+        # one transaction for the fixture; the live part below writes one committed sample at a time
+        with store.db:
+            store.db.execute("BEGIN")
+            store.db.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?)", rows)
+        return run_id
 
 
 class PIController:
