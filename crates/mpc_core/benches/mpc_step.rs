@@ -9,9 +9,8 @@ use mpc_core::{LinearMpc, MpcSettings, QpMethod, StateSpace};
 use std::hint::black_box;
 use std::time::Duration;
 
-const PAPER_MAP: [f64; 15] = [
-    165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7,
-];
+const PAPER_MAP: [f64; 15] =
+    [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7];
 
 struct Case {
     models: [StateSpace; 2],
@@ -59,7 +58,7 @@ fn horizons(c: &mut Criterion) {
     let cs = case(5, 3);
     for np in [20usize, 30, 50] {
         for nc in [2usize, 3, 5] {
-            let s = MpcSettings::builder().np(np).nc(nc).build().unwrap();
+            let s = MpcSettings::criterion_bench().into_builder().np(np).nc(nc).build().unwrap();
             let id = || BenchmarkId::new(format!("np{np}"), format!("nc{nc}"));
             run(c, "step_15x15_nx60", id(), &cs, s.clone(), 30);
             run(c, "step_15x15_nx60_clarabel", id(), &cs, with_clarabel(s), 30);
@@ -68,11 +67,11 @@ fn horizons(c: &mut Criterion) {
 }
 
 /// Large banks use the reduced formulation `MpcSettings::large_bank(5)`: Nc = 1 (inputs held),
-/// Np = 5, output bound on steps 1 and 5. The full Np = 30, Nc = 3 formulation took about 16 s
-/// per step at 240 heaters with clarabel (a dense 720 x 720 KKT block plus ~700 dense output
-/// rows in its LDL), which made this bench run for minutes. Closed-loop quality of the reduced vs
-/// the full formulation: `cargo run --release -p mpc_core --example formulation_quality`
-/// (figures in controller.rs). With `--features faer` the clarabel group uses its supernodal
+/// Np = 5, output bound on steps 1 and 5. The full Np = 30, Nc = 3 formulation at 240 heaters
+/// puts a dense 720 x 720 KKT block plus ~700 dense output rows into clarabel's LDL, which made
+/// this bench run for minutes. Closed-loop quality of the reduced vs the full formulation:
+/// `cargo run --release -p mpc_core --example formulation_quality` (figures in
+/// `benchmarks/RESULTS.md`). With `--features faer` the clarabel group uses its supernodal
 /// solver.
 fn scaling(c: &mut Criterion) {
     let method = if cfg!(feature = "faer") { "faer" } else { "qdldl" };

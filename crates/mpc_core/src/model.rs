@@ -34,7 +34,8 @@ impl StateSpace {
         let nx = self.a.nrows();
         let nu = self.b.ncols();
         let ny = self.c.nrows();
-        let checks: [(&str, (usize, usize), (usize, usize)); 6] = [
+        type Shape = (usize, usize);
+        let checks: [(&str, Shape, Shape); 6] = [
             ("A", self.a.shape(), (nx, nx)),
             ("B", self.b.shape(), (nx, nu)),
             ("C", self.c.shape(), (ny, nx)),
@@ -44,18 +45,17 @@ impl StateSpace {
         ];
         for (name, got, want) in checks {
             if got != want {
-                return Err(MpcError::Dimension(format!(
-                    "model matrix {name} has shape {got:?}, expected {want:?} (nx={nx}, nu={nu}, ny={ny})"
-                )));
+                return Err(MpcError::dimension(
+                    format!("model matrix {name}"),
+                    format!("shape {got:?}"),
+                    format!("{want:?} (nx={nx}, nu={nu}, ny={ny})"),
+                ));
             }
         }
         for (name, m) in [("A", &self.a), ("B", &self.b), ("C", &self.c), ("D", &self.d)] {
             if let Some(p) = m.iter().position(|v| !v.is_finite()) {
                 let (i, j) = (p % m.nrows(), p / m.nrows());
-                return Err(MpcError::InvalidValue(format!(
-                    "model matrix {name}[{i}, {j}] = {}; all entries must be finite numbers",
-                    m[(i, j)]
-                )));
+                return Err(MpcError::NotFinite { what: format!("model matrix {name}[{i}, {j}]"), value: m[(i, j)] });
             }
         }
         crate::error::check_finite("e", self.e.as_slice())?;

@@ -101,13 +101,14 @@ pub struct WaveletNarx {
     groups: Vec<Group>,
 }
 
-fn bad(msg: String) -> MpcError {
-    MpcError::InvalidValue(format!("narx model: {msg}"))
+/// A JSON value as it appears in the file ("missing" when absent).
+fn json_value(v: Option<&serde_json::Value>) -> String {
+    v.map_or_else(|| "missing".to_string(), |v| v.to_string())
 }
 
 fn vector(name: &str, v: &[f64], len: usize) -> Result<DVector<f64>, MpcError> {
     if v.len() != len {
-        return Err(MpcError::Dimension(format!("narx model: {name} has {} entries, expected {len}", v.len())));
+        return Err(MpcError::dimension(format!("narx model: {name}"), format!("{} entries", v.len()), len));
     }
     check_finite(name, v)?;
     Ok(DVector::from_column_slice(v))
@@ -116,15 +117,16 @@ fn vector(name: &str, v: &[f64], len: usize) -> Result<DVector<f64>, MpcError> {
 /// Row-major nested list -> matrix with `rows` rows; `cols = None` takes the first row's length.
 fn matrix(name: &str, m: &[Vec<f64>], rows: usize, cols: Option<usize>) -> Result<DMatrix<f64>, MpcError> {
     if m.len() != rows {
-        return Err(MpcError::Dimension(format!("narx model: {name} has {} rows, expected {rows}", m.len())));
+        return Err(MpcError::dimension(format!("narx model: {name}"), format!("{} rows", m.len()), rows));
     }
     let c = cols.unwrap_or_else(|| m.first().map_or(0, |r| r.len()));
     for (i, row) in m.iter().enumerate() {
         if row.len() != c {
-            return Err(MpcError::Dimension(format!(
-                "narx model: {name} row {i} has {} entries, expected {c}",
-                row.len()
-            )));
+            return Err(MpcError::dimension(
+                format!("narx model: {name} row {i}"),
+                format!("{} entries", row.len()),
+                c,
+            ));
         }
         check_finite(name, row)?;
     }
@@ -135,16 +137,23 @@ impl WaveletNarx {
     /// Parses and validates the model file text (format "thermorust.narx", version 1).
     pub fn from_json(text: &str) -> Result<Self, MpcError> {
         let head: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| bad(format!("not valid JSON ({e})")))?;
+            serde_json::from_str(text).map_err(|e| MpcError::ModelFormat(format!("not valid JSON ({e})")))?;
         match head.get("format").and_then(|v| v.as_str()) {
             Some(FORMAT) => {}
-            other => return Err(bad(format!("format = {other:?}, expected {FORMAT:?}"))),
+            _ => return Err(MpcError::model("format", json_value(head.get("format")), format!("{FORMAT:?}"))),
         }
         match head.get("version").and_then(|v| v.as_u64()) {
             Some(v) if v == VERSION as u64 => {}
-            other => return Err(bad(format!("version = {other:?}, this build reads version {VERSION}"))),
+            _ => {
+                return Err(MpcError::model(
+                    "version",
+                    json_value(head.get("version")),
+                    format!("{VERSION} (this build reads version {VERSION})"),
+                ))
+            }
         }
-        let m: ModelJson = serde_json::from_value(head).map_err(|e| bad(format!("malformed file ({e})")))?;
+        let m: ModelJson =
+            serde_json::from_value(head).map_err(|e| MpcError::ModelFormat(format!("malformed file ({e})")))?;
         Self::from_parsed(m)
     }
 
@@ -152,25 +161,35 @@ impl WaveletNarx {
         debug_assert_eq!(m.format, FORMAT);
         debug_assert_eq!(m.version, VERSION);
         let (nz, nh, na, nb) = (m.n_zones, m.n_heaters, m.output_lags, m.input_lags);
-        if nz == 0 || nh == 0 || na == 0 || nb == 0 {
-            return Err(bad(format!(
-                "n_zones = {nz}, n_heaters = {nh}, output_lags = {na}, input_lags = {nb}; all must be >= 1"
-            )));
+        for (name, v) in [("n_zones", nz), ("n_heaters", nh), ("output_lags", na), ("input_lags", nb)] {
+            if v == 0 {
+                return Err(MpcError::model(
+                    name,
+                    v,
+                    format!(">= 1 (n_zones = {nz}, n_heaters = {nh}, output_lags = {na}, input_lags = {nb} must all be >= 1)"),
+                ));
+            }
         }
         if !(m.sample_time_s.is_finite() && m.sample_time_s > 0.0) {
-            return Err(bad(format!("sample_time_s = {}, must be > 0", m.sample_time_s)));
+            return Err(MpcError::model("sample_time_s", m.sample_time_s, "a finite number > 0"));
         }
         let increment = match m.target.as_str() {
             "level" => false,
             "increment" => true,
-            t => return Err(bad(format!("target = {t:?}, allowed: \"level\", \"increment\""))),
+            t => return Err(MpcError::model("target", format!("{t:?}"), "\"level\", \"increment\"")),
         };
         let y_offset = vector("scaling.y_offset", &m.scaling.y_offset, nz)?;
         let y_scale = vector("scaling.y_scale", &m.scaling.y_scale, nz)?;
         let u_offset = vector("scaling.u_offset", &m.scaling.u_offset, nh)?;
         let u_scale = vector("scaling.u_scale", &m.scaling.u_scale, nh)?;
-        if y_scale.iter().chain(u_scale.iter()).any(|&s| s <= 0.0) {
-            return Err(bad("scaling.y_scale and scaling.u_scale must be > 0".into()));
+        for (name, v) in [("scaling.y_scale", &y_scale), ("scaling.u_scale", &u_scale)] {
+            if let Some(i) = v.iter().position(|&s| s <= 0.0) {
+                return Err(MpcError::model(
+                    format!("{name}[{i}]"),
+                    v[i],
+                    "> 0 (scaling.y_scale and scaling.u_scale must be > 0)",
+                ));
+            }
         }
         let n = nz * na + nh * nb;
         let x_offset = DVector::from_iterator(
@@ -182,16 +201,17 @@ impl WaveletNarx {
             (0..na).flat_map(|_| y_scale.iter().copied()).chain((0..nb).flat_map(|_| u_scale.iter().copied())),
         );
         if m.outputs.len() != nz {
-            return Err(MpcError::Dimension(format!(
-                "narx model: {} output functions for n_zones = {nz}",
-                m.outputs.len()
-            )));
+            return Err(MpcError::dimension(
+                "narx model: outputs",
+                format!("{} output functions", m.outputs.len()),
+                format!("one per zone (n_zones = {nz})"),
+            ));
         }
         let mut groups: Vec<Group> = Vec::new();
         for (j, o) in m.outputs.iter().enumerate() {
             let w = |s: &str| format!("outputs[{j}].{s}");
             if !o.offset.is_finite() {
-                return Err(bad(format!("{} = {} is not finite", w("offset"), o.offset)));
+                return Err(MpcError::model(w("offset"), o.offset, "a finite number"));
             }
             let r = vector(&w("r"), &o.r, n)?;
             let p = matrix(&w("P"), &o.p, n, None)?;
@@ -207,8 +227,8 @@ impl WaveletNarx {
                 let k = u.coefficient.len();
                 vector(&w(&format!("{name}.coefficient")), &u.coefficient, k)?;
                 vector(&w(&format!("{name}.dilation")), &u.dilation, k)?;
-                if u.dilation.iter().any(|&b| b <= 0.0) {
-                    return Err(bad(format!("{} must be > 0", w(&format!("{name}.dilation")))));
+                if let Some(i) = u.dilation.iter().position(|&b| b <= 0.0) {
+                    return Err(MpcError::model(w(&format!("{name}.dilation[{i}]")), u.dilation[i], "> 0"));
                 }
                 matrix(&w(&format!("{name}.centre")), &u.centre, k, Some(qd))?;
                 coef.extend_from_slice(&u.coefficient);
@@ -217,7 +237,11 @@ impl WaveletNarx {
             }
             let k = ks + kw;
             if k > 0 && qd == 0 {
-                return Err(bad(format!("{} has units but Q has no columns", w(""))));
+                return Err(MpcError::model(
+                    w("Q"),
+                    "a matrix with no columns",
+                    format!(">= 1 column, since outputs[{j}] has {k} units"),
+                ));
             }
             let centres = DMatrix::from_fn(k, qd, |i, c| cen[i][c]);
             let centre_sq = DVector::from_fn(k, |i, _| centres.row(i).norm_squared());
@@ -271,10 +295,11 @@ impl WaveletNarx {
     fn scaled(&self, regressor: &[f64]) -> Result<DVector<f64>, MpcError> {
         let n = self.n_regressors();
         if regressor.len() != n {
-            return Err(MpcError::Dimension(format!(
-                "regressor has {} entries, expected {n} (n_zones*output_lags + n_heaters*input_lags)",
-                regressor.len()
-            )));
+            return Err(MpcError::dimension(
+                "regressor",
+                format!("{} entries", regressor.len()),
+                format!("{n} (n_zones*output_lags + n_heaters*input_lags)"),
+            ));
         }
         check_finite("regressor", regressor)?;
         Ok(DVector::from_fn(n, |i, _| (regressor[i] - self.x_offset[i]) / self.x_scale[i]))
@@ -301,11 +326,8 @@ impl WaveletNarx {
                     for u in 0..k {
                         let rho = (zz - 2.0 * cz[u] + zf.centre_sq[u]).max(0.0) * zf.b2[u];
                         let ex = (-0.5 * rho).exp();
-                        let (v, dfac) = if u < zf.n_scaling {
-                            (ex, 1.0)
-                        } else {
-                            ((qd as f64 - rho) * ex, 2.0 + qd as f64 - rho)
-                        };
+                        let (v, dfac) =
+                            if u < zf.n_scaling { (ex, 1.0) } else { ((qd as f64 - rho) * ex, 2.0 + qd as f64 - rho) };
                         val += zf.coef[u] * v;
                         if want_grad {
                             // d/dz: -b^2 (z - c) e * (1 | 2 + q - rho)
@@ -398,14 +420,16 @@ impl WaveletNarx {
     /// X_t from histories whose LAST row is the most recent (t-1): y_hist (rows x Z), u_hist (rows x H).
     pub fn regressor(&self, y_hist: &DMatrix<f64>, u_hist: &DMatrix<f64>) -> Result<DVector<f64>, MpcError> {
         let (z, h) = (self.n_zones, self.n_heaters);
-        if y_hist.ncols() != z || u_hist.ncols() != h || y_hist.nrows() < self.output_lags || u_hist.nrows() < self.input_lags {
-            return Err(MpcError::Dimension(format!(
-                "y_hist is {:?} and u_hist {:?}; need (>= {}, {z}) and (>= {}, {h})",
-                y_hist.shape(),
-                u_hist.shape(),
-                self.output_lags,
-                self.input_lags
-            )));
+        if y_hist.ncols() != z
+            || u_hist.ncols() != h
+            || y_hist.nrows() < self.output_lags
+            || u_hist.nrows() < self.input_lags
+        {
+            return Err(MpcError::dimension(
+                "(y_hist, u_hist)",
+                format!("shapes {:?} and {:?}", y_hist.shape(), u_hist.shape()),
+                format!("(>= {}, {z}) and (>= {}, {h})", self.output_lags, self.input_lags),
+            ));
         }
         let mut x = DVector::zeros(self.n_regressors());
         for k in 0..self.output_lags {
@@ -428,12 +452,11 @@ impl WaveletNarx {
     pub fn shift(&self, regressor: &[f64], y: &[f64], u: &[f64]) -> Result<DVector<f64>, MpcError> {
         let (n, z, h) = (self.n_regressors(), self.n_zones, self.n_heaters);
         if regressor.len() != n || y.len() != z || u.len() != h {
-            return Err(MpcError::Dimension(format!(
-                "shift: regressor {}, y {}, u {} entries; expected {n}, {z}, {h}",
-                regressor.len(),
-                y.len(),
-                u.len()
-            )));
+            return Err(MpcError::dimension(
+                "shift (regressor, y, u)",
+                format!("{}, {}, {} entries", regressor.len(), y.len(), u.len()),
+                format!("{n}, {z}, {h}"),
+            ));
         }
         let oy = z * self.output_lags;
         let mut x = DVector::zeros(n);
@@ -446,169 +469,4 @@ impl WaveletNarx {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A hand-written 2-zone, 1-heater model with one scaling function and one wavelet per zone.
-    fn model_json(target: &str) -> String {
-        // n = 2*2 + 1*2 = 6 regressors; Q has q = 2 columns.
-        let q = "[[0.5,0.1],[0.2,-0.3],[0.0,0.4],[0.1,0.1],[-0.2,0.3],[0.3,0.0]]";
-        let p = "[[1,0],[0,1],[0,0],[0,0],[0,0],[0,0]]";
-        let out = |a: f64| {
-            format!(
-                r#"{{"offset":{a},"r":[0.1,0.2,0.3,0.4,0.5,0.6],"P":{p},"L":[0.7,-0.2],"Q":{q},
-                "scaling_functions":{{"coefficient":[{a}],"dilation":[0.8],"centre":[[0.1,-0.2]]}},
-                "wavelets":{{"coefficient":[-0.3],"dilation":[1.3],"centre":[[0.4,0.2]]}}}}"#
-            )
-        };
-        format!(
-            r#"{{"format":"thermorust.narx","version":1,"n_zones":2,"n_heaters":1,"output_lags":2,
-            "input_lags":2,"sample_time_s":6.0,"target":"{target}",
-            "scaling":{{"y_offset":[100.0,90.0],"y_scale":[30.0,20.0],"u_offset":[250.0],"u_scale":[140.0]}},
-            "outputs":[{},{}]}}"#,
-            out(0.25),
-            out(-0.5)
-        )
-    }
-
-    const X: [f64; 6] = [120.0, 95.0, 118.0, 93.0, 300.0, 200.0];
-
-    /// Direct transcription of the formula, independent of the optimised path.
-    fn reference(m: &str, x: &[f64]) -> Vec<f64> {
-        let v: serde_json::Value = serde_json::from_str(m).unwrap();
-        let f = |v: &serde_json::Value| v.as_f64().unwrap();
-        let sc = &v["scaling"];
-        let xo = [f(&sc["y_offset"][0]), f(&sc["y_offset"][1]), f(&sc["y_offset"][0]), f(&sc["y_offset"][1]), f(&sc["u_offset"][0]), f(&sc["u_offset"][0])];
-        let xsc = [f(&sc["y_scale"][0]), f(&sc["y_scale"][1]), f(&sc["y_scale"][0]), f(&sc["y_scale"][1]), f(&sc["u_scale"][0]), f(&sc["u_scale"][0])];
-        let xs: Vec<f64> = (0..6).map(|i| (x[i] - xo[i]) / xsc[i]).collect();
-        (0..2)
-            .map(|j| {
-                let o = &v["outputs"][j];
-                let xc: Vec<f64> = (0..6).map(|i| xs[i] - f(&o["r"][i])).collect();
-                let mut g = f(&o["offset"]);
-                // (x - r) P L
-                for i in 0..6 {
-                    for c in 0..2 {
-                        g += xc[i] * f(&o["P"][i][c]) * f(&o["L"][c]);
-                    }
-                }
-                let z: Vec<f64> = (0..2).map(|c| (0..6).map(|i| xc[i] * f(&o["Q"][i][c])).sum()).collect();
-                for (key, wav) in [("scaling_functions", false), ("wavelets", true)] {
-                    let u = &o[key];
-                    let b = f(&u["dilation"][0]);
-                    let rho: f64 = (0..2).map(|c| (b * (z[c] - f(&u["centre"][0][c]))).powi(2)).sum();
-                    let val = if wav { (2.0 - rho) * (-rho / 2.0).exp() } else { (-rho / 2.0).exp() };
-                    g += f(&u["coefficient"][0]) * val;
-                }
-                if v["target"] == "increment" {
-                    g += xs[j];
-                }
-                f(&sc["y_offset"][j]) + f(&sc["y_scale"][j]) * g
-            })
-            .collect()
-    }
-
-    #[test]
-    fn evaluate_matches_formula() {
-        for t in ["level", "increment"] {
-            let js = model_json(t);
-            let m = WaveletNarx::from_json(&js).unwrap();
-            let y = m.evaluate(&X).unwrap();
-            let r = reference(&js, &X);
-            for j in 0..2 {
-                assert!((y[j] - r[j]).abs() < 1e-12 * (1.0 + r[j].abs()), "{t}: {} vs {}", y[j], r[j]);
-            }
-        }
-    }
-
-    #[test]
-    fn jacobian_matches_central_differences() {
-        for t in ["level", "increment"] {
-            let m = WaveletNarx::from_json(&model_json(t)).unwrap();
-            let jac = m.jacobian(&X).unwrap();
-            for i in 0..6 {
-                let hstep = 1e-5 * X[i].abs().max(1.0);
-                let mut xp = X;
-                let mut xm = X;
-                xp[i] += hstep;
-                xm[i] -= hstep;
-                let d = (m.evaluate(&xp).unwrap() - m.evaluate(&xm).unwrap()) / (2.0 * hstep);
-                for j in 0..2 {
-                    assert!((d[j] - jac[(j, i)]).abs() < 1e-6, "{t} d y{j}/d x{i}: fd {} vs {}", d[j], jac[(j, i)]);
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn linearized_model_reproduces_one_step_at_operating_point() {
-        let m = WaveletNarx::from_json(&model_json("level")).unwrap();
-        let ss = m.linearize(&X).unwrap();
-        let x = DVector::from_column_slice(&X);
-        let y_lin = &ss.c * &x + &ss.f;
-        let y_nl = m.evaluate(&X).unwrap();
-        assert!((y_lin - &y_nl).amax() < 1e-10);
-        // next state from the linear model = shift of the nonlinear step
-        let u = [310.0];
-        let x_next = &ss.a * &x + &ss.b * DVector::from_column_slice(&u) + &ss.e;
-        let want = m.shift(&X, y_nl.as_slice(), &u).unwrap();
-        assert!((x_next - want).amax() < 1e-10);
-    }
-
-    #[test]
-    fn regressor_and_shift_layout() {
-        let m = WaveletNarx::from_json(&model_json("level")).unwrap();
-        let y = DMatrix::from_row_slice(3, 2, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
-        let u = DMatrix::from_row_slice(2, 1, &[7.0, 8.0]);
-        let x = m.regressor(&y, &u).unwrap();
-        assert_eq!(x.as_slice(), &[5.0, 6.0, 3.0, 4.0, 8.0, 7.0]);
-        let xn = m.shift(x.as_slice(), &[9.0, 10.0], &[11.0]).unwrap();
-        assert_eq!(xn.as_slice(), &[9.0, 10.0, 5.0, 6.0, 11.0, 8.0]);
-    }
-
-    proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
-        /// Anywhere in (and well outside) the operating range: analytic = numerical Jacobian,
-        /// optimised evaluation = the formula.
-        #[test]
-        fn jacobian_and_value_hold_everywhere(
-            t in proptest::collection::vec(20.0f64..250.0, 4),
-            u in proptest::collection::vec(0.0f64..500.0, 2),
-            inc in proptest::bool::ANY,
-        ) {
-            let js = model_json(if inc { "increment" } else { "level" });
-            let m = WaveletNarx::from_json(&js).unwrap();
-            let x = [t[0], t[1], t[2], t[3], u[0], u[1]];
-            let (y, jac) = m.evaluate_with_jacobian(&x).unwrap();
-            let r = reference(&js, &x);
-            for j in 0..2 {
-                proptest::prop_assert!((y[j] - r[j]).abs() < 1e-10 * (1.0 + r[j].abs()));
-            }
-            for i in 0..6 {
-                let h = 1e-5 * x[i].abs().max(1.0);
-                let (mut xp, mut xm) = (x, x);
-                xp[i] += h;
-                xm[i] -= h;
-                let d = (m.evaluate(&xp).unwrap() - m.evaluate(&xm).unwrap()) / (2.0 * h);
-                for j in 0..2 {
-                    proptest::prop_assert!((d[j] - jac[(j, i)]).abs() < 1e-6, "d y{}/d x{}: {} vs {}", j, i, d[j], jac[(j, i)]);
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn bad_files_are_rejected_with_clear_errors() {
-        let good = model_json("level");
-        let err = |s: &str| WaveletNarx::from_json(s).unwrap_err().to_string();
-        assert!(err("{not json").contains("not valid JSON"));
-        assert!(err(&good.replace("\"version\":1", "\"version\":2")).contains("version"));
-        assert!(err(&good.replace("thermorust.narx", "other")).contains("format"));
-        assert!(err(&good.replace("\"level\"", "\"speed\"")).contains("target"));
-        assert!(err(&good.replace("\"y_scale\":[30.0,20.0]", "\"y_scale\":[30.0]")).contains("y_scale"));
-        assert!(err(&good.replace("\"dilation\":[0.8]", "\"dilation\":[-0.8]")).contains("dilation"));
-        let m = WaveletNarx::from_json(&good).unwrap();
-        assert!(m.evaluate(&[1.0; 5]).unwrap_err().to_string().contains("expected 6"));
-        assert!(m.evaluate(&[f64::NAN; 6]).unwrap_err().to_string().contains("not finite"));
-    }
-}
+mod tests;
