@@ -23,7 +23,7 @@ pub(super) struct ActiveSetBackend {
 
 impl ActiveSetBackend {
     /// The active-set solver on the QP written in the inputs u (see `fill_dense`); on success
-    /// the solution, converted back to moves du, is in `z_buf`.
+    /// the solution, converted back to moves du, is in `z`.
     pub(super) fn solve(&mut self, d: &StepData<'_>, lay: &QpLayout, stats: &mut SolveStats, z: &mut Vec<f64>) -> bool {
         self.fill_dense(d, lay);
         let sv = &d.settings.solver;
