@@ -51,7 +51,7 @@ fn rois_to_array<'py>(py: Python<'py>, rois: &[Roi]) -> PyResult<Bound<'py, PyAr
     array2(py, rois.len(), 4, v)
 }
 
-/// The Rust plant simulator; see thermorust.simulator.SimulatedPlant for the public API.
+/// The Rust plant simulator; see thermorust.plant.simulated.SimulatedPlant for the public API.
 #[pyclass(module = "thermorust._core")]
 pub struct SheetSimulator {
     inner: Simulator,

@@ -1,5 +1,5 @@
 //! Evaluation, Jacobian and affine linearization of a 15-zone NARX wavelet network (the work the
-//! controller does every 6 s). The model has the shape `thermorust.narx.fit_narx` produces on
+//! controller does every 6 s). The model has the shape `thermorust.identification.narx.fit_narx` produces on
 //! the nominal plant (2+2 lags: 60 regressors, full-rank P, 30 units per zone), with seeded
 //! random parameters; `q` is the nonlinear (whitened) dimension: 4 is the fit default, 60 = all.
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
