@@ -330,7 +330,7 @@ with terminate_on_sigterm(), RunStore({db!r}) as store:
 """
 
 
-def test_sigterm_turns_heaters_off_and_marks_the_run_interrupted(tmp_path: Path) -> None:
+def test_sigterm_turns_heaters_off_and_marks_the_run_terminated(tmp_path: Path) -> None:
     import signal
 
     db, marker = tmp_path / "runs.sqlite", tmp_path / "closed.txt"
@@ -340,4 +340,4 @@ def test_sigterm_turns_heaters_off_and_marks_the_run_interrupted(tmp_path: Path)
     assert marker.read_text() == "heaters off"
     with RunStore(db) as store:
         info = store.run_info(store.resolve("latest"))
-    assert info["status"] == "interrupted" and info["n_samples"] >= 10
+    assert info["status"] == "terminated" and info["n_samples"] >= 10

@@ -9,7 +9,11 @@ and the lab rig with any controller. Timing per sample k (t_k = k * Ts):
 3. ``plant.apply(u_k)``, log the sample (one committed transaction), let Ts pass.
 
 The run records n_steps + 1 samples (t = 0 .. duration). Whatever happens (a finished run, an
-exception, Ctrl-C) the heaters end off: ``plant.close()`` runs in ``finally``.
+exception, Ctrl-C) the heaters end off: ``plant.close()`` runs in ``finally``. A plant that ends
+the run itself (the rig's interlocks, its lab clock) raises
+:class:`~thermorust.plant.protocol.PlantStopped`; the run then ends with that status and the
+runner returns normally (the heaters are off, nothing is left to propagate). Ctrl-C ends it
+``interrupted``, SIGTERM (SystemExit 143 from the CLI) ``terminated``.
 """
 
 from __future__ import annotations
@@ -25,8 +29,8 @@ from thermorust.analysis.metrics import compute_metrics
 from thermorust.config.scenario import Scenario
 from thermorust.control.protocol import Controller, check_signals
 from thermorust.plant.camera import counts_to_celsius
-from thermorust.plant.protocol import Capability, Plant
-from thermorust.store.run_store import RunStore, Sample
+from thermorust.plant.protocol import Capability, Plant, PlantStopped
+from thermorust.store.run_store import RUN_STATUSES, RunStore, Sample
 
 log = logging.getLogger(__name__)
 
@@ -162,9 +166,16 @@ def run_closed_loop(
                 _snapshot(store, run_id, plant, ts_snap, kpc)
             _advance_to(plant, t0, t_end)
         status = "completed"
+    except PlantStopped as err:
+        # heaters already off; the run ends with the plant's status (plant.close() still runs)
+        status = err.status if err.status in RUN_STATUSES else "failed"
+        log.error("run %d stopped by the plant: %s", run_id, err)
     except BaseException as err:
         primary = err
-        status = "interrupted" if isinstance(err, (KeyboardInterrupt, SystemExit)) else "failed"
+        if isinstance(err, SystemExit) and err.code == 128 + 15:  # SIGTERM through the CLI
+            status = "terminated"
+        else:
+            status = "interrupted" if isinstance(err, (KeyboardInterrupt, SystemExit)) else "failed"
         raise
     finally:
         # Each clean-up step runs even if an earlier one fails; a secondary failure is logged and

@@ -146,3 +146,16 @@ class PlantBase:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class PlantStopped(RuntimeError):
+    """Raised by a plant that ended the run itself (an interlock, a clock overrun) after turning
+    every heater off; the closed-loop runner records :attr:`status` as the run's status (one of
+    :data:`thermorust.store.run_store.RUN_STATUSES`)."""
+
+    status: str = "failed"
+
+    def __init__(self, status: str, what: str) -> None:
+        super().__init__(f"{status}: {what}")
+        self.status = status
+        self.what = what

@@ -36,7 +36,20 @@ from thermorust.store.signals import SignalSpec, SignalValue
 
 log = logging.getLogger(__name__)
 STORE_SCHEMA_VERSION = SCHEMA_VERSION
-RUN_STATUSES = ("running", "completed", "failed", "interrupted")
+RUN_STATUSES = (
+    "running",
+    "completed",
+    "failed",
+    "interrupted",  # Ctrl-C
+    # the rig (thermorust.rig.interlocks): heaters off, the run ended by the plant itself
+    "terminated",  # SIGTERM
+    "overrun",
+    "interlock_over_temperature",
+    "interlock_camera_silent",
+    "interlock_camera_frozen",
+    "interlock_link_lost",
+    "interlock_watchdog",
+)
 
 
 @dataclass(frozen=True)
