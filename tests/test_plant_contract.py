@@ -42,10 +42,29 @@ def _model_plant() -> PlantUnderTest:
     return PlantUnderTest(plant, lambda: np.asarray(plant.applied[-1] if plant.applied else np.zeros(plant.n_heaters)))
 
 
+def _virtual_rig() -> PlantUnderTest:
+    # RigPlant (heater link, lab clock, frame checks, interlocks) on the virtual rig at 600x
+    pytest.importorskip("serial")
+    from thermorust.rig.config import RigConfig
+    from thermorust.rig.virtual_rig import open_virtual_rig
+
+    plant = open_virtual_rig(RigConfig.virtual_rig(600.0, interlocks={"overrun_limit_fraction": None}))
+
+    def commanded() -> npt.NDArray[np.float64]:
+        # what the plant says it holds must be what the device's outputs follow
+        held = plant.commanded_w()
+        levels = np.asarray(plant.virtual.device_levels())
+        assert np.array_equal(levels, plant.config.calibration.levels_for(held.tolist())), (levels, held)
+        return held
+
+    return PlantUnderTest(plant, commanded)
+
+
 #: every Plant implementation: (test id, factory). Append yours here.
 PLANTS: list[tuple[str, Callable[[], PlantUnderTest]]] = [
     ("simulated", _simulated),
     ("model-plant", _model_plant),
+    ("rig-virtual", _virtual_rig),
 ]
 
 

@@ -25,6 +25,8 @@ from thermorust.cli.commands import (
     cmd_fit,
     cmd_identify,
     cmd_report,
+    cmd_rig_check,
+    cmd_rig_roi,
     cmd_run,
     cmd_simulate,
     cmd_validate,
@@ -70,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     def progress_flag(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--no-progress", action="store_true", help="no progress bars")
 
+    def rig_flag(sp: argparse.ArgumentParser, what: str) -> None:
+        sp.add_argument("--rig", metavar="RIG", help=f"{what}: a rig configuration TOML, or 'virtual'")
+
     sp = sub.add_parser("simulate", help="open-loop simulation with constant heater powers -> CSV")
     sp.add_argument("--config", help="plant configuration TOML (default: the nominal plant)")
     sp.add_argument("--power", default="250", help="W for every heater, or one comma-separated value per heater")
@@ -96,6 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="identification input: random-levels (default), the paper's staircase, or both",
     )
     sp.add_argument("--out", required=True, help="directory for dataset.npz and model.json")
+    rig_flag(sp, "run the experiment on the rig: logged sample by sample to OUT, resumed if run again")
     progress_flag(sp)
     sp.set_defaults(func=cmd_identify)
 
@@ -140,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--config", help="plant configuration TOML (scenario [plant] keys still apply)")
     sp.add_argument("--duration", type=_positive_float("--duration"), help="override the scenario length (s)")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")
+    rig_flag(sp, "run on the rig instead of the simulator")
     progress_flag(sp)
     sp.set_defaults(func=cmd_run)
 
@@ -172,6 +179,23 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")
     progress_flag(sp)
     sp.set_defaults(func=cmd_demo)
+
+    rig = sub.add_parser("rig", help="lab rig: check the rig, calibrate the zone regions")
+    rig_sub = rig.add_subparsers(dest="rig_command", required=True, metavar="RIG_COMMAND")
+    sp = rig_sub.add_parser("check", help="link, firmware, camera, one frame + regions, each heater pulsed")
+    sp.add_argument("rig", help="rig configuration TOML, or 'virtual'")
+    sp.add_argument("--out", required=True, help="directory for check.json, frame.npy and roi.png")
+    sp.add_argument("--pulse-w", type=_positive_float("--pulse-w"), default=150.0, help="pulse power (default 150 W)")
+    sp.add_argument("--pulse-s", type=_positive_float("--pulse-s"), default=60.0, help="pulse length (default 60 s)")
+    sp.set_defaults(func=cmd_rig_check)
+    sp = rig_sub.add_parser("roi", help="zone regions from the four sheet corners (pixels), into the rig file")
+    sp.add_argument("rig", help="rig configuration TOML (rewritten with the corners and polygons)")
+    sp.add_argument(
+        "--corners", nargs=4, required=True, metavar="X,Y", help="sheet corners (0,0) (Lx,0) (Lx,Ly) (0,Ly) in pixels"
+    )
+    sp.add_argument("--frame", help="frame.npy (from `rig check`) to draw the regions over")
+    sp.add_argument("--out", default="roi.png", help="overlay PNG (default roi.png)")
+    sp.set_defaults(func=cmd_rig_roi)
     return p
 
 

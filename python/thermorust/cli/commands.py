@@ -98,8 +98,18 @@ def _say_if(args: argparse.Namespace) -> Callable[[str], None]:
     return _say if _progress(args) else (lambda _: None)
 
 
+def _rig_cli():  # the rig needs the [rig] extra: imported only when a command uses it
+    try:
+        from thermorust.rig import cli as rig_cli
+    except ImportError as err:
+        raise UserInputError(str(err)) from err
+    return rig_cli
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     config = _plant_config(args.config)
+    if getattr(args, "rig", None):
+        return int(_rig_cli().identify(args, config if args.config else None, _say, _progress(args)))
     ident = pipeline.identify(
         config,
         args.samples,
@@ -154,9 +164,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     config = _plant_config(args.config) if args.config else None
     overrides = parse_overrides(args.set)
     out = Path(args.out) if args.out else None
+    plant = _rig_cli().open_for_scenario(args.rig, scenario, config) if getattr(args, "rig", None) else None
     with _open_store(args.store) as store:
         result = pipeline.run_scenario(
-            scenario, model, args.model, store, config=config, overrides=overrides, progress=_progress(args)
+            scenario, model, args.model, store, config=config, overrides=overrides, progress=_progress(args),
+            plant=plant,
         )
         _say(f"run {result.run_id} ({result.status}, {result.n_samples} samples) stored in {store.path}")
         if out is not None:
@@ -220,3 +232,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     )
     _say(json.dumps(result.run.metrics))
     return 0
+
+
+def cmd_rig_check(args: argparse.Namespace) -> int:
+    return int(_rig_cli().check(args, _say))
+
+
+def cmd_rig_roi(args: argparse.Namespace) -> int:
+    return int(_rig_cli().calibrate_roi(args, _say))

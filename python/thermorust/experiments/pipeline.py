@@ -31,6 +31,7 @@ from thermorust.identification.dataset import Dataset, generate_dataset
 from thermorust.identification.excitation import random_levels, staircase_for_length
 from thermorust.identification.narx import FitOptions, NarxModel, fit_narx
 from thermorust.identification.validation import validate, write_validation
+from thermorust.plant.protocol import Plant
 from thermorust.plant.simulated import SimulatedPlant, simulated_plant
 from thermorust.store.run_store import RunStore
 
@@ -111,7 +112,7 @@ def identify(
 
 def narx_mpc_for(
     scenario: Scenario,
-    plant: SimulatedPlant,
+    plant: Plant,
     model: NarxModel,
     model_path: str | Path,
     overrides: dict[str, Any] | None = None,
@@ -141,10 +142,13 @@ def run_scenario(
     config: PlantConfig | None = None,
     overrides: dict[str, Any] | None = None,
     progress: bool = False,
+    plant: Plant | None = None,
 ) -> RunResult:
-    """One closed loop of ``scenario`` on the simulator with the NARX-MPC controller."""
-    with user_input(f"scenario {scenario.name!r} [plant]"):
-        plant = simulated_plant(scenario, config)
+    """One closed loop of ``scenario`` with the NARX-MPC controller, on ``plant`` (e.g. the rig;
+    it is closed at the end) or, by default, on the simulator built from the scenario and ``config``."""
+    if plant is None:
+        with user_input(f"scenario {scenario.name!r} [plant]"):
+            plant = simulated_plant(scenario, config)
     with plant:  # closed even if the controller cannot be built
         controller = narx_mpc_for(scenario, plant, model, model_path, overrides)
         return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)

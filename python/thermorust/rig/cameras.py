@@ -14,6 +14,7 @@ of the camera is tested without one.
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -145,6 +146,11 @@ class FrameValidator:
         return c
 
 
+def _sleep_to(wall: float) -> None:
+    while (remaining := wall - time.monotonic()) > 0:
+        time.sleep(remaining)
+
+
 # ---------------------------------------------------------------------------------------- replay
 def save_frames(path: str | Path, frames: npt.ArrayLike, times_s: npt.ArrayLike, kelvin_per_count: float) -> None:
     """Frames (N, H, W) uint16 and their lab times, as the replaying camera reads them (npz)."""
@@ -212,6 +218,7 @@ class SimulatedCamera:
         self.frame_period_s = float(frame_period_s)
         self.kelvin_per_count = kelvin_per_count
         self._last_index = -1
+        self._last_due_w: float | None = None
         self._lock = threading.Lock()
         self._stopped = False
         self._frozen: npt.NDArray[np.uint16] | None = None
@@ -220,6 +227,7 @@ class SimulatedCamera:
 
     def open(self) -> None:
         self._last_index = -1
+        self._last_due_w = None
 
     def stop(self) -> None:
         self._stopped = True
@@ -238,17 +246,22 @@ class SimulatedCamera:
         self._hot = None
 
     def grab(self, timeout_s: float) -> Frame:
-        now = self.clock.now()
-        give_up = now + timeout_s
-        index = int(now // self.frame_period_s)
-        if index <= self._last_index:
-            index = self._last_index + 1
-        due = index * self.frame_period_s
-        if self._stopped or due > give_up:
-            self.clock.sleep_until(give_up, record=False)
+        # frames are due every frame period of lab time, counted on the wall clock (a restart of
+        # the lab clock by RigPlant.reset does not restart the camera)
+        period_w = self.frame_period_s / self.clock.time_scale
+        now_w = time.monotonic()
+        if self._last_due_w is None:
+            k, due_w = 1, now_w
+        else:
+            k = max(1, int((now_w - self._last_due_w) // period_w))
+            due_w = self._last_due_w + k * period_w
+        give_up_w = now_w + timeout_s / self.clock.time_scale
+        if self._stopped or due_w > give_up_w:
+            _sleep_to(give_up_w)
             raise CameraTimeout(f"simulated camera: no frame within {timeout_s:g} s")
-        if due > now:
-            self.clock.sleep_until(due, record=False)
+        _sleep_to(due_w)
+        index = self._last_index + k
+        due = self.clock.now()
         with self._lock:
             if self._frozen is not None:
                 counts = self._frozen.copy()
@@ -260,6 +273,7 @@ class SimulatedCamera:
                 if self._freeze_next:
                     self._frozen = counts.copy()
             self._last_index = index
+            self._last_due_w = due_w
         return Frame(counts, index, self.clock.now())
 
     def describe(self) -> dict[str, object]:
