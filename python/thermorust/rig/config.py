@@ -201,13 +201,15 @@ class InterlockSettings:
     max_pixel_c: float = 180.0  # any sheet pixel above: heaters off, run ends "interlock_over_temperature"
     camera_silent_periods: float = 2.0  # no valid new frame for this many camera frame periods
     link_check_s: float = 1.0  # firmware status poll while waiting (feeds the silence timer too)
-    overrun_limit_fraction: float | None = 0.5  # stop when a sample starts later than this x Ts; None: never
+    overrun_limit_fraction: float | None = 0.5  # stop when a sample starts later than this x Ts; false/None: never
     derate_margin_c: float = 15.0  # identification: powers scale down within this of the limit
 
     def __post_init__(self) -> None:
         _number("interlocks.max_pixel_c", self.max_pixel_c, 0, 2000, open_lo=True)
         _number("interlocks.camera_silent_periods", self.camera_silent_periods, 1, 1000)
         _number("interlocks.link_check_s", self.link_check_s, 0, 60, open_lo=True)
+        if self.overrun_limit_fraction is False:  # TOML has no null: false switches the limit off
+            object.__setattr__(self, "overrun_limit_fraction", None)
         if self.overrun_limit_fraction is not None:
             _number("interlocks.overrun_limit_fraction", self.overrun_limit_fraction, 0, 1e6, open_lo=True)
         _number("interlocks.derate_margin_c", self.derate_margin_c, 0, 500, open_lo=True)

@@ -34,28 +34,34 @@ class InterlockTripped(PlantStopped):
 
 
 class CameraWatch:
-    """When was the last valid frame, and why the frames since were not readings."""
+    """How long the camera has been watched without a valid frame, and why the frames were not
+    readings. Only time spent waiting on the camera counts: a controller step or a store commit
+    that kept the host from looking is not the camera's silence (the lab clock's overrun check
+    covers a host that is too slow)."""
 
     def __init__(self, silent_limit_s: float) -> None:
         self.silent_limit_s = silent_limit_s
         self.last_good_s = 0.0
+        self.waited_s = 0.0
         self.last_reason = ""
         self.rejected: dict[str, int] = {}
 
     def reset(self, now_s: float) -> None:
-        self.last_good_s = now_s
-        self.last_reason = ""
+        self.good(now_s)
 
     def good(self, now_s: float) -> None:
         self.last_good_s = now_s
+        self.waited_s = 0.0
         self.last_reason = ""
 
-    def bad(self, reason: str, now_s: float) -> str | None:
-        """Record a missing/invalid frame; the interlock status if the silence is now too long."""
+    def bad(self, reason: str, waited_s: float) -> str | None:
+        """Record a missing/invalid frame after waiting ``waited_s`` on the camera; the interlock
+        status if the camera has now been watched too long without a valid frame."""
         if reason != "silent" or not self.last_reason:  # a timeout does not hide why earlier frames failed
             self.last_reason = reason
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
-        if now_s - self.last_good_s > self.silent_limit_s:
+        self.waited_s += waited_s
+        if self.waited_s > self.silent_limit_s:
             return CAMERA_FROZEN if self.last_reason == "frozen" else CAMERA_SILENT
         return None
 

@@ -86,6 +86,8 @@ class RigPlant(PlantBase):
         self._trips0 = 0
         self._closed = False
         self.tripped: IL.InterlockTripped | None = None
+        self.tripped_at_s = float("nan")  # lab time of the trip
+        self._watch_mark = 0.0  # lab time up to which camera silence has been accounted
         self.frames_read = 0
         self.virtual: Any = None  # the virtual rig's parts (thermorust.rig.virtual_rig.VirtualRig), else None
 
@@ -166,6 +168,7 @@ class RigPlant(PlantBase):
             except IL.PlantStopped:
                 self._stop_heaters()
                 raise
+        self._watch_mark = self.clock.now()
         while self.clock.now() < deadline:
             now = self.clock.now()
             if now >= self._next_link_check:
@@ -228,6 +231,7 @@ class RigPlant(PlantBase):
         self._stop_heaters()
         err = IL.InterlockTripped(status, what)
         self.tripped = err
+        self.tripped_at_s = self.clock.now()
         log.error("interlock %s: %s (heaters commanded off)", status, what)
         raise err
 
@@ -247,16 +251,19 @@ class RigPlant(PlantBase):
             counts = self.validator.check(frame, self.clock.now())
         except (CameraTimeout, FrameError) as err:
             reason = err.reason if isinstance(err, FrameError) else "silent"
-            status = self.watch.bad(reason, self.clock.now())
+            now = self.clock.now()
+            waited, self._watch_mark = now - self._watch_mark, now  # link polls included, pauses between watches not
+            status = self.watch.bad(reason, waited)
             if status is not None:
-                self._trip(status, f"no valid camera frame for {self.clock.now() - self.watch.last_good_s:.2f} s ({err})")
+                self._trip(status, f"no valid camera frame in {self.watch.waited_s:.2f} s of waiting ({err})")
             return
         except CameraError as err:
             self._trip(IL.CAMERA_SILENT, str(err))
         self._accept(counts)
 
     def _accept(self, counts: npt.NDArray[np.uint16]) -> None:
-        self.watch.good(self.clock.now())
+        self._watch_mark = self.clock.now()
+        self.watch.good(self._watch_mark)
         self._frame = counts
         self._frame_time = self.clock.now()
         self.frames_read += 1
@@ -271,10 +278,9 @@ class RigPlant(PlantBase):
 
     def _fresh_frame(self) -> npt.NDArray[np.uint16]:
         """The next valid frame; trips the camera interlock if none comes within the silence limit."""
-        t_start = self.clock.now()
+        t_start = self._watch_mark = self.clock.now()
         n = self.frames_read
         while self.frames_read == n:
-            remaining = max(self.watch.silent_limit_s - (self.clock.now() - t_start), 1e-3)
-            self._watch_camera(remaining)
+            self._watch_camera(max(self.watch.silent_limit_s - (self.clock.now() - t_start), 1e-3))
         assert self._frame is not None
         return self._frame
