@@ -167,7 +167,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     plant = _rig_cli().open_for_scenario(args.rig, scenario, config) if getattr(args, "rig", None) else None
     with _open_store(args.store) as store:
         result = pipeline.run_scenario(
-            scenario, model, args.model, store, config=config, overrides=overrides, progress=_progress(args),
+            scenario,
+            model,
+            args.model,
+            store,
+            config=config,
+            overrides=overrides,
+            progress=_progress(args),
             plant=plant,
         )
         _say(f"run {result.run_id} ({result.status}, {result.n_samples} samples) stored in {store.path}")

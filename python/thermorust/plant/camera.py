@@ -50,7 +50,9 @@ class PolygonRegions:
             inside = np.all(cross > 0, axis=0) | np.all(cross < 0, axis=0)
             idx = np.flatnonzero(inside)
             if idx.size == 0:
-                raise ValueError(f"invalid polygons: zone {z} ({poly.tolist()}) covers no pixel centre of a {w} x {h} frame")
+                raise ValueError(
+                    f"invalid polygons: zone {z} ({poly.tolist()}) covers no pixel centre of a {w} x {h} frame"
+                )
             self.indices.append(idx)
 
     @property

@@ -186,7 +186,9 @@ class ReplayCamera:
         i = max(i, self._next)
         if i >= len(self.frames) or self.times_s[i] > give_up:
             self.clock.sleep_until(min(give_up, self.times_s[-1] + timeout_s), record=False)
-            raise CameraTimeout(f"replay {self.path}: no frame within {timeout_s:g} s (frames end at {self.times_s[-1]:g} s)")
+            raise CameraTimeout(
+                f"replay {self.path}: no frame within {timeout_s:g} s (frames end at {self.times_s[-1]:g} s)"
+            )
         if self.times_s[i] > now:
             self.clock.sleep_until(float(self.times_s[i]), record=False)
         self._next = i + 1
@@ -210,7 +212,10 @@ class SimulatedCamera:
     """
 
     def __init__(
-        self, render: Callable[[float], npt.NDArray[np.uint16]], clock: LabClock, frame_period_s: float,
+        self,
+        render: Callable[[float], npt.NDArray[np.uint16]],
+        clock: LabClock,
+        frame_period_s: float,
         kelvin_per_count: float = 0.04,
     ) -> None:
         self.render = render

@@ -95,15 +95,24 @@ def check(args: Any, say: Say) -> int:
     with plant:
         v = plant.link.version
         assert v is not None
-        report["firmware"] = {"protocol": v.protocol, "version": ".".join(map(str, v.firmware)), "test_build": v.test_build}
+        report["firmware"] = {
+            "protocol": v.protocol,
+            "version": ".".join(map(str, v.firmware)),
+            "test_build": v.test_build,
+        }
         say(f"link {plant.link.port}: firmware {report['firmware']['version']} (protocol {v.protocol})")
         report["camera"] = plant.camera.describe()
         say(f"camera: {json.dumps(report['camera'])}")
         plant.reset()
         frame = plant.read_frame()
         np.save(out / "frame.npy", frame, allow_pickle=False)
-        overlay = roi.draw_overlay(frame, plant.zones.polygons, out / "roi.png", plant.kelvin_per_count,
-                                   [list(c) for c in cfg.roi.corners_px] or None)
+        overlay = roi.draw_overlay(
+            frame,
+            plant.zones.polygons,
+            out / "roi.png",
+            plant.kelvin_per_count,
+            [list(c) for c in cfg.roi.corners_px] or None,
+        )
         say(f"one frame: {frame.shape[1]} x {frame.shape[0]}; regions drawn in {overlay}")
         pulse = float(args.pulse_w)
         seconds = float(args.pulse_s)
@@ -119,9 +128,13 @@ def check(args: Any, say: Say) -> int:
             warmest = int(np.argmax(rise))
             ok = warmest == h
             rows.append({"heater": h + 1, "warmest_zone": warmest + 1, "rise_c": float(rise[warmest]), "ok": ok})
-            say(f"  heater {h + 1:2d}: warmest zone {warmest + 1:2d} (+{rise[warmest]:.2f} C) {'ok' if ok else 'WRONG'}")
+            say(
+                f"  heater {h + 1:2d}: warmest zone {warmest + 1:2d} (+{rise[warmest]:.2f} C) {'ok' if ok else 'WRONG'}"
+            )
             if not ok:
-                failures.append(f"heater {h + 1} warms zone {warmest + 1} most (check link.heater_channels and the ROI)")
+                failures.append(
+                    f"heater {h + 1} warms zone {warmest + 1} most (check link.heater_channels and the ROI)"
+                )
             plant.advance(seconds)  # let it cool a little before the next one
         report["pulses"] = rows
     report["failures"] = failures
@@ -144,7 +157,12 @@ def calibrate_roi(args: Any, say: Say) -> int:
     except ValueError as err:
         raise UserInputError(f"--corners: {err}") from err
     new = dataclasses.replace(
-        cfg, roi=dataclasses.replace(cfg.roi, corners_px=tuple(map(tuple, corners)), zones=tuple(map(tuple, polys.tolist())))
+        cfg,
+        roi=dataclasses.replace(
+            cfg.roi,
+            corners_px=tuple((c[0], c[1]) for c in corners),
+            zones=tuple(tuple((q[0], q[1]) for q in poly) for poly in polys.tolist()),
+        ),
     )
     if args.rig != "virtual":
         Path(args.rig).write_text(new.to_toml(), encoding="utf-8")

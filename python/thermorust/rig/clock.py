@@ -30,7 +30,7 @@ class OverrunError(PlantStopped):
         super().__init__(
             "overrun",
             f"lab clock overrun: {late_s:.3f} s late for the deadline at {deadline_s:.3f} s "
-            f"(limit {limit_s:.3f} s; raise interlocks.overrun_limit_fraction on a loaded machine)"
+            f"(limit {limit_s:.3f} s; raise interlocks.overrun_limit_fraction on a loaded machine)",
         )
         self.late_s = late_s
 
@@ -73,7 +73,9 @@ class LabClock:
             return 0.0
         self.stats.overruns += 1
         self.stats.worst_overrun_s = max(self.stats.worst_overrun_s, late)
-        log.warning("lab clock overrun %d: %.3f s late for the deadline at %.3f s", self.stats.overruns, late, deadline_s)
+        log.warning(
+            "lab clock overrun %d: %.3f s late for the deadline at %.3f s", self.stats.overruns, late, deadline_s
+        )
         if limit_fraction is not None and late > limit_fraction * period_s:
             raise OverrunError(late, limit_fraction * period_s, deadline_s)
         return late

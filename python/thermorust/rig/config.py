@@ -91,9 +91,9 @@ class LinkSettings:
                 raise _bad("link.vid_pid", self.vid_pid, 'hexadecimal "VID:PID", e.g. "2341:0042"') from None
         _number("link.reply_timeout_s", self.reply_timeout_s, 0, 10, open_lo=True)
         _number("link.keepalive_s", self.keepalive_s, 0, 30, open_lo=True)
-        v = self.silence_timeout_ms
-        if isinstance(v, bool) or not isinstance(v, int) or not P.MIN_SILENCE_MS <= v <= P.MAX_SILENCE_MS:
-            raise _bad("link.silence_timeout_ms", v, f"an integer in {P.MIN_SILENCE_MS}..{P.MAX_SILENCE_MS}")
+        ms = self.silence_timeout_ms
+        if isinstance(ms, bool) or not isinstance(ms, int) or not P.MIN_SILENCE_MS <= ms <= P.MAX_SILENCE_MS:
+            raise _bad("link.silence_timeout_ms", ms, f"an integer in {P.MIN_SILENCE_MS}..{P.MAX_SILENCE_MS}")
 
 
 @dataclass(frozen=True)
@@ -284,7 +284,10 @@ class RigConfig:
         version = d.get("schema_version", SCHEMA_VERSION)
         if version != SCHEMA_VERSION:
             raise _bad("schema_version", version, str(SCHEMA_VERSION))
-        kwargs: dict[str, Any] = {"name": str(d.get("name", "virtual" if is_virtual else "rig")), "is_virtual": is_virtual}
+        kwargs: dict[str, Any] = {
+            "name": str(d.get("name", "virtual" if is_virtual else "rig")),
+            "is_virtual": is_virtual,
+        }
         tables = {k: d.get(k, {}) for k in _SECTIONS if k != "virtual"}
         tables["virtual"] = virtual_table or {}
         if is_virtual:
@@ -300,7 +303,9 @@ class RigConfig:
             names = {f.name for f in fields(sub_cls)}
             bad = sorted(set(sub) - names)
             if bad:
-                raise RigConfigError(f"unknown rig configuration keys {[f'{section}.{k}' for k in bad]}: allowed {sorted(names)}")
+                raise RigConfigError(
+                    f"unknown rig configuration keys {[f'{section}.{k}' for k in bad]}: allowed {sorted(names)}"
+                )
             try:
                 kwargs[section] = sub_cls(**_tuples(dict(sub)))
             except TypeError as err:

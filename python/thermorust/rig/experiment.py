@@ -222,8 +222,15 @@ def _fit(log: ExperimentLog, exc: Excitation, plant: Plant, out_dir: Path, linea
             say(f"  session {session}: samples {ks[0]}..{ks[-1]} too short to fit ({len(ks)} < {MIN_SEGMENT})")
             continue
         datasets.append(
-            Dataset(u, y, exc.sample_time_s, json.dumps(plant.configuration()), exc.seed,
-                    -1 if plant.seed is None else int(plant.seed), exc.to_json())
+            Dataset(
+                u,
+                y,
+                exc.sample_time_s,
+                json.dumps(plant.configuration()),
+                exc.seed,
+                -1 if plant.seed is None else int(plant.seed),
+                exc.to_json(),
+            )
         )
     if not datasets:
         raise UserInputError(f"no session of {MIN_SEGMENT} samples or more in {log.path} to fit")

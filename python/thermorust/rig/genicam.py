@@ -191,7 +191,9 @@ class GenTLCamera:
                 counts = to_counts(np.asarray(c.data), int(c.width), int(c.height), fmt)
                 frame_id = int(buf.frame_id)
         except TimeoutException as err:
-            raise CameraTimeout(f"camera {self.device.get('serial_number', '')}: no frame within {timeout_s:g} s") from err
+            raise CameraTimeout(
+                f"camera {self.device.get('serial_number', '')}: no frame within {timeout_s:g} s"
+            ) from err
         return Frame(counts, frame_id, self.clock.now(), "Mono14" if fmt in ("Mono14", "Mono16") else fmt)
 
     def describe(self) -> dict[str, object]:

@@ -154,7 +154,9 @@ class RigPlant(PlantBase):
         ack = self._link(lambda: self.link.set_watts(watts.tolist()))
         self._commanded = p.copy()
         if ack.off_reason != P.OffReason.NONE and np.any(p > 0):
-            self._trip(IL.LINK_LOST, f"firmware did not take the levels (off reason {P.OffReason(ack.off_reason).name})")
+            self._trip(
+                IL.LINK_LOST, f"firmware did not take the levels (off reason {P.OffReason(ack.off_reason).name})"
+            )
 
     def advance(self, seconds: float) -> None:
         s = float(seconds)

@@ -22,7 +22,7 @@ from thermorust.plant.camera import PolygonRegions, counts_to_celsius
 UNIT_SQUARE = ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0))
 
 
-def homography(src: Sequence[Sequence[float]], dst: Sequence[Sequence[float]]) -> npt.NDArray[np.float64]:
+def homography(src: npt.ArrayLike, dst: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """The 3x3 perspective transform mapping the four points ``src`` onto ``dst`` (h33 = 1)."""
     s, d = np.asarray(src, dtype=np.float64), np.asarray(dst, dtype=np.float64)
     if s.shape != (4, 2) or d.shape != (4, 2):
@@ -96,7 +96,12 @@ def default_corners(config: PlantConfig) -> list[list[float]]:
 
 
 def regions(
-    corners_px: Sequence[Sequence[float]], rows: int, cols: int, fraction_x: float, fraction_y: float, shape: tuple[int, int]
+    corners_px: Sequence[Sequence[float]],
+    rows: int,
+    cols: int,
+    fraction_x: float,
+    fraction_y: float,
+    shape: tuple[int, int],
 ) -> PolygonRegions:
     return PolygonRegions(zone_polygons(corners_px, rows, cols, fraction_x, fraction_y, shape), shape)
 

@@ -28,8 +28,8 @@ from thermorust.config.plant import PlantConfig
 from thermorust.plant.simulated import SimulatedPlant
 from thermorust.rig import protocol as P
 from thermorust.rig import roi
-from thermorust.rig.cameras import Camera, ReplayCamera, SimulatedCamera
 from thermorust.rig.calibration import PowerCalibration
+from thermorust.rig.cameras import Camera, ReplayCamera, SimulatedCamera
 from thermorust.rig.clock import LabClock
 from thermorust.rig.config import RigConfig, RigConfigError
 from thermorust.rig.link import MEGA_2560_USB_IDS, HeaterLink, parse_vid_pid
@@ -162,7 +162,8 @@ def open_virtual_rig(config: RigConfig | None = None, *, plant_config: PlantConf
     clock = LabClock(scale)
     sim = SimulatedPlant(pc, seed=cfg.virtual.seed)
     world = VirtualWorld(sim, scale, cfg.calibration, cfg.link.heater_channels)
-    device = WorldDevice(world, time_scale=scale).start()
+    device = WorldDevice(world, time_scale=scale)
+    device.start()
     silence = cfg.link.silence_timeout_ms if cfg.link.silence_timeout_ms != P.DEFAULT_SILENCE_MS else P.MAX_SILENCE_MS
     link = HeaterLink(
         device.port,
@@ -220,7 +221,9 @@ def open_real_rig(config: RigConfig) -> RigPlant:
     if config.camera.kind == "replay":
         camera = ReplayCamera(config.camera.replay_file, clock)
     else:
-        camera = GenTLCamera(config.camera, clock, formats=("Mono8",) if config.camera.kind == "genicam" else ("Mono14", "Mono16"))
+        camera = GenTLCamera(
+            config.camera, clock, formats=("Mono8",) if config.camera.kind == "genicam" else ("Mono14", "Mono16")
+        )
     zones, sheet = _regions(config, config.roi.rows, config.roi.cols, None)
     link.open()
     try:
