@@ -11,9 +11,8 @@ use mpc_core::testmodel::{narx_state, narx_thermal};
 use mpc_core::{output_disturbance, LinearMpc, MpcSettings};
 use nalgebra::DVector;
 
-const PAPER_MAP: [f64; 15] = [
-    165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7,
-];
+const PAPER_MAP: [f64; 15] =
+    [165.5, 130.3, 118.2, 167.5, 127.6, 117.0, 165.4, 125.5, 114.8, 166.9, 129.8, 117.1, 167.0, 136.3, 119.7];
 
 fn run(name: &str, s: MpcSettings, rows: usize, cols: usize, steps: usize) {
     let n = rows * cols;
@@ -68,7 +67,7 @@ fn main() {
     let steps: usize = a.get(2).map_or(120, |v| v.parse().expect("steps"));
     let which = a.get(3).map_or("both", |v| v.as_str());
     if which != "reduced" {
-        run("full", MpcSettings::builder().np(30).nc(3).build().unwrap(), rows, cols, steps);
+        run("full", MpcSettings::criterion_bench(), rows, cols, steps);
     }
     if which != "full" {
         let np: usize = a.get(4).map_or(30, |v| v.parse().expect("reduced np"));

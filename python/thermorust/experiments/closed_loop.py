@@ -14,6 +14,10 @@ the run itself (the rig's interlocks, its lab clock) raises
 :class:`~thermorust.plant.protocol.PlantStopped`; the run then ends with that status and the
 runner returns normally (the heaters are off, nothing is left to propagate). Ctrl-C ends it
 ``interrupted``, SIGTERM (SystemExit 143 from the CLI) ``terminated``.
+
+Once per period, after reading y_k, the runner polls the store for an operator's stop request
+(``thermorust watch`` writes it). On a request every heater goes off at once, sample k is logged
+with zero powers and status ``stopped``, and the run ends with status ``stopped by operator``.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from thermorust.plant.protocol import Capability, Plant, PlantStopped
 from thermorust.store.run_store import RUN_STATUSES, RunStore, Sample
 
 log = logging.getLogger(__name__)
+STOPPED_BY_OPERATOR = "stopped by operator"
 
 
 @dataclass
@@ -93,6 +98,16 @@ def _advance_to(plant: Plant, t0: float, t_target: float) -> None:
         plant.advance(dt)
 
 
+def _stop(plant: Plant, store: RunStore, run_id: int, k: int, t: float, y: Any, reference: Any) -> None:
+    """The operator's stop: every heater off now, and sample k logged with the zero command."""
+    off = np.zeros(plant.n_heaters)
+    plant.apply(off)
+    store.append_sample(
+        run_id, Sample(k=k, time_s=t, temperatures_c=y, reference_c=reference, powers_w=off, status="stopped")
+    )
+    log.warning("run %d: stop requested by the operator; heaters off at sample %d (t = %.1f s)", run_id, k, t)
+
+
 def run_closed_loop(
     plant: Plant,
     controller: Controller,
@@ -122,6 +137,7 @@ def run_closed_loop(
     primary: BaseException | None = None
     n_samples = 0
     pending = list(scenario.snapshot_times_s)
+    stopped = False
     try:
         plant.reset()
         t0 = plant.time_s
@@ -138,6 +154,11 @@ def run_closed_loop(
                 y = np.asarray(plant.zone_temperatures(), dtype=np.float64)
             while pending and pending[0] <= t + 1e-9:  # snapshot at t = 0, or missed by rounding
                 _snapshot(store, run_id, plant, pending.pop(0), kpc)
+            if store.stop_requested(run_id) is not None:
+                stopped = True
+                _stop(plant, store, run_id, k, float(t), y, reference)
+                n_samples += 1
+                break
             step = controller.step(y, reference)
             check_signals(step, controller.signals, plant.n_zones, plant.n_heaters)
             plant.apply(step.u)
@@ -165,7 +186,7 @@ def run_closed_loop(
                 _advance_to(plant, t0, ts_snap)
                 _snapshot(store, run_id, plant, ts_snap, kpc)
             _advance_to(plant, t0, t_end)
-        status = "completed"
+        status = STOPPED_BY_OPERATOR if stopped else "completed"
     except PlantStopped as err:
         # heaters already off; the run ends with the plant's status (plant.close() still runs)
         status = err.status if err.status in RUN_STATUSES else "failed"
@@ -201,7 +222,7 @@ def run_closed_loop(
             store.finish_run(run_id, status, metrics)
         except Exception:
             log.exception("could not mark run %d as %s in the store", run_id, status)
-        if status != "completed":
+        if status not in ("completed", STOPPED_BY_OPERATOR):
             log.error("closed-loop run %d ended with status %s after %d samples", run_id, status, n_samples)
         if close_error is not None and primary is None:
             raise close_error
