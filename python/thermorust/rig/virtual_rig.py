@@ -167,7 +167,8 @@ def open_virtual_rig(config: RigConfig | None = None, *, plant_config: PlantConf
     silence = cfg.link.silence_timeout_ms if cfg.link.silence_timeout_ms != P.DEFAULT_SILENCE_MS else P.MAX_SILENCE_MS
     link = HeaterLink(
         device.port,
-        reply_timeout_s=cfg.link.reply_timeout_s,
+        # a reply timeout of ~1 s device time (a wall 100 ms would be 6 s of lab time at 60x)
+        reply_timeout_s=min(cfg.link.reply_timeout_s, max(0.02, 1.0 / scale)),
         retries=cfg.link.retries,
         keepalive_s=max(10.0 / scale, 0.005),
         silence_timeout_ms=silence,
