@@ -51,16 +51,26 @@ def problems(draw):
     t_under = draw(st.sampled_from([None, 0.5]))
     steps = draw(st.sampled_from(["all", "some"]))
     method = draw(st.sampled_from(["active_set", "clarabel"]))
-    return seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method
+    terminal = draw(st.sampled_from([None, 0.2]))
+    circuit = draw(st.booleans())
+    return seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method, terminal, circuit
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
-    seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method = p
+    seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method, terminal, circuit = p
     rng = np.random.default_rng(seed)
     m = random_model(rng, nx, nu, ny, with_d)
     constraint_steps = "all" if steps == "all" else sorted(set(rng.integers(1, np_ + 1, 3).tolist()))
+    # a supply circuit over the first heaters, its limit between their floor (-1 each) and their maximum
+    k_c = 1 + nu // 2
+    # (without move limits: a circuit below u_prev's sum minus the allowed first move is infeasible)
+    circuits = (
+        [{"heaters": list(range(k_c)), "limit_w": float(rng.uniform(-0.8, 0.8) * k_c)}]
+        if circuit and du_max is None
+        else []
+    )
     s = MpcSettings(
         np=np_,
         nc=nc,
@@ -74,6 +84,8 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
         constraint_steps=constraint_steps,
         slack_linear=10.0,
         slack_quadratic=10.0,
+        terminal_tolerance=terminal,
+        circuits=circuits,
         solver=SolverSettings(method=method, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9),  # checked to 1e-5
     )
     x0 = rng.uniform(-1, 1, nx)
@@ -98,6 +110,8 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
     assert np.all(u_raw <= 1.0 + 1e-7) and np.all(u_raw >= -1.0 - 1e-7)
     if du_max is not None:
         assert np.all(np.abs(res.du_sequence) <= du_max + 1e-7)
+    for c in circuits:
+        assert np.all(u_raw[:, c["heaters"]].sum(axis=1) <= c["limit_w"] + 1e-7)
     y_sim = simulate(m, x0, u_prev, res.du_sequence, np_, dist)
     np.testing.assert_allclose(res.y_pred, y_sim, rtol=1e-9, atol=1e-9)
     ks = np.arange(np_) if constraint_steps == "all" else np.array(constraint_steps) - 1
@@ -112,9 +126,71 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
     z.append(np.maximum(viol_up, 0.0))
     if t_under is not None:
         z.append(np.maximum(((r - t_under) - res.y_pred[ks]).max(axis=0), 0.0))
+    if terminal is not None:
+        t_viol = np.maximum(np.abs(res.y_pred[-1] - r) - terminal, 0.0)
+        assert qp.n_slack_terminal == ny and abs(res.terminal_slack - t_viol.max()) <= 1e-6 * (1 + t_viol.max())
+        z.append(t_viol)
+    else:
+        assert qp.n_slack_terminal == 0 and res.terminal_slack == 0.0
     zz = np.concatenate(z)
     assert abs(qp.objective(zz) - res.objective) <= 1e-5 * max(1.0, abs(ref))
     assert np.all(qp.A @ zz <= qp.b + 1e-6)
+
+
+def _daqp_objective(qp) -> float:
+    _, fval, flag, _ = daqp.solve(
+        qp.H, qp.g, qp.A, qp.b, np.full(qp.b.size, -1e30), np.zeros(qp.b.size, dtype=np.int32)
+    )
+    assert flag == 1
+    return float(fval + qp.constant)
+
+
+@pytest.mark.parametrize("method", ["active_set", "clarabel"])
+def test_terminal_constraint_binds_and_matches_daqp(method: str) -> None:
+    """From 21 C with a heavy move weight the plan ends the 2-minute horizon far below r; the
+    paper's terminal constraint |y_Np - r| <= 5 C forces more power now, in both solvers."""
+    m = thermal_plant()
+    x0, u0, r = [21.0, 21.0], [0.0, 0.0], [150.0, 140.0]
+    tight = SolverSettings(method=method, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9)
+    base = {"np": 20, "nc": 2, "beta": 1.0, "solver": tight}
+    free = LinearMpc(MpcSettings(**base)).step(m, x0, u0, r)
+    assert np.max(np.abs(free.y_pred[-1] - r)) > 10.0 and free.terminal_slack == 0.0
+    mpc = LinearMpc(MpcSettings(**base, terminal_tolerance=5.0))
+    res = mpc.step(m, x0, u0, r)
+    assert res.status == "solved" and res.terminal_slack < 1e-6
+    assert np.all(np.abs(res.y_pred[-1] - r) <= 5.0 + 1e-6)
+    assert np.all(res.u > free.u + 1.0)  # the constraint changed the plan
+    qp = mpc.condensed_qp(m, x0, u0, r)
+    ref = _daqp_objective(qp)
+    assert abs(res.objective - ref) <= 1e-5 * max(1.0, abs(ref))
+    # out of reach (inputs capped at 60 W): solved on the slack, which the result reports
+    capped = LinearMpc(MpcSettings(**base, u_max=60.0, terminal_tolerance=5.0))
+    res = capped.step(m, x0, u0, r)
+    viol = np.max(np.abs(res.y_pred[-1] - r) - 5.0)
+    assert res.status == "solved" and viol > 1.0 and abs(res.terminal_slack - viol) < 1e-5 * viol
+    assert abs(res.objective - _daqp_objective(capped.condensed_qp(m, x0, u0, r))) <= 1e-5 * abs(res.objective)
+
+
+@pytest.mark.parametrize("method", ["active_set", "clarabel"])
+def test_circuit_limit_binds_and_matches_daqp(method: str) -> None:
+    """Both heaters on one 300 W circuit: the heat-up would use 2 x 500 W; the plan keeps the
+    circuit's sum at 300 W on every move, at DAQP's optimum."""
+    m = thermal_plant()
+    x0, u0, r = [21.0, 21.0], [0.0, 0.0], [120.0, 110.0]
+    tight = SolverSettings(method=method, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9)
+    base = {"np": 20, "nc": 3, "solver": tight}
+    free = LinearMpc(MpcSettings(**base)).step(m, x0, u0, r)
+    assert free.u.sum() > 900.0
+    mpc = LinearMpc(MpcSettings(**base, circuits=[{"heaters": [0, 1], "limit_w": 300.0}]))
+    res = mpc.step(m, x0, u0, r)
+    assert res.status == "solved"
+    sums = res.u_sequence.sum(axis=1)
+    assert np.all(sums <= 300.0 + 1e-6) and sums[0] > 300.0 - 1e-4
+    qp = mpc.condensed_qp(m, x0, u0, r)
+    ref = _daqp_objective(qp)
+    assert abs(res.objective - ref) <= 1e-5 * max(1.0, abs(ref))
+    with pytest.raises(ValueError, match=r"circuits\[0\]\.heaters"):
+        LinearMpc(MpcSettings(**base, circuits=[{"heaters": [0, 5], "limit_w": 300.0}])).step(m, x0, u0, r)
 
 
 def test_unconstrained_equals_closed_form_least_squares() -> None:

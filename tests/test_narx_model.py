@@ -50,14 +50,14 @@ def test_json_round_trip_is_exact(fitted: tuple[NarxModel, np.ndarray], tmp_path
     assert np.array_equal(back.predict(x[:200]), m.predict(x[:200]))
     assert np.array_equal(back.jacobian(x[7]), m.jacobian(x[7]))
     d = json.loads(m.to_json())
-    assert d["format"] == "thermorust.narx" and d["version"] == 1
+    assert d["format"] == "thermorust.narx" and d["version"] == 2
     assert d["regressor_layout"] == m.regressor_names()
 
 
 @pytest.mark.parametrize(
     "mutate, match",
     [
-        (lambda d: d.update(version=2), "version = 2"),
+        (lambda d: d.update(version=3), "version = 3"),
         (lambda d: d.update(format="x"), "format"),
         (lambda d: d.pop("scaling"), "scaling"),
         (lambda d: d["scaling"].update(y_scale=[1.0]), "scaling.y_scale"),

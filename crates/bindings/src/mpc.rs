@@ -122,6 +122,7 @@ impl PyMpcController {
         out.set_item("step_time_s", sol.step_time_s)?;
         out.set_item("fallback", sol.fallback)?;
         out.set_item("max_slack", sol.max_slack)?;
+        out.set_item("terminal_slack", sol.terminal_slack)?;
         out.set_item("objective", sol.objective)?;
         out.set_item("solver_rebuilt", sol.solver_rebuilt)?;
         out.set_item("solves", sol.solves)?;
@@ -161,6 +162,7 @@ impl PyMpcController {
         out.set_item("n_du", qp.n_du)?;
         out.set_item("n_slack_upper", qp.n_slack_upper)?;
         out.set_item("n_slack_lower", qp.n_slack_lower)?;
+        out.set_item("n_slack_terminal", qp.n_slack_terminal)?;
         Ok(out)
     }
 }

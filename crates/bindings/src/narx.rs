@@ -40,6 +40,11 @@ impl PyWaveletNarx {
     fn lags(&self) -> (usize, usize) {
         self.inner.lags()
     }
+    /// Heater-filter poles a_f = exp(-Ts / tau_f) (empty for a model without filters).
+    #[getter]
+    fn filter_poles(&self) -> Vec<f64> {
+        self.inner.filter_poles().to_vec()
+    }
     #[getter]
     fn n_regressors(&self) -> usize {
         self.inner.n_regressors()

@@ -1,6 +1,7 @@
 //! The condensed QP in clarabel form: minimise 1/2 z'Hz + g'z + c  s.t.  A z <= b.
 //!
-//! z = [du_0 .. du_{Nc-1} (Nc*nu) | s_up (ny, if output_upper) | s_lo (ny, if t_under)].
+//! z = [du_0 .. du_{Nc-1} (Nc*nu) | s_up (ny, if output_upper) | s_lo (ny, if t_under)
+//!      | s_t (ny, if terminal_tolerance)].
 //! One slack per zone and bound side, shared by all constrained steps (the worst violation over
 //! the horizon): ny slack columns instead of Np*ny keeps the KKT system small.
 //!
@@ -10,6 +11,9 @@
 //!   move limits   du_j <= du_max, -du_j <= du_max             (optional)
 //!   output upper  Phi_k du - s_up <= r + t_over - Y0_k         (constrained steps k)
 //!   output lower -Phi_k du - s_lo <= -(r - t_under) + Y0_k     (optional)
+//!   terminal      Phi_Np du - s_t <= r + tol - Y0_Np,  -Phi_Np du - s_t <= -(r - tol) + Y0_Np
+//!                 (the paper's |y_Np - r| <= tol, soft; optional)
+//!   circuits      sum_{c in circuit} sum_{j<=k} du_{j,c} <= limit - sum_c u_prev_c   (k < Nc)
 //!   slack sign   -s <= 0
 //! The sparsity pattern depends only on the layout (dimensions, settings, whether D is zero),
 //! so successive steps update values in place.
@@ -30,6 +34,10 @@ pub struct QpLayout {
     pub rows_lo: Vec<(usize, usize)>,
     pub upper: bool,
     pub lower: bool,
+    /// The terminal constraint |y_Np - r| <= tol (one slack per zone).
+    pub terminal: bool,
+    /// Heaters of each supply circuit (one row per circuit and move).
+    pub circuits: Vec<Vec<usize>>,
     pub move_limits: bool,
     /// D != 0: the blocks Phi_{k,k} = D are structurally nonzero.
     pub d_nonzero: bool,
@@ -48,6 +56,8 @@ impl QpLayout {
             rows_lo: if lower { all_rows(&s.constrained_steps(), ny) } else { Vec::new() },
             upper,
             lower,
+            terminal: s.terminal_tolerance.is_some(),
+            circuits: s.circuits.iter().map(|c| c.heaters.clone()).collect(),
             move_limits: s.du_max.is_some(),
             d_nonzero,
         }
@@ -69,8 +79,19 @@ impl QpLayout {
             0
         }
     }
+    pub fn n_st(&self) -> usize {
+        if self.terminal {
+            self.ny
+        } else {
+            0
+        }
+    }
     pub fn n(&self) -> usize {
-        self.n_du() + self.n_su() + self.n_sl()
+        self.n_du() + self.n_su() + self.n_sl() + self.n_st()
+    }
+    /// Circuit rows: one per circuit and move.
+    pub fn n_circ(&self) -> usize {
+        self.nc * self.circuits.len()
     }
     fn n_in(&self) -> usize {
         self.nc * self.nu
@@ -102,11 +123,20 @@ impl QpLayout {
     fn off_lo(&self) -> usize {
         self.off_up() + self.rows_up.len()
     }
-    fn off_sl(&self) -> usize {
+    fn off_tu(&self) -> usize {
         self.off_lo() + self.rows_lo.len()
     }
+    fn off_tl(&self) -> usize {
+        self.off_tu() + self.n_st()
+    }
+    fn off_circ(&self) -> usize {
+        self.off_tl() + self.n_st()
+    }
+    fn off_sl(&self) -> usize {
+        self.off_circ() + self.n_circ()
+    }
     pub fn m(&self) -> usize {
-        self.off_sl() + self.n_su() + self.n_sl()
+        self.off_sl() + self.n_su() + self.n_sl() + self.n_st()
     }
 
     fn phi_block_present(&self, k: usize, j: usize) -> bool {
@@ -146,6 +176,23 @@ impl QpLayout {
                         }
                     }
                 }
+                if self.terminal && self.phi_block_present(self.np, j) {
+                    for (sign, off) in [(1.0, self.off_tu()), (-1.0, self.off_tl())] {
+                        for i in 0..ny {
+                            rowval.push(off + i);
+                            nzval.push(sign * phi[((self.np - 1) * ny + i, col)]);
+                        }
+                    }
+                }
+                let nci = self.circuits.len();
+                for k in j..nc {
+                    for (ci, heaters) in self.circuits.iter().enumerate() {
+                        if heaters.contains(&c) {
+                            rowval.push(self.off_circ() + k * nci + ci);
+                            nzval.push(1.0);
+                        }
+                    }
+                }
                 colptr.push(rowval.len());
             }
         }
@@ -162,6 +209,15 @@ impl QpLayout {
                 }
                 rowval.push(self.off_sl() + soff + i);
                 nzval.push(-1.0);
+                colptr.push(rowval.len());
+            }
+        }
+        if self.terminal {
+            for i in 0..ny {
+                for off in [self.off_tu(), self.off_tl(), self.off_sl() + self.n_su() + self.n_sl()] {
+                    rowval.push(off + i);
+                    nzval.push(-1.0);
+                }
                 colptr.push(rowval.len());
             }
         }
@@ -212,6 +268,20 @@ impl QpLayout {
         }
         for (q, &(k, i)) in self.rows_lo.iter().enumerate() {
             b[self.off_lo() + q] = -s.output_lower_limit(r, i) + pred.y0[(k - 1) * ny + i];
+        }
+        if let Some(tol) = &s.terminal_tolerance {
+            for i in 0..ny {
+                let y0 = pred.y0[(self.np - 1) * ny + i];
+                b[self.off_tu() + i] = r[i] + tol.get(i) - y0;
+                b[self.off_tl() + i] = -(r[i] - tol.get(i)) + y0;
+            }
+        }
+        let nci = self.circuits.len();
+        for (ci, circ) in s.circuits.iter().enumerate() {
+            let used: f64 = circ.heaters.iter().map(|&c| u_prev[c]).sum();
+            for k in 0..self.nc {
+                b[self.off_circ() + k * nci + ci] = circ.limit_w - used;
+            }
         }
     }
 }
@@ -366,6 +436,8 @@ pub struct CondensedQp {
     pub n_du: usize,
     pub n_slack_upper: usize,
     pub n_slack_lower: usize,
+    /// Terminal-constraint slacks (last in z).
+    pub n_slack_terminal: usize,
 }
 
 impl CondensedQp {

@@ -6,8 +6,8 @@ use mpc_core::nalgebra::{DMatrix, DVector};
 use mpc_core::settings::MpcSettingsBuilder;
 use mpc_core::testmodel::{narx_state, narx_thermal};
 use mpc_core::{
-    output_disturbance, ConstraintSteps, Fallback, LinearMpc, MpcError, MpcSettings, MpcStatus, PerChannel, QpMethod,
-    SolverSettings, StateSpace,
+    output_disturbance, Circuit, ConstraintSteps, Fallback, LinearMpc, MpcError, MpcSettings, MpcStatus, PerChannel,
+    QpMethod, SolverSettings, StateSpace,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -323,7 +323,24 @@ fn active_set_and_clarabel_agree_over_random_models_and_settings() {
         let nc = rng.random_range(1..=np.min(4));
         let du_max = (case % 3 == 0).then(|| PerChannel::Scalar(rng.random_range(5.0..50.0)));
         let t_under = (case % 4 == 0).then(|| PerChannel::Scalar(rng.random_range(0.5..3.0)));
-        let b = bench().np(np).nc(nc).u_bounds(-20.0, 20.0).beta(1e-2).t_over(0.2).du_max(du_max).t_under(t_under);
+        let terminal = (case % 5 < 2).then(|| PerChannel::Scalar(rng.random_range(0.1..2.0)));
+        // a circuit over the first heaters, limit between their lower-bound floor and their maximum
+        let k = 1 + nu / 2;
+        let circuits = if case % 3 == 1 {
+            vec![Circuit { heaters: (0..k).collect(), limit_w: rng.random_range(-15.0..15.0) * k as f64 }]
+        } else {
+            Vec::new()
+        };
+        let b = bench()
+            .np(np)
+            .nc(nc)
+            .u_bounds(-20.0, 20.0)
+            .beta(1e-2)
+            .t_over(0.2)
+            .du_max(du_max)
+            .t_under(t_under)
+            .terminal_tolerance(terminal)
+            .circuits(circuits.clone());
         let mut fast = LinearMpc::new(b.clone().build().unwrap()).unwrap();
         let slow_settings = b.solver(clarabel()).build().unwrap();
         let r: Vec<f64> = (0..ny).map(|_| rng.random_range(-3.0..3.0)).collect();
@@ -347,7 +364,12 @@ fn active_set_and_clarabel_agree_over_random_models_and_settings() {
                 for i in 0..nu {
                     assert!(a.u_sequence[(j, i)] >= -20.0 - 1e-9 && a.u_sequence[(j, i)] <= 20.0 + 1e-9);
                 }
+                for circ in &circuits {
+                    let sum: f64 = circ.heaters.iter().map(|&h| a.u_sequence[(j, h)]).sum();
+                    assert!(sum <= circ.limit_w + 1e-7, "case {case}: circuit sum {sum} > {}", circ.limit_w);
+                }
             }
+            assert!((a.terminal_slack - c.terminal_slack).abs() < 1e-4 * (1.0 + c.terminal_slack), "case {case}");
             // Next step: apply u, move the state.
             let u = a.u.clone();
             let x = &m.a * DVector::from_column_slice(&x0) + &m.b * &u + &m.e;
@@ -538,4 +560,74 @@ fn a_qp_that_is_not_strictly_convex_goes_to_clarabel() {
     no_rescue.solver.clarabel_on_failure = false;
     let sol = LinearMpc::new(no_rescue).unwrap().step(&m, &x0, &u_prev, &r, None).unwrap();
     assert_eq!((sol.status, sol.fallback), (MpcStatus::NumericalError, true));
+}
+
+#[test]
+fn terminal_constraint_binds_changes_the_plan_and_reports_its_slack() {
+    // A heavy move weight makes the plan heat too gently to end the horizon near r; the
+    // terminal constraint |y_Np - r| <= 2 then forces more power now.
+    let (m, x0, u, r) = thermal_case();
+    let base = bench().np(20).nc(2).beta(1.0).t_over(1.0);
+    for solver in [SolverSettings::criterion_bench(), clarabel()] {
+        let free = LinearMpc::new(base.clone().solver(solver.clone()).build().unwrap())
+            .unwrap()
+            .step(&m, &x0, &u, &r, None)
+            .unwrap();
+        let gap_free = (0..4).map(|i| (r[i] - free.y_pred[(19, i)]).abs()).fold(0.0, f64::max);
+        assert!(gap_free > 5.0, "the unconstrained plan must end far from r (gap {gap_free})");
+        assert_eq!(free.terminal_slack, 0.0, "terminal constraint off: no slack reported");
+        let tight =
+            LinearMpc::new(base.clone().terminal_tolerance(Some(2.0.into())).solver(solver.clone()).build().unwrap())
+                .unwrap()
+                .step(&m, &x0, &u, &r, None)
+                .unwrap();
+        assert_eq!(tight.status, MpcStatus::Solved);
+        for i in 0..4 {
+            let e = (tight.y_pred[(19, i)] - r[i]).abs();
+            assert!(e <= 2.0 + 1e-5, "{:?}: zone {i} ends {e} from r", solver.method);
+        }
+        assert!(tight.terminal_slack < 1e-6);
+        assert!((0..4).any(|c| tight.u[c] > free.u[c] + 1.0), "the plan changes: more power now");
+        // Out of reach (tolerance 0.5 C with every input capped at 120 W): the slack is the violation.
+        let capped = base.clone().u_bounds(0.0, 120.0).terminal_tolerance(Some(0.5.into())).solver(solver.clone());
+        let sol = LinearMpc::new(capped.build().unwrap()).unwrap().step(&m, &x0, &u, &r, None).unwrap();
+        let worst = (0..4).map(|i| (sol.y_pred[(19, i)] - r[i]).abs() - 0.5).fold(f64::MIN, f64::max);
+        assert!(
+            worst > 1.0 && (sol.terminal_slack - worst).abs() < 1e-5 * worst.max(1.0),
+            "{} vs {worst}",
+            sol.terminal_slack
+        );
+    }
+}
+
+#[test]
+fn circuit_limit_binds_on_every_move_in_both_solvers() {
+    // Heaters 0 and 1 share a 300 W circuit; the map wants far more from both.
+    let (m, x0, u, r) = thermal_case();
+    let circ = vec![Circuit { heaters: vec![0, 1], limit_w: 300.0 }];
+    let mut objectives = Vec::new();
+    for solver in [SolverSettings::criterion_bench(), clarabel()] {
+        let free = LinearMpc::new(bench().np(20).nc(3).solver(solver.clone()).build().unwrap())
+            .unwrap()
+            .step(&m, &x0, &u, &r, None)
+            .unwrap();
+        assert!(free.u[0] + free.u[1] > 400.0, "without the circuit the plan uses {} W", free.u[0] + free.u[1]);
+        let s = bench().np(20).nc(3).circuits(circ.clone()).solver(solver.clone()).build().unwrap();
+        let sol = LinearMpc::new(s).unwrap().step(&m, &x0, &u, &r, None).unwrap();
+        assert_eq!(sol.status, MpcStatus::Solved);
+        for j in 0..3 {
+            let sum = sol.u_sequence[(j, 0)] + sol.u_sequence[(j, 1)];
+            assert!(sum <= 300.0 + 1e-6, "{:?} move {j}: {sum} W", solver.method);
+        }
+        assert!(sol.u[0] + sol.u[1] > 300.0 - 1e-3, "the limit binds: {} W", sol.u[0] + sol.u[1]);
+        objectives.push(sol.objective);
+    }
+    let rel = (objectives[0] - objectives[1]).abs() / objectives[1].abs().max(1.0);
+    assert!(rel < 1e-5, "active set {} vs clarabel {}", objectives[0], objectives[1]);
+    // settings errors name the field
+    let bad = bench().circuits(vec![Circuit { heaters: vec![0, 9], limit_w: 300.0 }]).build().unwrap();
+    let e = LinearMpc::new(bad).unwrap().step(&m, &x0, &u, &r, None).unwrap_err().to_string();
+    assert!(e.contains("circuits[0].heaters"), "{e}");
+    let e = bench().circuits(vec![Circuit { heaters: vec![0, 0], limit_w: 1.0 }]).build().unwrap_err().to_string();
+    assert!(e.contains("distinct"), "{e}");
 }

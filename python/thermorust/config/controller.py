@@ -54,6 +54,11 @@ class ControllerSettings:
     slack_linear: float = _CORE.slack_linear  # soft output bound penalty, linear part
     slack_quadratic: float = _CORE.slack_quadratic  # soft output bound penalty, quadratic part
     du_max: PerChannel | None = _CORE.du_max  # optional move limit [W per sample]
+    # the paper's terminal constraint |T_i(t + Np) - r_i| <= tolerance [C] (paper: 5), soft; None: off
+    terminal_tolerance: PerChannel | None = _CORE.terminal_tolerance
+    # heaters sharing a supply circuit: ({"heaters": [0-based heater indices], "limit_w": W}, ...);
+    # the sum of a circuit's commands stays <= limit_w (the rig sets them from its configuration)
+    circuits: tuple[dict[str, Any], ...] = tuple(_CORE.circuits)
     screening: bool = _CORE.screening  # clarabel path: solve with the likely-active rows first
     fallback: str = _CORE.fallback  # input applied when a solve fails: hold_previous | all_off
     p_max_w: float = DEFAULT_U_MAX  # heater upper bound [W] (lower bound 0)
@@ -71,6 +76,7 @@ class ControllerSettings:
             raise ValueError(f"controller setting solver = {self.solver!r} must be a table of solver settings")
         if isinstance(self.constraint_steps, list):
             object.__setattr__(self, "constraint_steps", tuple(self.constraint_steps))
+        object.__setattr__(self, "circuits", _circuits(self.circuits))
         for name in ("np", "nc", "max_consecutive_fallbacks"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -84,7 +90,16 @@ class ControllerSettings:
         if isinstance(g, bool) or not (isinstance(g, (int, float)) and 0.0 < g <= 1.0):
             raise ValueError(f"controller setting disturbance_gain = {g!r} must be in (0, 1]")
         # JSON would carry a wrong type or name to the Rust core as a bare serde message: name them here
-        for name in ("alpha", "beta", "t_over", "t_under", "slack_linear", "slack_quadratic", "du_max"):
+        for name in (
+            "alpha",
+            "beta",
+            "t_over",
+            "t_under",
+            "slack_linear",
+            "slack_quadratic",
+            "du_max",
+            "terminal_tolerance",
+        ):
             v = getattr(self, name)
             values = v if isinstance(v, (list, tuple)) else [v]
             if v is not None and any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in values):
@@ -142,8 +157,44 @@ class ControllerSettings:
             else self.constraint_steps,
             "slack_linear": self.slack_linear,
             "slack_quadratic": self.slack_quadratic,
+            "terminal_tolerance": self.terminal_tolerance,
+            "circuits": [dict(c) for c in self.circuits],
             "screening": self.screening,
             "fallback": self.fallback,
             "solver": dataclasses.asdict(self.solver),
         }
         return jsonable(s, "")
+
+
+def _circuits(value: Any) -> tuple[dict[str, Any], ...]:
+    """Circuits as a tuple of {"heaters": [int, ...], "limit_w": float}; a bad entry names itself."""
+    if isinstance(value, dict) or not isinstance(value, (list, tuple)):
+        raise ValueError(
+            f'controller setting circuits = {value!r} must be a list of {{"heaters": [...], "limit_w": W}} tables'
+        )
+    out = []
+    for i, c in enumerate(value):
+        if not isinstance(c, dict) or set(c) != {"heaters", "limit_w"}:
+            raise ValueError(
+                f'controller setting circuits[{i}] = {c!r} must be a table with exactly "heaters" and "limit_w"'
+            )
+        heaters, limit = c["heaters"], c["limit_w"]
+        if not isinstance(heaters, (list, tuple)) or any(
+            isinstance(h, bool) or not isinstance(h, int) or h < 0 for h in heaters
+        ):
+            raise ValueError(f"controller setting circuits[{i}].heaters = {heaters!r} must be heater indices >= 0")
+        if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not math.isfinite(limit) or limit < 0:
+            raise ValueError(f"controller setting circuits[{i}].limit_w = {limit!r} must be a finite number >= 0")
+        out.append({"heaters": [int(h) for h in heaters], "limit_w": float(limit)})
+    return tuple(out)
+
+
+def plant_circuits(configuration: Any) -> tuple[dict[str, Any], ...]:
+    """The supply circuits a plant's ``configuration()`` declares (the rig file's ``[power]``
+    table, under ``rig``); none for a plant that declares none (the simulator)."""
+    rig = configuration.get("rig") if isinstance(configuration, dict) else None
+    power = rig.get("power") if isinstance(rig, dict) else None
+    if not isinstance(power, dict):
+        return ()
+    circuits, limits = power.get("circuits", []), power.get("circuit_limits_w", [])
+    return _circuits([{"heaters": list(c), "limit_w": w} for c, w in zip(circuits, limits, strict=True)])

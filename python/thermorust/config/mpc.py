@@ -79,7 +79,7 @@ class MpcSettings:
     """The MPC core's settings (defaults from the Rust core; see the module docstring).
 
     Per-channel fields take a scalar (all channels) or one value per zone (alpha, t_over,
-    t_under) or per heater (beta, u_min, u_max, du_max).
+    t_under, terminal_tolerance) or per heater (beta, u_min, u_max, du_max).
     """
 
     np: int = _RUST_DEFAULTS["np"]
@@ -95,6 +95,10 @@ class MpcSettings:
     constraint_steps: ConstraintSteps = _RUST_DEFAULTS["constraint_steps"]
     slack_linear: float = _RUST_DEFAULTS["slack_linear"]
     slack_quadratic: float = _RUST_DEFAULTS["slack_quadratic"]
+    # the paper's terminal constraint |y_Np - r| <= tolerance [C], soft; None: off
+    terminal_tolerance: PerChannel | None = _RUST_DEFAULTS["terminal_tolerance"]
+    # supply circuits: [{"heaters": [0-based indices], "limit_w": W}], sum of their inputs <= limit
+    circuits: list[dict[str, Any]] = field(default_factory=lambda: list(_RUST_DEFAULTS["circuits"]))
     screening: bool = _RUST_DEFAULTS["screening"]
     fallback: Literal["hold_previous", "all_off"] = _RUST_DEFAULTS["fallback"]
     solver: SolverSettings = field(default_factory=SolverSettings)

@@ -21,7 +21,7 @@ from typing import Any
 
 from thermorust.analysis.metrics import write_metrics
 from thermorust.analysis.report import run_metrics, write_report
-from thermorust.config.controller import ControllerSettings
+from thermorust.config.controller import ControllerSettings, plant_circuits
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario, load_scenario
 from thermorust.control.mpc.narx_mpc import NarxMpcController
@@ -117,10 +117,13 @@ def narx_mpc_for(
     model_path: str | Path,
     overrides: dict[str, Any] | None = None,
 ) -> NarxMpcController:
-    """The NARX-MPC controller of a scenario: the shipped settings, the heater bound of the plant,
-    then the scenario's [controller] table, then ``overrides`` (e.g. the CLI's ``--set``)."""
+    """The NARX-MPC controller of a scenario: the shipped settings, the heater bound and supply
+    circuits of the plant, then the scenario's [controller] table, then ``overrides`` (e.g. the
+    CLI's ``--set``)."""
     with user_input("controller settings (scenario [controller] and --set)"):
-        settings = ControllerSettings(p_max_w=plant.p_max_w).with_overrides(
+        # the plant's supply circuits (the rig file's [power] table) bound the QP too
+        circuits = plant_circuits(plant.configuration())
+        settings = ControllerSettings(p_max_w=plant.p_max_w, circuits=circuits).with_overrides(
             {**scenario.controller, **(overrides or {})}
         )
     if settings.p_max_w > plant.p_max_w:

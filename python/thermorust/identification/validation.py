@@ -40,10 +40,14 @@ def matlab_fit(y: FloatArray, yhat: FloatArray) -> FloatArray:
     return 100.0 * (1.0 - num / np.where(den > 0, den, np.nan))
 
 
-def n_step_predictions(model: Any, y: FloatArray, u: FloatArray, n_max: int) -> FloatArray:
+def n_step_predictions(
+    model: Any, y: FloatArray, u: FloatArray, n_max: int, w_before: FloatArray | None = None
+) -> FloatArray:
     """P[s, k] = prediction of y[m + s + k] made k+1 steps ahead from measured y[s .. s+m-1].
 
     Shape (S, n_max, Z) with S = len(y) - m; predictions past the end of the data are NaN.
+    A model with heater filters starts each window from the filter state of the measured inputs
+    (``w_before``: the state before u[0], default 0 W).
     """
     m = model.max_lag
     n = y.shape[0]
@@ -51,7 +55,12 @@ def n_step_predictions(model: Any, y: FloatArray, u: FloatArray, n_max: int) -> 
     pad = np.concatenate([u, np.repeat(u[-1:], n_max, axis=0)])
     y0 = np.stack([y[s : s + m] for s in range(starts)])
     u_b = np.stack([pad[s : s + m + n_max] for s in range(starts)])
-    sim = model.simulate_batch(y0, u_b)[:, m:]
+    w0 = None
+    if getattr(model, "n_filters", 0):
+        w_seq = model.filter_states(u, w_before)
+        first = np.zeros(w_seq.shape[1]) if w_before is None else np.asarray(w_before, dtype=np.float64)
+        w0 = np.vstack([first[None], w_seq[: starts - 1]])  # state before u[s] for every start s
+    sim = (model.simulate_batch(y0, u_b, w0) if w0 is not None else model.simulate_batch(y0, u_b))[:, m:]
     idx = np.arange(starts)[:, None] + m + np.arange(n_max)[None, :]
     sim[idx >= n] = np.nan
     return sim
@@ -101,7 +110,9 @@ def validate(
     m = model.max_lag
     if y.shape[0] <= m + hz[-1]:
         raise ValueError(f"test segment has {y.shape[0]} samples; need more than max_lag + {hz[-1]}")
-    pred = n_step_predictions(model, y, u, hz[-1])
+    # heater filters: their state at the test start comes from the measured inputs before it
+    w_before = model.filter_states(u_all[:k0])[-1] if getattr(model, "n_filters", 0) else None
+    pred = n_step_predictions(model, y, u, hz[-1], w_before)
     per_h: dict[str, Any] = {}
     for h in hz:
         # start s predicts target t = m + s + h - 1 from measured y[s .. s+m-1]: all inside the test segment

@@ -19,6 +19,9 @@ One file describes one physical rig (``docs/rig.md`` shows a complete example)::
     corners_px = [[x, y], [x, y], [x, y], [x, y]]   # sheet corners: (x=0,y=0), (Lx,0), (Lx,Ly), (0,Ly)
     [interlocks]
     max_pixel_c = 180.0
+    [power]                          # heaters sharing an AC supply circuit (0-based plant indices)
+    circuits = [[0, 1, 2, 3, 4, 5, 6, 7], [8, 9, 10, 11, 12, 13, 14]]
+    circuit_limits_w = [4000.0, 3500.0]   # the controller keeps each circuit's sum below its limit
 
 ``RigConfig.virtual()`` is the virtual rig's configuration (``--rig virtual``): a pty device,
 the simulator and a simulated camera, time-scaled. Every error names the key, the value and what
@@ -216,6 +219,36 @@ class InterlockSettings:
 
 
 @dataclass(frozen=True)
+class PowerSettings:
+    """Supply circuits: the heaters on each AC circuit and the circuit's power limit (W). The
+    NARX-MPC keeps the sum of each circuit's commands within its limit (a constraint of its QP)."""
+
+    circuits: tuple[tuple[int, ...], ...] = ()
+    circuit_limits_w: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        circ = tuple(tuple(c) for c in self.circuits)
+        if len(circ) != len(self.circuit_limits_w):
+            raise _bad("power.circuit_limits_w", list(self.circuit_limits_w), f"one limit per circuit ({len(circ)})")
+        for i, c in enumerate(circ):
+            if (
+                not c
+                or len(set(c)) != len(c)
+                or any(isinstance(h, bool) or not isinstance(h, int) or not 0 <= h < P.N_HEATERS for h in c)
+            ):
+                raise _bad(f"power.circuits[{i}]", list(c), f"distinct heater indices in 0..{P.N_HEATERS - 1}")
+        for i, w in enumerate(self.circuit_limits_w):
+            _number(f"power.circuit_limits_w[{i}]", w, 0, 1e6, open_lo=True)
+        object.__setattr__(self, "circuits", circ)
+
+    def controller_circuits(self) -> list[dict[str, Any]]:
+        """The circuits as the controller setting ``circuits`` takes them."""
+        return [
+            {"heaters": list(c), "limit_w": float(w)} for c, w in zip(self.circuits, self.circuit_limits_w, strict=True)
+        ]
+
+
+@dataclass(frozen=True)
 class VirtualSettings:
     """Only for the virtual rig: the simulated plant behind the pty device, and the time scale."""
 
@@ -240,6 +273,7 @@ _SECTIONS: dict[str, type] = {
     "camera": CameraSettings,
     "roi": RoiSettings,
     "interlocks": InterlockSettings,
+    "power": PowerSettings,
     "virtual": VirtualSettings,
 }
 
@@ -254,6 +288,7 @@ class RigConfig:
     camera: CameraSettings = field(default_factory=CameraSettings)
     roi: RoiSettings = field(default_factory=RoiSettings)
     interlocks: InterlockSettings = field(default_factory=InterlockSettings)
+    power: PowerSettings = field(default_factory=PowerSettings)
     virtual: VirtualSettings = field(default_factory=VirtualSettings)
 
     @classmethod

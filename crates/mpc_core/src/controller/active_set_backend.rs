@@ -69,8 +69,9 @@ impl ActiveSetBackend {
         let (s, reference) = (d.settings, d.reference);
         let (nu, ny, nc, ndu, n) = (lay.nu, lay.ny, lay.nc, lay.n_du(), lay.n());
         let n_mv = if lay.move_limits { 2 * (nc - 1) * nu } else { 0 };
-        let (n_up, n_lo) = (lay.rows_up.len(), lay.rows_lo.len());
-        let m = n_mv + n_up + n_lo;
+        let (n_up, n_lo, n_st) = (lay.rows_up.len(), lay.rows_lo.len(), lay.n_st());
+        let n_circ = lay.n_circ();
+        let m = n_mv + n_circ + n_up + n_lo + 2 * n_st;
         let q = &mut self.dense;
         q.resize(n, m);
 
@@ -131,13 +132,25 @@ impl ActiveSetBackend {
                 }
             }
         }
+        // Supply circuits: sum of the circuit's inputs u_j <= limit, every move j.
+        for j in 0..nc {
+            for circ in &s.circuits {
+                let mut a = q.at.column_mut(col);
+                a.fill(0.0);
+                for &c in &circ.heaters {
+                    a[j * nu + c] = 1.0;
+                }
+                q.b[col] = circ.limit_w;
+                col += 1;
+            }
+        }
         // Phi c: the part of each output row that moves to the right-hand side.
         let phi = &d.pred.phi;
         if self.phi_c.len() != phi.nrows() {
             self.phi_c = DVector::zeros(phi.nrows());
         }
         self.phi_c.gemv(1.0, &phi.columns(0, nu), &ub, 0.0);
-        let (n_su, nslack) = (lay.n_su(), n - ndu);
+        let (n_su, n_sl, nslack) = (lay.n_su(), lay.n_sl(), n - ndu);
         let first_out = col;
         for (rows, sign) in [(&lay.rows_up, 1.0), (&lay.rows_lo, -1.0)] {
             for &(k, i) in rows.iter() {
@@ -155,12 +168,33 @@ impl ActiveSetBackend {
                 col += 1;
             }
         }
+        // The terminal rows: |y_Np - r| <= tol + s_t.
+        let np = lay.np;
+        if let (true, Some(tol)) = (lay.terminal, &s.terminal_tolerance) {
+            for sign in [1.0, -1.0] {
+                for i in 0..ny {
+                    let row = (np - 1) * ny + i;
+                    let y0 = d.pred.y0[row];
+                    let mut a = q.at.column_mut(col);
+                    a.rows_mut(ndu, nslack).fill(0.0);
+                    a[ndu + n_su + n_sl + i] = -1.0;
+                    let (r, t) = (reference[i], tol.get(i));
+                    q.b[col] = if sign > 0.0 { r + t - y0 + self.phi_c[row] } else { -(r - t) + y0 - self.phi_c[row] };
+                    col += 1;
+                }
+            }
+        }
         // The du part of the output columns: rows of Phi T (column j minus column j + nu, the
         // next move of the same heater), transposed in blocks of 16 rows so that both the reads
         // (columns of Phi) and the writes (16 columns of A') stay in cache.
         self.out_rows.clear();
         self.out_rows.extend(lay.rows_up.iter().map(|&(k, i)| ((k - 1) * ny + i, 1.0)));
         self.out_rows.extend(lay.rows_lo.iter().map(|&(k, i)| ((k - 1) * ny + i, -1.0)));
+        if lay.terminal {
+            for sign in [1.0, -1.0] {
+                self.out_rows.extend((0..ny).map(|i| ((np - 1) * ny + i, sign)));
+            }
+        }
         let (ps, ld) = (phi.as_slice(), phi.nrows());
         let ats = q.at.as_mut_slice();
         for (blk, chunk) in self.out_rows.chunks(16).enumerate() {

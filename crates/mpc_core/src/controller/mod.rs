@@ -83,6 +83,9 @@ pub struct MpcSolution {
     pub fallback: bool,
     /// Largest output-bound violation over the constrained steps (C): the slack actually used.
     pub max_slack: f64,
+    /// Largest terminal-constraint violation |y_Np - r| - tol over the zones (C); 0 when the
+    /// terminal constraint is off or holds.
+    pub terminal_slack: f64,
     /// Objective value 1/2 z'Hz + g'z + c at the returned z.
     pub objective: f64,
     /// True when this step had to (re)build the clarabel solver instead of updating its data.
@@ -243,6 +246,7 @@ impl LinearMpc {
             n_du: lay.n_du(),
             n_slack_upper: lay.n_su(),
             n_slack_lower: lay.n_sl(),
+            n_slack_terminal: lay.n_st(),
         })
     }
 
@@ -285,10 +289,11 @@ impl LinearMpc {
         let mut du = DVector::<f64>::zeros(ndu);
         let fallback = !have_z;
         let mut slack_max = 0.0f64;
+        let n_out_slack = lay.n_su() + lay.n_sl();
         match have_z {
             true => {
                 du.copy_from_slice(&self.z_buf[..ndu]);
-                for &v in &self.z_buf[ndu..] {
+                for &v in &self.z_buf[ndu..ndu + n_out_slack] {
                     slack_max = slack_max.max(v);
                 }
             }
@@ -337,6 +342,14 @@ impl LinearMpc {
             }
         }
         let max_slack = if fallback { viol.max(0.0) } else { slack_max.max(0.0) };
+        // Terminal violation of the returned plan (the solver's slack, up to its tolerance).
+        let mut terminal_slack = 0.0f64;
+        if let Some(tol) = &s.terminal_tolerance {
+            for i in 0..ny {
+                terminal_slack = terminal_slack.max((y_pred[(np - 1, i)] - reference[i]).abs() - tol.get(i));
+            }
+        }
+        let terminal_slack = terminal_slack.max(0.0);
 
         // Objective at the returned z (slacks of a fallback set to the violation they need).
         let n = lay.n();
@@ -345,8 +358,11 @@ impl LinearMpc {
         if !fallback {
             zf.copy_from_slice(&self.z_buf);
         } else {
-            for j in ndu..n {
+            for j in ndu..ndu + n_out_slack {
                 zf[j] = max_slack;
+            }
+            for j in ndu + n_out_slack..n {
+                zf[j] = terminal_slack;
             }
         }
         let objective = 0.5 * zf.dot(&(&self.obj.h * &zf)) + self.obj.g.dot(&zf) + self.obj.constant;
@@ -363,6 +379,7 @@ impl LinearMpc {
             step_time_s: t0.elapsed().as_secs_f64(),
             fallback,
             max_slack,
+            terminal_slack,
             objective,
             solver_rebuilt: rebuilt,
             solves,

@@ -1,8 +1,11 @@
 //! MIMO NARX wavelet-network model: evaluation, analytic Jacobian and the affine state-space
 //! linearization the MPC re-builds every step. Reads the versioned JSON file written by
-//! `thermorust.narx` (format "thermorust.narx", version 1) and agrees with its numpy code.
+//! `thermorust.narx` (format "thermorust.narx", versions 1 and 2) and agrees with its numpy code.
 //!
-//! Regressor (physical units): X_t = [T(t-1), .., T(t-na), u(t-1), .., u(t-nb)], T(t) = F(X_t).
+//! Regressor (physical units): X_t = [T(t-1), .., T(t-na), u(t-1), .., u(t-nb), w_1(t-1), ..,
+//! w_nf(t-1)], T(t) = F(X_t). w_f are first-order filters of the heater powers (the heat stored in
+//! the elements; version 2, `input_filters.time_constants_s`; none in version 1):
+//! w_f(k) = a_f w_f(k-1) + (1 - a_f) u(k), a_f = exp(-Ts / tau_f), scaled like u.
 //! Per zone j, on the scaled regressor x = (X - offset) / scale:
 //!   F_j(x) = (x - r) P L + d + sum_s a_s e^{-rho_s/2} + sum_w a_w (q - rho_w) e^{-rho_w/2},
 //!   rho = b^2 |(x - r) Q - c|^2,
@@ -14,7 +17,8 @@ use crate::error::{check_finite, MpcError};
 use crate::model::StateSpace;
 
 pub const FORMAT: &str = "thermorust.narx";
-pub const VERSION: u32 = 1;
+/// The version this build writes (Python writes it); versions 1..=VERSION are read.
+pub const VERSION: u32 = 2;
 
 #[derive(Deserialize)]
 struct UnitsJson {
@@ -46,6 +50,11 @@ struct ScalingJson {
 }
 
 #[derive(Deserialize)]
+struct FiltersJson {
+    time_constants_s: Vec<f64>,
+}
+
+#[derive(Deserialize)]
 struct ModelJson {
     format: String,
     version: u32,
@@ -55,6 +64,9 @@ struct ModelJson {
     input_lags: usize,
     sample_time_s: f64,
     target: String,
+    /// Version 2; absent (no filters) in version 1.
+    #[serde(default)]
+    input_filters: Option<FiltersJson>,
     scaling: ScalingJson,
     outputs: Vec<OutputJson>,
 }
@@ -92,6 +104,8 @@ pub struct WaveletNarx {
     n_heaters: usize,
     output_lags: usize,
     input_lags: usize,
+    /// Heater-filter poles a_f = exp(-Ts / tau_f).
+    filter_poles: Vec<f64>,
     sample_time_s: f64,
     increment: bool,
     x_offset: DVector<f64>,
@@ -134,7 +148,7 @@ fn matrix(name: &str, m: &[Vec<f64>], rows: usize, cols: Option<usize>) -> Resul
 }
 
 impl WaveletNarx {
-    /// Parses and validates the model file text (format "thermorust.narx", version 1).
+    /// Parses and validates the model file text (format "thermorust.narx", version 1 or 2).
     pub fn from_json(text: &str) -> Result<Self, MpcError> {
         let head: serde_json::Value =
             serde_json::from_str(text).map_err(|e| MpcError::ModelFormat(format!("not valid JSON ({e})")))?;
@@ -143,12 +157,12 @@ impl WaveletNarx {
             _ => return Err(MpcError::model("format", json_value(head.get("format")), format!("{FORMAT:?}"))),
         }
         match head.get("version").and_then(|v| v.as_u64()) {
-            Some(v) if v == VERSION as u64 => {}
+            Some(v) if (1..=VERSION as u64).contains(&v) => {}
             _ => {
                 return Err(MpcError::model(
                     "version",
                     json_value(head.get("version")),
-                    format!("{VERSION} (this build reads version {VERSION})"),
+                    format!("1..={VERSION} (this build reads versions 1 to {VERSION})"),
                 ))
             }
         }
@@ -159,8 +173,26 @@ impl WaveletNarx {
 
     fn from_parsed(m: ModelJson) -> Result<Self, MpcError> {
         debug_assert_eq!(m.format, FORMAT);
-        debug_assert_eq!(m.version, VERSION);
+        debug_assert!((1..=VERSION).contains(&m.version));
         let (nz, nh, na, nb) = (m.n_zones, m.n_heaters, m.output_lags, m.input_lags);
+        let taus = match (&m.input_filters, m.version) {
+            (Some(f), v) if v >= 2 => f.time_constants_s.clone(),
+            (None, v) if v >= 2 => {
+                return Err(MpcError::model(
+                    "input_filters",
+                    "missing",
+                    "an object {\"time_constants_s\": [...]} (version 2)",
+                ))
+            }
+            _ => Vec::new(),
+        };
+        if let Some(i) = taus.iter().position(|t| !(t.is_finite() && *t > 0.0)) {
+            return Err(MpcError::model(
+                format!("input_filters.time_constants_s[{i}]"),
+                taus[i],
+                "a finite number > 0 (s)",
+            ));
+        }
         for (name, v) in [("n_zones", nz), ("n_heaters", nh), ("output_lags", na), ("input_lags", nb)] {
             if v == 0 {
                 return Err(MpcError::model(
@@ -191,14 +223,15 @@ impl WaveletNarx {
                 ));
             }
         }
-        let n = nz * na + nh * nb;
+        let nf = taus.len();
+        let n = nz * na + nh * (nb + nf);
         let x_offset = DVector::from_iterator(
             n,
-            (0..na).flat_map(|_| y_offset.iter().copied()).chain((0..nb).flat_map(|_| u_offset.iter().copied())),
+            (0..na).flat_map(|_| y_offset.iter().copied()).chain((0..nb + nf).flat_map(|_| u_offset.iter().copied())),
         );
         let x_scale = DVector::from_iterator(
             n,
-            (0..na).flat_map(|_| y_scale.iter().copied()).chain((0..nb).flat_map(|_| u_scale.iter().copied())),
+            (0..na).flat_map(|_| y_scale.iter().copied()).chain((0..nb + nf).flat_map(|_| u_scale.iter().copied())),
         );
         if m.outputs.len() != nz {
             return Err(MpcError::dimension(
@@ -265,6 +298,7 @@ impl WaveletNarx {
             n_heaters: nh,
             output_lags: na,
             input_lags: nb,
+            filter_poles: taus.iter().map(|t| (-m.sample_time_s / t).exp()).collect(),
             sample_time_s: m.sample_time_s,
             increment,
             x_offset,
@@ -285,6 +319,10 @@ impl WaveletNarx {
     pub fn lags(&self) -> (usize, usize) {
         (self.output_lags, self.input_lags)
     }
+    /// Heater-filter poles a_f = exp(-Ts / tau_f) (empty for a version-1 model).
+    pub fn filter_poles(&self) -> &[f64] {
+        &self.filter_poles
+    }
     pub fn n_regressors(&self) -> usize {
         self.x_offset.len()
     }
@@ -298,7 +336,7 @@ impl WaveletNarx {
             return Err(MpcError::dimension(
                 "regressor",
                 format!("{} entries", regressor.len()),
-                format!("{n} (n_zones*output_lags + n_heaters*input_lags)"),
+                format!("{n} (n_zones*output_lags + n_heaters*(input_lags + filters))"),
             ));
         }
         check_finite("regressor", regressor)?;
@@ -388,7 +426,8 @@ impl WaveletNarx {
     }
 
     /// Affine state-space model at X_op (state = regressor):
-    /// x+ = (S + B1 C) x + B2 u + B1 f, y = C x + f, with C = F_X(X_op), f = F(X_op) - C X_op.
+    /// x+ = (S + B1 C) x + B2 u + B1 f, y = C x + f, with C = F_X(X_op), f = F(X_op) - C X_op;
+    /// the heater filters enter S as a_f I and B2 as (1 - a_f) I.
     pub fn linearize(&self, regressor: &[f64]) -> Result<StateSpace, MpcError> {
         let (y_op, c) = self.evaluate_with_jacobian(regressor)?;
         let n = self.n_regressors();
@@ -412,12 +451,20 @@ impl WaveletNarx {
         for i in 0..h {
             b[(oy + i, i)] = 1.0;
         }
+        for (f, &a_f) in self.filter_poles.iter().enumerate() {
+            let o = oy + (self.input_lags + f) * h;
+            for i in 0..h {
+                a[(o + i, o + i)] = a_f;
+                b[(o + i, i)] = 1.0 - a_f;
+            }
+        }
         let mut e = DVector::zeros(n);
         e.rows_mut(0, z).copy_from(&f);
         StateSpace::new(a, b, c, DMatrix::zeros(z, h), e, f)
     }
 
     /// X_t from histories whose LAST row is the most recent (t-1): y_hist (rows x Z), u_hist (rows x H).
+    /// The heater filters run over all of u_hist from 0 W (the history starts with the heaters cold).
     pub fn regressor(&self, y_hist: &DMatrix<f64>, u_hist: &DMatrix<f64>) -> Result<DVector<f64>, MpcError> {
         let (z, h) = (self.n_zones, self.n_heaters);
         if y_hist.ncols() != z
@@ -445,10 +492,18 @@ impl WaveletNarx {
                 x[oy + k * h + i] = u_hist[(row, i)];
             }
         }
+        for (f, &a_f) in self.filter_poles.iter().enumerate() {
+            let o = oy + (self.input_lags + f) * h;
+            for i in 0..h {
+                let w = u_hist.column(i).iter().fold(0.0, |w, &u| a_f * w + (1.0 - a_f) * u);
+                x[o + i] = w;
+            }
+        }
         Ok(x)
     }
 
-    /// X_{t+1} from X_t, the output y_t = T(t) and the input u_t (the shift of the state).
+    /// X_{t+1} from X_t, the output y_t = T(t) and the input u_t (the shift of the state; the
+    /// heater filters step w+ = a w + (1 - a) u_t).
     pub fn shift(&self, regressor: &[f64], y: &[f64], u: &[f64]) -> Result<DVector<f64>, MpcError> {
         let (n, z, h) = (self.n_regressors(), self.n_zones, self.n_heaters);
         if regressor.len() != n || y.len() != z || u.len() != h {
@@ -459,11 +514,18 @@ impl WaveletNarx {
             ));
         }
         let oy = z * self.output_lags;
+        let ou = oy + h * self.input_lags;
         let mut x = DVector::zeros(n);
         x.rows_mut(0, z).copy_from_slice(y);
         x.rows_mut(z, oy - z).copy_from_slice(&regressor[..oy - z]);
         x.rows_mut(oy, h).copy_from_slice(u);
-        x.rows_mut(oy + h, n - oy - h).copy_from_slice(&regressor[oy..n - h]);
+        x.rows_mut(oy + h, ou - oy - h).copy_from_slice(&regressor[oy..ou - h]);
+        for (f, &a_f) in self.filter_poles.iter().enumerate() {
+            let o = ou + f * h;
+            for i in 0..h {
+                x[o + i] = a_f * regressor[o + i] + (1.0 - a_f) * u[i];
+            }
+        }
         Ok(x)
     }
 }

@@ -169,7 +169,9 @@ fn bad_files_are_rejected_with_clear_errors() {
     let good = model_json("level");
     let err = |s: &str| WaveletNarx::from_json(s).unwrap_err().to_string();
     assert!(err("{not json").contains("not valid JSON"));
-    assert!(err(&good.replace("\"version\":1", "\"version\":2")).contains("version"));
+    assert!(err(&good.replace("\"version\":1", "\"version\":3")).contains("version"));
+    // version 2 must say which heater filters it has
+    assert!(err(&good.replace("\"version\":1", "\"version\":2")).contains("input_filters"));
     assert!(err(&good.replace("thermorust.narx", "other")).contains("format"));
     assert!(err(&good.replace("\"level\"", "\"speed\"")).contains("target"));
     assert!(err(&good.replace("\"y_scale\":[30.0,20.0]", "\"y_scale\":[30.0]")).contains("y_scale"));
@@ -177,4 +179,75 @@ fn bad_files_are_rejected_with_clear_errors() {
     let m = WaveletNarx::from_json(&good).unwrap();
     assert!(m.evaluate(&[1.0; 5]).unwrap_err().to_string().contains("expected 6"));
     assert!(m.evaluate(&[f64::NAN; 6]).unwrap_err().to_string().contains("not finite"));
+}
+
+/// The 2-zone model of `model_json` in version 2 with one heater filter (tau 60 s): n = 7.
+fn filter_model_json() -> String {
+    let q = "[[0.5,0.1],[0.2,-0.3],[0.0,0.4],[0.1,0.1],[-0.2,0.3],[0.3,0.0],[0.25,-0.15]]";
+    let p = "[[1,0],[0,1],[0,0],[0,0],[0,0],[0,0],[0.5,0.5]]";
+    let out = |a: f64| {
+        format!(
+            r#"{{"offset":{a},"r":[0.1,0.2,0.3,0.4,0.5,0.6,0.7],"P":{p},"L":[0.7,-0.2],"Q":{q},
+            "scaling_functions":{{"coefficient":[{a}],"dilation":[0.8],"centre":[[0.1,-0.2]]}},
+            "wavelets":{{"coefficient":[-0.3],"dilation":[1.3],"centre":[[0.4,0.2]]}}}}"#
+        )
+    };
+    format!(
+        r#"{{"format":"thermorust.narx","version":2,"n_zones":2,"n_heaters":1,"output_lags":2,
+        "input_lags":2,"sample_time_s":6.0,"target":"level","input_filters":{{"time_constants_s":[60.0]}},
+        "scaling":{{"y_offset":[100.0,90.0],"y_scale":[30.0,20.0],"u_offset":[250.0],"u_scale":[140.0]}},
+        "outputs":[{},{}]}}"#,
+        out(0.25),
+        out(-0.5)
+    )
+}
+
+#[test]
+fn version_1_reads_as_version_2_without_filters() {
+    let v1 = model_json("level");
+    let v2 = v1.replace("\"version\":1", "\"version\":2,\"input_filters\":{\"time_constants_s\":[]}");
+    let (a, b) = (WaveletNarx::from_json(&v1).unwrap(), WaveletNarx::from_json(&v2).unwrap());
+    assert!(a.filter_poles().is_empty() && b.filter_poles().is_empty());
+    assert_eq!(a.evaluate(&X).unwrap(), b.evaluate(&X).unwrap());
+    assert_eq!(a.linearize(&X).unwrap().a, b.linearize(&X).unwrap().a);
+}
+
+#[test]
+fn heater_filter_layout_jacobian_and_linearization() {
+    let m = WaveletNarx::from_json(&filter_model_json()).unwrap();
+    let a_f = (-6.0f64 / 60.0).exp();
+    assert_eq!(m.n_regressors(), 7);
+    assert!((m.filter_poles()[0] - a_f).abs() < 1e-15);
+    // regressor: w(t-1) from 0 W over the whole input history, by the recurrence written out
+    let y = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 3.0, 4.0]);
+    let u = DMatrix::from_row_slice(3, 1, &[100.0, 200.0, 300.0]);
+    let x = m.regressor(&y, &u).unwrap();
+    let w = ((1.0 - a_f) * 100.0 * a_f + (1.0 - a_f) * 200.0) * a_f + (1.0 - a_f) * 300.0;
+    assert_eq!(&x.as_slice()[..6], &[3.0, 4.0, 1.0, 2.0, 300.0, 200.0]);
+    assert!((x[6] - w).abs() < 1e-12);
+    let xn = m.shift(x.as_slice(), &[5.0, 6.0], &[400.0]).unwrap();
+    assert!((xn[6] - (a_f * w + (1.0 - a_f) * 400.0)).abs() < 1e-12);
+    // Jacobian by central differences, the filter entry included
+    let xo = [120.0, 95.0, 118.0, 93.0, 300.0, 200.0, 260.0];
+    let jac = m.jacobian(&xo).unwrap();
+    for i in 0..7 {
+        let h = 1e-5 * xo[i].abs().max(1.0);
+        let (mut xp, mut xm) = (xo, xo);
+        xp[i] += h;
+        xm[i] -= h;
+        let d = (m.evaluate(&xp).unwrap() - m.evaluate(&xm).unwrap()) / (2.0 * h);
+        for j in 0..2 {
+            assert!((d[j] - jac[(j, i)]).abs() < 1e-6, "d y{j}/d x{i}: {} vs {}", d[j], jac[(j, i)]);
+        }
+    }
+    assert!(jac[(0, 6)].abs() > 1e-3, "the filter regressor enters the model");
+    // linearization: the next state of the linear model is the nonlinear shift
+    let ss = m.linearize(&xo).unwrap();
+    let xv = DVector::from_column_slice(&xo);
+    let y_nl = m.evaluate(&xo).unwrap();
+    let x_next = &ss.a * &xv + &ss.b * DVector::from_column_slice(&[310.0]) + &ss.e;
+    let want = m.shift(&xo, y_nl.as_slice(), &[310.0]).unwrap();
+    assert!((x_next - want).amax() < 1e-10);
+    let bad = filter_model_json().replace("[60.0]", "[-1.0]");
+    assert!(WaveletNarx::from_json(&bad).unwrap_err().to_string().contains("time_constants_s[0]"));
 }

@@ -17,6 +17,17 @@ pub use constraint_steps::{ConstraintSteps, CONSTRAINT_STEPS_ALL, CONSTRAINT_STE
 pub use per_channel::PerChannel;
 pub use solver::{Fallback, QpMethod, SolverSettings};
 
+/// A group of heaters on one supply circuit: the sum of their inputs is limited (W), e.g. the
+/// rig's two AC circuits of 8 and 7 heaters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Circuit {
+    /// 0-based heater (input) indices.
+    pub heaters: Vec<usize>,
+    /// Limit on the sum of their inputs over every planned move (W).
+    pub limit_w: f64,
+}
+
 /// Settings of the linear MPC (paper eq. 7 plus the usual engineering options).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -47,6 +58,13 @@ pub struct MpcSettings {
     /// all constrained steps: the slack is the worst violation over the horizon.
     pub slack_linear: f64,
     pub slack_quadratic: f64,
+    /// The paper's terminal constraint (section V-B): |y_Np - r| <= tolerance (C, scalar or per
+    /// zone) at the end of the horizon, soft with one slack per zone (penalised like the output
+    /// bound's slacks). None: off.
+    pub terminal_tolerance: Option<PerChannel>,
+    /// Supply circuits: sum of the circuit's inputs <= limit_w at every planned move (inputs are
+    /// held after Nc, so the whole horizon). Hard, like the input bounds. Empty: none.
+    pub circuits: Vec<Circuit>,
     /// clarabel only (the active-set method prices rows itself).
     /// Constraint generation over the prediction steps: solve with a small working set of
     /// constrained steps, add the steps whose bounds the plan violates, re-solve. The result is
@@ -79,6 +97,8 @@ impl Default for MpcSettings {
             constraint_steps: ConstraintSteps::FirstQuarterLast,
             slack_linear: 1e3,
             slack_quadratic: 1e3,
+            terminal_tolerance: None,
+            circuits: Vec::new(),
             screening: true,
             fallback: Fallback::HoldPrevious,
             solver: SolverSettings::default(),
@@ -179,7 +199,29 @@ impl MpcSettings {
                 return Err(MpcError::setting(name, v, "a finite number >= 0"));
             }
         }
-        let soft = self.output_upper || self.t_under.is_some();
+        if let Some(t) = &self.terminal_tolerance {
+            t.check_values("terminal_tolerance", true, false)?;
+        }
+        for (c, circ) in self.circuits.iter().enumerate() {
+            if circ.heaters.is_empty() {
+                return Err(MpcError::setting(format!("circuits[{c}].heaters"), "[]", "at least one heater index"));
+            }
+            let mut seen = circ.heaters.clone();
+            seen.sort_unstable();
+            if seen.windows(2).any(|w| w[0] == w[1]) {
+                return Err(MpcError::setting(
+                    format!("circuits[{c}].heaters"),
+                    format!("{:?}", circ.heaters),
+                    "distinct heater indices",
+                ));
+            }
+            // any finite number: whether the lower input bounds fit under it is checked with the
+            // model's dimensions (check_dims)
+            if !circ.limit_w.is_finite() {
+                return Err(MpcError::setting(format!("circuits[{c}].limit_w"), circ.limit_w, "a finite number"));
+            }
+        }
+        let soft = self.output_upper || self.t_under.is_some() || self.terminal_tolerance.is_some();
         if soft && self.slack_linear == 0.0 && self.slack_quadratic == 0.0 {
             return Err(MpcError::setting(
                 "slack_linear",
@@ -235,6 +277,27 @@ impl MpcSettings {
         self.t_over.check_len("t_over", ny, "zone (output)")?;
         if let Some(t) = &self.t_under {
             t.check_len("t_under", ny, "zone (output)")?;
+        }
+        if let Some(t) = &self.terminal_tolerance {
+            t.check_len("terminal_tolerance", ny, "zone (output)")?;
+        }
+        for (c, circ) in self.circuits.iter().enumerate() {
+            if let Some(&h) = circ.heaters.iter().find(|&&h| h >= nu) {
+                return Err(MpcError::setting(
+                    format!("circuits[{c}].heaters"),
+                    h,
+                    format!("heater indices in 0..{nu} (the model has {nu} inputs)"),
+                ));
+            }
+            // the lower input bounds alone must fit in the circuit, or no input is feasible
+            let floor: f64 = circ.heaters.iter().map(|&h| self.u_min.get(h)).sum();
+            if floor > circ.limit_w {
+                return Err(MpcError::setting(
+                    format!("circuits[{c}].limit_w"),
+                    circ.limit_w,
+                    format!(">= the sum of the circuit's u_min ({floor})"),
+                ));
+            }
         }
         Ok(())
     }
@@ -304,6 +367,14 @@ impl MpcSettingsBuilder {
     }
     pub fn constraint_steps(mut self, v: impl Into<ConstraintSteps>) -> Self {
         self.s.constraint_steps = v.into();
+        self
+    }
+    pub fn terminal_tolerance(mut self, v: Option<PerChannel>) -> Self {
+        self.s.terminal_tolerance = v;
+        self
+    }
+    pub fn circuits(mut self, v: Vec<Circuit>) -> Self {
+        self.s.circuits = v;
         self
     }
     pub fn slack_penalty(mut self, linear: f64, quadratic: f64) -> Self {

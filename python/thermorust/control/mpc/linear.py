@@ -65,6 +65,8 @@ class MpcResult:
     solve_time_s: float
     fallback: bool
     max_slack: float
+    terminal_slack: float
+    """Largest terminal-constraint violation |y_Np - r| - tolerance over the zones (C); 0 when off."""
     du_sequence: FloatArray
     step_time_s: float
     objective: float
@@ -77,7 +79,8 @@ class MpcResult:
 
 @dataclass
 class CondensedQp:
-    """minimise 1/2 z'Hz + g'z + constant  s.t.  A z <= b;  z = [du (Nc*nu), slacks]."""
+    """minimise 1/2 z'Hz + g'z + constant  s.t.  A z <= b;  z = [du (Nc*nu), slacks] (upper, lower,
+    terminal)."""
 
     H: FloatArray
     g: FloatArray
@@ -89,6 +92,7 @@ class CondensedQp:
     n_du: int
     n_slack_upper: int
     n_slack_lower: int
+    n_slack_terminal: int
 
     def objective(self, z: ArrayLike) -> float:
         z = np.asarray(z, dtype=float)

@@ -5,9 +5,11 @@ Timing (sample k at t_k = k Ts, NARX regressor X_t = [T(t-1..t-na), u(t-1..t-nb)
 - at t the controller has measured T(t) (this sample), T(t-1), ... and knows u(t-1), u(t-2), ...;
   the decision is u(t), which acts over [t, t + Ts) and first shows in T(t+1) = F(X_{t+1}).
 - The MPC state is what is known at t without the decision:
-  xi_t = [T(t), ..., T(t-na+1), u(t-1), ..., u(t-nb+1)],
-  so X_{t+1} = [xi_t's outputs, u(t), xi_t's inputs] and the prediction starts from the
-  measured T(t), not from the model's guess of it.
+  xi_t = [T(t), ..., T(t-na+1), u(t-1), ..., u(t-nb+1), w(t-1)],
+  so X_{t+1} = [xi_t's outputs, u(t), xi_t's inputs, a w(t-1) + (1 - a) u(t)] and the prediction
+  starts from the measured T(t), not from the model's guess of it. w are the model's heater
+  filters (the heat stored in the elements; none in a version-1 model): states of the MPC model,
+  w+ = a w + (1 - a) u, so the plan sees a power cut act on the zones only as the elements cool.
 - The model is linearized (in Rust) at X_op = [T(t), ..., u_guess(t), u(t-1), ...], the regressor
   the first prediction will actually use, with u_guess(t) the previous plan's move for t. Then
   T(k+1) ~ C X_{k+1} + f + d with C = dF/dX(X_op), f = F(X_op) - C X_op.
@@ -62,6 +64,12 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
     ),
     "solve_time_s": SignalSpec("scalar", "s", "wall time of the QP solve", column="solve_time_s"),
     "max_slack": SignalSpec("scalar", "C", "largest slack of the soft output bound", column="max_slack"),
+    "terminal_slack": SignalSpec(
+        "scalar",
+        "C",
+        "largest slack of the terminal constraint |T(t+Np) - r| <= tolerance (0 when it is off or holds)",
+        column="terminal_slack",
+    ),
 }
 
 
@@ -82,10 +90,12 @@ class NarxMpcController:
         self.n_heaters = int(model.n_heaters)
         self.na = int(model.output_lags)
         self.nb = int(model.input_lags)
+        self.nf = int(getattr(model, "n_filters", 0))
+        self._poles = np.repeat(np.asarray(model.filter_poles, dtype=np.float64), self.n_heaters) if self.nf else None
         self._core = model.to_rust()
         self._mpc = make_mpc(self.settings)
-        z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
-        self._nxi = z * na + h * (nb - 1)
+        z, h, na, nb, nf = self.n_zones, self.n_heaters, self.na, self.nb, self.nf
+        self._nxi = z * na + h * (nb - 1) + h * nf
         # Constant parts of the xi-model: output shift and input shift.
         self._a = np.zeros((self._nxi, self._nxi))
         self._b = np.zeros((self._nxi, h))
@@ -96,6 +106,10 @@ class NarxMpcController:
             self._b[oy : oy + h, :] = np.eye(h)
             for k in range(1, nb - 1):
                 self._a[oy + k * h : oy + (k + 1) * h, oy + (k - 1) * h : oy + k * h] = np.eye(h)
+        if self._poles is not None:  # heater filters: w+ = a w + (1 - a) u
+            ow = oy + h * (nb - 1)
+            self._a[ow:, ow:] = np.diag(self._poles)
+            self._b[ow:, :] = np.tile(np.eye(h), (nf, 1)) * (1.0 - self._poles)[:, None]
         self._c = np.zeros((z, self._nxi))
         self._c[:, :z] = np.eye(z)
         self._d = np.zeros((z, h))
@@ -113,6 +127,7 @@ class NarxMpcController:
         )
         self._y_hist = np.tile(y0, (self.na, 1))  # rows: T(t-1), ..., T(t-na)   (newest first)
         self._u_hist = np.tile(u0, (self.nb, 1))  # rows: u(t-1), ..., u(t-nb)
+        self._w = np.tile(u0, self.nf)  # heater-filter states w(t-1): u0 held for ever
         self._d_hat = np.zeros(self.n_zones)
         self._u_guess = u0.copy()  # previous plan's move for this sample
         self._n_fallbacks = 0  # consecutive failed steps so far
@@ -126,7 +141,7 @@ class NarxMpcController:
         return a
 
     def _regressor(self, y_rows: FloatArray, u_rows: FloatArray) -> FloatArray:
-        return np.concatenate([y_rows.ravel(), u_rows.ravel()])
+        return np.concatenate([y_rows.ravel(), u_rows.ravel(), self._w])
 
     @property
     def narx(self) -> Any:
@@ -174,6 +189,7 @@ class NarxMpcController:
             "model_path": self.model_path,
             "output_lags": self.na,
             "input_lags": self.nb,
+            "heater_filter_tau_s": list(getattr(self.model, "input_filter_tau_s", ())),
         }
 
     # ------------------------------------------------------------------- step
@@ -191,15 +207,20 @@ class NarxMpcController:
         pred = None
         try:
             x_t = self._regressor(self._y_hist, self._u_hist)  # X_t: predicts T(t)
-            # X_op = [T(t), ..., T(t-na+1), u_guess(t), u(t-1), ..., u(t-nb+1)]: the regressor the
-            # first prediction uses; xi_t is X_op without u_guess.
+            # X_op = [T(t), ..., T(t-na+1), u_guess(t), u(t-1), ..., u(t-nb+1), w_guess(t)]: the
+            # regressor the first prediction uses (w_guess = a w(t-1) + (1 - a) u_guess); xi_t is
+            # X_op without u_guess, with w(t-1) in place of w_guess.
             oy = z * self.na
+            ou = oy + h * self.nb  # start of the filter states in X
             x_op = np.empty_like(x_t)
             x_op[:z] = y
             x_op[z:oy] = x_t[: oy - z]
             x_op[oy : oy + h] = self._u_guess
-            x_op[oy + h :] = x_t[oy : x_t.shape[0] - h]
-            xi = np.concatenate((x_op[:oy], x_op[oy + h :]))
+            x_op[oy + h : ou] = x_t[oy : ou - h]
+            if self.nf:
+                assert self._poles is not None
+                x_op[ou:] = self._poles * self._w + (1.0 - self._poles) * np.tile(self._u_guess, self.nf)
+            xi = np.concatenate((x_op[:oy], x_op[oy + h : ou], self._w))
             # Linearization at X_op: C = dF/dX, f = F(X_op) - C X_op (the affine term of paper eq. 6)
             c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
@@ -222,6 +243,7 @@ class NarxMpcController:
             iterations = int(res.iterations)
             solve_time = float(res.solve_time_s)
             max_slack = float(res.max_slack)
+            terminal_slack = float(res.terminal_slack)
             y_pred = np.asarray(res.y_pred, dtype=np.float64)
             pred = y_pred[0] if y_pred.size and np.all(np.isfinite(y_pred[0])) else None
             useq = np.asarray(res.u_sequence, dtype=np.float64)
@@ -232,10 +254,11 @@ class NarxMpcController:
             log.exception("controller step failed; applying the %s fallback input", s.fallback)
             self._d_hat = d_saved
             u = u_prev if s.fallback == "hold_previous" else np.zeros(h)
-            status, fallback, iterations, solve_time, max_slack = (
+            status, fallback, iterations, solve_time, max_slack, terminal_slack = (
                 f"error: {type(err).__name__}: {err}",
                 True,
                 0,
+                0.0,
                 0.0,
                 0.0,
             )
@@ -254,12 +277,16 @@ class NarxMpcController:
         # Shift the histories: this sample's T(t) and u(t) become the newest past values.
         self._y_hist = np.vstack([y[None, :], self._y_hist[:-1]])
         self._u_hist = np.vstack([u[None, :], self._u_hist[:-1]])
+        if self.nf:
+            assert self._poles is not None
+            self._w = self._poles * self._w + (1.0 - self._poles) * np.tile(u, self.nf)
         self._u_guess = np.clip(np.asarray(next_guess, dtype=np.float64), 0.0, s.p_max_w)
         signals: dict[str, float | int | FloatArray] = {
             "disturbance_c": self._d_hat.copy(),
             "iterations": iterations,
             "solve_time_s": solve_time,
             "max_slack": max_slack,
+            "terminal_slack": terminal_slack,
         }
         if pred is not None:
             signals["predicted_c"] = pred
@@ -268,14 +295,21 @@ class NarxMpcController:
         )
 
     def _xi_model(self, c_op: FloatArray, f_aff: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """xi+ = A xi + B u + e from T(t+1) = C X_{t+1} + f_aff, X_{t+1} = [xi outputs, u, xi inputs]."""
+        """xi+ = A xi + B u + e from T(t+1) = C X_{t+1} + f_aff,
+        X_{t+1} = [xi outputs, u, xi inputs, a w + (1 - a) u] (w: the filter states of xi)."""
         z, h, na = self.n_zones, self.n_heaters, self.na
         oy = z * na
+        ou = oy + h * self.nb
         a = self._a.copy()
         b = self._b.copy()
         a[:z, :oy] = c_op[:, :oy]  # dT(t+1)/dT(t..t-na+1)
-        a[:z, oy:] = c_op[:, oy + h :]  # dT(t+1)/du(t-1..t-nb+1)
+        a[:z, oy : ou - h] = c_op[:, oy + h : ou]  # dT(t+1)/du(t-1..t-nb+1)
         b[:z, :] = c_op[:, oy : oy + h]  # dT(t+1)/du(t)
+        if self.nf:  # through w(t) = a w(t-1) + (1 - a) u(t)
+            assert self._poles is not None
+            c_w = c_op[:, ou:]
+            a[:z, ou - h :] = c_w * self._poles[None, :]
+            b[:z, :] += (c_w * (1.0 - self._poles)[None, :]).reshape(z, self.nf, h).sum(axis=1)
         e = np.zeros(self._nxi)
         e[:z] = f_aff
         return a, b, e

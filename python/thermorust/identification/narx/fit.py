@@ -15,7 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from thermorust.identification.narx.model import TARGETS, NarxModel, build_regressors
+from thermorust.identification.narx.model import TARGETS, NarxModel, build_regressors, filter_states
 from thermorust.identification.narx.wavenet import (
     OutputFunction,
     UnitSet,
@@ -55,6 +55,10 @@ class FitOptions:
     train_fraction: float = 0.75
     wavelet: WaveletOptions = field(default_factory=WaveletOptions)
     refine_iterations: int = 0  # scipy least_squares evaluations per output after OLS; 0 = off
+    # Heater filters (the heat stored in the elements, see narx/model.py): how many, and their
+    # time constants (s); None identifies them from the data (identify_filter_time_constants).
+    heater_filters: int = 0
+    heater_filter_tau_s: tuple[float, ...] | None = None
 
     def validate(self) -> None:
         if self.output_lags < 1 or self.input_lags < 1:
@@ -68,6 +72,15 @@ class FitOptions:
             raise ValueError(f"wavelet options out of range: {w}")
         if self.refine_iterations < 0:
             raise ValueError(f"refine_iterations = {self.refine_iterations}; must be >= 0")
+        if isinstance(self.heater_filters, bool) or not isinstance(self.heater_filters, int) or self.heater_filters < 0:
+            raise ValueError(f"invalid heater_filters = {self.heater_filters!r}: allowed an integer >= 0")
+        if self.heater_filter_tau_s is not None:
+            taus = tuple(self.heater_filter_tau_s)
+            if len(taus) != self.heater_filters or not all(np.isfinite(t) and t > 0 for t in taus):
+                raise ValueError(
+                    f"invalid heater_filter_tau_s = {self.heater_filter_tau_s!r}: allowed None (identify) or "
+                    f"{self.heater_filters} finite time constants > 0 (s), one per heater filter"
+                )
 
 
 def _experiments(datasets: Experiment | Sequence[Experiment]) -> list[Experiment]:
@@ -87,9 +100,15 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
     t0 = time.perf_counter()
     exps = _experiments(datasets)
     ts = float(exps[0].sample_time_s)
+    tau_search: dict[str, Any] | None = None
+    if opts.heater_filters and opts.heater_filter_tau_s is None:
+        taus, tau_search = identify_filter_time_constants(exps, opts)
+    else:
+        taus = tuple(opts.heater_filter_tau_s or ())
+    poles = np.exp(-ts / np.asarray(taus, dtype=np.float64))
     z, h = exps[0].outputs_c.shape[1], exps[0].inputs_w.shape[1]
     na, nb = opts.output_lags, opts.input_lags
-    trains: list[tuple[FloatArray, FloatArray]] = []
+    trains: list[tuple[FloatArray, FloatArray, FloatArray]] = []
     for i, e in enumerate(exps):
         y, u = np.asarray(e.outputs_c, dtype=np.float64), np.asarray(e.inputs_w, dtype=np.float64)
         if y.shape[1] != z or u.shape[1] != h:
@@ -99,7 +118,9 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
             raise ValueError(f"dataset {i} contains NaN or infinite samples")
         n_train = int(np.floor(opts.train_fraction * y.shape[0]))
-        trains.append((y[:n_train], u[:n_train]))
+        # filter states from the experiment's start (heaters cold): physical W, scaled like u below
+        w = filter_states(u, poles)[:n_train] if taus else np.zeros((n_train, 0))
+        trains.append((y[:n_train], u[:n_train], w))
     y_all = np.concatenate([t[0] for t in trains])
     u_all = np.concatenate([t[1] for t in trains])
     y_off, y_sc = y_all.mean(axis=0), y_all.std(axis=0)
@@ -107,8 +128,9 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
     y_sc = np.where(y_sc > 1e-12, y_sc, 1.0)
     u_sc = np.where(u_sc > 1e-12, u_sc, 1.0)
     xs_parts, ts_parts = [], []
-    for y, u in trains:
-        x, t = build_regressors((y - y_off) / y_sc, (u - u_off) / u_sc, na, nb)
+    for y, u, w in trains:
+        ws = (w - np.tile(u_off, len(taus))) / np.tile(u_sc, len(taus))
+        x, t = build_regressors((y - y_off) / y_sc, (u - u_off) / u_sc, na, nb, ws)
         xs_parts.append(x)
         ts_parts.append(t)
     xs = np.concatenate(xs_parts)
@@ -184,4 +206,76 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
         "options": asdict(opts),
         "zones": zone_info,
     }
-    return NarxModel(z, h, na, nb, ts, opts.target, y_off, y_sc, u_off, u_sc, outputs, info)
+    if tau_search is not None:
+        info["heater_filter_search"] = tau_search
+    return NarxModel(
+        z, h, na, nb, ts, opts.target, y_off, y_sc, u_off, u_sc, outputs, info, input_filter_tau_s=tuple(taus)
+    )
+
+
+@dataclass
+class _Segment:
+    inputs_w: FloatArray
+    outputs_c: FloatArray
+    sample_time_s: float
+
+
+#: candidate heater-filter time constants (s): 30 s .. 20 min, log-spaced (the element lags the
+#: command by about 100-230 s; the sheet itself by several minutes)
+TAU_GRID_S = tuple(float(v) for v in np.round(np.geomspace(30.0, 1200.0, 12), 1))
+TAU_SCORE_HORIZON = 30  # N-step horizon (samples) the time constant is chosen on
+
+
+def identify_filter_time_constants(
+    datasets: Sequence[Experiment], opts: FitOptions, grid_s: Sequence[float] = TAU_GRID_S
+) -> tuple[tuple[float, ...], dict[str, Any]]:
+    """Heater-filter time constants from the TRAINING data only.
+
+    Each filter's tau is picked in turn (greedily, the earlier ones fixed) on a grid: a linear ARX
+    model with those filters is fitted on the first 80 % of each experiment's training part and
+    scored by the RMSE of its ``TAU_SCORE_HORIZON``-step predictions on the last 20 % (the test
+    25 % is never seen). Linear fits keep the search cheap; the wavelet network is fitted once,
+    with the chosen constants.
+    """
+    from thermorust.identification.validation import n_step_predictions
+
+    fits, scores = [], []
+    for e in datasets:
+        y, u = np.asarray(e.outputs_c, dtype=np.float64), np.asarray(e.inputs_w, dtype=np.float64)
+        n_train = int(np.floor(opts.train_fraction * y.shape[0]))
+        n_fit = int(np.floor(0.8 * n_train))
+        fits.append(_Segment(u[:n_fit], y[:n_fit], float(e.sample_time_s)))
+        scores.append((y[n_fit:n_train], u[n_fit:n_train], u[:n_fit]))
+    chosen: list[float] = []
+    table: list[dict[str, Any]] = []
+    for _ in range(opts.heater_filters):
+        best: tuple[float, float] | None = None
+        for tau in grid_s:
+            trial = (*chosen, float(tau))
+            sub = FitOptions(
+                output_lags=opts.output_lags,
+                input_lags=opts.input_lags,
+                nonlinear=False,
+                train_fraction=1.0,
+                heater_filters=len(trial),
+                heater_filter_tau_s=trial,
+            )
+            model = fit_narx(fits, sub)
+            sq, cnt = 0.0, 0
+            for y_s, u_s, u_before in scores:
+                if y_s.shape[0] <= model.max_lag + TAU_SCORE_HORIZON:
+                    continue
+                w_before = model.filter_states(u_before)[-1]
+                pred = n_step_predictions(model, y_s, u_s, TAU_SCORE_HORIZON, w_before)[:, -1]
+                ok = np.all(np.isfinite(pred), axis=1)
+                tgt = y_s[model.max_lag + TAU_SCORE_HORIZON - 1 :][: int(ok.sum())]
+                sq += float(np.sum((pred[ok][: tgt.shape[0]] - tgt) ** 2))
+                cnt += tgt.size
+            rmse = float(np.sqrt(sq / cnt)) if cnt else float("inf")
+            table.append({"time_constants_s": list(trial), "rmse_c": rmse})
+            if best is None or rmse < best[1]:
+                best = (float(tau), rmse)
+        if best is None:
+            raise ValueError("no training data long enough to identify the heater filter time constants")
+        chosen.append(best[0])
+    return tuple(chosen), {"horizon": TAU_SCORE_HORIZON, "grid_s": list(grid_s), "trials": table}

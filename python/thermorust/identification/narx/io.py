@@ -1,5 +1,9 @@
 """Versioned JSON model file. Floats are written with repr (json's default), so a save/load
-round trip is exact; every array is shape-checked on load and a bad file names the bad field."""
+round trip is exact; every array is shape-checked on load and a bad file names the bad field.
+
+Version 2 adds ``input_filters.time_constants_s`` (the heater filters of the regressor, see
+:mod:`thermorust.identification.narx.model`); version 1 files are read as models without them.
+Files are written as version 2."""
 
 from __future__ import annotations
 
@@ -15,7 +19,8 @@ if TYPE_CHECKING:  # the model calls this module; at run time nothing here impor
     from thermorust.identification.narx.model import NarxModel
 
 FORMAT = "thermorust.narx"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 
 class ModelFileError(ValueError):
@@ -36,6 +41,7 @@ def model_to_dict(model: NarxModel) -> dict[str, Any]:
         "input_lags": model.input_lags,
         "sample_time_s": float(model.sample_time_s),
         "target": model.target,
+        "input_filters": {"time_constants_s": [float(t) for t in model.input_filter_tau_s]},
         "regressor_layout": model.regressor_names(),
         "scaling": {
             "y_offset": model.y_offset.tolist(),
@@ -107,8 +113,10 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
     if fmt != FORMAT:
         raise ModelFileError(f"model file {source}: format = {fmt!r}; expected {FORMAT!r}")
     ver = d.get("version")
-    if ver != VERSION:
-        raise ModelFileError(f"model file {source}: version = {ver!r}; this thermorust reads version {VERSION}")
+    if isinstance(ver, bool) or not isinstance(ver, int) or ver not in READABLE_VERSIONS:
+        raise ModelFileError(
+            f"model file {source}: version = {ver!r}; this thermorust reads versions {list(READABLE_VERSIONS)}"
+        )
     nz = _int(_get(d, "n_zones", ""), "n_zones", 1)
     nh = _int(_get(d, "n_heaters", ""), "n_heaters", 1)
     na = _int(_get(d, "output_lags", ""), "output_lags", 1)
@@ -119,7 +127,16 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
     target = _get(d, "target", "")
     if target not in ("level", "increment"):
         raise ModelFileError(f"model file: target = {target!r}; expected 'level' or 'increment'")
-    n = nz * na + nh * nb
+    taus: list[float] = []
+    if ver >= 2:
+        filt = _get(d, "input_filters", "")
+        tau_arr = _array(_get(filt, "time_constants_s", "input_filters."), (None,), "input_filters.time_constants_s")
+        if np.any(tau_arr <= 0):
+            raise ModelFileError(
+                f"model file: input_filters.time_constants_s = {tau_arr.tolist()}; every entry must be > 0 (s)"
+            )
+        taus = tau_arr.tolist()
+    n = nz * na + nh * (nb + len(taus))
     sc = _get(d, "scaling", "")
     y_off = _array(_get(sc, "y_offset", "scaling."), (nz,), "scaling.y_offset")
     y_sc = _array(_get(sc, "y_scale", "scaling."), (nz,), "scaling.y_scale")
@@ -158,6 +175,7 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
         u_scale=u_sc,
         outputs=functions,
         fit_info=info if isinstance(info, dict) else {},
+        input_filter_tau_s=tuple(taus),
     )
 
 

@@ -1,12 +1,20 @@
 """MIMO NARX model: one wavelet-network output function per zone on a shared regressor.
 
-Regressor layout (physical units, deg C and W), for output lags na and input lags nb:
+Regressor layout (physical units, deg C and W), for output lags na, input lags nb and heater
+filters with time constants tau_1..tau_nf:
 
-    X_t = [T(t-1) (Z values), ..., T(t-na), u(t-1) (H values), ..., u(t-nb)]
+    X_t = [T(t-1) (Z values), ..., T(t-na), u(t-1) (H values), ..., u(t-nb), w_1(t-1), ..., w_nf(t-1)]
 
-and T(t) = F(X_t). Internally every regressor entry and output is scaled, (v - offset) / scale,
-with the offsets and scales of the training data. With ``target == "increment"`` each output
-function models the scaled increment T_j(t) - T_j(t-1) and the model adds T_j(t-1) back.
+and T(t) = F(X_t). w_f is a first-order filter of each heater's power, the heat stored in the
+ceramic element (its surface lags the command by minutes, far beyond nb samples):
+
+    w_f(k) = a_f w_f(k-1) + (1 - a_f) u(k),   a_f = exp(-Ts / tau_f),   w_f = 0 W before a run
+
+so w_f(t-1) summarises u(t-1), u(t-2), ... (unit DC gain: w_f holds u once u has been held).
+w_f is scaled with the power's offset and scale. Internally every regressor entry and output is
+scaled, (v - offset) / scale, with the offsets and scales of the training data. With
+``target == "increment"`` each output function models the scaled increment T_j(t) - T_j(t-1) and
+the model adds T_j(t-1) back.
 """
 
 from __future__ import annotations
@@ -53,6 +61,8 @@ class NarxModel:
     u_scale: FloatArray
     outputs: list[OutputFunction]
     fit_info: dict[str, Any] = field(default_factory=dict)
+    #: heater-filter time constants tau_f (s); empty: the plain NARX of file version 1
+    input_filter_tau_s: tuple[float, ...] = ()
     _groups: list[tuple[OutputFunction, list[int]]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -72,6 +82,10 @@ class NarxModel:
             setattr(self, name, a)
         if np.any(self.y_scale <= 0) or np.any(self.u_scale <= 0):
             raise ValueError("y_scale and u_scale must be > 0")
+        self.input_filter_tau_s = tuple(float(t) for t in self.input_filter_tau_s)
+        for i, tau in enumerate(self.input_filter_tau_s):
+            if not (np.isfinite(tau) and tau > 0):
+                raise ValueError(f"invalid input_filter_tau_s[{i}] = {tau!r}: allowed a finite number > 0 (s)")
         if len(self.outputs) != self.n_zones:
             raise ValueError(f"{len(self.outputs)} output functions for n_zones = {self.n_zones}")
         for j, f in enumerate(self.outputs):
@@ -100,8 +114,25 @@ class NarxModel:
         return max(self.output_lags, self.input_lags)
 
     @property
+    def n_filters(self) -> int:
+        return len(self.input_filter_tau_s)
+
+    @property
+    def filter_poles(self) -> FloatArray:
+        """a_f = exp(-Ts / tau_f) per filter."""
+        return np.exp(-float(self.sample_time_s) / np.asarray(self.input_filter_tau_s, dtype=np.float64))
+
+    @property
     def n_regressors(self) -> int:
-        return self.n_zones * self.output_lags + self.n_heaters * self.input_lags
+        return self.n_zones * self.output_lags + self.n_heaters * (self.input_lags + self.n_filters)
+
+    def filter_states(self, u: npt.ArrayLike, w_before: npt.ArrayLike | None = None) -> FloatArray:
+        """Heater-filter states after each input: (N, H) -> (N, nf*H); row k = [w_1(k), ..., w_nf(k)].
+
+        ``w_before`` (nf*H,) is the state before u[0] (default 0 W: heaters cold).
+        """
+        uu = _as_2d("u", u, self.n_heaters)
+        return filter_states(uu, self.filter_poles, w_before)
 
     @property
     def is_linear(self) -> bool:
@@ -110,20 +141,24 @@ class NarxModel:
     def regressor_names(self) -> list[str]:
         names = [f"T{j}(t-{k})" for k in range(1, self.output_lags + 1) for j in range(self.n_zones)]
         names += [f"u{h}(t-{k})" for k in range(1, self.input_lags + 1) for h in range(self.n_heaters)]
+        names += [f"w{h}[tau={tau:g}s](t-1)" for tau in self.input_filter_tau_s for h in range(self.n_heaters)]
         return names
 
     @property
     def x_offset(self) -> FloatArray:
-        return np.concatenate([np.tile(self.y_offset, self.output_lags), np.tile(self.u_offset, self.input_lags)])
+        nu = self.input_lags + self.n_filters
+        return np.concatenate([np.tile(self.y_offset, self.output_lags), np.tile(self.u_offset, nu)])
 
     @property
     def x_scale(self) -> FloatArray:
-        return np.concatenate([np.tile(self.y_scale, self.output_lags), np.tile(self.u_scale, self.input_lags)])
+        nu = self.input_lags + self.n_filters
+        return np.concatenate([np.tile(self.y_scale, self.output_lags), np.tile(self.u_scale, nu)])
 
     def regressor(self, y_hist: npt.ArrayLike, u_hist: npt.ArrayLike) -> FloatArray:
         """X_t from past outputs and inputs; the LAST row of each is the most recent (t-1).
 
-        y_hist: (>= output_lags, n_zones) deg C; u_hist: (>= input_lags, n_heaters) W.
+        y_hist: (>= output_lags, n_zones) deg C; u_hist: (>= input_lags, n_heaters) W. The heater
+        filters run over all of u_hist from 0 W (the history starts with the heaters cold).
         """
         y = _as_2d("y_hist", y_hist, self.n_zones)
         u = _as_2d("u_hist", u_hist, self.n_heaters)
@@ -134,13 +169,17 @@ class NarxModel:
             )
         ys = [y[-k] for k in range(1, self.output_lags + 1)]
         us = [u[-k] for k in range(1, self.input_lags + 1)]
-        return np.concatenate(ys + us)
+        ws = [self.filter_states(u)[-1]] if self.n_filters else []
+        return np.concatenate(ys + us + ws)
 
     def build_regressors(self, y: npt.ArrayLike, u: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """All regressors of one experiment: X (N - max_lag, n) and targets T(t) (N - max_lag, Z)."""
-        return build_regressors(
-            _as_2d("y", y, self.n_zones), _as_2d("u", u, self.n_heaters), self.output_lags, self.input_lags
-        )
+        """All regressors of one experiment: X (N - max_lag, n) and targets T(t) (N - max_lag, Z).
+
+        The experiment starts with the heaters cold (filter states 0 W before u[0]).
+        """
+        uu = _as_2d("u", u, self.n_heaters)
+        w = self.filter_states(uu) if self.n_filters else None
+        return build_regressors(_as_2d("y", y, self.n_zones), uu, self.output_lags, self.input_lags, w)
 
     # ------------------------------------------------------------- evaluation
     def _check_x(self, regressor: npt.ArrayLike) -> tuple[FloatArray, bool]:
@@ -185,12 +224,13 @@ class NarxModel:
             jac[np.arange(self.n_zones), np.arange(self.n_zones)] += 1.0
         return jac * self.y_scale[:, None] / self.x_scale[None, :]
 
-    def simulate(self, y_init: npt.ArrayLike, u: npt.ArrayLike) -> FloatArray:
+    def simulate(self, y_init: npt.ArrayLike, u: npt.ArrayLike, w_before: npt.ArrayLike | None = None) -> FloatArray:
         """Free-run simulation (model output fed back).
 
         y_init: (max_lag, Z) outputs at times 0..max_lag-1; u: (N, H) inputs at times 0..N-1
         (u[k] acts over [k, k+1)). Returns (N, Z): rows < max_lag are y_init, row k >= max_lag is
-        the model output driven by u[k-1], u[k-2], ... and its own past outputs.
+        the model output driven by u[k-1], u[k-2], ... and its own past outputs. ``w_before``
+        (nf*H,): the heater-filter state before u[0] (default 0 W).
         """
         y0 = _as_2d("y_init", y_init, self.n_zones)
         uu = _as_2d("u", u, self.n_heaters)
@@ -199,17 +239,33 @@ class NarxModel:
             raise ValueError(f"y_init has {y0.shape[0]} rows; expected max_lag = {m}")
         if uu.shape[0] < m:
             raise ValueError(f"u has {uu.shape[0]} rows; need at least max_lag = {m}")
-        return self.simulate_batch(y0[None], uu[None])[0]
+        wb = None if w_before is None else np.asarray(w_before, dtype=np.float64)[None]
+        return self.simulate_batch(y0[None], uu[None], wb)[0]
 
-    def simulate_batch(self, y_init: FloatArray, u: FloatArray) -> FloatArray:
-        """simulate() for B experiments at once: y_init (B, max_lag, Z), u (B, N, H) -> (B, N, Z)."""
+    def simulate_batch(self, y_init: FloatArray, u: FloatArray, w_before: FloatArray | None = None) -> FloatArray:
+        """simulate() for B experiments at once: y_init (B, max_lag, Z), u (B, N, H) -> (B, N, Z);
+        w_before (B, nf*H) the heater-filter states before u[:, 0] (default 0 W)."""
         nb, m = y_init.shape[0], self.max_lag
         n = u.shape[1]
         out = np.empty((nb, n, self.n_zones))
         out[:, :m] = y_init
-        na, ni = self.output_lags, self.input_lags
+        na, ni, nf, h = self.output_lags, self.input_lags, self.n_filters, self.n_heaters
+        if nf:
+            if w_before is None:
+                w = np.zeros((nb, nf * h))
+            else:
+                w = np.asarray(w_before, dtype=np.float64)
+                if w.shape != (nb, nf * h):
+                    raise ValueError(f"w_before has shape {w.shape}; expected ({nb}, {nf * h})")
+            a_rep = np.repeat(self.filter_poles, h)
+            w_seq = np.empty((nb, n, nf * h))  # w_seq[:, k]: state after u[:, k]
+            for k in range(n):
+                w = a_rep * w + (1.0 - a_rep) * np.tile(u[:, k], (1, nf))
+                w_seq[:, k] = w
         for k in range(m, n):
             parts = [out[:, k - i] for i in range(1, na + 1)] + [u[:, k - i] for i in range(1, ni + 1)]
+            if nf:
+                parts.append(w_seq[:, k - 1])
             x = np.concatenate(parts, axis=1)
             xs = (x - self.x_offset) / self.x_scale
             out[:, k] = self.y_offset + self.y_scale * self._scaled_outputs(xs)
@@ -252,8 +308,30 @@ class NarxModel:
         return WaveletNarx.from_json(self.to_json())
 
 
-def build_regressors(y: FloatArray, u: FloatArray, na: int, nb: int) -> tuple[FloatArray, FloatArray]:
-    """Regressors and targets of ONE experiment (never across experiment boundaries)."""
+def filter_states(u: FloatArray, poles: npt.ArrayLike, w_before: npt.ArrayLike | None = None) -> FloatArray:
+    """w_f(k) = a_f w_f(k-1) + (1 - a_f) u(k) for each pole a_f: (N, H) -> (N, nf*H), filter-major."""
+    a = np.asarray(poles, dtype=np.float64).ravel()
+    n, h = u.shape
+    nf = a.shape[0]
+    w = np.zeros(nf * h) if w_before is None else np.asarray(w_before, dtype=np.float64).copy()
+    if w.shape != (nf * h,):
+        raise ValueError(f"w_before has shape {w.shape}; expected ({nf * h},)")
+    a_rep = np.repeat(a, h)
+    out = np.empty((n, nf * h))
+    u_rep = np.tile(u, (1, nf))
+    for k in range(n):
+        w = a_rep * w + (1.0 - a_rep) * u_rep[k]
+        out[k] = w
+    return out
+
+
+def build_regressors(
+    y: FloatArray, u: FloatArray, na: int, nb: int, w: FloatArray | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """Regressors and targets of ONE experiment (never across experiment boundaries).
+
+    ``w`` (N, nf*H): heater-filter states, row k after u[k] (:func:`filter_states`); T(t) gets w(t-1).
+    """
     m = max(na, nb)
     n = y.shape[0]
     if y.shape[0] != u.shape[0]:
@@ -261,4 +339,8 @@ def build_regressors(y: FloatArray, u: FloatArray, na: int, nb: int) -> tuple[Fl
     if n <= m:
         raise ValueError(f"an experiment has {n} samples; at least max_lag + 1 = {m + 1} are needed")
     parts = [y[m - k : n - k] for k in range(1, na + 1)] + [u[m - k : n - k] for k in range(1, nb + 1)]
+    if w is not None and w.shape[1]:
+        if w.shape[0] != n:
+            raise ValueError(f"w has {w.shape[0]} samples but y has {n}; they must match")
+        parts.append(w[m - 1 : n - 1])
     return np.concatenate(parts, axis=1), y[m:].copy()
