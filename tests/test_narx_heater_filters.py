@@ -151,3 +151,37 @@ def test_bad_filter_options_name_the_field() -> None:
     d["input_filters"] = {"time_constants_s": [0.0]}
     with pytest.raises(ModelFileError, match="time_constants_s"):
         NarxModel.from_json(json.dumps(d))
+
+
+def test_narx_mpc_predicts_through_the_filter_states_and_reports_the_terminal_slack() -> None:
+    """A linear model with a heater filter: the controller's prediction of the next sample is the
+    model's own F(X_{t+1}) with X_{t+1}'s filter entry a w(t-1) + (1 - a) u(t), computed here by
+    the recurrence from the applied inputs; the step record names the terminal slack."""
+    from thermorust.config.controller import ControllerSettings
+    from thermorust.control.mpc.narx_mpc import NarxMpcController
+
+    ds = element_dataset(1500)
+    m = fit_narx(ds, FitOptions(nonlinear=False, heater_filters=1, heater_filter_tau_s=(TAU_TRUE,)))
+    s = ControllerSettings(np=10, nc=2, disturbance="none", terminal_tolerance=5.0, terminal_slack_linear=1.0)
+    ctrl = NarxMpcController(m, s)
+    assert "terminal_slack" in ctrl.signals and ctrl.describe()["heater_filter_tau_s"] == [TAU_TRUE]
+    r = np.array([80.0, 70.0])
+    y_hist = [np.full(2, 21.0), np.full(2, 21.0)]
+    ctrl.reset(y_hist[-1])
+    a = m.filter_poles[0]
+    w = np.zeros(2)  # heaters cold: the controller's reset state (u0 = 0)
+    u_prev = np.zeros(2)
+    for k in range(25):
+        y = y_hist[-1]
+        step = ctrl.step(y, r)
+        assert step.signals["terminal_slack"] >= 0.0 and not step.fallback
+        w_next = a * w + (1 - a) * step.u
+        x_next = np.concatenate([y, y_hist[-2], step.u, u_prev, w_next])
+        want = m.predict(x_next)
+        assert np.allclose(step.signals["predicted_c"], want, rtol=0, atol=1e-8), k
+        y_hist.append(want)  # the plant is the model
+        w, u_prev = w_next, step.u
+    # from 21 C the 1-minute horizon cannot end within 5 C of r: the terminal slack is in use
+    first = NarxMpcController(m, s)
+    first.reset(np.full(2, 21.0))
+    assert first.step(np.full(2, 21.0), r).signals["terminal_slack"] > 1.0

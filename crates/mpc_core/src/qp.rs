@@ -307,7 +307,8 @@ pub struct Objective {
 }
 
 impl Objective {
-    /// J = sum_k (Y0+Phi du-R)' Qa (.) + du' Rb du + rho_lin*1's + rho_quad*s's = 1/2 z'Hz + g'z + c.
+    /// J = sum_k (Y0+Phi du-R)' Qa (.) + du' Rb du + rho_lin*1's + rho_quad*s's = 1/2 z'Hz + g'z + c
+    /// (the terminal slacks with the terminal penalties).
     pub fn compute(&mut self, lay: &QpLayout, s: &MpcSettings, pred: &Prediction, r: &[f64]) {
         let (n, ndu, ny) = (lay.n(), lay.n_du(), lay.ny);
         let rows = lay.np * ny;
@@ -411,9 +412,16 @@ impl Objective {
         }
         self.g.as_mut_slice().fill(0.0);
         self.g.rows_mut(0, ndu).gemv_tr(2.0, &pred.phi, &self.resid, 0.0);
+        let n_out = ndu + lay.n_su() + lay.n_sl();
         for j in ndu..n {
-            self.h[(j, j)] = 2.0 * s.slack_quadratic;
-            self.g[j] = s.slack_linear;
+            // the terminal slacks (last) have their own, usually milder, penalty
+            let (lin, quad) = if j < n_out {
+                (s.slack_linear, s.slack_quadratic)
+            } else {
+                (s.terminal_slack_linear, s.terminal_slack_quadratic)
+            };
+            self.h[(j, j)] = 2.0 * quad;
+            self.g[j] = lin;
         }
         self.constant = constant;
     }

@@ -56,6 +56,8 @@ class ControllerSettings:
     du_max: PerChannel | None = _CORE.du_max  # optional move limit [W per sample]
     # the paper's terminal constraint |T_i(t + Np) - r_i| <= tolerance [C] (paper: 5), soft; None: off
     terminal_tolerance: PerChannel | None = _CORE.terminal_tolerance
+    terminal_slack_linear: float = _CORE.terminal_slack_linear  # terminal slack penalty, linear part
+    terminal_slack_quadratic: float = _CORE.terminal_slack_quadratic  # terminal slack penalty, quadratic part
     # heaters sharing a supply circuit: ({"heaters": [0-based heater indices], "limit_w": W}, ...);
     # the sum of a circuit's commands stays <= limit_w (the rig sets them from its configuration)
     circuits: tuple[dict[str, Any], ...] = tuple(_CORE.circuits)
@@ -99,6 +101,8 @@ class ControllerSettings:
             "slack_quadratic",
             "du_max",
             "terminal_tolerance",
+            "terminal_slack_linear",
+            "terminal_slack_quadratic",
         ):
             v = getattr(self, name)
             values = v if isinstance(v, (list, tuple)) else [v]
@@ -158,6 +162,8 @@ class ControllerSettings:
             "slack_linear": self.slack_linear,
             "slack_quadratic": self.slack_quadratic,
             "terminal_tolerance": self.terminal_tolerance,
+            "terminal_slack_linear": self.terminal_slack_linear,
+            "terminal_slack_quadratic": self.terminal_slack_quadratic,
             "circuits": [dict(c) for c in self.circuits],
             "screening": self.screening,
             "fallback": self.fallback,

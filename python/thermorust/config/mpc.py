@@ -97,6 +97,9 @@ class MpcSettings:
     slack_quadratic: float = _RUST_DEFAULTS["slack_quadratic"]
     # the paper's terminal constraint |y_Np - r| <= tolerance [C], soft; None: off
     terminal_tolerance: PerChannel | None = _RUST_DEFAULTS["terminal_tolerance"]
+    # penalty of the terminal slacks (apart from the output bound's)
+    terminal_slack_linear: float = _RUST_DEFAULTS["terminal_slack_linear"]
+    terminal_slack_quadratic: float = _RUST_DEFAULTS["terminal_slack_quadratic"]
     # supply circuits: [{"heaters": [0-based indices], "limit_w": W}], sum of their inputs <= limit
     circuits: list[dict[str, Any]] = field(default_factory=lambda: list(_RUST_DEFAULTS["circuits"]))
     screening: bool = _RUST_DEFAULTS["screening"]

@@ -59,9 +59,13 @@ pub struct MpcSettings {
     pub slack_linear: f64,
     pub slack_quadratic: f64,
     /// The paper's terminal constraint (section V-B): |y_Np - r| <= tolerance (C, scalar or per
-    /// zone) at the end of the horizon, soft with one slack per zone (penalised like the output
-    /// bound's slacks). None: off.
+    /// zone) at the end of the horizon, soft with one slack per zone. None: off.
     pub terminal_tolerance: Option<PerChannel>,
+    /// Penalty of the terminal slacks, rho_lin * s + rho_quad * s^2, apart from the output
+    /// bound's: the bound guards against overshoot, the terminal constraint asks for speed, so
+    /// it may be milder.
+    pub terminal_slack_linear: f64,
+    pub terminal_slack_quadratic: f64,
     /// Supply circuits: sum of the circuit's inputs <= limit_w at every planned move (inputs are
     /// held after Nc, so the whole horizon). Hard, like the input bounds. Empty: none.
     pub circuits: Vec<Circuit>,
@@ -98,6 +102,8 @@ impl Default for MpcSettings {
             slack_linear: 1e3,
             slack_quadratic: 1e3,
             terminal_tolerance: None,
+            terminal_slack_linear: 1e3,
+            terminal_slack_quadratic: 1e3,
             circuits: Vec::new(),
             screening: true,
             fallback: Fallback::HoldPrevious,
@@ -194,7 +200,12 @@ impl MpcSettings {
             }
         }
         self.constraint_steps.validate(self.np)?;
-        for (name, v) in [("slack_linear", self.slack_linear), ("slack_quadratic", self.slack_quadratic)] {
+        for (name, v) in [
+            ("slack_linear", self.slack_linear),
+            ("slack_quadratic", self.slack_quadratic),
+            ("terminal_slack_linear", self.terminal_slack_linear),
+            ("terminal_slack_quadratic", self.terminal_slack_quadratic),
+        ] {
             if !v.is_finite() || v < 0.0 {
                 return Err(MpcError::setting(name, v, "a finite number >= 0"));
             }
@@ -221,7 +232,17 @@ impl MpcSettings {
                 return Err(MpcError::setting(format!("circuits[{c}].limit_w"), circ.limit_w, "a finite number"));
             }
         }
-        let soft = self.output_upper || self.t_under.is_some() || self.terminal_tolerance.is_some();
+        if self.terminal_tolerance.is_some()
+            && self.terminal_slack_linear == 0.0
+            && self.terminal_slack_quadratic == 0.0
+        {
+            return Err(MpcError::setting(
+                "terminal_slack_linear",
+                "0 (and settings.terminal_slack_quadratic = 0)",
+                "at least one of terminal_slack_linear and terminal_slack_quadratic > 0 when terminal_tolerance is set",
+            ));
+        }
+        let soft = self.output_upper || self.t_under.is_some();
         if soft && self.slack_linear == 0.0 && self.slack_quadratic == 0.0 {
             return Err(MpcError::setting(
                 "slack_linear",
@@ -371,6 +392,11 @@ impl MpcSettingsBuilder {
     }
     pub fn terminal_tolerance(mut self, v: Option<PerChannel>) -> Self {
         self.s.terminal_tolerance = v;
+        self
+    }
+    pub fn terminal_slack_penalty(mut self, linear: f64, quadratic: f64) -> Self {
+        self.s.terminal_slack_linear = linear;
+        self.s.terminal_slack_quadratic = quadratic;
         self
     }
     pub fn circuits(mut self, v: Vec<Circuit>) -> Self {
