@@ -21,8 +21,6 @@ import pytest
 
 from watch_harness import PacedPlant, PIController, browser_fixture, chromium_paths, synthetic_store, wait_for
 
-pytest.importorskip("plotly", reason="the live view serves plotly.js from the plotly package: pip install '.[watch]'")
-
 from thermorust.config.scenario import load_scenario
 from thermorust.experiments.closed_loop import STOPPED_BY_OPERATOR, RunResult, run_closed_loop
 from thermorust.plant.simulated import SimulatedPlant
@@ -138,6 +136,8 @@ def test_the_page_follows_a_live_closed_loop_and_its_stop_button_ends_it(browser
 
 
 def test_a_20000_sample_run_draws_and_zooms_to_full_resolution(browser: Any, tmp_path: Path) -> None:
+    from selenium.webdriver.common.action_chains import ActionChains
+
     db = tmp_path / "long.sqlite"
     synthetic_store(db, 20000)
     with Watcher(db, port=0).start() as watcher:
@@ -147,11 +147,69 @@ def test_a_20000_sample_run_draws_and_zooms_to_full_resolution(browser: Any, tmp
         print(f"20000-sample run drawn {ms:.0f} ms after navigation (benchmarks/watch_live.py measures it)")
         assert _page_k(browser) == 19999 and _text(browser, "sample-k") == "19999"
         assert "min/max per bucket" in _text(browser, "res-temps")
-        n_points = browser.execute_script("return document.getElementById('temp-plot').data[0].x.length")
+        n_points = browser.execute_script("return window.__watch.charts.temps.series[0].x.length")
         assert n_points <= 1202
-        browser.execute_script("Plotly.relayout('temp-plot', {'xaxis.range': [6000, 9000]})")
+        for chart in ("temps", "powers", "sheet"):
+            assert _coloured_pixels(browser, chart) > 500, chart  # traces (or the heat map) are drawn
+        # the operator drags across the temperature chart from t = 6000 s to 9000 s
+        _drag(browser, "temps", 6000.0, 9000.0)
         wait_for(lambda: "full resolution" in _text(browser, "res-temps"), TIMEOUT_S, "the zoomed series")
-        xs = browser.execute_script("return document.getElementById('temp-plot').data[0].x")
+        view = browser.execute_script("return window.__watch.charts.temps.view")
+        assert 5900 < view[0] < 6100 and 8900 < view[1] < 9100, view  # the drag's ends, to a pixel
+        xs = browser.execute_script("return window.__watch.charts.temps.series[0].x")
+        in_window = [k * 6.0 for k in range(20000) if view[0] <= k * 6.0 <= view[1]]  # the store's t = k Ts
+        assert xs[1:-1] == in_window and xs[0] < view[0] and xs[-1] > view[1]  # every sample, one beyond each end
+        assert browser.execute_script("return window.__watch.charts.powers.view") == view  # the heater chart follows
+        assert browser.execute_script("return window.__watch.charts.powers.series[0].x") == xs
+        # a double click goes back to the whole run, downsampled
+        overlay = browser.find_element("css selector", "#temp-plot .chart-overlay")
+        ActionChains(browser).double_click(overlay).perform()
+        wait_for(lambda: "min/max per bucket" in _text(browser, "res-temps"), TIMEOUT_S, "the whole run again")
+        assert browser.execute_script("return [window.__watch.charts.temps.view, window.__watch.charts.powers.view]") == [
+            None,
+            None,
+        ]
+        # an exact window (a drag's ends fall on whole pixels): the samples 1000..1500 and one either side
+        browser.execute_script("window.__watch.charts.powers.setView([6000, 9000], true)")
+        wait_for(lambda: "full resolution" in _text(browser, "res-temps"), TIMEOUT_S, "the zoomed series")
+        xs = browser.execute_script("return window.__watch.charts.temps.series[0].x")
         assert len(xs) == 503 and xs[1] == 6000.0 and xs[-2] == 9000.0  # every sample in the window
-        pxs = browser.execute_script("return document.getElementById('power-plot').layout.xaxis.range")
-        assert pxs == [6000, 9000]  # the heater plot follows the zoom
+        assert browser.execute_script("return window.__watch.charts.temps.view") == [6000, 9000]
+
+
+def _drag(drv: Any, chart: str, t0: float, t1: float) -> None:
+    """Press the mouse at run time t0 on ``chart``, move to t1, release (the chart's own x scale)."""
+    x0, x1, y = drv.execute_script(
+        """const c = window.__watch.charts[arguments[0]];
+        c.area.scrollIntoView({block: "center"});
+        const f = c.frame, r = c.overlay.getBoundingClientRect();
+        const X = (v) => r.left + f.P.l + (v - f.xr[0]) * (f.P.r - f.P.l) / (f.xr[1] - f.xr[0]);
+        return [X(arguments[1]), X(arguments[2]), r.top + (f.P.t + f.P.b) / 2];""",
+        chart,
+        t0,
+        t1,
+    )
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    actions = ActionChains(drv)
+    pointer = actions.w3c_actions.pointer_action
+    pointer.move_to_location(round(x0), round(y)).pointer_down()
+    pointer.move_to_location(round((x0 + x1) / 2), round(y)).move_to_location(round(x1), round(y)).pointer_up()
+    actions.perform()
+
+
+def _coloured_pixels(drv: Any, chart: str) -> int:
+    """Pixels of ``chart``'s canvas in a saturated colour: the traces or the heat map, not the grey
+    grid, frame and labels."""
+    return int(
+        drv.execute_script(
+            """const cv = window.__watch.charts[arguments[0]].canvas;
+            const d = cv.getContext("2d").getImageData(0, 0, cv.width, cv.height).data;
+            let n = 0;
+            for (let i = 0; i < d.length; i += 4) {
+              if (d[i + 3] > 200 && Math.max(d[i], d[i + 1], d[i + 2]) - Math.min(d[i], d[i + 1], d[i + 2]) > 60) n++;
+            }
+            return n;""",
+            chart,
+        )
+    )

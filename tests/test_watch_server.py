@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import http.client
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,6 @@ import pytest
 
 from watch_harness import synthetic_store
 
-pytest.importorskip("plotly", reason="the live view serves plotly.js from the plotly package: pip install '.[watch]'")
 
 from thermorust.cli import main
 from thermorust.store.run_store import RunStore, Sample
@@ -99,10 +99,12 @@ def test_the_api_shows_new_samples_and_only_the_tokened_stop_changes_anything(
     code, page, headers = c.request("GET", "/")
     assert code == 200 and b"Stop: heaters off" in page
     assert "frame-ancestors 'none'" in headers["Content-Security-Policy"]
-    for text in (page, c.request("GET", "/static/watch.js")[1]):
+    scripts = re.findall(rb'<script src="([^"]+)"', page)
+    assert scripts == [b"/static/charts.js", b"/static/watch.js"]  # the page's only scripts, both its own
+    for text in [page, c.request("GET", "/static/watch.css")[1]] + [c.request("GET", s.decode())[1] for s in scripts]:
         assert b"https://" not in text and b"http://" not in text  # nothing from the internet
-    code, js, _ = c.request("GET", "/static/plotly.min.js")
-    assert code == 200 and b"plotly.js" in js[:200]
+    code, js, _ = c.request("GET", "/static/charts.js")
+    assert code == 200 and b"ThermoCharts" in js
     assert c.request("GET", "/api/state?since=49")[1]["new"]["k"] == []
     with RunStore(db) as store:
         store.append_sample(1, Sample(50, 300.0, np.full(15, 50.0), np.full(15, 100.0), np.full(15, 400.0)))

@@ -2,8 +2,8 @@
 
 Routes (everything else is 404; methods other than GET and POST are refused):
 
-- ``GET /``: the page; ``GET /static/...``: its script and style, and plotly.js from the installed
-  ``plotly`` package (nothing is fetched from the internet);
+- ``GET /``: the page; ``GET /static/...``: its scripts (the page's own and ``charts.js``, the canvas
+  charts of this package) and style, all from inside the package (nothing is fetched from the internet);
 - ``GET /api/state?since=K``: status, timing, fallbacks, interlocks, the zone table, and the
   samples after K;
 - ``GET /api/series[?t0=..&t1=..]``: downsampled series of the run or of a zoomed window;
@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 LOOPBACK = "127.0.0.1"
 TOKEN_HEADER = "X-Thermorust-Token"
 STATIC = {
+    "/static/charts.js": ("charts.js", "text/javascript; charset=utf-8"),
     "/static/watch.js": ("watch.js", "text/javascript; charset=utf-8"),
     "/static/watch.css": ("watch.css", "text/css; charset=utf-8"),
 }
@@ -47,17 +48,6 @@ CSP = (
     "default-src 'none'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
     "connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
 )
-
-
-def plotly_js() -> bytes:
-    """plotly.js as shipped inside the ``plotly`` Python package (the ``watch`` extra)."""
-    try:
-        ref = resources.files("plotly") / "package_data" / "plotly.min.js"
-        return ref.read_bytes()
-    except (ModuleNotFoundError, FileNotFoundError) as err:
-        raise RuntimeError(
-            "thermorust watch needs plotly.js from the plotly package: pip install 'thermorust[watch]'"
-        ) from err
 
 
 def _static(name: str) -> bytes:
@@ -77,7 +67,6 @@ class WatchServer(http.server.ThreadingHTTPServer):
 
     def __init__(self, reader: RunReader, host: str, port: int, token: str, remote: bool) -> None:
         self.reader, self.token, self.remote = reader, token, remote
-        self.js = plotly_js()
         self.files = {route: (_static(name), ctype) for route, (name, ctype) in STATIC.items()}
         super().__init__((host, port), _Handler)
         bound = self.server_address[1]
@@ -93,11 +82,11 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         log.debug("%s " + format, self.address_string(), *args)
 
     # -- responses ------------------------------------------------------------------------------
-    def _send(self, code: int, body: bytes, ctype: str, *, cache: bool = False) -> None:
+    def _send(self, code: int, body: bytes, ctype: str) -> None:
         self.send_response(code)
         self.send_header("Content-Type", ctype)
         self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "max-age=3600" if cache else "no-store")
+        self.send_header("Cache-Control", "no-store")
         self.send_header("X-Content-Type-Options", "nosniff")
         self.send_header("X-Frame-Options", "DENY")
         self.send_header("Content-Security-Policy", CSP)
@@ -125,8 +114,6 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         try:
             if url.path == "/":
                 self._send(200, self._page(), "text/html; charset=utf-8")
-            elif url.path == "/static/plotly.min.js":
-                self._send(200, self.server.js, "text/javascript; charset=utf-8", cache=True)
             elif url.path in self.server.files:
                 body, ctype = self.server.files[url.path]
                 self._send(200, body, ctype)

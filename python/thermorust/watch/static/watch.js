@@ -1,5 +1,5 @@
-// thermorust watch: the live page. Polls the watcher's JSON API, draws with plotly.js (served by
-// the watcher from the plotly Python package). The only request that changes anything is the stop.
+// thermorust watch: the live page. Polls the watcher's JSON API and draws with charts.js (this
+// package's own canvas charts). The only request that changes anything is the stop.
 "use strict";
 
 const CFG = JSON.parse(document.getElementById("config").textContent);
@@ -19,7 +19,6 @@ const W = (window.__watch = {
 let token = CFG.token || new URLSearchParams(location.hash.slice(1)).get("token");
 let nZones = 0;
 let nHeaters = 0;
-let syncing = false;
 const $ = (id) => document.getElementById(id);
 const color = (i) => PALETTE[i % PALETTE.length];
 
@@ -38,49 +37,38 @@ function fmtDuration(s) {
 }
 const fmt = (v, d = 1) => (v === null || v === undefined ? "–" : Number(v).toFixed(d));
 
-const baseLayout = (ytitle) => ({
-  margin: { l: 52, r: 8, t: 6, b: 34 },
-  xaxis: { title: { text: "run time [s]", standoff: 4 }, zeroline: false },
-  yaxis: { title: { text: ytitle }, zeroline: false },
-  legend: { orientation: "v", font: { size: 10 }, tracegroupgap: 0 },
-  uirevision: "keep",
-  showlegend: true,
-  hovermode: "x",
-});
-const PLOT_CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["select2d", "lasso2d"] };
+const CH = window.ThermoCharts;
+const charts = (W.charts = {});
+let seriesSeq = 0; // the newest /api/series request; an older answer arriving later is dropped
 
-function tempTraces(s) {
-  const out = s.temps.map((p, z) => ({
-    x: p.x, y: p.y, type: "scatter", mode: "lines", name: `Z${z + 1}`, legendgroup: `z${z}`,
-    line: { color: color(z), width: 1.5 },
-  }));
-  s.refs.forEach((p, z) => out.push({
-    x: p.x, y: p.y, type: "scatter", mode: "lines", name: `ref ${z + 1}`, legendgroup: `z${z}`, showlegend: false,
-    line: { color: color(z), width: 1, dash: "dot" }, hoverinfo: "skip",
-  }));
-  return out;
+function makeCharts() {
+  charts.temps = new CH.LineChart($("temp-plot"), { xlabel: "run time [s]", ylabel: "T [°C]", onZoom });
+  charts.powers = new CH.LineChart($("power-plot"), { xlabel: "run time [s]", ylabel: "P [W]", yRange: [-10, 520], step: true, onZoom });
+  charts.sheet = new CH.HeatMap($("sheet-plot"), { unit: "°C", stops: HEAT });
 }
 
-function powerTraces(s) {
-  return s.powers.map((p, h) => ({
-    x: p.x, y: p.y, type: "scatter", mode: "lines", name: `H${h + 1}`, line: { color: color(h), width: 1.2, shape: "hv" },
-  }));
+function defineSeries() {
+  const t = [];
+  for (let z = 0; z < nZones; z++) t.push({ name: `Z${z + 1}`, group: `z${z}`, color: color(z), width: 1.5 });
+  for (let z = 0; z < nZones; z++) {
+    t.push({ name: `ref ${z + 1}`, group: `z${z}`, color: color(z), width: 1, dash: [2, 3], legend: false, tooltip: false });
+  }
+  charts.temps.setSeries(t);
+  charts.powers.setSeries([...Array(nHeaters).keys()].map((h) => ({ name: `H${h + 1}`, color: color(h), width: 1.2 })));
 }
 
 async function loadSeries(range) {
+  const seq = ++seriesSeq;
   const q = range ? `?t0=${range[0]}&t1=${range[1]}` : "";
   const s = await getJSON(`/api/series${q}`);
-  nZones = s.temps.length;
-  nHeaters = s.powers.length;
-  const lt = baseLayout("°C");
-  const lp = baseLayout("W");
-  lp.yaxis.range = [-10, 520];
-  if (range) {
-    lt.xaxis.range = range;
-    lp.xaxis.range = range;
+  if (seq !== seriesSeq) return s;
+  if (s.temps.length !== nZones || s.powers.length !== nHeaters || !charts.temps.series.length) {
+    nZones = s.temps.length;
+    nHeaters = s.powers.length;
+    defineSeries();
   }
-  await Plotly.react("temp-plot", tempTraces(s), lt, PLOT_CONFIG);
-  await Plotly.react("power-plot", powerTraces(s), lp, PLOT_CONFIG);
+  charts.temps.setData(s.temps.concat(s.refs), range);
+  charts.powers.setData(s.powers, range);
   $("res-temps").textContent = s.full_resolution ? "· full resolution" : `· ${s.n_samples} samples, min/max per bucket`;
   if (!range) {
     W.chartK = s.k_last;
@@ -92,49 +80,29 @@ async function loadSeries(range) {
 function extendCharts(nw) {
   const n = nw.k.length;
   if (!n) return;
-  const xs = (m) => Array.from({ length: m }, () => nw.t);
-  Plotly.extendTraces("temp-plot", { x: xs(2 * nZones), y: nw.temps.concat(nw.refs) }, [...Array(2 * nZones).keys()]);
-  Plotly.extendTraces("power-plot", { x: xs(nHeaters), y: nw.powers }, [...Array(nHeaters).keys()]);
-  W.chartK = nw.k[n - 1];
+  charts.temps.append(nw.t, nw.temps.concat(nw.refs));
+  charts.powers.append(nw.t, nw.powers);
+  W.chartK = Math.max(W.chartK, nw.k[n - 1]);
   W.appended += n;
 }
 
-function onZoom(src, other, ev) {
-  if (syncing) return;
-  let range = null;
-  if (ev["xaxis.range[0]"] !== undefined) range = [ev["xaxis.range[0]"], ev["xaxis.range[1]"]];
-  else if (ev["xaxis.range"]) range = ev["xaxis.range"];
-  else if (!ev["xaxis.autorange"]) return;
+// a drag-select or double click on either chart: both show the window, then its samples at full
+// resolution (or the whole run, downsampled, after a double click)
+function onZoom(range) {
   W.zoomed = range !== null;
-  syncing = true;
-  loadSeries(range).catch(showError).finally(() => { syncing = false; });
+  charts.temps.setView(range);
+  charts.powers.setView(range);
+  loadSeries(range).catch(showError);
 }
 
-function sheetAnnotations(sheet, zones) {
-  return sheet.zones.map((r, z) => ({
-    x: (r[0] + r[1]) / 2, y: (r[2] + r[3]) / 2, showarrow: false,
-    text: zones[z] ? `<b>${z + 1}</b><br>${fmt(zones[z].temperature_c)}°` : `<b>${z + 1}</b>`,
-    font: { size: 11, color: "#fff" }, bgcolor: "rgba(0,0,0,0.35)",
-  }));
+function sheetLabels(sheet, zones) {
+  return sheet.zones.map((r, z) => [String(z + 1), zones[z] ? `${fmt(zones[z].temperature_c)}°` : ""]);
 }
 
 async function loadSnapshot(zones) {
   const sh = await getJSON("/api/snapshot");
   W.sheetKind = sh.kind;
-  const shapes = sh.zones.map((r) => ({
-    type: "rect", x0: r[0], x1: r[1], y0: r[2], y1: r[3], line: { color: "#fff", width: 1.2 }, fillcolor: "rgba(0,0,0,0)",
-  }));
-  const trace = {
-    type: "heatmap", z: sh.z || [[null]], x0: sh.dx / 2, dx: sh.dx, y0: sh.dx / 2, dy: sh.dx, colorscale: HEAT,
-    colorbar: { title: { text: "°C" }, thickness: 12 }, hovertemplate: "%{z:.1f} °C<extra></extra>",
-  };
-  const layout = {
-    margin: { l: 30, r: 4, t: 4, b: 24 },
-    xaxis: { range: [0, sh.width], constrain: "domain", showgrid: false, zeroline: false },
-    yaxis: { range: [sh.height, 0], scaleanchor: "x", showgrid: false, zeroline: false },
-    shapes, annotations: sheetAnnotations(sh, zones), uirevision: "keep",
-  };
-  await Plotly.react("sheet-plot", [trace], layout, PLOT_CONFIG);
+  charts.sheet.set(sh, sheetLabels(sh, zones));
   W.sheet = sh;
   const what = sh.kind === "camera_c" ? "camera frame" : sh.kind === "sheet_c" ? "simulated sheet" : "zone map (no snapshot yet)";
   $("sheet-caption").textContent = sh.time_s === null ? what : `${what} at t = ${fmt(sh.time_s, 0)} s`;
@@ -210,6 +178,7 @@ async function init() {
   W.snapshotKey = JSON.stringify(st.snapshot);
   renderStatus(st);
   renderTable(st.zones);
+  W.statusK = st.k_last;
 }
 
 async function poll() {
@@ -221,14 +190,17 @@ async function poll() {
     if (st.run_id !== W.runId || st.version !== W.version) {
       await init();
     } else {
-      if (st.new === null || (!W.zoomed && W.appended > RESYNC_AFTER)) await loadSeries(null);
+      if (st.new === null || (!W.zoomed && W.appended > RESYNC_AFTER)) {
+        W.zoomed = false; // more arrived than one poll carries: the whole run again
+        await loadSeries(null);
+      }
       else extendCharts(st.new);
       const key = JSON.stringify(st.snapshot);
       if (key !== W.snapshotKey || W.sheetKind === "zone_map") {
         W.snapshotKey = key;
         await loadSnapshot(st.zones);
       } else if (W.sheet && st.k_last !== W.shownK) {
-        Plotly.relayout("sheet-plot", { annotations: sheetAnnotations(W.sheet, st.zones) });
+        charts.sheet.setLabels(sheetLabels(W.sheet, st.zones));
       }
       renderStatus(st);
       renderTable(st.zones);
@@ -277,17 +249,16 @@ async function requestStop() {
 
 async function main() {
   $("stop-button").addEventListener("click", requestStop);
+  makeCharts();
   try {
     await init();
   } catch (e) {
     showError(e);
   }
   W.firstDrawMs = performance.now();
-  W.shownK = W.chartK;
+  // shown: in the charts and in the status, which were read one after the other
+  W.shownK = Math.min(W.chartK, W.statusK ?? -1);
   W.shownAt[W.shownK] = Date.now();
-  const tp = $("temp-plot"), pp = $("power-plot");
-  tp.on("plotly_relayout", (ev) => onZoom(tp, pp, ev));
-  pp.on("plotly_relayout", (ev) => onZoom(pp, tp, ev));
   setTimeout(poll, POLL_MS);
 }
 
