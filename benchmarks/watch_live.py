@@ -9,8 +9,8 @@ straight into a fresh store, marked running; ``thermorust watch`` serves it as a
 on 127.0.0.1; headless Chromium loads the page:
 
 - page load: navigation start to the end of the first draw (charts, sheet map, table), as the page
-  records it in ``window.__watch.firstDrawMs``; ``cold`` is a fresh browser profile (plotly.js
-  compiled for the first time), ``warm`` a reload;
+  records it in ``window.__watch.firstDrawMs``; ``cold`` is a fresh browser profile (nothing
+  cached: the page's scripts fetched and compiled for the first time), ``warm`` a reload;
 - update latency: the script appends one sample every ``--period`` s (a committed transaction, as
   the runner does) and notes the wall time of each commit; the page notes (``Date.now()``) when it
   shows each sample; latency = shown - committed, over ``--live`` samples;
@@ -29,6 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -54,8 +55,19 @@ DRAWN = "return window.__watch && window.__watch.firstDrawMs"
 CLI = "import sys; from thermorust.cli import main; sys.exit(main())"
 
 
-def page_load(url: str, repeats: int) -> tuple[list[float], list[float]]:
-    cold, warm = [], []
+PHASES = ("script", "state", "seriesJson", "charts", "sheet")
+
+
+Timing = dict[str, float]
+
+
+def page_load(url: str, repeats: int) -> tuple[list[float], list[float], list[Timing], list[Timing]]:
+    """First-draw times (ms after navigation start) of ``repeats`` fresh browsers (cold) and two reloads
+    each (warm), and the page's phases (``window.__watch.timing``) of each load."""
+    cold: list[float] = []
+    warm: list[float] = []
+    cold_ph: list[Timing] = []
+    warm_ph: list[Timing] = []
     for _ in range(repeats):
         drv = open_chromium()
         try:
@@ -63,9 +75,16 @@ def page_load(url: str, repeats: int) -> tuple[list[float], list[float]]:
                 drv.get(url)
                 ms = wait_for(lambda d=drv: d.execute_script(DRAWN), 30, "draw")
                 (cold if i == 0 else warm).append(float(ms))
+                (cold_ph if i == 0 else warm_ph).append(drv.execute_script("return window.__watch.timing"))
         finally:
             drv.quit()
-    return cold, warm
+    return cold, warm, cold_ph, warm_ph
+
+
+def phases(loads: list[Timing]) -> str:
+    if not all(loads):
+        return "not recorded by this page"
+    return ", ".join(f"{p} {statistics.median(t[p] for t in loads):.0f}" for p in PHASES)
 
 
 def main() -> int:
@@ -103,9 +122,14 @@ def main() -> int:
         assert watcher.stdout is not None
         print(watcher.stdout.readline().strip())
         url = f"http://127.0.0.1:{port}/"
-        cold, warm = page_load(url, args.repeats)
+        # the watcher reads the whole run once, at its first request; that is not the page's load
+        t0 = time.perf_counter()
+        urllib.request.urlopen(url + "api/state", timeout=60).read()
+        print(f"watcher's first read of the run's {args.samples} samples: {1000 * (time.perf_counter() - t0):.0f} ms")
+        cold, warm, cold_ph, warm_ph = page_load(url, args.repeats)
         print(f"page load, {args.samples} samples: cold {', '.join(f'{v:.0f}' for v in cold)} ms; "
               f"warm {', '.join(f'{v:.0f}' for v in warm)} ms (median {statistics.median(warm):.0f} ms)")  # fmt: skip
+        print(f"  phases, median ms after navigation start: cold: {phases(cold_ph)}; warm: {phases(warm_ph)}")
 
         drv = open_chromium()
         try:

@@ -19,13 +19,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from watch_harness import PacedPlant, PIController, browser_fixture, chromium_paths, synthetic_store, wait_for
-
 from thermorust.config.scenario import load_scenario
 from thermorust.experiments.closed_loop import STOPPED_BY_OPERATOR, RunResult, run_closed_loop
 from thermorust.plant.simulated import SimulatedPlant
 from thermorust.store.run_store import RunStore
 from thermorust.watch import Watcher
+from watch_harness import PacedPlant, PIController, browser_fixture, chromium_paths, synthetic_store, wait_for
 
 PACE_S = 0.3  # wall seconds per 6 s sample: the simulated loop runs 20 times faster than the rig
 TIMEOUT_S = 20.0  # bound on every wait; the assertions themselves count samples
@@ -165,10 +164,8 @@ def test_a_20000_sample_run_draws_and_zooms_to_full_resolution(browser: Any, tmp
         overlay = browser.find_element("css selector", "#temp-plot .chart-overlay")
         ActionChains(browser).double_click(overlay).perform()
         wait_for(lambda: "min/max per bucket" in _text(browser, "res-temps"), TIMEOUT_S, "the whole run again")
-        assert browser.execute_script("return [window.__watch.charts.temps.view, window.__watch.charts.powers.view]") == [
-            None,
-            None,
-        ]
+        views = browser.execute_script("return [window.__watch.charts.temps.view, window.__watch.charts.powers.view]")
+        assert views == [None, None]
         # an exact window (a drag's ends fall on whole pixels): the samples 1000..1500 and one either side
         browser.execute_script("window.__watch.charts.powers.setView([6000, 9000], true)")
         wait_for(lambda: "full resolution" in _text(browser, "res-temps"), TIMEOUT_S, "the zoomed series")

@@ -12,14 +12,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from watch_harness import synthetic_store
-
-
 from thermorust.cli import main
 from thermorust.store.run_store import RunStore, Sample
 from thermorust.watch import RunReader, Watcher, minmax_indices
 from thermorust.watch.reader import MAX_POINTS
 from thermorust.watch.server import TOKEN_HEADER
+from watch_harness import synthetic_store
 
 
 def test_minmax_keeps_every_peak_and_bounds_the_points() -> None:
@@ -127,7 +125,8 @@ def test_the_api_shows_new_samples_and_only_the_tokened_stop_changes_anything(
     assert code == 202 and ans["requested"]
     assert c.request("POST", "/api/stop", {"run_id": 1}, {TOKEN_HEADER: w.token})[0] == 409
     with RunStore(db) as store:
-        assert store.stop_requested(1)["source"].startswith("thermorust watch")
+        req = store.stop_requested(1)
+        assert req is not None and req["source"].startswith("thermorust watch")
     assert c.request("GET", "/api/state")[1]["stop_request"] is not None
 
 

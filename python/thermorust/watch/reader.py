@@ -29,26 +29,43 @@ MAX_POINTS = 1200  # points per trace the page is sent for a view; min and max o
 
 def minmax_indices(n: int, values: FloatArray, max_points: int = MAX_POINTS) -> npt.NDArray[np.int64]:
     """Indices of samples that draw ``values[i0:i0+n]`` (shape [n]) at ``max_points`` points: all of
-    them if they fit, else the first, the minimum and the maximum (in time order) and the last of
-    each of ``max_points // 2`` equal buckets, so no peak (an overshoot) is lost."""
+    them if they fit, else the first and the last sample and the minimum and the maximum (in time
+    order) of each of ``max_points // 2`` equal buckets, so no peak (an overshoot) is lost."""
+    return minmax_columns(np.asarray(values, dtype=np.float64)[:n, None], max_points)[0]
+
+
+def minmax_columns(values: FloatArray, max_points: int = MAX_POINTS) -> list[npt.NDArray[np.int64]]:
+    """:func:`minmax_indices` of every column of ``values`` (shape [n, m]) at once: the buckets are
+    the same for every column, so one gather and one arg-reduce serve them all."""
+    n, m = values.shape
     if n <= max_points:
-        return np.arange(n, dtype=np.int64)
+        return [np.arange(n, dtype=np.int64)] * m
     buckets = max(max_points // 2, 1)
     edges = np.linspace(0, n, buckets + 1).astype(np.int64)
-    out = [np.array([0, n - 1], dtype=np.int64)]
     starts, stops = edges[:-1], edges[1:]
     width = int((stops - starts).max())
-    # pad every bucket to the widest with its own first value, then arg-reduce row-wise
+    # pad every bucket to the widest with its own first sample, then arg-reduce along the bucket
     idx = starts[:, None] + np.arange(width)[None, :]
     idx = np.where(idx < stops[:, None], idx, starts[:, None])
-    v = values[idx]
-    out.append(idx[np.arange(buckets), np.argmin(v, axis=1)])
-    out.append(idx[np.arange(buckets), np.argmax(v, axis=1)])
-    return np.unique(np.concatenate(out))
+    v = values[idx]  # [buckets, width, m]
+    rows = np.arange(buckets)[:, None]
+    pair = np.sort(np.stack([idx[rows, np.argmin(v, axis=1)], idx[rows, np.argmax(v, axis=1)]], axis=1), axis=1)
+    out = []
+    for j in range(m):
+        # buckets are disjoint and in order, so the sequence is sorted: dropping repeats makes it unique
+        seq = np.concatenate(([0], pair[:, :, j].ravel(), [n - 1])).astype(np.int64)
+        out.append(seq[np.concatenate(([True], np.diff(seq) != 0))])
+    return out
 
 
 def _round(a: npt.ArrayLike, digits: int = 3) -> list[Any]:
-    out: list[Any] = np.round(np.asarray(a, dtype=np.float64), digits).tolist()
+    """Rounded values as (nested) lists; NaN and infinities as None (JSON null: the page shows a gap)."""
+    r = np.round(np.asarray(a, dtype=np.float64), digits)
+    bad = ~np.isfinite(r)
+    if bad.any():
+        r = r.astype(object)
+        r[bad] = None
+    out: list[Any] = r.tolist()
     return out
 
 
@@ -228,12 +245,9 @@ class RunReader:
             t = self.t.view[i0:i1, 0]
 
             def traces(a: FloatArray) -> list[dict[str, list[Any]]]:
-                out = []
-                for j in range(a.shape[1]):
-                    col = a[i0:i1, j]
-                    idx = minmax_indices(n, col, max_points)
-                    out.append({"x": _round(t[idx], 3), "y": _round(col[idx], 2)})
-                return out
+                cols = a[i0:i1]
+                picks = minmax_columns(cols, max_points)
+                return [{"x": _round(t[idx], 3), "y": _round(cols[idx, j], 2)} for j, idx in enumerate(picks)]
 
             return {
                 "run_id": self.run_id,

@@ -121,7 +121,8 @@ class _Handler(http.server.BaseHTTPRequestHandler):
                 self._json(200, _finite(reader.state(_int(q, "since", -1))))
             elif url.path == "/api/series":
                 reader.refresh()
-                self._json(200, _finite(reader.series(_float(q, "t0"), _float(q, "t1"))))
+                # no _finite pass over ~10^5 values: the series' floats come from _round (finite or None)
+                self._json(200, reader.series(_float(q, "t0"), _float(q, "t1")))
             elif url.path == "/api/snapshot":
                 reader.refresh()
                 self._json(200, _finite(reader.snapshot()))

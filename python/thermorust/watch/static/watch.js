@@ -61,6 +61,7 @@ async function loadSeries(range) {
   const seq = ++seriesSeq;
   const q = range ? `?t0=${range[0]}&t1=${range[1]}` : "";
   const s = await getJSON(`/api/series${q}`);
+  if (W.timing && W.timing.seriesJson === undefined) W.timing.seriesJson = performance.now();
   if (seq !== seriesSeq) return s;
   if (s.temps.length !== nZones || s.powers.length !== nHeaters || !charts.temps.series.length) {
     nZones = s.temps.length;
@@ -99,10 +100,10 @@ function sheetLabels(sheet, zones) {
   return sheet.zones.map((r, z) => [String(z + 1), zones[z] ? `${fmt(zones[z].temperature_c)}°` : ""]);
 }
 
-async function loadSnapshot(zones) {
-  const sh = await getJSON("/api/snapshot");
+async function loadSnapshot(zones, pending) {
+  const sh = await (pending || getJSON("/api/snapshot"));
   W.sheetKind = sh.kind;
-  charts.sheet.set(sh, sheetLabels(sh, zones));
+  charts.sheet.set(sh, sheetLabels(sh, await zones));
   W.sheet = sh;
   const what = sh.kind === "camera_c" ? "camera frame" : sh.kind === "sheet_c" ? "simulated sheet" : "zone map (no snapshot yet)";
   $("sheet-caption").textContent = sh.time_s === null ? what : `${what} at t = ${fmt(sh.time_s, 0)} s`;
@@ -168,17 +169,23 @@ function showError(e) {
   $("conn").textContent = `no answer from the watcher (${e.message || e})`;
 }
 
+// the first draw: status, series and sheet requested together; W.timing has the phases (ms since
+// navigation start) for benchmarks/watch_live.py
 async function init() {
-  const st = await getJSON("/api/state?since=999999999");
+  const T = (W.timing = { script: performance.now() });
+  const stP = getJSON("/api/state?since=999999999").then((st) => { T.state = performance.now(); return st; });
+  const seriesP = loadSeries(null).then((s) => { T.charts = performance.now(); return s; });
+  const sheetP = loadSnapshot(stP.then((st) => st.zones), getJSON("/api/snapshot")).then(() => { T.sheet = performance.now(); });
+  const st = await stP;
   W.runId = st.run_id;
   W.version = st.version;
   W.zoomed = false;
-  await loadSeries(null);
-  await loadSnapshot(st.zones);
-  W.snapshotKey = JSON.stringify(st.snapshot);
   renderStatus(st);
   renderTable(st.zones);
   W.statusK = st.k_last;
+  await Promise.all([seriesP, sheetP]);
+  W.snapshotKey = JSON.stringify(st.snapshot);
+  T.done = performance.now();
 }
 
 async function poll() {
