@@ -95,6 +95,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3, help="fresh browsers for the page-load figure")
     ap.add_argument("--screenshot", help="PNG of the page at the end")
     args = ap.parse_args()
+    print(f"load average (1 min) at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     tmp = Path(tempfile.mkdtemp(prefix="watch-bench-"))
     db = tmp / "runs.sqlite"
     t0 = time.perf_counter()
@@ -166,6 +167,7 @@ def main() -> int:
     finally:
         watcher.terminate()
         watcher.wait(timeout=10)
+    print(f"load average (1 min) at the end: {os.getloadavg()[0]:.1f}")
     return 0
 
 

@@ -223,7 +223,10 @@
       ctx.stroke();
       ctx.textAlign = "center";
       ctx.textBaseline = "top";
-      for (const v of xt.values) ctx.fillText(tickLabel(v, xt.step), X(v), P.b + 4);
+      for (const v of xt.values) {
+        const label = tickLabel(v, xt.step), half = ctx.measureText(label).width / 2;
+        ctx.fillText(label, Math.min(X(v), w - half - 1), P.b + 4); // the last one stays on the canvas
+      }
       ctx.textAlign = "right";
       ctx.textBaseline = "middle";
       for (const v of yt.values) ctx.fillText(tickLabel(v, yt.step), P.l - 5, Y(v));
