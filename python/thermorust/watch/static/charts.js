@@ -178,7 +178,8 @@
         hi = Math.max(hi, s.x[s.x.length - 1]);
       }
       if (!isFinite(lo)) return [0, 1];
-      return hi > lo ? [lo, hi] : [lo - 1, lo + 1];
+      // a little room after the newest sample, so its step (a stop's drop to 0 W) is not on the frame
+      return hi > lo ? [lo, hi + 0.015 * (hi - lo)] : [lo - 1, lo + 1];
     }
 
     yRange(xr) {
