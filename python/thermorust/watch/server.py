@@ -77,6 +77,9 @@ class WatchServer(http.server.ThreadingHTTPServer):
 class _Handler(http.server.BaseHTTPRequestHandler):
     server: WatchServer
     protocol_version = "HTTP/1.1"
+    # headers and body go out as two writes; with Nagle's algorithm the body then waits for the
+    # client's delayed ACK (about 40 ms on Linux) on every keep-alive response
+    disable_nagle_algorithm = True
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (the base class's name)
         log.debug("%s " + format, self.address_string(), *args)

@@ -109,6 +109,18 @@ async function loadSnapshot(zones, pending) {
   $("sheet-caption").textContent = sh.time_s === null ? what : `${what} at t = ${fmt(sh.time_s, 0)} s`;
 }
 
+// the zone map (before the run's first snapshot): the watcher's /api/snapshot puts zone z at row
+// z // cols, column z % cols; the same from the zone table the state already carries
+function zoneMapFrom(st) {
+  const sh = W.sheet, zones = st.zones;
+  if (!sh || zones.length !== sh.width * sh.height) return;
+  const z = [];
+  for (let r = 0; r < sh.height; r++) z.push(zones.slice(r * sh.width, (r + 1) * sh.width).map((e) => e.temperature_c));
+  W.sheet = { ...sh, z, time_s: st.elapsed_s };
+  charts.sheet.set(W.sheet, sheetLabels(W.sheet, zones));
+  $("sheet-caption").textContent = `zone map (no snapshot yet) at t = ${fmt(st.elapsed_s, 0)} s`;
+}
+
 function renderTable(zones) {
   const body = $("zone-table").tBodies[0];
   const cls = (e) => (e === null ? "" : Math.abs(e) <= 1 ? "ok" : Math.abs(e) <= 5 ? "warn" : "bad");
@@ -203,9 +215,11 @@ async function poll() {
       }
       else extendCharts(st.new);
       const key = JSON.stringify(st.snapshot);
-      if (key !== W.snapshotKey || W.sheetKind === "zone_map") {
+      if (key !== W.snapshotKey) {
         W.snapshotKey = key;
         await loadSnapshot(st.zones);
+      } else if (W.sheetKind === "zone_map" && st.k_last !== W.shownK) {
+        zoneMapFrom(st); // no request: the zone map is the zone temperatures on the grid
       } else if (W.sheet && st.k_last !== W.shownK) {
         charts.sheet.setLabels(sheetLabels(W.sheet, st.zones));
       }
