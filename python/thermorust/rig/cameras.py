@@ -13,8 +13,8 @@ of the camera is tested without one.
 
 from __future__ import annotations
 
+import math
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,11 +146,6 @@ class FrameValidator:
         return c
 
 
-def _sleep_to(wall: float) -> None:
-    while (remaining := wall - time.monotonic()) > 0:
-        time.sleep(remaining)
-
-
 # ---------------------------------------------------------------------------------------- replay
 def save_frames(path: str | Path, frames: npt.ArrayLike, times_s: npt.ArrayLike, kelvin_per_count: float) -> None:
     """Frames (N, H, W) uint16 and their lab times, as the replaying camera reads them (npz)."""
@@ -223,7 +218,7 @@ class SimulatedCamera:
         self.frame_period_s = float(frame_period_s)
         self.kelvin_per_count = kelvin_per_count
         self._last_index = -1
-        self._last_due_w: float | None = None
+        self._last_due: float | None = None
         self._lock = threading.Lock()
         self._stopped = False
         self._frozen: npt.NDArray[np.uint16] | None = None
@@ -232,7 +227,7 @@ class SimulatedCamera:
 
     def open(self) -> None:
         self._last_index = -1
-        self._last_due_w = None
+        self._last_due = None
 
     def stop(self) -> None:
         self._stopped = True
@@ -251,22 +246,23 @@ class SimulatedCamera:
         self._hot = None
 
     def grab(self, timeout_s: float) -> Frame:
-        # frames are due every frame period of lab time, counted on the wall clock (a restart of
-        # the lab clock by RigPlant.reset does not restart the camera)
-        period_w = self.frame_period_s / self.clock.time_scale
-        now_w = time.monotonic()
-        if self._last_due_w is None:
-            k, due_w = 1, now_w
-        else:
-            k = max(1, int((now_w - self._last_due_w) // period_w))
-            due_w = self._last_due_w + k * period_w
-        give_up_w = now_w + timeout_s / self.clock.time_scale
-        if self._stopped or due_w > give_up_w:
-            _sleep_to(give_up_w)
+        # frames are due at whole frame periods of lab time since the clock's start, so on a
+        # sample period that is a multiple of the frame period a frame arrives at every deadline
+        clock, period = self.clock, self.frame_period_s
+        now = clock.now()
+        if self._last_due is not None and now < self._last_due:
+            self._last_due = None  # the lab clock was restarted (RigPlant.reset)
+        slot = math.ceil(now / period - 1e-9)
+        if self._last_due is not None:
+            slot = max(slot, round(self._last_due / period) + 1)
+        due = slot * period
+        k = 1 if self._last_due is None else max(1, round((due - self._last_due) / period))
+        give_up = now + timeout_s
+        if self._stopped or due > give_up:
+            clock.sleep_until(give_up, record=False)
             raise CameraTimeout(f"simulated camera: no frame within {timeout_s:g} s")
-        _sleep_to(due_w)
+        clock.sleep_until(due, record=False)
         index = self._last_index + k
-        due = self.clock.now()
         with self._lock:
             if self._frozen is not None:
                 counts = self._frozen.copy()
@@ -278,7 +274,7 @@ class SimulatedCamera:
                 if self._freeze_next:
                     self._frozen = counts.copy()
             self._last_index = index
-            self._last_due_w = due_w
+            self._last_due = due
         return Frame(counts, index, self.clock.now())
 
     def describe(self) -> dict[str, object]:

@@ -191,8 +191,12 @@ class RigPlant(PlantBase):
         return self._frame.copy()
 
     def zone_temperatures(self) -> npt.NDArray[np.float64]:
+        """Zone means of a valid frame taken at or after the current sample instant (``time_s``)."""
         self._check_usable()
-        return zone_means(self._fresh_frame(), self.zones, self._kpc)
+        frame = self._frame
+        if frame is None or self._frame_time < self._t:
+            frame = self._fresh_frame()
+        return zone_means(frame, self.zones, self._kpc)
 
     def close(self) -> None:
         """STOP, then the link, the camera and the virtual world closed. Idempotent."""

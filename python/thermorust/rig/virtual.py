@@ -41,7 +41,9 @@ class VirtualHeaterDevice:
         boot_delay_s: float = 0.0,
         reply_filter: Callable[[bytes], bytes | None] | None = None,
         baud: int | None = None,
+        clock: Callable[[], float] | None = None,
     ) -> None:
+        self._clock = clock  # device seconds from another time source (the virtual rig's lab clock)
         self.protocol_version = protocol_version
         self.test_build = test_build
         self.time_scale = time_scale
@@ -63,7 +65,9 @@ class VirtualHeaterDevice:
     # ---- device state ---------------------------------------------------------------------------
 
     def now(self) -> float:
-        """Device time in seconds since start (scaled)."""
+        """Device time in seconds since start (scaled, or the given clock's)."""
+        if self._clock is not None:
+            return self._clock()
         return (time.monotonic() - self._wall0) * self.time_scale
 
     def _boot(self, reset_flags: int) -> None:

@@ -4,7 +4,9 @@ Virtual rig: the heater link's :class:`~thermorust.rig.virtual.VirtualHeaterDevi
 the simulator as the physics behind it, and a :class:`~thermorust.rig.cameras.SimulatedCamera`
 rendering the simulator's camera, all behind the real :class:`~thermorust.rig.plant.RigPlant`,
 :class:`~thermorust.rig.link.HeaterLink` and frame checks, time-scaled (``virtual.time_scale``
-lab seconds per wall second). The simulator integrates, between any two events, with the power of
+lab seconds per wall second) on a :class:`~thermorust.rig.clock.VirtualLabClock`, whose lab time
+runs fast only while the host sleeps on it, so the host's compute takes as little lab time as on
+the real rig instead of ``time_scale`` times its wall time. The simulator integrates, between any two events, with the power of
 the levels the device actually holds (nothing while it hangs, off after its silence timeout or a
 watchdog reset), through the calibration table and the heater-to-channel wiring.
 
@@ -16,7 +18,6 @@ is set, and keeps the link's keep-alive at 10 s device time.
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,7 @@ from thermorust.rig import protocol as P
 from thermorust.rig import roi
 from thermorust.rig.calibration import PowerCalibration
 from thermorust.rig.cameras import Camera, ReplayCamera, SimulatedCamera
-from thermorust.rig.clock import LabClock
+from thermorust.rig.clock import LabClock, VirtualLabClock
 from thermorust.rig.config import RigConfig, RigConfigError
 from thermorust.rig.link import MEGA_2560_USB_IDS, HeaterLink, parse_vid_pid
 from thermorust.rig.plant import RigPlant
@@ -41,19 +42,19 @@ class VirtualWorld:
     """The simulator driven by what the virtual device's SSR outputs would do, on its own clock."""
 
     def __init__(
-        self, sim: SimulatedPlant, time_scale: float, calibration: PowerCalibration, channels: tuple[int, ...]
+        self, sim: SimulatedPlant, clock: VirtualLabClock, calibration: PowerCalibration, channels: tuple[int, ...]
     ) -> None:
         self.sim = sim
-        self.time_scale = time_scale
+        self.clock = clock
         self.calibration = calibration
         self.channels = channels
         self.device: WorldDevice | None = None
         self._lock = threading.RLock()
-        self._wall0 = time.monotonic()
+        self._e0 = clock.elapsed()
         self._t_sim0 = sim.time_s
 
     def now(self) -> float:
-        return (time.monotonic() - self._wall0) * self.time_scale
+        return self.clock.elapsed() - self._e0
 
     def _outputs(self) -> list[int]:
         d = self.device
@@ -159,16 +160,17 @@ def open_virtual_rig(config: RigConfig | None = None, *, plant_config: PlantConf
             f"camera {pc.camera.width_px}x{pc.camera.height_px}"
         )
     scale = cfg.virtual.time_scale
-    clock = LabClock(scale)
+    clock = VirtualLabClock(scale)
     sim = SimulatedPlant(pc, seed=cfg.virtual.seed)
-    world = VirtualWorld(sim, scale, cfg.calibration, cfg.link.heater_channels)
-    device = WorldDevice(world, time_scale=scale)
+    world = VirtualWorld(sim, clock, cfg.calibration, cfg.link.heater_channels)
+    device = WorldDevice(world, time_scale=scale, clock=clock.elapsed)
     device.start()
     silence = cfg.link.silence_timeout_ms if cfg.link.silence_timeout_ms != P.DEFAULT_SILENCE_MS else P.MAX_SILENCE_MS
     link = HeaterLink(
         device.port,
-        # a reply timeout of ~1 s device time (a wall 100 ms would be 6 s of lab time at 60x)
-        reply_timeout_s=min(cfg.link.reply_timeout_s, max(0.02, 1.0 / scale)),
+        # the lab clock runs at 1x while the host waits for a reply, so the rig's own reply timeout
+        # is the same time in device time as on the real rig (a hang is seen as a watchdog reset)
+        reply_timeout_s=cfg.link.reply_timeout_s,
         retries=cfg.link.retries,
         keepalive_s=max(10.0 / scale, 0.005),
         silence_timeout_ms=silence,
