@@ -25,7 +25,7 @@ def load() -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=5.0)
-    ap.add_argument("--period", type=float, default=0.1, help="sample period, s (the rig's is 6 s; shorter = more samples)")
+    ap.add_argument("--period", type=float, default=0.1, help="sample period, s (the rig: 6 s; shorter: more samples)")
     ap.add_argument("--work-ms", type=float, default=2.0)
     a = ap.parse_args()
     if not a.minutes > 0 or not a.period > 0 or a.work_ms < 0:

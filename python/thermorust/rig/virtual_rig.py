@@ -6,13 +6,13 @@ rendering the simulator's camera, all behind the real :class:`~thermorust.rig.pl
 :class:`~thermorust.rig.link.HeaterLink` and frame checks, time-scaled (``virtual.time_scale``
 lab seconds per wall second) on a :class:`~thermorust.rig.clock.VirtualLabClock`, whose lab time
 runs fast only while the host sleeps on it, so the host's compute takes as little lab time as on
-the real rig instead of ``time_scale`` times its wall time. The simulator integrates, between any two events, with the power of
-the levels the device actually holds (nothing while it hangs, off after its silence timeout or a
-watchdog reset), through the calibration table and the heater-to-channel wiring.
+the real rig instead of ``time_scale`` times its wall time. The simulator integrates, between any
+two events, with the power of the levels the device actually holds (nothing while it hangs, off
+after its silence timeout or a watchdog reset), through the calibration table and the heater-to-channel wiring.
 
 Time-scaled, the firmware's silence timeout would be a few wall milliseconds; the virtual rig
 therefore configures the device's longest timeout (60 s device time) unless ``link.silence_timeout_ms``
-is set, and keeps the link's keep-alive at 10 s device time.
+is set, and sends keep-alives at most 10 s of device time apart.
 """
 
 from __future__ import annotations
