@@ -21,6 +21,7 @@ from thermorust.experiments import pipeline  # noqa: E402
 from thermorust.identification.narx import NarxModel  # noqa: E402
 from thermorust.identification.narx.model import build_regressors  # noqa: E402
 from thermorust.rig import interlocks as IL  # noqa: E402
+from thermorust.rig import protocol as P  # noqa: E402
 from thermorust.rig.config import RigConfig  # noqa: E402
 from thermorust.rig.experiment import ExperimentLog, plan_excitation  # noqa: E402
 from thermorust.rig.virtual_rig import open_virtual_rig  # noqa: E402
@@ -76,7 +77,6 @@ def test_paper_lab_refs_on_the_virtual_rig_matches_the_simulator(model: Path, tm
         "--no-progress",
     )
     assert sim.returncode == 0, sim.stderr
-    t0 = time.perf_counter()
     vr = _cli(
         "run",
         "paper-lab-refs",
@@ -90,7 +90,6 @@ def test_paper_lab_refs_on_the_virtual_rig_matches_the_simulator(model: Path, tm
         str(tmp_path / "rig"),
         "--no-progress",
     )
-    wall = time.perf_counter() - t0
     assert vr.returncode == 0, vr.stderr
     a = json.loads((tmp_path / "sim" / "metrics.json").read_text())
     b = json.loads((tmp_path / "rig" / "metrics.json").read_text())
@@ -98,11 +97,9 @@ def test_paper_lab_refs_on_the_virtual_rig_matches_the_simulator(model: Path, tm
     assert (tmp_path / "rig" / "report.md").is_file()
     for key in ("avg_error_after_1000s", "max_error_after_1000s"):
         assert abs(a[key] - b[key]) <= 0.3, (key, a[key], b[key])
-    # The overshoot is where the rig's real timing shows (inputs act a compute + link time late,
-    # frames are taken a little after each deadline): 0.25 C apart on a quiet machine, up to ~1.6 C
-    # with the 2 cores at load 5. The 0.3 C target holds for it only on a quiet machine.
-    assert abs(a["max_overshoot"] - b["max_overshoot"]) <= 2.0, (a["max_overshoot"], b["max_overshoot"])
-    assert wall < 60.0, wall  # the benchmark target at 60x
+    # the virtual rig's lab clock runs at 1x while the host computes, so machine load does not
+    # become plant time (before it did, at 60x: 1.71 C apart at load 5); the overshoot holds too
+    assert abs(a["max_overshoot"] - b["max_overshoot"]) <= 0.3, (a["max_overshoot"], b["max_overshoot"])
 
 
 def _tripping_run(tmp_path: Path, model: Path, inject, status: str, **interlocks: float) -> tuple[int, list[int]]:
@@ -120,6 +117,7 @@ def _tripping_run(tmp_path: Path, model: Path, inject, status: str, **interlocks
     def advance(seconds: float) -> None:  # inject the fault once, 60 s into the run
         if "t" not in triggered and plant.time_s >= 60.0:
             triggered["t"] = plant.clock.now()  # lab time now (the schedule may be catching up)
+            triggered["sample"] = plant.time_s / scenario.sample_time_s
             inject(vr, plant)
         real_advance(seconds)
 
@@ -130,10 +128,10 @@ def _tripping_run(tmp_path: Path, model: Path, inject, status: str, **interlocks
     assert result.status == status, result.status
     # within one control period of the fault, on the lab clock
     assert plant.tripped_at_s - triggered["t"] <= scenario.sample_time_s, (plant.tripped_at_s, triggered)
-    assert run.n_samples >= 10
-    deadline = time.monotonic() + 2.0
-    while any(vr.device_levels()) and time.monotonic() < deadline:  # a lost link: the device's own timeout
-        time.sleep(0.01)
+    # and in samples: the sample logged just before the fault is the last one
+    assert run.n_samples == round(triggered["sample"]) + 1, (run.n_samples, triggered)
+    if any(vr.device_levels()):  # a lost link (no STOP got through): wait out the device's silence timeout
+        plant.clock.sleep_until(plant.tripped_at_s + P.MAX_SILENCE_MS / 1e3 + 1.0, record=False)
     return result.run_id, vr.device_levels()
 
 

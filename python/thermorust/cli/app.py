@@ -196,13 +196,18 @@ def build_parser() -> argparse.ArgumentParser:
     rig = sub.add_parser("rig", help="lab rig: check the rig, calibrate the zone regions")
     rig_sub = rig.add_subparsers(dest="rig_command", required=True, metavar="RIG_COMMAND")
     sp = rig_sub.add_parser("check", help="link, firmware, camera, one frame + regions, each heater pulsed")
-    sp.add_argument("rig", help="rig configuration TOML, or 'virtual'")
+    sp.add_argument("rig_file", nargs="?", metavar="RIG", help="rig configuration TOML, or 'virtual'")
+    rig_flag(sp, "the rig to check (or give it as the argument)")
     sp.add_argument("--out", required=True, help="directory for check.json, frame.npy and roi.png")
     sp.add_argument("--pulse-w", type=_positive_float("--pulse-w"), default=150.0, help="pulse power (default 150 W)")
     sp.add_argument("--pulse-s", type=_positive_float("--pulse-s"), default=60.0, help="pulse length (default 60 s)")
+    sp.add_argument("--heaters", help="pulse only these heaters, e.g. 1,2,3 (default: all)")
     sp.set_defaults(func=cmd_rig_check)
     sp = rig_sub.add_parser("roi", help="zone regions from the four sheet corners (pixels), into the rig file")
-    sp.add_argument("rig", help="rig configuration TOML (rewritten with the corners and polygons)")
+    sp.add_argument(
+        "rig_file", nargs="?", metavar="RIG", help="rig configuration TOML (rewritten with the corners and polygons)"
+    )
+    rig_flag(sp, "the rig file (or give it as the argument)")
     sp.add_argument(
         "--corners", nargs=4, required=True, metavar="X,Y", help="sheet corners (0,0) (Lx,0) (Lx,Ly) (0,Ly) in pixels"
     )

@@ -16,7 +16,6 @@ import numpy as np
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario, plant_config
 from thermorust.errors import UserInputError
-from thermorust.plant.camera import zone_means
 from thermorust.rig import roi
 from thermorust.rig.config import RigConfig, RigConfigError
 from thermorust.rig.plant import RigPlant
@@ -81,9 +80,18 @@ def identify(args: Any, base: PlantConfig | None, say: Say, progress: bool) -> i
     return 0
 
 
+def _rig_arg(args: Any) -> str:
+    """The rig of ``rig check|roi``: the argument or ``--rig`` (one of them)."""
+    given = [r for r in (getattr(args, "rig_file", None), getattr(args, "rig", None)) if r]
+    if not given or (len(given) == 2 and given[0] != given[1]):
+        raise UserInputError(f"rig: give the rig once, as RIG or --rig RIG (got {given or 'none'})")
+    args.rig = given[0]
+    return str(given[0])
+
+
 def check(args: Any, say: Say) -> int:
     """Link, firmware, camera settings, one frame + ROI overlay, each heater pulsed in turn."""
-    cfg = rig_config(args.rig)
+    cfg = rig_config(_rig_arg(args))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report: dict[str, Any] = {"rig": cfg.name, "virtual": cfg.is_virtual}
@@ -116,26 +124,48 @@ def check(args: Any, say: Say) -> int:
         say(f"one frame: {frame.shape[1]} x {frame.shape[0]}; regions drawn in {overlay}")
         pulse = float(args.pulse_w)
         seconds = float(args.pulse_s)
+        if plant.n_zones != plant.n_heaters:
+            raise UserInputError(
+                f"rig check pairs heater h with zone h: {plant.n_heaters} heaters, {plant.n_zones} zones in the ROI"
+            )
+        heaters = _heater_list(getattr(args, "heaters", None), plant.n_heaters)
         rows = []
-        for h in range(plant.n_heaters):
+        warmest: dict[int, int] = {}
+        previous = plant.zone_temperatures()
+        for h in heaters:
+            # heaters off for one pulse length first: the drift over it (ambient, the lag of the
+            # previous pulse's heater, which keeps warming its zone) is taken out of the response
+            plant.apply(np.zeros(plant.n_heaters))
+            plant.advance(seconds)
             before = plant.zone_temperatures()
+            drift = before - previous
             u = np.zeros(plant.n_heaters)
             u[h] = pulse
             plant.apply(u)
             plant.advance(seconds)
             plant.apply(np.zeros(plant.n_heaters))
-            rise = zone_means(plant.read_frame(), plant.zones, plant.kelvin_per_count) - before
-            warmest = int(np.argmax(rise))
-            ok = warmest == h
-            rows.append({"heater": h + 1, "warmest_zone": warmest + 1, "rise_c": float(rise[warmest]), "ok": ok})
-            say(
-                f"  heater {h + 1:2d}: warmest zone {warmest + 1:2d} (+{rise[warmest]:.2f} C) {'ok' if ok else 'WRONG'}"
+            previous = plant.zone_temperatures()
+            response = previous - before - drift
+            z = int(np.argmax(response))
+            runner_up = float(np.partition(response, -2)[-2])
+            warmest[h] = z
+            ok = z == h
+            rows.append(
+                {
+                    "heater": h + 1,
+                    "warmest_zone": z + 1,
+                    "response_c": float(response[z]),
+                    "next_c": runner_up,
+                    "own_zone_c": float(response[h]),
+                    "ok": ok,
+                }
             )
-            if not ok:
-                failures.append(
-                    f"heater {h + 1} warms zone {warmest + 1} most (check link.heater_channels and the ROI)"
-                )
-            plant.advance(seconds)  # let it cool a little before the next one
+            say(
+                f"  heater {h + 1:2d} (channel {cfg.link.heater_channels[h]:2d}): warmest zone {z + 1:2d} "
+                f"(+{response[z]:.2f} C, next +{runner_up:.2f} C) {'ok' if ok else 'WRONG'}"
+            )
+        plant.apply(np.zeros(plant.n_heaters))
+        failures += _wiring_failures(warmest, cfg.link.heater_channels)
         report["pulses"] = rows
     report["failures"] = failures
     (out / "check.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
@@ -143,9 +173,49 @@ def check(args: Any, say: Say) -> int:
     return 0 if not failures else 1
 
 
+def _heater_list(text: str | None, n: int) -> list[int]:
+    """``--heaters 1,2,5`` (1-based) as 0-based indices; None: all."""
+    if not text:
+        return list(range(n))
+    try:
+        hs = [int(v) - 1 for v in text.split(",")]
+    except ValueError:
+        hs = [-1]
+    if not hs or any(not 0 <= h < n for h in hs) or len(set(hs)) != len(hs):
+        raise UserInputError(f"invalid --heaters {text!r}: allowed distinct heater numbers 1..{n}, comma-separated")
+    return hs
+
+
+def _wiring_failures(warmest: dict[int, int], channels: tuple[int, ...]) -> list[str]:
+    """What the pulses (heater -> warmest zone) say about link.heater_channels: swapped pairs, and
+    the corrected map when every heater was pulsed."""
+    wrong = [h for h, z in warmest.items() if z != h]
+    if not wrong:
+        return []
+    out = []
+    for h in wrong:
+        z = warmest[h]
+        if warmest.get(z) == h:
+            if h > z:
+                continue  # reported with the pair's first heater
+            out.append(
+                f"heaters {h + 1} and {z + 1} are swapped: heater {h + 1} warms zone {z + 1} and heater {z + 1} "
+                f"warms zone {h + 1} (link.heater_channels[{h}] = {channels[h]} and [{z}] = {channels[z]})"
+            )
+        else:
+            out.append(f"heater {h + 1} warms zone {z + 1} most (check link.heater_channels and the ROI)")
+    full = sorted(warmest) == list(range(len(channels)))
+    if full and sorted(warmest.values()) == list(range(len(channels))):  # a permutation: the map is wrong, not the ROI
+        fixed = [0] * len(channels)
+        for h, z in warmest.items():
+            fixed[z] = channels[h]  # the channel pulsed as heater h drives heater z
+        out.append(f"set link.heater_channels = {fixed}")
+    return out
+
+
 def calibrate_roi(args: Any, say: Say) -> int:
     """Zone polygons from the four sheet corners, written into the rig file, drawn over a frame."""
-    cfg = rig_config(args.rig)
+    cfg = rig_config(_rig_arg(args))
     try:
         corners = [[float(v) for v in c.split(",")] for c in args.corners]
     except ValueError:

@@ -222,9 +222,18 @@ class VirtualSettings:
     time_scale: float = 60.0
     seed: int = 0
     plant: Mapping[str, Any] = field(default_factory=dict)  # PlantConfig overrides (sections)
+    #: how the virtual rig's heaters are really wired (heater h on channel heater_wiring[h]);
+    #: empty: as link.heater_channels says. Differing from it is a wiring mistake `rig check` finds.
+    heater_wiring: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         _number("virtual.time_scale", self.time_scale, 0, 10_000, open_lo=True)
+        w = tuple(self.heater_wiring)
+        if w and (
+            sorted(w) != list(range(P.N_HEATERS)) or any(isinstance(c, bool) or not isinstance(c, int) for c in w)
+        ):
+            raise _bad("virtual.heater_wiring", list(w), f"empty, or each channel 0..{P.N_HEATERS - 1} once")
+        object.__setattr__(self, "heater_wiring", w)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise _bad("virtual.seed", self.seed, "an integer >= 0")
 

@@ -162,7 +162,7 @@ def open_virtual_rig(config: RigConfig | None = None, *, plant_config: PlantConf
     scale = cfg.virtual.time_scale
     clock = VirtualLabClock(scale)
     sim = SimulatedPlant(pc, seed=cfg.virtual.seed)
-    world = VirtualWorld(sim, clock, cfg.calibration, cfg.link.heater_channels)
+    world = VirtualWorld(sim, clock, cfg.calibration, cfg.virtual.heater_wiring or cfg.link.heater_channels)
     device = WorldDevice(world, time_scale=scale, clock=clock.elapsed)
     device.start()
     silence = cfg.link.silence_timeout_ms if cfg.link.silence_timeout_ms != P.DEFAULT_SILENCE_MS else P.MAX_SILENCE_MS
@@ -242,7 +242,7 @@ def load_rig_config(rig: str) -> RigConfig:
     if rig == "virtual":
         return RigConfig.virtual_rig()
     if not Path(rig).is_file():
-        raise RigConfigError(f"--rig {rig!r}: no such file (give a rig configuration TOML or 'virtual')")
+        raise RigConfigError("no such file (give a rig configuration TOML or 'virtual')")
     return RigConfig.from_toml(rig)
 
 
