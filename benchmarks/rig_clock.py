@@ -11,6 +11,7 @@ usage: PYTHONPATH=python python benchmarks/rig_clock.py [--minutes 5] [--period 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import statistics
 import time
@@ -30,6 +31,7 @@ def main() -> None:
     a = ap.parse_args()
     if not a.minutes > 0 or not a.period > 0 or a.work_ms < 0:
         raise SystemExit("--minutes and --period must be > 0, --work-ms >= 0")
+    logging.getLogger("thermorust.rig.clock").setLevel(logging.ERROR)  # overruns are counted below
     n = int(a.minutes * 60 / a.period)
     clock = LabClock(1.0)
     l0 = load()
