@@ -14,9 +14,10 @@ import os
 import time
 
 import numpy as np
+import numpy.typing as npt
 
 from thermorust.config.plant import PlantConfig
-from thermorust.plant.camera import KELVIN, zone_means, zone_rois
+from thermorust.plant.camera import KELVIN, PolygonRegions, zone_means, zone_rois
 from thermorust.rig import roi
 from thermorust.rig.cameras import Frame, FrameValidator
 
@@ -28,7 +29,7 @@ def load() -> str:
     return "/".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def run(regions: object, sheet_idx: np.ndarray, frames: np.ndarray) -> np.ndarray:
+def run(regions: npt.NDArray[np.int64] | PolygonRegions, sheet_idx: np.ndarray, frames: np.ndarray) -> np.ndarray:
     v = FrameValidator(W, H, KPC, max_age_s=0.5, plausible_c=(-30.0, 560.0), formats=("Mono14",))
     limit = int(np.floor((180.0 + KELVIN) / KPC))
     times = np.empty(len(frames))
@@ -38,7 +39,7 @@ def run(regions: object, sheet_idx: np.ndarray, frames: np.ndarray) -> np.ndarra
         c = v.check(f, 0.0)
         if int(c.ravel()[sheet_idx].max()) > limit:
             raise SystemExit("over temperature in the benchmark frames")
-        zone_means(c, regions, KPC)  # type: ignore[arg-type]
+        zone_means(c, regions, KPC)
         times[i] = time.perf_counter() - t
     return times
 

@@ -27,9 +27,9 @@ from thermorust.rig.experiment import ExperimentLog, plan_excitation  # noqa: E4
 from thermorust.rig.virtual_rig import open_virtual_rig  # noqa: E402
 from thermorust.store.run_store import RunStore  # noqa: E402
 
-# Time-scaled tests on a shared machine: the lab-time limits are wall milliseconds here, so the
-# camera silence limit is 3 frames of 1.5 s (4.5 s < one 6 s period; 75 ms wall at 60x) and
-# overruns are only counted. The interlock tests, which time the trip in lab seconds, run at 60x.
+# Time-scaled tests on a shared machine: the virtual rig's lab clock runs fast only while the host
+# sleeps, so the host's compute is not multiplied by the time scale; overruns are only counted.
+# The interlock tests time the trip in lab seconds and in samples.
 SCALE = 60.0  # the closed-loop comparison (the 60x)
 INTERLOCK_SCALE = 60.0
 LENIENT = {"camera_silent_periods": 3.0, "overrun_limit_fraction": "false"}
