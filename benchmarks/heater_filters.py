@@ -55,6 +55,10 @@ def main() -> None:
         ident = identify(config, args.samples, seed, tmp / f"s{seed}")
         taus = None if args.tau is None else (args.tau,)
         filt = fit_narx(ident.dataset, FitOptions(heater_filters=1, heater_filter_tau_s=taus))
+        search = filt.fit_info.get("heater_filter_search")
+        if search:
+            trials = ", ".join(f"{t['time_constants_s'][0]:g} s {t['rmse_c']:.3f}" for t in search["trials"])
+            print(f"seed {seed} tau search, {search['horizon']}-step RMSE (C) of the linear ARX: {trials}")
         filt_path = tmp / f"s{seed}" / "model_filter.json"
         filt.save(filt_path)
         for name, model, path in (("plain", ident.model, ident.model_path), ("filter", filt, filt_path)):

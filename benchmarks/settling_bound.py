@@ -103,12 +103,13 @@ def main() -> None:
     for case in args.cases:
         mine = [r for r in rows if r["case"] == case]
         ratios = [r["ratio"] for r in mine if r["ratio"] is not None]
+        settles = [r["settling_time_s"] for r in mine if r["settling_time_s"] is not None]
         missing = len(mine) - len(ratios)
         print(
             f"  {case:<15} ratio {_fmt(max(ratios) if ratios else None)}"
             + (f" ({missing} never settled)" if missing else "")
             + f", overshoot {max(r['max_overshoot'] for r in mine):.3f} C"
-            + f", settling {min(ratios, default=0) * bounds[case].bound_s:g}..{max(ratios, default=0) * bounds[case].bound_s:g} s"
+            + (f", settling {min(settles):g}..{max(settles):g} s" if settles else "")
         )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n", encoding="utf-8")

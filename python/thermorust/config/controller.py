@@ -30,11 +30,11 @@ class ControllerSettings:
     Costs are in deg C^2 (tracking) and W^2 (moves): beta = 1e-4 makes a 100 W move cost as much
     as a 1 deg C error held for one step.
 
-    Why nc = 1 (one move, then held over the 2-minute horizon): the NARX model cannot see the
-    heat stored in the ceramic heaters (their surface lags the command by minutes), so it
-    under-predicts how far a zone keeps rising after its neighbours are cut; with nc >= 2 the QP
-    plans "full power now, off later" and trusts that prediction, and overshoots. A held input
-    must stay safe over the whole horizon, which cuts earlier. The output bound is imposed at
+    Why nc = 1 (one move, then held over the 2-minute horizon): with nc >= 2 and the shipped
+    slack penalty the QP plans its own overshoot (during the heat-up the tracking cost outweighs
+    the slack); a stiff penalty removes it on most models but not all and settles no faster. A
+    held input must stay safe over the whole horizon, which cuts early and tolerates the model's
+    far-horizon errors (docs/design.md section 4.5). The output bound is imposed at
     steps 1, np/4 and np rather than at all np steps: nearly the same overshoot for far fewer QP
     rows. disturbance_gain = 0.5 low-pass filters the one-step residual: much lower lags the
     start-up transient; 0.5 keeps a margin against noisy residuals, which the autoregression
