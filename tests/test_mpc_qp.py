@@ -163,6 +163,14 @@ def test_terminal_constraint_binds_and_matches_daqp(method: str) -> None:
     qp = mpc.condensed_qp(m, x0, u0, r)
     ref = _daqp_objective(qp)
     assert abs(res.objective - ref) <= 1e-5 * max(1.0, abs(ref))
+    # z = [du (4) | s_up (2) | s_t (2)]: each slack block carries its own penalty
+    priced = LinearMpc(
+        MpcSettings(**base, terminal_tolerance=5.0, terminal_slack_linear=7.0, terminal_slack_quadratic=3.0)
+    )
+    q2 = priced.condensed_qp(m, x0, u0, r)
+    assert q2.n_du == 4 and q2.n_slack_upper == 2 and q2.n_slack_terminal == 2
+    np.testing.assert_array_equal(np.diag(q2.H)[4:], [2e3, 2e3, 6.0, 6.0])
+    np.testing.assert_array_equal(q2.g[4:], [1e3, 1e3, 7.0, 7.0])
     # out of reach (inputs capped at 60 W): solved on the slack, which the result reports
     capped = LinearMpc(MpcSettings(**base, u_max=60.0, terminal_tolerance=5.0))
     res = capped.step(m, x0, u0, r)

@@ -630,4 +630,7 @@ fn circuit_limit_binds_on_every_move_in_both_solvers() {
     assert!(e.contains("circuits[0].heaters"), "{e}");
     let e = bench().circuits(vec![Circuit { heaters: vec![0, 0], limit_w: 1.0 }]).build().unwrap_err().to_string();
     assert!(e.contains("distinct"), "{e}");
+    let e =
+        bench().terminal_tolerance(Some(5.0.into())).terminal_slack_penalty(0.0, 0.0).build().unwrap_err().to_string();
+    assert!(e.contains("terminal_slack_linear"), "{e}");
 }
