@@ -115,3 +115,21 @@ def test_bad_steady_state_requests_are_named() -> None:
 
 def test_seed_validation() -> None:
     assert "seed = -1" in _err(SimulatedPlant, None, -1)
+
+
+def test_power_factor_round_trips_and_is_validated_per_index() -> None:
+    assert PlantConfig().heaters.power_factor == ()
+    f = [0.95 + 0.01 * h for h in range(15)]
+    cfg = PlantConfig.from_dict({"heaters": {"power_factor": f}})
+    assert cfg.heaters.power_factor == tuple(f)
+    assert PlantConfig.from_json(cfg.to_json()) == cfg
+    bad = list(f)
+    bad[4] = 2.5
+    with pytest.raises(ValueError, match=r"heaters\.power_factor\[4\] = 2\.5.*\(0, 2\]"):
+        PlantConfig.from_dict({"heaters": {"power_factor": bad}})
+    with pytest.raises(ValueError, match=r"heaters\.power_factor = 3 values"):
+        PlantConfig.from_dict({"heaters": {"power_factor": [1.0, 1.0, 1.0]}})
+    with pytest.raises(ValueError, match=r"heaters\.power_factor\[1\] = 'x'"):
+        PlantConfig.from_dict({"heaters": {"power_factor": [1.0, "x"]}})
+    with pytest.raises(ValueError, match=r"heaters\.power_factor = 1\.0: allowed a list"):
+        PlantConfig.from_dict({"heaters": {"power_factor": 1.0}})

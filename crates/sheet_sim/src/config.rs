@@ -62,7 +62,15 @@ pub struct HeaterConfig {
     pub loss_rad_w_k4: f64,
     pub loss_lin_w_k: f64,
     pub heat_capacity_j_k: f64,
+    /// Per-heater spread: the heat element h receives is `power_factor[h]` x the commanded
+    /// electrical power (real elements differ by several percent). Empty = 1.0 for every heater;
+    /// otherwise one value per heater in (0, POWER_FACTOR_MAX].
+    pub power_factor: Vec<f64>,
 }
+
+/// Upper bound of `heaters.power_factor`: far beyond any element tolerance, low enough that the
+/// stability limit (computed at p_max x the largest factor) stays meaningful.
+pub const POWER_FACTOR_MAX: f64 = 2.0;
 
 /// Zones tile the sheet in a rows x cols grid; zone index = row * cols + col. The camera ROI of
 /// a zone is its central roi_fraction_x x roi_fraction_y part.
@@ -170,6 +178,7 @@ impl Default for HeaterConfig {
             loss_rad_w_k4: 8.401e-10,
             loss_lin_w_k: 0.3456,
             heat_capacity_j_k: 164.9,
+            power_factor: Vec::new(),
         }
     }
 }
@@ -251,6 +260,15 @@ impl PlantConfig {
         self.sheet.nx * self.sheet.ny
     }
 
+    /// The heat factor of every heater: `heaters.power_factor`, or 1.0 each when it is empty.
+    pub fn heater_power_factors(&self) -> Vec<f64> {
+        if self.heaters.power_factor.is_empty() {
+            vec![1.0; self.n_heaters()]
+        } else {
+            self.heaters.power_factor.clone()
+        }
+    }
+
     pub fn ambient_k(&self) -> f64 {
         self.environment.ambient_c + KELVIN
     }
@@ -286,6 +304,17 @@ impl PlantConfig {
         check_pos("heaters.loss_rad_w_k4", h.loss_rad_w_k4, 1.0)?;
         check_range("heaters.loss_lin_w_k", h.loss_lin_w_k, 0.0, 1e4)?;
         check_pos("heaters.heat_capacity_j_k", h.heat_capacity_j_k, 1e9)?;
+        let nh = h.rows * h.cols;
+        if !h.power_factor.is_empty() && h.power_factor.len() != nh {
+            return Err(invalid(
+                "heaters.power_factor",
+                format!("{} values", h.power_factor.len()),
+                format!("empty (1.0 for every heater) or one value per heater ({nh})"),
+            ));
+        }
+        for (i, &f) in h.power_factor.iter().enumerate() {
+            check_pos(&format!("heaters.power_factor[{i}]"), f, POWER_FACTOR_MAX)?;
+        }
         let z = &self.zones;
         check_count("zones.rows", z.rows, 1, s.ny)?;
         check_count("zones.cols", z.cols, 1, s.nx)?;

@@ -166,8 +166,13 @@ pub fn steady_state(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<SteadyStat
     let h = &cfg.heaters;
     let ta = cfg.ambient_k();
     let heater_k: Vec<f64> = (0..nh).map(|i| x[n + i]).collect();
-    let powers_w =
-        heater_k.iter().map(|&th| h.loss_rad_w_k4 * (th.powi(4) - ta.powi(4)) + h.loss_lin_w_k * (th - ta)).collect();
+    // Heat balance gives the heat received; the command is that over the heater's factor.
+    let factors = cfg.heater_power_factors();
+    let powers_w = heater_k
+        .iter()
+        .zip(&factors)
+        .map(|(&th, &f)| (h.loss_rad_w_k4 * (th.powi(4) - ta.powi(4)) + h.loss_lin_w_k * (th - ta)) / f)
+        .collect();
     Ok(SteadyState { powers_w, sheet_k: x.rows(0, n).iter().copied().collect(), heater_k, newton_iterations: iters })
 }
 

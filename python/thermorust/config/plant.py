@@ -94,6 +94,9 @@ class HeaterConfig:
     loss_rad_w_k4: float = 8.401e-10
     loss_lin_w_k: float = 0.3456
     heat_capacity_j_k: float = 164.9
+    #: per-heater spread: heat received = factor x commanded power; () = 1.0 for every heater,
+    #: otherwise one value per heater in (0, 2] (checked in Rust, message names the index)
+    power_factor: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -159,6 +162,10 @@ _SECTIONS: dict[str, type] = {
 def _coerce(section: str, cls: type, name: str, value: Any) -> Any:
     want = {f.name: f.type for f in fields(cls)}[name]
     where = f"{section}.{name}"
+    if want == "tuple[float, ...]":
+        if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+            raise ValueError(f"invalid {where} = {value!r}: allowed a list of numbers")
+        return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
     if want == "bool":
         if not isinstance(value, bool):
             raise ValueError(f"invalid {where} = {value!r}: allowed true or false")
@@ -167,12 +174,20 @@ def _coerce(section: str, cls: type, name: str, value: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ValueError(f"invalid {where} = {value!r}: allowed an integer")
         return value
+    return _number(where, value)
+
+
+def _number(where: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"invalid {where} = {value!r}: allowed a number")
     if not math.isfinite(value):
         # JSON cannot carry it to Rust, so it is caught here.
         raise ValueError(f"invalid {where} = {value}: allowed a finite number")
     return float(value)
+
+
+def _lists(items: list[tuple[str, Any]]) -> dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in items}
 
 
 @dataclass(frozen=True)
@@ -229,7 +244,8 @@ class PlantConfig:
         return cls.from_dict(json.loads(text))
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        # Lists, not tuples, so the dict equals what JSON/TOML give back.
+        return dataclasses.asdict(self, dict_factory=_lists)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict())

@@ -21,6 +21,7 @@ pub use sag::{sag_amplitude, SagTable, SAG_CHEB_DEGREE};
 pub use stepping::{heater_steady_k, stability_limit};
 
 /// Cumulative energies (J) since reset; sign: into the sheet / heaters is positive.
+/// `heater_power` is the heat the elements received (command x `heaters.power_factor`).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct EnergyLedger {
     pub sheet_radiation: f64,
@@ -52,6 +53,8 @@ pub struct Simulator {
     /// Heater surface temperatures (K).
     theta: Vec<f64>,
     powers: Vec<f64>,
+    /// Heat received per W commanded, per heater (`PlantConfig::heater_power_factors`).
+    power_factor: Vec<f64>,
     time: f64,
     sag_s: f64,
     seed: u64,
@@ -96,6 +99,7 @@ impl Simulator {
             t: vec![ta; n],
             theta: vec![ta; nh],
             powers: vec![0.0; nh],
+            power_factor: cfg.heater_power_factors(),
             time: 0.0,
             sag_s: 0.0,
             seed,
@@ -163,8 +167,12 @@ impl Simulator {
     pub fn heater_k(&self) -> &[f64] {
         &self.theta
     }
+    /// Commanded electrical powers (W); heater h receives `powers()[h] * power_factors()[h]`.
     pub fn powers(&self) -> &[f64] {
         &self.powers
+    }
+    pub fn power_factors(&self) -> &[f64] {
+        &self.power_factor
     }
     pub fn ledger(&self) -> EnergyLedger {
         self.ledger

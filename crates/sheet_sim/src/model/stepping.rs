@@ -48,7 +48,9 @@ pub fn heater_steady_k(cfg: &PlantConfig, p: f64) -> f64 {
 /// dynamics linearised at the hottest reachable temperature (heater steady state at p_max), any
 /// sag. Gershgorin then puts every eigenvalue of I + dt J inside the unit circle.
 pub fn stability_limit(cfg: &PlantConfig, geo: &Geometry, cp: &Coupling) -> f64 {
-    let tmax = heater_steady_k(cfg, cfg.heaters.p_max_w);
+    // The hottest element is the one with the largest heat factor at full command.
+    let f_max = cfg.heater_power_factors().into_iter().fold(1.0, f64::max);
+    let tmax = heater_steady_k(cfg, cfg.heaters.p_max_w * f_max);
     let t3 = tmax.powi(3);
     let s = &cfg.sheet;
     let a_i = geo.dx * geo.dy;
@@ -214,9 +216,11 @@ impl Simulator {
         for hh in 0..nh {
             let th = self.theta[hh];
             let loss = hc.loss_rad_w_k4 * (self.theta4[hh] - self.ta4) + hc.loss_lin_w_k * (th - self.ta);
-            e_p += self.powers[hh];
+            // Heat actually received (x 1.0 is exact, so the nominal plant keeps its bits).
+            let q_in = self.powers[hh] * self.power_factor[hh];
+            e_p += q_in;
             e_hl -= loss;
-            self.theta[hh] = th + h / hc.heat_capacity_j_k * (self.powers[hh] - loss);
+            self.theta[hh] = th + h / hc.heat_capacity_j_k * (q_in - loss);
         }
         let l = &mut self.ledger;
         l.sheet_radiation += h * sum8(&self.q_rad);
