@@ -5,6 +5,7 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2}
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use sheet_sim::config::KELVIN;
+use sheet_sim::model::burst;
 use sheet_sim::{steady, viewfactor, PlantConfig, Roi, Simulator};
 
 fn parse(config_json: &str) -> PyResult<PlantConfig> {
@@ -195,8 +196,50 @@ impl SheetSimulator {
         d.set_item("sheet_conduction", l.sheet_conduction)?;
         d.set_item("heater_power", l.heater_power)?;
         d.set_item("heater_loss", l.heater_loss)?;
+        d.set_item("sheet_clamp", l.sheet_clamp)?;
+        d.set_item("frame_net", l.frame_net)?;
+        d.set_item("sheet_exchange", l.sheet_exchange)?;
         Ok(d)
     }
+
+    /// Unload the sheet and clamp a new one at ambient (heaters, frame and clock carry on).
+    fn load_sheet(&mut self) {
+        self.inner.load_sheet()
+    }
+
+    /// Clamp frame temperature, deg C (ambient without a clamp).
+    #[getter]
+    fn frame_temperature_c(&self) -> f64 {
+        self.inner.frame_k() - KELVIN
+    }
+
+    /// Per-zone image quadrilaterals float64[Z, 4, 2] of (column, row) corners.
+    fn zone_quads<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray3<f64>>> {
+        let q = self.inner.zone_quads();
+        let v: Vec<f64> = q.iter().flat_map(|c| c.iter().flat_map(|p| *p)).collect();
+        numpy::ndarray::Array3::from_shape_vec((q.len(), 4, 2), v).map(|a| a.into_pyarray(py)).map_err(value_error)
+    }
+}
+
+/// SSR states of one heater over `count` half-cycle slots from `start_slot` (the plant's copy of
+/// the firmware schedule, sheet_sim::model::burst).
+#[pyfunction]
+#[pyo3(signature = (level, heater, window, n_heaters, start_slot = 0, count = None))]
+fn burst_pattern(
+    level: u8,
+    heater: usize,
+    window: u32,
+    n_heaters: usize,
+    start_slot: u64,
+    count: Option<u64>,
+) -> PyResult<Vec<bool>> {
+    if window == 0 || n_heaters == 0 || heater >= n_heaters {
+        return Err(value_error(format!(
+            "invalid burst_pattern(heater={heater}, window={window}, n_heaters={n_heaters}): allowed window >= 1, 0 <= heater < n_heaters"
+        )));
+    }
+    let count = count.unwrap_or(window as u64);
+    Ok((start_slot..start_slot + count).map(|s| burst::heater_on(level, s, heater, window, n_heaters)).collect())
 }
 
 /// Default configuration as JSON.
@@ -299,5 +342,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(view_factor_parallel, m)?)?;
     m.add_function(wrap_pyfunction!(steady_state, m)?)?;
     m.add_function(wrap_pyfunction!(steady_state_powers, m)?)?;
+    m.add_function(wrap_pyfunction!(burst_pattern, m)?)?;
     Ok(())
 }

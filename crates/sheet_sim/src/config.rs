@@ -18,6 +18,11 @@ pub struct PlantConfig {
     pub sag: SagConfig,
     pub camera: CameraConfig,
     pub solver: SolverConfig,
+    /// Imperfections of a real machine (`docs/lab-like-plant.md`); every one is off by default.
+    pub convection: ConvectionConfig,
+    pub clamp: ClampConfig,
+    pub burst: BurstConfig,
+    pub optics: OpticsConfig,
 }
 
 /// The paper's Table I sheet.
@@ -66,6 +71,75 @@ pub struct HeaterConfig {
     /// electrical power (real elements differ by several percent). Empty = 1.0 for every heater;
     /// otherwise one value per heater in (0, POWER_FACTOR_MAX].
     pub power_factor: Vec<f64>,
+    /// Per-heater emissivity spread: heater h radiates `emissivity x emissivity_factor[h]`.
+    /// Empty = 1.0 each; product must stay in (0, 1].
+    pub emissivity_factor: Vec<f64>,
+    /// Per-heater reflector/back losses: heater h loses `loss_factor[h]` x the fitted loss.
+    /// Empty = 1.0 each; values in [0.5, 3].
+    pub loss_factor: Vec<f64>,
+}
+
+/// Convection varying over the sheet: h_i = (h_top + h_bot) (1 + edge_gain exp(-d_i / edge_length))
+/// + 2 h_draught(x_i), d_i the distance to the nearest edge and h_draught the local laminar
+/// flat-plate coefficient 0.332 k Pr^(1/3) sqrt(u / (nu x)) of a draught of speed u blowing
+/// along +x from the sheet edge x = 0 (both faces). Defaults: uniform (gain 0, u = 0).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ConvectionConfig {
+    pub edge_gain: f64,
+    pub edge_length_m: f64,
+    pub draught_speed_m_s: f64,
+    /// Air at the film temperature: conductivity, kinematic viscosity, Prandtl number.
+    pub air_conductivity_w_mk: f64,
+    pub air_viscosity_m2_s: f64,
+    pub air_prandtl: f64,
+}
+
+/// A clamp frame holding the sheet's edge strip (`contact_width_m` along all four edges) at the
+/// frame temperature through a contact conductance; the frame is one lumped mass losing heat to
+/// ambient. Off by default (adiabatic sheet edges).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClampConfig {
+    pub enabled: bool,
+    pub contact_width_m: f64,
+    pub contact_conductance_w_m2k: f64,
+    pub frame_heat_capacity_j_k: f64,
+    pub frame_loss_w_k: f64,
+}
+
+/// SSR burst firing inside the plant: the command becomes a level round(P 255 / p_max) and the
+/// heater receives p_max during its on half-cycles of the firmware's schedule
+/// (firmware/thermorust_heaters/burst.h). Off by default (continuous power).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BurstConfig {
+    pub enabled: bool,
+    pub window_halfcycles: u32,
+    pub mains_hz: u32,
+}
+
+/// Camera realism: a pinhole camera at `position_m` (sheet-centred, z up from the sheet plane)
+/// looking at `target_m`, focal length `focal_px`; Gaussian optical blur; the sheet's true
+/// emissivity differing from the camera's setting; heater radiation reflected by the sheet
+/// into the camera; frame timing jitter. Off by default (the straight-down ideal camera).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OpticsConfig {
+    pub enabled: bool,
+    pub position_m: [f64; 3],
+    pub target_m: [f64; 3],
+    pub focal_px: f64,
+    /// Standard deviation of the Gaussian point-spread function (px); 0 = sharp.
+    pub blur_sigma_px: f64,
+    /// Emissivity the camera compensates with (its object-parameter setting).
+    pub camera_emissivity: f64,
+    /// Emissivity of the sheet in the camera's band; reflectivity = 1 - this.
+    pub sheet_emissivity: f64,
+    /// Share of the reflected hemisphere the heater bank fills (the rest is at ambient).
+    pub bank_reflection_fraction: f64,
+    /// The frame shows the sheet up to this long before the request (uniform, seeded).
+    pub frame_jitter_s: f64,
 }
 
 /// Upper bound of `heaters.power_factor`: far beyond any element tolerance, low enough that the
@@ -139,6 +213,10 @@ impl Default for PlantConfig {
             sag: SagConfig::default(),
             camera: CameraConfig::default(),
             solver: SolverConfig::default(),
+            convection: ConvectionConfig::default(),
+            clamp: ClampConfig::default(),
+            burst: BurstConfig::default(),
+            optics: OpticsConfig::default(),
         }
     }
 }
@@ -179,6 +257,59 @@ impl Default for HeaterConfig {
             loss_lin_w_k: 0.3456,
             heat_capacity_j_k: 164.9,
             power_factor: Vec::new(),
+            emissivity_factor: Vec::new(),
+            loss_factor: Vec::new(),
+        }
+    }
+}
+
+impl Default for ConvectionConfig {
+    fn default() -> Self {
+        // Air at a 350 K film temperature (Incropera, Fundamentals of Heat and Mass Transfer, Table A.4).
+        ConvectionConfig {
+            edge_gain: 0.0,
+            edge_length_m: 0.05,
+            draught_speed_m_s: 0.0,
+            air_conductivity_w_mk: 0.030,
+            air_viscosity_m2_s: 20.92e-6,
+            air_prandtl: 0.700,
+        }
+    }
+}
+
+impl Default for ClampConfig {
+    fn default() -> Self {
+        ClampConfig {
+            enabled: false,
+            contact_width_m: 0.02,
+            contact_conductance_w_m2k: 200.0,
+            frame_heat_capacity_j_k: 4000.0,
+            frame_loss_w_k: 1.5,
+        }
+    }
+}
+
+impl Default for BurstConfig {
+    fn default() -> Self {
+        // The firmware's defaults (protocol.h THR_DEFAULT_WINDOW, 50 Hz mains).
+        BurstConfig { enabled: false, window_halfcycles: 255, mains_hz: 50 }
+    }
+}
+
+impl Default for OpticsConfig {
+    fn default() -> Self {
+        // Straight down from 0.84 m with the A35's 9 mm lens (25 um pitch: 360 px): the ideal
+        // camera's 0.75 m over 320 columns.
+        OpticsConfig {
+            enabled: false,
+            position_m: [0.0, 0.0, 0.84375],
+            target_m: [0.0, 0.0, 0.0],
+            focal_px: 360.0,
+            blur_sigma_px: 0.0,
+            camera_emissivity: 1.0,
+            sheet_emissivity: 1.0,
+            bank_reflection_fraction: 0.0,
+            frame_jitter_s: 0.0,
         }
     }
 }
@@ -229,6 +360,29 @@ impl Default for SolverConfig {
     }
 }
 
+fn per_heater(v: &[f64], n: usize) -> Vec<f64> {
+    if v.is_empty() {
+        vec![1.0; n]
+    } else {
+        v.to_vec()
+    }
+}
+
+/// Empty, or one value per heater each passing `check` (named `key[index]`).
+fn check_per_heater(key: &str, v: &[f64], nh: usize, check: impl Fn(&str, f64) -> Result<()>) -> Result<()> {
+    if !v.is_empty() && v.len() != nh {
+        return Err(invalid(
+            key,
+            format!("{} values", v.len()),
+            format!("empty (1.0 for every heater) or one value per heater ({nh})"),
+        ));
+    }
+    for (i, &f) in v.iter().enumerate() {
+        check(&format!("{key}[{i}]"), f)?;
+    }
+    Ok(())
+}
+
 fn check_count(name: &str, v: usize, lo: usize, hi: usize) -> Result<()> {
     if v >= lo && v <= hi {
         Ok(())
@@ -262,11 +416,17 @@ impl PlantConfig {
 
     /// The heat factor of every heater: `heaters.power_factor`, or 1.0 each when it is empty.
     pub fn heater_power_factors(&self) -> Vec<f64> {
-        if self.heaters.power_factor.is_empty() {
-            vec![1.0; self.n_heaters()]
-        } else {
-            self.heaters.power_factor.clone()
-        }
+        per_heater(&self.heaters.power_factor, self.n_heaters())
+    }
+
+    /// Per-heater emissivity factors (1.0 each when `heaters.emissivity_factor` is empty).
+    pub fn heater_emissivity_factors(&self) -> Vec<f64> {
+        per_heater(&self.heaters.emissivity_factor, self.n_heaters())
+    }
+
+    /// Per-heater loss factors (1.0 each when `heaters.loss_factor` is empty).
+    pub fn heater_loss_factors(&self) -> Vec<f64> {
+        per_heater(&self.heaters.loss_factor, self.n_heaters())
     }
 
     pub fn ambient_k(&self) -> f64 {
@@ -305,16 +465,10 @@ impl PlantConfig {
         check_range("heaters.loss_lin_w_k", h.loss_lin_w_k, 0.0, 1e4)?;
         check_pos("heaters.heat_capacity_j_k", h.heat_capacity_j_k, 1e9)?;
         let nh = h.rows * h.cols;
-        if !h.power_factor.is_empty() && h.power_factor.len() != nh {
-            return Err(invalid(
-                "heaters.power_factor",
-                format!("{} values", h.power_factor.len()),
-                format!("empty (1.0 for every heater) or one value per heater ({nh})"),
-            ));
-        }
-        for (i, &f) in h.power_factor.iter().enumerate() {
-            check_pos(&format!("heaters.power_factor[{i}]"), f, POWER_FACTOR_MAX)?;
-        }
+        check_per_heater("heaters.power_factor", &h.power_factor, nh, |n, f| check_pos(n, f, POWER_FACTOR_MAX))?;
+        let e_max = 1.0 / h.emissivity.max(1e-12);
+        check_per_heater("heaters.emissivity_factor", &h.emissivity_factor, nh, |n, f| check_pos(n, f, e_max))?;
+        check_per_heater("heaters.loss_factor", &h.loss_factor, nh, |n, f| check_range(n, f, 0.5, 3.0))?;
         let z = &self.zones;
         check_count("zones.rows", z.rows, 1, s.ny)?;
         check_count("zones.cols", z.cols, 1, s.nx)?;
@@ -339,6 +493,41 @@ impl PlantConfig {
         check_range("camera.sheet_top_px", c.sheet_top_px, 0.0, c.height_px as f64)?;
         check_range("camera.sheet_bottom_px", c.sheet_bottom_px, c.sheet_top_px + 1.0, c.height_px as f64)?;
         check_pos("solver.dt_s", self.solver.dt_s, 1e6)?;
+        let v = &self.convection;
+        check_range("convection.edge_gain", v.edge_gain, 0.0, 10.0)?;
+        check_pos("convection.edge_length_m", v.edge_length_m, 10.0)?;
+        check_range("convection.draught_speed_m_s", v.draught_speed_m_s, 0.0, 20.0)?;
+        check_pos("convection.air_conductivity_w_mk", v.air_conductivity_w_mk, 1.0)?;
+        check_pos("convection.air_viscosity_m2_s", v.air_viscosity_m2_s, 1e-3)?;
+        check_pos("convection.air_prandtl", v.air_prandtl, 10.0)?;
+        let k = &self.clamp;
+        check_pos("clamp.contact_width_m", k.contact_width_m, 0.5 * s.length_x_m.min(s.width_y_m))?;
+        check_range("clamp.contact_conductance_w_m2k", k.contact_conductance_w_m2k, 0.0, 1e5)?;
+        check_pos("clamp.frame_heat_capacity_j_k", k.frame_heat_capacity_j_k, 1e9)?;
+        check_range("clamp.frame_loss_w_k", k.frame_loss_w_k, 0.0, 1e5)?;
+        let b = &self.burst;
+        check_count("burst.window_halfcycles", b.window_halfcycles as usize, 10, 2550)?;
+        if b.mains_hz != 50 && b.mains_hz != 60 {
+            return Err(invalid("burst.mains_hz", b.mains_hz, "50 or 60"));
+        }
+        let o = &self.optics;
+        for (i, (&p, &t)) in o.position_m.iter().zip(&o.target_m).enumerate() {
+            check_range(&format!("optics.position_m[{i}]"), p, -100.0, 100.0)?;
+            check_range(&format!("optics.target_m[{i}]"), t, -100.0, 100.0)?;
+        }
+        if o.position_m[2] <= 0.0 || o.target_m[2] != 0.0 {
+            return Err(invalid(
+                "optics.position_m/target_m",
+                format!("{:?} -> {:?}", o.position_m, o.target_m),
+                "a camera above the sheet plane (z > 0) aimed at a point on it (target z = 0)",
+            ));
+        }
+        check_pos("optics.focal_px", o.focal_px, 1e5)?;
+        check_range("optics.blur_sigma_px", o.blur_sigma_px, 0.0, 20.0)?;
+        check_pos("optics.camera_emissivity", o.camera_emissivity, 1.0)?;
+        check_pos("optics.sheet_emissivity", o.sheet_emissivity, 1.0)?;
+        check_range("optics.bank_reflection_fraction", o.bank_reflection_fraction, 0.0, 1.0)?;
+        check_range("optics.frame_jitter_s", o.frame_jitter_s, 0.0, self.solver.dt_s)?;
         Ok(())
     }
 }

@@ -4,6 +4,7 @@ pub mod camera;
 pub mod config;
 pub mod error;
 pub mod model;
+pub mod optics;
 pub mod steady;
 pub mod viewfactor;
 

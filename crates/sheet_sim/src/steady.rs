@@ -21,10 +21,13 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
     let (nx, ny) = (sim.geometry().nx, sim.geometry().ny);
     let cfg = sim.config();
     let s = &cfg.sheet;
-    let a_i = sim.geometry().dx * sim.geometry().dy;
     let cx = s.conductivity_w_mk * s.thickness_m * sim.geometry().dy / sim.geometry().dx;
     let cy = s.conductivity_w_mk * s.thickness_m * sim.geometry().dx / sim.geometry().dy;
-    let h_a = (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i;
+    let h_conv = sim.convective_conductances();
+    // Clamp frame at its steady temperature T_f = (sum g_j T_j + G_l Ta) / (sum g_j + G_l).
+    let g_cl = sim.clamp_conductances();
+    let clamp: Vec<usize> = (0..n).filter(|&i| g_cl[i] > 0.0).collect();
+    let g_tot = g_cl.iter().sum::<f64>() + cfg.clamp.frame_loss_w_k;
     let ta = cfg.ambient_k();
     let ta4 = ta.powi(4);
     let zw = sim.camera().zone_weights();
@@ -34,11 +37,26 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
         if let Some(j) = jac.as_deref_mut() {
             j.fill(0.0);
         }
+        let t_frame = if clamp.is_empty() {
+            ta
+        } else {
+            (clamp.iter().map(|&j| g_cl[j] * x[j]).sum::<f64>() + cfg.clamp.frame_loss_w_k * ta) / g_tot
+        };
         for i in 0..n {
             let ti = x[i];
             let t3 = ti * ti * ti;
+            let h_a = h_conv[i];
             let mut q = -(cp.g_sum[i] + cp.loss[i]) * t3 * ti + cp.loss[i] * ta4 - h_a * (ti - ta);
             let mut d = -4.0 * (cp.g_sum[i] + cp.loss[i]) * t3 - h_a;
+            if g_cl[i] > 0.0 {
+                q += g_cl[i] * (t_frame - ti);
+                d -= g_cl[i];
+                if let Some(j) = jac.as_deref_mut() {
+                    for &k in &clamp {
+                        j[(i, k)] += g_cl[i] * g_cl[k] / g_tot;
+                    }
+                }
+            }
             for h in 0..nh {
                 let th = x[n + h];
                 let g = cp.g[h * n + i];
@@ -59,12 +77,12 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
                     q += c * (x[j_idx] - ti);
                     d -= c;
                     if let Some(j) = jac.as_deref_mut() {
-                        j[(i, j_idx)] = c;
+                        j[(i, j_idx)] += c;
                     }
                 }
             }
             if let Some(j) = jac.as_deref_mut() {
-                j[(i, i)] = d;
+                j[(i, i)] += d;
             }
             r[i] = q;
         }
@@ -168,10 +186,11 @@ pub fn steady_state(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<SteadyStat
     let heater_k: Vec<f64> = (0..nh).map(|i| x[n + i]).collect();
     // Heat balance gives the heat received; the command is that over the heater's factor.
     let factors = cfg.heater_power_factors();
+    let loss_f = cfg.heater_loss_factors();
     let powers_w = heater_k
         .iter()
-        .zip(&factors)
-        .map(|(&th, &f)| (h.loss_rad_w_k4 * (th.powi(4) - ta.powi(4)) + h.loss_lin_w_k * (th - ta)) / f)
+        .zip(factors.iter().zip(&loss_f))
+        .map(|(&th, (&f, &l))| l * (h.loss_rad_w_k4 * (th.powi(4) - ta.powi(4)) + h.loss_lin_w_k * (th - ta)) / f)
         .collect();
     Ok(SteadyState { powers_w, sheet_k: x.rows(0, n).iter().copied().collect(), heater_k, newton_iterations: iters })
 }

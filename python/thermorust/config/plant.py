@@ -20,6 +20,8 @@ from typing import Any
 from thermorust import _core
 
 SCHEMA_VERSION = 1
+#: Shipped plant presets (``PlantConfig.preset(name)``).
+PRESETS_DIR = Path(__file__).parent / "plants"
 
 #: The paper's simulator reference map, zones 1..15 (zone index = 3*row + col), deg C.
 PAPER_SIM_REFERENCE_C: tuple[float, ...] = (
@@ -97,6 +99,9 @@ class HeaterConfig:
     #: per-heater spread: heat received = factor x commanded power; () = 1.0 for every heater,
     #: otherwise one value per heater in (0, 2] (checked in Rust, message names the index)
     power_factor: tuple[float, ...] = ()
+    #: per-heater emissivity spread (x emissivity) and reflector/back-loss factors; () = 1.0 each
+    emissivity_factor: tuple[float, ...] = ()
+    loss_factor: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -148,6 +153,54 @@ class SolverConfig:
     dt_s: float = 1.0
 
 
+@dataclass(frozen=True)
+class ConvectionConfig:
+    """h_i = (h_top + h_bot)(1 + edge_gain exp(-d_i/edge_length)) + 2 h_draught(x_i) (laminar
+    flat plate, draught along +x from x = 0); defaults: uniform. Air at a 350 K film."""
+
+    edge_gain: float = 0.0
+    edge_length_m: float = 0.05
+    draught_speed_m_s: float = 0.0
+    air_conductivity_w_mk: float = 0.030
+    air_viscosity_m2_s: float = 20.92e-6
+    air_prandtl: float = 0.700
+
+
+@dataclass(frozen=True)
+class ClampConfig:
+    """Clamp frame on the edge strip through a contact conductance; lumped frame mass."""
+
+    enabled: bool = False
+    contact_width_m: float = 0.02
+    contact_conductance_w_m2k: float = 200.0
+    frame_heat_capacity_j_k: float = 4000.0
+    frame_loss_w_k: float = 1.5
+
+
+@dataclass(frozen=True)
+class BurstConfig:
+    """SSR burst firing in the plant, the firmware's schedule (rig/burst.py)."""
+
+    enabled: bool = False
+    window_halfcycles: int = 255
+    mains_hz: int = 50
+
+
+@dataclass(frozen=True)
+class OpticsConfig:
+    """Camera realism: pinhole pose, blur, emissivity mismatch, reflections, frame jitter."""
+
+    enabled: bool = False
+    position_m: tuple[float, ...] = (0.0, 0.0, 0.84375)
+    target_m: tuple[float, ...] = (0.0, 0.0, 0.0)
+    focal_px: float = 360.0
+    blur_sigma_px: float = 0.0
+    camera_emissivity: float = 1.0
+    sheet_emissivity: float = 1.0
+    bank_reflection_fraction: float = 0.0
+    frame_jitter_s: float = 0.0
+
+
 _SECTIONS: dict[str, type] = {
     "sheet": SheetConfig,
     "heaters": HeaterConfig,
@@ -156,13 +209,17 @@ _SECTIONS: dict[str, type] = {
     "sag": SagConfig,
     "camera": CameraConfig,
     "solver": SolverConfig,
+    "convection": ConvectionConfig,
+    "clamp": ClampConfig,
+    "burst": BurstConfig,
+    "optics": OpticsConfig,
 }
 
 
 def _coerce(section: str, cls: type, name: str, value: Any) -> Any:
     want = {f.name: f.type for f in fields(cls)}[name]
     where = f"{section}.{name}"
-    if want == "tuple[float, ...]":
+    if want.startswith("tuple[float"):
         if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
             raise ValueError(f"invalid {where} = {value!r}: allowed a list of numbers")
         return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
@@ -202,6 +259,10 @@ class PlantConfig:
     sag: SagConfig = field(default_factory=SagConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
+    convection: ConvectionConfig = field(default_factory=ConvectionConfig)
+    clamp: ClampConfig = field(default_factory=ClampConfig)
+    burst: BurstConfig = field(default_factory=BurstConfig)
+    optics: OpticsConfig = field(default_factory=OpticsConfig)
 
     def __post_init__(self) -> None:
         # Rust is the single judge of physical validity; raises ValueError naming the value.
@@ -233,6 +294,17 @@ class PlantConfig:
                 raise ValueError(f"unknown config keys {[f'{section}.{k}' for k in bad]}: allowed {sorted(names)}")
             kwargs[section] = sub_cls(**{k: _coerce(section, sub_cls, k, v) for k, v in sub.items()})
         return cls(**kwargs)
+
+    @classmethod
+    def preset(cls, name: str) -> PlantConfig:
+        """A shipped plant by name: ``nominal`` (the defaults) or a TOML under config/plants/."""
+        if name == "nominal":
+            return cls()
+        path = PRESETS_DIR / f"{name}.toml"
+        if not name.replace("-", "").replace("_", "").isalnum() or not path.is_file():
+            names = ["nominal", *sorted(p.stem for p in PRESETS_DIR.glob("*.toml"))]
+            raise ValueError(f"invalid plant preset = {name!r}: allowed {names}")
+        return cls.from_toml(path)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> PlantConfig:

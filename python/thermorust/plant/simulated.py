@@ -144,6 +144,23 @@ class SimulatedPlant(PlantBase):
             raise ValueError(f"invalid sheet_c: shape {s.shape}, expected {shape}")
         self._sim.set_state(s, _powers_1d(h, self.n_heaters))
 
+    def load_sheet(self) -> None:
+        """Production: unload the sheet and clamp a new one at ambient; heaters, clamp frame and
+        clock carry on (``energy_ledger()['sheet_exchange']`` books the difference)."""
+        self._sim.load_sheet()
+
+    @property
+    def frame_temperature_c(self) -> float:
+        """Clamp frame temperature (deg C); ambient without a clamp."""
+        return float(self._sim.frame_temperature_c)
+
+    def zone_quads(self) -> npt.NDArray[np.float64]:
+        """Per-zone image quadrilaterals float64[Z, 4, 2] of (column, row) corners, in the order
+        (x0, y0), (x1, y0), (x1, y1), (x0, y1) of the zone ROI on the sheet: perspective images
+        with ``optics.enabled``, the ROI rectangles' outlines otherwise. Pixel (r, c) belongs to a
+        zone when its centre (c + 0.5, r + 0.5) lies inside the quadrilateral."""
+        return np.asarray(self._sim.zone_quads())
+
     def view_factors(self) -> npt.NDArray[np.float64]:
         """F_{element -> heater}, shape (ny*nx, n_heaters), at the current sag."""
         return np.asarray(self._sim.view_factors())

@@ -48,16 +48,32 @@ impl Coupling {
         let kg = alpha * cfg.heaters.emissivity * SIGMA * cfg.heaters.area_factor * a_i;
         // sum_h F_ih accumulates into loss first, then becomes the loss coefficient.
         self.loss.fill(0.0);
-        for (fh, gh) in f.chunks_exact(n).zip(self.g.chunks_exact_mut(n)) {
-            for ((g, &fv), fs) in gh.iter_mut().zip(fh).zip(self.loss.iter_mut()) {
-                *g = kg * fv;
-                *fs += fv;
-            }
-        }
         let kl = alpha * SIGMA * a_i;
-        for (l, gs) in self.loss.iter_mut().zip(self.g_sum.iter_mut()) {
-            *gs = kg * *l;
-            *l = kl * (2.0 - *l);
+        if cfg.heaters.emissivity_factor.is_empty() {
+            for (fh, gh) in f.chunks_exact(n).zip(self.g.chunks_exact_mut(n)) {
+                for ((g, &fv), fs) in gh.iter_mut().zip(fh).zip(self.loss.iter_mut()) {
+                    *g = kg * fv;
+                    *fs += fv;
+                }
+            }
+            for (l, gs) in self.loss.iter_mut().zip(self.g_sum.iter_mut()) {
+                *gs = kg * *l;
+                *l = kl * (2.0 - *l);
+            }
+        } else {
+            // Per-heater emissivity: each heater's coefficient scaled by its factor.
+            self.g_sum.fill(0.0);
+            for ((fh, gh), &e) in f.chunks_exact(n).zip(self.g.chunks_exact_mut(n)).zip(&cfg.heaters.emissivity_factor)
+            {
+                for (((g, &fv), fs), gs) in gh.iter_mut().zip(fh).zip(self.loss.iter_mut()).zip(self.g_sum.iter_mut()) {
+                    *g = kg * e * fv;
+                    *fs += fv;
+                    *gs += *g;
+                }
+            }
+            for l in self.loss.iter_mut() {
+                *l = kl * (2.0 - *l);
+            }
         }
         self.f = f;
     }

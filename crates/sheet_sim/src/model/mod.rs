@@ -8,7 +8,11 @@
 use crate::camera::Camera;
 use crate::config::PlantConfig;
 use crate::error::{check_len, invalid, Result};
+use crate::optics::Optics;
 
+pub mod burst;
+mod clamp;
+mod convection;
 mod coupling;
 mod geometry;
 mod pipeline;
@@ -30,6 +34,11 @@ pub struct EnergyLedger {
     pub sheet_conduction: f64,
     pub heater_power: f64,
     pub heater_loss: f64,
+    /// Into the sheet from the clamp frame; into the frame (from the sheet minus its loss).
+    pub sheet_clamp: f64,
+    pub frame_net: f64,
+    /// Energy carried in by new sheets (`load_sheet`: ambient sheet minus the unloaded one).
+    pub sheet_exchange: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -45,7 +54,17 @@ pub struct Simulator {
     cap: f64,
     cx: f64,
     cy: f64,
-    h_a: f64,
+    /// Per-element convective conductance (W/K), `convection.rs`.
+    h_conv: Vec<f64>,
+    /// Per-element conductance to the clamp frame (W/K), `clamp.rs`; all 0 without a clamp.
+    g_clamp: Vec<f64>,
+    frame_k: f64,
+    /// Per-heater loss factors (reflector losses).
+    loss_factor: Vec<f64>,
+    optics: Option<Optics>,
+    /// Sheet at the start of the last step and that step's length (frame timing jitter).
+    t_prev: Vec<f64>,
+    last_h: f64,
     ta: f64,
     ta4: f64,
     /// Sheet temperatures (K), row-major [iy][ix].
@@ -65,6 +84,7 @@ pub struct Simulator {
     q_conv: Vec<f64>,
     q_loss: Vec<f64>,
     q_cond: Vec<f64>,
+    q_clamp: Vec<f64>,
     sag_table: Option<SagTable>,
     f_scratch: Vec<f64>,
 }
@@ -93,7 +113,13 @@ impl Simulator {
             cap: s.density_kg_m3 * s.specific_heat_j_kgk * s.thickness_m * a_i,
             cx: s.conductivity_w_mk * s.thickness_m * geo.dy / geo.dx,
             cy: s.conductivity_w_mk * s.thickness_m * geo.dx / geo.dy,
-            h_a: (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i,
+            h_conv: convection::conductances(&cfg, &geo),
+            g_clamp: clamp::conductances(&cfg, &geo),
+            frame_k: ta,
+            loss_factor: cfg.heater_loss_factors(),
+            optics: if cfg.optics.enabled { Some(Optics::new(&cfg)?) } else { None },
+            t_prev: if cfg.optics.enabled && cfg.optics.frame_jitter_s > 0.0 { vec![ta; n] } else { Vec::new() },
+            last_h: 0.0,
             ta,
             ta4: ta.powi(4),
             t: vec![ta; n],
@@ -110,6 +136,7 @@ impl Simulator {
             q_conv: vec![0.0; n],
             q_loss: vec![0.0; n],
             q_cond: vec![0.0; n],
+            q_clamp: vec![0.0; n],
             sag_table: if cfg.sag.enabled && !cfg.sag.exact_view_factors && cfg.sag.max_m > 0.0 {
                 Some(SagTable::new(&cfg, &geo))
             } else {
@@ -183,6 +210,40 @@ impl Simulator {
     pub fn frame_index(&self) -> u64 {
         self.frame
     }
+    /// Per-element convective conductance h_i A_i (W/K), both faces.
+    pub fn convective_conductances(&self) -> &[f64] {
+        &self.h_conv
+    }
+    /// Per-element contact conductance to the clamp frame (W/K); zeros without a clamp.
+    pub fn clamp_conductances(&self) -> &[f64] {
+        &self.g_clamp
+    }
+    /// Clamp frame temperature (K); ambient without a clamp.
+    pub fn frame_k(&self) -> f64 {
+        self.frame_k
+    }
+    /// The realistic camera, when `optics.enabled`.
+    pub fn optics(&self) -> Option<&Optics> {
+        self.optics.as_ref()
+    }
+    /// Per-zone quadrilaterals in the image, corners (column, row) in the order (x0,y0),
+    /// (x1,y0), (x1,y1), (x0,y1) of the zone's ROI on the sheet: the perspective images with
+    /// optics, the ROI rectangles' outlines with the ideal camera.
+    pub fn zone_quads(&self) -> Vec<[[f64; 2]; 4]> {
+        match &self.optics {
+            Some(o) => o.quads.clone(),
+            None => self
+                .camera
+                .rois
+                .iter()
+                .map(|r| {
+                    let (c0, c1, r0, r1) = (r.col0 as f64, r.col1 as f64, r.row0 as f64, r.row1 as f64);
+                    [[c0, r0], [c1, r0], [c1, r1], [c0, r1]]
+                })
+                .collect(),
+        }
+    }
+
     /// Per-element heat capacity rho A dz cp (J/K).
     pub fn element_capacity(&self) -> f64 {
         self.cap
@@ -196,10 +257,23 @@ impl Simulator {
         self.time = 0.0;
         self.frame = 0;
         self.ledger = EnergyLedger::default();
+        self.frame_k = self.ta;
+        self.t_prev.fill(self.ta);
+        self.last_h = 0.0;
         if self.sag_s != 0.0 {
             self.sag_s = 0.0;
             self.coupling = Coupling::new(&self.cfg, &self.geo, 0.0);
         }
+    }
+
+    /// Production: unload the sheet and clamp a new one at ambient. Heaters, clamp frame, clock
+    /// and frame counter carry on; the energy difference goes to `ledger.sheet_exchange`.
+    pub fn load_sheet(&mut self) {
+        let removed: f64 = self.t.iter().map(|&t| t - self.ta).sum::<f64>() * self.cap;
+        self.ledger.sheet_exchange -= removed;
+        self.t.fill(self.ta);
+        self.t_prev.fill(self.ta);
+        self.update_sag();
     }
 
     /// Set arbitrary state (tests, warm starts). Temperatures in K.
@@ -252,14 +326,42 @@ impl Simulator {
 
     /// Capture one camera frame (advances the frame counter).
     pub fn read_frame(&mut self) -> Vec<u16> {
-        let f = self.camera.render(&self.t, self.seed, self.frame);
+        let f = match &self.optics {
+            Some(o) => o.render(&self.frame_sheet(), self.bank4(), self.seed, self.frame),
+            None => self.camera.render(&self.t, self.seed, self.frame),
+        };
         self.frame += 1;
         f
     }
 
-    /// Zone temperatures (deg C) of a fresh frame, bit-identical to zone_means(read_frame()).
+    /// Zone temperatures (deg C) of a fresh frame, bit-identical to zone_means(read_frame())
+    /// (with optics: to the quadrilateral means of that frame).
     pub fn zone_temperatures(&mut self, out: &mut [f64]) {
-        self.camera.zone_means_fast(&self.t, self.seed, self.frame, out);
+        match &self.optics {
+            Some(o) => {
+                let f = o.render(&self.frame_sheet(), self.bank4(), self.seed, self.frame);
+                o.zone_means(&f, out);
+            }
+            None => self.camera.zone_means_fast(&self.t, self.seed, self.frame, out),
+        }
         self.frame += 1;
+    }
+
+    /// The sheet the next frame shows: with timing jitter, linearly back along the last step
+    /// by the frame's age (the jitter is at most one internal step, checked in the config).
+    fn frame_sheet(&self) -> std::borrow::Cow<'_, [f64]> {
+        let age = self.optics.as_ref().map_or(0.0, |o| o.frame_age_s(self.seed, self.frame));
+        if age == 0.0 || self.last_h == 0.0 {
+            return std::borrow::Cow::Borrowed(&self.t);
+        }
+        let w = (age / self.last_h).min(1.0);
+        std::borrow::Cow::Owned(self.t.iter().zip(&self.t_prev).map(|(&a, &b)| a + w * (b - a)).collect())
+    }
+
+    /// Mean heater radiosity sum(eps_h theta_h^4) / n (K^4) for reflections into the camera.
+    fn bank4(&self) -> f64 {
+        let e = self.cfg.heaters.emissivity;
+        let ef = self.cfg.heater_emissivity_factors();
+        self.theta.iter().zip(&ef).map(|(&t, &f)| e * f * t.powi(4)).sum::<f64>() / self.theta.len() as f64
     }
 }

@@ -37,7 +37,8 @@ impl Simulator {
         let nh = self.n_heaters();
         let n = powers.len() / nh;
         let two_cores = std::thread::available_parallelism().is_ok_and(|c| c.get() >= 2);
-        if two_cores && n >= PIPELINE_MIN_SAMPLES {
+        // The realistic camera needs heater and previous-step state at capture: sequential.
+        if two_cores && n >= PIPELINE_MIN_SAMPLES && self.optics.is_none() {
             Ok(self.run_pipelined(powers, sample_time_s))
         } else {
             Ok(self.run_sequential(powers, sample_time_s))
@@ -50,9 +51,12 @@ impl Simulator {
         Ok(self.run_sequential(powers, sample_time_s))
     }
 
-    /// `run_sequence` through the two-thread pipeline, whatever the job size.
+    /// `run_sequence` through the two-thread pipeline, whatever the job size (ideal camera only).
     pub fn run_sequence_pipelined(&mut self, powers: &[f64], sample_time_s: f64) -> Result<Vec<f64>> {
         self.validate_sequence(powers, sample_time_s)?;
+        if self.optics.is_some() {
+            return Ok(self.run_sequential(powers, sample_time_s));
+        }
         Ok(self.run_pipelined(powers, sample_time_s))
     }
 

@@ -48,16 +48,19 @@ pub fn heater_steady_k(cfg: &PlantConfig, p: f64) -> f64 {
 /// dynamics linearised at the hottest reachable temperature (heater steady state at p_max), any
 /// sag. Gershgorin then puts every eigenvalue of I + dt J inside the unit circle.
 pub fn stability_limit(cfg: &PlantConfig, geo: &Geometry, cp: &Coupling) -> f64 {
-    // The hottest element is the one with the largest heat factor at full command.
+    // The hottest element: largest heat factor at full command, smallest loss factor.
     let f_max = cfg.heater_power_factors().into_iter().fold(1.0, f64::max);
-    let tmax = heater_steady_k(cfg, cfg.heaters.p_max_w * f_max);
+    let lf_min = cfg.heater_loss_factors().into_iter().fold(1.0, f64::min);
+    let lf_max = cfg.heater_loss_factors().into_iter().fold(1.0, f64::max);
+    let tmax = heater_steady_k(cfg, cfg.heaters.p_max_w * f_max / lf_min);
     let t3 = tmax.powi(3);
     let s = &cfg.sheet;
     let a_i = geo.dx * geo.dy;
     let cap = s.density_kg_m3 * s.specific_heat_j_kgk * s.thickness_m * a_i;
     let cx = s.conductivity_w_mk * s.thickness_m * geo.dy / geo.dx;
     let cy = s.conductivity_w_mk * s.thickness_m * geo.dx / geo.dy;
-    let h_a = (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i;
+    let h_conv = super::convection::conductances(cfg, geo);
+    let g_clamp = super::clamp::conductances(cfg, geo);
     // Worst case loss factor 2 (sag can only reduce sum F).
     let loss_max = s.absorptivity * SIGMA * a_i * 2.0;
     let mut lam: f64 = 0.0;
@@ -65,12 +68,16 @@ pub fn stability_limit(cfg: &PlantConfig, geo: &Geometry, cp: &Coupling) -> f64 
         let (ix, iy) = (i % geo.nx, i / geo.nx);
         let nb = cx * ((ix > 0) as u8 as f64 + (ix + 1 < geo.nx) as u8 as f64)
             + cy * ((iy > 0) as u8 as f64 + (iy + 1 < geo.ny) as u8 as f64);
-        let diag = 4.0 * t3 * (cp.g_sum[i] + loss_max) + h_a + nb;
+        let diag = 4.0 * t3 * (cp.g_sum[i] + loss_max) + h_conv[i] + g_clamp[i] + nb;
         let off = nb + 4.0 * t3 * cp.g_sum[i];
         lam = lam.max((diag + off) / cap);
     }
     let h = &cfg.heaters;
-    lam = lam.max((4.0 * h.loss_rad_w_k4 * t3 + h.loss_lin_w_k) / h.heat_capacity_j_k);
+    lam = lam.max(lf_max * (4.0 * h.loss_rad_w_k4 * t3 + h.loss_lin_w_k) / h.heat_capacity_j_k);
+    if cfg.clamp.enabled {
+        let g: f64 = g_clamp.iter().sum();
+        lam = lam.max(2.0 * (g + cfg.clamp.frame_loss_w_k) / cfg.clamp.frame_heat_capacity_j_k);
+    }
     2.0 / lam
 }
 
@@ -167,16 +174,21 @@ impl Simulator {
             self.q_rad[start..start + len].copy_from_slice(&acc[..len]);
             start += len;
         }
-        let (ta, ta4, h_a) = (self.ta, self.ta4, self.h_a);
+        if !self.t_prev.is_empty() {
+            self.t_prev.copy_from_slice(&self.t);
+            self.last_h = h;
+        }
+        let (ta, ta4) = (self.ta, self.ta4);
         // Split borrows so LLVM knows the arrays do not alias and vectorises the loops.
         let (t, q_rad, q_conv, q_loss, q_cond) =
             (&mut self.t, &mut self.q_rad, &mut self.q_conv, &mut self.q_loss, &mut self.q_cond);
-        for ((((qr, qc), ql), &ti), (&gs, &ls)) in q_rad
+        for (((((qr, qc), ql), &ti), (&gs, &ls)), &h_a) in q_rad
             .iter_mut()
             .zip(q_conv.iter_mut())
             .zip(q_loss.iter_mut())
             .zip(t.iter())
             .zip(cp.g_sum.iter().zip(&cp.loss))
+            .zip(&self.h_conv)
         {
             let t2 = ti * ti;
             let t4 = t2 * t2;
@@ -206,18 +218,47 @@ impl Simulator {
             }
         }
         let k = h / self.cap;
+        // Clamp frame: contact heat at the step-start temperatures of sheet and frame.
+        let clamp = self.cfg.clamp.enabled;
+        let mut e_clamp = 0.0;
+        if clamp {
+            let tf = self.frame_k;
+            for ((qk, &g), &ti) in self.q_clamp.iter_mut().zip(&self.g_clamp).zip(t.iter()) {
+                *qk = g * (tf - ti);
+                e_clamp += *qk;
+            }
+        }
         for ((((ti, &a), &b), &c), &d) in
             t.iter_mut().zip(q_rad.iter()).zip(q_conv.iter()).zip(q_loss.iter()).zip(q_cond.iter())
         {
             *ti += k * (a + b + c + d);
         }
+        if clamp {
+            for (ti, &qk) in t.iter_mut().zip(&self.q_clamp) {
+                *ti += k * qk;
+            }
+            let kc = &self.cfg.clamp;
+            let net = -e_clamp - kc.frame_loss_w_k * (self.frame_k - ta);
+            self.frame_k += h / kc.frame_heat_capacity_j_k * net;
+            self.ledger.sheet_clamp += h * e_clamp;
+            self.ledger.frame_net += h * net;
+        }
         let hc = &self.cfg.heaters;
         let (mut e_p, mut e_hl) = (0.0, 0.0);
+        let burst = self.cfg.burst.enabled;
         for hh in 0..nh {
             let th = self.theta[hh];
-            let loss = hc.loss_rad_w_k4 * (self.theta4[hh] - self.ta4) + hc.loss_lin_w_k * (th - self.ta);
+            let loss = self.loss_factor[hh]
+                * (hc.loss_rad_w_k4 * (self.theta4[hh] - self.ta4) + hc.loss_lin_w_k * (th - self.ta));
+            // With burst firing the element gets p_max during its on half-cycles.
+            let p = if burst {
+                let level = super::burst::level_of(self.powers[hh], hc.p_max_w);
+                hc.p_max_w * super::burst::on_fraction(&self.cfg, level, hh, self.time, self.time + h)
+            } else {
+                self.powers[hh]
+            };
             // Heat actually received (x 1.0 is exact, so the nominal plant keeps its bits).
-            let q_in = self.powers[hh] * self.power_factor[hh];
+            let q_in = p * self.power_factor[hh];
             e_p += q_in;
             e_hl -= loss;
             self.theta[hh] = th + h / hc.heat_capacity_j_k * (q_in - loss);
