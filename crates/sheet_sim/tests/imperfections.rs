@@ -152,11 +152,13 @@ fn perspective_maps_a_known_corner_to_the_expected_pixel() {
         let back = pose.unproject(got[0], got[1]).unwrap();
         assert!((back[0] - x).abs() < 1e-12 && (back[1] - y).abs() < 1e-12);
     }
-    // Far corners look narrower than near ones: zone quads are trapezoids, not rectangles.
+    // Zone row 0 (y < 0) is nearer the camera than row 4: equal ROI widths image narrower far
+    // away, and each quad's far edge is narrower than its near edge (trapezoids).
     let sim = Simulator::new(cfg, 0).unwrap();
     let q = sim.zone_quads();
-    let (near, far) = (&q[12], &q[0]);
-    assert!((far[1][0] - far[0][0]) < (near[2][0] - near[3][0]));
+    let width = |a: [f64; 2], b: [f64; 2]| (b[0] - a[0]).abs();
+    assert!(width(q[12][0], q[12][1]) < width(q[0][0], q[0][1]));
+    assert!(width(q[0][3], q[0][2]) < width(q[0][0], q[0][1]));
 }
 
 fn uniform_zone_reading(cfg: PlantConfig, t_c: f64, heater_c: f64) -> Vec<f64> {
@@ -199,6 +201,8 @@ fn emissivity_mismatch_and_reflections_follow_the_radiometric_equation() {
 fn blur_keeps_a_uniform_field_and_spreads_an_edge() {
     let mut cfg = optics_cfg();
     cfg.optics.blur_sigma_px = 2.0;
+    // A shorter focal length leaves background all round the sheet's image.
+    cfg.optics.focal_px = 250.0;
     for z in uniform_zone_reading(cfg.clone(), 150.0, 21.0) {
         assert!((z - 150.0).abs() < 0.04, "{z}");
     }
