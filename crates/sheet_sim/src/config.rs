@@ -79,10 +79,11 @@ pub struct HeaterConfig {
     pub loss_factor: Vec<f64>,
 }
 
-/// Convection varying over the sheet: h_i = (h_top + h_bot) (1 + edge_gain exp(-d_i / edge_length))
-/// + 2 h_draught(x_i), d_i the distance to the nearest edge and h_draught the local laminar
-/// flat-plate coefficient 0.332 k Pr^(1/3) sqrt(u / (nu x)) of a draught of speed u blowing
-/// along +x from the sheet edge x = 0 (both faces). Defaults: uniform (gain 0, u = 0).
+/// Convection varying over the sheet:
+/// `h_i = (h_top + h_bot) (1 + edge_gain exp(-d_i / edge_length)) + 2 h_draught(x_i)`,
+/// with d_i the distance to the nearest edge and h_draught the local laminar flat-plate
+/// coefficient 0.332 k Pr^(1/3) sqrt(u / (nu x)) of a draught of speed u blowing along +x from
+/// the sheet edge x = 0 (both faces). Defaults: uniform (gain 0, u = 0).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ConvectionConfig {
