@@ -102,6 +102,16 @@ impl SheetSimulator {
         self.inner.reset()
     }
 
+    #[getter]
+    fn ambient_c(&self) -> f64 {
+        self.inner.ambient_c()
+    }
+
+    /// Ambient (deg C) from now on; reset() restores the configured one.
+    fn set_ambient_c(&mut self, ambient_c: f64) -> PyResult<()> {
+        self.inner.set_ambient_c(ambient_c).map_err(sim_error)
+    }
+
     fn apply(&mut self, powers_w: PyReadonlyArray1<'_, f64>) -> PyResult<()> {
         self.inner.apply(slice1("powers_w", &powers_w)?).map_err(sim_error)
     }

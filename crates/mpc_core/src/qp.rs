@@ -16,7 +16,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::condense::Prediction;
-use crate::settings::MpcSettings;
+use crate::settings::{reference_at, MpcSettings};
 
 /// Everything that fixes the sparsity pattern.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -208,10 +208,10 @@ impl QpLayout {
             }
         }
         for (q, &(k, i)) in self.rows_up.iter().enumerate() {
-            b[self.off_up() + q] = s.output_upper_limit(r, i) - pred.y0[(k - 1) * ny + i];
+            b[self.off_up() + q] = s.output_upper_limit(reference_at(r, ny, k, i), i) - pred.y0[(k - 1) * ny + i];
         }
         for (q, &(k, i)) in self.rows_lo.iter().enumerate() {
-            b[self.off_lo() + q] = -s.output_lower_limit(r, i) + pred.y0[(k - 1) * ny + i];
+            b[self.off_lo() + q] = -s.output_lower_limit(reference_at(r, ny, k, i), i) + pred.y0[(k - 1) * ny + i];
         }
     }
 }
@@ -264,10 +264,10 @@ impl Objective {
         }
         let mut constant = 0.0;
         for k in 0..lay.np {
-            for (i, &ri) in r.iter().enumerate().take(ny) {
+            for i in 0..ny {
                 let row = k * ny + i;
                 let w = s.alpha.get(i);
-                let e = pred.y0[row] - ri;
+                let e = pred.y0[row] - reference_at(r, ny, k + 1, i);
                 self.resid[row] = w * e;
                 constant += w * e * e;
             }

@@ -539,3 +539,87 @@ fn a_qp_that_is_not_strictly_convex_goes_to_clarabel() {
     let sol = LinearMpc::new(no_rescue).unwrap().step(&m, &x0, &u_prev, &r, None).unwrap();
     assert_eq!((sol.status, sol.fallback), (MpcStatus::NumericalError, true));
 }
+
+/// A reference trajectory (np maps, step-major) gives the least-squares optimum against that
+/// trajectory, computed here from simulated unit-move columns (independent of the condensing).
+#[test]
+fn reference_trajectory_unconstrained_equals_least_squares() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    for trial in 0..4 {
+        let (nx, nu, ny) = (rng.random_range(2..6), rng.random_range(1..3), rng.random_range(1..4));
+        let (np, nc) = (rng.random_range(4..10), rng.random_range(1..3));
+        let m = random_model(&mut rng, nx, nu, ny, trial % 2 == 1);
+        let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let u_prev: Vec<f64> = (0..nu).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let traj: Vec<f64> = (0..np * ny).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let ndu = nc * nu;
+        let zero = vec![0.0; ny];
+        let y0 = simulate(&m, &x0, &u_prev, &DVector::zeros(ndu), np, nc, &zero);
+        let (alpha, beta): (f64, f64) = (1.3, 0.2);
+        let mut stacked = DMatrix::zeros(np * ny + ndu, ndu);
+        let mut rhs = DVector::zeros(np * ny + ndu);
+        for j in 0..ndu {
+            let mut e = DVector::zeros(ndu);
+            e[j] = 1.0;
+            let col = simulate(&m, &x0, &u_prev, &e, np, nc, &zero) - &y0;
+            for i in 0..np * ny {
+                stacked[(i, j)] = alpha.sqrt() * col[i];
+            }
+            stacked[(np * ny + j, j)] = beta.sqrt();
+        }
+        for i in 0..np * ny {
+            rhs[i] = alpha.sqrt() * (traj[i] - y0[i]);
+        }
+        let du_ls = stacked.svd(true, true).solve(&rhs, 1e-14).unwrap();
+        let mut mpc = LinearMpc::new(unconstrained(np, nc, alpha.into(), beta.into())).unwrap();
+        let sol = mpc.step(&m, &x0, &u_prev, &traj, None).unwrap();
+        assert_eq!(sol.status, MpcStatus::Solved);
+        for j in 0..nc {
+            for c in 0..nu {
+                let (got, want) = (sol.du_sequence[(j, c)], du_ls[j * nu + c]);
+                assert!((got - want).abs() <= 1e-6 * (1.0 + want.abs()), "trial {trial} du[{j},{c}] {got} vs {want}");
+            }
+        }
+    }
+}
+
+/// The soft output bound follows the trajectory step by step; a trajectory that repeats one map
+/// is the same problem as that map; any other length is refused.
+#[test]
+fn reference_trajectory_bounds_each_step_and_reduces_to_one_map() {
+    let (m, x0, u, r) = thermal_case();
+    let ny = r.len();
+    for method in [QpMethod::ActiveSet, QpMethod::Clarabel] {
+        let s = bench()
+            .np(10)
+            .nc(2)
+            .constraint_steps(ConstraintSteps::All)
+            .solver(SolverSettings { method, ..SolverSettings::criterion_bench() })
+            .build()
+            .unwrap();
+        let np = s.np;
+        let mut one = LinearMpc::new(s.clone()).unwrap();
+        let mut rep = LinearMpc::new(s.clone()).unwrap();
+        let repeated: Vec<f64> = (0..np).flat_map(|_| r.iter().copied()).collect();
+        let a = one.step(&m, &x0, &u, &r, None).unwrap();
+        let b = rep.step(&m, &x0, &u, &repeated, None).unwrap();
+        for c in 0..u.len() {
+            assert!((a.u[c] - b.u[c]).abs() < 1e-9 * (1.0 + a.u[c].abs()), "{method:?}: {} vs {}", a.u[c], b.u[c]);
+        }
+        // A ramp from 110 C rising 2 C per step: every constrained step's prediction stays
+        // below its own r_k + t_over (slack zero: the ramp starts above the free response).
+        let ramp: Vec<f64> = (0..np).flat_map(|k| (0..ny).map(move |_| 110.0 + 2.0 * (k + 1) as f64)).collect();
+        let mut mpc = LinearMpc::new(s.clone()).unwrap();
+        let sol = mpc.step(&m, &x0, &u, &ramp, None).unwrap();
+        assert!(!sol.fallback, "{method:?}: {:?}", sol.status);
+        let t_over = s.t_over.get(0);
+        for k in 0..np {
+            for i in 0..ny {
+                let bound = ramp[k * ny + i] + t_over + sol.max_slack;
+                assert!(sol.y_pred[(k, i)] <= bound + 1e-6, "{method:?} step {} zone {i}", k + 1);
+            }
+        }
+        let bad = vec![100.0; ny * np + 1];
+        assert!(err_text(mpc.step(&m, &x0, &u, &bad, None)).contains("reference"));
+    }
+}

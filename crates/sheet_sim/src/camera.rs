@@ -119,7 +119,7 @@ pub struct Camera {
     /// ix of the sheet column a frame column sees, or BACKGROUND.
     col_ix: Vec<u32>,
     pub rois: Vec<Roi>,
-    background_k: f64,
+    pub(crate) background_k: f64,
     /// netd / kelvin_per_count times the unit-variance table: noise in counts, 48.16 fixed point.
     noise_counts: Vec<i32>,
 }

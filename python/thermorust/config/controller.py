@@ -21,6 +21,7 @@ _CORE = MpcSettings()  # the Rust core's defaults
 DISTURBANCE_MODELS = ("equation", "none")
 FALLBACKS = ("hold_previous", "all_off")
 QP_METHODS = ("active_set", "clarabel")
+FAULT_ACTIONS = ("flag", "remove")
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,20 @@ class ControllerSettings:
     max_consecutive_fallbacks: int = 3
     disturbance: str = "equation"  # offset-free correction: equation | none
     disturbance_gain: float = 0.5  # filter gain of d in (0, 1]; 1 = newest residual only
+    # heaters (numbered from 1) declared out of service: an upper bound of zero in the QP
+    out_of_service: tuple[int, ...] = ()
+    # samples without a valid frame bridged by the model's prediction; one more stops safely
+    max_missing_frames: int = 3
+    # plan against the reference trajectory over the horizon (ramps), not only today's map
+    reference_preview: bool = True
+    # residual-based detection of heaters that do not act as commanded (control/fault_detection.py)
+    fault_detection: bool = True
+    fault_threshold: float = 0.6  # flag when the estimated lost fraction of a heater exceeds this
+    fault_horizon: int = 8  # samples of open-loop prediction per test (48 s at 6 s)
+    fault_window: int = 4  # tests per estimate
+    fault_confirm: int = 3  # consecutive estimates above the threshold before a flag
+    # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost)
+    fault_action: str = "flag"
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, dict):
@@ -71,7 +86,26 @@ class ControllerSettings:
             raise ValueError(f"controller setting solver = {self.solver!r} must be a table of solver settings")
         if isinstance(self.constraint_steps, list):
             object.__setattr__(self, "constraint_steps", tuple(self.constraint_steps))
-        for name in ("np", "nc", "max_consecutive_fallbacks"):
+        if isinstance(self.out_of_service, list):
+            object.__setattr__(self, "out_of_service", tuple(self.out_of_service))
+        oos = self.out_of_service
+        if not isinstance(oos, tuple) or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in oos):
+            raise ValueError(f"controller setting out_of_service = {oos!r} must be a list of heater numbers >= 1")
+        if len(set(oos)) != len(oos):
+            raise ValueError(f"controller setting out_of_service = {list(oos)} lists a heater twice")
+        for name in ("max_missing_frames",):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 0")
+        for name in ("reference_preview", "fault_detection"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"controller setting {name} = {getattr(self, name)!r} must be true or false")
+        ft = self.fault_threshold
+        if isinstance(ft, bool) or not isinstance(ft, (int, float)) or not 0.0 < ft < 1.0:
+            raise ValueError(f"controller setting fault_threshold = {ft!r} must be in (0, 1)")
+        if self.fault_action not in FAULT_ACTIONS:
+            raise ValueError(f"controller setting fault_action = {self.fault_action!r}; allowed: {FAULT_ACTIONS}")
+        for name in ("np", "nc", "max_consecutive_fallbacks", "fault_horizon", "fault_window", "fault_confirm"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 1")

@@ -18,6 +18,10 @@ map run on the simulator); users write their own files with the same schema::
     [plant]                      # optional: overrides of thermorust.config.plant.PlantConfig keys
     [controller]                 # optional: overrides of ControllerSettings fields
 
+Schema version 2 adds a timeline: ``[[events]]`` tables (reference steps and ramps, ambient
+changes, heater and camera faults; see :mod:`thermorust.config.timeline`). ``reference_c`` and
+``ambient_c`` are then the values at t = 0. Version 1 files (no events) still load.
+
 Unknown keys and impossible values raise ``ValueError`` naming the key, the value and what is
 allowed.
 """
@@ -36,9 +40,12 @@ import numpy as np
 import numpy.typing as npt
 
 from thermorust.config.plant import PlantConfig
+from thermorust.config.timeline import Event, Timeline, event_to_dict, parse_event
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+SUPPORTED_VERSIONS = (1, 2)
 _KNOWN_KEYS = {
+    "events",
     "schema_version",
     "name",
     "description",
@@ -71,9 +78,19 @@ class Scenario:
     description: str = ""
     plant: dict[str, Any] = field(default_factory=dict)
     controller: dict[str, Any] = field(default_factory=dict)
+    # the timeline (schema 2): [[events]] tables as read, or parsed events
+    events: tuple[Any, ...] = ()
 
     def __post_init__(self) -> None:
         _validate(self)
+
+    @property
+    def timeline(self) -> Timeline:
+        return Timeline(self.reference_c, self.ambient_c, self.events)
+
+    def reference_at(self, t: float) -> npt.NDArray[np.float64]:
+        """The reference map at run time t (the timeline's; the constant map without events)."""
+        return self.timeline.reference_at(t) if self.events else self.reference()
 
     @property
     def n_zones(self) -> int:
@@ -100,6 +117,7 @@ class Scenario:
             "seed": self.seed,
             "plant": copy.deepcopy(self.plant),
             "controller": copy.deepcopy(self.controller),
+            "events": [event_to_dict(e) for e in self.events],
         }
 
     def with_overrides(self, **changes: Any) -> Scenario:
@@ -122,16 +140,18 @@ class Scenario:
         if unknown:
             raise ValueError(f"{source}: unknown key(s) {unknown}; allowed keys: {sorted(_KNOWN_KEYS)}")
         version = data.get("schema_version")
-        if version != SCHEMA_VERSION:
+        if isinstance(version, bool) or version not in SUPPORTED_VERSIONS:
             raise ValueError(
                 f"{source}: schema_version = {version!r} is not supported; "
-                f"this thermorust reads schema_version = {SCHEMA_VERSION}"
+                f"this thermorust reads schema_version = {' or '.join(map(str, SUPPORTED_VERSIONS))}"
             )
+        if version == 1 and "events" in data:
+            raise ValueError(f"{source}: [[events]] need schema_version = 2 (this file says 1)")
         for required in ("name", "reference_c"):
             if required not in data:
                 raise ValueError(f"{source}: missing required key {required!r}")
         kwargs: dict[str, Any] = {"name": data["name"], "reference_c": data["reference_c"]}
-        for key in ("duration_s", "sample_time_s", "ambient_c", "snapshot_times_s", "seed", "description"):
+        for key in ("duration_s", "sample_time_s", "ambient_c", "snapshot_times_s", "seed", "description", "events"):
             if key in data:
                 kwargs[key] = data[key]
         for key in ("plant", "controller"):
@@ -216,6 +236,15 @@ def _validate(s: Scenario) -> None:
     put("snapshot_times_s", tuple(sorted(snaps)))
     if isinstance(s.seed, bool) or not isinstance(s.seed, int) or s.seed < 0:
         raise ValueError(f"seed = {s.seed!r} must be a non-negative integer")
+    if isinstance(s.events, (str, bytes, dict)) or not hasattr(s.events, "__iter__"):
+        raise ValueError(f"events = {s.events!r} must be a list of [[events]] tables")
+    n_heaters = _n_heaters(s.plant)
+    parsed: list[Event] = []
+    for i, e in enumerate(s.events):
+        if not isinstance(e, dict):  # already parsed (a copy of a validated scenario)
+            e = event_to_dict(e)
+        parsed.append(parse_event(e, i, n_zones=len(refs), n_heaters=n_heaters, duration_s=dur, ambient_c=amb))
+    put("events", tuple(parsed))
     if not isinstance(s.controller, dict):
         raise ValueError(f"[controller] must be a table, got {s.controller!r}")
     from thermorust.control.mpc.narx_mpc import ControllerSettings
@@ -224,6 +253,15 @@ def _validate(s: Scenario) -> None:
         ControllerSettings.from_dict(s.controller)
     except (TypeError, ValueError) as err:
         raise ValueError(f"[controller]: {err}") from None
+
+
+def _n_heaters(plant: Any) -> int | None:
+    """Heater count of the scenario's plant (None when the [plant] table cannot tell yet)."""
+    try:
+        data = _deep_merge(PlantConfig.default().to_dict(), plant if isinstance(plant, dict) else {}, "")
+        return PlantConfig.from_dict(data).n_heaters
+    except (ValueError, TypeError, AttributeError):
+        return None  # the plant table's own error is raised when the plant is built
 
 
 def builtin_names() -> list[str]:

@@ -11,6 +11,14 @@ and the lab rig with any controller. Timing per sample k (t_k = k * Ts):
 The run records n_steps + 1 samples (t = 0 .. duration). Whatever happens (a finished run, an
 exception, Ctrl-C) the heaters end off: ``plant.close()`` runs in ``finally``.
 
+Scenario timelines (schema 2): the reference logged and passed at sample k is the timeline's map
+at t_k. A frame that is missing (:class:`~thermorust.plant.protocol.FrameUnavailable`), frozen or
+implausible (:class:`~thermorust.control.estimation.FrameGuard`) is never passed on: the
+controller gets an all-NaN measurement and bridges it or raises ``SafeStop``; then every heater
+goes off and the run ends ``stopped safely``. The runner adds its own signals: ``frame_valid``
+and, with ``Capability.SHEET_TEMPERATURES``, the whole-sheet measures of
+:mod:`thermorust.analysis.sheet`.
+
 Once per period, after reading y_k, the runner polls the store for an operator's stop request
 (``thermorust watch`` writes it). On a request every heater goes off at once, sample k is logged
 with zero powers and status ``stopped``, and the run ends with status ``stopped by operator``.
@@ -26,14 +34,50 @@ from typing import Any
 import numpy as np
 
 from thermorust.analysis.metrics import compute_metrics
+from thermorust.analysis.sheet import SHEET_SIGNALS, sheet_measures, zone_index
 from thermorust.config.scenario import Scenario
+from thermorust.control.estimation import FrameGuard, SafeStop
 from thermorust.control.protocol import Controller, check_signals
 from thermorust.plant.camera import counts_to_celsius
-from thermorust.plant.protocol import Capability, Plant
+from thermorust.plant.protocol import Capability, FrameUnavailable, Plant
 from thermorust.store.run_store import RunStore, Sample
+from thermorust.store.signals import SignalSpec
 
 log = logging.getLogger(__name__)
 STOPPED_BY_OPERATOR = "stopped by operator"
+STOPPED_SAFELY = "stopped safely"
+RUNNER_SIGNALS: dict[str, SignalSpec] = {
+    "frame_valid": SignalSpec("scalar", "1", "1 when this sample's frame was used, 0 when refused", column="frame_valid"),
+    **SHEET_SIGNALS,
+}
+
+
+def _read_zones(plant: Plant, guard: FrameGuard, n: int) -> tuple[Any, str | None]:
+    """This sample's zone temperatures, or all NaN and the reason the frame was refused."""
+    try:
+        y = np.asarray(plant.zone_temperatures(), dtype=np.float64)
+    except FrameUnavailable:
+        y = None
+    reason = guard.check(y)
+    return (np.full(n, np.nan) if reason is not None else y), reason
+
+
+def guard_last(y: Any, last: Any) -> Any:
+    """What to log as the temperatures of a sample: y when measured, else the last logged values."""
+    a = np.asarray(y, dtype=np.float64)
+    return a if np.all(np.isfinite(a)) else last
+
+
+def _sheet_zones(plant: Plant) -> Any:
+    """Zone of each sheet element, when the plant shows its sheet and says how zones tile it."""
+    if Capability.SHEET_TEMPERATURES not in plant.capabilities:
+        return None
+    zones = plant.configuration().get("zones") or {}
+    rows, cols = zones.get("rows"), zones.get("cols")
+    if not (isinstance(rows, int) and isinstance(cols, int) and rows * cols == plant.n_zones):
+        return None
+    ny, nx = np.asarray(plant.sheet_temperatures()).shape
+    return zone_index(ny, nx, rows, cols)
 
 
 @dataclass
@@ -118,11 +162,14 @@ def run_closed_loop(
     kpc = plant.kelvin_per_count
     ts = scenario.sample_time_s
     reference = scenario.reference()
+    clash = sorted(set(controller.signals) & set(RUNNER_SIGNALS))
+    if clash:
+        raise ValueError(f"controller signals {clash} clash with the runner's own {sorted(RUNNER_SIGNALS)}")
     run_id = store.create_run(
         scenario=scenario.to_dict(),
         plant_config=plant.configuration(),
         controller=controller.describe(),
-        signals=controller.signals,
+        signals={**controller.signals, **RUNNER_SIGNALS},
         n_zones=plant.n_zones,
         n_heaters=plant.n_heaters,
         sample_time_s=ts,
@@ -134,11 +181,21 @@ def run_closed_loop(
     n_samples = 0
     pending = list(scenario.snapshot_times_s)
     stopped = False
+    safe_stop: str | None = None
+    guard = FrameGuard()
     try:
         plant.reset()
         t0 = plant.time_s
-        y = np.asarray(plant.zone_temperatures(), dtype=np.float64)
+        sheet_zones = _sheet_zones(plant)
+        for _attempt in range(5):  # the run starts from a valid frame (re-read without waiting)
+            y, refused = _read_zones(plant, guard, plant.n_zones)
+            if refused is None:
+                break
+        else:
+            raise FrameUnavailable(f"no valid camera frame at the start of the run ({refused})")
         controller.reset(y)
+        controller_y = y
+        first = True
         steps = range(scenario.n_steps + 1)
         if progress:
             from tqdm import tqdm
@@ -146,30 +203,59 @@ def run_closed_loop(
             steps = tqdm(steps, desc=f"closed loop {scenario.name}", unit="step", leave=False)
         for k in steps:
             t = plant.time_s - t0
-            if k > 0:
-                y = np.asarray(plant.zone_temperatures(), dtype=np.float64)
+            refused = None
+            if not first:
+                y, refused = _read_zones(plant, guard, plant.n_zones)
+            first = False
+            reference = scenario.reference_at(float(t))
             while pending and pending[0] <= t + 1e-9:  # snapshot at t = 0, or missed by rounding
                 _snapshot(store, run_id, plant, pending.pop(0), kpc)
             if store.stop_requested(run_id) is not None:
                 stopped = True
-                _stop(plant, store, run_id, k, float(t), y, reference)
+                _stop(plant, store, run_id, k, float(t), guard_last(y, controller_y), reference)
                 n_samples += 1
                 break
-            step = controller.step(y, reference)
+            try:
+                step = controller.step(y, reference)
+            except SafeStop as err:
+                safe_stop = str(err)
+                off = np.zeros(plant.n_heaters)
+                plant.apply(off)
+                log.error("run %d: %s (sample %d, t = %.1f s)", run_id, err, k, t)
+                store.append_sample(
+                    run_id,
+                    Sample(
+                    k=k,
+                    time_s=float(t),
+                    temperatures_c=guard_last(y, controller_y),
+                    reference_c=reference,
+                    powers_w=off,
+                    status=f"stopped: {err}",
+                    signals={"frame_valid": 0.0},
+                ),
+                )
+                n_samples += 1
+                break
             check_signals(step, controller.signals, plant.n_zones, plant.n_heaters)
             plant.apply(step.u)
+            signals = dict(step.signals)
+            signals["frame_valid"] = 0.0 if refused else 1.0
+            if sheet_zones is not None:
+                signals.update(sheet_measures(plant.sheet_temperatures(), reference, sheet_zones))
+            logged_y = y if refused is None else step.signals.get("estimate_c", guard_last(y, controller_y))
+            controller_y = np.asarray(logged_y, dtype=np.float64)
             store.append_sample(
                 run_id,
                 Sample(
                     k=k,
                     time_s=float(t),
-                    temperatures_c=y,
+                    temperatures_c=logged_y,
                     reference_c=reference,
                     powers_w=step.u,
-                    status=step.status,
+                    status=step.status if refused is None else f"{step.status}; frame refused: {refused}",
                     step_time_s=step.step_time_s,
                     fallback=step.fallback,
-                    signals=step.signals,
+                    signals=signals,
                 ),
             )
             n_samples += 1
@@ -182,7 +268,7 @@ def run_closed_loop(
                 _advance_to(plant, t0, ts_snap)
                 _snapshot(store, run_id, plant, ts_snap, kpc)
             _advance_to(plant, t0, t_end)
-        status = STOPPED_BY_OPERATOR if stopped else "completed"
+        status = STOPPED_BY_OPERATOR if stopped else STOPPED_SAFELY if safe_stop else "completed"
     except BaseException as err:
         primary = err
         status = "interrupted" if isinstance(err, (KeyboardInterrupt, SystemExit)) else "failed"
@@ -211,7 +297,7 @@ def run_closed_loop(
             store.finish_run(run_id, status, metrics)
         except Exception:
             log.exception("could not mark run %d as %s in the store", run_id, status)
-        if status not in ("completed", STOPPED_BY_OPERATOR):
+        if status not in ("completed", STOPPED_BY_OPERATOR, STOPPED_SAFELY):
             log.error("closed-loop run %d ended with status %s after %d samples", run_id, status, n_samples)
         if close_error is not None and primary is None:
             raise close_error

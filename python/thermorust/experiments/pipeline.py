@@ -31,7 +31,9 @@ from thermorust.identification.dataset import Dataset, generate_dataset
 from thermorust.identification.excitation import random_levels, staircase_for_length
 from thermorust.identification.narx import FitOptions, NarxModel, fit_narx
 from thermorust.identification.validation import validate, write_validation
-from thermorust.plant.simulated import SimulatedPlant, simulated_plant
+from thermorust.plant.faults import scenario_plant
+from thermorust.plant.protocol import Plant
+from thermorust.plant.simulated import SimulatedPlant
 from thermorust.store.run_store import RunStore
 
 EXCITATIONS = ("random-levels", "staircase", "both")
@@ -111,7 +113,7 @@ def identify(
 
 def narx_mpc_for(
     scenario: Scenario,
-    plant: SimulatedPlant,
+    plant: Plant,
     model: NarxModel,
     model_path: str | Path,
     overrides: dict[str, Any] | None = None,
@@ -126,9 +128,13 @@ def narx_mpc_for(
         raise UserInputError(
             f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater limit {plant.p_max_w:g} W"
         )
-    controller = NarxMpcController(model, settings, model_path=str(model_path))
+    with user_input("controller settings and model"):
+        controller = NarxMpcController(model, settings, model_path=str(model_path))
     with user_input("model and scenario"):
         check_compatible(plant, controller, scenario)
+    if scenario.events:  # the QP plans against the timeline's maps over its horizon
+        timeline, ts, n = scenario.timeline, scenario.sample_time_s, settings.np
+        controller.reference_plan = lambda k: timeline.reference_trajectory(k * ts, n, ts)
     return controller
 
 
@@ -143,8 +149,8 @@ def run_scenario(
     progress: bool = False,
 ) -> RunResult:
     """One closed loop of ``scenario`` on the simulator with the NARX-MPC controller."""
-    with user_input(f"scenario {scenario.name!r} [plant]"):
-        plant = simulated_plant(scenario, config)
+    with user_input(f"scenario {scenario.name!r} [plant] and events"):
+        plant = scenario_plant(scenario, config)
     with plant:  # closed even if the controller cannot be built
         controller = narx_mpc_for(scenario, plant, model, model_path, overrides)
         return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)

@@ -38,6 +38,10 @@ class UnsupportedCapability(RuntimeError):
         self.capability = capability
 
 
+class FrameUnavailable(RuntimeError):
+    """No camera frame this sample (dropped, timed out): the caller holds its estimate or stops."""
+
+
 @runtime_checkable
 class Plant(Protocol):
     """What the controller, the runner and the historian need from a heater bank + camera."""

@@ -75,7 +75,14 @@ class SimulatedPlant(PlantBase):
 
     @property
     def ambient_c(self) -> float:
-        return float(self._config.environment.ambient_c)
+        """The ambient the physics uses now (the configured one until :meth:`set_ambient_c`)."""
+        return float(self._sim.ambient_c)
+
+    def set_ambient_c(self, ambient_c: float) -> None:
+        """Change the ambient (deg C) from now on: convection, radiative losses and the camera
+        background follow; :meth:`reset` restores the configured ambient. Allowed: [-50, 100]
+        and at most 20 C above the configured ambient (the explicit step's stability margin)."""
+        self._sim.set_ambient_c(float(ambient_c))
 
     @property
     def time_s(self) -> float:

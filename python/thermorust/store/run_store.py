@@ -36,7 +36,7 @@ from thermorust.store.signals import SignalSpec, SignalValue
 
 log = logging.getLogger(__name__)
 STORE_SCHEMA_VERSION = SCHEMA_VERSION
-RUN_STATUSES = ("running", "completed", "failed", "interrupted", "stopped by operator")
+RUN_STATUSES = ("running", "completed", "failed", "interrupted", "stopped by operator", "stopped safely")
 
 
 @dataclass(frozen=True)

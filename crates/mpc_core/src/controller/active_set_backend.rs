@@ -8,6 +8,7 @@ use nalgebra::DVector;
 use super::{SolveStats, StepData};
 use crate::active_set::{ActiveSetSettings, ActiveSetStatus, BoundFixingSolver, DenseQp};
 use crate::qp::QpLayout;
+use crate::settings::reference_at;
 use crate::status::MpcStatus;
 
 /// The dense QP in u and the solver state kept between steps (warm start, fixed bounds).
@@ -147,10 +148,10 @@ impl ActiveSetBackend {
                 a.rows_mut(ndu, nslack).fill(0.0);
                 q.b[col] = if sign > 0.0 {
                     a[ndu + i] = -1.0;
-                    s.output_upper_limit(reference, i) - y0 + self.phi_c[row]
+                    s.output_upper_limit(reference_at(reference, ny, k, i), i) - y0 + self.phi_c[row]
                 } else {
                     a[ndu + n_su + i] = -1.0;
-                    -s.output_lower_limit(reference, i) + y0 - self.phi_c[row]
+                    -s.output_lower_limit(reference_at(reference, ny, k, i), i) + y0 - self.phi_c[row]
                 };
                 col += 1;
             }

@@ -9,7 +9,7 @@ use nalgebra::{DMatrix, DVector};
 
 use super::{SolveStats, StepData};
 use crate::qp::{csc_to_dense, QpLayout};
-use crate::settings::{MpcSettings, SolverSettings};
+use crate::settings::{reference_at, MpcSettings, SolverSettings};
 use crate::status::MpcStatus;
 
 const MAX_SCREENING_ROUNDS: usize = 12;
@@ -112,11 +112,11 @@ impl ClarabelBackend {
             for (q, &(k, i)) in all.iter().enumerate() {
                 let yk = y[(k - 1) * ny + i];
                 let v = if side == 0 {
-                    yk - s.output_upper_limit(reference, i)
+                    yk - s.output_upper_limit(reference_at(reference, ny, k, i), i)
                 } else {
-                    s.output_lower_limit(reference, i) - yk
+                    s.output_lower_limit(reference_at(reference, ny, k, i), i) - yk
                 } - z[ndu + slack_off + i];
-                let tol = 1e-7 * (1.0 + reference[i].abs());
+                let tol = 1e-7 * (1.0 + reference_at(reference, ny, k, i).abs());
                 if v > tol && v > worst[i].0 && work.binary_search(&(k, i)).is_err() {
                     worst[i] = (v, q);
                 }

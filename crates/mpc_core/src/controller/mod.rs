@@ -46,7 +46,7 @@ use crate::condense::Prediction;
 use crate::error::{check_finite, MpcError};
 use crate::model::StateSpace;
 use crate::qp::{CondensedQp, Objective, QpLayout};
-use crate::settings::{Fallback, MpcSettings, QpMethod};
+use crate::settings::{reference_at, Fallback, MpcSettings, QpMethod};
 use crate::status::MpcStatus;
 
 mod active_set_backend;
@@ -187,7 +187,9 @@ impl LinearMpc {
         }
         let s = &self.settings;
         s.check_dims(nu, ny)?;
-        for (name, v, n) in [("x0", x0, nx), ("u_prev", u_prev, nu), ("reference", reference, ny)] {
+        // the reference is one map (ny) or a trajectory over the horizon (np * ny, step-major)
+        let n_ref = if reference.len() == s.np * ny { s.np * ny } else { ny };
+        for (name, v, n) in [("x0", x0, nx), ("u_prev", u_prev, nu), ("reference", reference, n_ref)] {
             if v.len() != n {
                 return Err(MpcError::dimension(
                     name,
@@ -329,10 +331,10 @@ impl LinearMpc {
             for i in 0..ny {
                 let yk = y_pred[(k - 1, i)];
                 if lay.upper {
-                    viol = viol.max(yk - s.output_upper_limit(reference, i));
+                    viol = viol.max(yk - s.output_upper_limit(reference_at(reference, ny, k, i), i));
                 }
                 if lay.lower {
-                    viol = viol.max(s.output_lower_limit(reference, i) - yk);
+                    viol = viol.max(s.output_lower_limit(reference_at(reference, ny, k, i), i) - yk);
                 }
             }
         }

@@ -239,16 +239,16 @@ impl MpcSettings {
         Ok(())
     }
 
-    /// Soft upper output bound of zone i: r_i + t_over_i.
+    /// Soft upper output bound of zone i given its reference r_i at that step: r_i + t_over_i.
     #[inline]
-    pub fn output_upper_limit(&self, reference: &[f64], i: usize) -> f64 {
-        reference[i] + self.t_over.get(i)
+    pub fn output_upper_limit(&self, r_i: f64, i: usize) -> f64 {
+        r_i + self.t_over.get(i)
     }
 
     /// Soft lower output bound of zone i: r_i - t_under_i (r_i when there is no lower bound).
     #[inline]
-    pub fn output_lower_limit(&self, reference: &[f64], i: usize) -> f64 {
-        reference[i] - self.t_under.as_ref().map_or(0.0, |t| t.get(i))
+    pub fn output_lower_limit(&self, r_i: f64, i: usize) -> f64 {
+        r_i - self.t_under.as_ref().map_or(0.0, |t| t.get(i))
     }
 
     /// The 1-based prediction steps carrying output constraints (`constraint_steps` resolved
@@ -326,5 +326,16 @@ impl MpcSettingsBuilder {
     pub fn build(self) -> Result<MpcSettings, MpcError> {
         self.s.validate()?;
         Ok(self.s)
+    }
+}
+
+/// Reference of zone i at 1-based prediction step k: `reference` is one map (ny entries, held
+/// over the horizon) or a trajectory of np maps, step-major (np * ny entries, step 1 first).
+#[inline]
+pub fn reference_at(reference: &[f64], ny: usize, k: usize, i: usize) -> f64 {
+    if reference.len() == ny {
+        reference[i]
+    } else {
+        reference[(k - 1) * ny + i]
     }
 }

@@ -6,7 +6,7 @@
 //! step and its SIMD dispatch) and `pipeline.rs` (`run_sequence`). The `Simulator` keeps its
 //! configuration and everything derived from it private: read them through the accessors.
 use crate::camera::Camera;
-use crate::config::PlantConfig;
+use crate::config::{PlantConfig, KELVIN};
 use crate::error::{check_len, invalid, Result};
 
 mod coupling;
@@ -180,8 +180,38 @@ impl Simulator {
         self.cap
     }
 
+    /// Ambient temperature (deg C) the physics currently uses.
+    pub fn ambient_c(&self) -> f64 {
+        self.ta - KELVIN
+    }
+
+    /// Change the ambient (deg C) from now on: convection, radiative losses of sheet and heaters
+    /// and the camera's background follow it; the state is untouched and `reset` restores the
+    /// configured ambient. The stability limit, computed at the configured ambient, is kept:
+    /// it depends on the ambient only through the heaters' hottest temperature, which a colder
+    /// shop lowers and a shop within +20 K of the configuration barely raises.
+    pub fn set_ambient_c(&mut self, ambient_c: f64) -> Result<()> {
+        let base = self.cfg.environment.ambient_c;
+        if !(ambient_c.is_finite() && (-50.0..=100.0).contains(&ambient_c) && ambient_c <= base + 20.0) {
+            return Err(invalid(
+                "ambient_c",
+                ambient_c,
+                format!("finite value in [-50, min(100, configured ambient {base} + 20)] deg C"),
+            ));
+        }
+        self.set_ambient_k(ambient_c + KELVIN);
+        Ok(())
+    }
+
+    fn set_ambient_k(&mut self, ta: f64) {
+        self.ta = ta;
+        self.ta4 = ta.powi(4);
+        self.camera.background_k = ta;
+    }
+
     /// Initial state: everything at ambient, heaters off, clock and frame counter at zero.
     pub fn reset(&mut self) {
+        self.set_ambient_k(self.cfg.ambient_k());
         self.t.fill(self.ta);
         self.theta.fill(self.ta);
         self.powers.fill(0.0);

@@ -17,6 +17,18 @@ Timing (sample k at t_k = k Ts, NARX regressor X_t = [T(t-1..t-na), u(t-1..t-nb)
   predicted, with the current input, to stay where the plant is (d fed only to the output and
   not through the autoregression would predict a drift of about d / (1 - sum of AR gains)).
 
+Through faults (docs/scenarios.md):
+- a sample without a valid frame (the runner passes all NaN: dropped, frozen or implausible)
+  is bridged by the model's prediction of it, F(X_t) + d, with d held, for at most
+  ``max_missing_frames`` samples; one more raises :class:`~thermorust.control.estimation.SafeStop`;
+- heaters out of service (declared in ``out_of_service``, or detected and ``fault_action =
+  "remove"``) get an upper bound of zero in the QP, so their neighbours take over;
+- :class:`~thermorust.control.fault_detection.HeaterFaultDetector` watches the one-step residuals
+  for a heater that does not act as commanded and flags it (signals ``heater_fault`` and
+  ``heater_loss``);
+- with ``reference_preview`` and a :attr:`reference_plan`, the QP tracks the reference
+  trajectory over the horizon (a ramp is planned, not chased).
+
 A failed or non-finite solve never leaves the heaters undefined: the MPC core returns its
 fallback input (hold the previous input, or all off), and a numerical failure in the step (a
 non-finite linearization, estimate or input: ``ArithmeticError``, ``numpy.linalg.LinAlgError``)
@@ -28,13 +40,15 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from thermorust.config.controller import ControllerSettings
+from thermorust.control.estimation import MeasurementHold, missing
+from thermorust.control.fault_detection import HeaterFaultDetector
 from thermorust.control.mpc.linear import LinearMpc, MpcSettings
 from thermorust.control.protocol import ControlStep, SignalSpec
 from thermorust.plant.protocol import Capability
@@ -62,6 +76,17 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
     ),
     "solve_time_s": SignalSpec("scalar", "s", "wall time of the QP solve", column="solve_time_s"),
     "max_slack": SignalSpec("scalar", "C", "largest slack of the soft output bound", column="max_slack"),
+    "estimate_c": SignalSpec(
+        "zones", "C", "zone temperatures the step used: the measurement, or the model's bridge", column="Test{i}_c"
+    ),
+    "measured": SignalSpec("scalar", "1", "1 when the step had a valid frame, 0 when it bridged", column="measured"),
+    "heater_loss": SignalSpec(
+        "heaters", "1", "estimated fraction of its command a heater fails to deliver", column="loss{i}"
+    ),
+    "heater_fault": SignalSpec("heaters", "1", "1 once a heater is flagged as faulty", column="fault{i}", dtype="int"),
+    "out_of_service": SignalSpec(
+        "heaters", "1", "1 for a heater held at zero (declared or removed)", column="oos{i}", dtype="int"
+    ),
 }
 
 
@@ -83,7 +108,15 @@ class NarxMpcController:
         self.na = int(model.output_lags)
         self.nb = int(model.input_lags)
         self._core = model.to_rust()
-        self._mpc = make_mpc(self.settings)
+        bad = [h for h in self.settings.out_of_service if h > self.n_heaters]
+        if bad:
+            raise ValueError(f"controller setting out_of_service = {bad}: the model has heaters 1..{self.n_heaters}")
+        self._declared_oos = frozenset(h - 1 for h in self.settings.out_of_service)
+        self._oos = set(self._declared_oos)
+        self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+        #: the reference trajectory over the horizon as a function of the step index (set by the
+        #: pipeline from the scenario's timeline): k -> [np, Z] maps for samples k+1 .. k+np
+        self.reference_plan: Callable[[int], npt.NDArray[np.float64]] | None = None
         z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
         self._nxi = z * na + h * (nb - 1)
         # Constant parts of the xi-model: output shift and input shift.
@@ -116,11 +149,31 @@ class NarxMpcController:
         self._d_hat = np.zeros(self.n_zones)
         self._u_guess = u0.copy()  # previous plan's move for this sample
         self._n_fallbacks = 0  # consecutive failed steps so far
+        self._k = 0  # steps since reset
+        self._hold = MeasurementHold(self.settings.max_missing_frames)
+        self._detector = HeaterFaultDetector(
+            self._core,
+            self.n_zones,
+            self.n_heaters,
+            self.na,
+            self.nb,
+            threshold=self.settings.fault_threshold,
+            p_max_w=self.settings.p_max_w,
+            horizon=self.settings.fault_horizon,
+            window=self.settings.fault_window,
+            confirm=self.settings.fault_confirm,
+        )
+        self._detector.reset(y0, u0)
+        if self._oos != set(self._declared_oos):
+            self._oos = set(self._declared_oos)
+            self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
 
-    def _check_y(self, y: npt.ArrayLike) -> FloatArray:
+    def _check_y(self, y: npt.ArrayLike, allow_missing: bool = False) -> FloatArray:
         a = np.asarray(y, dtype=np.float64)
         if a.shape != (self.n_zones,):
             raise ValueError(f"zone temperatures must have shape ({self.n_zones},), got {a.shape}")
+        if allow_missing and missing(a):
+            return a
         if not np.all(np.isfinite(a)):
             raise ValueError(f"zone temperatures must be finite, got {a.tolist()}")
         return a
@@ -165,6 +218,16 @@ class NarxMpcController:
         """The model's sample time: the only control period it predicts correctly."""
         return float(self.model.sample_time_s)
 
+    @property
+    def out_of_service(self) -> frozenset[int]:
+        """Heaters (0-based) currently held at zero."""
+        return frozenset(self._oos)
+
+    @property
+    def flagged_heaters(self) -> frozenset[int]:
+        """Heaters (0-based) the residual-based detector has flagged so far."""
+        return self._detector.flagged
+
     def describe(self) -> dict[str, Any]:
         # constraint_steps: the steps actually constrained (the default None resolved)
         return {
@@ -180,7 +243,7 @@ class NarxMpcController:
     def step(self, y: npt.ArrayLike, reference: npt.ArrayLike) -> ControlStep:
         """Decide u(t) from the measured T(t) and the reference map."""
         t_start = time.perf_counter()
-        y = self._check_y(y)
+        y = self._check_y(y, allow_missing=True)
         r = np.asarray(reference, dtype=np.float64)
         if r.shape != (self.n_zones,) or not np.all(np.isfinite(r)):
             raise ValueError(f"reference must be {self.n_zones} finite temperatures, got {r!r}")
@@ -189,8 +252,20 @@ class NarxMpcController:
         u_prev = self._u_hist[0].copy()
         d_saved = self._d_hat.copy()
         pred = None
+        x_t = self._regressor(self._y_hist, self._u_hist)  # X_t: predicts T(t)
+        measured = not missing(y)
+        if measured:
+            self._hold.measured()
+        else:  # bridge with the model's prediction of this sample; SafeStop past the limit
+            y = self._hold.bridge(np.asarray(self._core.evaluate(x_t), dtype=np.float64) + self._d_hat)
+        if s.fault_detection:
+            self._watch_heaters(y if measured else np.full(z, np.nan), u_prev)
+        r_plan = r
+        if s.reference_preview and self.reference_plan is not None:
+            r_plan = np.asarray(self.reference_plan(self._k), dtype=np.float64)
+            if r_plan.shape != (s.np, z) or not np.all(np.isfinite(r_plan)):
+                raise ValueError(f"reference_plan({self._k}) must be [{s.np}, {z}] finite maps, got {r_plan.shape}")
         try:
-            x_t = self._regressor(self._y_hist, self._u_hist)  # X_t: predicts T(t)
             # X_op = [T(t), ..., T(t-na+1), u_guess(t), u(t-1), ..., u(t-nb+1)]: the regressor the
             # first prediction uses; xi_t is X_op without u_guess.
             oy = z * self.na
@@ -203,7 +278,7 @@ class NarxMpcController:
             # Linearization at X_op: C = dF/dX, f = F(X_op) - C X_op (the affine term of paper eq. 6)
             c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
-            if s.disturbance == "equation":
+            if s.disturbance == "equation" and measured:  # a bridged sample holds d
                 d_raw = y - np.asarray(self._core.evaluate(x_t), dtype=np.float64)
                 d_new = self._d_hat + s.disturbance_gain * (d_raw - self._d_hat)
                 # keep only a finite estimate: one NaN would otherwise poison every later step
@@ -215,7 +290,7 @@ class NarxMpcController:
             if not (np.all(np.isfinite(c_op)) and np.all(np.isfinite(f_op))):
                 raise FloatingPointError("non-finite linearization (Jacobian or affine term)")
             a, b, e = self._xi_model(np.asarray(c_op), np.asarray(f_op) + self._d_hat)
-            res = self._mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r)
+            res = self._mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r_plan.reshape(-1))
             u = np.asarray(res.u, dtype=np.float64)
             status = str(res.status)
             fallback = bool(res.fallback)
@@ -251,6 +326,8 @@ class NarxMpcController:
             next_guess = u
             status = f"{status}; all off after {self._n_fallbacks} consecutive fallbacks"
         u = np.clip(u, 0.0, s.p_max_w)
+        if self._oos:
+            u[sorted(self._oos)] = 0.0  # the QP bound already says so; a fallback input might not
         # Shift the histories: this sample's T(t) and u(t) become the newest past values.
         self._y_hist = np.vstack([y[None, :], self._y_hist[:-1]])
         self._u_hist = np.vstack([u[None, :], self._u_hist[:-1]])
@@ -260,12 +337,31 @@ class NarxMpcController:
             "iterations": iterations,
             "solve_time_s": solve_time,
             "max_slack": max_slack,
+            "estimate_c": y.copy(),
+            "measured": 1.0 if measured else 0.0,
+            "heater_loss": self._detector.loss.copy(),
+            "heater_fault": np.array([1.0 if j in self._detector.flagged else 0.0 for j in range(h)]),
+            "out_of_service": np.array([1.0 if j in self._oos else 0.0 for j in range(h)]),
         }
+        self._k += 1
         if pred is not None:
             signals["predicted_c"] = pred
         return ControlStep(
             u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start, signals=signals
         )
+
+    def _watch_heaters(self, y: FloatArray, u_last: FloatArray) -> None:
+        """Feed the detector this sample; on a new flag with ``fault_action = "remove"``, take a
+        mostly lost heater (loss >= 0.5) out of service."""
+        new = self._detector.update(y, u_last)
+        if new and self.settings.fault_action == "remove":
+            lost = {j for j in new if self._detector.loss[j] >= 0.5}
+            if lost - self._oos:
+                log.warning("heaters %s taken out of service (detected fault)", sorted(j + 1 for j in lost))
+                self._oos |= lost
+                self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+        for j in new:
+            log.warning("heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j])
 
     def _xi_model(self, c_op: FloatArray, f_aff: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """xi+ = A xi + B u + e from T(t+1) = C X_{t+1} + f_aff, X_{t+1} = [xi outputs, u, xi inputs]."""
@@ -281,7 +377,13 @@ class NarxMpcController:
         return a, b, e
 
 
-def make_mpc(settings: ControllerSettings) -> LinearMpc:
+def make_mpc(settings: ControllerSettings, n_heaters: int | None = None, out_of_service: Any = ()) -> LinearMpc:
     """The MPC part: :class:`LinearMpc` (Rust core, keeps its QP solver between steps). The
-    output disturbance is already in the xi-model's affine term, so none is passed."""
-    return LinearMpc(MpcSettings.from_dict(settings.mpc_settings()))
+    output disturbance is already in the xi-model's affine term, so none is passed. Heaters in
+    ``out_of_service`` (0-based) get an upper bound of zero."""
+    core = settings.mpc_settings()
+    if out_of_service:
+        if n_heaters is None:
+            raise ValueError("make_mpc: out_of_service needs n_heaters")
+        core["u_max"] = [0.0 if j in out_of_service else float(settings.p_max_w) for j in range(n_heaters)]
+    return LinearMpc(MpcSettings.from_dict(core))
