@@ -140,8 +140,10 @@ def write_report(
     out_dir: str | Path,
     validation: dict[str, Any] | None = None,
     p_max_w: float | None = None,
+    scenario_metrics: dict[str, Any] | None = None,
 ) -> Path:
-    """Figures + ``report.md`` for one stored run; returns the report path."""
+    """Figures + ``report.md`` for one stored run; returns the report path. ``scenario_metrics``:
+    the timeline metrics (analysis/phases.py, with reachability), computed here if not given."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     run = store.load_run(run_id)
@@ -174,6 +176,9 @@ def write_report(
     ]
     if not with_targets:
         lines += [f"(The project's targets are defined for the {TARGET_SCENARIO} scenario only.)", ""]
+    from thermorust.analysis.phases import timeline_metrics, timeline_section
+
+    lines += timeline_section(run, scenario_metrics if scenario_metrics is not None else timeline_metrics(run), out)
     ctrl = info.get("controller") or {}
     if ctrl:
         lines += ["## Controller settings", "", "| setting | value |", "|---|---|"]

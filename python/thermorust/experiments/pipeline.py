@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from thermorust.analysis.metrics import write_metrics
+from thermorust.analysis.phases import timeline_metrics
+from thermorust.analysis.reachability import check_reachability
 from thermorust.analysis.report import run_metrics, write_report
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.plant import PlantConfig
@@ -156,10 +158,54 @@ def run_scenario(
         return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)
 
 
+def scenario_reachability(scenario: Scenario, config: PlantConfig | None = None) -> list[dict[str, Any]]:
+    """Reachability of each phase's map (analysis/reachability.py) on the scenario's plant as it
+    runs (its heater faults at the phase start bound those heaters) and, where they differ, on the
+    nominal heaters: ``[{"start_s", "plant": {...}, "nominal": {...}?}]``."""
+    with user_input(f"scenario {scenario.name!r} [plant]"):
+        cfg = plant_config_of(scenario, config)
+    tl = scenario.timeline
+    out = []
+    for t0 in tl.phase_starts():
+        r = _phase_map(scenario, t0)
+        upper = [cfg.heaters.p_max_w] * cfg.n_heaters
+        for f in tl.heater_faults:
+            if f.active(t0):
+                upper[f.heater] = cfg.heaters.p_max_w if f.mode == "stuck" else f.fraction * cfg.heaters.p_max_w
+        entry: dict[str, Any] = {"start_s": t0, "plant": check_reachability(cfg, r, upper).to_dict()}
+        if any(u != cfg.heaters.p_max_w for u in upper):
+            entry["nominal"] = check_reachability(cfg, r).to_dict()
+        out.append(entry)
+    return out
+
+
+def _phase_map(scenario: Scenario, t0: float) -> Any:
+    """The map a phase settles to: the reference just before the next change (after any ramp)."""
+    starts = scenario.timeline.phase_starts()
+    later = [t for t in starts if t > t0 + 1e-9]
+    t_end = later[0] - 1e-6 if later else scenario.duration_s
+    return scenario.reference_at(t_end)
+
+
+def plant_config_of(scenario: Scenario, config: PlantConfig | None = None) -> PlantConfig:
+    from thermorust.config.scenario import plant_config
+
+    return plant_config(scenario, config)
+
+
 def write_run_outputs(store: RunStore, run_id: int, out_dir: Path, validation: dict[str, Any] | None = None) -> Path:
     """metrics.json (recomputed from the store) and report.md + figures; returns the report path."""
     run = store.load_run(run_id)
     metrics = run_metrics(run)
+    metrics.update(timeline_metrics(run))
+    try:
+        scenario = Scenario.from_dict(run.info.get("scenario") or {})
+        base = PlantConfig.from_dict(
+            {k: v for k, v in (run.info.get("plant_config") or {}).items() if k != "faults"}
+        )
+        metrics["reachability"] = scenario_reachability(scenario.with_overrides(plant={}), base)
+    except ValueError as err:  # a run stored by an older version, or an unknown plant
+        metrics["reachability"] = f"not checked: {err}"
     metrics.update(
         {
             "run_id": run_id,
@@ -170,7 +216,7 @@ def write_run_outputs(store: RunStore, run_id: int, out_dir: Path, validation: d
         }
     )
     write_metrics(metrics, out_dir / "metrics.json")
-    return write_report(store, run_id, out_dir, validation=validation)
+    return write_report(store, run_id, out_dir, validation=validation, scenario_metrics=metrics)
 
 
 def load_scenario_for_run(name_or_path: str, duration_s: float | None = None) -> Scenario:
