@@ -43,7 +43,7 @@ def test_user_file_roundtrip(tmp_path: Path) -> None:
     "body, match",
     [
         (GOOD + "durration_s = 3\n", "durration_s"),
-        (GOOD.replace("schema_version = 1", "schema_version = 2"), "schema_version"),
+        (GOOD.replace("schema_version = 1", "schema_version = 3"), "schema_version"),
         (GOOD.replace("duration_s = 60.0", "duration_s = 61.0"), "multiple of sample_time_s"),
         (GOOD.replace("[50.0, 60.0]", "[50.0, 10.0]"), r"reference_c\[1\].*ambient"),
         (GOOD.replace("[50.0, 60.0]", "[50.0, 900.0]"), r"reference_c\[1\]"),

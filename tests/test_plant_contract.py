@@ -19,6 +19,8 @@ import pytest
 
 from loop_harness import ModelPlant, fit_linear_model
 from thermorust.config.plant import PlantConfig
+from thermorust.config.timeline import AmbientChange, CameraFault, HeaterFault, Timeline
+from thermorust.plant.faults import AmbientPlant, CameraFaultPlant, HeaterFaultPlant
 from thermorust.plant.protocol import Capability, Plant, UnsupportedCapability
 from thermorust.plant.simulated import SimulatedPlant
 
@@ -42,10 +44,37 @@ def _model_plant() -> PlantUnderTest:
     return PlantUnderTest(plant, lambda: np.asarray(plant.applied[-1] if plant.applied else np.zeros(plant.n_heaters)))
 
 
+def _heater_fault() -> PlantUnderTest:
+    # degraded, not dead, so that every zone still heats at full power
+    inner = _simulated().plant
+    plant = HeaterFaultPlant(inner, [HeaterFault(0.0, 0, "degraded", fraction=0.5), HeaterFault(0.0, 1, "stuck", level_w=0.0)])
+    return PlantUnderTest(plant, plant.commanded)
+
+
+def _camera_fault() -> PlantUnderTest:
+    sim = _simulated().plant
+    assert isinstance(sim, SimulatedPlant)
+    # a hot region and a freeze far in the future: frames stay fresh and valid within the suite
+    plant = CameraFaultPlant(
+        sim, [CameraFault(0.0, "hot", zones=(2,), offset_c=5.0), CameraFault(1e6, "freeze")], rois=sim.rois
+    )
+    return PlantUnderTest(plant, sim.powers)
+
+
+def _ambient() -> PlantUnderTest:
+    sim = _simulated().plant
+    assert isinstance(sim, SimulatedPlant)
+    timeline = Timeline([100.0] * sim.n_zones, 21.0, [AmbientChange(0.0, 15.0, 600.0)])
+    return PlantUnderTest(AmbientPlant(sim, timeline), sim.powers)
+
+
 #: every Plant implementation: (test id, factory). Append yours here.
 PLANTS: list[tuple[str, Callable[[], PlantUnderTest]]] = [
     ("simulated", _simulated),
     ("model-plant", _model_plant),
+    ("heater-fault", _heater_fault),
+    ("camera-fault", _camera_fault),
+    ("ambient", _ambient),
 ]
 
 

@@ -210,7 +210,10 @@ def timeline_section(run: RunData, metrics: dict[str, Any], out_dir: Any) -> lis
             "| avg / max error once settled [\u00b0C] | reachable |",
             "|---|---|---|---|---|---|---|",
         ]
-        reach = metrics.get("reachability") or []
+        reach = metrics.get("reachability")
+        if not isinstance(reach, list):  # "not checked: why"
+            lines += [f"Reachability {reach}", ""] if reach else []
+            reach = []
         for p in phases:
             rr = next((x for x in reach if abs(x.get("start_s", -1) - p["start_s"]) < 1e-6), None)
             ok = "n/a" if rr is None else ("yes" if rr["plant"]["reachable"] else "no")
@@ -219,7 +222,7 @@ def timeline_section(run: RunData, metrics: dict[str, Any], out_dir: Any) -> lis
                 f"| {_f(p['settling_10c_s'], 0)} | {_f(p['avg_error_settled'])} / {_f(p['max_error_settled'])} | {ok} |"
             )
         lines.append("")
-        for rr in metrics.get("reachability") or []:
+        for rr in reach:
             lines.append(f"- reachability from {rr['start_s']:g} s (plant as run): {rr['plant']['summary']}")
         lines.append("")
     lines += [

@@ -64,6 +64,9 @@ class ControllerSettings:
     max_consecutive_fallbacks: int = 3
     disturbance: str = "equation"  # offset-free correction: equation | none
     disturbance_gain: float = 0.5  # filter gain of d in (0, 1]; 1 = newest residual only
+    # moves smaller than this (W) are not made: the heater keeps its command. Camera noise drives
+    # small moves in steady state; 0 = off
+    du_deadband_w: float = 0.0
     # heaters (numbered from 1) declared out of service: an upper bound of zero in the QP
     out_of_service: tuple[int, ...] = ()
     # samples without a valid frame bridged by the model's prediction; one more stops safely
@@ -100,6 +103,9 @@ class ControllerSettings:
         for name in ("reference_preview", "fault_detection"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"controller setting {name} = {getattr(self, name)!r} must be true or false")
+        db = self.du_deadband_w
+        if isinstance(db, bool) or not isinstance(db, (int, float)) or not (math.isfinite(db) and db >= 0):
+            raise ValueError(f"controller setting du_deadband_w = {db!r} must be a finite number >= 0")
         ft = self.fault_threshold
         if isinstance(ft, bool) or not isinstance(ft, (int, float)) or not 0.0 < ft < 1.0:
             raise ValueError(f"controller setting fault_threshold = {ft!r} must be in (0, 1)")

@@ -124,7 +124,10 @@ def check_compatible(plant: Plant, controller: Controller, scenario: Scenario) -
 
 
 def _snapshot(store: RunStore, run_id: int, plant: Plant, t: float, kelvin_per_count: float) -> None:
-    store.add_snapshot(run_id, t, "camera_c", counts_to_celsius(plant.read_frame(), kelvin_per_count))
+    try:
+        store.add_snapshot(run_id, t, "camera_c", counts_to_celsius(plant.read_frame(), kelvin_per_count))
+    except FrameUnavailable:
+        log.warning("run %d: no camera frame for the snapshot at t = %.1f s", run_id, t)
     if Capability.SHEET_TEMPERATURES in plant.capabilities:
         store.add_snapshot(run_id, t, "sheet_c", np.asarray(plant.sheet_temperatures(), dtype=np.float64))
 

@@ -100,6 +100,9 @@ class PlantWrapper(PlantBase):
     def read_frame(self) -> npt.NDArray[np.uint16]:
         return self.inner.read_frame()
 
+    def read_frame(self) -> npt.NDArray[np.uint16]:
+        return self.inner.read_frame()
+
     def zone_temperatures(self) -> npt.NDArray[np.float64]:
         return self.inner.zone_temperatures()
 
@@ -182,7 +185,9 @@ class CameraFaultPlant(PlantWrapper):
     """Camera faults on any plant. ``rois`` (int[Z, 4]: row0, row1, col0, col1) lets occluded and
     hot regions show in :meth:`read_frame` too; ``ambient_c`` (a value or a function of run time)
     is what an occluded region reads by default. ``log`` lists every faulty delivery as
-    (run time, mode): the ground truth a test checks the controller against."""
+    (run time, mode, channel): channel "zones" (:meth:`zone_temperatures`, what a controller
+    reads) or "frame" (:meth:`read_frame`, images); each channel draws its own faults. The log is
+    the ground truth a test checks the controller against."""
 
     def __init__(
         self,
@@ -205,12 +210,12 @@ class CameraFaultPlant(PlantWrapper):
         if self._rois is not None and self._rois.shape != (inner.n_zones, 4):
             raise ValueError(f"rois: shape {self._rois.shape}, expected ({inner.n_zones}, 4)")
         self._ambient = ambient_c
-        self.log: list[tuple[float, str]] = []
+        self.log: list[tuple[float, str, str]] = []
         self._reset_state()
 
     def _reset_state(self) -> None:
-        self._reads = 0
-        self._frozen_used = [0] * len(self.faults)
+        self._reads = {"zones": 0, "frame": 0}
+        self._frozen_used = {"zones": [0] * len(self.faults), "frame": [0] * len(self.faults)}
         self._last_zones: npt.NDArray[np.float64] | None = None
         self._last_frame: npt.NDArray[np.uint16] | None = None
         self.log = []
@@ -227,17 +232,18 @@ class CameraFaultPlant(PlantWrapper):
     def _ambient_at(self, t: float) -> float:
         return float(self._ambient(t) if callable(self._ambient) else self._ambient)
 
-    def _verdict(self, t: float) -> str | None:
+    def _verdict(self, t: float, channel: str) -> str | None:
         """'drop', 'freeze' or None for this read (each read draws once, so runs are repeatable)."""
-        k = self._reads
-        self._reads += 1
+        k = self._reads[channel]
+        self._reads[channel] += 1
+        salt = 0xD40F if channel == "zones" else 0xF4A3
         for i, f in enumerate(self.faults):
             if not f.active(t):
                 continue
-            if f.mode == "drop" and np.random.default_rng([self.seed_faults, 0xD40F, k]).random() < f.probability:
+            if f.mode == "drop" and np.random.default_rng([self.seed_faults, salt, k]).random() < f.probability:
                 return "drop"
-            if f.mode == "freeze" and self._frozen_used[i] < f.frames:
-                self._frozen_used[i] += 1
+            if f.mode == "freeze" and self._frozen_used[channel][i] < f.frames:
+                self._frozen_used[channel][i] += 1
                 return "freeze"
         return None
 
@@ -247,12 +253,12 @@ class CameraFaultPlant(PlantWrapper):
     def zone_temperatures(self) -> npt.NDArray[np.float64]:
         t = self.inner.time_s
         fresh = np.asarray(self.inner.zone_temperatures(), dtype=np.float64)  # the camera still runs
-        verdict = self._verdict(t)
+        verdict = self._verdict(t, "zones")
         if verdict == "freeze" and self._last_zones is not None:
-            self.log.append((t, "frozen"))
+            self.log.append((t, "frozen", "zones"))
             return self._last_zones.copy()
         if verdict == "drop":
-            self.log.append((t, "dropped"))
+            self.log.append((t, "dropped", "zones"))
             raise FrameUnavailable(f"camera frame dropped at t = {t:.1f} s")
         out = fresh.copy()
         for f in self._region_faults(t):
@@ -261,19 +267,19 @@ class CameraFaultPlant(PlantWrapper):
                 out[zones] = self._ambient_at(t) if f.level_c is None else f.level_c
             else:
                 out[zones] += f.offset_c
-            self.log.append((t, "occluded" if f.mode == "occlude" else "hot"))
+            self.log.append((t, "occluded" if f.mode == "occlude" else "hot", "zones"))
         self._last_zones = out.copy()
         return out
 
     def read_frame(self) -> npt.NDArray[np.uint16]:
         t = self.inner.time_s
         fresh = np.asarray(self.inner.read_frame())
-        verdict = self._verdict(t)
+        verdict = self._verdict(t, "frame")
         if verdict == "freeze" and self._last_frame is not None:
-            self.log.append((t, "frozen"))
+            self.log.append((t, "frozen", "frame"))
             return self._last_frame.copy()
         if verdict == "drop":
-            self.log.append((t, "dropped"))
+            self.log.append((t, "dropped", "frame"))
             raise FrameUnavailable(f"camera frame dropped at t = {t:.1f} s")
         out = fresh.copy()
         regions = self._region_faults(t)

@@ -326,6 +326,9 @@ class NarxMpcController:
             next_guess = u
             status = f"{status}; all off after {self._n_fallbacks} consecutive fallbacks"
         u = np.clip(u, 0.0, s.p_max_w)
+        if s.du_deadband_w > 0 and not fallback:
+            small = np.abs(u - u_prev) < s.du_deadband_w
+            u = np.where(small, u_prev, u)
         if self._oos:
             u[sorted(self._oos)] = 0.0  # the QP bound already says so; a fallback input might not
         # Shift the histories: this sample's T(t) and u(t) become the newest past values.
