@@ -47,7 +47,9 @@ def _model_plant() -> PlantUnderTest:
 def _heater_fault() -> PlantUnderTest:
     # degraded, not dead, so that every zone still heats at full power
     inner = _simulated().plant
-    plant = HeaterFaultPlant(inner, [HeaterFault(0.0, 0, "degraded", fraction=0.5), HeaterFault(0.0, 1, "stuck", level_w=0.0)])
+    plant = HeaterFaultPlant(
+        inner, [HeaterFault(0.0, 0, "degraded", fraction=0.5), HeaterFault(0.0, 1, "stuck", level_w=0.0)]
+    )
     return PlantUnderTest(plant, plant.commanded)
 
 

@@ -201,7 +201,9 @@ def test_camera_lost_stops_safely_with_heaters_off(tmp_path) -> None:  # type: i
 
 
 def test_declared_out_of_service_heater_stays_at_zero(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    res, run, ctrl = _run(ModelPlant(fit_linear_model()), ControllerSettings(out_of_service=(2,)), _loop_scenario(), tmp_path)
+    res, run, ctrl = _run(
+        ModelPlant(fit_linear_model()), ControllerSettings(out_of_service=(2,)), _loop_scenario(), tmp_path
+    )
     assert res.status == "completed"
     assert np.all(run.powers_w[:, 1] == 0.0) and np.any(run.powers_w[:, 0] > 0)
     assert ctrl.out_of_service == frozenset({1})
@@ -220,7 +222,13 @@ def test_no_false_flags_on_an_exact_model_and_a_dead_heater_is_found(tmp_path) -
 
 def test_reference_ramp_is_planned_over_the_horizon(tmp_path) -> None:  # type: ignore[no-untyped-def]
     events = [
-        {"t_s": 300.0, "kind": "reference", "reference_c": (REF + 10).tolist(), "zones": [1, 2, 3], "ramp_c_per_s": 0.05}
+        {
+            "t_s": 300.0,
+            "kind": "reference",
+            "reference_c": (REF + 10).tolist(),
+            "zones": [1, 2, 3],
+            "ramp_c_per_s": 0.05,
+        }
     ]
     sc = _loop_scenario(900.0, events)
     model = fit_linear_model()
@@ -228,7 +236,8 @@ def test_reference_ramp_is_planned_over_the_horizon(tmp_path) -> None:  # type: 
     lag = {}
     for preview in (True, False):
         ctrl = NarxMpcController(model, ControllerSettings(reference_preview=preview))
-        ctrl.reference_plan = lambda k: tl.reference_trajectory(k * 6.0, ctrl.settings.np, 6.0)
+        n = ctrl.settings.np
+        ctrl.reference_plan = lambda k, n=n: tl.reference_trajectory(k * 6.0, n, 6.0)
         with RunStore(tmp_path / f"r{preview}.sqlite") as store:
             res = run_closed_loop(ModelPlant(model), ctrl, sc, store)
             run = store.load_run(res.run_id)
@@ -258,15 +267,25 @@ def test_paper_map_reachable_and_far_gap_plant_unreachable_both_ways() -> None:
 def test_phase_metrics_from_a_hand_built_run(tmp_path) -> None:  # type: ignore[no-untyped-def]
     sc = _scenario([{"t_s": 60.0, "kind": "reference", "reference_c": 120.0, "zones": [1]}], duration_s=120.0)
     with RunStore(tmp_path / "h.sqlite") as store:
-        rid = store.create_run(scenario=sc.to_dict(), plant_config={}, controller={}, signals={}, n_zones=3, n_heaters=1,
-                               sample_time_s=6.0, plant_kind="hand")
+        rid = store.create_run(
+            scenario=sc.to_dict(),
+            plant_config={},
+            controller={},
+            signals={},
+            n_zones=3,
+            n_heaters=1,
+            sample_time_s=6.0,
+            plant_kind="hand",
+        )
         for k in range(21):
             t = 6.0 * k
             r = sc.reference_at(t)
             y = r.copy()
             if t >= 60.0:  # after the step: 2 C short, then 1.5 C over at 84 s, then exact from 96 s
                 y[0] = 118.0 if t < 84.0 else 121.5 if t < 96.0 else 120.0
-            store.append_sample(rid, Sample(k=k, time_s=t, temperatures_c=y, reference_c=r, powers_w=np.array([100.0 + k])))
+            store.append_sample(
+                rid, Sample(k=k, time_s=t, temperatures_c=y, reference_c=r, powers_w=np.array([100.0 + k]))
+            )
         run = store.load_run(rid)
     phases = phase_metrics(run)
     assert [p["start_s"] for p in phases] == [0.0, 60.0]

@@ -22,5 +22,7 @@ pub use error::MpcError;
 pub use model::StateSpace;
 pub use nalgebra;
 pub use qp::CondensedQp;
-pub use settings::{reference_at, ConstraintSteps, Fallback, MpcSettings, MpcSettingsBuilder, PerChannel, QpMethod, SolverSettings};
+pub use settings::{
+    reference_at, ConstraintSteps, Fallback, MpcSettings, MpcSettingsBuilder, PerChannel, QpMethod, SolverSettings,
+};
 pub use status::MpcStatus;

@@ -173,8 +173,14 @@ def timeline_figure(run: RunData, path: Any) -> Any:
         bx.annotate(f"heater {heater} flagged", (tf, bx.get_ylim()[1]), fontsize=7, rotation=90, va="top")
     valid = _valid(run)
     if np.any(~valid):
-        ax.plot(t[~valid], np.full(np.count_nonzero(~valid), np.nanmin(run.temperatures_c)), "x", color="tab:purple",
-                ms=4, label="frame refused")
+        ax.plot(
+            t[~valid],
+            np.full(np.count_nonzero(~valid), np.nanmin(run.temperatures_c)),
+            "x",
+            color="tab:purple",
+            ms=4,
+            label="frame refused",
+        )
         ax.legend(loc="lower right", fontsize=8)
     ax.set_ylabel("zone T (solid), reference (dashed) [\u00b0C]")
     bx.set_ylabel("heater power [W]")
@@ -206,7 +212,8 @@ def timeline_section(run: RunData, metrics: dict[str, Any], out_dir: Any) -> lis
         lines += [
             "Per phase (from each reference change; overshoot against the new map, settling within \u00b11 \u00b0C):",
             "",
-            "| phase | from [s] | max overshoot [\u00b0C] | settling \u00b11 \u00b0C [s] | settling \u00b110 \u00b0C [s] "
+            "| phase | from [s] | max overshoot [\u00b0C] | settling \u00b11 \u00b0C [s] "
+            "| settling \u00b110 \u00b0C [s] "
             "| avg / max error once settled [\u00b0C] | reachable |",
             "|---|---|---|---|---|---|---|",
         ]
@@ -235,7 +242,8 @@ def timeline_section(run: RunData, metrics: dict[str, Any], out_dir: Any) -> lis
         f"| energy [kWh] | {_f(metrics.get('energy_kwh'), 3)} |",
         f"| input smoothness: mean abs du per heater per step after 1000 s [W] "
         f"| {_f(metrics.get('mean_abs_du_after_1000s_w'))} |",
-        f"| frames refused / samples bridged | {metrics.get('frames_refused', 0)} / {metrics.get('samples_bridged', 'n/a')} |",
+        f"| frames refused / samples bridged | {metrics.get('frames_refused', 0)} "
+        f"/ {metrics.get('samples_bridged', 'n/a')} |",
         f"| heaters flagged (first time, s) | {metrics.get('heater_flags') or 'none'} |",
         "",
     ]

@@ -66,7 +66,9 @@ class Reachability:
         for z, gap in self.zone_gaps:
             way = "too cold" if gap < 0 else "too hot (neighbours overheat it)"
             parts.append(f"zone {z} {way} by {abs(gap):.2f} C")
-        bounds = ", ".join(f"heater {h} at {'its upper bound' if b == 'upper' else 'zero'}" for h, b in self.heaters_at_bound)
+        bounds = ", ".join(
+            f"heater {h} at {'its upper bound' if b == 'upper' else 'zero'}" for h, b in self.heaters_at_bound
+        )
         return "unreachable: " + "; ".join(parts) + (f" ({bounds})" if bounds else "")
 
     def to_dict(self) -> dict[str, Any]:
@@ -92,7 +94,9 @@ class _Forward:
         self.settle_s = settle_s
         self.evaluations = 0
 
-    def __call__(self, p: FloatArray, start: tuple[FloatArray, FloatArray] | None = None, settle_s: float | None = None) -> FloatArray:
+    def __call__(
+        self, p: FloatArray, start: tuple[FloatArray, FloatArray] | None = None, settle_s: float | None = None
+    ) -> FloatArray:
         self.plant.reset()
         if start is not None:
             self.plant.set_state(*start)

@@ -186,14 +186,21 @@ def parse_event(
     mode = data["mode"]
     if mode not in CAMERA_MODES:
         raise ValueError(f"{where}: mode = {mode!r}; allowed: {list(CAMERA_MODES)}")
-    wants = {"drop": {"probability"}, "freeze": {"frames"}, "occlude": {"zones", "level_c"}, "hot": {"zones", "offset_c"}}
+    wants = {
+        "drop": {"probability"},
+        "freeze": {"frames"},
+        "occlude": {"zones", "level_c"},
+        "hot": {"zones", "offset_c"},
+    }
     for key in ("probability", "frames", "zones", "level_c", "offset_c"):
         if key in data and key not in wants[mode]:
             raise ValueError(f"{where}: {key} does not apply to mode {mode!r}")
     if mode == "drop":
         if "probability" not in data:
             raise ValueError(f"{where}: mode 'drop' needs probability")
-        return CameraFault(t, mode, probability=_num(where, "probability", data["probability"], 0.0, 1.0), until_s=until)
+        return CameraFault(
+            t, mode, probability=_num(where, "probability", data["probability"], 0.0, 1.0), until_s=until
+        )
     if mode == "freeze":
         frames = data.get("frames", 1)
         if isinstance(frames, bool) or not isinstance(frames, int) or not 1 <= frames <= 1000:
@@ -203,8 +210,8 @@ def parse_event(
         raise ValueError(f"{where}: mode {mode!r} needs zones")
     zones = _indices(where, "zones", data["zones"], n_zones)
     if mode == "occlude":
-        level = _num(where, "level_c", data["level_c"], -40.0, 600.0) if "level_c" in data else None
-        return CameraFault(t, mode, zones=zones, level_c=level, until_s=until)
+        level_c = _num(where, "level_c", data["level_c"], -40.0, 600.0) if "level_c" in data else None
+        return CameraFault(t, mode, zones=zones, level_c=level_c, until_s=until)
     if "offset_c" not in data:
         raise ValueError(f"{where}: mode 'hot' needs offset_c")
     offset = _num(where, "offset_c", data["offset_c"], 0.0, 500.0, lo_open=True)

@@ -21,7 +21,8 @@ model, spread unevenly over the heaters) and would be read as faults.
 Model error that every heater shares (the start-up transient, a changed ambient) fits every
 heater alike, so a heater is flagged when both its loss and its loss relative to the median
 heater exceed ``threshold`` for ``confirm`` consecutive windows, and only while its share is worth
-testing (rms of s_j over the window, in the zone it heats most, at least ``min_share_c``). A flag is latched for the run, as
+testing (rms of s_j over the window, in the zone it heats most, at least ``min_share_c``).
+A flag is latched for the run, as
 a protection relay's. Only samples whose whole horizon was measured (no bridged frame) count.
 This isolates one or a few faulty heaters among many; a loss common to all heaters (a supply
 voltage drop) is by construction indistinguishable from model error here.

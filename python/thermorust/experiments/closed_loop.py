@@ -47,7 +47,9 @@ log = logging.getLogger(__name__)
 STOPPED_BY_OPERATOR = "stopped by operator"
 STOPPED_SAFELY = "stopped safely"
 RUNNER_SIGNALS: dict[str, SignalSpec] = {
-    "frame_valid": SignalSpec("scalar", "1", "1 when this sample's frame was used, 0 when refused", column="frame_valid"),
+    "frame_valid": SignalSpec(
+        "scalar", "1", "1 when this sample's frame was used, 0 when refused", column="frame_valid"
+    ),
     **SHEET_SIGNALS,
 }
 
@@ -228,14 +230,14 @@ def run_closed_loop(
                 store.append_sample(
                     run_id,
                     Sample(
-                    k=k,
-                    time_s=float(t),
-                    temperatures_c=guard_last(y, controller_y),
-                    reference_c=reference,
-                    powers_w=off,
-                    status=f"stopped: {err}",
-                    signals={"frame_valid": 0.0},
-                ),
+                        k=k,
+                        time_s=float(t),
+                        temperatures_c=guard_last(y, controller_y),
+                        reference_c=reference,
+                        powers_w=off,
+                        status=f"stopped: {err}",
+                        signals={"frame_valid": 0.0},
+                    ),
                 )
                 n_samples += 1
                 break

@@ -200,9 +200,7 @@ def write_run_outputs(store: RunStore, run_id: int, out_dir: Path, validation: d
     metrics.update(timeline_metrics(run))
     try:
         scenario = Scenario.from_dict(run.info.get("scenario") or {})
-        base = PlantConfig.from_dict(
-            {k: v for k, v in (run.info.get("plant_config") or {}).items() if k != "faults"}
-        )
+        base = PlantConfig.from_dict({k: v for k, v in (run.info.get("plant_config") or {}).items() if k != "faults"})
         metrics["reachability"] = scenario_reachability(scenario.with_overrides(plant={}), base)
     except ValueError as err:  # a run stored by an older version, or an unknown plant
         metrics["reachability"] = f"not checked: {err}"

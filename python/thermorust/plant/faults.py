@@ -100,9 +100,6 @@ class PlantWrapper(PlantBase):
     def read_frame(self) -> npt.NDArray[np.uint16]:
         return self.inner.read_frame()
 
-    def read_frame(self) -> npt.NDArray[np.uint16]:
-        return self.inner.read_frame()
-
     def zone_temperatures(self) -> npt.NDArray[np.float64]:
         return self.inner.zone_temperatures()
 
@@ -133,7 +130,9 @@ class HeaterFaultPlant(PlantWrapper):
             if not isinstance(f, HeaterFault):
                 raise ValueError(f"faults: {f!r} is not a HeaterFault")
             if not 0 <= f.heater < inner.n_heaters:
-                raise ValueError(f"heater fault: heater {f.heater + 1} does not exist (the plant has {inner.n_heaters})")
+                raise ValueError(
+                    f"heater fault: heater {f.heater + 1} does not exist (the plant has {inner.n_heaters})"
+                )
             if f.mode == "stuck" and f.level_w > inner.p_max_w:
                 raise ValueError(f"heater fault: level_w = {f.level_w:g} exceeds p_max_w = {inner.p_max_w:g}")
         self.faults = tuple(faults)

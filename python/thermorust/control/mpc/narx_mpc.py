@@ -364,7 +364,9 @@ class NarxMpcController:
                 self._oos |= lost
                 self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
         for j in new:
-            log.warning("heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j])
+            log.warning(
+                "heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j]
+            )
 
     def _xi_model(self, c_op: FloatArray, f_aff: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """xi+ = A xi + B u + e from T(t+1) = C X_{t+1} + f_aff, X_{t+1} = [xi outputs, u, xi inputs]."""
