@@ -70,6 +70,24 @@ def _ambient() -> PlantUnderTest:
     return PlantUnderTest(AmbientPlant(sim, timeline), sim.powers)
 
 
+def _virtual_rig() -> PlantUnderTest:
+    # RigPlant (heater link, lab clock, frame checks, interlocks) on the virtual rig at 600x
+    pytest.importorskip("serial")
+    from thermorust.rig.config import RigConfig
+    from thermorust.rig.virtual_rig import open_virtual_rig
+
+    plant = open_virtual_rig(RigConfig.virtual_rig(600.0, interlocks={"overrun_limit_fraction": None}))
+
+    def commanded() -> npt.NDArray[np.float64]:
+        # what the plant says it holds must be what the device's outputs follow
+        held = plant.commanded_w()
+        levels = np.asarray(plant.virtual.device_levels())
+        assert np.array_equal(levels, plant.config.calibration.levels_for(held.tolist())), (levels, held)
+        return held
+
+    return PlantUnderTest(plant, commanded)
+
+
 #: every Plant implementation: (test id, factory). Append yours here.
 PLANTS: list[tuple[str, Callable[[], PlantUnderTest]]] = [
     ("simulated", _simulated),
@@ -77,6 +95,7 @@ PLANTS: list[tuple[str, Callable[[], PlantUnderTest]]] = [
     ("heater-fault", _heater_fault),
     ("camera-fault", _camera_fault),
     ("ambient", _ambient),
+    ("rig-virtual", _virtual_rig),
 ]
 
 

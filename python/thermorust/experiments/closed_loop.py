@@ -9,7 +9,11 @@ and the lab rig with any controller. Timing per sample k (t_k = k * Ts):
 3. ``plant.apply(u_k)``, log the sample (one committed transaction), let Ts pass.
 
 The run records n_steps + 1 samples (t = 0 .. duration). Whatever happens (a finished run, an
-exception, Ctrl-C) the heaters end off: ``plant.close()`` runs in ``finally``.
+exception, Ctrl-C) the heaters end off: ``plant.close()`` runs in ``finally``. A plant that ends
+the run itself (the rig's interlocks, its lab clock) raises
+:class:`~thermorust.plant.protocol.PlantStopped`; the run then ends with that status and the
+runner returns normally (the heaters are off, nothing is left to propagate). Ctrl-C ends it
+``interrupted``, SIGTERM (SystemExit 143 from the CLI) ``terminated``.
 
 Scenario timelines (schema 2): the reference logged and passed at sample k is the timeline's map
 at t_k. A frame that is missing (:class:`~thermorust.plant.protocol.FrameUnavailable`), frozen or
@@ -39,8 +43,8 @@ from thermorust.config.scenario import Scenario
 from thermorust.control.estimation import FrameGuard, SafeStop
 from thermorust.control.protocol import Controller, check_signals
 from thermorust.plant.camera import counts_to_celsius
-from thermorust.plant.protocol import Capability, FrameUnavailable, Plant
-from thermorust.store.run_store import RunStore, Sample
+from thermorust.plant.protocol import Capability, FrameUnavailable, Plant, PlantStopped
+from thermorust.store.run_store import RUN_STATUSES, RunStore, Sample
 from thermorust.store.signals import SignalSpec
 
 log = logging.getLogger(__name__)
@@ -274,9 +278,16 @@ def run_closed_loop(
                 _snapshot(store, run_id, plant, ts_snap, kpc)
             _advance_to(plant, t0, t_end)
         status = STOPPED_BY_OPERATOR if stopped else STOPPED_SAFELY if safe_stop else "completed"
+    except PlantStopped as err:
+        # heaters already off; the run ends with the plant's status (plant.close() still runs)
+        status = err.status if err.status in RUN_STATUSES else "failed"
+        log.error("run %d stopped by the plant: %s", run_id, err)
     except BaseException as err:
         primary = err
-        status = "interrupted" if isinstance(err, (KeyboardInterrupt, SystemExit)) else "failed"
+        if isinstance(err, SystemExit) and err.code == 128 + 15:  # SIGTERM through the CLI
+            status = "terminated"
+        else:
+            status = "interrupted" if isinstance(err, (KeyboardInterrupt, SystemExit)) else "failed"
         raise
     finally:
         # Each clean-up step runs even if an earlier one fails; a secondary failure is logged and

@@ -149,10 +149,13 @@ def run_scenario(
     config: PlantConfig | None = None,
     overrides: dict[str, Any] | None = None,
     progress: bool = False,
+    plant: Plant | None = None,
 ) -> RunResult:
-    """One closed loop of ``scenario`` on the simulator with the NARX-MPC controller."""
-    with user_input(f"scenario {scenario.name!r} [plant] and events"):
-        plant = scenario_plant(scenario, config)
+    """One closed loop of ``scenario`` with the NARX-MPC controller, on ``plant`` (e.g. the rig;
+    it is closed at the end) or, by default, on the simulator built from the scenario and ``config``."""
+    if plant is None:
+        with user_input(f"scenario {scenario.name!r} [plant] and events"):
+            plant = scenario_plant(scenario, config)
     with plant:  # closed even if the controller cannot be built
         controller = narx_mpc_for(scenario, plant, model, model_path, overrides)
         return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)
