@@ -101,7 +101,12 @@ def energy_kwh(run: RunData) -> float:
 
 
 def sheet_metrics(run: RunData, after_s: float = 1000.0) -> dict[str, Any]:
-    out: dict[str, Any] = {}
+    # the same keys for every run (None without a sheet field, e.g. the rig): metrics compare key by key
+    out: dict[str, Any] = {
+        "sheet_max_overshoot": None,
+        "sheet_zone_range_after_1000s": None,
+        "sheet_zone_spread_after_1000s": None,
+    }
     ex = run.signals.get("sheet_max_excess_c")
     if ex is None or not np.any(np.isfinite(ex)):
         return out
