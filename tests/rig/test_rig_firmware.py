@@ -27,7 +27,8 @@ class Raw:
     """A bare serial connection for frames the driver would never send."""
 
     def __init__(self, port: str) -> None:
-        self.ser = serial.Serial(port, P.BAUD, timeout=2.0)
+        # generous: under load the simulator may run far behind real time; no test asserts on it
+        self.ser = serial.Serial(port, P.BAUD, timeout=10.0)
         self.split = P.FrameSplitter()
         self.pending: list[bytes] = []
 

@@ -99,6 +99,9 @@ def avr_size(elf: Path) -> dict[str, int]:
     }
 
 
+BOOT_S = 0.05  # simulated seconds: well past the sketch's setup() (UART, watchdog, pins)
+
+
 @dataclass
 class Events:
     pins: list[tuple[int, int]] = field(default_factory=list)  # (cycle, mask) at every change
@@ -145,6 +148,10 @@ class SimulatedFirmware:
             raise RuntimeError(f"simavr harness ended before opening its pty: {err.strip()}")
         self._reader = threading.Thread(target=self._read, name="simavr-events", daemon=True)
         self._reader.start()
+        # Bytes that reach the UART before the sketch's setup() enables its receiver are lost, as
+        # on a real board (where the host retries its version query). Raw test connections do not
+        # retry, so the simulator is handed over only once setup has had time to run.
+        self.wait_sim_seconds(BOOT_S, timeout_s=60.0)
         return self
 
     def _read(self) -> None:
