@@ -20,7 +20,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::condense::Prediction;
-use crate::settings::MpcSettings;
+use crate::settings::{reference_at, MpcSettings};
 
 /// Everything that fixes the sparsity pattern.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -264,16 +264,17 @@ impl QpLayout {
             }
         }
         for (q, &(k, i)) in self.rows_up.iter().enumerate() {
-            b[self.off_up() + q] = s.output_upper_limit(r, i) - pred.y0[(k - 1) * ny + i];
+            b[self.off_up() + q] = s.output_upper_limit(reference_at(r, ny, k, i), i) - pred.y0[(k - 1) * ny + i];
         }
         for (q, &(k, i)) in self.rows_lo.iter().enumerate() {
-            b[self.off_lo() + q] = -s.output_lower_limit(r, i) + pred.y0[(k - 1) * ny + i];
+            b[self.off_lo() + q] = -s.output_lower_limit(reference_at(r, ny, k, i), i) + pred.y0[(k - 1) * ny + i];
         }
         if let Some(tol) = &s.terminal_tolerance {
             for i in 0..ny {
                 let y0 = pred.y0[(self.np - 1) * ny + i];
-                b[self.off_tu() + i] = r[i] + tol.get(i) - y0;
-                b[self.off_tl() + i] = -(r[i] - tol.get(i)) + y0;
+                let r_np = reference_at(r, ny, self.np, i); // the reference at step Np
+                b[self.off_tu() + i] = r_np + tol.get(i) - y0;
+                b[self.off_tl() + i] = -(r_np - tol.get(i)) + y0;
             }
         }
         let nci = self.circuits.len();
@@ -335,10 +336,10 @@ impl Objective {
         }
         let mut constant = 0.0;
         for k in 0..lay.np {
-            for (i, &ri) in r.iter().enumerate().take(ny) {
+            for i in 0..ny {
                 let row = k * ny + i;
                 let w = s.alpha.get(i);
-                let e = pred.y0[row] - ri;
+                let e = pred.y0[row] - reference_at(r, ny, k + 1, i);
                 self.resid[row] = w * e;
                 constant += w * e * e;
             }

@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from thermorust.analysis.metrics import write_metrics
+from thermorust.analysis.phases import timeline_metrics
+from thermorust.analysis.reachability import check_reachability
 from thermorust.analysis.report import run_metrics, write_report
 from thermorust.config.controller import ControllerSettings, plant_circuits
 from thermorust.config.plant import PlantConfig
@@ -31,8 +33,9 @@ from thermorust.identification.dataset import Dataset, generate_dataset
 from thermorust.identification.excitation import random_levels, staircase_for_length
 from thermorust.identification.narx import FitOptions, NarxModel, fit_narx
 from thermorust.identification.validation import validate, write_validation
+from thermorust.plant.faults import scenario_plant
 from thermorust.plant.protocol import Plant
-from thermorust.plant.simulated import SimulatedPlant, simulated_plant
+from thermorust.plant.simulated import SimulatedPlant
 from thermorust.store.run_store import RunStore
 
 EXCITATIONS = ("random-levels", "staircase", "both")
@@ -130,9 +133,13 @@ def narx_mpc_for(
         raise UserInputError(
             f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater limit {plant.p_max_w:g} W"
         )
-    controller = NarxMpcController(model, settings, model_path=str(model_path))
+    with user_input("controller settings and model"):
+        controller = NarxMpcController(model, settings, model_path=str(model_path))
     with user_input("model and scenario"):
         check_compatible(plant, controller, scenario)
+    if scenario.events:  # the QP plans against the timeline's maps over its horizon
+        timeline, ts, n = scenario.timeline, scenario.sample_time_s, settings.np
+        controller.reference_plan = lambda k: timeline.reference_trajectory(k * ts, n, ts)
     return controller
 
 
@@ -150,17 +157,59 @@ def run_scenario(
     """One closed loop of ``scenario`` with the NARX-MPC controller, on ``plant`` (e.g. the rig;
     it is closed at the end) or, by default, on the simulator built from the scenario and ``config``."""
     if plant is None:
-        with user_input(f"scenario {scenario.name!r} [plant]"):
-            plant = simulated_plant(scenario, config)
+        with user_input(f"scenario {scenario.name!r} [plant] and events"):
+            plant = scenario_plant(scenario, config)
     with plant:  # closed even if the controller cannot be built
         controller = narx_mpc_for(scenario, plant, model, model_path, overrides)
         return run_closed_loop(plant, controller, scenario, store, progress=progress, model_path=model_path)
+
+
+def scenario_reachability(scenario: Scenario, config: PlantConfig | None = None) -> list[dict[str, Any]]:
+    """Reachability of each phase's map (analysis/reachability.py) on the scenario's plant as it
+    runs (its heater faults at the phase start bound those heaters) and, where they differ, on the
+    nominal heaters: ``[{"start_s", "plant": {...}, "nominal": {...}?}]``."""
+    with user_input(f"scenario {scenario.name!r} [plant]"):
+        cfg = plant_config_of(scenario, config)
+    tl = scenario.timeline
+    out = []
+    for t0 in tl.phase_starts():
+        r = _phase_map(scenario, t0)
+        upper = [cfg.heaters.p_max_w] * cfg.n_heaters
+        for f in tl.heater_faults:
+            if f.active(t0):
+                upper[f.heater] = cfg.heaters.p_max_w if f.mode == "stuck" else f.fraction * cfg.heaters.p_max_w
+        entry: dict[str, Any] = {"start_s": t0, "plant": check_reachability(cfg, r, upper).to_dict()}
+        if any(u != cfg.heaters.p_max_w for u in upper):
+            entry["nominal"] = check_reachability(cfg, r).to_dict()
+        out.append(entry)
+    return out
+
+
+def _phase_map(scenario: Scenario, t0: float) -> Any:
+    """The map a phase settles to: the reference just before the next change (after any ramp)."""
+    starts = scenario.timeline.phase_starts()
+    later = [t for t in starts if t > t0 + 1e-9]
+    t_end = later[0] - 1e-6 if later else scenario.duration_s
+    return scenario.reference_at(t_end)
+
+
+def plant_config_of(scenario: Scenario, config: PlantConfig | None = None) -> PlantConfig:
+    from thermorust.config.scenario import plant_config
+
+    return plant_config(scenario, config)
 
 
 def write_run_outputs(store: RunStore, run_id: int, out_dir: Path, validation: dict[str, Any] | None = None) -> Path:
     """metrics.json (recomputed from the store) and report.md + figures; returns the report path."""
     run = store.load_run(run_id)
     metrics = run_metrics(run)
+    metrics.update(timeline_metrics(run))
+    try:
+        scenario = Scenario.from_dict(run.info.get("scenario") or {})
+        base = PlantConfig.from_dict({k: v for k, v in (run.info.get("plant_config") or {}).items() if k != "faults"})
+        metrics["reachability"] = scenario_reachability(scenario.with_overrides(plant={}), base)
+    except ValueError as err:  # a run stored by an older version, or an unknown plant
+        metrics["reachability"] = f"not checked: {err}"
     metrics.update(
         {
             "run_id": run_id,
@@ -171,7 +220,7 @@ def write_run_outputs(store: RunStore, run_id: int, out_dir: Path, validation: d
         }
     )
     write_metrics(metrics, out_dir / "metrics.json")
-    return write_report(store, run_id, out_dir, validation=validation)
+    return write_report(store, run_id, out_dir, validation=validation, scenario_metrics=metrics)
 
 
 def load_scenario_for_run(name_or_path: str, duration_s: float | None = None) -> Scenario:
