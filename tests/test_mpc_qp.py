@@ -171,6 +171,11 @@ def test_terminal_constraint_binds_and_matches_daqp(method: str) -> None:
     assert q2.n_du == 4 and q2.n_slack_upper == 2 and q2.n_slack_terminal == 2
     np.testing.assert_array_equal(np.diag(q2.H)[4:], [2e3, 2e3, 6.0, 6.0])
     np.testing.assert_array_equal(q2.g[4:], [1e3, 1e3, 7.0, 7.0])
+    # against a reference trajectory the terminal constraint holds at the map of step Np
+    traj = np.tile(r, (20, 1))
+    traj[-1] += 10.0
+    res_t = mpc.step(m, x0, u0, traj.ravel())
+    assert res_t.terminal_slack < 1e-6 and np.all(np.abs(res_t.y_pred[-1] - traj[-1]) <= 5.0 + 1e-6)
     # out of reach (inputs capped at 60 W): solved on the slack, which the result reports
     capped = LinearMpc(MpcSettings(**base, u_max=60.0, terminal_tolerance=5.0))
     res = capped.step(m, x0, u0, r)
