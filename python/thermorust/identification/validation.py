@@ -80,15 +80,16 @@ def validate(
     test_fraction: float = 0.25,
     max_lag: int = 25,
 ) -> dict[str, Any]:
-    """Score ``model`` on the last ``test_fraction`` of ``dataset``; see the module docstring.
+    """Score ``model`` on the last ``test_fraction`` of ``dataset`` (1: all of it, for an experiment
+    the model was not fitted on); see the module docstring.
 
     Returns a JSON-ready dict plus ``series`` (numpy arrays for the figures, not written to JSON).
     """
     hz = sorted({int(h) for h in horizons})
     if not hz or hz[0] < 1:
         raise ValueError(f"horizons = {list(horizons)}; need integers >= 1")
-    if not 0.0 < test_fraction < 1.0:
-        raise ValueError(f"test_fraction = {test_fraction}; must be in (0, 1)")
+    if not 0.0 < test_fraction <= 1.0:
+        raise ValueError(f"test_fraction = {test_fraction}; must be in (0, 1] (1: the whole experiment)")
     y_all = np.asarray(dataset.outputs_c, dtype=np.float64)
     u_all = np.asarray(dataset.inputs_w, dtype=np.float64)
     if y_all.shape[1] != model.n_zones or u_all.shape[1] != model.n_heaters:

@@ -37,6 +37,7 @@ import numpy.typing as npt
 from thermorust.config.controller import ControllerSettings
 from thermorust.control.mpc.linear import LinearMpc, MpcSettings
 from thermorust.control.protocol import ControlStep, SignalSpec
+from thermorust.identification.domain import domain_of
 from thermorust.plant.protocol import Capability
 
 log = logging.getLogger(__name__)
@@ -62,6 +63,12 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
     ),
     "solve_time_s": SignalSpec("scalar", "s", "wall time of the QP solve", column="solve_time_s"),
     "max_slack": SignalSpec("scalar", "C", "largest slack of the soft output bound", column="max_slack"),
+    "domain_distance": SignalSpec(
+        "scalar",
+        "1",
+        "how far the linearization regressor lies outside the model's validity domain (whitened units; 0 inside)",
+        column="domain_distance",
+    ),
 }
 
 
@@ -83,6 +90,7 @@ class NarxMpcController:
         self.na = int(model.output_lags)
         self.nb = int(model.input_lags)
         self._core = model.to_rust()
+        self._domain = domain_of(model)  # None for a model file without a validity domain
         self._mpc = make_mpc(self.settings)
         z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
         self._nxi = z * na + h * (nb - 1)
@@ -189,6 +197,7 @@ class NarxMpcController:
         u_prev = self._u_hist[0].copy()
         d_saved = self._d_hat.copy()
         pred = None
+        distance = None
         try:
             x_t = self._regressor(self._y_hist, self._u_hist)  # X_t: predicts T(t)
             # X_op = [T(t), ..., T(t-na+1), u_guess(t), u(t-1), ..., u(t-nb+1)]: the regressor the
@@ -200,6 +209,8 @@ class NarxMpcController:
             x_op[oy : oy + h] = self._u_guess
             x_op[oy + h :] = x_t[oy : x_t.shape[0] - h]
             xi = np.concatenate((x_op[:oy], x_op[oy + h :]))
+            if self._domain is not None:
+                distance = float(self._domain.distance(x_op))
             # Linearization at X_op: C = dF/dX, f = F(X_op) - C X_op (the affine term of paper eq. 6)
             c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
@@ -263,6 +274,8 @@ class NarxMpcController:
         }
         if pred is not None:
             signals["predicted_c"] = pred
+        if distance is not None:
+            signals["domain_distance"] = distance
         return ControlStep(
             u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start, signals=signals
         )

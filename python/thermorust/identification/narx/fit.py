@@ -15,6 +15,8 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from thermorust.identification.coverage import fingerprint
+from thermorust.identification.domain import build_domain
 from thermorust.identification.narx.model import TARGETS, NarxModel, build_regressors
 from thermorust.identification.narx.wavenet import (
     OutputFunction,
@@ -183,5 +185,9 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
         "basis_seconds": t_basis,
         "options": asdict(opts),
         "zones": zone_info,
+        # recognises the training experiments later (validate scores only their held-out tails)
+        "training_fingerprints": [fingerprint(e.outputs_c, e.inputs_w) for e in exps],
     }
-    return NarxModel(z, h, na, nb, ts, opts.target, y_off, y_sc, u_off, u_sc, outputs, info)
+    x_phys = np.concatenate([build_regressors(y, u, na, nb)[0] for y, u in trains])
+    dom = build_domain(x_phys, y_all, u_all)
+    return NarxModel(z, h, na, nb, ts, opts.target, y_off, y_sc, u_off, u_sc, outputs, info, dom)

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from thermorust.identification import domain
 from thermorust.identification.narx.wavenet import OutputFunction, UnitSet
 
 if TYPE_CHECKING:  # the model calls this module; at run time nothing here imports it back
@@ -56,6 +57,7 @@ def model_to_dict(model: NarxModel) -> dict[str, Any]:
             for f in model.outputs
         ],
         "fit_info": model.fit_info,
+        **({} if model.validity_domain is None else {domain.SECTION: model.validity_domain.to_dict()}),
     }
 
 
@@ -145,6 +147,18 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
         w_units = _load_units(_get(o, "wavelets", w), q, w + "wavelets.")
         functions.append(OutputFunction(float(off), r, p, l_coef, qm, s_units, w_units))
     info = d.get("fit_info", {})
+    dom = None
+    if domain.SECTION in d:  # optional section (files written before it existed have none)
+        try:
+            dom = domain.ValidityDomain.from_dict(d[domain.SECTION])
+        except domain.DomainError as exc:
+            raise ModelFileError(f"model file {source}: {exc}") from None
+        if dom.n_regressors != n or dom.zone_range_c.shape[0] != nz or dom.heater_range_w.shape[0] != nh:
+            raise ModelFileError(
+                f"model file {source}: {domain.SECTION} is for {dom.n_regressors} regressors / "
+                f"{dom.zone_range_c.shape[0]} zones / {dom.heater_range_w.shape[0]} heaters; "
+                f"the model has {n} / {nz} / {nh}"
+            )
     return dict(
         n_zones=nz,
         n_heaters=nh,
@@ -158,6 +172,7 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
         u_scale=u_sc,
         outputs=functions,
         fit_info=info if isinstance(info, dict) else {},
+        validity_domain=dom,
     )
 
 

@@ -53,6 +53,8 @@ class NarxModel:
     u_scale: FloatArray
     outputs: list[OutputFunction]
     fit_info: dict[str, Any] = field(default_factory=dict)
+    # where the training data lay (thermorust.identification.domain.ValidityDomain); None for old files
+    validity_domain: Any = None
     _groups: list[tuple[OutputFunction, list[int]]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
