@@ -10,6 +10,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from thermorust.analysis.graphics import save_run_figures
 from thermorust.analysis.metrics import METRIC_KEYS, PAPER_NARX_MPC, TARGETS, compute_metrics
 from thermorust.store.run_store import RunData, RunStore
@@ -134,6 +136,37 @@ def _validation_section(validation: dict[str, Any]) -> list[str]:
     return out
 
 
+def _domain_section(run: Any) -> list[str]:
+    """Steps where the model ran outside its validity domain (the controller's domain_distance)."""
+    dist = run.signals.get("domain_distance")
+    if dist is None:
+        return []
+    d = np.asarray(dist, dtype=np.float64)
+    known = np.isfinite(d)
+    outside = known & (d > 0)
+    out = ["## Model validity", ""]
+    if not outside.any():
+        return out + [f"Every one of {int(known.sum())} steps linearized inside the model's validity domain.", ""]
+    ks = [int(k) for k in np.asarray(run.k)[outside]]
+    spans: list[list[int]] = []
+    for k in ks:  # contiguous runs of flagged samples, for a short list
+        if spans and k == spans[-1][1] + 1:
+            spans[-1][1] = k
+        else:
+            spans.append([k, k])
+    ts = float(run.info["sample_time_s"])
+    listed = ", ".join(f"{a * ts:g}-{b * ts:g} s" if b > a else f"{a * ts:g} s" for a, b in spans[:20])
+    n_known = max(int(known.sum()), 1)
+    return out + [
+        f"**The model extrapolated** at {len(ks)} of {n_known} steps ({100 * len(ks) / n_known:.1f} %): "
+        f"its linearization regressor lay outside the region the identification data covered, by up to "
+        f"{float(d[outside].max()):.2f} (whitened units; `domain_distance` signal). Flagged times: {listed}"
+        + (" ..." if len(spans) > 20 else "")
+        + ". Predictions there are the model's guess; identify on data that covers this operating range.",
+        "",
+    ]
+
+
 def write_report(
     store: RunStore,
     run_id: int,
@@ -185,6 +218,7 @@ def write_report(
         lines += ["## Figures", ""]
         for name, path in figures.items():
             lines += [f"![{name}]({path.name})", ""]
+    lines += _domain_section(run)
     fallbacks = [int(k) for k, f in zip(run.k, run.fallback, strict=False) if f]
     if fallbacks:
         lines += ["## Fallback steps", "", f"Samples where the fallback input was applied: {fallbacks[:50]}", ""]

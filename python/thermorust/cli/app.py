@@ -29,11 +29,12 @@ from thermorust.cli.commands import (
     cmd_rig_roi,
     cmd_run,
     cmd_simulate,
+    cmd_upkeep,
     cmd_validate,
     cmd_watch,
 )
 from thermorust.errors import UserInputError
-from thermorust.experiments.pipeline import DEMO_SAMPLES, EXCITATIONS, FULL_SAMPLES
+from thermorust.experiments.pipeline import DEFAULT_EXCITATION, DEMO_SAMPLES, EXCITATIONS, FULL_SAMPLES
 
 DEFAULT_STORE = "thermorust-runs.sqlite"
 
@@ -98,8 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument(
         "--excitation",
         choices=EXCITATIONS,
-        default="random-levels",
-        help="identification input: random-levels (default), the paper's staircase, or both",
+        default=DEFAULT_EXCITATION,
+        help="identification input: coverage (default: the paper's staircase then random levels), "
+        "random-levels, the staircase alone, or both as two experiments",
     )
     sp.add_argument("--out", required=True, help="directory for dataset.npz and model.json")
     rig_flag(sp, "run the experiment on the rig: logged sample by sample to OUT, resumed if run again")
@@ -133,11 +135,35 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.set_defaults(func=cmd_fit)
 
-    sp = sub.add_parser("validate", help="N-step-ahead fits and residual tests of a model on a dataset")
+    sp = sub.add_parser("validate", help="N-step-ahead fits and residual tests of a model on one or several datasets")
     sp.add_argument("--model", required=True)
-    sp.add_argument("--dataset", required=True)
-    sp.add_argument("--out", required=True, help="directory for validation.json and figures")
+    sp.add_argument(
+        "--dataset",
+        required=True,
+        nargs="+",
+        help="dataset files: a training experiment is scored on its held-out tail, any other whole",
+    )
+    sp.add_argument(
+        "--out",
+        required=True,
+        help="directory for validation.json and figures (the first dataset; the others in OUT/<dataset name>/)",
+    )
     sp.set_defaults(func=cmd_validate)
+
+    sp = sub.add_parser(
+        "upkeep", help="re-validate a model on stored closed-loop runs: one-step residual drift, optional re-fit"
+    )
+    sp.add_argument("--model", required=True)
+    sp.add_argument("--store", default=DEFAULT_STORE, help=f"run store (default ./{DEFAULT_STORE})")
+    sp.add_argument("--runs", nargs="+", help="run ids in order (default: every run in the store)")
+    sp.add_argument("--out", required=True, help="directory for upkeep.json (and model.json with --refit)")
+    sp.add_argument(
+        "--refit",
+        nargs="*",
+        metavar="DATASET",
+        help="also fit a new model on the runs plus these identification datasets, validated on the runs",
+    )
+    sp.set_defaults(func=cmd_upkeep)
 
     sp = sub.add_parser("run", help="closed-loop NARX-MPC run of a scenario on the simulator")
     sp.add_argument("scenario", help="shipped scenario name (paper-sim, paper-lab-refs) or a TOML file")
@@ -186,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"identification samples (default {DEMO_SAMPLES} = 20 h simulated; the paper used 20000)",
     )
     sp.add_argument("--scenario", default="paper-sim")
-    sp.add_argument("--excitation", choices=EXCITATIONS, default="random-levels")
+    sp.add_argument("--excitation", choices=EXCITATIONS, default=DEFAULT_EXCITATION)
     sp.add_argument("--duration", type=_positive_float("--duration"), help="override the closed-loop length (s)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")

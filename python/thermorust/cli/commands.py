@@ -16,7 +16,6 @@ from thermorust.errors import UserInputError, user_input
 from thermorust.experiments import pipeline
 from thermorust.identification.dataset import Dataset
 from thermorust.identification.narx import FitOptions, NarxModel, WaveletOptions, fit_narx
-from thermorust.identification.validation import validate, write_validation
 from thermorust.plant.simulated import SimulatedPlant
 from thermorust.store.run_store import RunStore
 
@@ -148,13 +147,39 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     model = _load_model(args.model)
-    dataset = _load_dataset(args.dataset)
+    paths = list(args.dataset)
+    datasets = [_load_dataset(path) for path in paths]
     with user_input("--model/--dataset"):
-        result = validate(model, dataset)
+        written = pipeline.validate_on(model, datasets, [Path(p).stem for p in paths], Path(args.out))
+    _say(written.table_text)
+    _say(f"wrote validation results into {', '.join(str(d) for d in written.dirs)}")
+    return 0
+
+
+def cmd_upkeep(args: argparse.Namespace) -> int:
+    from thermorust.identification import upkeep
+
+    model = _load_model(args.model)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_validation(result, out)
-    _say(f"wrote validation results into {out}")
+    with _open_store(args.store, must_exist=True) as store:
+        with user_input(f"--runs {args.runs}"):
+            run_ids = [store.resolve(r) for r in args.runs] if args.runs else store.run_ids()
+            result = upkeep.residual_drift(model, store, run_ids)
+        _say(upkeep.format_drift(result))
+        doc: dict[str, object] = {"model": args.model, "store": str(store.path), "residuals": result}
+        if args.refit is not None:
+            runs = [upkeep.run_dataset(store, r) for r in run_ids if r not in result["skipped_runs"]]
+            extra = [_load_dataset(p) for p in args.refit]
+            with user_input("--refit"):
+                new = upkeep.refit(extra + runs)
+                new.save(out / "model.json")
+                after = upkeep.residual_drift(new, store, run_ids)
+            doc["refit"] = {"model": str(out / "model.json"), "datasets": list(args.refit), "residuals": after}
+            _say("re-fitted model on the same runs:\n" + upkeep.format_drift(after))
+            _say(f"wrote {out / 'model.json'}")
+    (out / "upkeep.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    _say(f"wrote {out / 'upkeep.json'}")
     return 0
 
 
@@ -164,6 +189,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     config = _plant_config(args.config) if args.config else None
     overrides = parse_overrides(args.set)
     out = Path(args.out) if args.out else None
+    for warning in pipeline.reference_warnings(model, scenario):  # before the run, so it can be stopped
+        print(f"thermorust: warning: {warning}", file=sys.stderr)
     plant = _rig_cli().open_for_scenario(args.rig, scenario, config) if getattr(args, "rig", None) else None
     with _open_store(args.store) as store:
         result = pipeline.run_scenario(

@@ -27,15 +27,22 @@ from thermorust.config.scenario import Scenario, load_scenario
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.errors import UserInputError, user_input
 from thermorust.experiments.closed_loop import RunResult, check_compatible, run_closed_loop
+from thermorust.identification.coverage import experiments_table, format_table, validate_experiments
 from thermorust.identification.dataset import Dataset, generate_dataset
-from thermorust.identification.excitation import random_levels, staircase_for_length
+from thermorust.identification.domain import domain_of
+from thermorust.identification.excitation import coverage_levels, random_levels, staircase_for_length
 from thermorust.identification.narx import FitOptions, NarxModel, fit_narx
-from thermorust.identification.validation import validate, write_validation
+from thermorust.identification.validation import write_validation
 from thermorust.plant.protocol import Plant
 from thermorust.plant.simulated import SimulatedPlant, simulated_plant
 from thermorust.store.run_store import RunStore
 
-EXCITATIONS = ("random-levels", "staircase", "both")
+EXCITATIONS = ("coverage", "random-levels", "staircase", "both")
+DEFAULT_EXCITATION = "coverage"  # chosen by measurement: benchmarks/RESULTS.md, "Identification coverage"
+# the demo's second validation experiment: another kind and seed, shorter than the paper's to keep the
+# demo quick, and hotter than random levels alone get (its top band is the staircase's)
+DEMO_CHECK_SAMPLES = 4000
+DEMO_CHECK_SEED_OFFSET = 5
 FULL_SAMPLES = 20000  # the paper's identification experiment (6 s x 20000 = 33 h)
 DEMO_SAMPLES = 12000  # enough for the random-level experiment; keeps the demo well under 3 minutes
 
@@ -63,13 +70,14 @@ def identify(
     out_dir: Path,
     *,
     linear: bool = False,
-    excitation: str = "random-levels",
+    excitation: str = DEFAULT_EXCITATION,
     say: Say = _quiet,
 ) -> Identified:
     """Excitation experiment(s) on the simulator, then the NARX fit.
 
-    ``excitation``: ``random-levels`` (default), ``staircase`` (the paper's), or ``both`` (two
-    experiments of n_samples / 2 each, fitted together without joining them). Writes
+    ``excitation``: ``coverage`` (default: the staircase then random levels in one experiment),
+    ``random-levels``, ``staircase`` (the paper's), or ``both`` (two experiments of n_samples / 2
+    each, fitted together without joining them). Writes
     ``dataset.npz`` (the last experiment; ``dataset_1.npz`` the first of two) and ``model.json``.
     """
     if excitation not in EXCITATIONS:
@@ -88,8 +96,10 @@ def identify(
             ]
         elif excitation == "staircase":
             plans = [staircase_for_length(h, n_samples, seed, p_max_w=p_max)]
-        else:
+        elif excitation == "random-levels":
             plans = [random_levels(h, n_samples, seed, p_max_w=p_max)]
+        else:
+            plans = [coverage_levels(h, n_samples, seed, p_max_w=p_max)]
         for exc in plans:
             plant.reset()
             datasets.append(generate_dataset(plant, exc))
@@ -108,6 +118,64 @@ def identify(
     model_path = out_dir / "model.json"
     model.save(model_path)
     return Identified(datasets[-1], model, ds_path, model_path)
+
+
+@dataclass
+class Validated:
+    """What :func:`validate_on` wrote: one directory per dataset, and the side-by-side table."""
+
+    results: list[dict[str, Any]]
+    table: dict[str, Any]
+    table_text: str
+    dirs: list[Path]
+
+
+def validate_on(model: NarxModel, datasets: list[Dataset], names: list[str], out_dir: Path) -> Validated:
+    """Validate on every dataset (:func:`validate_experiments`): the first into ``out_dir``, the
+    others into ``out_dir/<name>``; every validation.json carries the side-by-side table."""
+    results = validate_experiments(model, datasets, names)
+    table = experiments_table(model, results)
+    dirs: list[Path] = []
+    seen: set[str] = set()
+    for i, (res, name) in enumerate(zip(results, names, strict=True)):
+        sub = name if name not in seen else f"{name}_{i + 1}"
+        seen.add(sub)
+        d = out_dir if i == 0 else out_dir / sub
+        res["experiments"] = table
+        write_validation(res, d)
+        dirs.append(d)
+    return Validated(results, table, format_table(table), dirs)
+
+
+def check_experiment(config: PlantConfig, seed: int, n_samples: int = DEMO_CHECK_SAMPLES) -> Dataset:
+    """A validation experiment of another kind than the default: the paper's staircase."""
+    with SimulatedPlant(config, seed=seed) as plant:
+        return generate_dataset(plant, staircase_for_length(plant.n_heaters, n_samples, seed, p_max_w=plant.p_max_w))
+
+
+def reference_warnings(model: NarxModel, scenario: Scenario) -> list[str]:
+    """Warnings, before a run, for reference maps outside the model's identified temperature range."""
+    dom = domain_of(model)
+    if dom is None:
+        return [
+            "the model file has no validity domain (written before thermorust recorded one): "
+            "its identified range is unknown"
+        ]
+    out = []
+    for label, refs in _reference_maps(scenario):
+        for kind, rows in (("above", dom.zones_above(refs)), ("below", dom.zones_below(refs))):
+            if rows:
+                zones = ", ".join(f"zone {j + 1} ({r:.1f} C vs {lim:.1f} C)" for j, r, lim in rows)
+                out.append(
+                    f"{label}: reference {kind} the identified temperature range in {zones}; "
+                    "the model extrapolates there"
+                )
+    return out
+
+
+def _reference_maps(scenario: Scenario) -> list[tuple[str, Any]]:
+    """Every reference map the scenario asks for (label, map); today one map per scenario."""
+    return [(f"scenario {scenario.name!r}", scenario.reference)]
 
 
 def narx_mpc_for(
@@ -194,7 +262,7 @@ def demo(
     *,
     samples: int = DEMO_SAMPLES,
     scenario: str = "paper-sim",
-    excitation: str = "random-levels",
+    excitation: str = DEFAULT_EXCITATION,
     duration_s: float | None = None,
     seed: int = 0,
     overrides: dict[str, Any] | None = None,
@@ -221,9 +289,17 @@ def demo(
     try:
         ident = identify(config, samples, seed, out_dir, excitation=excitation, say=say)
         done("identify")
-        validation = validate(ident.model, ident.dataset)
-        write_validation(validation, out_dir)
+        # the tail of the model's own experiment, and a second experiment of another kind and seed
+        check_seed = seed + DEMO_CHECK_SEED_OFFSET
+        check = check_experiment(config, check_seed, min(DEMO_CHECK_SAMPLES, samples))
+        check.save(out_dir / "check_dataset.npz")
+        validated = validate_on(
+            ident.model, [ident.dataset, check], ["dataset", f"staircase_seed{check_seed}"], out_dir
+        )
+        say(validated.table_text)
         done("validate")
+        for warning in reference_warnings(ident.model, chosen):
+            say(f"  warning: {warning}")
         validation_doc = json.loads((out_dir / "validation.json").read_text(encoding="utf-8"))
         with RunStore(out_dir / "runs.sqlite") as store:
             result = run_scenario(

@@ -196,3 +196,40 @@ def staircase_for_length(
         lo_max_w=p_max_w - band,
         p_max_w=p_max_w,
     )
+
+
+def coverage_levels(
+    n_heaters: int,
+    n_samples: int,
+    seed: int,
+    *,
+    staircase_fraction: float = 0.5,
+    sample_time_s: float = 6.0,
+    p_max_w: float = 500.0,
+) -> Excitation:
+    """The default identification input: the paper's staircase, then random levels, in one experiment.
+
+    The staircase's sustained top bands drive the sheet to the hottest temperatures the heaters
+    reach (random levels alone, whose 15 independent heaters rarely sit high together for long,
+    stop some 35 C short); the random levels that follow give the large, fast moves of closed-loop
+    operation, a hot sheet under cold heaters, and the held-out tail. The share was chosen by the
+    measurements in benchmarks/RESULTS.md, "Identification coverage". On the rig, ``p_max_w`` is
+    the configured safe maximum, which bounds the covered range.
+    """
+    _check("n_samples", n_samples, isinstance(n_samples, int) and n_samples >= 2, "an integer >= 2")
+    _check("staircase_fraction", staircase_fraction, 0.0 < staircase_fraction < 1.0, "within (0, 1)")
+    n_stair = max(int(round(staircase_fraction * n_samples)), 1)
+    stair = staircase_for_length(n_heaters, n_stair, seed, sample_time_s, p_max_w)
+    levels = random_levels(n_heaters, n_samples - n_stair, seed, sample_time_s=sample_time_s, p_max_w=p_max_w)
+    params = {
+        "n_heaters": n_heaters,
+        "n_samples": n_samples,
+        "seed": seed,
+        "sample_time_s": sample_time_s,
+        "p_max_w": p_max_w,
+        "staircase_fraction": staircase_fraction,
+        "staircase": stair.params,
+        "random_levels": levels.params,
+    }
+    powers = np.concatenate([stair.powers_w, levels.powers_w])
+    return Excitation(powers, float(sample_time_s), int(seed), params, kind="coverage")

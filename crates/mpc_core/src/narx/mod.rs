@@ -57,6 +57,9 @@ struct ModelJson {
     target: String,
     scaling: ScalingJson,
     outputs: Vec<OutputJson>,
+    /// The model's validity domain: evaluated by the Python controller, skipped here on purpose.
+    #[serde(default, rename = "validity_domain")]
+    _validity_domain: Option<serde::de::IgnoredAny>,
 }
 
 /// One zone's output function, pre-digested for speed.

@@ -178,3 +178,19 @@ fn bad_files_are_rejected_with_clear_errors() {
     assert!(m.evaluate(&[1.0; 5]).unwrap_err().to_string().contains("expected 6"));
     assert!(m.evaluate(&[f64::NAN; 6]).unwrap_err().to_string().contains("not finite"));
 }
+
+#[test]
+fn the_validity_domain_section_is_skipped_and_changes_nothing() {
+    let plain = model_json("level");
+    let with_domain = plain.replacen(
+        "\"outputs\":",
+        r#""validity_domain":{"version":1,"centre":[0,0],"projection":[[1.0]],"facets":[[1.0,-1.0]],
+        "zone_range_c":[[21.0,250.0]],"heater_range_w":[[0.0,500.0]]},"outputs":"#,
+        1,
+    );
+    assert!(with_domain.contains("validity_domain"));
+    let a = WaveletNarx::from_json(&plain).unwrap();
+    let b = WaveletNarx::from_json(&with_domain).unwrap();
+    assert_eq!(a.evaluate(&X).unwrap(), b.evaluate(&X).unwrap());
+    assert_eq!(a.jacobian(&X).unwrap(), b.jacobian(&X).unwrap());
+}
