@@ -175,7 +175,7 @@ def reference_warnings(model: NarxModel, scenario: Scenario) -> list[str]:
 
 def _reference_maps(scenario: Scenario) -> list[tuple[str, Any]]:
     """Every reference map the scenario asks for (label, map); today one map per scenario."""
-    return [(f"scenario {scenario.name!r}", scenario.reference)]
+    return [(f"scenario {scenario.name!r}", scenario.reference())]
 
 
 def narx_mpc_for(
