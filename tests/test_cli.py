@@ -188,7 +188,11 @@ def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path, capsys:
         )
         == 0
     )
-    assert json.loads((tmp_path / "val" / "validation.json").read_text()) == v  # same model, same data
+    again = json.loads((tmp_path / "val" / "validation.json").read_text())
+    # same model, same data; the demo's table also lists its second validation experiment
+    assert {k: x for k, x in again.items() if k != "experiments"} == {k: x for k, x in v.items() if k != "experiments"}
+    assert again["experiments"]["experiments"][0] == v["experiments"]["experiments"][0]
+    assert len(v["experiments"]["experiments"]) == 2 and not v["experiments"]["experiments"][1]["training_data"]
     run_out = tmp_path / "run"
     db = tmp_path / "runs.sqlite"
     assert (

@@ -161,6 +161,25 @@ def test_free_run_30_percent_above_the_training_range_stays_bounded_without_clip
     assert np.max(np.abs(np.linalg.eigvals(a))) < 1.0
 
 
+def test_an_unstable_linear_part_is_contracted_and_the_free_run_stays_bounded() -> None:
+    # 1200 samples: too short; its least-squares linear part has a pole at about 1.04 (measured),
+    # and before the contraction its N = 100 free run left the data by thousands of degrees
+    m = fit_narx(_experiment("coverage", 0, 1200))
+    st = m.fit_info["stability"]
+    assert st["linear_radius_before"] > 1.0 and st["contraction"] < 1.0
+    # independent companion matrix of the linear part (lag blocks of theta = P L, scaled units)
+    th = np.stack([f.p @ f.l_coef for f in m.outputs])
+    a = np.zeros((30, 30))
+    a[:15] = th[:, :30]
+    a[15:, :15] = np.eye(15)
+    assert np.max(np.abs(np.linalg.eigvals(a))) == pytest.approx(0.995, abs=1e-6)
+    t_hi = float(m.validity_domain.zone_range_c[:, 1].max())
+    rng = np.random.default_rng(3)
+    u = np.repeat(rng.uniform(0.0, 500.0, size=(100, 15)), 50, axis=0)  # 5000 samples, any levels
+    y = m.simulate(np.full((2, 15), 1.3 * t_hi), u)
+    assert np.all(np.isfinite(y)) and np.abs(y).max() < 3.0 * t_hi
+
+
 # ----------------------------------------------------------- validation across experiments
 def test_validate_scores_training_tail_and_other_experiments_whole(tmp_path: Path) -> None:
     m = _model()

@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from thermorust.errors import UserInputError
 from thermorust.identification.dataset import Dataset
-from thermorust.identification.excitation import Excitation, random_levels, staircase_for_length
+from thermorust.identification.excitation import Excitation, coverage_levels, random_levels, staircase_for_length
 from thermorust.identification.narx import FitOptions, NarxModel, fit_narx
 from thermorust.plant.camera import counts_to_celsius
 from thermorust.plant.protocol import Plant, PlantStopped
@@ -44,7 +44,9 @@ def plan_excitation(kind: str, n_heaters: int, n_samples: int, seed: int, p_max_
         return random_levels(n_heaters, n_samples, seed, p_max_w=p_max_w)
     if kind == "staircase":
         return staircase_for_length(n_heaters, n_samples, seed, p_max_w=p_max_w)
-    raise UserInputError(f"excitation = {kind!r} on a rig: allowed random-levels, staircase")
+    if kind == "coverage":  # p_max_w is the rig's configured safe maximum: it bounds the covered range
+        return coverage_levels(n_heaters, n_samples, seed, p_max_w=p_max_w)
+    raise UserInputError(f"excitation = {kind!r} on a rig: allowed coverage, random-levels, staircase")
 
 
 def derate(hottest_c: float, limit_c: float, margin_c: float) -> float:

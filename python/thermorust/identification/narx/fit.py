@@ -27,6 +27,7 @@ from thermorust.identification.narx.wavenet import (
     forward_ols,
     units_from_selection,
 )
+from thermorust.identification.stability import linearization_radii, stabilize_linear_part
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -190,4 +191,8 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
     }
     x_phys = np.concatenate([build_regressors(y, u, na, nb)[0] for y, u in trains])
     dom = build_domain(x_phys, y_all, u_all)
-    return NarxModel(z, h, na, nb, ts, opts.target, y_off, y_sc, u_off, u_sc, outputs, info, dom)
+    model = NarxModel(z, h, na, nb, ts, opts.target, y_off, y_sc, u_off, u_sc, outputs, info, dom)
+    info["stability"] = stabilize_linear_part(model)  # bounded free run everywhere (identification/stability.py)
+    spread = x_phys[np.linspace(0, x_phys.shape[0] - 1, min(60, x_phys.shape[0])).astype(int)]
+    info["stability"]["linearization_radius_max"] = float(linearization_radii(model, spread).max())
+    return model
