@@ -6,7 +6,7 @@ overrides) and record the paper's metrics. Prints one row per model plus the ran
 ``--json FILE`` writes every row. The controller tuning figures in ``benchmarks/RESULTS.md`` come
 from this script:
 
-    python benchmarks/loop_seeds.py                         # random-levels, staircase; seeds 0-4
+    python benchmarks/loop_seeds.py                         # coverage, random-levels, staircase; seeds 0-4
     python benchmarks/loop_seeds.py --kinds staircase --seeds 0 1 --samples 20000
     python benchmarks/loop_seeds.py --set nc=3 --json /tmp/nc3.json
 """
@@ -45,7 +45,7 @@ def _fmt(v: Any) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--kinds", nargs="+", choices=EXCITATIONS, default=["random-levels", "staircase"])
+    ap.add_argument("--kinds", nargs="+", choices=EXCITATIONS, default=["coverage", "random-levels", "staircase"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     ap.add_argument(
         "--samples", type=int, default=DEMO_SAMPLES, help=f"identification samples (default {DEMO_SAMPLES})"

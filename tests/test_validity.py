@@ -220,3 +220,38 @@ def test_upkeep_residuals_of_stored_runs_and_their_drift(tmp_path: Path) -> None
     np.testing.assert_allclose(out["runs"][0]["rmse_c"], by_hand, rtol=1e-12)
     slope = np.polyfit(np.arange(3.0), [r["rmse_c"][0] for r in out["runs"]], 1)[0]
     assert out["drift"]["rmse_slope_c_per_run"][0] == pytest.approx(slope, abs=1e-12)
+
+
+# ------------------------------------------------------------------------------ CLI
+def test_cli_validate_several_datasets_run_warning_and_upkeep(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from thermorust.cli import main
+
+    own, other = _experiment("coverage", 0, N_ID), _experiment("staircase", 5, 1200)
+    own.save(tmp_path / "own.npz")
+    other.save(tmp_path / "stair5.npz")
+    _model().save(tmp_path / "m.json")
+    _model("random-levels", p_max_w=200.0).save(tmp_path / "cool.json")
+    args = ["validate", "--model", str(tmp_path / "m.json"), "--dataset", str(tmp_path / "own.npz")]
+    assert main([*args, str(tmp_path / "stair5.npz"), "--out", str(tmp_path / "val")]) == 0
+    printed = capsys.readouterr().out
+    assert "training data: zones" in printed and "stair5" in printed and "whole" in printed
+    assert (tmp_path / "val" / "validation.json").is_file()
+    assert json.loads((tmp_path / "val" / "stair5" / "validation.json").read_text())["test_start_index"] == 0
+
+    db = str(tmp_path / "runs.sqlite")
+    run = ["run", "paper-sim", "--duration", "30", "--store", db, "--model"]
+    assert main([*run, str(tmp_path / "cool.json")]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "above the identified temperature range" in err and "zone 1 (165.5 C" in err
+    for _ in range(2):
+        assert main([*run, str(tmp_path / "m.json")]) == 0
+    assert "above the identified" not in capsys.readouterr().err
+
+    up = ["upkeep", "--model", str(tmp_path / "m.json"), "--store", db, "--out", str(tmp_path / "up")]
+    assert main([*up, "--refit", str(tmp_path / "own.npz")]) == 0
+    doc = json.loads((tmp_path / "up" / "upkeep.json").read_text())
+    assert [r["run_id"] for r in doc["residuals"]["runs"]] == [1, 2, 3]
+    assert doc["residuals"]["drift"] is not None and doc["refit"]["residuals"]["runs"]
+    assert NarxModel.load(tmp_path / "up" / "model.json").validity_domain is not None

@@ -4,10 +4,11 @@ The CLI, the benchmarks and the tests call these functions; the CLI only parses 
 prints. Inputs a user gave (configurations, scenarios, overrides) that cannot be used raise
 :class:`~thermorust.errors.UserInputError` naming the input.
 
-Identification experiment: by default ``random-levels`` (independent random power levels per
-heater, held 30-300 s, 30 % of them at 0 or 500 W); ``staircase`` is the paper's PRBS staircase
-(section V-A) squeezed into the sample count; ``both`` fits the two together. How the kinds
-compare in closed loop is measured in ``benchmarks/RESULTS.md`` (controller tuning study).
+Identification experiment: by default ``coverage`` (the paper's PRBS staircase, then random
+levels, in one experiment); ``random-levels`` (independent random power levels per heater, held
+30-300 s, 30 % of them at 0 or 500 W) and ``staircase`` (section V-A, squeezed into the sample
+count) alone; ``both`` fits the two as separate experiments. How the kinds compare is measured in
+``benchmarks/RESULTS.md`` ("Identification coverage and validity domain").
 """
 
 from __future__ import annotations
