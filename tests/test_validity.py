@@ -162,11 +162,11 @@ def test_free_run_30_percent_above_the_training_range_stays_bounded_without_clip
 
 
 def test_an_unstable_linear_part_is_contracted_and_the_free_run_stays_bounded() -> None:
-    # 1200 samples: too short; its least-squares linear part has a pole at about 1.04 (measured),
-    # and before the contraction its N = 100 free run left the data by thousands of degrees
+    # 1200 samples: too short; its least-squares linear part has poles up to about 1.04 (measured),
+    # and unstabilized its N = 100 free run left the data by thousands of degrees
     m = fit_narx(_experiment("coverage", 0, 1200))
     st = m.fit_info["stability"]
-    assert st["linear_radius_before"] > 1.0 and st["contraction"] < 1.0
+    assert st["linear_radius_before"] > 1.0 and (st["poles_moved"] > 0 or st["contraction"] < 1.0)
     # independent companion matrix of the linear part (lag blocks of theta = P L, scaled units)
     th = np.stack([f.p @ f.l_coef for f in m.outputs])
     a = np.zeros((30, 30))

@@ -192,7 +192,8 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
     x_phys = np.concatenate([build_regressors(y, u, na, nb)[0] for y, u in trains])
     dom = build_domain(x_phys, y_all, u_all)
     model = NarxModel(z, h, na, nb, ts, opts.target, y_off, y_sc, u_off, u_sc, outputs, info, dom)
-    info["stability"] = stabilize_linear_part(model)  # bounded free run everywhere (identification/stability.py)
+    # bounded free run everywhere (identification/stability.py)
+    info["stability"] = stabilize_linear_part(model, xs=xs, targets=targ)
     spread = x_phys[np.linspace(0, x_phys.shape[0] - 1, min(60, x_phys.shape[0])).astype(int)]
     info["stability"]["linearization_radius_max"] = float(linearization_radii(model, spread).max())
     return model
