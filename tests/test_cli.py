@@ -275,7 +275,9 @@ def test_closed_loop_on_the_simulator_heats_to_the_map_and_settles(tmp_path: Pat
     from thermorust.experiments.pipeline import identify, run_scenario
 
     config = PlantConfig.default()
-    ident = identify(config, 3000, 0, tmp_path)
+    # random levels, as measured above; the default coverage input at 3000 samples (half of it a
+    # squeezed staircase) left one zone 2.15 C off at 600 s (benchmarks/RESULTS.md, issue 18)
+    ident = identify(config, 3000, 0, tmp_path, excitation="random-levels")
     model, model_path = ident.model, ident.model_path
     scenario = load_scenario("paper-sim").with_overrides(duration_s=600.0)
     db = tmp_path / "runs.sqlite"

@@ -211,7 +211,7 @@ def test_identify_on_the_virtual_rig_survives_sigkill_and_resumes(tmp_path: Path
     assert [s["first_k"] for s in sessions] == [0, len(kept)]
     assert [len(s[1]) for s in segments] == [len(kept), n - len(kept)]
     assert [r[0] for r in rows] == list(range(n))
-    plan = plan_excitation("random-levels", 15, n, 0, 500.0)
+    plan = plan_excitation(pipeline.DEFAULT_EXCITATION, 15, n, 0, 500.0)  # the CLI default input
     for k, inputs, factor in rows:  # the planned excitation, continued from the first missing sample
         assert np.allclose(json.loads(inputs), plan.powers_w[k] * factor), k
     model = NarxModel.load(out / "model.json")
