@@ -28,7 +28,7 @@ impl Roi {
 }
 
 #[inline]
-fn mix64(mut z: u64) -> u64 {
+pub(crate) fn mix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
@@ -119,7 +119,7 @@ pub struct Camera {
     /// ix of the sheet column a frame column sees, or BACKGROUND.
     col_ix: Vec<u32>,
     pub rois: Vec<Roi>,
-    background_k: f64,
+    pub(crate) background_k: f64,
     /// netd / kelvin_per_count times the unit-variance table: noise in counts, 48.16 fixed point.
     noise_counts: Vec<i32>,
 }
