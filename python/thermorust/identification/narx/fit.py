@@ -15,6 +15,8 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from thermorust.identification.coverage import fingerprint
+from thermorust.identification.domain import build_domain
 from thermorust.identification.narx.model import TARGETS, NarxModel, build_regressors, filter_states
 from thermorust.identification.narx.wavenet import (
     OutputFunction,
@@ -25,6 +27,7 @@ from thermorust.identification.narx.wavenet import (
     forward_ols,
     units_from_selection,
 )
+from thermorust.identification.stability import linearization_radii, stabilize_linear_part
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -205,12 +208,35 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
         "basis_seconds": t_basis,
         "options": asdict(opts),
         "zones": zone_info,
+        # recognises the training experiments later (validate scores only their held-out tails)
+        "training_fingerprints": [fingerprint(e.outputs_c, e.inputs_w) for e in exps],
     }
     if tau_search is not None:
         info["heater_filter_search"] = tau_search
-    return NarxModel(
-        z, h, na, nb, ts, opts.target, y_off, y_sc, u_off, u_sc, outputs, info, input_filter_tau_s=tuple(taus)
+    # the domain lives in the physical regressor, filter states included (the controller's X_op)
+    x_phys = np.concatenate([build_regressors(y, u, na, nb, w)[0] for y, u, w in trains])
+    dom = build_domain(x_phys, y_all, u_all)
+    model = NarxModel(
+        z,
+        h,
+        na,
+        nb,
+        ts,
+        opts.target,
+        y_off,
+        y_sc,
+        u_off,
+        u_sc,
+        outputs,
+        info,
+        input_filter_tau_s=tuple(taus),
+        validity_domain=dom,
     )
+    # bounded free run everywhere (identification/stability.py)
+    info["stability"] = stabilize_linear_part(model, xs=xs, targets=targ)
+    spread = x_phys[np.linspace(0, x_phys.shape[0] - 1, min(60, x_phys.shape[0])).astype(int)]
+    info["stability"]["linearization_radius_max"] = float(linearization_radii(model, spread).max())
+    return model
 
 
 @dataclass
