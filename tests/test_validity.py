@@ -74,7 +74,9 @@ def test_the_model_file_carries_the_domain_and_old_files_still_load(tmp_path: Pa
     back = NarxModel.load(tmp_path / "m.json")
     np.testing.assert_array_equal(back.validity_domain.facets, m.validity_domain.facets)
     doc = json.loads((tmp_path / "m.json").read_text())
-    assert doc["version"] == 1  # a separate section: no format change for either reader
+    # a separate section: the file's format version is the one a model without a domain gets
+    m_plain = NarxModel.from_dict({k: v for k, v in doc.items() if k != "validity_domain"})
+    assert doc["version"] == json.loads(m_plain.to_json())["version"]
     # a file written before domains existed: loads, no domain, the controller reports no distance
     old = {k: v for k, v in doc.items() if k != "validity_domain"}
     m_old = NarxModel.from_dict(old)
