@@ -1,6 +1,6 @@
 //! Bindings for the narx part of thermorust._core: numpy <-> nalgebra, errors -> ValueError.
 use mpc_core::narx::WaveletNarx;
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1};
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
 use crate::convert::{to_py1, to_py2, vec1};
@@ -62,6 +62,26 @@ impl PyWaveletNarx {
         let x = vec1(&regressor);
         let y = self.inner.evaluate(&x).map_err(mpc_error)?;
         Ok(to_py1(py, &y))
+    }
+
+    /// F at each row of a [N, n] regressor array: one call for many predictions (the heater
+    /// fault detector simulates every heater's counterfactual at once).
+    fn evaluate_rows<'py>(
+        &self,
+        py: Python<'py>,
+        regressors: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let x = regressors.as_array();
+        let (rows, z) = (x.shape()[0], self.inner.n_zones());
+        let mut out = mpc_core::nalgebra::DMatrix::zeros(rows, z);
+        let mut row = Vec::with_capacity(x.shape()[1]);
+        for i in 0..rows {
+            row.clear();
+            row.extend(x.row(i).iter().copied());
+            let y = self.inner.evaluate(&row).map_err(mpc_error)?;
+            out.row_mut(i).copy_from(&y.transpose());
+        }
+        Ok(to_py2(py, &out))
     }
 
     fn jacobian<'py>(

@@ -101,27 +101,35 @@ class HeaterFaultDetector:
         self.flagged = frozenset()
         self.tests = 0
 
-    def _predict(self, j: int | None) -> FloatArray:
-        """Open-loop prediction of y(t) over the horizon; heater j's last ``horizon`` commands
-        multiplied by 0 when j is given."""
-        na, nb, n = self.na, self.nb, self.horizon
+    def _evaluate_rows(self, x: FloatArray) -> FloatArray:
+        # one Rust call for all rows when the model offers it (the Rust twin does); a model
+        # wrapped in a test double may only evaluate one regressor at a time
+        batch = getattr(self.narx, "evaluate_rows", None)
+        if batch is not None:
+            return np.asarray(batch(x), dtype=np.float64)
+        return np.stack([np.asarray(self.narx.evaluate(row), dtype=np.float64) for row in x])
+
+    def _predict_all(self) -> FloatArray:
+        """Open-loop predictions of y(t) over the horizon: row 0 with the commands as applied,
+        row j + 1 with heater j's last ``horizon`` commands multiplied by 0. Shape [H + 1, Z]."""
+        na, nb, n, nh = self.na, self.nb, self.horizon, self.n_heaters
+        rows = nh + 1
+        u_used = np.repeat(np.stack(list(self._u))[None, :, :], rows, axis=0)  # [rows, lags, H]: u(t-1), ...
+        for j in range(nh):
+            u_used[j + 1, :n, j] = 0.0
         y_known = list(self._y)  # [y(t), y(t-1), ..., y(t-n-na+1)]
-        u_all = list(self._u)  # [u(t-1), u(t-2), ..., u(t-n-nb)]
-        u_used = [u.copy() for u in u_all]
-        if j is not None:
-            for lag in range(n):  # u(t-1) .. u(t-n)
-                u_used[lag][j] = 0.0
         # simulated outputs y(t-n+1) .. y(t), seeded by the measured y(t-n), y(t-n-1), ...
-        hist = [y_known[n + i] for i in range(na)]  # newest first: y(t-n), ..., y(t-n-na+1)
-        w = self._w[n] if self._nf else None  # filter states w(t-n-1), then run on u_used
+        hist = [np.repeat(y_known[n + i][None, :], rows, axis=0) for i in range(na)]  # newest first
+        w = np.repeat(self._w[n][None, :], rows, axis=0) if self._nf else None  # w(t-n-1)
         for s in range(n - 1, -1, -1):  # predict y(t-s)
-            u_lags = [u_used[s + i] for i in range(nb)]  # u(t-s-1), ..., u(t-s-nb)
-            parts = [np.concatenate(hist[:na]), np.concatenate(u_lags)]
+            parts = [
+                np.concatenate(hist[:na], axis=1),
+                np.concatenate([u_used[:, s + i, :] for i in range(nb)], axis=1),
+            ]
             if w is not None:
-                w = self._poles * w + (1.0 - self._poles) * np.tile(u_used[s], self._nf)  # w(t-s-1)
+                w = self._poles * w + (1.0 - self._poles) * np.tile(u_used[:, s, :], (1, self._nf))  # w(t-s-1)
                 parts.append(w)
-            x = np.concatenate(parts)
-            y_new = np.asarray(self.narx.evaluate(x), dtype=np.float64)
+            y_new = self._evaluate_rows(np.concatenate(parts, axis=1))
             hist = [y_new, *hist[: na - 1]]
         return hist[0]
 
@@ -145,9 +153,10 @@ class HeaterFaultDetector:
             self._win.clear()  # the heat-up from cold: the model's weakest region, no test
             self._above[:] = 0
             return frozenset()
-        nominal = self._predict(None)
+        predicted = self._predict_all()
+        nominal = predicted[0]
         e = y - nominal
-        shares = np.stack([nominal - self._predict(j) for j in range(self.n_heaters)], axis=1)  # [Z, H]
+        shares = (nominal[None, :] - predicted[1:]).T  # [Z, H]
         self._win.append((e, shares))
         self.tests += 1
         if len(self._win) < self.window:
