@@ -29,6 +29,7 @@ from thermorust.cli.commands import (
     cmd_rig_roi,
     cmd_run,
     cmd_simulate,
+    cmd_sweep,
     cmd_validate,
     cmd_watch,
 )
@@ -150,6 +151,17 @@ def build_parser() -> argparse.ArgumentParser:
     rig_flag(sp, "run on the rig instead of the simulator")
     progress_flag(sp)
     sp.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("sweep", help="robustness study: a grid / Monte Carlo of plant parameters, resumable")
+    sp.add_argument("study", help="study TOML (or a shipped study name, e.g. paper-robustness)")
+    sp.add_argument("--model", required=True, help="NARX model file (model.json), identified on the nominal plant")
+    sp.add_argument("--out", required=True, help="directory: cases.jsonl ledger, per-case run stores, report")
+    sp.add_argument("--controller", default="narx-mpc", help="controller to sweep (default narx-mpc)")
+    sp.add_argument("--workers", type=_positive_int("--workers"), help="local pool size (default: one per core)")
+    sp.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="Dask scheduler (needs thermorust[sweep])")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")
+    progress_flag(sp)
+    sp.set_defaults(func=cmd_sweep)
 
     sp = sub.add_parser("report", help="report.md, metrics.json and figures of a stored run")
     sp.add_argument("run", help="run id or 'latest'")

@@ -267,3 +267,28 @@ def cmd_rig_check(args: argparse.Namespace) -> int:
 
 def cmd_rig_roi(args: argparse.Namespace) -> int:
     return int(_rig_cli().calibrate_roi(args, _say))
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from thermorust.experiments.sweep import Study, run_sweep
+
+    if args.workers is not None and args.scheduler is not None:
+        raise UserInputError("--workers and --scheduler: allowed one of them (the cluster has its own workers)")
+    with user_input(f"study {args.study!r}"):
+        study = Study.from_toml(args.study)
+    with user_input("sweep"):
+        result = run_sweep(
+            study,
+            args.model,
+            args.out,
+            controller=args.controller,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            overrides=parse_overrides(args.set),
+            progress=_progress(args),
+        )
+    _say(
+        f"sweep {study.name}: {len(result.rows)} cases ({result.ran} run now) in {result.seconds:.1f} s; "
+        f"wrote {result.summary_path}"
+    )
+    return 0
