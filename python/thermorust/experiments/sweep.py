@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from thermorust.config.plant import _SECTIONS, PlantConfig
+from thermorust.config.plant import _SECTIONS
 from thermorust.config.scenario import Scenario
 
 STUDY_SCHEMA_VERSION = 1
@@ -213,7 +213,8 @@ def _group(kind: str, g: Any, where: str, derived: list[Derived]) -> Group:
     params = g.get("parameters")
     if not isinstance(params, dict) or not params:
         raise ValueError(f"{where}: parameters must be a non-empty table of KEY = values")
-    fixed = {_check_key(k, f"{where}.fixed"): _finite(f"{where}.fixed.{k}", v) for k, v in (g.get("fixed") or {}).items()}
+    fixed_in = g.get("fixed") or {}
+    fixed = {_check_key(k, f"{where}.fixed"): _finite(f"{where}.fixed.{k}", v) for k, v in fixed_in.items()}
     targets = {r.target for r in derived}
     out: dict[str, Any] = {}
     for key, spec in params.items():
@@ -513,7 +514,8 @@ def run_sweep(
 def worst_case(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Worst metric over completed, reachable cases (None when there is none)."""
     ok = [r for r in rows if r.get("reachable") and r.get("status") == "completed"]
-    out: dict[str, Any] = {"reachable_cases": len(ok), "unreachable_cases": sum(r.get("reachable") is False for r in rows)}
+    n_unreachable = sum(r.get("reachable") is False for r in rows)
+    out: dict[str, Any] = {"reachable_cases": len(ok), "unreachable_cases": n_unreachable}
     for k in ("max_overshoot", "avg_error_after_1000s"):
         vals = [(r[k], r["case"]) for r in ok if r.get(k) is not None]
         out[k] = max(vals)[0] if vals else None
@@ -608,7 +610,7 @@ def _heatmap(g: Group, rows: list[dict[str, Any]], out: Path) -> Path:
             if unreachable[i, j]:
                 ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///", edgecolor="white", lw=0))
             if np.isfinite(grid[i, j]):
-                ax.text(j, i, f"{grid[i, j]:.2g}", ha="center", va="center", color="w", fontsize=8)
+                ax.text(j, i, f"{grid[i, j]:.2g}", ha="center", va="center", fontsize=9, bbox={"fc": "w", "lw": 0})
         ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
         ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
         ax.set_xlabel(kx)
@@ -619,4 +621,3 @@ def _heatmap(g: Group, rows: list[dict[str, Any]], out: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-
