@@ -34,7 +34,7 @@ name = "h-d"
 fixed = { "sheet.absorptivity" = 0.8 }
 parameters = { "environment.h_top_w_m2k" = [5.0, 10.0], "heaters.gap_m" = [0.15, 0.17] }
 """
-COMPARED = ("case", "params", "reachable", "unreachable_way", "status", *ROW_METRICS)
+COMPARED = ("case", "params", "reachable", "unreachable_way", "status", "heaters_flagged", *ROW_METRICS)
 
 
 def _table(rows: list[dict]) -> list[dict]:
@@ -188,3 +188,16 @@ def test_dask_local_cluster_gives_the_local_pool_table(work: Path, local) -> Non
     assert res.ran == 4
     assert _table(res.rows) == _table(local.rows)
     assert json.loads((work / "dask" / "study.json").read_text())["study"]["name"] == "tiny"
+
+
+def test_cli_bad_study_and_settings_exit_2(work: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from thermorust.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.replace("heaters.gap_m", "heaters.gap"), encoding="utf-8")
+    model = str(work / "model" / "model.json")
+    assert main(["sweep", str(bad), "--model", model, "--out", str(tmp_path / "o")]) == 2
+    assert "'heaters.gap'" in capsys.readouterr().err
+    tiny = str(work / "tiny.toml")
+    assert main(["sweep", tiny, "--model", model, "--out", str(tmp_path / "o"), "--set", "nope=1"]) == 2
+    assert "nope" in capsys.readouterr().err

@@ -276,17 +276,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UserInputError("--workers and --scheduler: allowed one of them (the cluster has its own workers)")
     with user_input(f"study {args.study!r}"):
         study = Study.from_toml(args.study)
-    with user_input("sweep"):
-        result = run_sweep(
-            study,
-            args.model,
-            args.out,
-            controller=args.controller,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            overrides=parse_overrides(args.set),
-            progress=_progress(args),
-        )
+    # run_sweep raises UserInputError for what the user gave; any other error is a bug and keeps its traceback
+    result = run_sweep(
+        study,
+        args.model,
+        args.out,
+        controller=args.controller,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        overrides=parse_overrides(args.set),
+        progress=_progress(args),
+    )
     _say(
         f"sweep {study.name}: {len(result.rows)} cases ({result.ran} run now) in {result.seconds:.1f} s; "
         f"wrote {result.summary_path}"

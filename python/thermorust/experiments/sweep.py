@@ -55,6 +55,7 @@ import numpy as np
 
 from thermorust.config.plant import _SECTIONS
 from thermorust.config.scenario import Scenario
+from thermorust.errors import UserInputError
 
 STUDY_SCHEMA_VERSION = 1
 STUDIES_DIR = Path(__file__).resolve().parent.parent / "config" / "studies"
@@ -333,7 +334,11 @@ def run_case(task: dict[str, Any]) -> dict[str, Any]:
     model = NarxModel.load(task["model_path"])
     with RunStore(store_path) as store:
         result = pipeline.run_scenario(scenario, model, task["model_path"], store, overrides=task.get("overrides"))
+        flags = store.load_run(result.run_id).signals.get("heater_fault")
     row.update({k: result.metrics.get(k) for k in ROW_METRICS})
+    # heaters the fault detector flagged: on a perturbed plant with healthy heaters, false alarms
+    last = np.nan_to_num(np.asarray(flags)[-1]) if flags is not None and len(flags) else np.zeros(0)
+    row["heaters_flagged"] = [int(j) + 1 for j in np.flatnonzero(last > 0)]
     row.update(status=result.status, run_store=str(store_path), run_id=result.run_id)
     row["seconds"] = time.perf_counter() - t0
     return row
@@ -347,11 +352,11 @@ class Executor:
         self.scheduler = scheduler
         if scheduler is not None:
             if not scheduler.startswith("tcp://"):
-                raise ValueError(f"scheduler = {scheduler!r}: allowed tcp://HOST:PORT")
+                raise UserInputError(f"scheduler = {scheduler!r}: allowed tcp://HOST:PORT")
             try:
                 from distributed import Client
             except ImportError:
-                raise ValueError(
+                raise UserInputError(
                     "scheduler given but the 'distributed' package is missing: pip install thermorust[sweep]"
                 ) from None
             self._client = Client(scheduler, timeout="30s")
@@ -362,7 +367,7 @@ class Executor:
 
             n = workers if workers is not None else (os.cpu_count() or 1)
             if n < 1:
-                raise ValueError(f"workers = {workers!r}: allowed >= 1")
+                raise UserInputError(f"workers = {workers!r}: allowed >= 1")
             # spawn: a fresh interpreter per worker, no forked copy of the parent's Rust state
             self._pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
             self.workers = n
@@ -436,10 +441,15 @@ def run_sweep(
     from thermorust.store.run_store import sha256_file
 
     if controller not in CONTROLLERS:
-        raise ValueError(f"controller = {controller!r}: allowed {list(CONTROLLERS)}")
+        raise UserInputError(f"controller = {controller!r}: allowed {list(CONTROLLERS)}")
+    from thermorust.config.controller import ControllerSettings
+    from thermorust.errors import user_input
+
+    with user_input("controller settings (--set)"):  # refused here, not in every worker
+        ControllerSettings().with_overrides(overrides or {})
     model = Path(model_path).resolve()
     if not model.is_file():
-        raise ValueError(f"model {str(model_path)!r}: no such file")
+        raise UserInputError(f"model {str(model_path)!r}: no such file")
     out_dir = Path(out).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     scen_arg = study.scenario
@@ -457,7 +467,7 @@ def run_sweep(
     if ident_path.is_file():
         before = json.loads(ident_path.read_text(encoding="utf-8"))
         if before != json.loads(json.dumps(ident)):
-            raise ValueError(
+            raise UserInputError(
                 f"out = {str(out_dir)!r} holds a sweep of another study, scenario, model or settings; "
                 "allowed: the same ones (to resume) or a new directory"
             )
@@ -536,11 +546,12 @@ def write_sweep_report(study: Study, rows: list[dict[str, Any]], out: Path) -> P
     keys = sorted({k for r in rows for k in r["params"]})
     with open(out / "cases.csv", "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        w.writerow(["case", "group", *keys, "reachable", "unreachable_way", *ROW_METRICS, "status"])
+        w.writerow(["case", "group", *keys, "reachable", "unreachable_way", *ROW_METRICS, "heaters_flagged", "status"])
         for r in rows:
             w.writerow(
                 [r["case"], r["group"], *(r["params"].get(k, "") for k in keys), r.get("reachable")]
-                + [r.get("unreachable_way") or "", *(r.get(k) for k in ROW_METRICS), r.get("status")]
+                + [r.get("unreachable_way") or "", *(r.get(k) for k in ROW_METRICS)]
+                + [" ".join(map(str, r.get("heaters_flagged") or [])), r.get("status")]
             )
     figures = []
     for g in study.groups:
@@ -561,14 +572,16 @@ def write_sweep_report(study: Study, rows: list[dict[str, Any]], out: Path) -> P
         lines.append(
             f"| {label} | {_fmt(worst[k])} | {worst[f'{k}_case'] or ''} | < {PAPER_WORST[k]:g} | <= {GOAL_WORST[k]:g} |"
         )
-    lines += ["", "## Cases", "", "| case | " + " | ".join(keys) + " | reachable | avg err | overshoot | fallbacks |"]
-    lines.append("|---" * (len(keys) + 5) + "|")
+    head = " | reachable | avg err | overshoot | fallbacks | heaters flagged |"
+    lines += ["", "## Cases", "", "| case | " + " | ".join(keys) + head]
+    lines.append("|---" * (len(keys) + 6) + "|")
     for r in rows:
         reach = "yes" if r.get("reachable") else f"no: {r.get('unreachable_way') or r.get('status')}"
         vals = " | ".join(_fmt(r["params"].get(k)) for k in keys)
         lines.append(
             f"| {r['case']} | {vals} | {reach} | {_fmt(r.get('avg_error_after_1000s'))} | "
-            f"{_fmt(r.get('max_overshoot'))} | {_fmt(r.get('fallback_steps'))} |"
+            f"{_fmt(r.get('max_overshoot'))} | {_fmt(r.get('fallback_steps'))} | "
+            f"{', '.join(map(str, r.get('heaters_flagged') or [])) or '-'} |"
         )
     unreach = [r for r in rows if r.get("reachable") is False]
     if unreach:
