@@ -96,6 +96,7 @@ class ControllerSettings:
             raise ValueError(f"controller setting solver = {self.solver!r} must be a table of solver settings")
         if isinstance(self.constraint_steps, list):
             object.__setattr__(self, "constraint_steps", tuple(self.constraint_steps))
+        object.__setattr__(self, "circuits", _circuits(self.circuits))
         if isinstance(self.out_of_service, list):
             object.__setattr__(self, "out_of_service", tuple(self.out_of_service))
         oos = self.out_of_service
@@ -118,7 +119,6 @@ class ControllerSettings:
             raise ValueError(f"controller setting fault_threshold = {ft!r} must be in (0, 1)")
         if self.fault_action not in FAULT_ACTIONS:
             raise ValueError(f"controller setting fault_action = {self.fault_action!r}; allowed: {FAULT_ACTIONS}")
-        object.__setattr__(self, "circuits", _circuits(self.circuits))
         for name in ("np", "nc", "max_consecutive_fallbacks", "fault_horizon", "fault_window", "fault_confirm"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:

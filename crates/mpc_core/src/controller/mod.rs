@@ -348,7 +348,8 @@ impl LinearMpc {
         let mut terminal_slack = 0.0f64;
         if let Some(tol) = &s.terminal_tolerance {
             for i in 0..ny {
-                terminal_slack = terminal_slack.max((y_pred[(np - 1, i)] - reference[i]).abs() - tol.get(i));
+                let r_np = reference_at(reference, ny, np, i);
+                terminal_slack = terminal_slack.max((y_pred[(np - 1, i)] - r_np).abs() - tol.get(i));
             }
         }
         let terminal_slack = terminal_slack.max(0.0);

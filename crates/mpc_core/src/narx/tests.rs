@@ -251,3 +251,19 @@ fn heater_filter_layout_jacobian_and_linearization() {
     let bad = filter_model_json().replace("[60.0]", "[-1.0]");
     assert!(WaveletNarx::from_json(&bad).unwrap_err().to_string().contains("time_constants_s[0]"));
 }
+
+#[test]
+fn the_validity_domain_section_is_skipped_and_changes_nothing() {
+    let plain = model_json("level");
+    let with_domain = plain.replacen(
+        "\"outputs\":",
+        r#""validity_domain":{"version":1,"centre":[0,0],"projection":[[1.0]],"facets":[[1.0,-1.0]],
+        "zone_range_c":[[21.0,250.0]],"heater_range_w":[[0.0,500.0]]},"outputs":"#,
+        1,
+    );
+    assert!(with_domain.contains("validity_domain"));
+    let a = WaveletNarx::from_json(&plain).unwrap();
+    let b = WaveletNarx::from_json(&with_domain).unwrap();
+    assert_eq!(a.evaluate(&X).unwrap(), b.evaluate(&X).unwrap());
+    assert_eq!(a.jacobian(&X).unwrap(), b.jacobian(&X).unwrap());
+}

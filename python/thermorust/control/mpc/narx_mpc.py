@@ -53,6 +53,7 @@ from thermorust.control.estimation import MeasurementHold, missing
 from thermorust.control.fault_detection import HeaterFaultDetector
 from thermorust.control.mpc.linear import LinearMpc, MpcSettings
 from thermorust.control.protocol import ControlStep, SignalSpec
+from thermorust.identification.domain import domain_of
 from thermorust.plant.protocol import Capability
 
 log = logging.getLogger(__name__)
@@ -78,6 +79,18 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
     ),
     "solve_time_s": SignalSpec("scalar", "s", "wall time of the QP solve", column="solve_time_s"),
     "max_slack": SignalSpec("scalar", "C", "largest slack of the soft output bound", column="max_slack"),
+    "terminal_slack": SignalSpec(
+        "scalar",
+        "C",
+        "largest slack of the terminal constraint |T(t+Np) - r| <= tolerance (0 when it is off or holds)",
+        column="terminal_slack",
+    ),
+    "domain_distance": SignalSpec(
+        "scalar",
+        "1",
+        "how far the linearization regressor lies outside the model's validity domain (whitened units; 0 inside)",
+        column="domain_distance",
+    ),
     "estimate_c": SignalSpec(
         "zones", "C", "zone temperatures the step used: the measurement, or the model's bridge", column="Test{i}_c"
     ),
@@ -88,12 +101,6 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
     "heater_fault": SignalSpec("heaters", "1", "1 once a heater is flagged as faulty", column="fault{i}", dtype="int"),
     "out_of_service": SignalSpec(
         "heaters", "1", "1 for a heater held at zero (declared or removed)", column="oos{i}", dtype="int"
-    ),
-    "terminal_slack": SignalSpec(
-        "scalar",
-        "C",
-        "largest slack of the terminal constraint |T(t+Np) - r| <= tolerance (0 when it is off or holds)",
-        column="terminal_slack",
     ),
 }
 
@@ -118,6 +125,7 @@ class NarxMpcController:
         self.nf = int(getattr(model, "n_filters", 0))
         self._poles = np.repeat(np.asarray(model.filter_poles, dtype=np.float64), self.n_heaters) if self.nf else None
         self._core = model.to_rust()
+        self._domain = domain_of(model)  # None for a model file without a validity domain
         bad = [h for h in self.settings.out_of_service if h > self.n_heaters]
         if bad:
             raise ValueError(f"controller setting out_of_service = {bad}: the model has heaters 1..{self.n_heaters}")
@@ -177,6 +185,7 @@ class NarxMpcController:
             horizon=self.settings.fault_horizon,
             window=self.settings.fault_window,
             confirm=self.settings.fault_confirm,
+            filter_poles=np.asarray(self.model.filter_poles) if self.nf else (),
         )
         self._detector.reset(y0, u0)
         if self._oos != set(self._declared_oos):
@@ -268,6 +277,7 @@ class NarxMpcController:
         u_prev = self._u_hist[0].copy()
         d_saved = self._d_hat.copy()
         pred = None
+        distance = None
         x_t = self._regressor(self._y_hist, self._u_hist)  # X_t: predicts T(t)
         measured = not missing(y)
         if measured:
@@ -296,6 +306,8 @@ class NarxMpcController:
                 assert self._poles is not None
                 x_op[ou:] = self._poles * self._w + (1.0 - self._poles) * np.tile(self._u_guess, self.nf)
             xi = np.concatenate((x_op[:oy], x_op[oy + h : ou], self._w))
+            if self._domain is not None:
+                distance = float(self._domain.distance(x_op))
             # Linearization at X_op: C = dF/dX, f = F(X_op) - C X_op (the affine term of paper eq. 6)
             c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
@@ -366,16 +378,18 @@ class NarxMpcController:
             "iterations": iterations,
             "solve_time_s": solve_time,
             "max_slack": max_slack,
+            "terminal_slack": terminal_slack,
             "estimate_c": y.copy(),
             "measured": 1.0 if measured else 0.0,
             "heater_loss": self._detector.loss.copy(),
             "heater_fault": np.array([1.0 if j in self._detector.flagged else 0.0 for j in range(h)]),
             "out_of_service": np.array([1.0 if j in self._oos else 0.0 for j in range(h)]),
-            "terminal_slack": terminal_slack,
         }
         self._k += 1
         if pred is not None:
             signals["predicted_c"] = pred
+        if distance is not None:
+            signals["domain_distance"] = distance
         return ControlStep(
             u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start, signals=signals
         )

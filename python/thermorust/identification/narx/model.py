@@ -63,6 +63,8 @@ class NarxModel:
     fit_info: dict[str, Any] = field(default_factory=dict)
     #: heater-filter time constants tau_f (s); empty: the plain NARX of file version 1
     input_filter_tau_s: tuple[float, ...] = ()
+    # where the training data lay (thermorust.identification.domain.ValidityDomain); None for old files
+    validity_domain: Any = None
     _groups: list[tuple[OutputFunction, list[int]]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
