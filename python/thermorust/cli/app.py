@@ -1,4 +1,4 @@
-"""``thermorust`` command line: simulate, identify, fit, validate, run, report, export, demo, watch.
+"""``thermorust`` command line: simulate, identify, fit, validate, run, report, export, compare, demo, watch.
 
 A thin layer: each command (:mod:`thermorust.cli.commands`) calls
 :mod:`thermorust.experiments.pipeline` or the module that owns the work, and prints where it
@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from thermorust.cli.commands import (
+    cmd_compare,
     cmd_demo,
     cmd_export,
     cmd_fit,
@@ -31,6 +32,7 @@ from thermorust.cli.commands import (
     cmd_watch,
 )
 from thermorust.errors import UserInputError
+from thermorust.experiments.compare import CONTROLLERS as COMPARE_CONTROLLERS
 from thermorust.experiments.pipeline import DEMO_SAMPLES, EXCITATIONS, FULL_SAMPLES
 
 DEFAULT_STORE = "thermorust-runs.sqlite"
@@ -169,6 +171,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="allow a --host that is not a loopback address; the stop button then needs the printed token",
     )
     sp.set_defaults(func=cmd_watch)
+
+    sp = sub.add_parser("compare", help="every controller on the same plant and scenario: the paper's Table III")
+    sp.add_argument("scenario", help="shipped scenario name (paper-sim, paper-lab-refs) or a TOML file")
+    sp.add_argument("--model", required=True, help="NARX model file (model.json) of the NARX-MPC (and the teacher)")
+    sp.add_argument("--out", required=True, help="directory for comparison.md/.json, the figure and runs.sqlite")
+    sp.add_argument("--config", help="plant configuration TOML (scenario [plant] keys still apply)")
+    sp.add_argument("--duration", type=_positive_float("--duration"), help="override the scenario length (s)")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="MPC setting override (NARX-MPC and AMPC)")
+    sp.add_argument("--policy", help="learned policy file (policy.json) from an earlier compare; default: train one")
+    sp.add_argument(
+        "--controllers",
+        help=f"comma-separated subset of {','.join(COMPARE_CONTROLLERS)} (default: all)",
+    )
+    sp.add_argument("--episodes", type=_positive_int("--episodes"), help="policy training: behaviour-cloning episodes")
+    sp.add_argument("--dagger-rounds", type=int, help="policy training: DAgger rounds (0: behaviour cloning only)")
+    sp.add_argument("--dagger-episodes", type=int, help="policy training: episodes per DAgger round")
+    sp.add_argument("--hidden", type=_positive_int("--hidden"), nargs="+", help="policy hidden layer sizes")
+    sp.add_argument("--max-iter", type=_positive_int("--max-iter"), help="policy training: L-BFGS iterations per fit")
+    sp.add_argument("--train-duration", type=_positive_float("--train-duration"), help="policy training episode (s)")
+    sp.add_argument("--seed", type=int, default=0, help="policy training seed (default 0)")
+    progress_flag(sp)
+    sp.set_defaults(func=cmd_compare)
 
     sp = sub.add_parser("demo", help="the whole pipeline: identify, fit, validate, closed loop, report")
     sp.add_argument("--out", required=True, help="directory for everything the demo writes")

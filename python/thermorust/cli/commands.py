@@ -201,6 +201,46 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from thermorust.experiments.compare import CONTROLLERS, compare
+    from thermorust.experiments.imitation import ImitationOptions
+
+    scenario = pipeline.load_scenario_for_run(args.scenario, args.duration)
+    model = _load_model(args.model)
+    config = _plant_config(args.config) if args.config else None
+    controllers = CONTROLLERS if not args.controllers else tuple(c.strip() for c in args.controllers.split(","))
+    if args.policy is not None and not Path(args.policy).is_file():
+        raise UserInputError(f"--policy {args.policy!r}: no such file")
+    given = {
+        "episodes": args.episodes,
+        "dagger_rounds": args.dagger_rounds,
+        "dagger_episodes": args.dagger_episodes,
+        "hidden": tuple(args.hidden) if args.hidden else None,
+        "max_iter": args.max_iter,
+        "duration_s": args.train_duration,
+        "seed": args.seed,
+    }
+    with user_input("policy training options (--episodes, --dagger-rounds, --dagger-episodes, --hidden, ...)"):
+        imitation = ImitationOptions(**{k: v for k, v in given.items() if v is not None})
+    result = compare(
+        scenario,
+        model,
+        args.model,
+        Path(args.out),
+        config=config,
+        overrides=parse_overrides(args.set),
+        policy=args.policy,
+        imitation=imitation,
+        controllers=controllers,
+        say=_say_if(args),
+    )
+    figure = f", {result.figure_path}" if result.figure_path else ""
+    _say(f"wrote {result.markdown_path}, {result.json_path}{figure}")
+    for line in result.document["verdicts"]:
+        _say(line)
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     result = pipeline.demo(

@@ -164,7 +164,7 @@ def step_test(
             plant.advance(sample_time_s)
     finally:
         plant.close()
-    return np.arange(n + 1) * sample_time_s, np.asarray(ys)
+    return np.arange(n + 1, dtype=np.float64) * sample_time_s, np.asarray(ys, dtype=np.float64)
 
 
 def tune_pi(

@@ -117,6 +117,14 @@ class NarxMpcController:
         self._u_guess = u0.copy()  # previous plan's move for this sample
         self._n_fallbacks = 0  # consecutive failed steps so far
 
+    def observe_applied(self, u: npt.ArrayLike) -> None:
+        """The plant got ``u`` instead of this step's decision (imitation training lets a learner
+        drive): the next regressor records what was applied."""
+        a = np.asarray(u, dtype=np.float64)
+        if a.shape != (self.n_heaters,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"applied input must be {self.n_heaters} finite powers, got {a.tolist()}")
+        self._u_hist[0] = np.clip(a, 0.0, self.settings.p_max_w)
+
     def _check_y(self, y: npt.ArrayLike) -> FloatArray:
         a = np.asarray(y, dtype=np.float64)
         if a.shape != (self.n_zones,):

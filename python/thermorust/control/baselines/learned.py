@@ -1,0 +1,342 @@
+"""MPC-guided learned policy: a small MLP that imitates the NARX-MPC, evaluated with numpy only.
+
+The policy maps what the camera and the controller's own history give at sample t to the heater
+commands u(t), scaled by p_max::
+
+    features = [(r - y(t)) / 50, (y(t) - y(t-1)) / 5, (r - T_ref) / 150, u(t-1) / p_max, u(t-2) / p_max]
+    u(t) = clip(u(t-1) + p_max * (W3 tanh(W2 tanh(W1 (features - mean) / std + b1) + b2) + b3), 0, p_max)
+
+(temperatures in deg C, T_ref = 21 C). The network gives the move, not the level: a policy in
+this velocity form integrates, so a small bias of the fit leaves a small steady error (the
+error at which the learned move is zero) instead of a drift of the power. It needs no heater
+temperatures and no model at run time: one matrix-vector product per layer. Training
+(:mod:`thermorust.experiments.imitation`) fits the weights with scipy's L-BFGS on the analytic
+gradient (:func:`fit_mlp`); no deep-learning framework is needed at training or inference.
+
+File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 1, ...}`` with the weights
+as nested lists and ``sha256``, the checksum of the canonical JSON of everything else, so a file
+edited by hand or truncated is refused instead of driving the heaters.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from thermorust.control.protocol import ControlStep, SignalSpec
+from thermorust.plant.protocol import Capability
+
+FloatArray = npt.NDArray[np.float64]
+FORMAT = "thermorust-mlp-policy"
+VERSION = 1
+FEATURES = "e/50, dy/5, (r-21)/150, u1/pmax, u2/pmax"
+OUTPUT = "move/pmax"
+E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
+
+LEARNED_SIGNALS: Mapping[str, SignalSpec] = {
+    "move_w": SignalSpec("heaters", "W", "network output: the move from the last input, before clipping", "du{i}_w"),
+}
+
+
+def policy_features(
+    y: FloatArray, y_prev: FloatArray, r: FloatArray, u1: FloatArray, u2: FloatArray, p_max_w: float
+) -> FloatArray:
+    """The feature vector above (one sample) or matrix (rows of samples)."""
+    return np.concatenate(
+        [(r - y) / E_SCALE, (y - y_prev) / DY_SCALE, (r - R_OFFSET) / R_SCALE, u1 / p_max_w, u2 / p_max_w], axis=-1
+    )
+
+
+def _canonical(doc: Mapping[str, Any]) -> bytes:
+    return json.dumps({k: v for k, v in doc.items() if k != "sha256"}, sort_keys=True, separators=(",", ":")).encode()
+
+
+@dataclass
+class MlpPolicy:
+    """tanh MLP with standardized inputs and a linear output: the move per heater, fraction of p_max."""
+
+    weights: list[FloatArray]
+    biases: list[FloatArray]
+    x_mean: FloatArray
+    x_std: FloatArray
+    n_zones: int
+    n_heaters: int
+    p_max_w: float
+    sample_time_s: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if len(self.weights) != len(self.biases) or not self.weights:
+            raise ValueError(f"policy has {len(self.weights)} weight and {len(self.biases)} bias arrays")
+        n_in = 3 * self.n_zones + 2 * self.n_heaters
+        dims = [n_in] + [int(np.asarray(b).size) for b in self.biases]
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if np.asarray(w).shape != (dims[i + 1], dims[i]) or np.asarray(b).shape != (dims[i + 1],):
+                raise ValueError(
+                    f"layer {i}: weights {np.asarray(w).shape}, biases {np.asarray(b).shape}; expected "
+                    f"({dims[i + 1]}, {dims[i]}) and ({dims[i + 1]},)"
+                )
+        if dims[-1] != self.n_heaters:
+            raise ValueError(f"policy output has {dims[-1]} values; the bank has {self.n_heaters} heaters")
+        if np.asarray(self.x_mean).shape != (n_in,) or np.asarray(self.x_std).shape != (n_in,):
+            raise ValueError(f"x_mean and x_std must have {n_in} values (3 x zones + 2 x heaters)")
+        if not np.all(np.asarray(self.x_std) > 0):
+            raise ValueError("x_std must be > 0")
+        self.weights = [np.ascontiguousarray(w, dtype=np.float64) for w in self.weights]
+        self.biases = [np.ascontiguousarray(b, dtype=np.float64) for b in self.biases]
+        self.x_mean = np.asarray(self.x_mean, dtype=np.float64)
+        self.x_std = np.asarray(self.x_std, dtype=np.float64)
+        for a in [*self.weights, *self.biases, self.x_mean, self.x_std]:
+            if not np.all(np.isfinite(a)):
+                raise ValueError("policy weights must be finite")
+
+    def forward(self, features: npt.ArrayLike) -> FloatArray:
+        """Network output (the move, fraction of p_max) for one feature vector or a matrix of rows."""
+        h = (np.asarray(features, dtype=np.float64) - self.x_mean) / self.x_std
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = h @ w.T + b
+            if i < last:
+                h = np.tanh(h)
+        return np.asarray(h)
+
+    # ------------------------------------------------------------------ files
+    def to_dict(self) -> dict[str, Any]:
+        doc: dict[str, Any] = {
+            "format": FORMAT,
+            "version": VERSION,
+            "features": FEATURES,
+            "activation": "tanh",
+            "output": OUTPUT,
+            "n_zones": self.n_zones,
+            "n_heaters": self.n_heaters,
+            "p_max_w": self.p_max_w,
+            "sample_time_s": self.sample_time_s,
+            "x_mean": self.x_mean.tolist(),
+            "x_std": self.x_std.tolist(),
+            "layers": [
+                {"weights": w.tolist(), "biases": b.tolist()} for w, b in zip(self.weights, self.biases, strict=True)
+            ],
+            "info": self.info,
+        }
+        doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
+        return doc
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict()) + "\n", encoding="utf-8")
+        return path
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> MlpPolicy:
+        if doc.get("format") != FORMAT:
+            raise ValueError(f"policy format = {doc.get('format')!r}; expected {FORMAT!r}")
+        if doc.get("version") != VERSION:
+            raise ValueError(f"policy version = {doc.get('version')!r}; this thermorust reads version {VERSION}")
+        got = (doc.get("features"), doc.get("activation"), doc.get("output"))
+        if got != (FEATURES, "tanh", OUTPUT):
+            want_kind = (FEATURES, "tanh", OUTPUT)
+            raise ValueError(f"policy features/activation/output {got!r} unknown; expected {want_kind!r}")
+        want = hashlib.sha256(_canonical(doc)).hexdigest()
+        if doc.get("sha256") != want:
+            raise ValueError(f"policy checksum sha256 = {doc.get('sha256')!r} does not match its content ({want})")
+        layers = doc["layers"]
+        return cls(
+            weights=[np.asarray(layer["weights"], dtype=np.float64) for layer in layers],
+            biases=[np.asarray(layer["biases"], dtype=np.float64) for layer in layers],
+            x_mean=np.asarray(doc["x_mean"], dtype=np.float64),
+            x_std=np.asarray(doc["x_std"], dtype=np.float64),
+            n_zones=int(doc["n_zones"]),
+            n_heaters=int(doc["n_heaters"]),
+            p_max_w=float(doc["p_max_w"]),
+            sample_time_s=float(doc["sample_time_s"]),
+            info=dict(doc.get("info", {})),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> MlpPolicy:
+        try:
+            doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        except json.JSONDecodeError as err:
+            raise ValueError(f"policy file {str(path)!r} is not JSON: {err}") from None
+        return cls.from_dict(doc)
+
+
+# ----------------------------------------------------------------------------- training
+def fit_mlp(
+    x: npt.ArrayLike,
+    y: npt.ArrayLike,
+    *,
+    hidden: Sequence[int] = (64, 64),
+    l2: float = 1e-5,
+    max_iter: int = 400,
+    seed: int = 0,
+    init: MlpPolicy | None = None,
+) -> tuple[list[FloatArray], list[FloatArray], FloatArray, FloatArray, dict[str, Any]]:
+    """Least-squares fit of a tanh MLP (L-BFGS on the analytic gradient, scipy). Returns
+    (weights, biases, x_mean, x_std, info); ``init`` warm-starts from a policy of the same shape."""
+    from scipy.optimize import minimize  # training only: inference needs numpy alone
+
+    xa = np.asarray(x, dtype=np.float64)
+    ya = np.asarray(y, dtype=np.float64)
+    if xa.ndim != 2 or ya.ndim != 2 or xa.shape[0] != ya.shape[0] or xa.shape[0] < 2:
+        raise ValueError(f"x [N, inputs] and y [N, outputs] with N >= 2; got {xa.shape} and {ya.shape}")
+    if init is not None:
+        mean, std = init.x_mean, init.x_std
+    else:
+        mean = xa.mean(axis=0)
+        std = np.maximum(xa.std(axis=0), 1e-3)  # a constant feature (one reference map) stays finite
+    xs = (xa - mean) / std
+    dims = [xa.shape[1], *[int(h) for h in hidden], ya.shape[1]]
+    rng = np.random.default_rng(seed)
+    shapes = [(dims[i + 1], dims[i]) for i in range(len(dims) - 1)]
+    if init is not None:
+        pairs = zip(init.weights, init.biases, strict=True)
+        theta0 = np.concatenate([np.concatenate([w.ravel(), b]) for w, b in pairs])
+    else:
+        parts = []
+        for o, i in shapes:
+            parts.append(rng.normal(0.0, np.sqrt(1.0 / i), size=o * i))  # LeCun init for tanh
+            parts.append(np.zeros(o))
+        theta0 = np.concatenate(parts)
+    n = xa.shape[0]
+
+    def unpack(theta: FloatArray) -> tuple[list[FloatArray], list[FloatArray]]:
+        ws, bs, k = [], [], 0
+        for o, i in shapes:
+            ws.append(theta[k : k + o * i].reshape(o, i))
+            k += o * i
+            bs.append(theta[k : k + o])
+            k += o
+        return ws, bs
+
+    def loss_grad(theta: FloatArray) -> tuple[float, FloatArray]:
+        ws, bs = unpack(theta)
+        acts = [xs]
+        h = xs
+        for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
+            h = h @ w.T + b
+            if li < len(ws) - 1:
+                h = np.tanh(h)
+            acts.append(h)
+        err = acts[-1] - ya
+        loss = 0.5 * float(np.sum(err**2)) / n + 0.5 * l2 * sum(float(np.sum(w**2)) for w in ws)
+        grads: list[FloatArray] = []
+        delta = err / n
+        for li in range(len(ws) - 1, -1, -1):
+            gw = delta.T @ acts[li] + l2 * ws[li]
+            gb = delta.sum(axis=0)
+            grads = [gw.ravel(), gb, *grads]
+            if li > 0:
+                delta = (delta @ ws[li]) * (1.0 - acts[li] ** 2)
+        return loss, np.concatenate(grads)
+
+    t0 = time.perf_counter()
+    res = minimize(loss_grad, theta0, jac=True, method="L-BFGS-B", options={"maxiter": int(max_iter)})
+    ws, bs = unpack(np.asarray(res.x))
+    pred = xs
+    for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
+        pred = pred @ w.T + b
+        if li < len(ws) - 1:
+            pred = np.tanh(pred)
+    rmse = float(np.sqrt(np.mean((pred - ya) ** 2)))
+    info = {
+        "optimizer": "scipy L-BFGS-B",
+        "iterations": int(res.nit),
+        "train_rmse_fraction": rmse,
+        "samples": int(n),
+        "hidden": list(dims[1:-1]),
+        "l2": l2,
+        "fit_seconds": time.perf_counter() - t0,
+    }
+    return [w.copy() for w in ws], [b.copy() for b in bs], mean, std, info
+
+
+# ----------------------------------------------------------------------------- controller
+class LearnedPolicyController:
+    """The Controller protocol around an :class:`MlpPolicy` (zone temperatures only)."""
+
+    def __init__(self, policy: MlpPolicy, *, p_max_w: float | None = None, policy_path: str | None = None) -> None:
+        self.policy = policy
+        self.policy_path = policy_path
+        self.n_zones = policy.n_zones
+        self.n_heaters = policy.n_heaters
+        self._p_max = float(policy.p_max_w if p_max_w is None else p_max_w)
+        if not (np.isfinite(self._p_max) and 0 < self._p_max):
+            raise ValueError(f"p_max_w = {p_max_w!r}: allowed a finite number > 0")
+        self.reset(np.zeros(self.n_zones))
+
+    @property
+    def p_max_w(self) -> float:
+        return self._p_max
+
+    @property
+    def sample_time_s(self) -> float:
+        return self.policy.sample_time_s  # it learned the dynamics of this period
+
+    @property
+    def requires(self) -> frozenset[Capability]:
+        return frozenset()
+
+    @property
+    def signals(self) -> Mapping[str, SignalSpec]:
+        return LEARNED_SIGNALS
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "controller": "learned-policy",
+            "policy_path": self.policy_path,
+            "hidden": [int(b.size) for b in self.policy.biases[:-1]],
+            "features": FEATURES,
+            "p_max_w": self._p_max,
+            "training": self.policy.info,
+        }
+
+    def reset(self, y0: npt.ArrayLike) -> None:
+        y = np.asarray(y0, dtype=np.float64)
+        if y.shape != (self.n_zones,):
+            raise ValueError(f"zone temperatures must have shape ({self.n_zones},), got {y.shape}")
+        self._y_prev = y.copy()
+        self._u1 = np.zeros(self.n_heaters)
+        self._u2 = np.zeros(self.n_heaters)
+
+    def features(self, y: FloatArray, reference: FloatArray) -> FloatArray:
+        return policy_features(y, self._y_prev, reference, self._u1, self._u2, self.policy.p_max_w)
+
+    @property
+    def last_input(self) -> FloatArray:
+        """u(t-1), the input the next move starts from."""
+        return self._u1
+
+    def observe_applied(self, y: FloatArray, u: FloatArray) -> None:
+        """Advance the history with the input actually applied (imitation training mixes inputs)."""
+        self._y_prev = np.asarray(y, dtype=np.float64).copy()
+        self._u2 = self._u1
+        self._u1 = np.asarray(u, dtype=np.float64).copy()
+
+    def step(self, y: npt.ArrayLike, reference: npt.ArrayLike) -> ControlStep:
+        t0 = time.perf_counter()
+        yy = np.asarray(y, dtype=np.float64)
+        r = np.asarray(reference, dtype=np.float64)
+        if yy.shape != (self.n_zones,) or not np.all(np.isfinite(yy)):
+            raise ValueError(f"zone temperatures must be {self.n_zones} finite values, got {yy.tolist()}")
+        if r.shape != (self.n_zones,) or not np.all(np.isfinite(r)):
+            raise ValueError(f"reference must be {self.n_zones} finite values, got {r.tolist()}")
+        move = self.policy.forward(self.features(yy, r)) * self.policy.p_max_w
+        raw = self._u1 + move
+        if not np.all(np.isfinite(raw)):  # cannot happen with finite weights and inputs; never undefined
+            u = np.zeros(self.n_heaters)
+            self.observe_applied(yy, u)
+            return ControlStep(u=u, status="error: non-finite policy output", fallback=True)
+        u = np.clip(raw, 0.0, self._p_max)
+        self.observe_applied(yy, u)
+        return ControlStep(u=u, step_time_s=time.perf_counter() - t0, signals={"move_w": move})

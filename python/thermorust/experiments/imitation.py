@@ -1,0 +1,216 @@
+"""Training the MPC-guided learned policy: behaviour cloning of the NARX-MPC plus DAgger.
+
+Data come from closed loops on the simulator around the scenario (its plant and reference map):
+
+- every episode draws a reference map (the scenario's map scaled about ambient by U(0.75, 1.1)
+  plus N(0, 4 C) per zone, redrawn until the steady-state powers are within [0, p_max]) and a
+  plant (h_top x U(0.85, 1.15) with h_bot = h_top / 5, gap U(0.14, 0.16) m, absorptivity
+  U(0.76, 0.84)), and runs from ambient for the scenario's duration;
+- round 0 (behaviour cloning) applies the teacher's input, with exploration noise on a random
+  share of the samples (DART: the labels stay the teacher's, the states leave its trajectory);
+- rounds 1.. (DAgger) let the current policy drive (a share ``beta`` of samples still takes the
+  teacher's input) and label every visited state with what the teacher would do there; the
+  teacher's history records what was applied (``NarxMpcController.observe_applied``);
+- after each round the MLP is refitted on all data so far (warm start from the last fit).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from threadpoolctl import threadpool_limits
+
+from thermorust.config.controller import ControllerSettings
+from thermorust.config.plant import PlantConfig
+from thermorust.config.scenario import Scenario, plant_config
+from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy, fit_mlp
+from thermorust.control.mpc.narx_mpc import NarxMpcController
+from thermorust.plant.simulated import SimulatedPlant, steady_state_powers
+
+FloatArray = npt.NDArray[np.float64]
+Say = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class ImitationOptions:
+    """Sizes of the training. Defaults: the benchmark size (benchmarks/RESULTS.md section 12)."""
+
+    episodes: int = 16  # behaviour-cloning episodes
+    dagger_rounds: int = 3
+    dagger_episodes: int = 8  # per DAgger round
+    beta: float = 0.2  # share of DAgger samples that still take the teacher's input
+    noise_w: float = 40.0  # exploration noise (std, W) in behaviour-cloning episodes
+    noise_share: float = 0.3  # share of samples carrying it
+    hidden: tuple[int, ...] = (64, 64)
+    max_iter: int = 300
+    l2: float = 1e-6
+    duration_s: float | None = None  # episode length; default: the scenario's
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "max_iter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 1")
+        for name in ("dagger_rounds", "dagger_episodes"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 0")
+        for name in ("beta", "noise_share"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"imitation option {name} = {v!r}: allowed a number in [0, 1]")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"imitation option hidden = {self.hidden!r}: allowed a list of layer sizes >= 1")
+
+
+def _draw_episode(rng: np.random.Generator, scenario: Scenario, base: PlantConfig) -> tuple[PlantConfig, FloatArray]:
+    ta = scenario.ambient_c
+    r0 = scenario.reference()
+    env = base.environment
+    for _ in range(50):
+        h_top = env.h_top_w_m2k * rng.uniform(0.85, 1.15)
+        cfg = base.replace(
+            environment={"h_top_w_m2k": h_top, "h_bot_w_m2k": h_top / 5.0},
+            heaters={"gap_m": base.heaters.gap_m * rng.uniform(14 / 15, 16 / 15)},
+            sheet={"absorptivity": float(np.clip(base.sheet.absorptivity * rng.uniform(0.95, 1.05), 0.05, 1.0))},
+        )
+        r = ta + (r0 - ta) * rng.uniform(0.75, 1.1) + rng.normal(0.0, 4.0, size=r0.shape)
+        r = np.maximum(r, ta + 5.0)
+        try:
+            steady_state_powers(cfg, r)  # raises when the map needs powers outside [0, p_max]
+        except ValueError:
+            continue
+        return cfg, r
+    return plant_config(scenario, base), r0  # no reachable draw: the scenario itself
+
+
+def _episode(
+    teacher: NarxMpcController,
+    learner: LearnedPolicyController | None,
+    cfg: PlantConfig,
+    r: FloatArray,
+    n_steps: int,
+    ts: float,
+    seed: int,
+    opts: ImitationOptions,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, FloatArray]:
+    p_max = teacher.p_max_w
+    z, h = teacher.n_zones, teacher.n_heaters
+    shadow = learner if learner is not None else _feature_tracker(z, h, p_max, ts)
+    xs, ys = [], []
+    with SimulatedPlant(cfg, seed=seed) as plant:
+        y = np.asarray(plant.zone_temperatures())
+        teacher.reset(y)
+        shadow.reset(y)
+        for _ in range(n_steps):
+            feats = shadow.features(y, r)
+            u_t = np.asarray(teacher.step(y, r).u)
+            xs.append(feats)
+            ys.append((u_t - shadow.last_input) / p_max)  # the teacher's move from what was applied
+            if learner is None:
+                u = u_t
+                if rng.random() < opts.noise_share:
+                    u = np.clip(u_t + rng.normal(0.0, opts.noise_w, size=h), 0.0, p_max)
+            elif rng.random() < opts.beta:
+                u = u_t
+            else:
+                u = np.clip(learner.last_input + learner.policy.forward(feats) * learner.policy.p_max_w, 0.0, p_max)
+            teacher.observe_applied(u)
+            shadow.observe_applied(y, u)
+            plant.apply(u)
+            plant.advance(ts)
+            y = np.asarray(plant.zone_temperatures())
+    return np.asarray(xs), np.asarray(ys)
+
+
+def _feature_tracker(z: int, h: int, p_max: float, ts: float) -> LearnedPolicyController:
+    """A controller shell that only keeps the feature history (behaviour-cloning rounds)."""
+    policy = MlpPolicy(
+        weights=[np.zeros((h, 3 * z + 2 * h))],
+        biases=[np.zeros(h)],
+        x_mean=np.zeros(3 * z + 2 * h),
+        x_std=np.ones(3 * z + 2 * h),
+        n_zones=z,
+        n_heaters=h,
+        p_max_w=p_max,
+        sample_time_s=ts,
+    )
+    return LearnedPolicyController(policy)
+
+
+def train_policy(
+    model: Any,
+    scenario: Scenario,
+    *,
+    config: PlantConfig | None = None,
+    settings: ControllerSettings | None = None,
+    options: ImitationOptions | None = None,
+    say: Say = lambda _: None,
+) -> MlpPolicy:
+    """Imitation of the NARX-MPC (``model``, with ``settings``) on the scenario's plant (see the
+    module docstring); returns the trained policy, its training record in ``info``."""
+    with threadpool_limits(1, "blas"):  # small matrices: threads only contend (benchmarks/RESULTS.md section 12)
+        return _train(model, scenario, config, settings, options or ImitationOptions(), say)
+
+
+def _train(
+    model: Any,
+    scenario: Scenario,
+    config: PlantConfig | None,
+    settings: ControllerSettings | None,
+    opts: ImitationOptions,
+    say: Say,
+) -> MlpPolicy:
+    base = plant_config(scenario, config)
+    p_max = base.heaters.p_max_w
+    settings = settings or ControllerSettings(p_max_w=p_max).with_overrides(scenario.controller)
+    teacher = NarxMpcController(model, settings)
+    ts = scenario.sample_time_s
+    n_steps = int(round((opts.duration_s or scenario.duration_s) / ts))
+    rng = np.random.default_rng(opts.seed)
+    xs: list[FloatArray] = []
+    ys: list[FloatArray] = []
+    policy: MlpPolicy | None = None
+    rounds = []
+    t_start = time.perf_counter()
+    for rnd in range(opts.dagger_rounds + 1):
+        t0 = time.perf_counter()
+        n_ep = opts.episodes if rnd == 0 else opts.dagger_episodes
+        learner = None if policy is None else LearnedPolicyController(policy)
+        for _ in range(n_ep):
+            cfg, r = _draw_episode(rng, scenario, base)
+            x, y = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng)
+            xs.append(x)
+            ys.append(y)
+        t_data = time.perf_counter() - t0
+        ws, bs, mean, std, info = fit_mlp(
+            np.concatenate(xs),
+            np.concatenate(ys),
+            hidden=opts.hidden,
+            l2=opts.l2,
+            max_iter=opts.max_iter,
+            seed=opts.seed,
+            init=policy,
+        )
+        policy = MlpPolicy(ws, bs, mean, std, teacher.n_zones, teacher.n_heaters, p_max, ts)
+        rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
+        say(
+            f"  imitation round {rnd} ({'behaviour cloning' if rnd == 0 else 'DAgger'}): {info['samples']} samples, "
+            f"fit rmse {info['train_rmse_fraction'] * p_max:.1f} W in {info['fit_seconds']:.1f} s"
+        )
+    assert policy is not None  # the loop runs at least once (episodes >= 1)
+    policy.info = {
+        "teacher": "narx-mpc",
+        "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in opts.__dict__.items()},
+        "rounds": rounds,
+        "train_seconds": time.perf_counter() - t_start,
+        "scenario": scenario.name,
+    }
+    return policy
