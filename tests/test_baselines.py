@@ -1,0 +1,479 @@
+"""Baseline controllers (adaptive MPC, PI, learned policy), the full-power bound and `compare`.
+
+Expected values come from independent definitions: the Rust steady-state solver and simulator
+for the physics model, closed forms for SIMC and the anti-windup equilibria, an exact
+first-order plant for the step-test tuning, and a loop-by-loop forward pass for the policy.
+Reduced sizes: a 2 x 2 bank on a small sheet; the full comparison is benchmarks/compare_controllers.py.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from thermorust.config.controller import ControllerSettings
+from thermorust.config.plant import PlantConfig
+from thermorust.config.scenario import Scenario
+from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy, fit_mlp, policy_features
+from thermorust.control.baselines.pi import (
+    Fopdt,
+    PiController,
+    PiGains,
+    fit_fopdt,
+    simc_pi,
+    tune_pi,
+)
+from thermorust.control.mpc.adaptive import AdaptiveMpcController
+from thermorust.control.mpc.physics_model import KELVIN, ZoneLumpedModel, roi_weights
+from thermorust.control.protocol import Controller
+from thermorust.experiments.bounds import full_power_settling
+from thermorust.experiments.closed_loop import check_compatible, run_closed_loop
+from thermorust.plant.protocol import Capability, PlantBase
+from thermorust.plant.simulated import SimulatedPlant, steady_state
+from thermorust.store.run_store import RunStore
+
+SMALL = dict(
+    sheet={"length_x_m": 0.5, "width_y_m": 0.2, "nx": 10, "ny": 8},
+    heaters={"rows": 2, "cols": 2, "pitch_x_m": 0.25, "pitch_y_m": 0.1},
+    zones={"rows": 2, "cols": 2},
+)
+SMALL_REF = (150.0, 130.0, 140.0, 120.0)
+
+
+@pytest.fixture(scope="module")
+def small_config() -> PlantConfig:
+    return PlantConfig.default().replace(**SMALL)
+
+
+def small_scenario(duration_s: float = 300.0) -> Scenario:
+    return Scenario(name="small", reference_c=SMALL_REF, duration_s=duration_s, plant=SMALL, snapshot_times_s=())
+
+
+@pytest.fixture(scope="module")
+def small_model(small_config: PlantConfig, tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Path]:
+    from thermorust.experiments.pipeline import identify
+
+    ident = identify(small_config, 2000, 0, tmp_path_factory.mktemp("ident"))
+    return ident.model, ident.model_path
+
+
+# ----------------------------------------------------------------------------- physics model
+def test_lumped_model_steady_state_matches_the_simulators_steady_state() -> None:
+    cfg = PlantConfig.default()
+    from thermorust.config.plant import PAPER_SIM_REFERENCE_C
+
+    ref = np.array(PAPER_SIM_REFERENCE_C)
+    sim = steady_state(cfg, ref)  # Newton on the full 30 x 20 element model (Rust)
+    mod = ZoneLumpedModel(cfg).steady_state(ref)
+    np.testing.assert_allclose(mod["powers_w"], sim["powers_w"], atol=5.0, rtol=0.02)
+    np.testing.assert_allclose(mod["heater_c"], sim["heater_c"], atol=3.0)
+
+
+def test_lumped_model_open_loop_response_follows_the_simulator() -> None:
+    cfg = PlantConfig.default()
+    p = np.full((150, 15), 300.0)
+    p[:, ::2] = 150.0
+    y = SimulatedPlant(cfg, seed=0).run_sequence(p, 6.0)
+    x0 = np.full(30, 21.0 + KELVIN)
+    xm = ZoneLumpedModel(cfg).simulate(x0, p, 6.0)[:, :15] - KELVIN
+    assert np.abs(xm - y).max() < 1.5  # 900 s heat-up by 100-150 C; measured 0.8 C
+
+
+def test_lumped_model_equilibrium_is_a_fixed_point_of_the_discretized_model() -> None:
+    m = ZoneLumpedModel(PlantConfig.default())
+    ref = np.linspace(110.0, 170.0, 15)
+    ss = m.steady_state(ref)
+    x = np.concatenate([ref, ss["heater_c"]]) + KELVIN
+    np.testing.assert_allclose(m.derivative(x, ss["powers_w"]), 0.0, atol=1e-9)
+    d = m.discretize(x, ss["powers_w"], 6.0)
+    np.testing.assert_allclose(d.A @ x + d.B @ ss["powers_w"] + d.e, x, atol=1e-8)
+
+
+def test_lumped_model_jacobian_and_one_step_prediction() -> None:
+    m = ZoneLumpedModel(PlantConfig.default())
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.uniform(50, 160, 15), rng.uniform(150, 450, 15)]) + KELVIN
+    u = rng.uniform(0, 500, 15)
+    a, b = m.jacobian(x)
+    num = np.empty_like(a)
+    for j in range(x.size):
+        h = np.zeros_like(x)
+        h[j] = 1e-3
+        num[:, j] = (m.derivative(x + h, u) - m.derivative(x - h, u)) / 2e-3
+    np.testing.assert_allclose(a, num, atol=1e-9, rtol=1e-6)
+    np.testing.assert_allclose(b[15:], np.eye(15) / PlantConfig.default().heaters.heat_capacity_j_k)
+    d = m.discretize(x, u, 6.0)
+    nonlinear = m.simulate(x, np.vstack([u, u]), 6.0, substeps=60)[1]
+    assert np.abs(d.A @ x + d.B @ u + d.e - nonlinear).max() < 5e-3
+
+
+def test_roi_weights_with_the_whole_zone_are_uniform(small_config: PlantConfig) -> None:
+    cfg = small_config.replace(zones={"roi_fraction_x": 1.0, "roi_fraction_y": 1.0})
+    w = roi_weights(cfg)
+    # 10 x 8 elements, 2 x 2 zones: 5 x 4 = 20 elements per zone, 1/20 each
+    assert w.shape == (4, 80)
+    np.testing.assert_allclose(np.sort(w[0])[-20:], 1 / 20)
+    assert np.count_nonzero(w[0]) == 20
+    np.testing.assert_allclose(w.sum(axis=1), 1.0)
+
+
+# ----------------------------------------------------------------------------- AMPC
+class ZonesOnlyPlant(PlantBase):
+    """A simulated plant that, like the rig, declares no heater temperatures."""
+
+    def __init__(self, inner: SimulatedPlant) -> None:
+        self.inner = inner
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("heater_temperatures", "sheet_temperatures", "run_sequence"):
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    n_heaters = property(lambda self: self.inner.n_heaters)
+    n_zones = property(lambda self: self.inner.n_zones)
+    p_max_w = property(lambda self: self.inner.p_max_w)
+    kelvin_per_count = property(lambda self: self.inner.kelvin_per_count)
+    time_s = property(lambda self: self.inner.time_s)
+
+    def configuration(self) -> dict[str, Any]:
+        return self.inner.configuration()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_ampc_refuses_a_plant_without_heater_temperatures(small_config: PlantConfig) -> None:
+    plant = ZonesOnlyPlant(SimulatedPlant(small_config))
+    assert Capability.HEATER_TEMPERATURES not in plant.capabilities
+    with pytest.raises(ValueError, match="heater surface temperatures"):
+        AdaptiveMpcController.for_plant(plant)
+    # built for another plant, the runner refuses it on this one before logging anything
+    ampc = AdaptiveMpcController.for_plant(SimulatedPlant(small_config))
+    with pytest.raises(ValueError, match="heater_temperatures"):
+        check_compatible(plant, ampc, small_scenario())
+
+
+def test_ampc_uses_the_narx_mpc_settings(small_config: PlantConfig) -> None:
+    from thermorust.control.mpc.narx_mpc import make_mpc
+
+    s = ControllerSettings(np=12, nc=1, alpha=2.0, beta=1e-3)
+    ampc = AdaptiveMpcController.for_plant(SimulatedPlant(small_config), s)
+    assert ampc._mpc.settings == make_mpc(s).settings  # the NARX-MPC's QP settings, field by field
+
+
+# ----------------------------------------------------------------------------- PI
+def test_pi_clamping_stops_integrating_while_saturated() -> None:
+    pi = PiController(PiGains((2.0,), (100.0,)), p_max_w=500.0, integral_band_c=None)
+    pi.reset(np.array([20.0]))
+    for _ in range(50):  # e = 280 C: v = 560 W > 500 W, pushing further: no integration
+        st = pi.step(np.array([20.0]), np.array([300.0]))
+        assert st.u[0] == 500.0
+    assert st.signals["integrator_w"][0] == 0.0  # type: ignore[index]  # a vector signal
+    # the error reverses: with nothing wound up the output leaves the bound at once: 2 * (-1) < 0
+    st = pi.step(np.array([301.0]), np.array([300.0]))
+    assert st.u[0] == 0.0
+    # unsaturated: I grows by Ts kp / ti e = 6 * 2 / 100 * 10 = 1.2 W per sample
+    pi.reset(np.array([0.0]))
+    for k in range(1, 4):
+        st = pi.step(np.array([290.0]), np.array([300.0]))
+        assert st.signals["integrator_w"][0] == pytest.approx(1.2 * k)  # type: ignore[index]
+        assert st.u[0] == pytest.approx(20.0 + 1.2 * (k - 1))
+
+
+def test_pi_back_calculation_settles_the_integrator_at_its_equilibrium() -> None:
+    # saturated at p_max with Tt = Ti: I -> p_max - u_ff (closed form of the back-calculation fixed point)
+    ff = 120.0
+    pi = PiController(
+        PiGains((2.0,), (60.0,)),
+        p_max_w=500.0,
+        feedforward=lambda r: np.array([ff]),
+        anti_windup="back-calculation",
+        integral_band_c=None,
+    )
+    pi.reset(np.array([20.0]))
+    for _ in range(400):
+        st = pi.step(np.array([20.0]), np.array([300.0]))
+    assert st.signals["integrator_w"][0] == pytest.approx(500.0 - ff, rel=1e-6)  # type: ignore[index]
+
+
+def test_pi_integral_band_and_bad_settings() -> None:
+    pi = PiController(PiGains((1.0,), (50.0,)), p_max_w=500.0, integral_band_c=10.0)
+    pi.reset(np.array([0.0]))
+    st = pi.step(np.array([100.0]), np.array([120.0]))  # |e| = 20 > 10: no integration
+    assert st.signals["integrator_w"][0] == 0.0  # type: ignore[index]
+    st = pi.step(np.array([115.0]), np.array([120.0]))
+    assert st.signals["integrator_w"][0] == pytest.approx(6.0 * 1.0 / 50.0 * 5.0)  # type: ignore[index]
+    with pytest.raises(ValueError, match="anti_windup"):
+        PiController(PiGains((1.0,), (50.0,)), p_max_w=500.0, anti_windup="none")
+    with pytest.raises(ValueError, match="ti_s"):
+        PiGains((1.0,), (0.0,))
+
+
+def test_fopdt_fit_recovers_a_known_response_and_simc_closed_form() -> None:
+    t = np.arange(0, 1500, 6.0)
+    k, tau, theta, du = 0.45, 210.0, 48.0, 50.0
+    y = 100.0 + k * du * (1 - np.exp(-np.maximum(t - theta, 0) / tau))
+    fit = fit_fopdt(t, y, du)
+    assert fit.gain_c_per_w == pytest.approx(k, rel=1e-3)
+    assert fit.tau_s == pytest.approx(tau, rel=1e-2)
+    assert fit.dead_time_s == pytest.approx(theta, abs=1.0)
+    kp, ti = simc_pi(Fopdt(0.5, 200.0, 30.0, 0.0), 6.0)
+    # theta' = 30 + 3 = 33 = tau_c: kp = 200 / (0.5 * 66), ti = min(200, 4 * 66)
+    assert kp == pytest.approx(200.0 / 33.0)
+    assert ti == pytest.approx(200.0)
+
+
+class FirstOrderPlant(PlantBase):
+    """Zone z = 21 C + x_z, dx_z/dt = (K_z u_z - x_z) / tau_z, integrated exactly."""
+
+    def __init__(self, gains: np.ndarray, taus: np.ndarray) -> None:
+        self.k, self.tau = gains, taus
+        self.applied: list[np.ndarray] = []
+        self.reset()
+
+    n_heaters = property(lambda self: self.k.size)
+    n_zones = property(lambda self: self.k.size)
+    p_max_w = 500.0
+    kelvin_per_count = 0.04
+    time_s = property(lambda self: self._t)
+
+    def reset(self) -> None:
+        self._x = np.zeros(self.k.size)
+        self._u = np.zeros(self.k.size)
+        self._t = 0.0
+
+    def apply(self, powers_w: Any) -> None:
+        self._u = np.asarray(powers_w, dtype=float).copy()
+        self.applied.append(self._u)
+
+    def advance(self, seconds: float) -> None:
+        a = np.exp(-seconds / self.tau)
+        self._x = a * self._x + (1 - a) * self.k * self._u
+        self._t += seconds
+
+    def read_frame(self) -> Any:
+        raise NotImplementedError
+
+    def zone_temperatures(self) -> np.ndarray:
+        return 21.0 + self._x
+
+    def close(self) -> None:
+        self.apply(np.zeros(self.k.size))
+
+
+def test_tune_pi_step_test_recovers_a_first_order_plant_and_ends_off() -> None:
+    plant = FirstOrderPlant(np.array([0.3, 0.5]), np.array([120.0, 240.0]))
+    tun = tune_pi(plant, [100.0, 100.0], [200.0, 480.0], step_w=50.0, settle_s=3000.0, record_s=1800.0)
+    np.testing.assert_allclose([f.gain_c_per_w for f in tun.fits], [0.3, 0.5], rtol=0.01)
+    np.testing.assert_allclose([f.tau_s for f in tun.fits], [120.0, 240.0], rtol=0.02)
+    assert tun.step_w == (50.0, -50.0)  # 480 + 50 would pass p_max: stepped down
+    for f, kp, ti in zip(tun.fits, tun.gains.kp_w_per_c, tun.gains.ti_s, strict=True):
+        want = simc_pi(f, 6.0)
+        assert (kp, ti) == pytest.approx(want)
+    assert np.all(plant.applied[-1] == 0.0)
+
+
+# ----------------------------------------------------------------------------- learned policy
+def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
+    """The network from the JSON file, one neuron at a time (independent of MlpPolicy.forward)."""
+    h = [(x[i] - doc["x_mean"][i]) / doc["x_std"][i] for i in range(len(x))]
+    layers = doc["layers"]
+    for li, layer in enumerate(layers):
+        out = []
+        for row, b in zip(layer["weights"], layer["biases"], strict=True):
+            s = b + sum(w * v for w, v in zip(row, h, strict=True))
+            out.append(math.tanh(s) if li < len(layers) - 1 else s)
+        h = out
+    return np.array(h)
+
+
+def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0) -> MlpPolicy:
+    rng = np.random.default_rng(seed)
+    n_in = 3 * z + 2 * h
+    return MlpPolicy(
+        weights=[rng.normal(size=(hidden, n_in)), rng.normal(size=(h, hidden)) * 0.1],
+        biases=[rng.normal(size=hidden), rng.normal(size=h) * 0.01],
+        x_mean=rng.normal(size=n_in),
+        x_std=rng.uniform(0.5, 2.0, size=n_in),
+        n_zones=z,
+        n_heaters=h,
+        p_max_w=500.0,
+        sample_time_s=6.0,
+    )
+
+
+def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
+    pol = _random_policy()
+    path = pol.save(tmp_path / "policy.json")
+    doc = json.loads(path.read_text())
+    loaded = MlpPolicy.load(path)
+    x = np.random.default_rng(3).normal(size=10)
+    np.testing.assert_allclose(loaded.forward(x), _loop_forward(doc, x), rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(loaded.forward(x), pol.forward(x))
+    doc["layers"][0]["biases"][0] += 1e-9  # an edited weight
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="checksum"):
+        MlpPolicy.load(tmp_path / "bad.json")
+    doc = json.loads(path.read_text())
+    doc["version"] = 2
+    (tmp_path / "v2.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="version"):
+        MlpPolicy.load(tmp_path / "v2.json")
+
+
+def test_policy_inference_needs_no_scipy(tmp_path: Path) -> None:
+    path = _random_policy().save(tmp_path / "policy.json")
+    code = (
+        "import sys; sys.modules['scipy'] = None\n"
+        "import numpy as np\n"
+        "from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy\n"
+        f"c = LearnedPolicyController(MlpPolicy.load({str(path)!r}))\n"
+        "c.reset(np.array([21.0, 21.0]))\n"
+        "print(c.step(np.array([21.0, 22.0]), np.array([100.0, 90.0])).u.tolist())\n"
+        "assert 'scipy' not in [m.split('.')[0] for m in sys.modules if sys.modules[m] is not None]\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+
+
+def test_policy_controller_is_the_velocity_form_of_the_network() -> None:
+    pol = _random_policy()
+    c = LearnedPolicyController(pol)
+    c.reset(np.array([21.0, 21.0]))
+    y0, r = np.array([21.0, 21.0]), np.array([100.0, 80.0])
+    st1 = c.step(y0, r)
+    f1 = policy_features(y0, y0, r, np.zeros(2), np.zeros(2), 500.0)
+    np.testing.assert_allclose(st1.u, np.clip(0.0 + 500.0 * pol.forward(f1), 0, 500))
+    y1 = np.array([25.0, 23.0])
+    st2 = c.step(y1, r)
+    f2 = policy_features(y1, y0, r, st1.u, np.zeros(2), 500.0)
+    np.testing.assert_allclose(st2.u, np.clip(st1.u + 500.0 * pol.forward(f2), 0, 500))
+
+
+def test_fit_mlp_learns_a_smooth_map() -> None:
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, size=(400, 3))
+    y = np.column_stack([np.sin(2 * x[:, 0]) * x[:, 1], x[:, 2] ** 2])
+    ws, bs, mean, std, info = fit_mlp(x, y, hidden=(16,), max_iter=400, l2=0.0)
+    h = np.tanh(((x - mean) / std) @ ws[0].T + bs[0]) @ ws[1].T + bs[1]
+    assert np.sqrt(np.mean((h - y) ** 2)) == pytest.approx(info["train_rmse_fraction"])
+    assert info["train_rmse_fraction"] < 0.02  # the targets' spread is about 0.3
+
+
+# ----------------------------------------------------------------------------- contract
+def _controllers(plant: SimulatedPlant, model: Any) -> dict[str, Controller]:
+    from thermorust.control.mpc.narx_mpc import NarxMpcController
+
+    ref = np.array(SMALL_REF)
+    return {
+        "narx-mpc": NarxMpcController(model, ControllerSettings(np=10)),
+        "ampc": AdaptiveMpcController.for_plant(plant, ControllerSettings(np=10)),
+        "pi": PiController.for_plant(plant, PiGains((8.0,) * 4, (200.0,) * 4), reference_c=ref),
+        "learned": LearnedPolicyController(_random_policy(4, 4, 6)),
+    }
+
+
+@pytest.mark.parametrize("name", ["narx-mpc", "ampc", "pi", "learned"])
+def test_controller_contract_bounds_record_and_heaters_off(
+    name: str, small_config: PlantConfig, small_model: tuple[Any, Path], tmp_path: Path
+) -> None:
+    scenario = small_scenario(120.0)
+    plant = SimulatedPlant(small_config, seed=0)
+    controller = _controllers(plant, small_model[0])[name]
+    with RunStore(tmp_path / "runs.sqlite") as store:
+        res = run_closed_loop(plant, controller, scenario, store)
+        run = store.load_run(res.run_id)
+    assert res.status == "completed" and run.n_samples == scenario.n_steps + 1
+    assert np.all(run.powers_w >= 0.0) and np.all(run.powers_w <= plant.p_max_w)
+    assert set(run.signal_specs) == set(controller.signals)
+    for sig, values in run.signals.items():
+        if sig != "predicted_c":  # every other signal is reported every step
+            assert np.all(np.isfinite(values)), sig
+    assert np.all(plant.powers() == 0.0)  # heaters off after the run
+
+    class Boom(RuntimeError):
+        pass
+
+    calls = {"n": 0}
+    real_step = controller.step
+
+    def failing_step(y: Any, r: Any) -> Any:
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise Boom("controller fault")
+        return real_step(y, r)
+
+    controller.step = failing_step  # type: ignore[method-assign]  # inject a fault mid-run
+    with RunStore(tmp_path / "runs2.sqlite") as store, pytest.raises(Boom):
+        run_closed_loop(plant, controller, scenario, store)
+    assert np.all(plant.powers() == 0.0)  # heaters off on the failure path too
+
+
+def test_ampc_tracks_the_small_plant(small_config: PlantConfig, tmp_path: Path) -> None:
+    scenario = small_scenario(600.0)
+    plant = SimulatedPlant(small_config, seed=0)
+    with RunStore(tmp_path / "runs.sqlite") as store:
+        res = run_closed_loop(plant, AdaptiveMpcController.for_plant(plant), scenario, store)
+        run = store.load_run(res.run_id)
+    assert res.metrics["fallback_steps"] == 0
+    assert np.abs(run.temperatures_c[-10:] - np.array(SMALL_REF)).max() < 1.0
+    assert res.metrics["max_overshoot"] < 2.0
+
+
+# ----------------------------------------------------------------------------- bound and compare
+def test_full_power_bound_matches_an_open_loop_run_and_ends_off(small_config: PlantConfig) -> None:
+    ref = np.array(SMALL_REF)
+    plant = SimulatedPlant(small_config, seed=0)
+    bound = full_power_settling(plant, ref)
+    assert np.all(plant.powers() == 0.0)
+    y = SimulatedPlant(small_config, seed=0).run_sequence(np.full((200, 4), 500.0), 6.0)
+    first = int(np.argmax(np.all(y >= ref - 10.0, axis=1)))
+    assert bound == pytest.approx(first * 6.0)
+    assert full_power_settling(SimulatedPlant(small_config), ref + 400.0, max_time_s=120.0) is None
+
+
+def test_compare_cli_on_a_scenario_file(
+    small_config: PlantConfig, small_model: tuple[Any, Path], tmp_path: Path
+) -> None:
+    from thermorust.cli import main
+
+    scen = tmp_path / "small.toml"
+    plant_toml = "\n".join(
+        f"[plant.{sec}]\n" + "\n".join(f"{k} = {v}" for k, v in vals.items()) for sec, vals in SMALL.items()
+    )
+    scen.write_text(
+        "schema_version = 1\nname = 'small'\nduration_s = 1080.0\nsample_time_s = 6.0\n"
+        f"reference_c = {list(SMALL_REF)}\nsnapshot_times_s = []\n{plant_toml}\n"
+    )
+    out = tmp_path / "cmp"
+    argv = ["compare", str(scen), "--model", str(small_model[1]), "--out", str(out), "--no-progress"]
+    argv += ["--episodes", "2", "--dagger-rounds", "1", "--dagger-episodes", "1", "--hidden", "8", "--max-iter", "20"]
+    argv += ["--train-duration", "300"]
+    assert main(argv) == 0
+    doc = json.loads((out / "comparison.json").read_text())
+    rows = {r["controller"]: r for r in doc["rows"]}
+    assert set(rows) == {"narx-mpc", "ampc", "pi", "learned", "full-power"}
+    assert rows["ampc"]["needs_heater_temperatures"] and not rows["narx-mpc"]["needs_heater_temperatures"]
+    for key in ("narx-mpc", "ampc", "pi", "learned"):
+        assert rows[key]["status"] == "completed"
+        assert rows[key]["metrics"]["avg_error_after_1000s"] is not None
+    bound = rows["full-power"]["metrics"]["settling_time_s"]
+    for key in ("narx-mpc", "ampc", "pi"):
+        s = rows[key]["metrics"]["settling_time_s"]
+        assert s is None or s >= bound  # nothing settles before the full-power bound
+    md = (out / "comparison.md").read_text()
+    assert "paper NARX-MPC" in md and "needs heater temperature feedback" in md and "## Verdict" in md
+    assert (out / "compare_worst_zone.png").stat().st_size > 0
+    assert MlpPolicy.load(out / "policy.json").n_zones == 4
+    # a second compare reuses the trained policy
+    out2 = tmp_path / "cmp2"
+    argv2 = ["compare", str(scen), "--model", str(small_model[1]), "--out", str(out2), "--no-progress"]
+    assert main([*argv2, "--policy", str(out / "policy.json"), "--controllers", "learned,full-power"]) == 0
+    assert not (out2 / "policy.json").exists()
