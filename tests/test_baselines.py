@@ -296,7 +296,7 @@ def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
 
 def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0) -> MlpPolicy:
     rng = np.random.default_rng(seed)
-    n_in = 3 * z + 2 * h
+    n_in = 4 * z + 2 * h
     return MlpPolicy(
         weights=[rng.normal(size=(hidden, n_in)), rng.normal(size=(h, hidden)) * 0.1],
         biases=[rng.normal(size=hidden), rng.normal(size=h) * 0.01],
@@ -314,7 +314,7 @@ def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
     path = pol.save(tmp_path / "policy.json")
     doc = json.loads(path.read_text())
     loaded = MlpPolicy.load(path)
-    x = np.random.default_rng(3).normal(size=10)
+    x = np.random.default_rng(3).normal(size=12)
     np.testing.assert_allclose(loaded.forward(x), _loop_forward(doc, x), rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(loaded.forward(x), pol.forward(x))
     doc["layers"][0]["biases"][0] += 1e-9  # an edited weight

@@ -181,6 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="MPC setting override (NARX-MPC and AMPC)")
     sp.add_argument("--policy", help="learned policy file (policy.json) from an earlier compare; default: train one")
     sp.add_argument(
+        "--ampc-model-config",
+        help="plant configuration TOML the AMPC's physics model uses (default: the true plant's; model mismatch)",
+    )
+    sp.add_argument(
         "--controllers",
         help=f"comma-separated subset of {','.join(COMPARE_CONTROLLERS)} (default: all)",
     )

@@ -45,12 +45,12 @@ def _parse_powers(text: str, n: int, p_max: float) -> np.ndarray:
     return arr
 
 
-def _plant_config(path: str | None) -> PlantConfig:
+def _plant_config(path: str | None, flag: str = "--config") -> PlantConfig:
     if path is None:
         return PlantConfig.default()
     if not Path(path).is_file():
-        raise UserInputError(f"--config {path!r}: no such file")
-    with user_input(f"--config {path!r}"):
+        raise UserInputError(f"{flag} {path!r}: no such file")
+    with user_input(f"{flag} {path!r}"):
         return PlantConfig.from_toml(path)
 
 
@@ -220,6 +220,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         "duration_s": args.train_duration,
         "seed": args.seed,
     }
+    ampc_config = _plant_config(args.ampc_model_config, "--ampc-model-config") if args.ampc_model_config else None
     with user_input("policy training options (--episodes, --dagger-rounds, --dagger-episodes, --hidden, ...)"):
         imitation = ImitationOptions(**{k: v for k, v in given.items() if v is not None})
     result = compare(
@@ -232,6 +233,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         policy=args.policy,
         imitation=imitation,
         controllers=controllers,
+        ampc_model_config=ampc_config,
         say=_say_if(args),
     )
     figure = f", {result.figure_path}" if result.figure_path else ""

@@ -142,16 +142,21 @@ def compare(
     policy: str | Path | MlpPolicy | None = None,
     imitation: ImitationOptions | None = None,
     controllers: Sequence[str] = CONTROLLERS,
+    ampc_model_config: PlantConfig | None = None,
     say: Say = _quiet,
 ) -> Comparison:
-    """Run every controller of ``controllers`` on ``scenario`` and write the comparison."""
+    """Run every controller of ``controllers`` on ``scenario`` and write the comparison.
+
+    ``ampc_model_config``: the plant the AMPC's physics model believes in (default: the true
+    plant's configuration, which the simulator knows exactly and a real machine does not)."""
     unknown = sorted(set(controllers) - set(CONTROLLERS))
     if unknown or not controllers:
         raise UserInputError(f"controllers {list(controllers)}: allowed a non-empty subset of {list(CONTROLLERS)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with threadpool_limits(1, "blas"):  # small matrices: BLAS threads only contend (RESULTS.md section 12)
-        return _compare(scenario, model, model_path, out, config, overrides or {}, policy, imitation, controllers, say)
+        args = (policy, imitation, controllers, ampc_model_config)
+        return _compare(scenario, model, model_path, out, config, overrides or {}, *args, say)
 
 
 def _fresh_plant(scenario: Scenario, config: PlantConfig | None) -> SimulatedPlant:
@@ -169,6 +174,7 @@ def _compare(
     policy_in: str | Path | MlpPolicy | None,
     imitation: ImitationOptions | None,
     controllers: Sequence[str],
+    ampc_model_config: PlantConfig | None,
     say: Say,
 ) -> Comparison:
     seconds: dict[str, float] = {}
@@ -199,7 +205,9 @@ def _compare(
                 rows.append(
                     run(
                         key,
-                        lambda p: AdaptiveMpcController.for_plant(p, settings, sample_time_s=scenario.sample_time_s),
+                        lambda p: AdaptiveMpcController.for_plant(
+                            p, settings, sample_time_s=scenario.sample_time_s, model_config=ampc_model_config
+                        ),
                         True,
                     )
                 )
@@ -247,6 +255,11 @@ def _compare(
                 rows.append(
                     Row(key, False, metrics={"settling_time_s": bound}, status="completed", note="settling bound only")
                 )
+        if ampc_model_config is not None:
+            extra["ampc_model_config"] = ampc_model_config.to_dict()
+            by_key = {r.key: r for r in rows}
+            if "ampc" in by_key:
+                by_key["ampc"].note = "physics model from a configuration other than the plant's (model mismatch)"
         doc = _document(scenario, rows, seconds, extra)
         json_path = out / "comparison.json"
         json_path.write_text(json.dumps(doc, indent=2, default=_jsonable) + "\n", encoding="utf-8")

@@ -11,7 +11,9 @@ Data come from closed loops on the simulator around the scenario (its plant and 
 - rounds 1.. (DAgger) let the current policy drive (a share ``beta`` of samples still takes the
   teacher's input) and label every visited state with what the teacher would do there; the
   teacher's history records what was applied (``NarxMpcController.observe_applied``);
-- after each round the MLP is refitted on all data so far (warm start from the last fit).
+- after each round the MLP is refitted on all data so far (warm start from the last fit), the
+  samples with every zone within the settling band weighted ``near_weight`` times (they decide
+  the steady error; the heat-up's large moves would otherwise dominate the squared error).
 """
 
 from __future__ import annotations
@@ -28,12 +30,13 @@ from threadpoolctl import threadpool_limits
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario, plant_config
-from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy, fit_mlp
+from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy, fit_mlp, n_features
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.plant.simulated import SimulatedPlant, steady_state_powers
 
 FloatArray = npt.NDArray[np.float64]
 Say = Callable[[str], None]
+NEAR_C = 10.0  # the settling band: where the steady error is decided
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,7 @@ class ImitationOptions:
     hidden: tuple[int, ...] = (64, 64)
     max_iter: int = 300
     l2: float = 1e-6
+    near_weight: float = 5.0  # loss weight of samples with every zone within NEAR_C of its reference
     duration_s: float | None = None  # episode length; default: the scenario's
     seed: int = 0
 
@@ -100,11 +104,11 @@ def _episode(
     seed: int,
     opts: ImitationOptions,
     rng: np.random.Generator,
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     p_max = teacher.p_max_w
     z, h = teacher.n_zones, teacher.n_heaters
     shadow = learner if learner is not None else _feature_tracker(z, h, p_max, ts)
-    xs, ys = [], []
+    xs, ys, ws = [], [], []
     with SimulatedPlant(cfg, seed=seed) as plant:
         y = np.asarray(plant.zone_temperatures())
         teacher.reset(y)
@@ -114,6 +118,7 @@ def _episode(
             u_t = np.asarray(teacher.step(y, r).u)
             xs.append(feats)
             ys.append((u_t - shadow.last_input) / p_max)  # the teacher's move from what was applied
+            ws.append(opts.near_weight if np.max(np.abs(r - y)) <= NEAR_C else 1.0)
             if learner is None:
                 u = u_t
                 if rng.random() < opts.noise_share:
@@ -127,16 +132,16 @@ def _episode(
             plant.apply(u)
             plant.advance(ts)
             y = np.asarray(plant.zone_temperatures())
-    return np.asarray(xs), np.asarray(ys)
+    return np.asarray(xs), np.asarray(ys), np.asarray(ws)
 
 
 def _feature_tracker(z: int, h: int, p_max: float, ts: float) -> LearnedPolicyController:
     """A controller shell that only keeps the feature history (behaviour-cloning rounds)."""
     policy = MlpPolicy(
-        weights=[np.zeros((h, 3 * z + 2 * h))],
+        weights=[np.zeros((h, n_features(z, h)))],
         biases=[np.zeros(h)],
-        x_mean=np.zeros(3 * z + 2 * h),
-        x_std=np.ones(3 * z + 2 * h),
+        x_mean=np.zeros(n_features(z, h)),
+        x_std=np.ones(n_features(z, h)),
         n_zones=z,
         n_heaters=h,
         p_max_w=p_max,
@@ -177,6 +182,7 @@ def _train(
     rng = np.random.default_rng(opts.seed)
     xs: list[FloatArray] = []
     ys: list[FloatArray] = []
+    wts: list[FloatArray] = []
     policy: MlpPolicy | None = None
     rounds = []
     t_start = time.perf_counter()
@@ -186,9 +192,10 @@ def _train(
         learner = None if policy is None else LearnedPolicyController(policy)
         for _ in range(n_ep):
             cfg, r = _draw_episode(rng, scenario, base)
-            x, y = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng)
+            x, y, w = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng)
             xs.append(x)
             ys.append(y)
+            wts.append(w)
         t_data = time.perf_counter() - t0
         ws, bs, mean, std, info = fit_mlp(
             np.concatenate(xs),
@@ -198,6 +205,7 @@ def _train(
             max_iter=opts.max_iter,
             seed=opts.seed,
             init=policy,
+            sample_weight=np.concatenate(wts),
         )
         policy = MlpPolicy(ws, bs, mean, std, teacher.n_zones, teacher.n_heaters, p_max, ts)
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})

@@ -3,7 +3,8 @@
 The policy maps what the camera and the controller's own history give at sample t to the heater
 commands u(t), scaled by p_max::
 
-    features = [(r - y(t)) / 50, (y(t) - y(t-1)) / 5, (r - T_ref) / 150, u(t-1) / p_max, u(t-2) / p_max]
+    e = r - y(t)
+    features = [e / 50, tanh(e / 2), (y(t) - y(t-1)) / 5, (r - T_ref) / 150, u(t-1) / p_max, u(t-2) / p_max]
     u(t) = clip(u(t-1) + p_max * (W3 tanh(W2 tanh(W1 (features - mean) / std + b1) + b2) + b3), 0, p_max)
 
 (temperatures in deg C, T_ref = 21 C). The network gives the move, not the level: a policy in
@@ -37,9 +38,10 @@ from thermorust.plant.protocol import Capability
 FloatArray = npt.NDArray[np.float64]
 FORMAT = "thermorust-mlp-policy"
 VERSION = 1
-FEATURES = "e/50, dy/5, (r-21)/150, u1/pmax, u2/pmax"
+FEATURES = "e/50, tanh(e/2), dy/5, (r-21)/150, u1/pmax, u2/pmax"
 OUTPUT = "move/pmax"
 E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
+E_FINE = 2.0  # tanh(e / 2 C): resolution near the reference, where the steady error is decided
 
 LEARNED_SIGNALS: Mapping[str, SignalSpec] = {
     "move_w": SignalSpec("heaters", "W", "network output: the move from the last input, before clipping", "du{i}_w"),
@@ -50,9 +52,13 @@ def policy_features(
     y: FloatArray, y_prev: FloatArray, r: FloatArray, u1: FloatArray, u2: FloatArray, p_max_w: float
 ) -> FloatArray:
     """The feature vector above (one sample) or matrix (rows of samples)."""
-    return np.concatenate(
-        [(r - y) / E_SCALE, (y - y_prev) / DY_SCALE, (r - R_OFFSET) / R_SCALE, u1 / p_max_w, u2 / p_max_w], axis=-1
-    )
+    e = r - y
+    parts = [e / E_SCALE, np.tanh(e / E_FINE), (y - y_prev) / DY_SCALE, (r - R_OFFSET) / R_SCALE]
+    return np.concatenate([*parts, u1 / p_max_w, u2 / p_max_w], axis=-1)
+
+
+def n_features(n_zones: int, n_heaters: int) -> int:
+    return 4 * n_zones + 2 * n_heaters
 
 
 def _canonical(doc: Mapping[str, Any]) -> bytes:
@@ -76,7 +82,7 @@ class MlpPolicy:
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
             raise ValueError(f"policy has {len(self.weights)} weight and {len(self.biases)} bias arrays")
-        n_in = 3 * self.n_zones + 2 * self.n_heaters
+        n_in = n_features(self.n_zones, self.n_heaters)
         dims = [n_in] + [int(np.asarray(b).size) for b in self.biases]
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if np.asarray(w).shape != (dims[i + 1], dims[i]) or np.asarray(b).shape != (dims[i + 1],):
@@ -87,7 +93,7 @@ class MlpPolicy:
         if dims[-1] != self.n_heaters:
             raise ValueError(f"policy output has {dims[-1]} values; the bank has {self.n_heaters} heaters")
         if np.asarray(self.x_mean).shape != (n_in,) or np.asarray(self.x_std).shape != (n_in,):
-            raise ValueError(f"x_mean and x_std must have {n_in} values (3 x zones + 2 x heaters)")
+            raise ValueError(f"x_mean and x_std must have {n_in} values (4 x zones + 2 x heaters)")
         if not np.all(np.asarray(self.x_std) > 0):
             raise ValueError("x_std must be > 0")
         self.weights = [np.ascontiguousarray(w, dtype=np.float64) for w in self.weights]
@@ -181,6 +187,7 @@ def fit_mlp(
     max_iter: int = 400,
     seed: int = 0,
     init: MlpPolicy | None = None,
+    sample_weight: npt.ArrayLike | None = None,
 ) -> tuple[list[FloatArray], list[FloatArray], FloatArray, FloatArray, dict[str, Any]]:
     """Least-squares fit of a tanh MLP (L-BFGS on the analytic gradient, scipy). Returns
     (weights, biases, x_mean, x_std, info); ``init`` warm-starts from a policy of the same shape."""
@@ -209,6 +216,13 @@ def fit_mlp(
             parts.append(np.zeros(o))
         theta0 = np.concatenate(parts)
     n = xa.shape[0]
+    if sample_weight is None:
+        sw = np.ones((n, 1))
+    else:
+        sw = np.asarray(sample_weight, dtype=np.float64).reshape(-1, 1)
+        if sw.shape[0] != n or not np.all(np.isfinite(sw)) or np.any(sw < 0) or sw.sum() <= 0:
+            raise ValueError(f"sample_weight must be {n} finite values >= 0, not all zero")
+        sw = sw * (n / sw.sum())  # mean 1: l2 keeps its meaning
 
     def unpack(theta: FloatArray) -> tuple[list[FloatArray], list[FloatArray]]:
         ws, bs, k = [], [], 0
@@ -229,9 +243,9 @@ def fit_mlp(
                 h = np.tanh(h)
             acts.append(h)
         err = acts[-1] - ya
-        loss = 0.5 * float(np.sum(err**2)) / n + 0.5 * l2 * sum(float(np.sum(w**2)) for w in ws)
+        loss = 0.5 * float(np.sum(sw * err**2)) / n + 0.5 * l2 * sum(float(np.sum(w**2)) for w in ws)
         grads: list[FloatArray] = []
-        delta = err / n
+        delta = sw * err / n
         for li in range(len(ws) - 1, -1, -1):
             gw = delta.T @ acts[li] + l2 * ws[li]
             gb = delta.sum(axis=0)

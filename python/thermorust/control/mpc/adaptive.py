@@ -75,18 +75,36 @@ class AdaptiveMpcController:
 
     @classmethod
     def for_plant(
-        cls, plant: Plant, settings: ControllerSettings | None = None, *, sample_time_s: float = 6.0
+        cls,
+        plant: Plant,
+        settings: ControllerSettings | None = None,
+        *,
+        sample_time_s: float = 6.0,
+        model_config: PlantConfig | None = None,
     ) -> AdaptiveMpcController:
+        """AMPC reading ``plant``'s heater temperatures; its model from ``model_config`` (what the
+        engineer believes the plant is) or, by default, from the plant's own configuration."""
         if Capability.HEATER_TEMPERATURES not in plant.capabilities:
             raise ValueError(
                 f"adaptive MPC needs the heater surface temperatures, which {type(plant).__name__} does not "
                 f"provide (its capabilities: {sorted(c.value for c in plant.capabilities)}); the NARX-MPC, "
                 "PI and learned controllers need zone temperatures only"
             )
-        conf = plant.configuration()
-        if not conf:
-            raise ValueError(f"adaptive MPC needs the plant configuration; {type(plant).__name__} gives none")
-        return cls(PlantConfig.from_dict(conf), plant.heater_temperatures, settings, sample_time_s=sample_time_s)
+        if model_config is None:
+            conf = plant.configuration()
+            if not conf:
+                raise ValueError(
+                    f"adaptive MPC needs a plant configuration for its model; {type(plant).__name__} gives none "
+                    "(pass model_config)"
+                )
+            model_config = PlantConfig.from_dict(conf)
+        model = cls(model_config, plant.heater_temperatures, settings, sample_time_s=sample_time_s)
+        if (model.n_zones, model.n_heaters) != (plant.n_zones, plant.n_heaters):
+            raise ValueError(
+                f"the model configuration has {model.n_zones} zones and {model.n_heaters} heaters; "
+                f"the plant has {plant.n_zones} and {plant.n_heaters}"
+            )
+        return model
 
     # ------------------------------------------------------------------ protocol
     @property
