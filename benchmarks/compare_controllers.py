@@ -5,6 +5,8 @@ microbenchmark of every controller.
     python benchmarks/compare_controllers.py --out runs/compare                  # identify 12000 samples first
     python benchmarks/compare_controllers.py --model runs/demo/model.json --out runs/compare
     python benchmarks/compare_controllers.py --model M --out D --policy D/policy.json   # reuse a trained policy
+    python benchmarks/compare_controllers.py --model M --out D2 --policy D/policy.json \
+        --ampc-model-config benchmarks/configs/ampc_mismatch.toml      # AMPC with a miscalibrated model
 
 Prints the comparison table (comparison.md), the issue's goals met or missed (AMPC average error
 <= 2x the NARX-MPC's, learned policy <= 3x; step time: learned <= 0.1 ms, AMPC <= 20 ms,
@@ -87,6 +89,7 @@ def main() -> None:
     ap.add_argument("--scenario", default="paper-sim")
     ap.add_argument("--out", required=True)
     ap.add_argument("--policy", help="trained policy file (skip training)")
+    ap.add_argument("--ampc-model-config", help="plant TOML for the AMPC's model (model mismatch study)")
     ap.add_argument("--reps", type=int, default=2000, help="step microbenchmark calls per controller")
     args = ap.parse_args()
     out = Path(args.out)

@@ -38,10 +38,10 @@ from thermorust.plant.protocol import Capability
 FloatArray = npt.NDArray[np.float64]
 FORMAT = "thermorust-mlp-policy"
 VERSION = 1
-FEATURES = "e/50, tanh(e/2), dy/5, (r-21)/150, u1/pmax, u2/pmax"
+FEATURES = "e/50, tanh(e/1), dy/5, (r-21)/150, u1/pmax, u2/pmax"
 OUTPUT = "move/pmax"
 E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
-E_FINE = 2.0  # tanh(e / 2 C): resolution near the reference, where the steady error is decided
+E_FINE = 1.0  # tanh(e / 1 C): resolution near the reference, where the steady error is decided
 
 LEARNED_SIGNALS: Mapping[str, SignalSpec] = {
     "move_w": SignalSpec("heaters", "W", "network output: the move from the last input, before clipping", "du{i}_w"),
