@@ -154,7 +154,7 @@ def compare(
         raise UserInputError(f"controllers {list(controllers)}: allowed a non-empty subset of {list(CONTROLLERS)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with threadpool_limits(1, "blas"):  # small matrices: BLAS threads only contend (RESULTS.md section 12)
+    with threadpool_limits(1, "blas"):  # small matrices: BLAS threads only contend (benchmarks/RESULTS.md, "Baselines")
         args = (policy, imitation, controllers, ampc_model_config)
         return _compare(scenario, model, model_path, out, config, overrides or {}, *args, say)
 

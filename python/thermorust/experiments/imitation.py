@@ -41,7 +41,7 @@ NEAR_C = 10.0  # the settling band: where the steady error is decided
 
 @dataclass(frozen=True)
 class ImitationOptions:
-    """Sizes of the training. Defaults: the benchmark size (benchmarks/RESULTS.md section 12)."""
+    """Sizes of the training. Defaults: the benchmark size (benchmarks/RESULTS.md, "Baselines")."""
 
     episodes: int = 16  # behaviour-cloning episodes
     dagger_rounds: int = 3
@@ -52,7 +52,7 @@ class ImitationOptions:
     hidden: tuple[int, ...] = (64, 64)
     max_iter: int = 300
     l2: float = 1e-6
-    near_weight: float = 5.0  # loss weight of samples with every zone within NEAR_C of its reference
+    near_weight: float = 30.0  # loss weight of samples with every zone within NEAR_C of its reference
     duration_s: float | None = None  # episode length; default: the scenario's
     seed: int = 0
 
@@ -161,7 +161,7 @@ def train_policy(
 ) -> MlpPolicy:
     """Imitation of the NARX-MPC (``model``, with ``settings``) on the scenario's plant (see the
     module docstring); returns the trained policy, its training record in ``info``."""
-    with threadpool_limits(1, "blas"):  # small matrices: threads only contend (benchmarks/RESULTS.md section 12)
+    with threadpool_limits(1, "blas"):  # small matrices: threads only contend (benchmarks/RESULTS.md, "Baselines")
         return _train(model, scenario, config, settings, options or ImitationOptions(), say)
 
 
