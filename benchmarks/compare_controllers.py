@@ -28,7 +28,7 @@ from threadpoolctl import threadpool_limits
 
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.plant import PlantConfig
-from thermorust.config.scenario import load_scenario, simulated_plant
+from thermorust.config.scenario import load_scenario
 from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy
 from thermorust.control.baselines.pi import PiController, PiGains
 from thermorust.control.mpc.adaptive import AdaptiveMpcController
@@ -37,6 +37,7 @@ from thermorust.experiments.compare import compare
 from thermorust.experiments.imitation import ImitationOptions
 from thermorust.experiments.pipeline import identify
 from thermorust.identification.narx import NarxModel
+from thermorust.plant.simulated import simulated_plant
 from thermorust.store.run_store import RunStore
 
 STEP_GOALS_MS = {"learned": 0.1, "ampc": 20.0, "pi": 0.05}

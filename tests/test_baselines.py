@@ -83,7 +83,7 @@ def test_lumped_model_open_loop_response_follows_the_simulator() -> None:
     y = SimulatedPlant(cfg, seed=0).run_sequence(p, 6.0)
     x0 = np.full(30, 21.0 + KELVIN)
     xm = ZoneLumpedModel(cfg).simulate(x0, p, 6.0)[:, :15] - KELVIN
-    assert np.abs(xm - y).max() < 1.5  # 900 s heat-up by 100-150 C; measured 0.8 C
+    assert np.abs(xm - y).max() < 1.5  # a 900 s heat-up by 100-150 C
 
 
 def test_lumped_model_equilibrium_is_a_fixed_point_of_the_discretized_model() -> None:

@@ -37,7 +37,7 @@ from thermorust.plant.simulated import steady_state
 FloatArray = npt.NDArray[np.float64]
 ANTI_WINDUP = ("clamping", "back-calculation")
 # Integrate only within this band around the reference (docs/baselines.md): the feed-forward
-# carries the heat-up, and an integrator charged by 100 C of error over minutes overshoots ~55 C.
+# carries the heat-up; an integrator charged by its error overshoots far more (benchmarks/RESULTS.md).
 DEFAULT_INTEGRAL_BAND_C = 10.0
 
 PI_SIGNALS: Mapping[str, SignalSpec] = {
