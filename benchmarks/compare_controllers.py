@@ -104,7 +104,17 @@ def main() -> None:
         model, model_path = ident.model, ident.model_path
         print(f"identified {model_path} in {time.perf_counter() - t0:.1f} s")
     scenario = load_scenario(args.scenario)
-    result = compare(scenario, model, model_path, out, policy=args.policy, imitation=ImitationOptions(), say=print)
+    ampc_config = PlantConfig.from_toml(args.ampc_model_config) if args.ampc_model_config else None
+    result = compare(
+        scenario,
+        model,
+        model_path,
+        out,
+        policy=args.policy,
+        imitation=ImitationOptions(),
+        ampc_model_config=ampc_config,
+        say=print,
+    )
     print()
     print(result.markdown_path.read_text(encoding="utf-8"))
     with threadpool_limits(1, "blas"):

@@ -477,3 +477,12 @@ def test_compare_cli_on_a_scenario_file(
     argv2 = ["compare", str(scen), "--model", str(small_model[1]), "--out", str(out2), "--no-progress"]
     assert main([*argv2, "--policy", str(out / "policy.json"), "--controllers", "learned,full-power"]) == 0
     assert not (out2 / "policy.json").exists()
+
+
+def test_ampc_model_config_is_the_model_and_must_match_the_bank(small_config: PlantConfig) -> None:
+    plant = SimulatedPlant(small_config)
+    believed = small_config.replace(environment={"h_top_w_m2k": 6.0})
+    ampc = AdaptiveMpcController.for_plant(plant, model_config=believed)
+    assert ampc.model.h_c == pytest.approx(6.0 + small_config.environment.h_bot_w_m2k)
+    with pytest.raises(ValueError, match="15 zones and 15 heaters"):
+        AdaptiveMpcController.for_plant(plant, model_config=PlantConfig.default())
