@@ -50,6 +50,7 @@ RUN_STATUSES = (
     "interlock_camera_frozen",
     "interlock_link_lost",
     "interlock_watchdog",
+    "stopped safely",  # the controller could not go on (no valid frame): heaters off
 )
 
 
