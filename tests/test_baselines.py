@@ -392,10 +392,10 @@ def test_controller_contract_bounds_record_and_heaters_off(
         run = store.load_run(res.run_id)
     assert res.status == "completed" and run.n_samples == scenario.n_steps + 1
     assert np.all(run.powers_w >= 0.0) and np.all(run.powers_w <= plant.p_max_w)
-    assert set(run.signal_specs) == set(controller.signals)
-    for sig, values in run.signals.items():
+    assert set(controller.signals) <= set(run.signal_specs)  # the runner may add the plant's own
+    for sig in controller.signals:
         if sig != "predicted_c":  # every other signal is reported every step
-            assert np.all(np.isfinite(values)), sig
+            assert np.all(np.isfinite(run.signals[sig])), sig
     assert np.all(plant.powers() == 0.0)  # heaters off after the run
 
     class Boom(RuntimeError):
@@ -486,3 +486,29 @@ def test_ampc_model_config_is_the_model_and_must_match_the_bank(small_config: Pl
     assert ampc.model.h_c == pytest.approx(6.0 + small_config.environment.h_bot_w_m2k)
     with pytest.raises(ValueError, match="15 zones and 15 heaters"):
         AdaptiveMpcController.for_plant(plant, model_config=PlantConfig.default())
+
+
+@pytest.mark.parametrize("name", ["ampc", "pi", "learned"])
+def test_refused_frames_are_held_then_safe_stop(
+    name: str, small_config: PlantConfig, small_model: tuple[Any, Path]
+) -> None:
+    from thermorust.control.estimation import SafeStop
+
+    plant = SimulatedPlant(small_config, seed=0)
+    c = _controllers(plant, small_model[0])[name]
+    ref = np.array(SMALL_REF)
+    y = plant.zone_temperatures()
+    c.reset(y)
+    for _ in range(3):
+        u = c.step(y, ref).u
+        plant.apply(u)
+        plant.advance(6.0)
+        y = plant.zone_temperatures()
+    nan = np.full(4, np.nan)
+    for _ in range(3):  # max_missing_frames = 3: bridged or held, bounds kept
+        st = c.step(nan, ref)
+        assert np.all(np.isfinite(st.u)) and np.all((st.u >= 0) & (st.u <= plant.p_max_w))
+        if name != "ampc":
+            np.testing.assert_array_equal(st.u, u)  # the last input, held
+    with pytest.raises(SafeStop):
+        c.step(nan, ref)

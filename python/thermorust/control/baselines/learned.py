@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from thermorust.control.estimation import MeasurementHold, missing
 from thermorust.control.protocol import ControlStep, SignalSpec
 from thermorust.plant.protocol import Capability
 
@@ -279,8 +280,16 @@ def fit_mlp(
 class LearnedPolicyController:
     """The Controller protocol around an :class:`MlpPolicy` (zone temperatures only)."""
 
-    def __init__(self, policy: MlpPolicy, *, p_max_w: float | None = None, policy_path: str | None = None) -> None:
+    def __init__(
+        self,
+        policy: MlpPolicy,
+        *,
+        p_max_w: float | None = None,
+        policy_path: str | None = None,
+        max_missing_frames: int = 3,
+    ) -> None:
         self.policy = policy
+        self._hold = MeasurementHold(max_missing_frames)
         self.policy_path = policy_path
         self.n_zones = policy.n_zones
         self.n_heaters = policy.n_heaters
@@ -322,6 +331,7 @@ class LearnedPolicyController:
         self._y_prev = y.copy()
         self._u1 = np.zeros(self.n_heaters)
         self._u2 = np.zeros(self.n_heaters)
+        self._hold.reset()
 
     def features(self, y: FloatArray, reference: FloatArray) -> FloatArray:
         return policy_features(y, self._y_prev, reference, self._u1, self._u2, self.policy.p_max_w)
@@ -341,6 +351,12 @@ class LearnedPolicyController:
         t0 = time.perf_counter()
         yy = np.asarray(y, dtype=np.float64)
         r = np.asarray(reference, dtype=np.float64)
+        if missing(yy):  # a refused frame: hold the input (SafeStop past the limit), history unchanged
+            self._hold.bridge(self._u1)
+            return ControlStep(
+                u=self._u1.copy(), status="held: no valid frame", signals={"move_w": np.zeros(self.n_heaters)}
+            )
+        self._hold.measured()
         if yy.shape != (self.n_zones,) or not np.all(np.isfinite(yy)):
             raise ValueError(f"zone temperatures must be {self.n_zones} finite values, got {yy.tolist()}")
         if r.shape != (self.n_zones,) or not np.all(np.isfinite(r)):

@@ -30,6 +30,7 @@ import numpy.typing as npt
 from scipy.optimize import least_squares
 
 from thermorust.config.plant import PlantConfig
+from thermorust.control.estimation import MeasurementHold, missing
 from thermorust.control.protocol import ControlStep, SignalSpec
 from thermorust.plant.protocol import Capability, Plant
 from thermorust.plant.simulated import steady_state
@@ -224,7 +225,9 @@ class PiController:
         anti_windup: str = "clamping",
         integral_band_c: float | None = DEFAULT_INTEGRAL_BAND_C,
         reference_c: npt.ArrayLike | None = None,
+        max_missing_frames: int = 3,
     ) -> None:
+        self._hold = MeasurementHold(max_missing_frames)
         if integral_band_c is not None and not (np.isfinite(integral_band_c) and integral_band_c > 0):
             raise ValueError(f"integral_band_c = {integral_band_c!r}: allowed None or a finite number > 0")
         self._band = integral_band_c
@@ -312,6 +315,8 @@ class PiController:
         if a.shape != (self.n_zones,):
             raise ValueError(f"zone temperatures must have shape ({self.n_zones},), got {a.shape}")
         self._i = np.zeros(self.n_zones)
+        self._u = np.zeros(self.n_zones)
+        self._hold.reset()
 
     def _feedforward(self, r: FloatArray) -> FloatArray:
         if self._ff is None:
@@ -325,6 +330,16 @@ class PiController:
         t0 = time.perf_counter()
         yy = np.asarray(y, dtype=np.float64)
         r = np.asarray(reference, dtype=np.float64)
+        if missing(yy):  # a refused frame: hold the input, no integration (SafeStop past the limit)
+            self._hold.bridge(self._u)
+            ff = self._feedforward(r)
+            signals: dict[str, float | int | FloatArray] = {
+                "integrator_w": self._i.copy(),
+                "feedforward_w": ff.copy(),
+                "saturated": 0,
+            }
+            return ControlStep(u=self._u.copy(), status="held: no valid frame", signals=signals)
+        self._hold.measured()
         if yy.shape != (self.n_zones,) or not np.all(np.isfinite(yy)):
             raise ValueError(f"zone temperatures must be {self.n_zones} finite values, got {yy.tolist()}")
         if r.shape != (self.n_zones,) or not np.all(np.isfinite(r)):
@@ -342,6 +357,7 @@ class PiController:
         else:
             self._i = self._i + self._ts * (self._kp / self._ti * e + (u - v) / self._tt)
         sat = int(np.count_nonzero((u <= 0.0) | (u >= self._p_max)))
+        self._u = u
         return ControlStep(
             u=u,
             step_time_s=time.perf_counter() - t0,

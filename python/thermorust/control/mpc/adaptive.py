@@ -9,6 +9,9 @@ the model. The heater temperatures are a plant capability
 (:attr:`Capability.HEATER_TEMPERATURES`): the simulator has it, the lab rig does not, and the
 runner refuses to start this controller on a plant without it.
 
+A refused camera frame (the all-NaN measurement) is bridged with the model's prediction of this
+sample for up to ``max_missing_frames`` samples, as the NARX-MPC does; then SafeStop.
+
 Offset-free tracking as the NARX-MPC does it: d = x(t) - x_pred(t | t-1), the measured state minus
 the model's one-step prediction from the previous sample, low-pass filtered with
 ``disturbance_gain`` and added to the state update of every predicted step.
@@ -26,6 +29,7 @@ import numpy.typing as npt
 
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.plant import PlantConfig
+from thermorust.control.estimation import MeasurementHold, missing
 from thermorust.control.mpc.linear import LinearMpc, MpcSettings
 from thermorust.control.mpc.physics_model import KELVIN, ZoneLumpedModel
 from thermorust.control.protocol import ControlStep, SignalSpec
@@ -137,6 +141,7 @@ class AdaptiveMpcController:
         self._d_hat = np.zeros(self.model.n_states)
         self._pred: FloatArray | None = None  # x(t) predicted at t-1 without the disturbance
         self._n_fallbacks = 0
+        self._hold = MeasurementHold(self.settings.max_missing_frames)
 
     @staticmethod
     def _check(v: npt.ArrayLike, n: int, what: str) -> FloatArray:
@@ -147,17 +152,23 @@ class AdaptiveMpcController:
 
     def step(self, y: npt.ArrayLike, reference: npt.ArrayLike) -> ControlStep:
         t_start = time.perf_counter()
-        y = self._check(y, self.n_zones, "zone temperatures")
-        r = self._check(reference, self.n_zones, "reference")
-        th = self._check(self._heaters(), self.n_heaters, "heater temperatures")
         s = self.settings
         z = self.n_zones
+        measured = not missing(y)
+        if measured:
+            y = self._check(y, self.n_zones, "zone temperatures")
+            self._hold.measured()
+        else:  # a refused frame: bridge with this sample's prediction (SafeStop past the limit)
+            pred = np.full(z, np.nan) if self._pred is None else self._pred[:z] + self._d_hat[:z] - KELVIN
+            y = self._hold.bridge(pred)
+        r = self._check(reference, self.n_zones, "reference")
+        th = self._check(self._heaters(), self.n_heaters, "heater temperatures")
         x = np.concatenate([y, th]) + KELVIN
         u_prev = self._u_prev
         d_saved = self._d_hat.copy()
         m = None
         try:
-            if self._pred is not None and s.disturbance == "equation":
+            if self._pred is not None and s.disturbance == "equation" and measured:
                 d_new = self._d_hat + s.disturbance_gain * ((x - self._pred) - self._d_hat)
                 if not np.all(np.isfinite(d_new)):
                     raise FloatingPointError(f"non-finite disturbance estimate {d_new.tolist()}")
