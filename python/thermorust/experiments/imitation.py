@@ -176,6 +176,11 @@ def _train(
     base = plant_config(scenario, config)
     p_max = base.heaters.p_max_w
     settings = settings or ControllerSettings(p_max_w=p_max).with_overrides(scenario.controller)
+    # The randomised plants deliver more or less heat than the teacher's model expects, which its
+    # heater-fault detector would flag; with fault_action = "flag" a flag changes no input, so
+    # the labels are the same without the detector.
+    if settings.fault_action == "flag":
+        settings = settings.with_overrides({"fault_detection": False})
     teacher = NarxMpcController(model, settings)
     ts = scenario.sample_time_s
     n_steps = int(round((opts.duration_s or scenario.duration_s) / ts))
