@@ -44,8 +44,8 @@ class ImitationOptions:
     """Sizes of the training. Defaults: the benchmark size (benchmarks/RESULTS.md, "Baselines")."""
 
     episodes: int = 16  # behaviour-cloning episodes
-    dagger_rounds: int = 3
-    dagger_episodes: int = 8  # per DAgger round
+    dagger_rounds: int = 6
+    dagger_episodes: int = 6  # per DAgger round
     beta: float = 0.2  # share of DAgger samples that still take the teacher's input
     noise_w: float = 40.0  # exploration noise (std, W) in behaviour-cloning episodes
     noise_share: float = 0.3  # share of samples carrying it
