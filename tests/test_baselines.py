@@ -33,7 +33,6 @@ from thermorust.control.baselines.pi import (
 from thermorust.control.mpc.adaptive import AdaptiveMpcController
 from thermorust.control.mpc.physics_model import KELVIN, ZoneLumpedModel, roi_weights
 from thermorust.control.protocol import Controller
-from thermorust.experiments.bounds import full_power_settling
 from thermorust.experiments.closed_loop import check_compatible, run_closed_loop
 from thermorust.plant.protocol import Capability, PlantBase
 from thermorust.plant.simulated import SimulatedPlant, steady_state
@@ -428,17 +427,6 @@ def test_ampc_tracks_the_small_plant(small_config: PlantConfig, tmp_path: Path) 
 
 
 # ----------------------------------------------------------------------------- bound and compare
-def test_full_power_bound_matches_an_open_loop_run_and_ends_off(small_config: PlantConfig) -> None:
-    ref = np.array(SMALL_REF)
-    plant = SimulatedPlant(small_config, seed=0)
-    bound = full_power_settling(plant, ref)
-    assert np.all(plant.powers() == 0.0)
-    y = SimulatedPlant(small_config, seed=0).run_sequence(np.full((200, 4), 500.0), 6.0)
-    first = int(np.argmax(np.all(y >= ref - 10.0, axis=1)))
-    assert bound == pytest.approx(first * 6.0)
-    assert full_power_settling(SimulatedPlant(small_config), ref + 400.0, max_time_s=120.0) is None
-
-
 def test_compare_cli_on_a_scenario_file(
     small_config: PlantConfig, small_model: tuple[Any, Path], tmp_path: Path
 ) -> None:

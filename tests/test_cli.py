@@ -188,7 +188,11 @@ def test_demo_and_run_end_to_end_metrics_match_the_store(tmp_path: Path, capsys:
         )
         == 0
     )
-    assert json.loads((tmp_path / "val" / "validation.json").read_text()) == v  # same model, same data
+    again = json.loads((tmp_path / "val" / "validation.json").read_text())
+    # same model, same data; the demo's table also lists its second validation experiment
+    assert {k: x for k, x in again.items() if k != "experiments"} == {k: x for k, x in v.items() if k != "experiments"}
+    assert again["experiments"]["experiments"][0] == v["experiments"]["experiments"][0]
+    assert len(v["experiments"]["experiments"]) == 2 and not v["experiments"]["experiments"][1]["training_data"]
     run_out = tmp_path / "run"
     db = tmp_path / "runs.sqlite"
     assert (
@@ -271,7 +275,9 @@ def test_closed_loop_on_the_simulator_heats_to_the_map_and_settles(tmp_path: Pat
     from thermorust.experiments.pipeline import identify, run_scenario
 
     config = PlantConfig.default()
-    ident = identify(config, 3000, 0, tmp_path)
+    # random levels, as measured above; the default coverage input at 3000 samples (half of it a
+    # squeezed staircase) left one zone 2.15 C off at 600 s (benchmarks/RESULTS.md, issue 18)
+    ident = identify(config, 3000, 0, tmp_path, excitation="random-levels")
     model, model_path = ident.model, ident.model_path
     scenario = load_scenario("paper-sim").with_overrides(duration_s=600.0)
     db = tmp_path / "runs.sqlite"

@@ -23,6 +23,7 @@ pub use model::StateSpace;
 pub use nalgebra;
 pub use qp::CondensedQp;
 pub use settings::{
-    reference_at, ConstraintSteps, Fallback, MpcSettings, MpcSettingsBuilder, PerChannel, QpMethod, SolverSettings,
+    reference_at, Circuit, ConstraintSteps, Fallback, MpcSettings, MpcSettingsBuilder, PerChannel, QpMethod,
+    SolverSettings,
 };
 pub use status::MpcStatus;

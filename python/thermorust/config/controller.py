@@ -31,11 +31,11 @@ class ControllerSettings:
     Costs are in deg C^2 (tracking) and W^2 (moves): beta = 1e-4 makes a 100 W move cost as much
     as a 1 deg C error held for one step.
 
-    Why nc = 1 (one move, then held over the 2-minute horizon): the NARX model cannot see the
-    heat stored in the ceramic heaters (their surface lags the command by minutes), so it
-    under-predicts how far a zone keeps rising after its neighbours are cut; with nc >= 2 the QP
-    plans "full power now, off later" and trusts that prediction, and overshoots. A held input
-    must stay safe over the whole horizon, which cuts earlier. The output bound is imposed at
+    Why nc = 1 (one move, then held over the 2-minute horizon): with nc >= 2 and the shipped
+    slack penalty the QP plans its own overshoot (during the heat-up the tracking cost outweighs
+    the slack); a stiff penalty removes it on most models but not all and settles no faster. A
+    held input must stay safe over the whole horizon, which cuts early and tolerates the model's
+    far-horizon errors (docs/design.md section 4.5). The output bound is imposed at
     steps 1, np/4 and np rather than at all np steps: nearly the same overshoot for far fewer QP
     rows. disturbance_gain = 0.5 low-pass filters the one-step residual: much lower lags the
     start-up transient; 0.5 keeps a margin against noisy residuals, which the autoregression
@@ -55,6 +55,13 @@ class ControllerSettings:
     slack_linear: float = _CORE.slack_linear  # soft output bound penalty, linear part
     slack_quadratic: float = _CORE.slack_quadratic  # soft output bound penalty, quadratic part
     du_max: PerChannel | None = _CORE.du_max  # optional move limit [W per sample]
+    # the paper's terminal constraint |T_i(t + Np) - r_i| <= tolerance [C] (paper: 5), soft; None: off
+    terminal_tolerance: PerChannel | None = _CORE.terminal_tolerance
+    terminal_slack_linear: float = _CORE.terminal_slack_linear  # terminal slack penalty, linear part
+    terminal_slack_quadratic: float = _CORE.terminal_slack_quadratic  # terminal slack penalty, quadratic part
+    # heaters sharing a supply circuit: ({"heaters": [0-based heater indices], "limit_w": W}, ...);
+    # the sum of a circuit's commands stays <= limit_w (the rig sets them from its configuration)
+    circuits: tuple[dict[str, Any], ...] = tuple(_CORE.circuits)
     screening: bool = _CORE.screening  # clarabel path: solve with the likely-active rows first
     fallback: str = _CORE.fallback  # input applied when a solve fails: hold_previous | all_off
     p_max_w: float = DEFAULT_U_MAX  # heater upper bound [W] (lower bound 0)
@@ -89,6 +96,7 @@ class ControllerSettings:
             raise ValueError(f"controller setting solver = {self.solver!r} must be a table of solver settings")
         if isinstance(self.constraint_steps, list):
             object.__setattr__(self, "constraint_steps", tuple(self.constraint_steps))
+        object.__setattr__(self, "circuits", _circuits(self.circuits))
         if isinstance(self.out_of_service, list):
             object.__setattr__(self, "out_of_service", tuple(self.out_of_service))
         oos = self.out_of_service
@@ -124,7 +132,18 @@ class ControllerSettings:
         if isinstance(g, bool) or not (isinstance(g, (int, float)) and 0.0 < g <= 1.0):
             raise ValueError(f"controller setting disturbance_gain = {g!r} must be in (0, 1]")
         # JSON would carry a wrong type or name to the Rust core as a bare serde message: name them here
-        for name in ("alpha", "beta", "t_over", "t_under", "slack_linear", "slack_quadratic", "du_max"):
+        for name in (
+            "alpha",
+            "beta",
+            "t_over",
+            "t_under",
+            "slack_linear",
+            "slack_quadratic",
+            "du_max",
+            "terminal_tolerance",
+            "terminal_slack_linear",
+            "terminal_slack_quadratic",
+        ):
             v = getattr(self, name)
             values = v if isinstance(v, (list, tuple)) else [v]
             if v is not None and any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in values):
@@ -182,8 +201,46 @@ class ControllerSettings:
             else self.constraint_steps,
             "slack_linear": self.slack_linear,
             "slack_quadratic": self.slack_quadratic,
+            "terminal_tolerance": self.terminal_tolerance,
+            "terminal_slack_linear": self.terminal_slack_linear,
+            "terminal_slack_quadratic": self.terminal_slack_quadratic,
+            "circuits": [dict(c) for c in self.circuits],
             "screening": self.screening,
             "fallback": self.fallback,
             "solver": dataclasses.asdict(self.solver),
         }
         return jsonable(s, "")
+
+
+def _circuits(value: Any) -> tuple[dict[str, Any], ...]:
+    """Circuits as a tuple of {"heaters": [int, ...], "limit_w": float}; a bad entry names itself."""
+    if isinstance(value, dict) or not isinstance(value, (list, tuple)):
+        raise ValueError(
+            f'controller setting circuits = {value!r} must be a list of {{"heaters": [...], "limit_w": W}} tables'
+        )
+    out = []
+    for i, c in enumerate(value):
+        if not isinstance(c, dict) or set(c) != {"heaters", "limit_w"}:
+            raise ValueError(
+                f'controller setting circuits[{i}] = {c!r} must be a table with exactly "heaters" and "limit_w"'
+            )
+        heaters, limit = c["heaters"], c["limit_w"]
+        if not isinstance(heaters, (list, tuple)) or any(
+            isinstance(h, bool) or not isinstance(h, int) or h < 0 for h in heaters
+        ):
+            raise ValueError(f"controller setting circuits[{i}].heaters = {heaters!r} must be heater indices >= 0")
+        if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not math.isfinite(limit) or limit < 0:
+            raise ValueError(f"controller setting circuits[{i}].limit_w = {limit!r} must be a finite number >= 0")
+        out.append({"heaters": [int(h) for h in heaters], "limit_w": float(limit)})
+    return tuple(out)
+
+
+def plant_circuits(configuration: Any) -> tuple[dict[str, Any], ...]:
+    """The supply circuits a plant's ``configuration()`` declares (the rig file's ``[power]``
+    table, under ``rig``); none for a plant that declares none (the simulator)."""
+    rig = configuration.get("rig") if isinstance(configuration, dict) else None
+    power = rig.get("power") if isinstance(rig, dict) else None
+    if not isinstance(power, dict):
+        return ()
+    circuits, limits = power.get("circuits", []), power.get("circuit_limits_w", [])
+    return _circuits([{"heaters": list(c), "limit_w": w} for c, w in zip(circuits, limits, strict=True)])

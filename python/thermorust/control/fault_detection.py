@@ -54,6 +54,7 @@ class HeaterFaultDetector:
         window: int = 4,
         confirm: int = 2,
         min_share_c: float = 0.3,
+        filter_poles: npt.ArrayLike = (),
     ) -> None:
         for name, v in (
             ("n_zones", n_zones),
@@ -75,6 +76,10 @@ class HeaterFaultDetector:
         self.threshold, self.horizon, self.window = threshold, horizon, window
         self.p_max_w = float(p_max_w)
         self.confirm, self.min_share_c = confirm, min_share_c
+        # a model with heater filters (narx/model.py) also needs their states: a_f per filter
+        self._poles = np.repeat(np.asarray(filter_poles, dtype=np.float64).ravel(), n_heaters)
+        self._nf = int(np.asarray(filter_poles, dtype=np.float64).size)
+        self._w: deque[FloatArray] = deque()
         self.loss = np.zeros(n_heaters)
         self.flagged: frozenset[int] = frozenset()
         self.tests = 0
@@ -89,6 +94,7 @@ class HeaterFaultDetector:
         u0 = np.zeros(self.n_heaters) if u0 is None else np.asarray(u0, dtype=np.float64)
         self._y = deque([y0.copy()] * (self.horizon + self.na), maxlen=self.horizon + self.na)
         self._u = deque([u0.copy()] * (self.horizon + self.nb), maxlen=self.horizon + self.nb)
+        self._w = deque([np.tile(u0, self._nf)] * (self.horizon + 1), maxlen=self.horizon + 1)  # u0 held
         self._win.clear()
         self._above[:] = 0
         self.loss = np.zeros(self.n_heaters)
@@ -107,9 +113,14 @@ class HeaterFaultDetector:
                 u_used[lag][j] = 0.0
         # simulated outputs y(t-n+1) .. y(t), seeded by the measured y(t-n), y(t-n-1), ...
         hist = [y_known[n + i] for i in range(na)]  # newest first: y(t-n), ..., y(t-n-na+1)
+        w = self._w[n] if self._nf else None  # filter states w(t-n-1), then run on u_used
         for s in range(n - 1, -1, -1):  # predict y(t-s)
             u_lags = [u_used[s + i] for i in range(nb)]  # u(t-s-1), ..., u(t-s-nb)
-            x = np.concatenate([np.concatenate(hist[:na]), np.concatenate(u_lags)])
+            parts = [np.concatenate(hist[:na]), np.concatenate(u_lags)]
+            if w is not None:
+                w = self._poles * w + (1.0 - self._poles) * np.tile(u_used[s], self._nf)  # w(t-s-1)
+                parts.append(w)
+            x = np.concatenate(parts)
             y_new = np.asarray(self.narx.evaluate(x), dtype=np.float64)
             hist = [y_new, *hist[: na - 1]]
         return hist[0]
@@ -125,6 +136,8 @@ class HeaterFaultDetector:
             raise RuntimeError("HeaterFaultDetector.update before reset")
         self._u.appendleft(u.copy())
         self._y.appendleft(y.copy())
+        if self._nf:
+            self._w.appendleft(self._poles * self._w[0] + (1.0 - self._poles) * np.tile(u, self._nf))
         if not all(np.all(np.isfinite(v)) for v in self._y):
             return frozenset()  # a bridged sample inside the horizon: no test
         at_max = np.any(np.stack(list(self._u)[: self.horizon]) >= 0.99 * self.p_max_w, axis=0)

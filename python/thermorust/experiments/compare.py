@@ -10,7 +10,8 @@ logged into one run store:
 - ``pi``: decentralized PI, tuned by the documented rule (SIMC on a step test, docs/baselines.md);
 - ``learned``: the MLP policy imitating the NARX-MPC (trained here, or loaded with ``policy``);
 - ``full-power``: every heater at p_max until the last zone is within the band: the settling time
-  no controller can beat (:func:`~thermorust.experiments.bounds.full_power_settling`).
+  no controller can beat (:func:`~thermorust.analysis.settling_bound.scenario_settling_bound`,
+  the one implementation shared with the settling benchmark).
 
 :func:`compare` writes ``comparison.md`` (the table beside the paper's numbers and a plain
 verdict per metric), ``comparison.json``, ``compare_worst_zone.png`` and ``runs.sqlite``.
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from thermorust.analysis.settling_bound import scenario_settling_bound
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario
 from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy
@@ -36,7 +38,6 @@ from thermorust.control.baselines.pi import PiController, PiTuning, steady_state
 from thermorust.control.mpc.adaptive import AdaptiveMpcController
 from thermorust.control.protocol import Controller
 from thermorust.errors import UserInputError, user_input
-from thermorust.experiments.bounds import full_power_settling
 from thermorust.experiments.closed_loop import run_closed_loop
 from thermorust.experiments.imitation import ImitationOptions, train_policy
 from thermorust.experiments.pipeline import narx_mpc_for
@@ -249,11 +250,18 @@ def _compare(
                 rows.append(run(key, make_learned, False))
             else:  # full-power
                 t0 = time.perf_counter()
-                with _fresh_plant(scenario, config) as plant:
-                    bound = full_power_settling(plant, ref, sample_time_s=scenario.sample_time_s)
+                with user_input(f"scenario {scenario.name!r} [plant]"):
+                    bound = scenario_settling_bound(scenario, config)
                 seconds[key] = time.perf_counter() - t0
+                extra["settling_bound"] = bound.to_dict()
                 rows.append(
-                    Row(key, False, metrics={"settling_time_s": bound}, status="completed", note="settling bound only")
+                    Row(
+                        key,
+                        False,
+                        metrics={"settling_time_s": bound.bound_s},
+                        status="completed",
+                        note="settling bound only (analysis/settling_bound.py)",
+                    )
                 )
         if ampc_model_config is not None:
             extra["ampc_model_config"] = ampc_model_config.to_dict()
