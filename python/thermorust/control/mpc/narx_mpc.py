@@ -39,6 +39,7 @@ import numpy.typing as npt
 from thermorust.config.controller import ControllerSettings
 from thermorust.control.mpc.linear import LinearMpc, MpcSettings
 from thermorust.control.protocol import ControlStep, SignalSpec
+from thermorust.identification.domain import domain_of
 from thermorust.plant.protocol import Capability
 
 log = logging.getLogger(__name__)
@@ -70,6 +71,12 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
         "largest slack of the terminal constraint |T(t+Np) - r| <= tolerance (0 when it is off or holds)",
         column="terminal_slack",
     ),
+    "domain_distance": SignalSpec(
+        "scalar",
+        "1",
+        "how far the linearization regressor lies outside the model's validity domain (whitened units; 0 inside)",
+        column="domain_distance",
+    ),
 }
 
 
@@ -93,6 +100,7 @@ class NarxMpcController:
         self.nf = int(getattr(model, "n_filters", 0))
         self._poles = np.repeat(np.asarray(model.filter_poles, dtype=np.float64), self.n_heaters) if self.nf else None
         self._core = model.to_rust()
+        self._domain = domain_of(model)  # None for a model file without a validity domain
         self._mpc = make_mpc(self.settings)
         z, h, na, nb, nf = self.n_zones, self.n_heaters, self.na, self.nb, self.nf
         self._nxi = z * na + h * (nb - 1) + h * nf
@@ -205,6 +213,7 @@ class NarxMpcController:
         u_prev = self._u_hist[0].copy()
         d_saved = self._d_hat.copy()
         pred = None
+        distance = None
         try:
             x_t = self._regressor(self._y_hist, self._u_hist)  # X_t: predicts T(t)
             # X_op = [T(t), ..., T(t-na+1), u_guess(t), u(t-1), ..., u(t-nb+1), w_guess(t)]: the
@@ -221,6 +230,8 @@ class NarxMpcController:
                 assert self._poles is not None
                 x_op[ou:] = self._poles * self._w + (1.0 - self._poles) * np.tile(self._u_guess, self.nf)
             xi = np.concatenate((x_op[:oy], x_op[oy + h : ou], self._w))
+            if self._domain is not None:
+                distance = float(self._domain.distance(x_op))
             # Linearization at X_op: C = dF/dX, f = F(X_op) - C X_op (the affine term of paper eq. 6)
             c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
@@ -290,6 +301,8 @@ class NarxMpcController:
         }
         if pred is not None:
             signals["predicted_c"] = pred
+        if distance is not None:
+            signals["domain_distance"] = distance
         return ControlStep(
             u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start, signals=signals
         )
