@@ -13,6 +13,7 @@ from narx_testsystem import linear_dataset
 from thermorust._core import WaveletNarx
 from thermorust.identification.dataset import Dataset
 from thermorust.identification.narx import FitOptions, ModelFileError, NarxModel, fit_narx
+from thermorust.identification.narx.io import as_version
 from thermorust.identification.narx.fit import TAU_GRID_S
 from thermorust.identification.validation import n_step_predictions
 
@@ -102,7 +103,7 @@ def test_simulate_with_filter_state_matches_step_by_step_prediction(filt_model: 
 def test_version_2_round_trip_and_rust_matches_numpy(filt_model: NarxModel) -> None:
     m = filt_model
     d = json.loads(m.to_json())
-    assert d["version"] == 2 and d["input_filters"] == {"time_constants_s": [120.0]}
+    assert d["version"] == 3 and d["input_filters"] == {"time_constants_s": [120.0]}
     back = NarxModel.from_json(m.to_json())
     assert back.input_filter_tau_s == (120.0,) and back.to_json() == m.to_json()
     r = m.to_rust()
@@ -122,9 +123,7 @@ def test_version_2_round_trip_and_rust_matches_numpy(filt_model: NarxModel) -> N
 
 def test_version_1_files_are_read_by_both_readers() -> None:
     m = fit_narx(linear_dataset(400), FitOptions(nonlinear=False))
-    d = json.loads(m.to_json())
-    d["version"] = 1
-    del d["input_filters"]
+    d = as_version(json.loads(m.to_json()), 1)
     text = json.dumps(d)
     old = NarxModel.from_json(text)
     assert old.input_filter_tau_s == () and old.n_regressors == m.n_regressors
@@ -133,9 +132,9 @@ def test_version_1_files_are_read_by_both_readers() -> None:
     r = WaveletNarx.from_json(text)
     assert list(r.filter_poles) == [] and np.max(np.abs(r.evaluate(x) - m.predict(x))) < 1e-12
     # version 2 must list its filters; an unknown version is refused by both
-    d2 = json.loads(m.to_json())
+    d2 = as_version(json.loads(m.to_json()), 2)
     del d2["input_filters"]
-    for bad, match in ((d2, "input_filters"), ({**d, "version": 3}, "version")):
+    for bad, match in ((d2, "input_filters"), ({**d, "version": 4}, "version")):
         with pytest.raises(ModelFileError, match=match):
             NarxModel.from_json(json.dumps(bad))
         with pytest.raises(ValueError, match=match):

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from narx_testsystem import linear_dataset, make_dataset
 from thermorust.identification.narx import FitOptions, ModelFileError, NarxModel, WaveletOptions, fit_narx
+from thermorust.identification.narx.io import as_version
 
 
 @pytest.fixture(scope="module", params=["level", "increment"])
@@ -50,19 +51,24 @@ def test_json_round_trip_is_exact(fitted: tuple[NarxModel, np.ndarray], tmp_path
     assert np.array_equal(back.predict(x[:200]), m.predict(x[:200]))
     assert np.array_equal(back.jacobian(x[7]), m.jacobian(x[7]))
     d = json.loads(m.to_json())
-    assert d["format"] == "thermorust.narx" and d["version"] == 2
+    assert d["format"] == "thermorust.narx" and d["version"] == 3
+    assert len(d["bases"]) == 1 and {o["basis"] for o in d["outputs"]} == {0}  # one shared basis, stored once
+    # the same model written for a version-2 reader (r, P, Q in every output) reads back identically
+    v2 = NarxModel.from_json(json.dumps(as_version(d, 2)))
+    assert v2.to_json() == m.to_json()
     assert d["regressor_layout"] == m.regressor_names()
 
 
 @pytest.mark.parametrize(
     "mutate, match",
     [
-        (lambda d: d.update(version=3), "version = 3"),
+        (lambda d: d.update(version=4), "version = 4"),
         (lambda d: d.update(format="x"), "format"),
         (lambda d: d.pop("scaling"), "scaling"),
         (lambda d: d["scaling"].update(y_scale=[1.0]), "scaling.y_scale"),
         (lambda d: d["scaling"].update(u_scale=[0.0, 1.0, 1.0]), "u_scale"),
-        (lambda d: d["outputs"][1].update(r=[0.0]), r"outputs\[1\].r"),
+        (lambda d: d["bases"][0].update(r=[0.0]), r"bases\[0\].r"),
+        (lambda d: d["outputs"][1].update(basis=1), r"outputs\[1\].basis"),
         (
             lambda d: d["outputs"][0]["wavelets"].update(
                 dilation=[-1.0] * len(d["outputs"][0]["wavelets"]["dilation"])

@@ -16,6 +16,7 @@ from thermorust.experiments.pipeline import reference_warnings, run_scenario, va
 from thermorust.identification.coverage import fingerprint
 from thermorust.identification.dataset import Dataset, generate_dataset
 from thermorust.identification.domain import ValidityDomain, build_domain
+from thermorust.identification.narx import io as narx_io
 from thermorust.identification.excitation import coverage_levels, random_levels, staircase_for_length
 from thermorust.identification.narx import FitOptions, NarxModel, WaveletOptions, fit_narx
 from thermorust.identification.narx.io import ModelFileError
@@ -74,7 +75,7 @@ def test_the_model_file_carries_the_domain_and_old_files_still_load(tmp_path: Pa
     back = NarxModel.load(tmp_path / "m.json")
     np.testing.assert_array_equal(back.validity_domain.facets, m.validity_domain.facets)
     doc = json.loads((tmp_path / "m.json").read_text())
-    assert doc["version"] == 1  # a separate section: no format change for either reader
+    assert doc["version"] == narx_io.VERSION  # a separate section: no format change for either reader
     # a file written before domains existed: loads, no domain, the controller reports no distance
     old = {k: v for k, v in doc.items() if k != "validity_domain"}
     m_old = NarxModel.from_dict(old)

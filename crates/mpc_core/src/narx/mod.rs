@@ -1,6 +1,7 @@
 //! MIMO NARX wavelet-network model: evaluation, analytic Jacobian and the affine state-space
 //! linearization the MPC re-builds every step. Reads the versioned JSON file written by
-//! `thermorust.narx` (format "thermorust.narx", versions 1 and 2) and agrees with its numpy code.
+//! `thermorust.narx` (format "thermorust.narx", versions 1 to 3) and agrees with its numpy code.
+//! Version 3 stores each distinct basis (r, P, Q) once in `bases`; outputs name theirs by index.
 //!
 //! Regressor (physical units): X_t = [T(t-1), .., T(t-na), u(t-1), .., u(t-nb), w_1(t-1), ..,
 //! w_nf(t-1)], T(t) = F(X_t). w_f are first-order filters of the heater powers (the heat stored in
@@ -18,7 +19,7 @@ use crate::model::StateSpace;
 
 pub const FORMAT: &str = "thermorust.narx";
 /// The version this build writes (Python writes it); versions 1..=VERSION are read.
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 #[derive(Deserialize)]
 struct UnitsJson {
@@ -28,15 +29,25 @@ struct UnitsJson {
 }
 
 #[derive(Deserialize)]
-struct OutputJson {
-    offset: f64,
+struct BasisJson {
     r: Vec<f64>,
     #[serde(rename = "P")]
     p: Vec<Vec<f64>>,
-    #[serde(rename = "L")]
-    l: Vec<f64>,
     #[serde(rename = "Q")]
     q: Vec<Vec<f64>>,
+}
+
+#[derive(Deserialize)]
+struct OutputJson {
+    offset: f64,
+    /// Versions 1 and 2: the basis inside every output.
+    #[serde(flatten)]
+    own: Option<BasisJson>,
+    /// Version 3: index into `bases`.
+    #[serde(default)]
+    basis: Option<usize>,
+    #[serde(rename = "L")]
+    l: Vec<f64>,
     scaling_functions: UnitsJson,
     wavelets: UnitsJson,
 }
@@ -68,6 +79,9 @@ struct ModelJson {
     #[serde(default)]
     input_filters: Option<FiltersJson>,
     scaling: ScalingJson,
+    /// Version 3: the distinct bases, stored once.
+    #[serde(default)]
+    bases: Vec<BasisJson>,
     outputs: Vec<OutputJson>,
     /// The model's validity domain: evaluated by the Python controller, skipped here on purpose.
     #[serde(default, rename = "validity_domain")]
@@ -243,16 +257,50 @@ impl WaveletNarx {
                 format!("one per zone (n_zones = {nz})"),
             ));
         }
+        let parse_basis = |b: &BasisJson, w: &dyn Fn(&str) -> String| -> Result<_, MpcError> {
+            Ok((vector(&w("r"), &b.r, n)?, matrix(&w("P"), &b.p, n, None)?, matrix(&w("Q"), &b.q, n, None)?))
+        };
+        let mut shared = Vec::with_capacity(m.bases.len());
+        for (k, b) in m.bases.iter().enumerate() {
+            shared.push(parse_basis(b, &|s: &str| format!("bases[{k}].{s}"))?);
+        }
+        if m.version >= 3 && shared.is_empty() {
+            return Err(MpcError::model("bases", "absent or empty", "a non-empty list of {r, P, Q} (version 3)"));
+        }
         let mut groups: Vec<Group> = Vec::new();
+        // group of each shared basis, once one of its zones has been seen
+        let mut group_of: Vec<Option<usize>> = vec![None; shared.len()];
         for (j, o) in m.outputs.iter().enumerate() {
             let w = |s: &str| format!("outputs[{j}].{s}");
             if !o.offset.is_finite() {
                 return Err(MpcError::model(w("offset"), o.offset, "a finite number"));
             }
-            let r = vector(&w("r"), &o.r, n)?;
-            let p = matrix(&w("P"), &o.p, n, None)?;
+            let own;
+            let (r, p, q) = match (m.version >= 3, o.basis, &o.own) {
+                (true, Some(k), _) if k < shared.len() => {
+                    let (r, p, q) = &shared[k];
+                    (r, p, q)
+                }
+                (true, k, _) => {
+                    return Err(MpcError::model(
+                        w("basis"),
+                        format!("{k:?}"),
+                        format!("an index into bases (0..{})", shared.len()),
+                    ))
+                }
+                (false, _, Some(b)) => {
+                    own = parse_basis(b, &w)?;
+                    (&own.0, &own.1, &own.2)
+                }
+                (false, _, None) => {
+                    return Err(MpcError::model(
+                        w("r/P/Q"),
+                        "absent or malformed",
+                        "r, P and Q in every output (versions 1 and 2)",
+                    ))
+                }
+            };
             let l = vector(&w("L"), &o.l, p.ncols())?;
-            let q = matrix(&w("Q"), &o.q, n, None)?;
             let qd = q.ncols();
             let ks = o.scaling_functions.coefficient.len();
             let kw = o.wavelets.coefficient.len();
@@ -284,16 +332,26 @@ impl WaveletNarx {
             let zf = ZoneFn {
                 zone: j,
                 offset: o.offset,
-                theta: &p * &l,
+                theta: p * &l,
                 centres,
                 centre_sq,
                 b2: DVector::from_iterator(k, dil.iter().map(|b| b * b)),
                 coef: DVector::from_vec(coef),
                 n_scaling: ks,
             };
-            match groups.iter_mut().find(|g| g.r == r && g.q == q) {
-                Some(g) => g.zones.push(zf),
-                None => groups.push(Group { qt: q.transpose(), r, q, zones: vec![zf] }),
+            let slot = o.basis.filter(|_| m.version >= 3);
+            let found = match slot.and_then(|k| group_of[k]) {
+                Some(g) => Some(g),
+                None => groups.iter().position(|g| &g.r == r && &g.q == q),
+            };
+            match found {
+                Some(g) => groups[g].zones.push(zf),
+                None => {
+                    groups.push(Group { qt: q.transpose(), r: r.clone(), q: q.clone(), zones: vec![zf] });
+                    if let Some(k) = slot {
+                        group_of[k] = Some(groups.len() - 1);
+                    }
+                }
             }
         }
         Ok(Self {

@@ -267,3 +267,32 @@ fn the_validity_domain_section_is_skipped_and_changes_nothing() {
     assert_eq!(a.evaluate(&X).unwrap(), b.evaluate(&X).unwrap());
     assert_eq!(a.jacobian(&X).unwrap(), b.jacobian(&X).unwrap());
 }
+
+/// `filter_model_json` rewritten as version 3: its outputs' identical (r, P, Q) moved to `bases`.
+fn shared_basis_json() -> String {
+    let mut v: serde_json::Value = serde_json::from_str(&filter_model_json()).unwrap();
+    let mut basis = serde_json::Map::new();
+    for o in v["outputs"].as_array_mut().unwrap() {
+        let o = o.as_object_mut().unwrap();
+        for key in ["r", "P", "Q"] {
+            basis.insert(key.to_string(), o.remove(key).unwrap());
+        }
+        o.insert("basis".into(), 0.into());
+    }
+    v["bases"] = serde_json::Value::Array(vec![serde_json::Value::Object(basis)]);
+    v["version"] = 3.into();
+    v.to_string()
+}
+
+#[test]
+fn version_3_shared_bases_read_like_per_output_copies() {
+    let (a, b) =
+        (WaveletNarx::from_json(&filter_model_json()).unwrap(), WaveletNarx::from_json(&shared_basis_json()).unwrap());
+    let xo = [120.0, 95.0, 118.0, 93.0, 300.0, 200.0, 260.0];
+    assert_eq!(a.evaluate(&xo).unwrap(), b.evaluate(&xo).unwrap());
+    assert_eq!(a.jacobian(&xo).unwrap(), b.jacobian(&xo).unwrap());
+    let bad = shared_basis_json().replace("\"basis\":0", "\"basis\":3");
+    assert!(WaveletNarx::from_json(&bad).unwrap_err().to_string().contains("outputs[0].basis"));
+    let none = shared_basis_json().replace("\"version\":3", "\"version\":2");
+    assert!(WaveletNarx::from_json(&none).unwrap_err().to_string().contains("r/P/Q"));
+}

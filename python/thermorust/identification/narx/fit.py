@@ -156,6 +156,9 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
     t_basis = time.perf_counter() - t0
 
     outputs: list[OutputFunction] = []
+    # one copy of the basis shared by every zone (the file stores it once too): per-zone copies
+    # of P (n x n) were 2.8 GB at 240 zones
+    r_sh, p_sh, q_sh = basis.r.copy(), basis.p.copy(), basis.q_mat.copy()
     zone_info: list[dict[str, Any]] = []
     npl = q_lin.shape[1]
     for j in range(z):
@@ -179,9 +182,7 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
             if sel
             else (UnitSet.empty(basis.q_mat.shape[1]), UnitSet.empty(basis.q_mat.shape[1]))
         )
-        f = OutputFunction(
-            float(coef[0]), basis.r.copy(), basis.p.copy(), coef[1:npl].copy(), basis.q_mat.copy(), s_units, w_units
-        )
+        f = OutputFunction(float(coef[0]), r_sh, p_sh, coef[1:npl].copy(), q_sh, s_units, w_units)
         if opts.refine_iterations and f.n_units:
             from thermorust.identification.narx.refine import refine_output
 

@@ -3,7 +3,10 @@ round trip is exact; every array is shape-checked on load and a bad file names t
 
 Version 2 adds ``input_filters.time_constants_s`` (the heater filters of the regressor, see
 :mod:`thermorust.identification.narx.model`); version 1 files are read as models without them.
-Files are written as version 2."""
+Version 3 stores the regressor bases (centring r, linear directions P, nonlinear directions Q)
+once in ``bases`` and each output names its basis by index (``"basis": k``): a fit shares one
+basis across all zones, and per-zone copies made a 240-zone file gigabytes long. Versions 1 and
+2 (r, P, Q inside every output) are still read. Files are written as version 3."""
 
 from __future__ import annotations
 
@@ -20,8 +23,8 @@ if TYPE_CHECKING:  # the model calls this module; at run time nothing here impor
     from thermorust.identification.narx.model import NarxModel
 
 FORMAT = "thermorust.narx"
-VERSION = 2
-READABLE_VERSIONS = (1, 2)
+VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 
 
 class ModelFileError(ValueError):
@@ -32,7 +35,24 @@ def _units(u: UnitSet) -> dict[str, Any]:
     return {"coefficient": u.coefficient.tolist(), "dilation": u.dilation.tolist(), "centre": u.centre.tolist()}
 
 
+def _shared_bases(model: NarxModel) -> tuple[list[dict[str, Any]], list[int]]:
+    """Distinct (r, P, Q) of the outputs, each once, and every output's index into them."""
+    bases: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    index: list[int] = []
+    for f in model.outputs:
+        for k, (r, p, q) in enumerate(bases):
+            same = (r is f.r or np.array_equal(r, f.r)) and (p is f.p or np.array_equal(p, f.p))
+            if same and (q is f.q_mat or np.array_equal(q, f.q_mat)):
+                index.append(k)
+                break
+        else:
+            index.append(len(bases))
+            bases.append((f.r, f.p, f.q_mat))
+    return [{"r": r.tolist(), "P": p.tolist(), "Q": q.tolist()} for r, p, q in bases], index
+
+
 def model_to_dict(model: NarxModel) -> dict[str, Any]:
+    bases, index = _shared_bases(model)
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -50,21 +70,37 @@ def model_to_dict(model: NarxModel) -> dict[str, Any]:
             "u_offset": model.u_offset.tolist(),
             "u_scale": model.u_scale.tolist(),
         },
+        "bases": bases,
         "outputs": [
             {
                 "offset": float(f.offset),
-                "r": f.r.tolist(),
-                "P": f.p.tolist(),
+                "basis": k,
                 "L": f.l_coef.tolist(),
-                "Q": f.q_mat.tolist(),
                 "scaling_functions": _units(f.scaling),
                 "wavelets": _units(f.wavelets),
             }
-            for f in model.outputs
+            for f, k in zip(model.outputs, index, strict=True)
         ],
         "fit_info": model.fit_info,
         **({} if model.validity_domain is None else {domain.SECTION: model.validity_domain.to_dict()}),
     }
+
+
+def as_version(d: dict[str, Any], version: int) -> dict[str, Any]:
+    """A version-3 model dict rewritten for an older reader (1 or 2: bases copied into every
+    output; 1 also drops the heater filters, so it needs a model without them)."""
+    if d.get("version") != VERSION or version not in READABLE_VERSIONS:
+        raise ValueError(f"as_version: converts a version-{VERSION} dict to one of {list(READABLE_VERSIONS)}")
+    if version == VERSION:
+        return dict(d)
+    if version == 1 and d["input_filters"]["time_constants_s"]:
+        raise ValueError("as_version: version 1 has no heater filters; this model has some")
+    out = {k: v for k, v in d.items() if k != "bases"}
+    out["version"] = version
+    out["outputs"] = [{**{k: v for k, v in o.items() if k != "basis"}, **d["bases"][o["basis"]]} for o in d["outputs"]]
+    if version == 1:
+        del out["input_filters"]
+    return out
 
 
 def model_to_json(model: NarxModel) -> str:
@@ -105,6 +141,15 @@ def _load_units(d: Any, q: int, where: str) -> UnitSet:
     if k and np.any(dil <= 0):
         raise ModelFileError(f"model file: {where}dilation must be > 0")
     return UnitSet(coef, dil, cen)
+
+
+def _basis(o: Any, n: int, w: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r = _array(_get(o, "r", w), (n,), w + "r")
+    p_raw = _get(o, "P", w)
+    p = _array(p_raw, (n, None), w + "P") if len(p_raw) else np.zeros((n, 0))
+    q_raw = _get(o, "Q", w)
+    qm = _array(q_raw, (n, None), w + "Q") if len(q_raw) else np.zeros((n, 0))
+    return r, p, qm
 
 
 def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
@@ -149,16 +194,24 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
     outs = _get(d, "outputs", "")
     if not isinstance(outs, list) or len(outs) != nz:
         raise ModelFileError(f"model file: outputs must be a list of n_zones = {nz} output functions")
+    bases: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    if ver >= 3:
+        raw = _get(d, "bases", "")
+        if not isinstance(raw, list) or not raw:
+            raise ModelFileError("model file: bases must be a non-empty list of {r, P, Q} objects")
+        bases = [_basis(b, n, f"bases[{k}].") for k, b in enumerate(raw)]
     functions = []
     for j, o in enumerate(outs):
         w = f"outputs[{j}]."
         off = _array(_get(o, "offset", w), (), w + "offset")
-        r = _array(_get(o, "r", w), (n,), w + "r")
-        p_raw = _get(o, "P", w)
-        p = _array(p_raw, (n, None), w + "P") if len(p_raw) else np.zeros((n, 0))
+        if ver >= 3:
+            k = _get(o, "basis", w)
+            if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < len(bases):
+                raise ModelFileError(f"model file: {w}basis = {k!r}; expected an index in 0..{len(bases) - 1}")
+            r, p, qm = bases[k]  # shared, not copied: one basis for many zones
+        else:
+            r, p, qm = _basis(o, n, w)
         l_coef = _array(_get(o, "L", w), (p.shape[1],), w + "L")
-        q_raw = _get(o, "Q", w)
-        qm = _array(q_raw, (n, None), w + "Q") if len(q_raw) else np.zeros((n, 0))
         q = qm.shape[1]
         s_units = _load_units(_get(o, "scaling_functions", w), q, w + "scaling_functions.")
         w_units = _load_units(_get(o, "wavelets", w), q, w + "wavelets.")
