@@ -13,8 +13,8 @@ from narx_testsystem import linear_dataset
 from thermorust._core import WaveletNarx
 from thermorust.identification.dataset import Dataset
 from thermorust.identification.narx import FitOptions, ModelFileError, NarxModel, fit_narx
-from thermorust.identification.narx.io import as_version
 from thermorust.identification.narx.fit import TAU_GRID_S
+from thermorust.identification.narx.io import as_version
 from thermorust.identification.validation import n_step_predictions
 
 TAU_TRUE = 160.4  # a grid point of TAU_GRID_S, so the search can find it exactly

@@ -16,9 +16,9 @@ from thermorust.experiments.pipeline import reference_warnings, run_scenario, va
 from thermorust.identification.coverage import fingerprint
 from thermorust.identification.dataset import Dataset, generate_dataset
 from thermorust.identification.domain import ValidityDomain, build_domain
-from thermorust.identification.narx import io as narx_io
 from thermorust.identification.excitation import coverage_levels, random_levels, staircase_for_length
 from thermorust.identification.narx import FitOptions, NarxModel, WaveletOptions, fit_narx
+from thermorust.identification.narx import io as narx_io
 from thermorust.identification.narx.io import ModelFileError
 from thermorust.identification.upkeep import residual_drift, run_dataset
 from thermorust.plant.simulated import SimulatedPlant

@@ -19,6 +19,7 @@ the model adds T_j(t-1) back.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -299,7 +300,15 @@ class NarxModel:
         return cls.from_dict(io.parse_model_json(text, source), source)
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(self.to_json(), encoding="utf-8")
+        """Write the model file; through a temporary file and a rename, so an interrupted save
+        (SIGTERM, Ctrl-C) leaves the old file or none, never half of one."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".part")
+        try:
+            tmp.write_text(self.to_json(), encoding="utf-8")
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
 
     @classmethod
     def load(cls, path: str | Path) -> NarxModel:

@@ -1,0 +1,214 @@
+"""How the pipeline's costs grow with the bank: 15, 48, 120 and 240 heaters, end to end.
+
+Banks (heaters 0.122 x 0.06 m at pitch 0.15 x 0.1 m, one zone per heater, 0.025 m elements; the
+15-heater bank is the paper's default plant):
+
+    48  = 8 x 6   on 1.2 x 0.6 m (48 x 24 grid)
+    120 = 12 x 10 on 1.8 x 1.0 m (72 x 40 grid)
+    240 = 16 x 15 on 2.4 x 1.5 m (96 x 60 grid)
+
+Each size runs in its own process (so its peak resident memory is its own): the steady-state
+inverse of a uniform 150 C map and a long open-loop run with those powers (the inverse's check),
+the identification experiment, the NARX fit, the save, a fresh load (file + Rust model), and a
+closed loop of the NARX-MPC on that map (metrics from :func:`run_closed_loop`). The parent prints
+the table, the exponents b of cost ~ N^b fitted between 48 and 240 heaters, and a log-log plot.
+
+    PYTHONPATH=python python benchmarks/scale.py                      # 15 48 120 240
+    PYTHONPATH=python python benchmarks/scale.py --sizes 15,48 --samples 4000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+BANKS = {48: (8, 6), 120: (12, 10), 240: (16, 15)}  # heaters: (cols, rows)
+REF_C = 150.0
+OPEN_LOOP_S = 6000.0
+
+
+def bank_config(n: int) -> Any:
+    from thermorust.config.plant import PlantConfig
+
+    base = PlantConfig.default()
+    if n == 15:
+        return base
+    if n not in BANKS:
+        raise ValueError(f"heaters = {n}; allowed: 15, {', '.join(map(str, BANKS))}")
+    cols, rows = BANKS[n]
+    return base.replace(
+        sheet={"length_x_m": 0.15 * cols, "width_y_m": 0.1 * rows, "nx": 6 * cols, "ny": 4 * rows},
+        heaters={"rows": rows, "cols": cols, "pitch_x_m": 0.15, "pitch_y_m": 0.1, "face_x_m": 0.122, "face_y_m": 0.06},
+        zones={"rows": rows, "cols": cols},
+    )
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+
+
+def one(n: int, samples: int, closed_loop_s: float, out: Path) -> dict[str, Any]:
+    from thermorust.config.scenario import Scenario
+    from thermorust.experiments.closed_loop import run_closed_loop
+    from thermorust.experiments.pipeline import identify, narx_mpc_for
+    from thermorust.identification.narx import NarxModel
+    from thermorust.plant.simulated import SimulatedPlant, steady_state_powers
+    from thermorust.store.run_store import RunStore
+
+    cfg = bank_config(n)
+    res: dict[str, Any] = {"heaters": n, "samples": samples, "elements": cfg.sheet.nx * cfg.sheet.ny}
+    ref = np.full(n, REF_C)
+    t0 = time.perf_counter()
+    p_ss = steady_state_powers(cfg, ref)
+    res["steady_s"] = time.perf_counter() - t0
+    res["steady_powers_w"] = [float(p_ss.min()), float(p_ss.max())]
+    with SimulatedPlant(cfg, seed=0) as plant:
+        plant.apply(p_ss)
+        plant.advance(OPEN_LOOP_S)
+        res["steady_vs_open_loop_c"] = float(np.max(np.abs(plant.zone_temperatures() - ref)))
+    res["rss_before_identify_mb"] = _rss_mb()
+
+    lines: list[str] = []
+    t0 = time.perf_counter()
+    ident = identify(cfg, samples, 0, out, say=lines.append)
+    res["identify_total_s"] = time.perf_counter() - t0
+    for ln in lines:  # "identification experiment ... in X s", "NARX fit in Y s"
+        if "experiment" in ln:
+            res["experiment_s"] = float(ln.rsplit(" in ", 1)[1].split()[0])
+        if "NARX fit" in ln:
+            res["fit_s"] = float(ln.rsplit(" in ", 1)[1].split()[0])
+    res["save_s"] = res["identify_total_s"] - res.get("experiment_s", 0.0) - res.get("fit_s", 0.0)
+    res["peak_rss_identify_fit_save_mb"] = _rss_mb()
+    res["model_mb"] = ident.model_path.stat().st_size / 1e6
+    res["regressors"] = ident.model.n_regressors
+    del ident
+
+    t0 = time.perf_counter()
+    model = NarxModel.load(out / "model.json")
+    res["load_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    model.to_rust()
+    res["load_rust_s"] = time.perf_counter() - t0
+
+    sc = Scenario(name=f"scale{n}", reference_c=tuple(ref.tolist()), duration_s=closed_loop_s, seed=1)
+    with tempfile.TemporaryDirectory() as tmp:
+        store = RunStore(Path(tmp) / "runs.sqlite")
+        with SimulatedPlant(cfg, seed=1) as plant:
+            ctl = narx_mpc_for(sc, plant, model, out / "model.json")
+            t0 = time.perf_counter()
+            run = run_closed_loop(plant, ctl, sc, store)
+            res["closed_loop_wall_s"] = time.perf_counter() - t0
+    m = run.metrics
+    res.update(
+        status=run.status,
+        step_ms_p50=m.get("step_ms_p50"),
+        step_ms_p99=m.get("step_ms_p99"),
+        avg_error_after_1000s=m.get("avg_error_after_1000s"),
+        max_overshoot=m.get("max_overshoot"),
+        fallback_steps=m.get("fallback_steps"),
+    )
+    res["peak_rss_mb"] = _rss_mb()
+    return res
+
+
+COLUMNS = [
+    ("steady_s", "steady s"),
+    ("experiment_s", "exper. s"),
+    ("fit_s", "fit s"),
+    ("save_s", "save s"),
+    ("peak_rss_identify_fit_save_mb", "peak MB"),
+    ("model_mb", "model MB"),
+    ("load_s", "load s"),
+    ("step_ms_p50", "step p50 ms"),
+    ("step_ms_p99", "step p99 ms"),
+    ("avg_error_after_1000s", "avg err C"),
+    ("max_overshoot", "overshoot C"),
+    ("steady_vs_open_loop_c", "ss vs OL C"),
+]
+FIT = ["experiment_s", "fit_s", "peak_rss_identify_fit_save_mb", "model_mb", "load_s", "step_ms_p50", "steady_s"]
+
+
+def exponents(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """b of cost ~ N^b by least squares on log-log, over the sizes >= 48 that ran."""
+    big = [r for r in rows if r["heaters"] >= 48]
+    out = {}
+    for key in FIT:
+        pts = [(r["heaters"], r[key]) for r in big if r.get(key) and r[key] > 0]
+        if len(pts) >= 2:
+            x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+            out[key] = float(np.polyfit(x, y, 1)[0])
+    return out
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    n = np.array([r["heaters"] for r in rows], dtype=float)
+    for key, label in COLUMNS[:8]:
+        y = np.array([r.get(key) or np.nan for r in rows], dtype=float)
+        ax.loglog(n, y, "o-", label=label)
+    ax.loglog(n, n / n[0] * 0.1, "k:", label="~N (reference slope)")
+    ax.set_xlabel("heaters (= zones)")
+    ax.set_ylabel("cost (units per legend)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default="15,48,120,240", help="comma-separated heater counts (15, 48, 120, 240)")
+    ap.add_argument("--samples", type=int, default=12000, help="identification samples per size")
+    ap.add_argument("--closed-loop-s", type=float, default=1500.0, help="closed-loop duration (s)")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "scale")
+    ap.add_argument("--one", type=int, help=argparse.SUPPRESS)  # child: one size, JSON on stdout
+    a = ap.parse_args()
+    if a.one is not None:
+        out = a.out / f"h{a.one}"
+        out.mkdir(parents=True, exist_ok=True)
+        print(json.dumps(one(a.one, a.samples, a.closed_loop_s, out)))
+        return
+    sizes = [int(s) for s in a.sizes.split(",")]
+    for s in sizes:
+        bank_config(s)  # refuses unknown sizes before anything runs
+    a.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for n in sizes:
+        cmd = [sys.executable, __file__, "--one", str(n), "--samples", str(a.samples)]
+        cmd += ["--closed-loop-s", str(a.closed_loop_s), "--out", str(a.out)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            print(f"{n} heaters FAILED:\n{proc.stderr[-3000:]}", file=sys.stderr)
+            continue
+        rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        print(json.dumps(rows[-1]), flush=True)
+    (a.out / "scale.json").write_text(json.dumps({"rows": rows, "exponents": exponents(rows)}, indent=1))
+    print("\n" + "heaters " + " ".join(f"{h:>12}" for _, h in COLUMNS))
+    for r in rows:
+        cells = [f"{r.get(k):12.3g}" if isinstance(r.get(k), float) else f"{r.get(k)!s:>12}" for k, _ in COLUMNS]
+        print(f"{r['heaters']:7d} " + " ".join(cells))
+    print("\nfitted exponents b (cost ~ N^b, 48..240 heaters):")
+    for k, b in exponents(rows).items():
+        print(f"  {k:32s} {b:5.2f}")
+    if rows:
+        plot(rows, a.out / "scale_loglog.png")
+        print(f"\nplot: {a.out / 'scale_loglog.png'}")
+
+
+if __name__ == "__main__":
+    main()
