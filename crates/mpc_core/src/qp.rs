@@ -20,7 +20,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::condense::Prediction;
-use crate::settings::MpcSettings;
+use crate::settings::{reference_at, MpcSettings};
 
 /// Everything that fixes the sparsity pattern.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -264,10 +264,10 @@ impl QpLayout {
             }
         }
         for (q, &(k, i)) in self.rows_up.iter().enumerate() {
-            b[self.off_up() + q] = s.output_upper_limit(r, i) - pred.y0[(k - 1) * ny + i];
+            b[self.off_up() + q] = s.output_upper_limit(reference_at(r, ny, k, i), i) - pred.y0[(k - 1) * ny + i];
         }
         for (q, &(k, i)) in self.rows_lo.iter().enumerate() {
-            b[self.off_lo() + q] = -s.output_lower_limit(r, i) + pred.y0[(k - 1) * ny + i];
+            b[self.off_lo() + q] = -s.output_lower_limit(reference_at(r, ny, k, i), i) + pred.y0[(k - 1) * ny + i];
         }
         if let Some(tol) = &s.terminal_tolerance {
             for i in 0..ny {
@@ -307,7 +307,8 @@ pub struct Objective {
 }
 
 impl Objective {
-    /// J = sum_k (Y0+Phi du-R)' Qa (.) + du' Rb du + rho_lin*1's + rho_quad*s's = 1/2 z'Hz + g'z + c.
+    /// J = sum_k (Y0+Phi du-R)' Qa (.) + du' Rb du + rho_lin*1's + rho_quad*s's = 1/2 z'Hz + g'z + c
+    /// (the terminal slacks with the terminal penalties).
     pub fn compute(&mut self, lay: &QpLayout, s: &MpcSettings, pred: &Prediction, r: &[f64]) {
         let (n, ndu, ny) = (lay.n(), lay.n_du(), lay.ny);
         let rows = lay.np * ny;
@@ -334,10 +335,10 @@ impl Objective {
         }
         let mut constant = 0.0;
         for k in 0..lay.np {
-            for (i, &ri) in r.iter().enumerate().take(ny) {
+            for i in 0..ny {
                 let row = k * ny + i;
                 let w = s.alpha.get(i);
-                let e = pred.y0[row] - ri;
+                let e = pred.y0[row] - reference_at(r, ny, k + 1, i);
                 self.resid[row] = w * e;
                 constant += w * e * e;
             }
@@ -411,9 +412,16 @@ impl Objective {
         }
         self.g.as_mut_slice().fill(0.0);
         self.g.rows_mut(0, ndu).gemv_tr(2.0, &pred.phi, &self.resid, 0.0);
+        let n_out = ndu + lay.n_su() + lay.n_sl();
         for j in ndu..n {
-            self.h[(j, j)] = 2.0 * s.slack_quadratic;
-            self.g[j] = s.slack_linear;
+            // the terminal slacks (last) have their own, usually milder, penalty
+            let (lin, quad) = if j < n_out {
+                (s.slack_linear, s.slack_quadratic)
+            } else {
+                (s.terminal_slack_linear, s.terminal_slack_quadratic)
+            };
+            self.h[(j, j)] = 2.0 * quad;
+            self.g[j] = lin;
         }
         self.constant = constant;
     }

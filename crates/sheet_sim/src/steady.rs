@@ -127,10 +127,16 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
     let (nx, ny) = (sim.geometry().nx, sim.geometry().ny);
     let cfg = sim.config();
     let s = &cfg.sheet;
-    let a_i = sim.geometry().dx * sim.geometry().dy;
     let cx = s.conductivity_w_mk * s.thickness_m * sim.geometry().dy / sim.geometry().dx;
     let cy = s.conductivity_w_mk * s.thickness_m * sim.geometry().dx / sim.geometry().dy;
-    let h_a = (cfg.environment.h_top_w_m2k + cfg.environment.h_bot_w_m2k) * a_i;
+    let h_conv = sim.convective_conductances();
+    // Clamp frame at its steady temperature T_f = (sum g_j T_j + G_l Ta) / (sum g_j + G_l): its
+    // Jacobian term g_i g_k / G is rank one, u u^T with u = g / sqrt(G), handled by
+    // Sherman-Morrison around the banded factor.
+    let g_cl = sim.clamp_conductances();
+    let clamp: Vec<usize> = (0..n).filter(|&i| g_cl[i] > 0.0).collect();
+    let g_tot = g_cl.iter().sum::<f64>() + cfg.clamp.frame_loss_w_k;
+    let u_cl: Vec<f64> = g_cl.iter().map(|g| g / g_tot.sqrt()).collect();
     let ta = cfg.ambient_k();
     let ta4 = ta.powi(4);
     let zw = sim.camera().zone_weights();
@@ -161,11 +167,21 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
                 r[i] += g[i] * v;
             }
         }
+        let t_frame = if clamp.is_empty() {
+            ta
+        } else {
+            (clamp.iter().map(|&j| g_cl[j] * x[j]).sum::<f64>() + cfg.clamp.frame_loss_w_k * ta) / g_tot
+        };
         for i in 0..n {
             let ti = x[i];
             let t3 = ti * ti * ti;
+            let h_a = h_conv[i];
             let mut q = r[i] - (cp.g_sum[i] + cp.loss[i]) * t3 * ti + cp.loss[i] * ta4 - h_a * (ti - ta);
             let mut d = -4.0 * (cp.g_sum[i] + cp.loss[i]) * t3 - h_a;
+            if g_cl[i] > 0.0 {
+                q += g_cl[i] * (t_frame - ti);
+                d -= g_cl[i];
+            }
             for (ok, j_idx, c) in nbrs(i) {
                 if ok {
                     q += c * (x[j_idx] - ti);
@@ -193,6 +209,18 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
     };
     let mut band = BandedSpd::new(nx, ny);
     let mut work = vec![0.0; n];
+    // (M - u u^T)^-1 b = M^-1 b + w (u . M^-1 b) / (1 - u . w),  w = M^-1 u  (M = banded -A)
+    let mut w_cl = vec![0.0; n];
+    let mut sm_den = 1.0;
+    let solve = |band: &BandedSpd, w_cl: &[f64], sm_den: f64, b: &mut [f64], work: &mut [f64]| {
+        band.solve(b, work);
+        if !clamp.is_empty() {
+            let s = clamp.iter().map(|&i| u_cl[i] * b[i]).sum::<f64>() / sm_den;
+            for (bi, wi) in b.iter_mut().zip(w_cl) {
+                *bi += wi * s;
+            }
+        }
+    };
     let mut r = DVector::zeros(m);
     let mut r_try = DVector::zeros(m);
     // Y = (-A)^-1 G, column per heater (constant G, refactored A each step)
@@ -201,14 +229,22 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
     for it in 0..100 {
         residual(x0, &mut r, Some(&mut band));
         band.factor()?;
+        if !clamp.is_empty() {
+            w_cl.copy_from_slice(&u_cl);
+            band.solve(&mut w_cl, &mut work);
+            sm_den = 1.0 - clamp.iter().map(|&i| u_cl[i] * w_cl[i]).sum::<f64>();
+            if !(sm_den > 0.0) {
+                return Err(SimError::Steady("sheet Jacobian with the clamp frame not definite".into()));
+            }
+        }
         y.copy_from_slice(&cp.g);
         for h in 0..nh {
-            band.solve(&mut y[h * n..(h + 1) * n], &mut work);
+            solve(&band, &w_cl, sm_den, &mut y[h * n..(h + 1) * n], &mut work);
         }
         // A dt + G dv = -r1, C dt = -r2  with  A = -M:  dt = M^-1 (r1 + G dv),
         // so (C M^-1 G) dv = -r2 - C M^-1 r1.
         let mut m_r1: Vec<f64> = r.rows(0, n).iter().copied().collect();
-        band.solve(&mut m_r1, &mut work);
+        solve(&band, &w_cl, sm_den, &mut m_r1, &mut work);
         let mut rhs = DVector::zeros(nh);
         for z in 0..nh {
             let weights = &zw[z].0;
@@ -239,7 +275,8 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
         // Backtracking keeps every sheet temperature positive and the residual decreasing;
         // residual rows are scaled (W vs K) so neither block dominates the merit.
         let merit = |r: &DVector<f64>| {
-            let ws = 1.0 / (cp.g_sum.iter().cloned().fold(0.0, f64::max) * 4.0 * 700f64.powi(3) + h_a);
+            let h_max = h_conv.iter().cloned().fold(0.0, f64::max);
+            let ws = 1.0 / (cp.g_sum.iter().cloned().fold(0.0, f64::max) * 4.0 * 700f64.powi(3) + h_max);
             (r.rows(0, n).norm_squared() * ws * ws + r.rows(n, nh).norm_squared()).sqrt()
         };
         let r0 = merit(&r);
@@ -319,13 +356,17 @@ pub fn steady_state(cfg: &PlantConfig, zone_refs_c: &[f64]) -> Result<SteadyStat
     let ta4 = ta.powi(4);
     let v: Vec<f64> = (0..nh).map(|i| x[n + i]).collect();
     let heater_k: Vec<f64> = v.iter().map(|&v| if v >= 0.0 { v.powf(0.25) } else { f64::NAN }).collect();
-    // Power from the heater balance; for v < 0 the linear loss term uses -|v|^(1/4) so the power
-    // stays monotone in v (it is below 0 there anyway: unreachable).
+    // Heat balance gives the heat received; the command is that over the heater's factor. For
+    // v < 0 the linear loss term uses -|v|^(1/4) so the power stays monotone in v (it is below 0
+    // there anyway: unreachable).
+    let factors = cfg.heater_power_factors();
+    let loss_f = cfg.heater_loss_factors();
     let powers_w = v
         .iter()
-        .map(|&v| {
+        .zip(factors.iter().zip(&loss_f))
+        .map(|(&v, (&f, &l))| {
             let th = v.signum() * v.abs().powf(0.25);
-            h.loss_rad_w_k4 * (v - ta4) + h.loss_lin_w_k * (th - ta)
+            l * (h.loss_rad_w_k4 * (v - ta4) + h.loss_lin_w_k * (th - ta)) / f
         })
         .collect();
     Ok(SteadyState { powers_w, sheet_k: x.rows(0, n).iter().copied().collect(), heater_k, newton_iterations: iters })

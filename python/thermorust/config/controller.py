@@ -21,6 +21,7 @@ _CORE = MpcSettings()  # the Rust core's defaults
 DISTURBANCE_MODELS = ("equation", "none")
 FALLBACKS = ("hold_previous", "all_off")
 QP_METHODS = ("active_set", "clarabel")
+FAULT_ACTIONS = ("flag", "remove")
 
 
 @dataclass(frozen=True)
@@ -30,11 +31,11 @@ class ControllerSettings:
     Costs are in deg C^2 (tracking) and W^2 (moves): beta = 1e-4 makes a 100 W move cost as much
     as a 1 deg C error held for one step.
 
-    Why nc = 1 (one move, then held over the 2-minute horizon): the NARX model cannot see the
-    heat stored in the ceramic heaters (their surface lags the command by minutes), so it
-    under-predicts how far a zone keeps rising after its neighbours are cut; with nc >= 2 the QP
-    plans "full power now, off later" and trusts that prediction, and overshoots. A held input
-    must stay safe over the whole horizon, which cuts earlier. The output bound is imposed at
+    Why nc = 1 (one move, then held over the 2-minute horizon): with nc >= 2 and the shipped
+    slack penalty the QP plans its own overshoot (during the heat-up the tracking cost outweighs
+    the slack); a stiff penalty removes it on most models but not all and settles no faster. A
+    held input must stay safe over the whole horizon, which cuts early and tolerates the model's
+    far-horizon errors (docs/design.md section 4.5). The output bound is imposed at
     steps 1, np/4 and np rather than at all np steps: nearly the same overshoot for far fewer QP
     rows. disturbance_gain = 0.5 low-pass filters the one-step residual: much lower lags the
     start-up transient; 0.5 keeps a margin against noisy residuals, which the autoregression
@@ -56,6 +57,8 @@ class ControllerSettings:
     du_max: PerChannel | None = _CORE.du_max  # optional move limit [W per sample]
     # the paper's terminal constraint |T_i(t + Np) - r_i| <= tolerance [C] (paper: 5), soft; None: off
     terminal_tolerance: PerChannel | None = _CORE.terminal_tolerance
+    terminal_slack_linear: float = _CORE.terminal_slack_linear  # terminal slack penalty, linear part
+    terminal_slack_quadratic: float = _CORE.terminal_slack_quadratic  # terminal slack penalty, quadratic part
     # heaters sharing a supply circuit: ({"heaters": [0-based heater indices], "limit_w": W}, ...);
     # the sum of a circuit's commands stays <= limit_w (the rig sets them from its configuration)
     circuits: tuple[dict[str, Any], ...] = tuple(_CORE.circuits)
@@ -68,6 +71,23 @@ class ControllerSettings:
     max_consecutive_fallbacks: int = 3
     disturbance: str = "equation"  # offset-free correction: equation | none
     disturbance_gain: float = 0.5  # filter gain of d in (0, 1]; 1 = newest residual only
+    # moves smaller than this (W) are not made: the heater keeps its command. Camera noise drives
+    # small moves in steady state; 0 = off
+    du_deadband_w: float = 0.0
+    # heaters (numbered from 1) declared out of service: an upper bound of zero in the QP
+    out_of_service: tuple[int, ...] = ()
+    # samples without a valid frame bridged by the model's prediction; one more stops safely
+    max_missing_frames: int = 3
+    # plan against the reference trajectory over the horizon (ramps), not only today's map
+    reference_preview: bool = True
+    # residual-based detection of heaters that do not act as commanded (control/fault_detection.py)
+    fault_detection: bool = True
+    fault_threshold: float = 0.6  # flag when the estimated lost fraction of a heater exceeds this
+    fault_horizon: int = 8  # samples of open-loop prediction per test (48 s at 6 s)
+    fault_window: int = 4  # tests per estimate
+    fault_confirm: int = 3  # consecutive estimates above the threshold before a flag
+    # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost)
+    fault_action: str = "flag"
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, dict):
@@ -77,7 +97,29 @@ class ControllerSettings:
         if isinstance(self.constraint_steps, list):
             object.__setattr__(self, "constraint_steps", tuple(self.constraint_steps))
         object.__setattr__(self, "circuits", _circuits(self.circuits))
-        for name in ("np", "nc", "max_consecutive_fallbacks"):
+        if isinstance(self.out_of_service, list):
+            object.__setattr__(self, "out_of_service", tuple(self.out_of_service))
+        oos = self.out_of_service
+        if not isinstance(oos, tuple) or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in oos):
+            raise ValueError(f"controller setting out_of_service = {oos!r} must be a list of heater numbers >= 1")
+        if len(set(oos)) != len(oos):
+            raise ValueError(f"controller setting out_of_service = {list(oos)} lists a heater twice")
+        for name in ("max_missing_frames",):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 0")
+        for name in ("reference_preview", "fault_detection"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"controller setting {name} = {getattr(self, name)!r} must be true or false")
+        db = self.du_deadband_w
+        if isinstance(db, bool) or not isinstance(db, (int, float)) or not (math.isfinite(db) and db >= 0):
+            raise ValueError(f"controller setting du_deadband_w = {db!r} must be a finite number >= 0")
+        ft = self.fault_threshold
+        if isinstance(ft, bool) or not isinstance(ft, (int, float)) or not 0.0 < ft < 1.0:
+            raise ValueError(f"controller setting fault_threshold = {ft!r} must be in (0, 1)")
+        if self.fault_action not in FAULT_ACTIONS:
+            raise ValueError(f"controller setting fault_action = {self.fault_action!r}; allowed: {FAULT_ACTIONS}")
+        for name in ("np", "nc", "max_consecutive_fallbacks", "fault_horizon", "fault_window", "fault_confirm"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 1")
@@ -99,6 +141,8 @@ class ControllerSettings:
             "slack_quadratic",
             "du_max",
             "terminal_tolerance",
+            "terminal_slack_linear",
+            "terminal_slack_quadratic",
         ):
             v = getattr(self, name)
             values = v if isinstance(v, (list, tuple)) else [v]
@@ -158,6 +202,8 @@ class ControllerSettings:
             "slack_linear": self.slack_linear,
             "slack_quadratic": self.slack_quadratic,
             "terminal_tolerance": self.terminal_tolerance,
+            "terminal_slack_linear": self.terminal_slack_linear,
+            "terminal_slack_quadratic": self.terminal_slack_quadratic,
             "circuits": [dict(c) for c in self.circuits],
             "screening": self.screening,
             "fallback": self.fallback,
