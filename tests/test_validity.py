@@ -162,6 +162,25 @@ def test_free_run_30_percent_above_the_training_range_stays_bounded_without_clip
     assert np.max(np.abs(np.linalg.eigvals(a))) < 1.0
 
 
+def test_an_unstable_linear_part_is_contracted_and_the_free_run_stays_bounded() -> None:
+    # 1200 samples: too short; its least-squares linear part has poles up to about 1.04 (measured),
+    # and unstabilized its N = 100 free run left the data by thousands of degrees
+    m = fit_narx(_experiment("coverage", 0, 1200))
+    st = m.fit_info["stability"]
+    assert st["linear_radius_before"] > 1.0 and (st["poles_moved"] > 0 or st["contraction"] < 1.0)
+    # independent companion matrix of the linear part (lag blocks of theta = P L, scaled units)
+    th = np.stack([f.p @ f.l_coef for f in m.outputs])
+    a = np.zeros((30, 30))
+    a[:15] = th[:, :30]
+    a[15:, :15] = np.eye(15)
+    assert np.max(np.abs(np.linalg.eigvals(a))) == pytest.approx(0.995, abs=1e-6)
+    t_hi = float(m.validity_domain.zone_range_c[:, 1].max())
+    rng = np.random.default_rng(3)
+    u = np.repeat(rng.uniform(0.0, 500.0, size=(100, 15)), 50, axis=0)  # 5000 samples, any levels
+    y = m.simulate(np.full((2, 15), 1.3 * t_hi), u)
+    assert np.all(np.isfinite(y)) and np.abs(y).max() < 3.0 * t_hi
+
+
 # ----------------------------------------------------------- validation across experiments
 def test_validate_scores_training_tail_and_other_experiments_whole(tmp_path: Path) -> None:
     m = _model()
@@ -202,3 +221,38 @@ def test_upkeep_residuals_of_stored_runs_and_their_drift(tmp_path: Path) -> None
     np.testing.assert_allclose(out["runs"][0]["rmse_c"], by_hand, rtol=1e-12)
     slope = np.polyfit(np.arange(3.0), [r["rmse_c"][0] for r in out["runs"]], 1)[0]
     assert out["drift"]["rmse_slope_c_per_run"][0] == pytest.approx(slope, abs=1e-12)
+
+
+# ------------------------------------------------------------------------------ CLI
+def test_cli_validate_several_datasets_run_warning_and_upkeep(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from thermorust.cli import main
+
+    own, other = _experiment("coverage", 0, N_ID), _experiment("staircase", 5, 1200)
+    own.save(tmp_path / "own.npz")
+    other.save(tmp_path / "stair5.npz")
+    _model().save(tmp_path / "m.json")
+    _model("random-levels", p_max_w=200.0).save(tmp_path / "cool.json")
+    args = ["validate", "--model", str(tmp_path / "m.json"), "--dataset", str(tmp_path / "own.npz")]
+    assert main([*args, str(tmp_path / "stair5.npz"), "--out", str(tmp_path / "val")]) == 0
+    printed = capsys.readouterr().out
+    assert "training data: zones" in printed and "stair5" in printed and "whole" in printed
+    assert (tmp_path / "val" / "validation.json").is_file()
+    assert json.loads((tmp_path / "val" / "stair5" / "validation.json").read_text())["test_start_index"] == 0
+
+    db = str(tmp_path / "runs.sqlite")
+    run = ["run", "paper-sim", "--duration", "30", "--store", db, "--model"]
+    assert main([*run, str(tmp_path / "cool.json")]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "above the identified temperature range" in err and "zone 1 (165.5 C" in err
+    for _ in range(2):
+        assert main([*run, str(tmp_path / "m.json")]) == 0
+    assert "above the identified" not in capsys.readouterr().err
+
+    up = ["upkeep", "--model", str(tmp_path / "m.json"), "--store", db, "--out", str(tmp_path / "up")]
+    assert main([*up, "--refit", str(tmp_path / "own.npz")]) == 0
+    doc = json.loads((tmp_path / "up" / "upkeep.json").read_text())
+    assert [r["run_id"] for r in doc["residuals"]["runs"]] == [1, 2, 3]
+    assert doc["residuals"]["drift"] is not None and doc["refit"]["residuals"]["runs"]
+    assert NarxModel.load(tmp_path / "up" / "model.json").validity_domain is not None

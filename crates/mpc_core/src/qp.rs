@@ -272,8 +272,9 @@ impl QpLayout {
         if let Some(tol) = &s.terminal_tolerance {
             for i in 0..ny {
                 let y0 = pred.y0[(self.np - 1) * ny + i];
-                b[self.off_tu() + i] = r[i] + tol.get(i) - y0;
-                b[self.off_tl() + i] = -(r[i] - tol.get(i)) + y0;
+                let r_np = reference_at(r, ny, self.np, i); // the reference at step Np
+                b[self.off_tu() + i] = r_np + tol.get(i) - y0;
+                b[self.off_tl() + i] = -(r_np - tol.get(i)) + y0;
             }
         }
         let nci = self.circuits.len();

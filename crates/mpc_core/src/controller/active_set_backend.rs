@@ -179,7 +179,7 @@ impl ActiveSetBackend {
                     let mut a = q.at.column_mut(col);
                     a.rows_mut(ndu, nslack).fill(0.0);
                     a[ndu + n_su + n_sl + i] = -1.0;
-                    let (r, t) = (reference[i], tol.get(i));
+                    let (r, t) = (reference_at(reference, ny, np, i), tol.get(i));
                     q.b[col] = if sign > 0.0 { r + t - y0 + self.phi_c[row] } else { -(r - t) + y0 - self.phi_c[row] };
                     col += 1;
                 }

@@ -27,6 +27,7 @@ from thermorust.identification.narx.wavenet import (
     forward_ols,
     units_from_selection,
 )
+from thermorust.identification.stability import linearization_radii, stabilize_linear_part
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -216,7 +217,7 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
     # the domain lives in the physical regressor, filter states included (the controller's X_op)
     x_phys = np.concatenate([build_regressors(y, u, na, nb, w)[0] for y, u, w in trains])
     dom = build_domain(x_phys, y_all, u_all)
-    return NarxModel(
+    model = NarxModel(
         z,
         h,
         na,
@@ -232,6 +233,11 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
         input_filter_tau_s=tuple(taus),
         validity_domain=dom,
     )
+    # bounded free run everywhere (identification/stability.py)
+    info["stability"] = stabilize_linear_part(model, xs=xs, targets=targ)
+    spread = x_phys[np.linspace(0, x_phys.shape[0] - 1, min(60, x_phys.shape[0])).astype(int)]
+    info["stability"]["linearization_radius_max"] = float(linearization_radii(model, spread).max())
+    return model
 
 
 @dataclass
