@@ -233,7 +233,7 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
             w_cl.copy_from_slice(&u_cl);
             band.solve(&mut w_cl, &mut work);
             sm_den = 1.0 - clamp.iter().map(|&i| u_cl[i] * w_cl[i]).sum::<f64>();
-            if !(sm_den > 0.0) {
+            if sm_den.is_nan() || sm_den <= 0.0 {
                 return Err(SimError::Steady("sheet Jacobian with the clamp frame not definite".into()));
             }
         }

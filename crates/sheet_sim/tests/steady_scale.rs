@@ -65,6 +65,6 @@ fn unreachable_maps_are_reported_with_heaters_and_direction() {
     let hot = vec![600.0; 12]; // beyond full power everywhere
     let msg = steady_state_powers(&cfg, &hot).unwrap_err().to_string();
     assert!(msg.contains("above p_max"), "{msg}");
-    let z = settle(&cfg, &vec![cfg.heaters.p_max_w; 12], 6000.0);
+    let z = settle(&cfg, &[cfg.heaters.p_max_w; 12], 6000.0);
     assert!(z.iter().all(|&t| t < 600.0), "full power stays below the map: {z:?}");
 }
