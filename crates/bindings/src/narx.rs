@@ -1,6 +1,6 @@
 //! Bindings for the narx part of thermorust._core: numpy <-> nalgebra, errors -> ValueError.
 use mpc_core::narx::WaveletNarx;
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 
 use crate::convert::{to_py1, to_py2, vec1};
