@@ -7,11 +7,13 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from thermorust.config.overrides import parse_overrides
 from thermorust.config.plant import PlantConfig
+from thermorust.config.scenario import Scenario
 from thermorust.errors import UserInputError, user_input
 from thermorust.experiments import pipeline
 from thermorust.identification.dataset import Dataset
@@ -191,6 +193,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
     for warning in pipeline.reference_warnings(model, scenario):  # before the run, so it can be stopped
         print(f"thermorust: warning: {warning}", file=sys.stderr)
+    if scenario.production is not None:
+        return _run_production(args, scenario, model, config, overrides, out)
     plant = _rig_cli().open_for_scenario(args.rig, scenario, config) if getattr(args, "rig", None) else None
     with _open_store(args.store) as store:
         result = pipeline.run_scenario(
@@ -208,6 +212,40 @@ def cmd_run(args: argparse.Namespace) -> int:
             report = pipeline.write_run_outputs(store, result.run_id, out)
             _say(f"wrote {out / 'metrics.json'} and {report}")
     _say(json.dumps(result.metrics))
+    return 0
+
+
+def _run_production(
+    args: argparse.Namespace,
+    scenario: Scenario,
+    model: NarxModel,
+    config: PlantConfig | None,
+    overrides: dict[str, Any],
+    out: Path | None,
+) -> int:
+    """A scenario with a [production] table: its sheets in sequence, one stored run each."""
+    from thermorust.experiments import production
+
+    if getattr(args, "rig", None):
+        raise UserInputError(
+            f"scenario {scenario.name!r} has a [production] table: production cycles run on the simulator "
+            "(the rig has no way to load a sheet by itself)"
+        )
+    with _open_store(args.store) as store:
+        result = production.run_production_scenario(
+            scenario, model, args.model, store, config=config, overrides=overrides, progress=_progress(args)
+        )
+        for i, (run_id, status) in enumerate(zip(result.run_ids, result.statuses, strict=True)):
+            m = result.per_sheet[i]
+            _say(
+                f"sheet {i + 1}: run {run_id} ({status}), overshoot {m.get('max_overshoot')}, "
+                f"settling {m.get('settling_time_s')} s"
+            )
+        _say(f"production {result.status}: {len(result.run_ids)} of {result.settings.sheets} sheets in {store.path}")
+        if out is not None:
+            report = production.write_production_outputs(store, result, out)
+            _say(f"wrote {out / 'metrics.json'} and {report} (each sheet's in {out}/sheet-N/)")
+    _say(json.dumps({**result.metrics, "spread": result.spread}))
     return 0
 
 

@@ -14,13 +14,20 @@ map run on the simulator); users write their own files with the same schema::
     snapshot_times_s = [100.0, 200.0, 900.0]   # sheet maps stored for the report (default: these,
                                                # those within duration_s)
     seed = 0                     # simulator noise seed
+    plant_preset = "lab-like"    # optional: the shipped plant the [plant] keys apply to (default
+                                 # the nominal plant; a --config file replaces it)
 
     [plant]                      # optional: overrides of thermorust.config.plant.PlantConfig keys
     [controller]                 # optional: overrides of ControllerSettings fields
+    [production]                 # optional (schema 2): sheets heated in sequence, see
+                                 # thermorust.config.production
 
 Schema version 2 adds a timeline: ``[[events]]`` tables (reference steps and ramps, ambient
 changes, heater and camera faults; see :mod:`thermorust.config.timeline`). ``reference_c`` and
-``ambient_c`` are then the values at t = 0. Version 1 files (no events) still load.
+``ambient_c`` are then the values at t = 0. Version 1 files (no events) still load. Schema
+version 2 also takes a ``[production]`` table (:mod:`thermorust.config.production`): the run is
+then a sequence of sheets, each heated and held for ``duration_s``; a production scenario has no
+``[[events]]`` (their times would be ambiguous across sheets).
 
 Unknown keys and impossible values raise ``ValueError`` naming the key, the value and what is
 allowed.
@@ -40,6 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from thermorust.config.plant import PlantConfig
+from thermorust.config.production import ProductionSettings
 from thermorust.config.timeline import Event, Timeline, event_to_dict, parse_event
 
 SCHEMA_VERSION = 2
@@ -57,6 +65,8 @@ _KNOWN_KEYS = {
     "seed",
     "plant",
     "controller",
+    "production",
+    "plant_preset",
 }
 # Thermoplastics degrade far below this; a reference above it is a typo, not a process.
 MAX_REFERENCE_C = 400.0
@@ -80,6 +90,10 @@ class Scenario:
     controller: dict[str, Any] = field(default_factory=dict)
     # the timeline (schema 2): [[events]] tables as read, or parsed events
     events: tuple[Any, ...] = ()
+    # production cycles (schema 2): the [production] table as read, or parsed settings; None: one sheet
+    production: Any = None
+    # a shipped plant (PlantConfig.preset) as the base of [plant]; None: the nominal plant
+    plant_preset: str | None = None
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -105,7 +119,7 @@ class Scenario:
         return np.asarray(self.reference_c, dtype=np.float64)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        d = {
             "schema_version": SCHEMA_VERSION,
             "name": self.name,
             "description": self.description,
@@ -119,6 +133,11 @@ class Scenario:
             "controller": copy.deepcopy(self.controller),
             "events": [event_to_dict(e) for e in self.events],
         }
+        if self.production is not None:
+            d["production"] = self.production.to_dict()
+        if self.plant_preset is not None:
+            d["plant_preset"] = self.plant_preset
+        return d
 
     def with_overrides(self, **changes: Any) -> Scenario:
         """A copy with some fields replaced (validated again)."""
@@ -145,13 +164,15 @@ class Scenario:
                 f"{source}: schema_version = {version!r} is not supported; "
                 f"this thermorust reads schema_version = {' or '.join(map(str, SUPPORTED_VERSIONS))}"
             )
-        if version == 1 and "events" in data:
-            raise ValueError(f"{source}: [[events]] need schema_version = 2 (this file says 1)")
+        for key, what in (("events", "[[events]]"), ("production", "[production]")):
+            if version == 1 and key in data:
+                raise ValueError(f"{source}: {what} need schema_version = 2 (this file says 1)")
         for required in ("name", "reference_c"):
             if required not in data:
                 raise ValueError(f"{source}: missing required key {required!r}")
         kwargs: dict[str, Any] = {"name": data["name"], "reference_c": data["reference_c"]}
-        for key in ("duration_s", "sample_time_s", "ambient_c", "snapshot_times_s", "seed", "description", "events"):
+        keys = ("duration_s", "sample_time_s", "ambient_c", "snapshot_times_s", "seed", "description", "events")
+        for key in (*keys, "production", "plant_preset"):
             if key in data:
                 kwargs[key] = data[key]
         for key in ("plant", "controller"):
@@ -238,13 +259,24 @@ def _validate(s: Scenario) -> None:
         raise ValueError(f"seed = {s.seed!r} must be a non-negative integer")
     if isinstance(s.events, (str, bytes, dict)) or not hasattr(s.events, "__iter__"):
         raise ValueError(f"events = {s.events!r} must be a list of [[events]] tables")
-    n_heaters = _n_heaters(s.plant)
+    if s.plant_preset is not None:
+        if not isinstance(s.plant_preset, str):
+            raise ValueError(f"plant_preset = {s.plant_preset!r} must be the name of a shipped plant")
+        PlantConfig.preset(s.plant_preset)  # raises naming the shipped presets
+    n_heaters = _n_heaters(s.plant, s.plant_preset)
     parsed: list[Event] = []
     for i, e in enumerate(s.events):
         if not isinstance(e, dict):  # already parsed (a copy of a validated scenario)
             e = event_to_dict(e)
         parsed.append(parse_event(e, i, n_zones=len(refs), n_heaters=n_heaters, duration_s=dur, ambient_c=amb))
     put("events", tuple(parsed))
+    if s.production is not None:
+        table = s.production.to_dict() if isinstance(s.production, ProductionSettings) else s.production
+        put("production", ProductionSettings.from_dict(table, heat_s=dur))
+        if parsed:
+            raise ValueError(
+                "[production] with [[events]]: allowed one of them (event times would be ambiguous across sheets)"
+            )
     if not isinstance(s.controller, dict):
         raise ValueError(f"[controller] must be a table, got {s.controller!r}")
     from thermorust.control.mpc.narx_mpc import ControllerSettings
@@ -255,10 +287,11 @@ def _validate(s: Scenario) -> None:
         raise ValueError(f"[controller]: {err}") from None
 
 
-def _n_heaters(plant: Any) -> int | None:
+def _n_heaters(plant: Any, preset: str | None = None) -> int | None:
     """Heater count of the scenario's plant (None when the [plant] table cannot tell yet)."""
     try:
-        data = _deep_merge(PlantConfig.default().to_dict(), plant if isinstance(plant, dict) else {}, "")
+        base = PlantConfig.default() if preset is None else PlantConfig.preset(preset)
+        data = _deep_merge(base.to_dict(), plant if isinstance(plant, dict) else {}, "")
         return PlantConfig.from_dict(data).n_heaters
     except (ValueError, TypeError, AttributeError):
         return None  # the plant table's own error is raised when the plant is built
@@ -300,9 +333,11 @@ def _deep_merge(base: dict[str, Any], overrides: dict[str, Any], where: str) -> 
 
 
 def plant_config(scenario: Scenario, base: PlantConfig | None = None) -> PlantConfig:
-    """The simulator configuration of a scenario: ``base`` (default: the nominal plant) with the
-    scenario's [plant] overrides and its ambient temperature."""
-    base = PlantConfig.default() if base is None else base
+    """The simulator configuration of a scenario: ``base`` (default: the scenario's
+    ``plant_preset``, else the nominal plant) with the scenario's [plant] overrides and its
+    ambient temperature."""
+    if base is None:
+        base = PlantConfig.default() if scenario.plant_preset is None else PlantConfig.preset(scenario.plant_preset)
     data = _deep_merge(base.to_dict(), scenario.plant, "")
     env = data.get("environment")
     if not isinstance(env, dict) or "ambient_c" not in env:

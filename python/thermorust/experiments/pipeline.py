@@ -224,7 +224,14 @@ def run_scenario(
     plant: Plant | None = None,
 ) -> RunResult:
     """One closed loop of ``scenario`` with the NARX-MPC controller, on ``plant`` (e.g. the rig;
-    it is closed at the end) or, by default, on the simulator built from the scenario and ``config``."""
+    it is closed at the end) or, by default, on the simulator built from the scenario and ``config``.
+    A scenario with a ``[production]`` table is a sequence of sheets: run it with
+    :func:`thermorust.experiments.production.run_production_scenario`."""
+    if scenario.production is not None:
+        raise UserInputError(
+            f"scenario {scenario.name!r} has a [production] table (a sequence of sheets): run it with "
+            "`thermorust run` or experiments.production.run_production_scenario, not as one closed loop"
+        )
     if plant is None:
         with user_input(f"scenario {scenario.name!r} [plant] and events"):
             plant = scenario_plant(scenario, config)
