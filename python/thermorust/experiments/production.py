@@ -75,7 +75,8 @@ class SheetCyclePlant(PlantWrapper):
 
     def __init__(self, inner: Plant, settings: ProductionSettings) -> None:
         if not callable(getattr(inner, "load_sheet", None)):
-            raise ValueError(f"inner = {type(inner).__name__} cannot load a sheet (no load_sheet()): allowed a plant that can")
+            name = type(inner).__name__
+            raise ValueError(f"inner = {name} cannot load a sheet (no load_sheet()): allowed a plant that can")
         settings.check_power(inner.p_max_w)
         super().__init__(inner)
         self.settings = settings
