@@ -70,6 +70,17 @@ def _ambient() -> PlantUnderTest:
     return PlantUnderTest(AmbientPlant(sim, timeline), sim.powers)
 
 
+def _sheet_cycle() -> PlantUnderTest:
+    from thermorust.config.production import ProductionSettings
+    from thermorust.experiments.production import SheetCyclePlant
+
+    sim = _simulated().plant
+    assert isinstance(sim, SimulatedPlant)
+    plant = SheetCyclePlant(sim, ProductionSettings(sheets=3, unload_s=12.0, idle_power_w=50.0, warmup_s=30.0))
+    plant.next_sheet()
+    return PlantUnderTest(plant, sim.powers)
+
+
 def _virtual_rig() -> PlantUnderTest:
     # RigPlant (heater link, lab clock, frame checks, interlocks) on the virtual rig at 600x
     pytest.importorskip("serial")
@@ -95,6 +106,7 @@ PLANTS: list[tuple[str, Callable[[], PlantUnderTest]]] = [
     ("heater-fault", _heater_fault),
     ("camera-fault", _camera_fault),
     ("ambient", _ambient),
+    ("sheet-cycle", _sheet_cycle),
     ("rig-virtual", _virtual_rig),
 ]
 

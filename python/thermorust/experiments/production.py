@@ -18,10 +18,10 @@ Two entry points:
   signals) stored as its own run; :func:`write_production_outputs` writes per-sheet reports and
   the cycle's ``metrics.json`` and ``report.md``. ``thermorust run`` calls both.
 
-The sheets of a scenario see the plant through :class:`SheetCyclePlant`: its ``reset()`` is the
-change to the next sheet (warm-up or unload, then a fresh sheet) and its clock restarts at each
-sheet; its ``close()`` turns every heater off at the end of a sheet (the next ``reset()`` sets
-the idle power). The inner plant is closed, heaters off, when the cycle ends on any path.
+The sheets of a scenario see the plant through :class:`SheetCyclePlant`: ``next_sheet()``
+before each sheet's run changes the sheet (warm-up or unload, then a fresh sheet), the runner's
+``reset()`` restarts the clock at 0, and ``close()`` turns every heater off at the end of a sheet
+(the next ``next_sheet()`` sets the idle power). The inner plant is closed, heaters off, when the cycle ends on any path.
 """
 
 from __future__ import annotations
@@ -90,13 +90,20 @@ class SheetCyclePlant(PlantWrapper):
     def configuration(self) -> dict[str, Any]:
         return {**super().configuration(), "production": {**self.settings.to_dict(), "sheet": self.sheet}}
 
-    def reset(self) -> None:
-        """The next sheet: the first resets the inner plant (and warms the bank up), each later
-        one unloads the last sheet and clamps a new one. The clock restarts at 0."""
+    def next_sheet(self) -> None:
+        """Change to the next sheet: the first resets the inner plant (and warms the bank up),
+        each later one unloads the last sheet and clamps a new one."""
         if self.sheet == 0:
             self.inner.reset()
         _change_sheet(self.inner, self.settings, first=self.sheet == 0)
         self.sheet += 1
+        self._t0 = self.inner.time_s
+
+    def reset(self) -> None:
+        """Restart the clock at 0 for this sheet (the runner's reset at the start of a run); the
+        inner plant is reset only if no sheet has been started yet."""
+        if self.sheet == 0:
+            self.inner.reset()
         self._t0 = self.inner.time_s
 
     def close(self) -> None:
@@ -236,6 +243,7 @@ def run_production_scenario(
         for i in range(settings.sheets):
             with user_input(f"scenario {scenario.name!r}"):
                 sheet_scenario = scenario.with_overrides(name=f"{scenario.name} sheet {i + 1}/{settings.sheets}")
+            cycle.next_sheet()
             r = run_closed_loop(cycle, controller, sheet_scenario, store, progress=progress, model_path=model_path)
             run_ids.append(r.run_id)
             statuses.append(r.status)
