@@ -183,7 +183,6 @@ def test_run_command_runs_the_shipped_production_scenario(tmp_path: Path) -> Non
 
 def test_a_production_scenario_is_not_run_as_one_closed_loop(tmp_path: Path) -> None:
     from loop_harness import fit_linear_model
-
     from thermorust.errors import UserInputError
     from thermorust.experiments.pipeline import run_scenario
 

@@ -21,7 +21,8 @@ Two entry points:
 The sheets of a scenario see the plant through :class:`SheetCyclePlant`: ``next_sheet()``
 before each sheet's run changes the sheet (warm-up or unload, then a fresh sheet), the runner's
 ``reset()`` restarts the clock at 0, and ``close()`` turns every heater off at the end of a sheet
-(the next ``next_sheet()`` sets the idle power). The inner plant is closed, heaters off, when the cycle ends on any path.
+(the next ``next_sheet()`` sets the idle power). The inner plant is closed, heaters off, when
+the cycle ends on any path.
 """
 
 from __future__ import annotations
@@ -201,11 +202,12 @@ def cycle_metrics(per_sheet: list[dict[str, Any]]) -> dict[str, Any]:
     (None if a sheet never settled), the mean step time and the total of fallback steps."""
     out: dict[str, Any] = {}
     for key in ("avg_error_after_1000s", "max_error_after_1000s", "max_overshoot", "settling_time_s"):
-        vals = [m.get(key) for m in per_sheet]
-        out[key] = None if not vals or any(v is None for v in vals) else max(float(v) for v in vals)
+        raw = [m.get(key) for m in per_sheet]
+        worst = [float(v) for v in raw if v is not None]
+        out[key] = max(worst) if worst and len(worst) == len(raw) else None
     for key in ("step_ms_mean", "step_ms_p50", "step_ms_p99"):
-        vals = [float(m[key]) for m in per_sheet if m.get(key) is not None]
-        out[key] = float(np.mean(vals)) if vals else None
+        times = [float(m[key]) for m in per_sheet if m.get(key) is not None]
+        out[key] = float(np.mean(times)) if times else None
     out["fallback_steps"] = int(sum(int(m.get("fallback_steps") or 0) for m in per_sheet))
     return out
 
