@@ -15,7 +15,7 @@
    spread of settling times.
 
     PYTHONPATH=python python benchmarks/lab_like_transfer.py [--samples N] [--seeds 0,1,...]
-        [--sheets K] [--diagnose] [--no-production] [--out DIR]
+        [--sheets K] [--diagnose] [--ablate] [--no-production] [--out DIR]
 
 No tuning of the plant: the preset's magnitudes are fixed from sources.
 """
@@ -50,6 +50,16 @@ DIAGNOSIS: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
     "lab-like, ideal camera (optics off)": ("lab-like", {"optics": {"enabled": False}}, {}),
     "lab-like, continuous power (burst off)": ("lab-like", {"burst": {"enabled": False}}, {}),
     "lab-like, estimator gain 0.2 only": ("lab-like", {}, {"disturbance_gain": 0.2}),
+}
+
+
+FULL = "transferred (2.5 h on-plant update, gain 0.2, np 40)"
+ABLATIONS: dict[str, tuple[bool, dict[str, Any]]] = {
+    # label: (updated model?, controller overrides)
+    FULL: (True, TransferSettings().controller_overrides()),
+    "  without the lower estimator gain (0.5)": (True, {"np": 40}),
+    "  without the longer horizon (np 20)": (True, {"disturbance_gain": 0.2}),
+    "  without the model update": (False, TransferSettings().controller_overrides()),
 }
 
 
@@ -111,6 +121,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--sheets", type=int, default=5)
     ap.add_argument("--duration", type=float, default=1500.0, help="closed-loop seconds per run / sheet")
     ap.add_argument("--diagnose", action="store_true", help="also the diagnosis rows (part 3)")
+    ap.add_argument("--ablate", action="store_true", help="also the procedure with one of its steps left out")
     ap.add_argument("--no-production", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
@@ -127,7 +138,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "lab-like model on lab-like": [],
     }
     diagnosis: dict[str, list[dict[str, float | None]]] = {k: [] for k in DIAGNOSIS}
-    after: dict[str, list[dict[str, float | None]]] = {"transferred (2.5 h on-plant update, gain 0.2, np 40)": []}
+    after: dict[str, list[dict[str, float | None]]] = {k: [] for k in ABLATIONS if a.ablate or k == FULL}
     checks = []
     idents: dict[tuple[str, int], Any] = {}
     for seed in seeds:
@@ -151,8 +162,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         sources = [Dataset.load(p) for p in sorted((out / f"model-nominal-s{seed}").glob("dataset*.npz"))]
         tr = transfer(nom.model, sources, lab, out / f"transfer-s{seed}", TransferSettings(seed=100 + seed))
         checks.append((seed, tr.check_source, tr.check_target, tr.check_updated, time.perf_counter() - t0))
-        r = run_scenario(scenario, tr.model, tr.model_path, store, config=lab, overrides=tr.overrides)
-        after["transferred (2.5 h on-plant update, gain 0.2, np 40)"].append(_row(r))
+        for label in after:
+            updated, overrides = ABLATIONS[label]
+            model, path = (tr.model, tr.model_path) if updated else (nom.model, nom.model_path)
+            r = run_scenario(scenario, model, path, store, config=lab, overrides=overrides)
+            after[label].append(_row(r))
     print(f"\nlab reference map, {a.duration:g} s, lab-like plant; one entry per seed {seeds}")
     _print_rows("before any tuning (shipped settings)", before)
     for k, (o, e) in PAPER_TABLE_IV.items():

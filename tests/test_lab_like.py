@@ -118,7 +118,7 @@ def test_production_cycle_runs_each_sheet_from_ambient_with_a_hot_bank() -> None
 def test_production_settings_and_spread() -> None:
     with pytest.raises(ValueError, match=r"production\.sheets = 0"):
         ProductionSettings(sheets=0)
-    with pytest.raises(ValueError, match=r"unknown production keys \['sheet'\]"):
+    with pytest.raises(ValueError, match=r"unknown \[production\] key\(s\) \['sheet'\]"):
         ProductionSettings.from_dict({"sheet": 3})
     sp = production_spread(
         [
