@@ -168,13 +168,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.set_defaults(func=cmd_upkeep)
 
-    sp = sub.add_parser("run", help="closed-loop NARX-MPC run of a scenario on the simulator")
-    sp.add_argument("scenario", help="shipped scenario name (paper-sim, paper-lab-refs) or a TOML file")
+    sp = sub.add_parser(
+        "run",
+        help="closed-loop NARX-MPC run of a scenario on the simulator ([production]: its sheets in sequence)",
+    )
+    sp.add_argument("scenario", help="shipped scenario name (paper-sim, production-lab-like, ...) or a TOML file")
     sp.add_argument("--model", required=True, help="NARX model file (model.json)")
     sp.add_argument("--store", default=DEFAULT_STORE, help=f"run store (default ./{DEFAULT_STORE})")
     sp.add_argument("--out", help="directory for metrics.json, report.md and figures")
     sp.add_argument("--config", help="plant configuration TOML (scenario [plant] keys still apply)")
-    sp.add_argument("--duration", type=_positive_float("--duration"), help="override the scenario length (s)")
+    sp.add_argument(
+        "--duration",
+        type=_positive_float("--duration"),
+        help="override the scenario length (s; per sheet in production)",
+    )
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")
     rig_flag(sp, "run on the rig instead of the simulator")
     progress_flag(sp)
