@@ -188,3 +188,48 @@ def test_a_production_scenario_is_not_run_as_one_closed_loop(tmp_path: Path) -> 
 
     with RunStore(tmp_path / "r.sqlite") as store, pytest.raises(UserInputError, match=r"has a \[production\] table"):
         run_scenario(load_scenario("production-lab-like"), fit_linear_model(), "m.json", store)
+
+
+class _ResetSpy:
+    """A controller that holds every heater at a constant and records each reset's u0."""
+
+    def __init__(self, u_w: float) -> None:
+        self.u_w = u_w
+        self.resets: list[np.ndarray | None] = []
+
+    def reset(self, y0: Any, u0: Any = None) -> None:
+        self.resets.append(None if u0 is None else np.asarray(u0, dtype=np.float64).copy())
+
+    def step(self, y: Any, reference: Any) -> Any:
+        from thermorust.control.protocol import ControlStep
+
+        return ControlStep(u=np.full(15, self.u_w), status="ok", fallback=False, step_time_s=0.0)
+
+
+@pytest.mark.parametrize("warmup_s", [0.0, 120.0])
+def test_each_sheet_starts_the_controller_from_the_power_the_bank_had(warmup_s: float) -> None:
+    """The input lags a sheet's loop starts from are the idle power the bank got during the
+    warm-up / unload (zeros only for a cold first sheet), not "heaters off"."""
+    from thermorust.experiments.production import SheetStartController, run_production
+
+    settings = ProductionSettings(sheets=3, unload_s=30.0, idle_power_w=120.0, warmup_s=warmup_s, heat_s=12.0)
+    spy = _ResetSpy(300.0)
+    run_production(SimulatedPlant(_small(), seed=0), spy, REF, settings, 6.0)
+    first = np.zeros(15) if warmup_s == 0.0 else np.full(15, 120.0)
+    expected = [first, np.full(15, 120.0), np.full(15, 120.0)]
+    assert len(spy.resets) == 3
+    for got, want in zip(spy.resets, expected):
+        assert got is not None
+        np.testing.assert_array_equal(got, want)
+    # the scenario path: the runner's reset(y) goes through SheetStartController
+    cycle = SheetCyclePlant(SimulatedPlant(_small(), seed=0), settings)
+    spy2 = _ResetSpy(300.0)
+    wrapped = SheetStartController(spy2, cycle)
+    for _ in range(2):
+        cycle.next_sheet()
+        wrapped.reset(np.full(15, 21.0))
+    for got, want in zip(spy2.resets, expected[:2]):
+        assert got is not None
+        np.testing.assert_array_equal(got, want)
+    assert wrapped.u_w == 300.0  # everything else is the wrapped controller's
+    cycle.finish()

@@ -27,6 +27,7 @@ the cycle ends on any path.
 
 from __future__ import annotations
 
+import inspect
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,17 +56,49 @@ __all__ = [
 ]
 
 
-def _change_sheet(plant: Any, settings: ProductionSettings, first: bool) -> None:
+def _change_sheet(plant: Any, settings: ProductionSettings, first: bool) -> npt.NDArray[np.float64]:
     """Before a sheet: the warm-up (first sheet) or the unload (later ones) with the bank at the
-    idle power, then a fresh sheet at ambient. No warm-up: the first sheet is the reset plant's."""
+    idle power, then a fresh sheet at ambient. No warm-up: the first sheet is the reset plant's.
+    Returns the powers the bank got up to the sheet's start (zeros for a cold start)."""
     idle = np.full(plant.n_heaters, float(settings.idle_power_w))
     seconds = settings.warmup_s if first else settings.unload_s
     if first and seconds <= 0.0:
-        return
+        return np.zeros(plant.n_heaters)
     plant.apply(idle)
     if seconds > 0.0:
         plant.advance(seconds)
     plant.load_sheet()
+    return idle
+
+
+def _reset_on_sheet(controller: Any, y: npt.NDArray[np.float64], applied_w: npt.NDArray[np.float64]) -> None:
+    """Reset the controller on a new sheet's first reading with the input lags at what the bank
+    got before it (the idle power of the unload or warm-up), when its reset takes them; a loop
+    started from "heaters off" would tell a NARX model the bank was off while it idled."""
+    if "u0" in inspect.signature(controller.reset).parameters:
+        controller.reset(y, u0=applied_w)
+    else:
+        controller.reset(y)
+
+
+class SheetStartController:
+    """``controller`` for one sheet of a cycle: ``reset(y)`` (the runner's) becomes
+    ``reset(y, u0=plant.powers())``, the powers the bank holds when the sheet starts; everything
+    else is the wrapped controller's."""
+
+    def __init__(self, controller: Any, plant: Any) -> None:
+        object.__setattr__(self, "_inner", controller)
+        object.__setattr__(self, "_plant", plant)
+
+    def reset(self, y0: npt.ArrayLike) -> None:
+        y = np.asarray(y0, dtype=np.float64)
+        _reset_on_sheet(self._inner, y, self._plant.before_sheet_w)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        setattr(self._inner, name, value)
 
 
 class SheetCyclePlant(PlantWrapper):
@@ -83,6 +116,8 @@ class SheetCyclePlant(PlantWrapper):
         self.settings = settings
         self.sheet = 0  # sheets started so far (1 = the first)
         self._t0 = 0.0
+        #: powers the bank got up to this sheet's start (warm-up or unload; zeros from cold)
+        self.before_sheet_w = np.zeros(inner.n_heaters)
 
     @property
     def time_s(self) -> float:
@@ -96,7 +131,7 @@ class SheetCyclePlant(PlantWrapper):
         each later one unloads the last sheet and clamps a new one."""
         if self.sheet == 0:
             self.inner.reset()
-        _change_sheet(self.inner, self.settings, first=self.sheet == 0)
+        self.before_sheet_w = _change_sheet(self.inner, self.settings, first=self.sheet == 0)
         self.sheet += 1
         self._t0 = self.inner.time_s
 
@@ -140,10 +175,10 @@ def run_production(
     try:
         plant.reset()
         for sheet in range(settings.sheets):
-            _change_sheet(plant, settings, first=sheet == 0)
+            before_w = _change_sheet(plant, settings, first=sheet == 0)
             t0 = plant.time_s
             y = np.asarray(plant.zone_temperatures(), dtype=np.float64)
-            controller.reset(y)
+            _reset_on_sheet(controller, y, before_w)
             ts, ys, us = [], [], []
             for k in range(n_steps + 1):
                 if k > 0:
@@ -241,7 +276,7 @@ def run_production_scenario(
     try:
         with user_input(f"scenario {scenario.name!r} [production]"):
             cycle = SheetCyclePlant(plant, settings)
-        controller = narx_mpc_for(scenario, cycle, model, model_path, overrides)
+        controller = SheetStartController(narx_mpc_for(scenario, cycle, model, model_path, overrides), cycle)
         for i in range(settings.sheets):
             with user_input(f"scenario {scenario.name!r}"):
                 sheet_scenario = scenario.with_overrides(name=f"{scenario.name} sheet {i + 1}/{settings.sheets}")
