@@ -153,7 +153,13 @@ def test_run_command_runs_the_shipped_production_scenario(tmp_path: Path) -> Non
     assert main([*argv, "--store", str(db), "--out", str(out), "--no-progress", "--set", "np=10"]) == 0
     doc = json.loads((out / "metrics.json").read_text())
     prod = doc["production"]
-    assert prod["settings"] == {"sheets": 5, "unload_s": 60.0, "idle_power_w": 100.0, "warmup_s": 600.0}
+    assert prod["settings"] == {
+        "sheets": 5,
+        "unload_s": 60.0,
+        "idle_power_w": 100.0,
+        "warmup_s": 600.0,
+        "warmup_sheets": 0,
+    }
     assert doc["status"] == "completed" and len(prod["per_sheet"]) == 5 and prod["heat_s"] == 60.0
     own = []
     with RunStore(db) as store:
@@ -218,7 +224,7 @@ def test_each_sheet_starts_the_controller_from_the_power_the_bank_had(warmup_s: 
     first = np.zeros(15) if warmup_s == 0.0 else np.full(15, 120.0)
     expected = [first, np.full(15, 120.0), np.full(15, 120.0)]
     assert len(spy.resets) == 3
-    for got, want in zip(spy.resets, expected):
+    for got, want in zip(spy.resets, expected, strict=True):
         assert got is not None
         np.testing.assert_array_equal(got, want)
     # the scenario path: the runner's reset(y) goes through SheetStartController
@@ -228,8 +234,44 @@ def test_each_sheet_starts_the_controller_from_the_power_the_bank_had(warmup_s: 
     for _ in range(2):
         cycle.next_sheet()
         wrapped.reset(np.full(15, 21.0))
-    for got, want in zip(spy2.resets, expected[:2]):
+    for got, want in zip(spy2.resets, expected[:2], strict=True):
         assert got is not None
         np.testing.assert_array_equal(got, want)
     assert wrapped.u_w == 300.0  # everything else is the wrapped controller's
     cycle.finish()
+
+
+def test_a_warm_up_sheet_gives_the_first_counted_sheet_the_bank_the_later_ones_meet() -> None:
+    """After an idle warm-up the bank is uniform and cooler than after a held sheet; with one
+    warm-up sheet (heated, held, unloaded, not counted) the first counted sheet meets the bank the
+    second meets to within a tenth of the idle warm-up's difference (the frame and the slower
+    states still move between sheets)."""
+    from thermorust.experiments.production import run_production
+
+    class _BankSpy(_ResetSpy):
+        def __init__(self, plant: SimulatedPlant, u: np.ndarray) -> None:
+            super().__init__(0.0)
+            self.plant, self.u, self.banks = plant, u, []
+
+        def reset(self, y0: Any, u0: Any = None) -> None:
+            self.banks.append(self.plant.heater_temperatures().copy())
+
+        def step(self, y: Any, reference: Any) -> Any:
+            from thermorust.control.protocol import ControlStep
+
+            return ControlStep(u=self.u, status="ok", fallback=False, step_time_s=0.0)
+
+    hold = np.linspace(0.0, 400.0, 15)  # a non-uniform hold, as a map with hot and cool zones needs
+    banks = {}
+    for n_warm in (0, 1):
+        plant = SimulatedPlant(_small(), seed=0)
+        spy = _BankSpy(plant, hold)
+        settings = ProductionSettings(
+            sheets=2, unload_s=60.0, idle_power_w=100.0, warmup_s=600.0, heat_s=600.0, warmup_sheets=n_warm
+        )
+        records, _ = run_production(plant, spy, REF, settings, 6.0)
+        assert len(records) == 2 and len(spy.banks) == 2 + n_warm  # warm-up sheets run, not counted
+        banks[n_warm] = spy.banks[n_warm:]
+    gap_idle = np.max(np.abs(banks[0][0] - banks[0][1]))
+    gap_sheet = np.max(np.abs(banks[1][0] - banks[1][1]))
+    assert gap_idle > 50.0 and gap_sheet < 0.1 * gap_idle, (gap_idle, gap_sheet)  # measured 197 C, 15 C

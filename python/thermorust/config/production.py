@@ -10,10 +10,16 @@ and a new sheet at ambient is clamped while the bank idles::
     unload_s = 60.0              # unload the hot sheet and clamp the next one (bank idling), >= 0
     idle_power_w = 100.0         # power per heater while no sheet is being heated, [0, p_max_w]
     warmup_s = 600.0             # bank warm-up at idle_power_w before the first sheet (default 0)
+    warmup_sheets = 1            # sheets heated and held first, not counted (default 0), 0..10
 
 ``warmup_s``: a real machine preheats its bank to the idle state before the first sheet is
 loaded, so that the first sheet sees the bank every later sheet sees. 0 starts the first sheet
 with a cold bank (the frame and the bank at ambient).
+
+``warmup_sheets``: a uniform idle bank is not the bank a sheet meets after the one before it
+(after a hold the elements of the hot zones are far hotter than the idle state, those of the
+cool zones colder). Lines run a first part (or more) before counting; these sheets are heated,
+held and unloaded like the others but left out of the cycle's metrics.
 
 Unknown keys and bad values raise ``ValueError`` naming the key, the value and what is allowed.
 """
@@ -26,6 +32,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 MAX_SHEETS = 1000
+MAX_WARMUP_SHEETS = 10
 _LIMITS = {"unload_s": (0.0, 1e6), "idle_power_w": (0.0, 1e6), "warmup_s": (0.0, 1e6)}
 
 
@@ -40,11 +47,17 @@ class ProductionSettings:
     idle_power_w: float = 100.0
     warmup_s: float = 0.0
     heat_s: float = 1500.0
+    warmup_sheets: int = 0
 
     def __post_init__(self) -> None:
         s = self.sheets
         if isinstance(s, bool) or not isinstance(s, int) or not 1 <= s <= MAX_SHEETS:
             raise ValueError(f"invalid production.sheets = {s!r}: allowed an integer in [1, {MAX_SHEETS}]")
+        w = self.warmup_sheets
+        if isinstance(w, bool) or not isinstance(w, int) or not 0 <= w <= MAX_WARMUP_SHEETS:
+            raise ValueError(
+                f"invalid production.warmup_sheets = {w!r}: allowed an integer in [0, {MAX_WARMUP_SHEETS}]"
+            )
         for name, (lo, hi) in {**_LIMITS, "heat_s": (1e-9, 1e7)}.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and lo <= v <= hi):
@@ -56,7 +69,7 @@ class ProductionSettings:
         """From a scenario's ``[production]`` table (``heat_s``: the scenario's duration_s)."""
         if not isinstance(d, Mapping):
             raise ValueError(f"invalid [production] = {d!r}: allowed a table of keys")
-        allowed = {"sheets", "unload_s", "idle_power_w", "warmup_s"}
+        allowed = {"sheets", "unload_s", "idle_power_w", "warmup_s", "warmup_sheets"}
         if heat_s is None:
             allowed.add("heat_s")
         bad = sorted(set(d) - allowed)

@@ -174,7 +174,7 @@ def run_production(
     records: list[SheetRecord] = []
     try:
         plant.reset()
-        for sheet in range(settings.sheets):
+        for sheet in range(settings.warmup_sheets + settings.sheets):
             before_w = _change_sheet(plant, settings, first=sheet == 0)
             t0 = plant.time_s
             y = np.asarray(plant.zone_temperatures(), dtype=np.float64)
@@ -190,6 +190,8 @@ def run_production(
                 us.append(u)
                 if k < n_steps:
                     plant.advance(sample_time_s)
+            if sheet < settings.warmup_sheets:
+                continue  # a warm-up sheet: heated and held, not counted
             t_arr, y_arr = np.asarray(ts), np.asarray(ys)
             records.append(SheetRecord(t_arr, y_arr, np.asarray(us), compute_metrics(t_arr, y_arr, ref)))
     finally:
@@ -225,10 +227,15 @@ class ProductionResult:
     spread: dict[str, Any]
     store_path: Path
     metrics: dict[str, Any] = field(default_factory=dict)
+    #: the stored runs of the warm-up sheets (not counted)
+    warmup_run_ids: list[int] = field(default_factory=list)
+    warmup_status: str = "completed"
 
     @property
     def status(self) -> str:
         """completed when every sheet completed, else the first other status (the cycle stopped there)."""
+        if self.warmup_status != "completed":
+            return self.warmup_status
         return next((s for s in self.statuses if s != "completed"), "completed")
 
 
@@ -273,15 +280,26 @@ def run_production_scenario(
     run_ids: list[int] = []
     statuses: list[str] = []
     per_sheet: list[dict[str, Any]] = []
+    warmup_ids: list[int] = []
+    warmup_status = "completed"
     try:
         with user_input(f"scenario {scenario.name!r} [production]"):
             cycle = SheetCyclePlant(plant, settings)
         controller = SheetStartController(narx_mpc_for(scenario, cycle, model, model_path, overrides), cycle)
-        for i in range(settings.sheets):
+        n_warm = settings.warmup_sheets
+        for j in range(n_warm + settings.sheets):
+            i = j - n_warm
+            name = f"warm-up sheet {j + 1}/{n_warm}" if i < 0 else f"sheet {i + 1}/{settings.sheets}"
             with user_input(f"scenario {scenario.name!r}"):
-                sheet_scenario = scenario.with_overrides(name=f"{scenario.name} sheet {i + 1}/{settings.sheets}")
+                sheet_scenario = scenario.with_overrides(name=f"{scenario.name} {name}")
             cycle.next_sheet()
             r = run_closed_loop(cycle, controller, sheet_scenario, store, progress=progress, model_path=model_path)
+            if i < 0:  # not counted; a line that stops in its warm-up stops there
+                warmup_ids.append(r.run_id)
+                warmup_status = r.status
+                if r.status != "completed":
+                    break
+                continue
             run_ids.append(r.run_id)
             statuses.append(r.status)
             per_sheet.append(dict(r.metrics))
@@ -291,7 +309,16 @@ def run_production_scenario(
         plant.close()  # heaters off on every exit path
     spread = production_spread(per_sheet)
     return ProductionResult(
-        scenario, settings, run_ids, statuses, per_sheet, spread, store.path, metrics=cycle_metrics(per_sheet)
+        scenario,
+        settings,
+        run_ids,
+        statuses,
+        per_sheet,
+        spread,
+        store.path,
+        metrics=cycle_metrics(per_sheet),
+        warmup_run_ids=warmup_ids,
+        warmup_status=warmup_status,
     )
 
 
@@ -318,6 +345,7 @@ def write_production_outputs(store: RunStore, result: ProductionResult, out_dir:
             "settings": result.settings.to_dict(),
             "heat_s": result.settings.heat_s,
             "sheets_run": len(result.run_ids),
+            "warmup_run_ids": result.warmup_run_ids,
             "spread": result.spread,
             "per_sheet": sheets,
         },
@@ -335,6 +363,8 @@ def _fmt(v: Any, digits: int = 2) -> str:
 def _report_text(result: ProductionResult, sheets: list[dict[str, Any]]) -> str:
     s = result.settings
     warm = f"a {s.warmup_s:g} s bank warm-up at {s.idle_power_w:g} W per heater" if s.warmup_s > 0 else "no warm-up"
+    if s.warmup_sheets:
+        warm += f" and {s.warmup_sheets} warm-up sheet(s) heated and held, not counted"
     lines = [
         f"# Production cycle: {result.scenario.name}",
         "",
