@@ -158,17 +158,19 @@ def test_run_command_runs_the_shipped_production_scenario(tmp_path: Path) -> Non
         "unload_s": 60.0,
         "idle_power_w": 100.0,
         "warmup_s": 600.0,
-        "warmup_sheets": 0,
+        "warmup_sheets": 1,
     }
     assert doc["status"] == "completed" and len(prod["per_sheet"]) == 5 and prod["heat_s"] == 60.0
     own = []
     with RunStore(db) as store:
-        assert store.run_ids() == doc["run_ids"]
+        assert store.run_ids() == prod["warmup_run_ids"] + doc["run_ids"] and len(prod["warmup_run_ids"]) == 1
+        warm = store.run_info(prod["warmup_run_ids"][0])
+        assert warm["scenario_name"] == "production-lab-like warm-up sheet 1/1"
         for i, sheet in enumerate(prod["per_sheet"]):
             run = store.load_run(sheet["run_id"])
             info = store.run_info(sheet["run_id"])
             assert info["scenario_name"] == f"production-lab-like sheet {i + 1}/5" and run.n_samples == 11
-            assert info["plant_config"]["production"]["sheet"] == i + 1
+            assert info["plant_config"]["production"]["sheet"] == i + 2  # sheets started, the warm-up one first
             assert info["plant_config"]["optics"]["enabled"] is True  # the lab-like plant
             assert run.time_s[0] == 0.0 and run.time_s[-1] == pytest.approx(60.0)
             # a fresh sheet at ambient: uniform (the camera reads it warmer: the idling bank's reflection)
@@ -184,7 +186,7 @@ def test_run_command_runs_the_shipped_production_scenario(tmp_path: Path) -> Non
     assert doc["max_overshoot"] == pytest.approx(max(overshoots))
     report = (out / "report.md").read_text()
     assert "# Production cycle: production-lab-like" in report and report.count("| completed |") == 5
-    assert "a 600 s bank warm-up at 100 W per heater" in report
+    assert "a 600 s bank warm-up at 100 W per heater and 1 warm-up sheet(s)" in report
 
 
 def test_a_production_scenario_is_not_run_as_one_closed_loop(tmp_path: Path) -> None:

@@ -5,8 +5,11 @@ Each cycle heats a sheet from ambient to the reference map under closed-loop con
 ``unload_s`` the bank idles at ``idle_power_w`` per heater while a new sheet at ambient is
 clamped (``load_sheet``); then the controller heats the next sheet. Before the first sheet the
 bank can warm up at the idle power for ``warmup_s`` (a real machine's preheat: then the first
-sheet meets the bank the later ones meet). The controller is reset on each new sheet with that
-sheet's first reading, as a production line restarts its loop per part. Metrics are per sheet
+sheet meets the bank the later ones meet), and ``warmup_sheets`` sheets can be heated and held
+before the counted ones (then the first counted sheet meets the bank of a held sheet). The
+controller is reset on each new sheet with that sheet's first reading and, when its reset takes
+them, input lags at the power the bank got before the sheet (the idle power), as a production
+line restarts its loop per part. Metrics are per sheet
 (time from that sheet's start) and the spread across sheets.
 
 Two entry points:
@@ -114,7 +117,7 @@ class SheetCyclePlant(PlantWrapper):
         settings.check_power(inner.p_max_w)
         super().__init__(inner)
         self.settings = settings
-        self.sheet = 0  # sheets started so far (1 = the first)
+        self.sheet = 0  # sheets started so far, warm-up sheets included (1 = the first)
         self._t0 = 0.0
         #: powers the bank got up to this sheet's start (warm-up or unload; zeros from cold)
         self.before_sheet_w = np.zeros(inner.n_heaters)
