@@ -127,3 +127,17 @@ def test_production_settings_and_spread() -> None:
         ]
     )
     assert sp["settling_time_s_spread"] == pytest.approx(30.0) and sp["max_overshoot_worst"] == 1.4
+
+
+def test_lab_like_lab_refs_is_the_lab_map_on_the_lab_like_plant() -> None:
+    """The scenario differs from paper-lab-refs only by the plant and its controller settings."""
+    from thermorust.config.controller import ControllerSettings
+    from thermorust.config.scenario import load_scenario
+
+    lab, ref = load_scenario("lab-like-lab-refs"), load_scenario("paper-lab-refs")
+    assert lab.plant_preset == "lab-like" and ref.plant_preset != "lab-like"
+    same = ("duration_s", "sample_time_s", "ambient_c", "snapshot_times_s", "seed")
+    assert [getattr(lab, k) for k in same] == [getattr(ref, k) for k in same]
+    assert lab.reference().tolist() == ref.reference().tolist()
+    s = ControllerSettings().with_overrides(lab.controller)
+    assert s.constraint_steps == "all" and s.slack_linear == 3000.0
