@@ -25,10 +25,11 @@ import numpy as np
 
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.mpc import SolverSettings
-from thermorust.config.scenario import load_scenario, simulated_plant
+from thermorust.config.scenario import load_scenario
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.experiments.closed_loop import run_closed_loop
 from thermorust.identification.narx import NarxModel
+from thermorust.plant.simulated import simulated_plant
 from thermorust.store.run_store import RunStore
 
 PAPER_STEP_MS = 90.0
@@ -44,7 +45,7 @@ class _Counting:
 
     def __init__(self, inner: object) -> None:
         self.inner = inner
-        self.calls = {"jacobian": 0, "evaluate": 0}
+        self.calls = {"jacobian": 0, "evaluate": 0, "evaluate_rows": 0}
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         self.calls["jacobian"] += 1
@@ -53,6 +54,11 @@ class _Counting:
     def evaluate(self, x: np.ndarray) -> np.ndarray:
         self.calls["evaluate"] += 1
         return self.inner.evaluate(x)
+
+    def evaluate_rows(self, x: np.ndarray) -> np.ndarray:
+        # the fault detector's batched call: without it the detector falls back to one call per row
+        self.calls["evaluate_rows"] += 1
+        return self.inner.evaluate_rows(x)
 
 
 def main() -> None:
@@ -81,7 +87,7 @@ def main() -> None:
         res = run_closed_loop(simulated_plant(scenario), ctrl, scenario, store, model_path=model_path)
         run = store.load_run(res.run_id)
     step_ms = run.step_time_s * 1e3
-    solve_ms = run.solve_time_s * 1e3
+    solve_ms = run.signals["solve_time_s"] * 1e3
 
     # The NARX pieces alone, on regressors built from the loop's own samples (the model's lags).
     core, xs = counter.inner, []

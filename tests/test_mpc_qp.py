@@ -24,14 +24,16 @@ def random_model(rng: np.random.Generator, nx: int, nu: int, ny: int, with_d: bo
     )
 
 
-def simulate(m: StateSpaceArrays, x0, u_prev, du: np.ndarray, np_: int, dist) -> np.ndarray:
-    """y_1..y_Np by forward simulation, du of shape [Nc, nu] (inputs held after Nc)."""
+def simulate(m: StateSpaceArrays, x0, u_prev, du: np.ndarray, np_: int, dist, move_steps=None) -> np.ndarray:
+    """y_1..y_Np by forward simulation, du of shape [Nc, nu] (inputs held after Nc); move j is
+    made at step move_steps[j] (default j)."""
     x = np.array(x0, float)
     u = np.array(u_prev, float)
+    at = {s: j for j, s in enumerate(range(du.shape[0]) if move_steps is None else move_steps)}
     ys = []
     for k in range(np_ + 1):
-        if k < du.shape[0]:
-            u = u + du[k]
+        if k in at:
+            u = u + du[at[k]]
         if k >= 1:
             ys.append(m.C @ x + m.D @ u + m.f + dist)
         x = m.A @ x + m.B @ u + m.e
@@ -53,13 +55,16 @@ def problems(draw):
     method = draw(st.sampled_from(["active_set", "clarabel"]))
     terminal = draw(st.sampled_from([None, 0.2]))
     circuit = draw(st.booleans())
-    return seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method, terminal, circuit
+    # move blocking: the moves after the first at distinct later steps
+    blocked = nc >= 2 and np_ > nc and draw(st.booleans())
+    move_steps = [0, *sorted(draw(st.permutations(range(1, np_)))[: nc - 1])] if blocked else []
+    return seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method, terminal, circuit, move_steps
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
-    seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method, terminal, circuit = p
+    seed, nx, nu, ny, np_, nc, with_d, du_max, t_under, steps, method, terminal, circuit, move_steps = p
     rng = np.random.default_rng(seed)
     m = random_model(rng, nx, nu, ny, with_d)
     constraint_steps = "all" if steps == "all" else sorted(set(rng.integers(1, np_ + 1, 3).tolist()))
@@ -74,6 +79,7 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
     s = MpcSettings(
         np=np_,
         nc=nc,
+        move_steps=move_steps,
         alpha=rng.uniform(0.5, 2.0, ny).tolist(),
         beta=rng.uniform(0.01, 0.5, nu).tolist(),
         u_min=-1.0,
@@ -112,7 +118,7 @@ def test_optimum_matches_daqp_and_bounds_hold(p) -> None:
         assert np.all(np.abs(res.du_sequence) <= du_max + 1e-7)
     for c in circuits:
         assert np.all(u_raw[:, c["heaters"]].sum(axis=1) <= c["limit_w"] + 1e-7)
-    y_sim = simulate(m, x0, u_prev, res.du_sequence, np_, dist)
+    y_sim = simulate(m, x0, u_prev, res.du_sequence, np_, dist, move_steps or None)
     np.testing.assert_allclose(res.y_pred, y_sim, rtol=1e-9, atol=1e-9)
     ks = np.arange(np_) if constraint_steps == "all" else np.array(constraint_steps) - 1
     viol_up = (res.y_pred[ks] - (r + 0.1)).max(axis=0)
@@ -206,22 +212,33 @@ def test_circuit_limit_binds_and_matches_daqp(method: str) -> None:
         LinearMpc(MpcSettings(**base, circuits=[{"heaters": [0, 5], "limit_w": 300.0}])).step(m, x0, u0, r)
 
 
-def test_unconstrained_equals_closed_form_least_squares() -> None:
+@pytest.mark.parametrize("move_steps", [[], [0, 4, 9]])
+def test_unconstrained_equals_closed_form_least_squares(move_steps: list[int]) -> None:
     rng = np.random.default_rng(7)
     nx, nu, ny, np_, nc = 5, 3, 2, 12, 3
     m = random_model(rng, nx, nu, ny, True)
     alpha, beta = np.array([1.0, 3.0]), np.array([0.1, 0.2, 0.05])
     x0, u_prev, r, dist = rng.normal(size=nx), rng.normal(size=nu), rng.normal(size=ny), rng.normal(size=ny)
     mpc = LinearMpc(
-        MpcSettings(np=np_, nc=nc, alpha=alpha.tolist(), beta=beta.tolist(), u_min=-1e9, u_max=1e9, output_upper=False)
+        MpcSettings(
+            np=np_,
+            nc=nc,
+            move_steps=move_steps,
+            alpha=alpha.tolist(),
+            beta=beta.tolist(),
+            u_min=-1e9,
+            u_max=1e9,
+            output_upper=False,
+        )
     )
     res = mpc.step(m, x0, u_prev, r, dist)
-    y0 = simulate(m, x0, u_prev, np.zeros((nc, nu)), np_, dist).ravel()
+    steps = move_steps or None
+    y0 = simulate(m, x0, u_prev, np.zeros((nc, nu)), np_, dist, steps).ravel()
     cols = []
     for j in range(nc * nu):
         e = np.zeros(nc * nu)
         e[j] = 1.0
-        cols.append(simulate(m, x0, u_prev, e.reshape(nc, nu), np_, dist).ravel() - y0)
+        cols.append(simulate(m, x0, u_prev, e.reshape(nc, nu), np_, dist, steps).ravel() - y0)
     phi = np.column_stack(cols)
     w = np.sqrt(np.tile(alpha, np_))
     lhs = np.vstack([phi * w[:, None], np.diag(np.sqrt(np.tile(beta, nc)))])

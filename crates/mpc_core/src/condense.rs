@@ -159,6 +159,8 @@ pub struct Prediction {
     pub phi: DMatrix<f64>,
     /// Free response Y0, length Np*ny, same row order as Phi.
     pub y0: DVector<f64>,
+    /// 0-based step of each move (0..Nc-1 without move blocking).
+    pub move_steps: Vec<usize>,
     // scratch
     split: SplitA,
     /// V_t = A^t B and V_{t+1} (nx x nu); rows outside `nz` are zero.
@@ -202,8 +204,37 @@ impl Prediction {
         self.y_const = DVector::zeros(ny);
     }
 
-    /// Fills Ystep, Phi and Y0. Dimensions of x0, u_prev, d must already be checked.
+    /// Fills Ystep, Phi and Y0 for moves at the steps 0..nc-1. Dimensions of x0, u_prev, d must
+    /// already be checked.
     pub fn compute(&mut self, m: &StateSpace, x0: &[f64], u_prev: &[f64], d: &[f64], np: usize, nc: usize) {
+        self.move_steps.clear();
+        self.move_steps.extend(0..nc);
+        self.fill(m, x0, u_prev, d, np);
+    }
+
+    /// As `compute`, with the moves at the 0-based steps `move_steps` (move blocking: first 0,
+    /// strictly increasing, < np; checked by `MpcSettings::validate`).
+    pub fn compute_blocked(
+        &mut self,
+        m: &StateSpace,
+        x0: &[f64],
+        u_prev: &[f64],
+        d: &[f64],
+        np: usize,
+        move_steps: &[usize],
+    ) {
+        self.move_steps.clear();
+        self.move_steps.extend_from_slice(move_steps);
+        self.fill(m, x0, u_prev, d, np);
+    }
+
+    /// True when the moves are at the steps 0..nc-1 (Phi block lower-Toeplitz).
+    pub fn consecutive_moves(&self) -> bool {
+        self.move_steps.iter().enumerate().all(|(j, &s)| s == j)
+    }
+
+    fn fill(&mut self, m: &StateSpace, x0: &[f64], u_prev: &[f64], d: &[f64], np: usize) {
+        let nc = self.move_steps.len();
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
         self.resize(nx, nu, ny, np, nc);
         self.split.collect(&m.a);
@@ -300,8 +331,9 @@ impl Prediction {
             }
         }
 
-        // Phi blocks: (k, j) = Ystep_{k-j} for k >= j, else 0. Column block 0 is Ystep_1..Np
-        // stacked; column block j is [0; D; column block 0 shifted down by j blocks].
+        // Phi blocks: (k, j) = Ystep_{k-s_j} for k >= s_j, else 0 (s_j = move_steps[j], s_0 = 0).
+        // Column block 0 is Ystep_1..Np stacked; column block j is [0; D; column block 0 shifted
+        // down by s_j blocks].
         let rows = np * ny;
         if rows > 0 {
             let (first, later) = self.phi.as_mut_slice().split_at_mut((nu * rows).min(nc * nu * rows));
@@ -311,7 +343,7 @@ impl Prediction {
                 }
             }
             for (q, col) in later.chunks_exact_mut(rows).enumerate() {
-                let (j, c) = (q / nu + 1, q % nu);
+                let (j, c) = (self.move_steps[q / nu + 1], q % nu);
                 let (zero, rest) = col.split_at_mut((j - 1).min(np) * ny);
                 zero.fill(0.0);
                 if j <= np {
@@ -534,6 +566,51 @@ mod tests {
                     &format!("trial {trial} nx={nx} nu={nu} ny={ny} density={density} D={with_d}"),
                 );
             }
+        }
+    }
+
+    /// Move blocking: column block j of Phi is the response of y_1..y_Np to a unit move of each
+    /// input at step s_j, simulated (x_{k+1} = A x_k + B u_k, y_k = C x_k + D u_k from x = 0 with
+    /// u_k = 1 for k >= s_j), independent of the step-response recursion.
+    #[test]
+    fn move_blocking_phi_is_the_simulated_move_response() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut pred = Prediction::default();
+        for (nx, nu, ny, with_d, np, steps) in [
+            (6, 2, 3, true, 12, vec![0, 5]),
+            (9, 3, 2, false, 20, vec![0, 2, 8, 19]),
+            (4, 1, 1, true, 3, vec![0, 1, 2]),
+        ] {
+            let m = random_model(&mut rng, nx, nu, ny, 0.6, with_d);
+            let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let u: Vec<f64> = (0..nu).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let d: Vec<f64> = (0..ny).map(|_| rng.random_range(-1.0..1.0)).collect();
+            pred.compute_blocked(&m, &x0, &u, &d, np, &steps);
+            assert_eq!(pred.consecutive_moves(), steps.iter().enumerate().all(|(j, &s)| s == j));
+            let mut phi = DMatrix::zeros(np * ny, steps.len() * nu);
+            for (j, &s) in steps.iter().enumerate() {
+                for c in 0..nu {
+                    let mut x = DVector::<f64>::zeros(nx);
+                    for k in 0..np {
+                        let uk = if k >= s { 1.0 } else { 0.0 };
+                        x = &m.a * &x + m.b.column(c) * uk;
+                        // y_{k+1} sees the input of step k+1 through D
+                        let uk1 = if k + 1 >= s { 1.0 } else { 0.0 };
+                        let y = &m.c * &x + m.d.column(c) * uk1;
+                        for i in 0..ny {
+                            phi[(k * ny + i, j * nu + c)] = y[i];
+                        }
+                    }
+                }
+            }
+            assert_close(&format!("blocked {steps:?} Phi"), &pred.phi, &phi);
+            // Y0 does not depend on the blocking
+            let (_, _, y0) = reference(&m, &x0, &u, &d, np, steps.len());
+            assert_close(
+                "blocked Y0",
+                &DMatrix::from_column_slice(np * ny, 1, pred.y0.as_slice()),
+                &DMatrix::from_column_slice(np * ny, 1, y0.as_slice()),
+            );
         }
     }
 

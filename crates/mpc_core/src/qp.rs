@@ -41,6 +41,8 @@ pub struct QpLayout {
     pub move_limits: bool,
     /// D != 0: the blocks Phi_{k,k} = D are structurally nonzero.
     pub d_nonzero: bool,
+    /// 0-based step of each move (0..Nc-1 without move blocking).
+    pub move_steps: Vec<usize>,
 }
 
 impl QpLayout {
@@ -60,6 +62,7 @@ impl QpLayout {
             circuits: s.circuits.iter().map(|c| c.heaters.clone()).collect(),
             move_limits: s.du_max.is_some(),
             d_nonzero,
+            move_steps: s.resolved_move_steps(),
         }
     }
     pub fn n_du(&self) -> usize {
@@ -139,8 +142,11 @@ impl QpLayout {
         self.off_sl() + self.n_su() + self.n_sl() + self.n_st()
     }
 
+    /// Phi block (step k, 1-based; move j) is Ystep_{k - s_j}: zero before the move's step,
+    /// D at it.
     fn phi_block_present(&self, k: usize, j: usize) -> bool {
-        k > j || (k == j && self.d_nonzero)
+        let s = self.move_steps[j];
+        k > s || (k == s && self.d_nonzero)
     }
 
     /// Writes A in CSC form (column pointers, row indices, values). Buffers are cleared first and
@@ -360,11 +366,16 @@ impl Objective {
                 *d = pred.phi.as_slice()[c * rows + r];
             }
         }
-        for j in 0..nc {
-            let mut blk = self.h_du.view_mut((0, j * nu), (nu, nu));
-            blk.gemm(2.0, &self.phi0_t, &self.qphi.columns(j * nu, nu), 0.0);
+        if !pred.consecutive_moves() {
+            // move blocking: Phi is not block Toeplitz; Phi'Qa Phi directly (small: Nc nu columns)
+            self.h_du.gemm_tr(2.0, &pred.phi, &self.qphi, 0.0);
+        } else {
+            for j in 0..nc {
+                let mut blk = self.h_du.view_mut((0, j * nu), (nu, nu));
+                blk.gemm(2.0, &self.phi0_t, &self.qphi.columns(j * nu, nu), 0.0);
+            }
         }
-        if nc > 1 {
+        if nc > 1 && pred.consecutive_moves() {
             if self.qy.shape() != (ny, nu) {
                 self.qy = DMatrix::zeros(ny, nu);
                 self.corr = DMatrix::zeros(nu, nu);

@@ -46,6 +46,8 @@ class ControllerSettings:
 
     np: int = _CORE.np  # prediction horizon [samples] (20 x 6 s = 2 min)
     nc: int = _CORE.nc  # control horizon [moves]; inputs held after nc (see the class notes)
+    # move blocking: the 0-based prediction steps of the nc moves, e.g. [0, 8]; empty: 0..nc-1
+    move_steps: tuple[int, ...] = tuple(_CORE.move_steps)
     alpha: PerChannel = _CORE.alpha  # tracking weight [1/C^2], scalar or per zone
     beta: PerChannel = _CORE.beta  # move weight [1/W^2], scalar or per heater
     # prediction steps that carry the soft output bound: "first_quarter_last", "all" or a list
@@ -97,6 +99,11 @@ class ControllerSettings:
         if isinstance(self.constraint_steps, list):
             object.__setattr__(self, "constraint_steps", tuple(self.constraint_steps))
         object.__setattr__(self, "circuits", _circuits(self.circuits))
+        if isinstance(self.move_steps, list):
+            object.__setattr__(self, "move_steps", tuple(self.move_steps))
+        ms = self.move_steps
+        if not isinstance(ms, tuple) or any(isinstance(v, bool) or not isinstance(v, int) for v in ms):
+            raise ValueError(f"controller setting move_steps = {ms!r} must be a list of integer steps")
         if isinstance(self.out_of_service, list):
             object.__setattr__(self, "out_of_service", tuple(self.out_of_service))
         oos = self.out_of_service
@@ -188,6 +195,7 @@ class ControllerSettings:
         s = {
             "np": self.np,
             "nc": self.nc,
+            "move_steps": list(self.move_steps),
             "alpha": self.alpha,
             "beta": self.beta,
             "u_min": 0.0,

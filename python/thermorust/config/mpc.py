@@ -84,6 +84,8 @@ class MpcSettings:
 
     np: int = _RUST_DEFAULTS["np"]
     nc: int = _RUST_DEFAULTS["nc"]
+    # move blocking: the 0-based steps of the nc moves (first 0, increasing, < np); []: 0..nc-1
+    move_steps: list[int] = field(default_factory=lambda: list(_RUST_DEFAULTS["move_steps"]))
     alpha: PerChannel = _RUST_DEFAULTS["alpha"]
     beta: PerChannel = _RUST_DEFAULTS["beta"]
     u_min: PerChannel = _RUST_DEFAULTS["u_min"]

@@ -216,7 +216,11 @@ impl LinearMpc {
             self.zero_d = vec![0.0; ny];
         }
         let d = disturbance.unwrap_or(&self.zero_d);
-        self.pred.compute(model, x0, &self.u_base, d, s.np, s.nc);
+        if s.move_steps.is_empty() {
+            self.pred.compute(model, x0, &self.u_base, d, s.np, s.nc);
+        } else {
+            self.pred.compute_blocked(model, x0, &self.u_base, d, s.np, &s.move_steps);
+        }
         let d_nonzero = model.d.iter().any(|v| *v != 0.0);
         let lay = QpLayout::new(s, nu, ny, d_nonzero);
         self.obj.compute(&lay, s, &self.pred, reference);

@@ -36,6 +36,10 @@ pub struct MpcSettings {
     pub np: usize,
     /// Control horizon Nc (moves); inputs are held after Nc. 1 <= Nc <= Np.
     pub nc: usize,
+    /// Move blocking: the 0-based prediction steps at which the Nc moves are made (first 0,
+    /// strictly increasing, < Np; each input is held until the next move). Empty: the moves
+    /// are at steps 0..Nc-1 (no blocking).
+    pub move_steps: Vec<usize>,
     /// Tracking weight alpha (scalar or per zone).
     pub alpha: PerChannel,
     /// Move weight beta (scalar or per heater).
@@ -90,6 +94,7 @@ impl Default for MpcSettings {
         Self {
             np: 20,
             nc: 1,
+            move_steps: Vec::new(),
             alpha: PerChannel::Scalar(1.0),
             beta: PerChannel::Scalar(1e-4),
             u_min: PerChannel::Scalar(0.0),
@@ -171,6 +176,23 @@ impl MpcSettings {
                 self.nc,
                 format!("the control horizon must satisfy 1 <= nc <= np = {}", self.np),
             ));
+        }
+        if !self.move_steps.is_empty() {
+            let ms = &self.move_steps;
+            let bad = ms.len() != self.nc
+                || ms[0] != 0
+                || ms.windows(2).any(|w| w[1] <= w[0])
+                || ms.last().is_some_and(|&l| l >= self.np);
+            if bad {
+                return Err(MpcError::setting(
+                    "move_steps",
+                    format!("{ms:?}"),
+                    format!(
+                        "nc = {} strictly increasing 0-based steps starting at 0, each < np = {} (or [] for 0..nc-1)",
+                        self.nc, self.np
+                    ),
+                ));
+            }
         }
         self.alpha.check_values("alpha", true, false)?;
         self.beta.check_values("beta", true, false)?;
@@ -323,6 +345,15 @@ impl MpcSettings {
         Ok(())
     }
 
+    /// The 0-based prediction step of each move: `move_steps`, or 0..Nc-1 when it is empty.
+    pub fn resolved_move_steps(&self) -> Vec<usize> {
+        if self.move_steps.is_empty() {
+            (0..self.nc).collect()
+        } else {
+            self.move_steps.clone()
+        }
+    }
+
     /// Soft upper output bound of zone i given its reference r_i at that step: r_i + t_over_i.
     #[inline]
     pub fn output_upper_limit(&self, r_i: f64, i: usize) -> f64 {
@@ -355,6 +386,11 @@ impl MpcSettingsBuilder {
     }
     pub fn nc(mut self, v: usize) -> Self {
         self.s.nc = v;
+        self
+    }
+    /// Move blocking: the 0-based steps of the Nc moves (see `MpcSettings::move_steps`).
+    pub fn move_steps(mut self, v: Vec<usize>) -> Self {
+        self.s.move_steps = v;
         self
     }
     pub fn alpha(mut self, v: impl Into<PerChannel>) -> Self {

@@ -342,7 +342,9 @@ class NarxMpcController:
             y_pred = np.asarray(res.y_pred, dtype=np.float64)
             pred = y_pred[0] if y_pred.size and np.all(np.isfinite(y_pred[0])) else None
             useq = np.asarray(res.u_sequence, dtype=np.float64)
-            next_guess = useq[1] if (not fallback and useq.shape[0] > 1) else u
+            # the plan's input for the next sample: the second move only if it is made at step 1
+            second_at_1 = useq.shape[0] > 1 and (not s.move_steps or s.move_steps[1] == 1)
+            next_guess = useq[1] if (not fallback and second_at_1) else u
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError(f"MPC returned a non-finite input {u.tolist()}")
         except NUMERICAL_FAILURES as err:  # numerical trouble in the step: fall back, never undefined
