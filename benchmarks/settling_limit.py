@@ -1,0 +1,232 @@
+"""How fast can the heat-up settle WITHOUT overshoot? Two estimates on the true simulator.
+
+The full-power bound (:mod:`thermorust.analysis.settling_bound`) lets every zone overshoot; on a
+map with hot and cool neighbours (``paper-sim``: 165 C zones next to 115 C ones) the cool zones'
+heaters must be cut long before their zones arrive, and the hot zones lose their neighbours'
+heat. This script measures what is left of the bound once overshoot is not allowed, with no
+model error at all (the predictions come from the simulator itself, camera noise off):
+
+``--mode mpc``: the controller's own QP (moves at ``--move-steps``, the output bound y <= r +
+``--t-over`` at every step with a stiff slack, tracking weight 1, move weight 1e-4), its free
+response simulated and its sensitivities taken by finite differences (25 W) on the simulator
+at every sample. ``--deadzone B`` replaces tracking by the squared shortfall below r - B (plus
+``--alpha-small`` times tracking): closer to "reach the band as early as possible".
+
+``--mode openloop --tstar T``: one input trajectory for the whole heat-up (blocks of 12 s up to
+480 s, then 60 s blocks up to 660 s) optimised by sequential linear programming on the
+simulator (finite-difference sensitivities, a shrinking trust region), minimising the shortfall
+below r - 10 C from T on, subject to y <= r + ``--t-over`` (linearised with a 0.05 C margin).
+Prints every iteration's true overshoot and shortfall; a local method: "not found" is evidence,
+not proof, that T is out of reach.
+
+    python benchmarks/settling_limit.py --mode mpc --move-steps 0 8
+    python benchmarks/settling_limit.py --mode mpc --move-steps 0 8 20 --np 40 --deadzone 8
+    python benchmarks/settling_limit.py --mode openloop --tstar 330 --iterations 40   # ~10 min
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import daqp
+import numpy as np
+from scipy.optimize import linprog
+
+from thermorust.config.plant import PlantConfig
+from thermorust.config.scenario import plant_config
+from thermorust.plant.simulated import SimulatedPlant
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from settling_bound import CASES, case_scenario  # noqa: E402  (the benchmark's own plant cases)
+
+TS = 6.0  # s, the scenarios' sample time
+P_MAX = 500.0
+
+
+def _predictor(case: str) -> tuple[SimulatedPlant, SimulatedPlant, np.ndarray]:
+    """The case's plant, a noise-free twin for predictions, and the reference map."""
+    sc = case_scenario(case)
+    cfg = plant_config(sc)
+    data = cfg.to_dict()
+    data["camera"]["netd_k"] = 0.0
+    return SimulatedPlant(cfg, seed=sc.seed), SimulatedPlant(PlantConfig.from_dict(data), seed=1), sc.reference()
+
+
+def _simulate(pred: SimulatedPlant, state: tuple[np.ndarray, np.ndarray], u: np.ndarray) -> np.ndarray:
+    """Zone temperatures after each of the rows of u (one sample each) from ``state``."""
+    pred.set_state(*state)
+    out = np.empty((u.shape[0], pred.n_zones))
+    for k in range(u.shape[0]):
+        pred.apply(u[k])
+        pred.advance(TS)
+        out[k] = pred.zone_temperatures()
+    return out
+
+
+def _settling(t: np.ndarray, y: np.ndarray, r: np.ndarray, band: float = 10.0) -> tuple[float | None, list[float]]:
+    """Settling time (analysis/metrics.py's definition) and each zone's own, within the run."""
+    err = np.abs(r - y)
+    per_zone = []
+    for i in range(err.shape[1]):
+        out = np.flatnonzero(err[:, i] > band)
+        per_zone.append(
+            float(t[out[-1] + 1]) if out.size and out[-1] + 1 < t.size else (0.0 if not out.size else np.nan)
+        )
+    inside = np.all(err <= band, axis=1)
+    if not inside[-1]:
+        return None, per_zone
+    out = np.flatnonzero(~inside)
+    return float(t[0 if not out.size else out[-1] + 1]), per_zone
+
+
+def perfect_model_mpc(args: argparse.Namespace) -> None:
+    plant, pred, r = _predictor(args.case)
+    nu = ny = plant.n_zones
+    steps = list(args.move_steps)
+    n, nb = args.np, len(steps)
+    beta, rho_lin, rho_quad = 1e-4, 1e5, 1e3
+    lower = np.kron(np.tril(np.ones((nb, nb))), np.eye(nu))  # u_b = u_prev + sum_{i<=b} dv_i
+    n_samples = int(args.duration / TS)
+    ts, ys, us = [], [], []
+    y = plant.zone_temperatures()
+    u_prev = np.zeros(nu)
+    t0 = time.perf_counter()
+    for _ in range(n_samples):
+        state = (plant.sheet_temperatures(), plant.heater_temperatures())
+        base = np.tile(u_prev, (n, 1))
+        y_free = _simulate(pred, state, base)
+        phi = np.empty((n * ny, nb * nu))
+        for b, s in enumerate(steps):
+            for c in range(nu):
+                pert = base.copy()
+                delta = 25.0 if u_prev[c] <= P_MAX / 2 else -25.0
+                pert[s:, c] += delta
+                phi[:, b * nu + c] = ((_simulate(pred, state, pert) - y_free) / delta).ravel()
+        ref = np.tile(r, n)
+        nv = nb * nu
+        nd = n * ny if args.deadzone else 0
+        nz = nv + ny + nd
+        h = np.zeros((nz, nz))
+        g = np.zeros(nz)
+        a_track = args.alpha_small if args.deadzone else 1.0
+        h[:nv, :nv] = 2 * a_track * phi.T @ phi + 2 * beta * np.eye(nv)
+        g[:nv] = 2 * a_track * phi.T @ (y_free.ravel() - ref)
+        h[nv : nv + ny, nv : nv + ny] = 2 * rho_quad * np.eye(ny)
+        g[nv : nv + ny] = rho_lin
+        rows = [np.hstack([lower, np.zeros((nv, ny + nd))])]
+        hi, lo = [P_MAX - np.tile(u_prev, nb)], [-np.tile(u_prev, nb)]
+        # y_k <= r + t_over + s (every step, one slack per zone)
+        rows.append(np.hstack([phi, -np.tile(np.eye(ny), (n, 1)), np.zeros((n * ny, nd))]))
+        hi.append(ref + args.t_over - y_free.ravel())
+        lo.append(np.full(n * ny, -1e30))
+        rows.append(np.hstack([np.zeros((ny, nv)), np.eye(ny), np.zeros((ny, nd))]))
+        hi.append(np.full(ny, 1e30))
+        lo.append(np.zeros(ny))
+        if nd:  # shortfall q >= (r - B) - y, q >= 0, cost |q|^2
+            h[nv + ny :, nv + ny :] = 2 * np.eye(nd)
+            rows.append(np.hstack([-phi, np.zeros((nd, ny)), -np.eye(nd)]))
+            hi.append(y_free.ravel() - (ref - args.deadzone))
+            lo.append(np.full(nd, -1e30))
+            rows.append(np.hstack([np.zeros((nd, nv + ny)), np.eye(nd)]))
+            hi.append(np.full(nd, 1e30))
+            lo.append(np.zeros(nd))
+        bu, bl = np.concatenate(hi), np.concatenate(lo)
+        x, _, flag, _ = daqp.solve(h, g, np.vstack(rows), bu, bl, np.zeros(bu.size, dtype=np.int32))
+        u = np.clip(u_prev + (x[:nu] if flag == 1 else 0.0), 0.0, P_MAX)
+        ts.append(plant.time_s)
+        ys.append(y)
+        us.append(u)
+        plant.apply(u)
+        plant.advance(TS)
+        y = plant.zone_temperatures()
+        u_prev = u
+    t, yy = np.array(ts), np.array(ys)
+    settle, per_zone = _settling(t, yy, r)
+    last = int(np.nanargmax(per_zone)) + 1
+    print(
+        f"perfect-model MPC on {args.case}: np {n}, moves at {steps}, t_over {args.t_over:g} C, "
+        f"{'deadzone ' + format(args.deadzone, 'g') + ' C' if args.deadzone else 'tracking'}; "
+        f"{n_samples} samples in {time.perf_counter() - t0:.0f} s (load {os.getloadavg()[0]:.1f})"
+    )
+    print(f"  settling {settle} s (last zone {last}), overshoot {np.max(yy - r):.3f} C")
+    print("  per-zone settling [s]: " + " ".join(f"{v:g}" for v in per_zone))
+
+
+def open_loop(args: argparse.Namespace) -> None:
+    _, pred, r = _predictor(args.case)
+    nu = ny = pred.n_zones
+    state0 = (pred.sheet_temperatures(), pred.heater_temperatures())
+    n = 110  # samples: 660 s, the plan must stay within the bound well past T
+    starts = list(range(0, 80, 2)) + [80, 90, 100]
+    nb = len(starts)
+    block_of = np.searchsorted(starts, np.arange(n), side="right") - 1
+    k_star = int(round(args.tstar / TS)) - 1  # row k holds y((k + 1) Ts)
+    ub = np.full((nb, nu), P_MAX)  # start from full power
+    trust = 150.0
+    ref = np.tile(r, n)
+    print(f"open-loop heat-up on {args.case}: settle by {args.tstar:g} s with overshoot <= {args.t_over:g} C?")
+    for it in range(args.iterations):
+        y = _simulate(pred, state0, ub[block_of])
+        err = r - y
+        over, short = float(np.max(-err)), float(np.max(np.maximum(0.0, err[k_star:] - 10.0)))
+        print(
+            f"  iteration {it:2d}: overshoot {over:6.3f} C, shortfall below r - 10 after T {short:6.3f} C", flush=True
+        )
+        if over <= args.t_over and short <= 0.0:
+            print("  found: a heat-up within the band from T without exceeding the overshoot")
+            return
+        phi = np.empty((n * ny, nb * nu))
+        for b in range(nb):
+            for c in range(nu):
+                pert = ub.copy()
+                delta = 25.0 if pert[b, c] <= P_MAX / 2 else -25.0
+                pert[b, c] += delta
+                phi[:, b * nu + c] = ((_simulate(pred, state0, pert[block_of]) - y) / delta).ravel()
+        rows = np.arange(k_star * ny, n * ny)
+        nv, ns = nb * nu, rows.size
+        cost = np.concatenate([np.zeros(nv), np.ones(ns), [1e3]])  # shortfall, then an overshoot slack
+        yf = y.ravel()
+        a_ub = np.vstack(
+            [
+                np.hstack([phi, np.zeros((n * ny, ns)), -np.ones((n * ny, 1))]),
+                np.hstack([-phi[rows], -np.eye(ns), np.zeros((ns, 1))]),
+            ]
+        )
+        b_ub = np.concatenate([ref + args.t_over - 0.05 - yf, yf[rows] - (ref[rows] - 10.0 + 0.05)])
+        lo = np.maximum(-ub.ravel(), -trust)
+        hi = np.minimum(P_MAX - ub.ravel(), trust)
+        bounds = list(zip(lo, hi, strict=True)) + [(0.0, None)] * (ns + 1)
+        res = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+        if res.status != 0:
+            print(f"  LP failed: {res.message}")
+            return
+        ub = np.clip(ub + res.x[:nv].reshape(nb, nu), 0.0, P_MAX)
+        trust = max(0.7 * trust, 20.0)
+    print(f"  not found in {args.iterations} iterations")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--mode", choices=("mpc", "openloop"), default="mpc")
+    ap.add_argument("--case", choices=list(CASES), default="paper-sim")
+    ap.add_argument("--np", type=int, default=20, help="mpc: prediction horizon [samples]")
+    ap.add_argument("--move-steps", type=int, nargs="+", default=[0, 8], help="mpc: 0-based steps of the moves")
+    ap.add_argument("--t-over", type=float, default=0.0, help="allowed overshoot [C] (openloop: 0.25 is the target's)")
+    ap.add_argument("--deadzone", type=float, default=0.0, help="mpc: shortfall below r - B instead of tracking")
+    ap.add_argument("--alpha-small", type=float, default=0.01, help="mpc with --deadzone: remaining tracking weight")
+    ap.add_argument("--duration", type=float, default=540.0, help="mpc: closed-loop length [s]")
+    ap.add_argument("--tstar", type=float, default=330.0, help="openloop: settling time to reach [s]")
+    ap.add_argument("--iterations", type=int, default=40, help="openloop: SLP iterations")
+    args = ap.parse_args()
+    steps = args.move_steps
+    if steps[0] != 0 or any(b <= a for a, b in zip(steps, steps[1:], strict=False)) or steps[-1] >= args.np:
+        raise SystemExit(f"--move-steps {steps}: strictly increasing from 0, each < --np {args.np}")
+    (perfect_model_mpc if args.mode == "mpc" else open_loop)(args)
+
+
+if __name__ == "__main__":
+    main()
