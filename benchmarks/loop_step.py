@@ -8,6 +8,7 @@ same regressors, in Rust and in numpy.
 
     python benchmarks/loop_step.py --model model.json
     python benchmarks/loop_step.py --samples 12000        # identify a model first (as the demo does)
+    python benchmarks/loop_step.py --model model.json --set fault_detection=false
 
 Prints mean / p50 / p99 in ms, the share of each part, and the ratios to the paper's 90 ms and
 to this project's 1 ms target. Numbers depend on machine load: the load average is printed too.
@@ -25,6 +26,7 @@ import numpy as np
 
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.mpc import SolverSettings
+from thermorust.config.overrides import parse_overrides
 from thermorust.config.scenario import load_scenario
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.experiments.closed_loop import run_closed_loop
@@ -67,6 +69,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=12000)
     ap.add_argument("--repeat", type=int, default=300, help="timing repetitions of the NARX pieces")
     ap.add_argument("--qp-method", choices=("active_set", "clarabel"), default="active_set")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="thermorust-bench-"))
     if args.model:
@@ -79,10 +82,21 @@ def main() -> None:
     model = NarxModel.load(model_path)
     scenario = load_scenario("paper-sim")
     qp_method = args.qp_method
-    settings = ControllerSettings(solver=SolverSettings(method=qp_method))
+    settings = ControllerSettings(solver=SolverSettings(method=qp_method)).with_overrides(parse_overrides(args.set))
     ctrl = NarxMpcController(model, settings, model_path=str(model_path))
     counter = _Counting(ctrl.narx)
     ctrl.narx = counter
+    # CPU time of each step as well: on a loaded machine the wall time mostly measures waiting
+    cpu_ms: list[float] = []
+    wall_step = ctrl.step
+
+    def timed_step(y: np.ndarray, reference: np.ndarray) -> object:
+        c0 = time.process_time()
+        out = wall_step(y, reference)
+        cpu_ms.append((time.process_time() - c0) * 1e3)
+        return out
+
+    ctrl.step = timed_step  # type: ignore[method-assign]  # the instance's step, timed
     with RunStore(tmp / "runs.sqlite") as store:
         res = run_closed_loop(simulated_plant(scenario), ctrl, scenario, store, model_path=model_path)
         run = store.load_run(res.run_id)
@@ -115,6 +129,7 @@ def main() -> None:
         f"{os.cpu_count()} cores)"
     )
     print(f"  controller step [ms]       {_stats(step_ms)}")
+    print(f"  controller step CPU [ms]   {_stats(np.asarray(cpu_ms))}")
     print(
         f"  {'QP solve (' + qp_method + ') [ms]':<26} {_stats(solve_ms)}   "
         f"({100 * solve_ms.mean() / step_ms.mean():.0f} % of the step)"

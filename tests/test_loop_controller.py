@@ -82,6 +82,43 @@ def test_reference_is_tracked_without_overshoot_on_the_nominal_model(
         assert np.max(us) == pytest.approx(500.0, abs=1e-3)  # saturates at first: the input bound holds
 
 
+APPROACH = {"nc": 2, "move_steps": [0, 10], "constraint_steps": "all", "slack_linear": 1e5}
+
+
+def _approach_loop(ctrl: NarxMpcController, plant: ModelPlant, n: int) -> tuple[np.ndarray, list[bool]]:
+    plant.reset()
+    ctrl.reset(plant.zone_temperatures())
+    ys, flags = [], []
+    for _ in range(n):
+        y = plant.zone_temperatures()
+        st = ctrl.step(y, REF)
+        flags.append(ctrl.approaching)
+        assert not st.fallback
+        plant.apply(st.u)
+        plant.advance(6.0)
+        ys.append(y)
+    return np.array(ys), flags
+
+
+def test_approach_phase_ends_when_every_zone_has_arrived(linear_model: Any) -> None:
+    settings = ControllerSettings(approach=APPROACH, approach_end_c=1.0)
+    approach = settings.approach_settings()
+    assert approach is not None and (approach.nc, approach.move_steps, approach.approach) == (2, (0, 10), {})
+    ctrl = NarxMpcController(linear_model, settings)
+    ys, flags = _approach_loop(ctrl, ModelPlant(linear_model), 150)
+    # the first sample with every zone within 1 C below its reference (or above) ends the phase
+    arrived = int(np.flatnonzero(np.all(REF - ys <= 1.0, axis=1))[0])
+    assert arrived > 5 and flags == [k < arrived for k in range(150)]
+    assert np.max(ys - REF) < 0.05  # plant == model: no overshoot in either phase
+    assert np.max(np.abs(ys[-10:] - REF)) < 0.05
+    # at the latest after approach_max_s
+    ctrl = NarxMpcController(linear_model, ControllerSettings(approach=APPROACH, approach_max_s=30.0))
+    _, flags = _approach_loop(ctrl, ModelPlant(linear_model), 10)
+    assert flags == [True] * 5 + [False] * 5  # the step at t = 5 * 6 s = 30 s is the first regulation step
+    # an empty table turns it off, also as an override
+    assert ControllerSettings(approach=APPROACH).with_overrides({"approach": {}}).approach_settings() is None
+
+
 def test_solver_failure_falls_back_flagged_and_logged(linear_model: Any, caplog: pytest.LogCaptureFixture) -> None:
     ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
     ctrl.reset(np.full(Z, 21.0))
@@ -237,6 +274,12 @@ def test_a_model_without_its_rust_twin_is_refused_not_substituted(linear_model: 
         ({"solver": {"max_itr": 5}}, r"unknown controller.solver setting\(s\) \['max_itr'\]"),
         ({"constraint_steps": None}, "constraint_steps"),
         ({"constraint_steps": [0, 5]}, r"constraint_steps\[0\]"),
+        ({"nc": 2, "move_steps": [1, 5]}, "move_steps"),
+        ({"nc": 3, "move_steps": [0, 5]}, "move_steps"),
+        ({"nc": 2, "move_steps": [0, 20]}, "move_steps"),
+        ({"approach": {"horizon": 3}}, r"approach has key\(s\) \['horizon'\]"),
+        ({"approach": {"nc": 2, "move_steps": [0, 0]}}, "move_steps"),
+        ({"approach_end_c": -1.0}, "approach_end_c"),
     ],
 )
 def test_bad_settings_are_named(kwargs: dict[str, Any], match: str) -> None:

@@ -22,6 +22,8 @@ DISTURBANCE_MODELS = ("equation", "none")
 FALLBACKS = ("hold_previous", "all_off")
 QP_METHODS = ("active_set", "clarabel")
 FAULT_ACTIONS = ("flag", "remove")
+# the MPC core settings the approach phase may change (the formulation of the heat-up)
+APPROACH_KEYS = ("nc", "move_steps", "alpha", "beta", "constraint_steps", "t_over", "slack_linear", "slack_quadratic")
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,13 @@ class ControllerSettings:
     out_of_service: tuple[int, ...] = ()
     # samples without a valid frame bridged by the model's prediction; one more stops safely
     max_missing_frames: int = 3
+    # approach phase (issue 17): from reset until every zone is within approach_end_c of its
+    # reference (or approach_max_s has passed), the QP runs with these overrides of the MPC
+    # core's settings (e.g. {"nc": 2, "move_steps": [0, 12]}); then with the settings above, for
+    # good. Empty: one formulation throughout
+    approach: dict[str, Any] = field(default_factory=dict)
+    approach_end_c: float = 1.0  # [C] the approach ends once every zone has r - T <= this
+    approach_max_s: float = 900.0  # [s] and at the latest after this long
     # plan against the reference trajectory over the horizon (ramps), not only today's map
     reference_preview: bool = True
     # residual-based detection of heaters that do not act as commanded (control/fault_detection.py)
@@ -99,6 +108,15 @@ class ControllerSettings:
         if isinstance(self.constraint_steps, list):
             object.__setattr__(self, "constraint_steps", tuple(self.constraint_steps))
         object.__setattr__(self, "circuits", _circuits(self.circuits))
+        if not isinstance(self.approach, dict):
+            raise ValueError(f"controller setting approach = {self.approach!r} must be a table of MPC settings")
+        bad = sorted(set(self.approach) - set(APPROACH_KEYS))
+        if bad:
+            raise ValueError(f"controller setting approach has key(s) {bad}; allowed: {list(APPROACH_KEYS)}")
+        for name in ("approach_end_c", "approach_max_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"controller setting {name} = {v!r} must be a finite number >= 0")
         if isinstance(self.move_steps, list):
             object.__setattr__(self, "move_steps", tuple(self.move_steps))
         ms = self.move_steps
@@ -163,6 +181,11 @@ class ControllerSettings:
             _core.MpcController(json.dumps(self.mpc_settings()))
         except ValueError as err:  # also a non-finite number, named by mpc_settings
             raise ValueError(f"controller setting {err}") from None
+        if self.approach:
+            try:
+                self.approach_settings()
+            except ValueError as err:
+                raise ValueError(f"in the approach table: {err}") from None
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ControllerSettings:
@@ -177,13 +200,22 @@ class ControllerSettings:
         return jsonable(dataclasses.asdict(self), "controller")
 
     def with_overrides(self, overrides: dict[str, Any]) -> ControllerSettings:
-        """A copy with ``overrides`` applied; a ``solver`` table is merged into the current one."""
+        """A copy with ``overrides`` applied; a ``solver`` or ``approach`` table is merged into the
+        current one (an empty ``approach`` table turns the approach phase off)."""
         data = self.to_dict()
         for key, value in overrides.items():
-            if key == "solver" and isinstance(value, dict):
-                data["solver"] = {**data["solver"], **value}
+            if key in ("solver", "approach") and isinstance(value, dict) and value:
+                data[key] = {**data[key], **value}
             else:
                 data[key] = value
+        return ControllerSettings.from_dict(data)
+
+    def approach_settings(self) -> ControllerSettings | None:
+        """The settings of the approach phase (these with ``approach`` applied), or None when the
+        controller has one formulation throughout."""
+        if not self.approach:
+            return None
+        data = {**self.to_dict(), **self.approach, "approach": {}}
         return ControllerSettings.from_dict(data)
 
     def output_constraint_steps(self) -> tuple[int, ...]:

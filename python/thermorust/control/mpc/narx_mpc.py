@@ -132,6 +132,9 @@ class NarxMpcController:
         self._declared_oos = frozenset(h - 1 for h in self.settings.out_of_service)
         self._oos = set(self._declared_oos)
         self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+        # the heat-up's own formulation (settings.approach), until the zones arrive
+        self._approach = self.settings.approach_settings()
+        self._mpc_approach = make_mpc(self._approach, self.n_heaters, self._oos) if self._approach else None
         #: the reference trajectory over the horizon as a function of the step index (set by the
         #: pipeline from the scenario's timeline): k -> [np, Z] maps for samples k+1 .. k+np
         self.reference_plan: Callable[[int], npt.NDArray[np.float64]] | None = None
@@ -173,6 +176,7 @@ class NarxMpcController:
         self._u_guess = u0.copy()  # previous plan's move for this sample
         self._n_fallbacks = 0  # consecutive failed steps so far
         self._k = 0  # steps since reset
+        self._approaching = self._approach is not None
         self._hold = MeasurementHold(self.settings.max_missing_frames)
         self._detector = HeaterFaultDetector(
             self._core,
@@ -190,7 +194,7 @@ class NarxMpcController:
         self._detector.reset(y0, u0)
         if self._oos != set(self._declared_oos):
             self._oos = set(self._declared_oos)
-            self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+            self._rebuild_mpcs()
 
     def observe_applied(self, u: npt.ArrayLike) -> None:
         """The plant got ``u`` instead of this step's decision (imitation training lets a learner
@@ -331,7 +335,14 @@ class NarxMpcController:
             if not (np.all(np.isfinite(c_op)) and np.all(np.isfinite(f_op))):
                 raise FloatingPointError("non-finite linearization (Jacobian or affine term)")
             a, b, e = self._xi_model(np.asarray(c_op), np.asarray(f_op) + self._d_hat)
-            res = self._mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r_plan.reshape(-1))
+            if self._approaching and (
+                np.all(r - y <= s.approach_end_c) or self._k * self.sample_time_s >= s.approach_max_s
+            ):
+                self._approaching = False  # for good: the regulation formulation from here on
+            mpc, s_qp = self._mpc, s
+            if self._approaching and self._mpc_approach is not None and self._approach is not None:
+                mpc, s_qp = self._mpc_approach, self._approach
+            res = mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r_plan.reshape(-1))
             u = np.asarray(res.u, dtype=np.float64)
             status = str(res.status)
             fallback = bool(res.fallback)
@@ -343,7 +354,7 @@ class NarxMpcController:
             pred = y_pred[0] if y_pred.size and np.all(np.isfinite(y_pred[0])) else None
             useq = np.asarray(res.u_sequence, dtype=np.float64)
             # the plan's input for the next sample: the second move only if it is made at step 1
-            second_at_1 = useq.shape[0] > 1 and (not s.move_steps or s.move_steps[1] == 1)
+            second_at_1 = useq.shape[0] > 1 and (not s_qp.move_steps or s_qp.move_steps[1] == 1)
             next_guess = useq[1] if (not fallback and second_at_1) else u
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError(f"MPC returned a non-finite input {u.tolist()}")
@@ -404,6 +415,17 @@ class NarxMpcController:
             u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start, signals=signals
         )
 
+    def _rebuild_mpcs(self) -> None:
+        """New QPs for a changed set of heaters out of service."""
+        self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+        if self._approach is not None:
+            self._mpc_approach = make_mpc(self._approach, self.n_heaters, self._oos)
+
+    @property
+    def approaching(self) -> bool:
+        """True while the approach phase's formulation (``settings.approach``) runs."""
+        return self._approaching
+
     def _watch_heaters(self, y: FloatArray, u_last: FloatArray) -> None:
         """Feed the detector this sample; on a new flag with ``fault_action = "remove"``, take a
         mostly lost heater (loss >= 0.5) out of service."""
@@ -413,7 +435,7 @@ class NarxMpcController:
             if lost - self._oos:
                 log.warning("heaters %s taken out of service (detected fault)", sorted(j + 1 for j in lost))
                 self._oos |= lost
-                self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+                self._rebuild_mpcs()
         for j in new:
             log.warning(
                 "heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j]
