@@ -19,6 +19,7 @@ from thermorust.config.mpc import DEFAULT_U_MAX, ConstraintSteps, MpcSettings, P
 
 _CORE = MpcSettings()  # the Rust core's defaults
 DISTURBANCE_MODELS = ("equation", "none")
+ESTIMATORS = ("measured", "kalman")
 FALLBACKS = ("hold_previous", "all_off")
 QP_METHODS = ("active_set", "clarabel")
 FAULT_ACTIONS = ("flag", "remove")
@@ -74,6 +75,20 @@ class ControllerSettings:
     # moves smaller than this (W) are not made: the heater keeps its command. Camera noise drives
     # small moves in steady state; 0 = off
     du_deadband_w: float = 0.0
+    # what the prediction starts from: "kalman" (an extended Kalman filter of the zone temperatures
+    # and the disturbance on the model, control/estimation.py) or "measured" (the raw zone means,
+    # d filtered with disturbance_gain)
+    estimator: str = "measured"
+    # zone-mean noise std [C], scalar or per zone; None: the plant's camera (NETD, pixels per zone)
+    measurement_noise_c: PerChannel | None = None
+    kalman_process_c: float = 0.002  # std of the model's one-step error on T [C per sample]
+    kalman_disturbance_c: float = 0.0005  # std of the disturbance's random walk [C per sample]
+    # regulation schedule: once every zone's estimate is within regulation_band_c of its map (and
+    # the planned reference stays within it), the QP uses regulation_beta and regulation_t_over
+    # instead of beta and t_over; it leaves regulation beyond twice the band. None: no schedule
+    regulation_band_c: float | None = None
+    regulation_beta: PerChannel | None = None  # move weight in regulation [1/W^2]; None: beta
+    regulation_t_over: PerChannel | None = None  # output bound above r in regulation [C]; None: t_over
     # heaters (numbered from 1) declared out of service: an upper bound of zero in the QP
     out_of_service: tuple[int, ...] = ()
     # samples without a valid frame bridged by the model's prediction; one more stops safely
@@ -126,6 +141,33 @@ class ControllerSettings:
         p = self.p_max_w
         if isinstance(p, bool) or not isinstance(p, (int, float)) or not math.isfinite(p) or p <= 0:
             raise ValueError(f"controller setting p_max_w = {p!r} must be a finite number > 0")
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"controller setting estimator = {self.estimator!r}; allowed: {ESTIMATORS}")
+        for name in ("kalman_process_c", "kalman_disturbance_c"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"controller setting {name} = {v!r} must be a finite number >= 0")
+        band = self.regulation_band_c
+        if band is not None and (
+            isinstance(band, bool) or not isinstance(band, (int, float)) or not (math.isfinite(band) and band > 0)
+        ):
+            raise ValueError(f"controller setting regulation_band_c = {band!r} must be a finite number > 0 or none")
+        for name in ("regulation_beta", "regulation_t_over"):
+            v = getattr(self, name)
+            if isinstance(v, list):
+                object.__setattr__(self, name, tuple(v))
+        mn = self.measurement_noise_c
+        if mn is not None:
+            values = mn if isinstance(mn, (list, tuple)) else [mn]
+            if isinstance(mn, list):
+                object.__setattr__(self, "measurement_noise_c", tuple(mn))
+            if not values or any(
+                isinstance(x, bool) or not isinstance(x, (int, float)) or not (math.isfinite(x) and x > 0)
+                for x in values
+            ):
+                raise ValueError(
+                    f"controller setting measurement_noise_c = {mn!r} must be a number > 0 or a list of them"
+                )
         if self.disturbance not in DISTURBANCE_MODELS:
             raise ValueError(f"controller setting disturbance = {self.disturbance!r}; allowed: {DISTURBANCE_MODELS}")
         g = self.disturbance_gain
@@ -156,6 +198,17 @@ class ControllerSettings:
             _core.MpcController(json.dumps(self.mpc_settings()))
         except ValueError as err:  # also a non-finite number, named by mpc_settings
             raise ValueError(f"controller setting {err}") from None
+        for name, core_name in (("regulation_beta", "beta"), ("regulation_t_over", "t_over")):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            values = v if isinstance(v, (list, tuple)) else [v]
+            if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in values):
+                raise ValueError(f"controller setting {name} = {v!r} must be a number or a list of numbers")
+            try:
+                _core.MpcController(json.dumps({**self.mpc_settings(), core_name: jsonable(v, name)}))
+            except ValueError as err:
+                raise ValueError(f"controller setting {name} (as {err})") from None
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ControllerSettings:
@@ -178,6 +231,17 @@ class ControllerSettings:
             else:
                 data[key] = value
         return ControllerSettings.from_dict(data)
+
+    def regulation_settings(self) -> ControllerSettings | None:
+        """The settings of the regulation phase (beta and t_over replaced), or None without a
+        schedule or when they equal these."""
+        if self.regulation_band_c is None:
+            return None
+        beta = self.beta if self.regulation_beta is None else self.regulation_beta
+        t_over = self.t_over if self.regulation_t_over is None else self.regulation_t_over
+        if beta == self.beta and t_over == self.t_over:
+            return None
+        return dataclasses.replace(self, beta=beta, t_over=t_over, regulation_band_c=None)
 
     def output_constraint_steps(self) -> tuple[int, ...]:
         """The prediction steps that carry the output bound, as the Rust core resolves them."""

@@ -14,6 +14,9 @@ A refused frame is passed to the controller as an all-NaN measurement (the Contr
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
@@ -93,3 +96,134 @@ class MeasurementHold:
         if not np.all(np.isfinite(prediction)):
             raise SafeStop("no valid camera frame and a non-finite model prediction: heaters off")
         return np.asarray(prediction, dtype=np.float64).copy()
+
+
+# A35 datasheet NETD and the simulator's ROI size (64 x 25 pixels): the zone-mean noise used when
+# neither the settings nor the plant say otherwise.
+DEFAULT_NETD_K = 0.05
+DEFAULT_ROI_PIXELS = 1600
+
+
+def zone_mean_noise_c(netd_k: float, kelvin_per_count: float, n_pixels: npt.ArrayLike) -> FloatArray:
+    """Standard deviation of a zone mean over ``n_pixels`` independent pixels: each pixel carries
+    the camera's temporal noise (NETD) and a uniform quantisation error of one count
+    (variance q^2 / 12), so sigma_zone = sqrt(NETD^2 + q^2 / 12) / sqrt(n)."""
+    n = np.asarray(n_pixels, dtype=np.float64)
+    if not (math.isfinite(netd_k) and netd_k >= 0):
+        raise ValueError(f"netd_k = {netd_k!r} must be a finite number >= 0")
+    if not (math.isfinite(kelvin_per_count) and kelvin_per_count > 0):
+        raise ValueError(f"kelvin_per_count = {kelvin_per_count!r} must be a finite number > 0")
+    if n.ndim != 1 or n.size == 0 or not np.all(n >= 1):
+        raise ValueError(f"n_pixels = {n.tolist()} must be a non-empty list of pixel counts >= 1")
+    return np.asarray(np.sqrt(netd_k**2 + kelvin_per_count**2 / 12.0) / np.sqrt(n), dtype=np.float64)
+
+
+def plant_zone_noise_c(plant: Any) -> FloatArray | None:
+    """Zone-mean noise of a plant whose camera model is known (the simulator: its camera's NETD,
+    count size and rectangular ROIs); None when the plant does not declare them (the rig)."""
+    config = getattr(plant, "config", None)
+    camera = getattr(config, "camera", None)
+    rois = getattr(plant, "rois", None)
+    if camera is None or rois is None:
+        return None
+    r = np.asarray(rois)
+    if r.ndim != 2 or r.shape[1] != 4:
+        return None
+    n = (r[:, 1] - r[:, 0]) * (r[:, 3] - r[:, 2])
+    return zone_mean_noise_c(float(camera.netd_k), float(camera.kelvin_per_count), n)
+
+
+class OutputKalman:
+    """Extended Kalman filter of the zone temperatures and the offset-free disturbance.
+
+    State at sample t: s = [T(t), ..., T(t-na+1), d] (Z (na + 1) values), on the NARX model
+    T(t+1) = F(X_{t+1}) + d + w_T,  d(t+1) = d(t) + w_d,  y(t) = T(t) + v, with
+    w_T ~ N(0, q_T^2), w_d ~ N(0, q_d^2) per zone and v ~ N(0, sigma_z^2) the zone-mean noise of
+    the camera. The past inputs (and heater-filter states) are known exactly, so they are not
+    estimated. The covariance is propagated with the model's Jacobian in the output lags
+    (the controller's latest linearization), which is what makes it an EKF: a model whose
+    autoregression amplifies differences of successive outputs (A_1 ~ 1.9, A_2 ~ -0.9 on the
+    demo model) is fed the filtered outputs instead of the raw zone means.
+
+    ``update(prediction, jac_lags, y)`` with ``prediction`` = F(X_t) (without d), ``jac_lags`` =
+    [dF/dT(t-1), ..., dF/dT(t-na)] (each Z x Z) and ``y`` the measured T(t) or ``None`` (no valid
+    frame: the prior is kept, the covariance grows).
+    """
+
+    def __init__(
+        self,
+        n_zones: int,
+        output_lags: int,
+        measurement_c: npt.ArrayLike,
+        process_c: float,
+        disturbance_c: float,
+        *,
+        with_disturbance: bool = True,
+    ) -> None:
+        z, na = int(n_zones), int(output_lags)
+        if z < 1 or na < 1:
+            raise ValueError(f"n_zones = {n_zones}, output_lags = {output_lags} must be >= 1")
+        r = np.broadcast_to(np.asarray(measurement_c, dtype=np.float64), (z,)).copy()
+        if not np.all(np.isfinite(r)) or np.any(r <= 0):
+            raise ValueError(f"measurement_c = {r.tolist()} must be finite and > 0")
+        for name, v in (("process_c", process_c), ("disturbance_c", disturbance_c)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} = {v!r} must be a finite number >= 0")
+        self.n_zones, self.na = z, na
+        self.with_disturbance = bool(with_disturbance)
+        self.n = z * (na + 1)
+        self._r = np.diag(r**2)
+        q = np.zeros(self.n)
+        q[:z] = process_c**2
+        if self.with_disturbance:
+            q[z * na :] = disturbance_c**2
+        self._q = np.diag(q)
+        self.reset(np.zeros(z))
+
+    def reset(self, y0: npt.ArrayLike, d0: npt.ArrayLike | None = None) -> None:
+        """Start at rest: every lag at the measured ``y0`` (its noise as the uncertainty), d = d0."""
+        z, na = self.n_zones, self.na
+        y0 = np.asarray(y0, dtype=np.float64)
+        self.lags = np.tile(y0, (na, 1))  # rows T(t), ..., T(t-na+1): newest first
+        self.d = np.zeros(z) if d0 is None else np.asarray(d0, dtype=np.float64).copy()
+        p0 = np.zeros(self.n)
+        p0[: z * na] = np.tile(np.diag(self._r), na)
+        if self.with_disturbance:
+            p0[z * na :] = np.diag(self._q)[z * na :] * 100.0  # d starts unknown at its own scale
+        self.p = np.diag(p0)
+        self.gain = np.zeros((self.n, z))
+
+    def update(self, prediction: npt.ArrayLike, jac_lags: list[FloatArray], y: FloatArray | None) -> FloatArray:
+        """One sample: prior from the model, then the measurement (if any). Returns T(t) estimated."""
+        z, na, n = self.n_zones, self.na, self.n
+        prior_t = np.asarray(prediction, dtype=np.float64) + self.d
+        phi = np.zeros((n, n))
+        for k, a_k in enumerate(jac_lags):
+            phi[:z, k * z : (k + 1) * z] = a_k
+        if self.with_disturbance:
+            phi[:z, z * na :] = np.eye(z)
+            phi[z * na :, z * na :] = np.eye(z)
+        for k in range(1, na):
+            phi[k * z : (k + 1) * z, (k - 1) * z : k * z] = np.eye(z)
+        p = phi @ self.p @ phi.T + self._q
+        s = np.concatenate([prior_t, self.lags[:-1].ravel(), self.d])
+        if y is not None:
+            innov = np.asarray(y, dtype=np.float64) - prior_t
+            pht = p[:, :z]
+            gain = np.linalg.solve(p[:z, :z] + self._r, pht.T).T  # K = P H' (H P H' + R)^-1
+            s = s + gain @ innov
+            p = p - gain @ pht.T
+            p = 0.5 * (p + p.T)
+            self.gain = gain
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(p))):
+            raise FloatingPointError("non-finite Kalman estimate")
+        self.p = p
+        self.lags = s[: z * na].reshape(na, z)
+        self.d = s[z * na :] if self.with_disturbance else np.zeros(z)
+        return np.asarray(self.lags[0].copy(), dtype=np.float64)
+
+    def state(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return self.lags.copy(), self.d.copy(), self.p.copy()
+
+    def restore(self, state: tuple[FloatArray, FloatArray, FloatArray]) -> None:
+        self.lags, self.d, self.p = (a.copy() for a in state)

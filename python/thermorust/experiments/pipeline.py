@@ -13,6 +13,7 @@ count) alone; ``both`` fits the two as separate experiments. How the kinds compa
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -27,6 +28,7 @@ from thermorust.analysis.report import run_metrics, write_report
 from thermorust.config.controller import ControllerSettings, plant_circuits
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario, load_scenario
+from thermorust.control.estimation import plant_zone_noise_c
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.errors import UserInputError, user_input
 from thermorust.experiments.closed_loop import RunResult, check_compatible, run_closed_loop
@@ -198,6 +200,10 @@ def narx_mpc_for(
         settings = ControllerSettings(p_max_w=plant.p_max_w, circuits=circuits).with_overrides(
             {**scenario.controller, **(overrides or {})}
         )
+    if settings.estimator == "kalman" and settings.measurement_noise_c is None:
+        noise = plant_zone_noise_c(plant)  # the camera's NETD over each zone's pixels, if it says
+        if noise is not None:
+            settings = dataclasses.replace(settings, measurement_noise_c=tuple(float(v) for v in noise))
     if settings.p_max_w > plant.p_max_w:
         raise UserInputError(
             f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater limit {plant.p_max_w:g} W"

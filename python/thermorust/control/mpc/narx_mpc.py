@@ -49,7 +49,14 @@ import numpy as np
 import numpy.typing as npt
 
 from thermorust.config.controller import ControllerSettings
-from thermorust.control.estimation import MeasurementHold, missing
+from thermorust.control.estimation import (
+    DEFAULT_NETD_K,
+    DEFAULT_ROI_PIXELS,
+    MeasurementHold,
+    OutputKalman,
+    missing,
+    zone_mean_noise_c,
+)
 from thermorust.control.fault_detection import HeaterFaultDetector
 from thermorust.control.mpc.linear import LinearMpc, MpcSettings
 from thermorust.control.protocol import ControlStep, SignalSpec
@@ -95,6 +102,9 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
         "zones", "C", "zone temperatures the step used: the measurement, or the model's bridge", column="Test{i}_c"
     ),
     "measured": SignalSpec("scalar", "1", "1 when the step had a valid frame, 0 when it bridged", column="measured"),
+    "regulating": SignalSpec(
+        "scalar", "1", "1 when the step used the regulation settings (regulation_band_c)", column="regulating"
+    ),
     "heater_loss": SignalSpec(
         "heaters", "1", "estimated fraction of its command a heater fails to deliver", column="loss{i}"
     ),
@@ -132,6 +142,8 @@ class NarxMpcController:
         self._declared_oos = frozenset(h - 1 for h in self.settings.out_of_service)
         self._oos = set(self._declared_oos)
         self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+        self._reg_settings = self.settings.regulation_settings()
+        self._mpc_reg = self._make_reg()
         #: the reference trajectory over the horizon as a function of the step index (set by the
         #: pipeline from the scenario's timeline): k -> [np, Z] maps for samples k+1 .. k+np
         self.reference_plan: Callable[[int], npt.NDArray[np.float64]] | None = None
@@ -173,7 +185,26 @@ class NarxMpcController:
         self._u_guess = u0.copy()  # previous plan's move for this sample
         self._n_fallbacks = 0  # consecutive failed steps so far
         self._k = 0  # steps since reset
+        self._regulating = False
         self._hold = MeasurementHold(self.settings.max_missing_frames)
+        self._kf: OutputKalman | None = None
+        self._jac_lags: list[FloatArray] | None = None  # dF/dT(t-1..t-na) of the latest linearization
+        if self.settings.estimator == "kalman":
+            s = self.settings
+            noise = (
+                zone_mean_noise_c(DEFAULT_NETD_K, 0.04, [DEFAULT_ROI_PIXELS])
+                if s.measurement_noise_c is None
+                else s.measurement_noise_c
+            )
+            self._kf = OutputKalman(
+                self.n_zones,
+                self.na,
+                noise,
+                s.kalman_process_c,
+                s.kalman_disturbance_c,
+                with_disturbance=s.disturbance == "equation",
+            )
+            self._kf.reset(y0)
         self._detector = HeaterFaultDetector(
             self._core,
             self.n_zones,
@@ -191,6 +222,7 @@ class NarxMpcController:
         if self._oos != set(self._declared_oos):
             self._oos = set(self._declared_oos)
             self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+            self._mpc_reg = self._make_reg()
 
     def observe_applied(self, u: npt.ArrayLike) -> None:
         """The plant got ``u`` instead of this step's decision (imitation training lets a learner
@@ -232,6 +264,17 @@ class NarxMpcController:
     @mpc.setter
     def mpc(self, mpc: Any) -> None:
         self._mpc = mpc
+        self._mpc_reg = None  # the solver set here serves every phase
+
+    def _make_reg(self) -> LinearMpc | None:
+        if self._reg_settings is None:
+            return None
+        return make_mpc(self._reg_settings, self.n_heaters, self._oos)
+
+    @property
+    def regulating(self) -> bool:
+        """True while the regulation schedule's settings are in use."""
+        return self._regulating
 
     @property
     def p_max_w(self) -> float:
@@ -288,12 +331,31 @@ class NarxMpcController:
         distance = None
         x_t = self._regressor(self._y_hist, self._u_hist)  # X_t: predicts T(t)
         measured = not missing(y)
+        kf_saved = self._kf.state() if self._kf is not None else None
+        y_meas = y
+        f_t: FloatArray | None = None
         if measured:
             self._hold.measured()
         else:  # bridge with the model's prediction of this sample; SafeStop past the limit
-            y = self._hold.bridge(np.asarray(self._core.evaluate(x_t), dtype=np.float64) + self._d_hat)
+            f_t = np.asarray(self._core.evaluate(x_t), dtype=np.float64)
+            y = self._hold.bridge(f_t + self._d_hat)
+        kf_failed = False
+        if self._kf is not None:
+            # the filtered T(t) replaces the raw zone mean (or the bridge) from here on
+            if f_t is None:
+                f_t = np.asarray(self._core.evaluate(x_t), dtype=np.float64)
+            if self._jac_lags is None:
+                c_t = np.asarray(self._core.jacobian(x_t), dtype=np.float64)
+                self._jac_lags = [c_t[:, k * z : (k + 1) * z] for k in range(self.na)]
+            try:
+                y = self._kf.update(f_t, self._jac_lags, y_meas if measured else None)
+                self._d_hat = self._kf.d.copy()
+            except NUMERICAL_FAILURES:
+                log.exception("Kalman update failed; the step uses the measurement and the last estimate")
+                self._kf.restore(kf_saved)  # type: ignore[arg-type]  # set above whenever _kf is
+                kf_failed = True
         if s.fault_detection:
-            self._watch_heaters(y if measured else np.full(z, np.nan), u_prev)
+            self._watch_heaters(y_meas if measured else np.full(z, np.nan), u_prev)
         r_plan = r
         if s.reference_preview and self.reference_plan is not None:
             r_plan = np.asarray(self.reference_plan(self._k), dtype=np.float64)
@@ -319,7 +381,9 @@ class NarxMpcController:
             # Linearization at X_op: C = dF/dX, f = F(X_op) - C X_op (the affine term of paper eq. 6)
             c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
-            if s.disturbance == "equation" and measured:  # a bridged sample holds d
+            if self._kf is not None:
+                self._jac_lags = [c_op[:, k * z : (k + 1) * z] for k in range(self.na)]
+            elif s.disturbance == "equation" and measured:  # a bridged sample holds d
                 d_raw = y - np.asarray(self._core.evaluate(x_t), dtype=np.float64)
                 d_new = self._d_hat + s.disturbance_gain * (d_raw - self._d_hat)
                 # keep only a finite estimate: one NaN would otherwise poison every later step
@@ -331,7 +395,12 @@ class NarxMpcController:
             if not (np.all(np.isfinite(c_op)) and np.all(np.isfinite(f_op))):
                 raise FloatingPointError("non-finite linearization (Jacobian or affine term)")
             a, b, e = self._xi_model(np.asarray(c_op), np.asarray(f_op) + self._d_hat)
-            res = self._mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r_plan.reshape(-1))
+            mpc = self._mpc
+            if self._mpc_reg is not None:
+                self._regulating = self._in_regulation(y, r, r_plan)
+                if self._regulating:
+                    mpc = self._mpc_reg
+            res = mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r_plan.reshape(-1))
             u = np.asarray(res.u, dtype=np.float64)
             status = str(res.status)
             fallback = bool(res.fallback)
@@ -348,6 +417,9 @@ class NarxMpcController:
         except NUMERICAL_FAILURES as err:  # numerical trouble in the step: fall back, never undefined
             log.exception("controller step failed; applying the %s fallback input", s.fallback)
             self._d_hat = d_saved
+            if self._kf is not None and kf_saved is not None:
+                self._kf.restore(kf_saved)
+                kf_failed = True
             u = u_prev if s.fallback == "hold_previous" else np.zeros(h)
             status, fallback, iterations, solve_time, max_slack, terminal_slack = (
                 f"error: {type(err).__name__}: {err}",
@@ -375,7 +447,12 @@ class NarxMpcController:
         if self._oos:
             u[sorted(self._oos)] = 0.0  # the QP bound already says so; a fallback input might not
         # Shift the histories: this sample's T(t) and u(t) become the newest past values.
-        self._y_hist = np.vstack([y[None, :], self._y_hist[:-1]])
+        if self._kf is not None:
+            if kf_failed:  # the filter kept its previous state: this sample's T(t) enters as used
+                self._kf.lags = np.vstack([y[None, :], self._kf.lags[:-1]])
+            self._y_hist = self._kf.lags.copy()  # the filtered T(t), ..., T(t-na+1)
+        else:
+            self._y_hist = np.vstack([y[None, :], self._y_hist[:-1]])
         self._u_hist = np.vstack([u[None, :], self._u_hist[:-1]])
         if self.nf:
             assert self._poles is not None
@@ -389,6 +466,7 @@ class NarxMpcController:
             "terminal_slack": terminal_slack,
             "estimate_c": y.copy(),
             "measured": 1.0 if measured else 0.0,
+            "regulating": 1.0 if self._regulating else 0.0,
             "heater_loss": self._detector.loss.copy(),
             "heater_fault": np.array([1.0 if j in self._detector.flagged else 0.0 for j in range(h)]),
             "out_of_service": np.array([1.0 if j in self._oos else 0.0 for j in range(h)]),
@@ -402,6 +480,16 @@ class NarxMpcController:
             u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start, signals=signals
         )
 
+    def _in_regulation(self, y: FloatArray, r: FloatArray, r_plan: FloatArray) -> bool:
+        """Regulation while every zone is within the band of its map (entered at the band, left
+        beyond twice it) and the planned reference does not move by more than the band."""
+        band = float(self.settings.regulation_band_c or 0.0)
+        err = float(np.max(np.abs(r - y)))
+        moves = float(np.max(np.abs(np.asarray(r_plan).reshape(-1, self.n_zones) - r)))
+        if moves > band:
+            return False
+        return err <= (2.0 * band if self._regulating else band)
+
     def _watch_heaters(self, y: FloatArray, u_last: FloatArray) -> None:
         """Feed the detector this sample; on a new flag with ``fault_action = "remove"``, take a
         mostly lost heater (loss >= 0.5) out of service."""
@@ -412,6 +500,7 @@ class NarxMpcController:
                 log.warning("heaters %s taken out of service (detected fault)", sorted(j + 1 for j in lost))
                 self._oos |= lost
                 self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+            self._mpc_reg = self._make_reg()
         for j in new:
             log.warning(
                 "heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j]
