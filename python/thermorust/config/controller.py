@@ -19,7 +19,7 @@ from thermorust.config.mpc import DEFAULT_U_MAX, ConstraintSteps, MpcSettings, P
 
 _CORE = MpcSettings()  # the Rust core's defaults
 DISTURBANCE_MODELS = ("equation", "none")
-ESTIMATORS = ("measured", "kalman")
+ESTIMATORS = ("measured", "kalman", "scheduled")
 FALLBACKS = ("hold_previous", "all_off")
 QP_METHODS = ("active_set", "clarabel")
 FAULT_ACTIONS = ("flag", "remove")
@@ -89,6 +89,10 @@ class ControllerSettings:
     regulation_band_c: float | None = None
     regulation_beta: PerChannel | None = None  # move weight in regulation [1/W^2]; None: beta
     regulation_t_over: PerChannel | None = None  # output bound above r in regulation [C]; None: t_over
+    # prediction steps that carry the output bound in regulation; None: constraint_steps
+    regulation_constraint_steps: ConstraintSteps | None = None
+    # the Kalman disturbance random walk in regulation [C per sample]; None: kalman_disturbance_c
+    regulation_kalman_disturbance_c: float | None = None
     # heaters (numbered from 1) declared out of service: an upper bound of zero in the QP
     out_of_service: tuple[int, ...] = ()
     # samples without a valid frame bridged by the model's prediction; one more stops safely
@@ -143,8 +147,10 @@ class ControllerSettings:
             raise ValueError(f"controller setting p_max_w = {p!r} must be a finite number > 0")
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"controller setting estimator = {self.estimator!r}; allowed: {ESTIMATORS}")
-        for name in ("kalman_process_c", "kalman_disturbance_c"):
+        for name in ("kalman_process_c", "kalman_disturbance_c", "regulation_kalman_disturbance_c"):
             v = getattr(self, name)
+            if v is None and name.startswith("regulation_"):
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"controller setting {name} = {v!r} must be a finite number >= 0")
         band = self.regulation_band_c
@@ -152,7 +158,7 @@ class ControllerSettings:
             isinstance(band, bool) or not isinstance(band, (int, float)) or not (math.isfinite(band) and band > 0)
         ):
             raise ValueError(f"controller setting regulation_band_c = {band!r} must be a finite number > 0 or none")
-        for name in ("regulation_beta", "regulation_t_over"):
+        for name in ("regulation_beta", "regulation_t_over", "regulation_constraint_steps"):
             v = getattr(self, name)
             if isinstance(v, list):
                 object.__setattr__(self, name, tuple(v))
@@ -239,9 +245,12 @@ class ControllerSettings:
             return None
         beta = self.beta if self.regulation_beta is None else self.regulation_beta
         t_over = self.t_over if self.regulation_t_over is None else self.regulation_t_over
-        if beta == self.beta and t_over == self.t_over:
+        steps = self.constraint_steps if self.regulation_constraint_steps is None else self.regulation_constraint_steps
+        if beta == self.beta and t_over == self.t_over and steps == self.constraint_steps:
             return None
-        return dataclasses.replace(self, beta=beta, t_over=t_over, regulation_band_c=None)
+        return dataclasses.replace(
+            self, beta=beta, t_over=t_over, constraint_steps=steps, regulation_band_c=None
+        )
 
     def output_constraint_steps(self) -> tuple[int, ...]:
         """The prediction steps that carry the output bound, as the Rust core resolves them."""

@@ -180,11 +180,26 @@ class OutputKalman:
         self._q = np.diag(q)
         self.reset(np.zeros(z))
 
+    def set_disturbance_c(self, disturbance_c: float) -> None:
+        """Change the disturbance's random walk (a scheduled filter bandwidth); P adapts from here."""
+        if not (math.isfinite(disturbance_c) and disturbance_c >= 0):
+            raise ValueError(f"disturbance_c = {disturbance_c!r} must be a finite number >= 0")
+        if self.with_disturbance:
+            z, na = self.n_zones, self.na
+            q = np.diag(self._q).copy()
+            q[z * na :] = disturbance_c**2
+            self._q = np.diag(q)
+
     def reset(self, y0: npt.ArrayLike, d0: npt.ArrayLike | None = None) -> None:
-        """Start at rest: every lag at the measured ``y0`` (its noise as the uncertainty), d = d0."""
+        """Start from measured lags: ``y0`` is T(t) for every lag (shape (Z,)) or the rows T(t), ...,
+        T(t-na+1) (shape (na, Z)); their noise is the uncertainty; d = d0 (default 0)."""
         z, na = self.n_zones, self.na
         y0 = np.asarray(y0, dtype=np.float64)
-        self.lags = np.tile(y0, (na, 1))  # rows T(t), ..., T(t-na+1): newest first
+        if y0.shape == (z,):
+            y0 = np.tile(y0, (na, 1))
+        if y0.shape != (na, z) or not np.all(np.isfinite(y0)):
+            raise ValueError(f"y0 must be {z} or {na} x {z} finite temperatures, got shape {y0.shape}")
+        self.lags = y0.copy()  # rows T(t), ..., T(t-na+1): newest first
         self.d = np.zeros(z) if d0 is None else np.asarray(d0, dtype=np.float64).copy()
         p0 = np.zeros(self.n)
         p0[: z * na] = np.tile(np.diag(self._r), na)

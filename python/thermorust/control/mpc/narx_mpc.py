@@ -189,7 +189,7 @@ class NarxMpcController:
         self._hold = MeasurementHold(self.settings.max_missing_frames)
         self._kf: OutputKalman | None = None
         self._jac_lags: list[FloatArray] | None = None  # dF/dT(t-1..t-na) of the latest linearization
-        if self.settings.estimator == "kalman":
+        if self.settings.estimator in ("kalman", "scheduled"):
             s = self.settings
             noise = (
                 zone_mean_noise_c(DEFAULT_NETD_K, 0.04, [DEFAULT_ROI_PIXELS])
@@ -204,7 +204,8 @@ class NarxMpcController:
                 s.kalman_disturbance_c,
                 with_disturbance=s.disturbance == "equation",
             )
-            self._kf.reset(y0)
+            self._kf.reset(np.tile(y0, (self.na, 1)))
+        self._kf_active = self._kf is not None and self.settings.estimator == "kalman"
         self._detector = HeaterFaultDetector(
             self._core,
             self.n_zones,
@@ -340,7 +341,15 @@ class NarxMpcController:
             f_t = np.asarray(self._core.evaluate(x_t), dtype=np.float64)
             y = self._hold.bridge(f_t + self._d_hat)
         kf_failed = False
-        if self._kf is not None:
+        # "scheduled": the raw zone means during the approach, the filter once regulating
+        use_kf = self._kf is not None and (s.estimator == "kalman" or self._regulating)
+        if self._kf is not None and not use_kf:
+            self._kf_active = False
+        if self._kf is not None and use_kf:
+            if not self._kf_active:  # start from the histories and the disturbance estimate so far
+                self._kf.reset(self._y_hist, self._d_hat)
+                self._kf_active = True
+                kf_saved = self._kf.state()
             # the filtered T(t) replaces the raw zone mean (or the bridge) from here on
             if f_t is None:
                 f_t = np.asarray(self._core.evaluate(x_t), dtype=np.float64)
@@ -383,6 +392,8 @@ class NarxMpcController:
             f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
             if self._kf is not None:
                 self._jac_lags = [c_op[:, k * z : (k + 1) * z] for k in range(self.na)]
+            if use_kf:
+                pass  # d is a state of the filter
             elif s.disturbance == "equation" and measured:  # a bridged sample holds d
                 d_raw = y - np.asarray(self._core.evaluate(x_t), dtype=np.float64)
                 d_new = self._d_hat + s.disturbance_gain * (d_raw - self._d_hat)
@@ -396,10 +407,15 @@ class NarxMpcController:
                 raise FloatingPointError("non-finite linearization (Jacobian or affine term)")
             a, b, e = self._xi_model(np.asarray(c_op), np.asarray(f_op) + self._d_hat)
             mpc = self._mpc
-            if self._mpc_reg is not None:
+            if s.regulation_band_c is not None:
                 self._regulating = self._in_regulation(y, r, r_plan)
-                if self._regulating:
+                if self._regulating and self._mpc_reg is not None:
                     mpc = self._mpc_reg
+                if self._kf is not None and s.regulation_kalman_disturbance_c is not None:
+                    # from the next sample on: a slower disturbance estimate while regulating
+                    self._kf.set_disturbance_c(
+                        s.regulation_kalman_disturbance_c if self._regulating else s.kalman_disturbance_c
+                    )
             res = mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r_plan.reshape(-1))
             u = np.asarray(res.u, dtype=np.float64)
             status = str(res.status)
@@ -447,7 +463,7 @@ class NarxMpcController:
         if self._oos:
             u[sorted(self._oos)] = 0.0  # the QP bound already says so; a fallback input might not
         # Shift the histories: this sample's T(t) and u(t) become the newest past values.
-        if self._kf is not None:
+        if use_kf and self._kf is not None:
             if kf_failed:  # the filter kept its previous state: this sample's T(t) enters as used
                 self._kf.lags = np.vstack([y[None, :], self._kf.lags[:-1]])
             self._y_hist = self._kf.lags.copy()  # the filtered T(t), ..., T(t-na+1)
