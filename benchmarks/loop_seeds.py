@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from thermorust.analysis.metrics import TARGETS
+from thermorust.analysis.phases import smoothness
 from thermorust.config.overrides import parse_overrides
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import load_scenario
@@ -35,8 +36,9 @@ COLUMNS = (
     "settling_time_s",
     "step_ms_mean",
     "fallback_steps",
+    "mean_abs_du_after_1000s_w",
 )
-SHORT = ("avg err", "max err", "overshoot", "settle s", "step ms", "fallbk")
+SHORT = ("avg err", "max err", "overshoot", "settle s", "step ms", "fallbk", "|du| W")
 
 
 def _fmt(v: Any) -> str:
@@ -74,7 +76,9 @@ def main() -> None:
                 res = run_scenario(
                     scenario, model, model_path, store, config=config, overrides=overrides, progress=False
                 )
+                du = smoothness(store.load_run(res.run_id))  # mean |du| per heater per step, t >= 1000 s
             row = {"excitation": kind, "seed": seed, "samples": args.samples, "status": res.status, **res.metrics}
+            row["mean_abs_du_after_1000s_w"] = du
             rows.append(row)
             print(
                 f"{kind:<14} {seed:>4}  "

@@ -75,24 +75,26 @@ class ControllerSettings:
     # moves smaller than this (W) are not made: the heater keeps its command. Camera noise drives
     # small moves in steady state; 0 = off
     du_deadband_w: float = 0.0
-    # what the prediction starts from: "kalman" (an extended Kalman filter of the zone temperatures
-    # and the disturbance on the model, control/estimation.py) or "measured" (the raw zone means,
-    # d filtered with disturbance_gain)
-    estimator: str = "measured"
-    # zone-mean noise std [C], scalar or per zone; None: the plant's camera (NETD, pixels per zone)
+    # What the prediction starts from (control/estimation.py, docs/design.md section 4.1):
+    # "measured": the raw zone means, d filtered with disturbance_gain; "kalman": an extended
+    # Kalman filter of the zone temperatures and d on the model; "scheduled": measured during
+    # the approach, the Kalman filter once regulating (needs regulation_band_c)
+    estimator: str = "scheduled"
+    # zone-mean noise std [C], scalar or per zone; None: from the plant's camera (NETD over the
+    # pixels of each zone; without one, the A35's 0.05 K over 1600 pixels: 0.0013 C)
     measurement_noise_c: PerChannel | None = None
-    kalman_process_c: float = 0.002  # std of the model's one-step error on T [C per sample]
-    kalman_disturbance_c: float = 0.0005  # std of the disturbance's random walk [C per sample]
-    # regulation schedule: once every zone's estimate is within regulation_band_c of its map (and
-    # the planned reference stays within it), the QP uses regulation_beta and regulation_t_over
-    # instead of beta and t_over; it leaves regulation beyond twice the band. None: no schedule
-    regulation_band_c: float | None = None
-    regulation_beta: PerChannel | None = None  # move weight in regulation [1/W^2]; None: beta
-    regulation_t_over: PerChannel | None = None  # output bound above r in regulation [C]; None: t_over
-    # prediction steps that carry the output bound in regulation; None: constraint_steps
-    regulation_constraint_steps: ConstraintSteps | None = None
-    # the Kalman disturbance random walk in regulation [C per sample]; None: kalman_disturbance_c
-    regulation_kalman_disturbance_c: float | None = None
+    kalman_process_c: float = 2e-4  # std of the model's one-step error on T [C per sample]
+    kalman_disturbance_c: float = 7e-4  # std of the disturbance's random walk [C per sample]
+    # Regulation schedule: once every zone has been within regulation_band_c of its map for
+    # regulation_dwell samples (and the planned reference moves by less than the band), the QP uses
+    # regulation_beta and regulation_t_over; beyond twice the band it is back to beta and t_over.
+    # None: no schedule. In regulation the errors are hundredths of a degree, so beta = 1e-4 turns
+    # camera noise into 10-20 W moves, and t_over = 0 holds the noisy far-horizon predictions
+    # below r, so the zones sit about 0.03 C under it (RESULTS.md, issue 12 section).
+    regulation_band_c: float | None = 1.0
+    regulation_dwell: int = 10
+    regulation_beta: PerChannel | None = 4e-4  # move weight in regulation [1/W^2]; None: beta
+    regulation_t_over: PerChannel | None = 0.2  # output bound above r in regulation [C]; None: t_over
     # heaters (numbered from 1) declared out of service: an upper bound of zero in the QP
     out_of_service: tuple[int, ...] = ()
     # samples without a valid frame bridged by the model's prediction; one more stops safely
@@ -138,7 +140,15 @@ class ControllerSettings:
             raise ValueError(f"controller setting fault_threshold = {ft!r} must be in (0, 1)")
         if self.fault_action not in FAULT_ACTIONS:
             raise ValueError(f"controller setting fault_action = {self.fault_action!r}; allowed: {FAULT_ACTIONS}")
-        for name in ("np", "nc", "max_consecutive_fallbacks", "fault_horizon", "fault_window", "fault_confirm"):
+        for name in (
+            "np",
+            "nc",
+            "max_consecutive_fallbacks",
+            "fault_horizon",
+            "fault_window",
+            "fault_confirm",
+            "regulation_dwell",
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 1")
@@ -147,10 +157,13 @@ class ControllerSettings:
             raise ValueError(f"controller setting p_max_w = {p!r} must be a finite number > 0")
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"controller setting estimator = {self.estimator!r}; allowed: {ESTIMATORS}")
-        for name in ("kalman_process_c", "kalman_disturbance_c", "regulation_kalman_disturbance_c"):
+        if self.estimator == "scheduled" and self.regulation_band_c is None:
+            raise ValueError(
+                'controller setting estimator = "scheduled" needs regulation_band_c (when regulation starts); '
+                'use "measured" or "kalman" without a schedule'
+            )
+        for name in ("kalman_process_c", "kalman_disturbance_c"):
             v = getattr(self, name)
-            if v is None and name.startswith("regulation_"):
-                continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"controller setting {name} = {v!r} must be a finite number >= 0")
         band = self.regulation_band_c
@@ -158,7 +171,7 @@ class ControllerSettings:
             isinstance(band, bool) or not isinstance(band, (int, float)) or not (math.isfinite(band) and band > 0)
         ):
             raise ValueError(f"controller setting regulation_band_c = {band!r} must be a finite number > 0 or none")
-        for name in ("regulation_beta", "regulation_t_over", "regulation_constraint_steps"):
+        for name in ("regulation_beta", "regulation_t_over"):
             v = getattr(self, name)
             if isinstance(v, list):
                 object.__setattr__(self, name, tuple(v))
@@ -245,12 +258,10 @@ class ControllerSettings:
             return None
         beta = self.beta if self.regulation_beta is None else self.regulation_beta
         t_over = self.t_over if self.regulation_t_over is None else self.regulation_t_over
-        steps = self.constraint_steps if self.regulation_constraint_steps is None else self.regulation_constraint_steps
-        if beta == self.beta and t_over == self.t_over and steps == self.constraint_steps:
+        if beta == self.beta and t_over == self.t_over:
             return None
-        return dataclasses.replace(
-            self, beta=beta, t_over=t_over, constraint_steps=steps, regulation_band_c=None
-        )
+        # the copy only configures the QP of the regulation phase: no schedule of its own
+        return dataclasses.replace(self, beta=beta, t_over=t_over, regulation_band_c=None, estimator="measured")
 
     def output_constraint_steps(self) -> tuple[int, ...]:
         """The prediction steps that carry the output bound, as the Rust core resolves them."""

@@ -180,16 +180,6 @@ class OutputKalman:
         self._q = np.diag(q)
         self.reset(np.zeros(z))
 
-    def set_disturbance_c(self, disturbance_c: float) -> None:
-        """Change the disturbance's random walk (a scheduled filter bandwidth); P adapts from here."""
-        if not (math.isfinite(disturbance_c) and disturbance_c >= 0):
-            raise ValueError(f"disturbance_c = {disturbance_c!r} must be a finite number >= 0")
-        if self.with_disturbance:
-            z, na = self.n_zones, self.na
-            q = np.diag(self._q).copy()
-            q[z * na :] = disturbance_c**2
-            self._q = np.diag(q)
-
     def reset(self, y0: npt.ArrayLike, d0: npt.ArrayLike | None = None) -> None:
         """Start from measured lags: ``y0`` is T(t) for every lag (shape (Z,)) or the rows T(t), ...,
         T(t-na+1) (shape (na, Z)); their noise is the uncertainty; d = d0 (default 0)."""

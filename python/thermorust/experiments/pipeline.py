@@ -200,7 +200,7 @@ def narx_mpc_for(
         settings = ControllerSettings(p_max_w=plant.p_max_w, circuits=circuits).with_overrides(
             {**scenario.controller, **(overrides or {})}
         )
-    if settings.estimator == "kalman" and settings.measurement_noise_c is None:
+    if settings.estimator != "measured" and settings.measurement_noise_c is None:
         noise = plant_zone_noise_c(plant)  # the camera's NETD over each zone's pixels, if it says
         if noise is not None:
             settings = dataclasses.replace(settings, measurement_noise_c=tuple(float(v) for v in noise))

@@ -186,6 +186,7 @@ class NarxMpcController:
         self._n_fallbacks = 0  # consecutive failed steps so far
         self._k = 0  # steps since reset
         self._regulating = False
+        self._inside = 0  # consecutive samples with every zone inside the regulation band
         self._hold = MeasurementHold(self.settings.max_missing_frames)
         self._kf: OutputKalman | None = None
         self._jac_lags: list[FloatArray] | None = None  # dF/dT(t-1..t-na) of the latest linearization
@@ -194,8 +195,13 @@ class NarxMpcController:
             noise = (
                 zone_mean_noise_c(DEFAULT_NETD_K, 0.04, [DEFAULT_ROI_PIXELS])
                 if s.measurement_noise_c is None
-                else s.measurement_noise_c
+                else np.asarray(s.measurement_noise_c, dtype=np.float64)
             )
+            if noise.size not in (1, self.n_zones):
+                raise ValueError(
+                    f"controller setting measurement_noise_c has {noise.size} values; "
+                    f"allowed: one, or one per zone ({self.n_zones})"
+                )
             self._kf = OutputKalman(
                 self.n_zones,
                 self.na,
@@ -411,11 +417,6 @@ class NarxMpcController:
                 self._regulating = self._in_regulation(y, r, r_plan)
                 if self._regulating and self._mpc_reg is not None:
                     mpc = self._mpc_reg
-                if self._kf is not None and s.regulation_kalman_disturbance_c is not None:
-                    # from the next sample on: a slower disturbance estimate while regulating
-                    self._kf.set_disturbance_c(
-                        s.regulation_kalman_disturbance_c if self._regulating else s.kalman_disturbance_c
-                    )
             res = mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r_plan.reshape(-1))
             u = np.asarray(res.u, dtype=np.float64)
             status = str(res.status)
@@ -503,8 +504,15 @@ class NarxMpcController:
         err = float(np.max(np.abs(r - y)))
         moves = float(np.max(np.abs(np.asarray(r_plan).reshape(-1, self.n_zones) - r)))
         if moves > band:
+            self._inside = 0
             return False
-        return err <= (2.0 * band if self._regulating else band)
+        if self._regulating:
+            if err <= 2.0 * band:
+                return True
+            self._inside = 0
+            return False
+        self._inside = self._inside + 1 if err <= band else 0
+        return self._inside >= self.settings.regulation_dwell
 
     def _watch_heaters(self, y: FloatArray, u_last: FloatArray) -> None:
         """Feed the detector this sample; on a new flag with ``fault_action = "remove"``, take a
