@@ -126,9 +126,7 @@ def test_the_kalman_estimate_is_closer_to_the_truth_and_the_inputs_move_less(lin
         _NoisyPlant(linear_model, bias, sigma, seed=1),
         refs,
     )
-    ctrl = NarxMpcController(
-        linear_model, ControllerSettings(estimator="kalman", measurement_noise_c=sigma, **common)
-    )
+    ctrl = NarxMpcController(linear_model, ControllerSettings(estimator="kalman", measurement_noise_c=sigma, **common))
     kal = _run(ctrl, _NoisyPlant(linear_model, bias, sigma, seed=1), refs)
     late = slice(150, None)
 

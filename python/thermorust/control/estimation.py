@@ -178,6 +178,14 @@ class OutputKalman:
         if self.with_disturbance:
             q[z * na :] = disturbance_c**2
         self._q = np.diag(q)
+        # transition of s: T(t+1) = sum_k A_k T(t-k+1) + d, the lags shift, d(t+1) = d(t)
+        phi = np.zeros((self.n, self.n))
+        if self.with_disturbance:
+            phi[:z, z * na :] = np.eye(z)
+            phi[z * na :, z * na :] = np.eye(z)
+        for k in range(1, na):
+            phi[k * z : (k + 1) * z, (k - 1) * z : k * z] = np.eye(z)
+        self._phi = phi
         self.reset(np.zeros(z))
 
     def reset(self, y0: npt.ArrayLike, d0: npt.ArrayLike | None = None) -> None:
@@ -200,17 +208,14 @@ class OutputKalman:
 
     def update(self, prediction: npt.ArrayLike, jac_lags: list[FloatArray], y: FloatArray | None) -> FloatArray:
         """One sample: prior from the model, then the measurement (if any). Returns T(t) estimated."""
-        z, na, n = self.n_zones, self.na, self.n
+        z, na = self.n_zones, self.na
+        if len(jac_lags) != na:
+            raise ValueError(f"jac_lags has {len(jac_lags)} blocks; the filter has {na} output lags")
         prior_t = np.asarray(prediction, dtype=np.float64) + self.d
-        phi = np.zeros((n, n))
+        phi = self._phi  # the constant blocks are set once; the Jacobian's each sample
         for k, a_k in enumerate(jac_lags):
             phi[:z, k * z : (k + 1) * z] = a_k
-        if self.with_disturbance:
-            phi[:z, z * na :] = np.eye(z)
-            phi[z * na :, z * na :] = np.eye(z)
-        for k in range(1, na):
-            phi[k * z : (k + 1) * z, (k - 1) * z : k * z] = np.eye(z)
-        p = phi @ self.p @ phi.T + self._q
+        p: FloatArray = phi @ self.p @ phi.T + self._q
         s = np.concatenate([prior_t, self.lags[:-1].ravel(), self.d])
         if y is not None:
             innov = np.asarray(y, dtype=np.float64) - prior_t
@@ -219,7 +224,7 @@ class OutputKalman:
             s = s + gain @ innov
             p = p - gain @ pht.T
             p = 0.5 * (p + p.T)
-            self.gain = gain
+            self.gain = np.asarray(gain, dtype=np.float64)
         if not (np.all(np.isfinite(s)) and np.all(np.isfinite(p))):
             raise FloatingPointError("non-finite Kalman estimate")
         self.p = p
