@@ -18,6 +18,12 @@ Timing (sample k at t_k = k Ts, NARX regressor X_t = [T(t-1..t-na), u(t-1..t-nb)
   output update, so an operating point where the model's one-step prediction is biased by -d is
   predicted, with the current input, to stay where the plant is (d fed only to the output and
   not through the autoregression would predict a drift of about d / (1 - sum of AR gains)).
+- Regulation (``estimator = "scheduled"``, the default): once every zone has been within
+  ``regulation_band_c`` of its map for ``regulation_dwell`` samples, T(t), its lags and d come
+  from :class:`~thermorust.control.estimation.OutputKalman` (an EKF on this model, the camera's
+  zone-mean noise as R) instead of the raw zone means, and the QP uses ``regulation_beta`` and
+  ``regulation_t_over``: camera noise no longer drives 10-20 W moves, and the bound no longer
+  holds the zones below r (docs/design.md section 4.1). The approach is unchanged.
 
 Through faults (docs/scenarios.md):
 - a sample without a valid frame (the runner passes all NaN: dropped, frozen or implausible)
