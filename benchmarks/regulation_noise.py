@@ -13,13 +13,15 @@ averaged over the pixels of each ROI, through the camera's own pixel-to-element 
 - the mean |du| per heater per step after 1000 s;
 - the controller's gain from the measured zone temperatures to the heater commands at a late
   sample (finite differences of one step, the controller's state restored after each), as
-  singular values in W/C.
+  singular values in W/C;
+- the CPU time of one Kalman update on this model (the work regulation adds to a step).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import time
 from typing import Any
 
 import numpy as np
@@ -28,7 +30,7 @@ from thermorust.analysis.metrics import compute_metrics, late_mask
 from thermorust.config.overrides import parse_overrides
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import load_scenario
-from thermorust.control.estimation import plant_zone_noise_c
+from thermorust.control.estimation import OutputKalman, plant_zone_noise_c
 from thermorust.experiments.pipeline import narx_mpc_for
 from thermorust.identification.narx import NarxModel
 from thermorust.plant.simulated import SimulatedPlant
@@ -136,6 +138,26 @@ def main() -> None:
             f"std of du per heater from white zone noise through it: "
             f"{np.sqrt(2) * sigma.mean() * np.sqrt((g**2).sum(1)).mean():.1f} W"
         )
+    if ctrl._jac_lags is None:  # a measured-only run keeps none: linearize once for the timing
+        x = ctrl._regressor(ctrl._y_hist, ctrl._u_hist)
+        c = np.asarray(ctrl.narx.jacobian(x))
+        ctrl._jac_lags = [c[:, k * ctrl.n_zones : (k + 1) * ctrl.n_zones] for k in range(ctrl.na)]
+    print(f"one Kalman update: {kalman_cost_ms(ctrl):.3f} ms CPU")
+
+
+def kalman_cost_ms(ctrl: Any, n: int = 2000) -> float:
+    """CPU time of one :class:`OutputKalman` update with the controller's latest Jacobian."""
+    s = ctrl.settings
+    kf = OutputKalman(ctrl.n_zones, ctrl.na, 0.0013, s.kalman_process_c, s.kalman_disturbance_c)
+    lags = ctrl._jac_lags or [np.eye(ctrl.n_zones)] * ctrl.na
+    y = np.asarray(ctrl._y_hist[0])
+    kf.reset(y)
+    for _ in range(100):
+        kf.update(y, lags, y)
+    t0 = time.process_time()
+    for _ in range(n):
+        kf.update(y, lags, y)
+    return 1e3 * (time.process_time() - t0) / n
 
 
 if __name__ == "__main__":
