@@ -217,3 +217,31 @@ def test_bad_estimator_and_schedule_settings_are_named(kwargs: dict[str, Any], m
 def test_a_wrong_number_of_zone_noises_is_named(linear_model: Any) -> None:
     with pytest.raises(ValueError, match="measurement_noise_c"):
         NarxMpcController(linear_model, ControllerSettings(measurement_noise_c=[0.01, 0.01]))
+
+
+def test_paper_sim_regulates_smoothly_and_the_approach_is_unchanged(tmp_path: Any) -> None:
+    """The simulator in the loop: a short (4000-sample) identification, then paper-sim with the
+    shipped schedule and with the raw estimator alone. Up to the first regulating sample the two
+    runs are the same run; after 1000 s the schedule's moves meet the issue's 3 W."""
+    from thermorust.analysis.phases import smoothness
+    from thermorust.experiments.pipeline import identify, run_scenario
+    from thermorust.store.run_store import RunStore
+
+    config = PlantConfig.default()
+    ident = identify(config, 4000, 0, tmp_path / "model", excitation="coverage")
+    scenario = load_scenario("paper-sim")
+    runs = {}
+    with RunStore(tmp_path / "runs.sqlite") as store:
+        for name, overrides in (("schedule", {}), ("raw", {"estimator": "measured", "regulation_band_c": None})):
+            res = run_scenario(scenario, ident.model, ident.model_path, store, config=config, overrides=overrides)
+            runs[name] = (res.metrics, store.load_run(res.run_id))
+    (m_s, run_s), (m_r, run_r) = runs["schedule"], runs["raw"]
+    reg = np.nan_to_num(run_s.signals["regulating"]) > 0.5
+    first = int(np.flatnonzero(reg)[0])
+    assert 300.0 < run_s.time_s[first] < 1000.0  # regulation starts after the heat-up, before 1000 s
+    np.testing.assert_array_equal(run_s.powers_w[:first], run_r.powers_w[:first])
+    assert m_s["settling_time_s"] == m_r["settling_time_s"]
+    du_s, du_r = smoothness(run_s), smoothness(run_r)
+    assert du_s is not None and du_r is not None
+    assert du_s <= 3.0 < du_r
+    assert m_s["avg_error_after_1000s"] <= min(0.05, m_r["avg_error_after_1000s"])
