@@ -43,6 +43,10 @@ def test_the_simulated_camera_has_the_zone_noise_the_formula_gives() -> None:
     frames = np.array([plant.zone_temperatures() for _ in range(300)])  # same state, fresh noise
     sigma = plant_zone_noise_c(plant)
     assert sigma is not None and sigma.shape == (plant.n_zones,)
+    from thermorust.plant.faults import scenario_plant
+
+    wrapped = plant_zone_noise_c(scenario_plant(load_scenario("flaky-camera")))  # camera-fault wrapper
+    assert wrapped is not None and wrapped == pytest.approx(sigma, rel=1e-12)
     ratio = frames.std(axis=0, ddof=1) / sigma
     assert np.mean(ratio) == pytest.approx(1.0, abs=0.05)  # 300 frames: ~1 % on the mean of 15 zones
     assert np.all((ratio > 0.8) & (ratio < 1.2))

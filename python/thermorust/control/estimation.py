@@ -120,7 +120,12 @@ def zone_mean_noise_c(netd_k: float, kelvin_per_count: float, n_pixels: npt.Arra
 
 def plant_zone_noise_c(plant: Any) -> FloatArray | None:
     """Zone-mean noise of a plant whose camera model is known (the simulator: its camera's NETD,
-    count size and rectangular ROIs); None when the plant does not declare them (the rig)."""
+    count size and rectangular ROIs, also under the fault wrappers, whose ``inner`` it is); None
+    when the plant does not declare them (the rig)."""
+    for _ in range(10):  # a fault wrapper's camera is its inner plant's
+        if getattr(getattr(plant, "config", None), "camera", None) is not None or not hasattr(plant, "inner"):
+            break
+        plant = plant.inner
     config = getattr(plant, "config", None)
     camera = getattr(config, "camera", None)
     rois = getattr(plant, "rois", None)
