@@ -249,3 +249,12 @@ def test_paper_sim_regulates_smoothly_and_the_approach_is_unchanged(tmp_path: An
     assert du_s is not None and du_r is not None
     assert du_s <= 3.0 < du_r
     assert m_s["avg_error_after_1000s"] <= min(0.05, m_r["avg_error_after_1000s"])
+
+
+def test_the_regulation_qp_keeps_the_heaters_out_of_service(linear_model: Any) -> None:
+    ctrl = NarxMpcController(linear_model, ControllerSettings(out_of_service=(2,)))
+    reg = ctrl._mpc_reg
+    assert reg is not None
+    assert list(reg.settings.u_max) == [500.0, 0.0, 500.0]
+    assert reg.settings.beta == 4e-4 and reg.settings.t_over == 0.2  # the shipped regulation weights
+    assert ctrl.mpc.settings.beta == 1e-4 and ctrl.mpc.settings.t_over == 0.0  # the approach's

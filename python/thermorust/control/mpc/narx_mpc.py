@@ -530,7 +530,7 @@ class NarxMpcController:
                 log.warning("heaters %s taken out of service (detected fault)", sorted(j + 1 for j in lost))
                 self._oos |= lost
                 self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
-            self._mpc_reg = self._make_reg()
+                self._mpc_reg = self._make_reg()
         for j in new:
             log.warning(
                 "heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j]
