@@ -40,9 +40,13 @@ class ControllerSettings:
     steps 1, np/4 and np rather than at all np steps: nearly the same overshoot for far fewer QP
     rows. disturbance_gain = 0.5 low-pass filters the one-step residual: much lower lags the
     start-up transient; 0.5 keeps a margin against noisy residuals, which the autoregression
-    amplifies over the horizon. The measurements behind each choice, with the
+    amplifies over the horizon. Once regulating (every zone within regulation_band_c for
+    regulation_dwell samples), a Kalman estimate replaces the raw zone means and the QP uses
+    regulation_beta and regulation_t_over: in steady state beta = 1e-4 turned camera noise into
+    10-20 W moves, and t_over = 0 on noisy predictions held the zones about 0.03 C below r. The
+    measurements behind each choice, with the
     ``benchmarks/loop_seeds.py --set ...`` command for each, are in ``benchmarks/RESULTS.md``
-    (controller tuning study).
+    (controller tuning study; the regulation schedule in the issue 12 section).
     """
 
     np: int = _CORE.np  # prediction horizon [samples] (20 x 6 s = 2 min)
