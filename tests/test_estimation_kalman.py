@@ -211,6 +211,7 @@ def _fifteen_zone_stub(_: Any) -> Any:
         ({"regulation_dwell": 0}, "regulation_dwell"),
         ({"regulation_beta": -1.0}, "regulation_beta"),
         ({"regulation_t_over": "high"}, "regulation_t_over"),
+        ({"regulation_beta_error_c": -0.1}, "regulation_beta_error_c"),
     ],
 )
 def test_bad_estimator_and_schedule_settings_are_named(kwargs: dict[str, Any], match: str) -> None:
@@ -258,3 +259,6 @@ def test_the_regulation_qp_keeps_the_heaters_out_of_service(linear_model: Any) -
     assert list(reg.settings.u_max) == [500.0, 0.0, 500.0]
     assert reg.settings.beta == 4e-4 and reg.settings.t_over == 0.2  # the shipped regulation weights
     assert ctrl.mpc.settings.beta == 1e-4 and ctrl.mpc.settings.t_over == 0.0  # the approach's
+    large = ctrl._mpc_reg_large  # regulation with a zone beyond regulation_beta_error_c
+    assert large is not None and list(large.settings.u_max) == [500.0, 0.0, 500.0]
+    assert large.settings.beta == 1e-4 and large.settings.t_over == 0.2

@@ -99,6 +99,9 @@ class ControllerSettings:
     regulation_dwell: int = 10
     regulation_beta: PerChannel | None = 4e-4  # move weight in regulation [1/W^2]; None: beta
     regulation_t_over: PerChannel | None = 0.2  # output bound above r in regulation [C]; None: t_over
+    # in regulation, while any zone's |r - T| exceeds this [C], the move weight is beta again (a
+    # move penalty scheduled on the tracking error); None: regulation_beta throughout
+    regulation_beta_error_c: float | None = 0.1
     # heaters (numbered from 1) declared out of service: an upper bound of zero in the QP
     out_of_service: tuple[int, ...] = ()
     # samples without a valid frame bridged by the model's prediction; one more stops safely
@@ -175,6 +178,11 @@ class ControllerSettings:
             isinstance(band, bool) or not isinstance(band, (int, float)) or not (math.isfinite(band) and band > 0)
         ):
             raise ValueError(f"controller setting regulation_band_c = {band!r} must be a finite number > 0 or none")
+        be = self.regulation_beta_error_c
+        if be is not None and (
+            isinstance(be, bool) or not isinstance(be, (int, float)) or not (math.isfinite(be) and be > 0)
+        ):
+            raise ValueError(f"controller setting regulation_beta_error_c = {be!r} must be a finite number > 0 or none")
         for name in ("regulation_beta", "regulation_t_over"):
             v = getattr(self, name)
             if isinstance(v, list):
@@ -255,12 +263,12 @@ class ControllerSettings:
                 data[key] = value
         return ControllerSettings.from_dict(data)
 
-    def regulation_settings(self) -> ControllerSettings | None:
-        """The settings of the regulation phase (beta and t_over replaced), or None without a
-        schedule or when they equal these."""
+    def regulation_settings(self, error_large: bool = False) -> ControllerSettings | None:
+        """The settings of the regulation phase's QP (beta and t_over replaced; with
+        ``error_large``, beta kept), or None without a schedule or when they equal these."""
         if self.regulation_band_c is None:
             return None
-        beta = self.beta if self.regulation_beta is None else self.regulation_beta
+        beta = self.beta if self.regulation_beta is None or error_large else self.regulation_beta
         t_over = self.t_over if self.regulation_t_over is None else self.regulation_t_over
         if beta == self.beta and t_over == self.t_over:
             return None

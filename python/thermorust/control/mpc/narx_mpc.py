@@ -149,7 +149,13 @@ class NarxMpcController:
         self._oos = set(self._declared_oos)
         self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
         self._reg_settings = self.settings.regulation_settings()
-        self._mpc_reg = self._make_reg()
+        # regulation with a zone off by more than regulation_beta_error_c: beta, regulation_t_over
+        self._reg_large_settings = (
+            self.settings.regulation_settings(error_large=True)
+            if self.settings.regulation_beta_error_c is not None
+            else None
+        )
+        self._mpc_reg, self._mpc_reg_large = self._make_reg()
         #: the reference trajectory over the horizon as a function of the step index (set by the
         #: pipeline from the scenario's timeline): k -> [np, Z] maps for samples k+1 .. k+np
         self.reference_plan: Callable[[int], npt.NDArray[np.float64]] | None = None
@@ -235,7 +241,7 @@ class NarxMpcController:
         if self._oos != set(self._declared_oos):
             self._oos = set(self._declared_oos)
             self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
-            self._mpc_reg = self._make_reg()
+            self._mpc_reg, self._mpc_reg_large = self._make_reg()
 
     def observe_applied(self, u: npt.ArrayLike) -> None:
         """The plant got ``u`` instead of this step's decision (imitation training lets a learner
@@ -277,12 +283,15 @@ class NarxMpcController:
     @mpc.setter
     def mpc(self, mpc: Any) -> None:
         self._mpc = mpc
-        self._mpc_reg = None  # the solver set here serves every phase
+        self._mpc_reg = self._mpc_reg_large = None  # the solver set here serves every phase
 
-    def _make_reg(self) -> LinearMpc | None:
-        if self._reg_settings is None:
-            return None
-        return make_mpc(self._reg_settings, self.n_heaters, self._oos)
+    def _make_reg(self) -> tuple[LinearMpc | None, LinearMpc | None]:
+        """The regulation QPs: small errors, and a zone beyond regulation_beta_error_c."""
+        small = None if self._reg_settings is None else make_mpc(self._reg_settings, self.n_heaters, self._oos)
+        large = (
+            None if self._reg_large_settings is None else make_mpc(self._reg_large_settings, self.n_heaters, self._oos)
+        )
+        return small, large
 
     @property
     def regulating(self) -> bool:
@@ -423,6 +432,9 @@ class NarxMpcController:
                 self._regulating = self._in_regulation(y, r, r_plan)
                 if self._regulating and self._mpc_reg is not None:
                     mpc = self._mpc_reg
+                    be = s.regulation_beta_error_c
+                    if be is not None and self._mpc_reg_large is not None and float(np.max(np.abs(r - y))) > be:
+                        mpc = self._mpc_reg_large  # a real error: correct it at the approach's move weight
             res = mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r_plan.reshape(-1))
             u = np.asarray(res.u, dtype=np.float64)
             status = str(res.status)
@@ -530,7 +542,7 @@ class NarxMpcController:
                 log.warning("heaters %s taken out of service (detected fault)", sorted(j + 1 for j in lost))
                 self._oos |= lost
                 self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
-                self._mpc_reg = self._make_reg()
+                self._mpc_reg, self._mpc_reg_large = self._make_reg()
         for j in new:
             log.warning(
                 "heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j]
