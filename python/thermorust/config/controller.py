@@ -82,10 +82,14 @@ class ControllerSettings:
     reference_preview: bool = True
     # residual-based detection of heaters that do not act as commanded (control/fault_detection.py)
     fault_detection: bool = True
-    fault_threshold: float = 0.6  # flag when the estimated lost fraction of a heater exceeds this
+    # flag when a heater's estimated lost fraction, and its loss above the bank's relative to what
+    # the bank delivers, both exceed this
+    fault_threshold: float = 0.8
     fault_horizon: int = 8  # samples of open-loop prediction per test (48 s at 6 s)
     fault_window: int = 4  # tests per estimate
     fault_confirm: int = 3  # consecutive estimates above the threshold before a flag
+    # no test while the bank delivers less than this fraction of the model's expectation (cold elements)
+    fault_min_delivered: float = 0.45
     # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost)
     fault_action: str = "flag"
 
@@ -117,6 +121,9 @@ class ControllerSettings:
         ft = self.fault_threshold
         if isinstance(ft, bool) or not isinstance(ft, (int, float)) or not 0.0 < ft < 1.0:
             raise ValueError(f"controller setting fault_threshold = {ft!r} must be in (0, 1)")
+        fd = self.fault_min_delivered
+        if isinstance(fd, bool) or not isinstance(fd, (int, float)) or not 0.0 < fd <= 1.0:
+            raise ValueError(f"controller setting fault_min_delivered = {fd!r} must be in (0, 1]")
         if self.fault_action not in FAULT_ACTIONS:
             raise ValueError(f"controller setting fault_action = {self.fault_action!r}; allowed: {FAULT_ACTIONS}")
         for name in ("np", "nc", "max_consecutive_fallbacks", "fault_horizon", "fault_window", "fault_confirm"):

@@ -2,30 +2,46 @@
 
 A heater that delivers only (1 - L_j) of its command makes the plant fall behind what the model
 predicts from the *commanded* inputs. One-step residuals hide this (the measured history absorbs
-each sample's small deficit), so the test uses the ``horizon``-step open-loop prediction: from
-the temperatures measured ``horizon`` samples ago and the commands since, the model predicts
-today's zone temperatures, y_nom(t), and the same prediction with heater j's commands over those
-samples set to zero, y_j(t). Then s_j = y_nom - y_j is heater j's modelled share of today's
-temperatures and, for a single fault, y(t) - y_nom(t) ~ -L_j s_j. Over a sliding ``window`` of
-such samples the losses of all heaters are fitted jointly by least squares,
+each sample's small deficit), so the test uses ``horizon``-step open-loop residuals: from the
+temperatures measured ``horizon`` samples ago and the commands since, the model predicts today's
+zone temperatures y_hat(t), and e(t) = y(t) - y_hat(t). The sensitivity of that prediction to
+heater j's effectiveness (every command of heater j the regressors hold, its input lags and
+heater-filter states, scaled together) is s_j(t), so that
 
-    min_L  sum_t |e(t) + sum_j L_j s_j(t)|^2,     e(t) = y(t) - y_nom(t)
+    e(t) ~ -sum_j L_j s_j(t) + model error.
 
-(jointly: neighbouring heaters' shares overlap, and fitted one at a time an error of the whole
-bank would be counted once per heater).
+Incremental and cheap: ``horizon`` open-loop chains are open at any time, one started at each
+measured sample. A sample costs one model evaluation and one Jacobian, both at the measured
+regressor X_t: a chain's deviation from the measurement and its sensitivities propagate through
+that linearization,
 
-No test runs while most of the bank was at full power within the horizon: that is the heat-up
-from cold, where the model's open-loop error is largest (up to half the response on the demo
-model, spread unevenly over the heaters) and would be read as faults.
+    eps(t) = J_y(X_t) [eps(t-1), ..., eps(t-na)] + r(t),        r(t) = y(t) - F(X_t),
+    s(t)   = J_y(X_t) [s(t-1), ..., s(t-na)] + D(t),            D_j = dF/dX . (heater j's inputs in X_t),
 
-Model error that every heater shares (the start-up transient, a changed ambient) fits every
-heater alike, so a heater is flagged when both its loss and its loss relative to the median
-heater exceed ``threshold`` for ``confirm`` consecutive windows, and only while its share is worth
-testing (rms of s_j over the window, in the zone it heats most, at least ``min_share_c``).
-A flag is latched for the run, as
-a protection relay's. Only samples whose whole horizon was measured (no bridged frame) count.
-This isolates one or a few faulty heaters among many; a loss common to all heaters (a supply
-voltage drop) is by construction indistinguishable from model error here.
+from zero at the chain's start (it starts on measured outputs), so no chain is re-simulated and
+the cost does not grow with the number of heaters' counterfactuals.
+
+Over a sliding ``window`` of completed chains the losses of all heaters are fitted jointly by
+least squares, min_L sum_t |e(t) + S(t) L|^2 with a small ridge (neighbouring heaters' shares
+overlap; fitted one at a time, an error of the whole bank would be counted once per heater).
+
+Common mode against deviation: plant-model mismatch (convection, gap, absorptivity, and above
+all the heat-up from cold, where the elements are still warming and every heater delivers far
+less than the model expects) affects all heaters alike; a fault affects one heater against the
+rest. With c = median of the testable heaters' losses (the bank's common loss), heater j's
+deviation is taken relative to what the bank delivers,
+
+    rho_j = (L_j - c) / (1 - c),
+
+and no test runs while the bank delivers less than ``min_delivered`` of the model's expectation
+(1 - c < min_delivered: the first minute or two from cold, when even a healthy element radiates
+little and a dead one cannot be told from it). A heater is flagged when both L_j and rho_j exceed
+``threshold`` for ``confirm`` consecutive windows, and only while its share is worth testing (rms
+of s_j over the window, in the zone it heats most, at least ``min_share_c``). A flag is latched
+for the run, as a protection relay's. A sample without a valid frame closes every open chain (no
+residual crosses a bridge). A loss common to all heaters (a supply voltage drop) is by
+construction indistinguishable from model error here, and so is a model whose own gain for one
+heater is wrong: that sets the smallest loss the test can flag (benchmarks/RESULTS.md section 15).
 """
 
 from __future__ import annotations
@@ -48,12 +64,13 @@ class HeaterFaultDetector:
         output_lags: int,
         input_lags: int,
         *,
-        threshold: float = 0.5,
-        p_max_w: float = 500.0,
+        threshold: float = 0.8,
         horizon: int = 8,
         window: int = 4,
-        confirm: int = 2,
+        confirm: int = 3,
         min_share_c: float = 0.3,
+        min_delivered: float = 0.45,
+        ridge: float = 0.05,
         filter_poles: npt.ArrayLike = (),
     ) -> None:
         for name, v in (
@@ -69,69 +86,54 @@ class HeaterFaultDetector:
                 raise ValueError(f"{name} = {v!r} must be an integer >= 1")
         if not 0.0 < threshold < 1.0:
             raise ValueError(f"threshold = {threshold!r} must be in (0, 1)")
+        if not 0.0 < min_delivered <= 1.0:
+            raise ValueError(f"min_delivered = {min_delivered!r} must be in (0, 1]")
         if not min_share_c > 0.0:
             raise ValueError(f"min_share_c = {min_share_c!r} must be > 0")
+        if not ridge >= 0.0:
+            raise ValueError(f"ridge = {ridge!r} must be >= 0")
         self.narx = narx
         self.n_zones, self.n_heaters, self.na, self.nb = n_zones, n_heaters, output_lags, input_lags
-        self.threshold, self.horizon, self.window = threshold, horizon, window
-        self.p_max_w = float(p_max_w)
-        self.confirm, self.min_share_c = confirm, min_share_c
-        # a model with heater filters (narx/model.py) also needs their states: a_f per filter
-        self._poles = np.repeat(np.asarray(filter_poles, dtype=np.float64).ravel(), n_heaters)
-        self._nf = int(np.asarray(filter_poles, dtype=np.float64).size)
-        self._w: deque[FloatArray] = deque()
-        self.loss = np.zeros(n_heaters)
+        self.threshold, self.horizon, self.window, self.confirm = threshold, horizon, window, confirm
+        self.min_share_c, self.min_delivered, self.ridge = min_share_c, min_delivered, ridge
+        self._poles = np.asarray(filter_poles, dtype=np.float64).ravel()
+        self._nf = int(self._poles.size)
+        z, h = n_zones, n_heaters
+        self.loss = np.zeros(h)  # estimated lost fraction of each heater's command
+        self.deviation = np.zeros(h)  # rho: loss above the bank's, relative to what the bank delivers
         self.flagged: frozenset[int] = frozenset()
         self.tests = 0
-        self._y: deque[FloatArray] = deque()
-        self._u: deque[FloatArray] = deque()
+        self._ready = False
+        self._ym = np.zeros((self.na, z))  # measured y(t-1), ..., y(t-na) (newest first)
+        self._um = np.zeros((self.nb, h))  # u(t-1), ..., u(t-nb)
+        self._wm = np.zeros((self._nf, h))  # heater-filter states w(t-1), filter-major
+        self._valid = 0  # consecutive measured samples (a chain starts on na of them)
+        self._eps = np.zeros((horizon, self.na, z))  # open chains: deviation lags
+        self._sens = np.zeros((horizon, self.na, z, h))  # and sensitivity lags
+        self._age = np.full(horizon, -1)  # steps taken; -1: slot closed
+        self._slot = 0
         self._win: deque[tuple[FloatArray, FloatArray]] = deque(maxlen=window)
-        self._above = np.zeros(n_heaters, dtype=int)
+        self._above = np.zeros(h, dtype=int)
 
     def reset(self, y0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> None:
         """The plant at rest: past outputs y0, past inputs u0 (default 0), as the controller's."""
         y0 = np.asarray(y0, dtype=np.float64)
         u0 = np.zeros(self.n_heaters) if u0 is None else np.asarray(u0, dtype=np.float64)
-        self._y = deque([y0.copy()] * (self.horizon + self.na), maxlen=self.horizon + self.na)
-        self._u = deque([u0.copy()] * (self.horizon + self.nb), maxlen=self.horizon + self.nb)
-        self._w = deque([np.tile(u0, self._nf)] * (self.horizon + 1), maxlen=self.horizon + 1)  # u0 held
+        if y0.shape != (self.n_zones,) or u0.shape != (self.n_heaters,):
+            raise ValueError(f"y0 {y0.shape} / u0 {u0.shape}: expected ({self.n_zones},) / ({self.n_heaters},)")
+        self._ym[:] = y0
+        self._um[:] = u0
+        self._wm[:] = u0  # u0 held for ever
+        self._valid = self.na if np.all(np.isfinite(y0)) else 0
+        self._age[:] = -1
+        self._slot = 0
         self._win.clear()
         self._above[:] = 0
         self.loss = np.zeros(self.n_heaters)
+        self.deviation = np.zeros(self.n_heaters)
         self.flagged = frozenset()
         self.tests = 0
-
-    def _evaluate_rows(self, x: FloatArray) -> FloatArray:
-        # one Rust call for all rows when the model offers it (the Rust twin does); a model
-        # wrapped in a test double may only evaluate one regressor at a time
-        batch = getattr(self.narx, "evaluate_rows", None)
-        if batch is not None:
-            return np.asarray(batch(x), dtype=np.float64)
-        return np.stack([np.asarray(self.narx.evaluate(row), dtype=np.float64) for row in x])
-
-    def _predict_all(self) -> FloatArray:
-        """Open-loop predictions of y(t) over the horizon: row 0 with the commands as applied,
-        row j + 1 with heater j's last ``horizon`` commands multiplied by 0. Shape [H + 1, Z]."""
-        na, nb, n, nh = self.na, self.nb, self.horizon, self.n_heaters
-        rows = nh + 1
-        u_used = np.repeat(np.stack(list(self._u))[None, :, :], rows, axis=0)  # [rows, lags, H]: u(t-1), ...
-        for j in range(nh):
-            u_used[j + 1, :n, j] = 0.0
-        y_known = list(self._y)  # [y(t), y(t-1), ..., y(t-n-na+1)]
-        # simulated outputs y(t-n+1) .. y(t), seeded by the measured y(t-n), y(t-n-1), ...
-        hist = [np.repeat(y_known[n + i][None, :], rows, axis=0) for i in range(na)]  # newest first
-        w = np.repeat(self._w[n][None, :], rows, axis=0) if self._nf else None  # w(t-n-1)
-        for s in range(n - 1, -1, -1):  # predict y(t-s)
-            parts = [
-                np.concatenate(hist[:na], axis=1),
-                np.concatenate([u_used[:, s + i, :] for i in range(nb)], axis=1),
-            ]
-            if w is not None:
-                w = self._poles * w + (1.0 - self._poles) * np.tile(u_used[:, s, :], (1, self._nf))  # w(t-s-1)
-                parts.append(w)
-            y_new = self._evaluate_rows(np.concatenate(parts, axis=1))
-            hist = [y_new, *hist[: na - 1]]
-        return hist[0]
+        self._ready = True
 
     def update(self, y: npt.ArrayLike, u_applied_last: npt.ArrayLike) -> frozenset[int]:
         """One sample: this sample's measured zone temperatures (all NaN if none) and the input
@@ -140,44 +142,82 @@ class HeaterFaultDetector:
         u = np.asarray(u_applied_last, dtype=np.float64)
         if y.shape != (self.n_zones,) or u.shape != (self.n_heaters,):
             raise ValueError(f"y {y.shape} / u {u.shape}: expected ({self.n_zones},) / ({self.n_heaters},)")
-        if not self._y:
+        if not self._ready:
             raise RuntimeError("HeaterFaultDetector.update before reset")
-        self._u.appendleft(u.copy())
-        self._y.appendleft(y.copy())
+        # X_t, the regressor that predicts y(t): measured outputs, inputs up to u(t-1)
+        self._um = np.vstack([u[None, :], self._um[:-1]])
         if self._nf:
-            self._w.appendleft(self._poles * self._w[0] + (1.0 - self._poles) * np.tile(u, self._nf))
-        if not all(np.all(np.isfinite(v)) for v in self._y):
-            return frozenset()  # a bridged sample inside the horizon: no test
-        at_max = np.any(np.stack(list(self._u)[: self.horizon]) >= 0.99 * self.p_max_w, axis=0)
-        if np.count_nonzero(at_max) > self.n_heaters // 2:
-            self._win.clear()  # the heat-up from cold: the model's weakest region, no test
-            self._above[:] = 0
+            self._wm = self._poles[:, None] * self._wm + (1.0 - self._poles[:, None]) * u[None, :]
+        x_t = np.concatenate([self._ym.ravel(), self._um.ravel(), self._wm.ravel()])
+        f = np.asarray(self.narx.evaluate(x_t), dtype=np.float64)
+        new: frozenset[int] = frozenset()
+        if np.all(np.isfinite(y)):
+            self._valid += 1
+            new = self._advance(x_t, y - f)
+            y_hist = y
+        else:
+            self._age[:] = -1  # no residual crosses a bridged sample
+            self._valid = 0
+            y_hist = f  # keeps the regressor defined; no chain starts on it
+        self._ym = np.vstack([y_hist[None, :], self._ym[:-1]])
+        if self._valid >= self.na:  # open a chain at t: it predicts y(t+1) from measured outputs
+            self._eps[self._slot] = 0.0
+            self._sens[self._slot] = 0.0
+            self._age[self._slot] = 0
+        self._slot = (self._slot + 1) % self.horizon
+        return new
+
+    def _advance(self, x_t: FloatArray, r: FloatArray) -> frozenset[int]:
+        """Step every open chain to y(t) with the residual r = y(t) - F(X_t); test the one that
+        completes its horizon."""
+        z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
+        open_ = np.flatnonzero(self._age >= 0)
+        if open_.size == 0:
             return frozenset()
-        predicted = self._predict_all()
-        nominal = predicted[0]
-        e = y - nominal
-        shares = (nominal[None, :] - predicted[1:]).T  # [Z, H]
-        self._win.append((e, shares))
+        jac = np.asarray(self.narx.jacobian(x_t), dtype=np.float64)
+        jy = jac[:, : z * na]
+        # dF/d(effectiveness of heater j): the Jacobian times heater j's inputs held in X_t
+        d = np.einsum("zlh,lh->zh", jac[:, z * na : z * na + h * nb].reshape(z, nb, h), self._um)
+        if self._nf:
+            d += np.einsum("zfh,fh->zh", jac[:, z * na + h * nb :].reshape(z, self._nf, h), self._wm)
+        eps_new = self._eps[open_].reshape(open_.size, na * z) @ jy.T + r[None, :]
+        sens_new = np.einsum("yk,ckh->cyh", jy, self._sens[open_].reshape(open_.size, na * z, h)) + d[None]
+        self._eps[open_] = np.concatenate([eps_new[:, None], self._eps[open_, :-1]], axis=1)
+        self._sens[open_] = np.concatenate([sens_new[:, None], self._sens[open_, :-1]], axis=1)
+        self._age[open_] += 1
+        done = open_[self._age[open_] >= self.horizon]
+        if done.size == 0:
+            return frozenset()
+        c = int(done[0])  # only one: the chain opened ``horizon`` samples ago
+        self._age[c] = -1
+        return self._test(self._eps[c, 0].copy(), self._sens[c, 0].copy())
+
+    def _test(self, e: FloatArray, s: FloatArray) -> frozenset[int]:
+        """A completed chain's residual e [Z] and sensitivities s [Z, H]: refit and test."""
+        h = self.n_heaters
         self.tests += 1
+        self._win.append((e, s))
         if len(self._win) < self.window:
             return frozenset()
         ee = np.stack([w[0] for w in self._win])  # [W, Z]
         ss = np.stack([w[1] for w in self._win])  # [W, Z, H]
         rms = np.sqrt(np.max(np.mean(ss**2, axis=0), axis=0))  # in the zone it heats most
         testable = rms >= self.min_share_c
-        loss = np.zeros(self.n_heaters)
         cols = np.flatnonzero(testable)
+        loss = np.zeros(h)
         if cols.size:
-            # joint fit of all testable heaters: overlapping shares are not counted twice
             a = ss[:, :, cols].reshape(-1, cols.size)
-            ridge = 0.05 * float(np.trace(a.T @ a)) / cols.size  # overlapping shares: keep it conditioned
-            loss[cols] = np.linalg.solve(a.T @ a + ridge * np.eye(cols.size), -a.T @ ee.reshape(-1))
+            ata = a.T @ a
+            ridge = self.ridge * float(np.trace(ata)) / cols.size  # overlapping shares: conditioning
+            loss[cols] = np.linalg.solve(ata + ridge * np.eye(cols.size), -a.T @ ee.reshape(-1))
         self.loss = loss
-        if not np.any(testable):
+        self.deviation = np.zeros(h)
+        common = float(np.median(loss[cols])) if cols.size else 1.0
+        if 1.0 - common < self.min_delivered:  # nothing to compare with (the elements still cold)
             self._above[:] = 0
             return frozenset()
-        common = float(np.median(loss[testable]))
-        above = testable & (loss > self.threshold) & (loss - common > self.threshold)
+        self.deviation[cols] = (loss[cols] - common) / (1.0 - common)
+        above = testable & (loss > self.threshold) & (self.deviation > self.threshold)
         self._above = np.where(above, self._above + 1, 0)
         new = frozenset(int(j) for j in np.flatnonzero(self._above >= self.confirm)) - self.flagged
         self.flagged = self.flagged | new

@@ -25,9 +25,9 @@ Through faults (docs/scenarios.md):
   ``max_missing_frames`` samples; one more raises :class:`~thermorust.control.estimation.SafeStop`;
 - heaters out of service (declared in ``out_of_service``, or detected and ``fault_action =
   "remove"``) get an upper bound of zero in the QP, so their neighbours take over;
-- :class:`~thermorust.control.fault_detection.HeaterFaultDetector` watches the one-step residuals
-  for a heater that does not act as commanded and flags it (signals ``heater_fault`` and
-  ``heater_loss``);
+- :class:`~thermorust.control.fault_detection.HeaterFaultDetector` watches the multi-step residuals
+  for a heater that does not act as commanded and flags it (signals ``heater_fault``,
+  ``heater_loss`` and ``heater_deviation``);
 - with ``reference_preview`` and a :attr:`reference_plan`, the QP tracks the reference
   trajectory over the horizon (a ramp is planned, not chased).
 
@@ -97,6 +97,12 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
     "measured": SignalSpec("scalar", "1", "1 when the step had a valid frame, 0 when it bridged", column="measured"),
     "heater_loss": SignalSpec(
         "heaters", "1", "estimated fraction of its command a heater fails to deliver", column="loss{i}"
+    ),
+    "heater_deviation": SignalSpec(
+        "heaters",
+        "1",
+        "a heater's loss above the bank's common loss, relative to what the bank delivers",
+        column="lossdev{i}",
     ),
     "heater_fault": SignalSpec("heaters", "1", "1 once a heater is flagged as faulty", column="fault{i}", dtype="int"),
     "out_of_service": SignalSpec(
@@ -181,7 +187,7 @@ class NarxMpcController:
             self.na,
             self.nb,
             threshold=self.settings.fault_threshold,
-            p_max_w=self.settings.p_max_w,
+            min_delivered=self.settings.fault_min_delivered,
             horizon=self.settings.fault_horizon,
             window=self.settings.fault_window,
             confirm=self.settings.fault_confirm,
@@ -390,6 +396,7 @@ class NarxMpcController:
             "estimate_c": y.copy(),
             "measured": 1.0 if measured else 0.0,
             "heater_loss": self._detector.loss.copy(),
+            "heater_deviation": self._detector.deviation.copy(),
             "heater_fault": np.array([1.0 if j in self._detector.flagged else 0.0 for j in range(h)]),
             "out_of_service": np.array([1.0 if j in self._oos else 0.0 for j in range(h)]),
         }
