@@ -67,6 +67,18 @@ def main() -> None:
             f"max |err| after 1000 s {worst:.2f} C (<= 1); zone errors after 1000 s max {np.round(err, 2).tolist()}; "
             f"flags {met['heater_flags']} (<= 120 s); reachability: {reach['summary']}"
         )
+        rt = met.get("retarget")
+        if rt:
+            gov = np.asarray(rt["governed_c"])
+            gap = gov - run.reference_c[-1]
+            unreach = [i + 1 for i in range(gap.size) if abs(gap[i]) > 1.0]
+            vs_gov = np.asarray(rt["max_error_vs_governed_after_1000s"])
+            print(
+                f"  {name} retargeted at {rt['first_s']:g} s; governed map off the reference by "
+                f"{np.round(gap, 2).tolist()} (unreachable, > 1 C: zones {unreach}); after 1000 s max |err| vs the "
+                f"governed map {np.round(vs_gov, 2).tolist()} (max {vs_gov.max():.2f}), vs the original map: zones "
+                f"other than {unreach} max {max(float(err[z]) for z in range(gap.size) if z + 1 not in unreach):.2f} C"
+            )
     fl, ps = res["flaky-camera"], res["paper-sim"]
     keys = ("avg_error_after_1000s", "max_error_after_1000s", "max_overshoot", "settling_time_s")
     print(

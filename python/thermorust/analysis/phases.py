@@ -135,6 +135,18 @@ def fault_metrics(run: RunData) -> dict[str, Any]:
             if hit.size:
                 first[str(j + 1)] = float(run.time_s[hit[0]])
         out["heater_flags"] = first  # heater number -> first time flagged, s
+    gov = run.signals.get("governed_c")
+    if gov is not None:
+        moved = np.flatnonzero(np.any(np.abs(np.nan_to_num(gov - run.reference_c)) > 1e-9, axis=1))
+        if moved.size:  # the reference governor retargeted: the map the QP tracked from then on
+            late = late_mask(run.time_s, 1000.0) & np.all(np.isfinite(gov), axis=1)
+            out["retarget"] = {
+                "first_s": float(run.time_s[moved[0]]),
+                "governed_c": gov[-1].tolist(),
+                "max_error_vs_governed_after_1000s": (
+                    np.max(np.abs(gov[late] - run.temperatures_c[late]), axis=0).tolist() if late.any() else None
+                ),
+            }
     return out
 
 
@@ -250,6 +262,16 @@ def timeline_section(run: RunData, metrics: dict[str, Any], out_dir: Any) -> lis
         f"| frames refused / samples bridged | {metrics.get('frames_refused', 0)} "
         f"/ {metrics.get('samples_bridged', 'n/a')} |",
         f"| heaters flagged (first time, s) | {metrics.get('heater_flags') or 'none'} |",
+    ]
+    rt = metrics.get("retarget")
+    if rt:
+        gaps = np.asarray(rt["governed_c"]) - run.reference_c[-1]
+        far = ", ".join(f"zone {i + 1} ({g:+.2f} \u00b0C)" for i, g in enumerate(gaps) if abs(g) > 0.05) or "none"
+        lines.append(
+            f"| retargeted to the nearest reachable map at [s] / its zones off the reference "
+            f"| {rt['first_s']:g} / {far} |"
+        )
+    lines += [
         "",
     ]
     fig = timeline_figure(run, Path(out_dir) / "timeline.png")

@@ -18,6 +18,13 @@ state, noise-free camera), solved by Gauss-Newton with box-constrained linear le
 (``scipy.optimize.lsq_linear``) on a finite-difference Jacobian. Each zone's gap is
 T_ss(p*) - r: negative = too cold (heaters at their upper bound), positive = too hot (heaters at
 zero).
+
+With ``max_over_c`` the nearest map is also kept from overheating: T_ss(p*) <= r + max_over_c in
+every zone (each Gauss-Newton step a least-squares problem with those linear inequalities,
+``scipy.optimize.minimize(method="SLSQP")``). This is the map a controller can be retargeted to
+when a heater fails (control/mpc/narx_mpc.py, a reference governor): the plain nearest map may put
+a zone several degrees above its reference to bring a dead heater's zone closer, and an overheated
+zone ruins the part.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import lsq_linear
+from scipy.optimize import lsq_linear, minimize
 
 from thermorust.config.plant import PlantConfig
 from thermorust.plant.simulated import SimulatedPlant, steady_state
@@ -116,10 +123,13 @@ def check_reachability(
     *,
     settle_s: float = 4000.0,
     iterations: int = 4,
+    max_over_c: float | None = None,
+    weights: npt.ArrayLike | None = None,
 ) -> Reachability:
     """Reachability of ``reference_c`` (deg C, one per zone) on ``config`` (default: nominal) with
     per-heater upper bounds ``upper_w`` (default p_max; a dead heater 0, a degraded one its
-    fraction of p_max)."""
+    fraction of p_max); ``max_over_c``: the nearest map stays below reference + max_over_c;
+    ``weights``: per-zone weights of the least-squares objective (default 1)."""
     cfg = config if config is not None else PlantConfig.default()
     r = np.asarray(reference_c, dtype=np.float64)
     if r.shape != (cfg.n_zones,) or not np.all(np.isfinite(r)):
@@ -128,6 +138,12 @@ def check_reachability(
     upper = np.full(cfg.n_heaters, p_max) if upper_w is None else np.asarray(upper_w, dtype=np.float64)
     if upper.shape != (cfg.n_heaters,) or np.any(upper < 0) or np.any(upper > p_max) or not np.all(np.isfinite(upper)):
         raise ValueError(f"upper_w must be {cfg.n_heaters} values in [0, {p_max:g}] W, got {upper_w!r}")
+    w = np.ones(cfg.n_zones) if weights is None else np.asarray(weights, dtype=np.float64)
+    if w.shape != (cfg.n_zones,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ValueError(f"weights must be {cfg.n_zones} finite values > 0, got {weights!r}")
+    sw = np.sqrt(w)
+    if max_over_c is not None and not (np.isfinite(max_over_c) and max_over_c >= 0.0):
+        raise ValueError(f"max_over_c = {max_over_c!r} must be a finite number >= 0 (or None)")
     p0: FloatArray | None
     try:
         p0 = np.asarray(steady_state(cfg, r)["powers_w"], dtype=np.float64)
@@ -146,8 +162,11 @@ def check_reachability(
             q = p.copy()
             q[j] = q[j] + step if q[j] + step <= p_max else q[j] - step
             jac[:, j] = (fwd(q, start, settle_s / 2) - y) / (q[j] - p[j])
-        sol = lsq_linear(jac, r - y + jac @ p, bounds=(np.zeros_like(upper), np.maximum(upper, 1e-12)))
+        target = r - y + jac @ p  # linearized: T_ss(q) ~ y + J (q - p)
+        sol = lsq_linear(sw[:, None] * jac, sw * target, bounds=(np.zeros_like(upper), np.maximum(upper, 1e-12)))
         p_new = np.clip(sol.x, 0.0, upper)
+        if max_over_c is not None:
+            p_new = _no_overheat(jac, target, upper, target + max_over_c, p_new, w)
         y = fwd(p_new, start)
         start = fwd.state()
         converged = float(np.max(np.abs(p_new - p))) < 0.5
@@ -162,3 +181,57 @@ def check_reachability(
     at_bound.sort()
     reachable = not zone_gaps
     return Reachability(reachable, r, y, p, upper, zone_gaps, at_bound, method="constrained least squares")
+
+
+def _no_overheat(
+    jac: FloatArray, target: FloatArray, upper: FloatArray, limit: FloatArray, p0: FloatArray, w: FloatArray
+) -> FloatArray:
+    """argmin sum w (J q - target)^2 over 0 <= q <= upper with J q <= limit (SLSQP from p0,
+    rescaled to unit powers for conditioning)."""
+    s = np.maximum(upper, 1e-9)
+    js = jac * s[None, :]
+
+    def fun(x: FloatArray) -> tuple[float, FloatArray]:
+        res = js @ x - target
+        return float(res @ (w * res)), 2.0 * js.T @ (w * res)
+
+    cons = {"type": "ineq", "fun": lambda x: limit - js @ x, "jac": lambda x: -js}
+    start = np.clip(np.minimum(p0 / s, 1.0), 0.0, 1.0)
+    sol = minimize(
+        fun,
+        start,
+        jac=True,
+        bounds=[(0.0, 1.0)] * len(s),
+        constraints=[cons],
+        method="SLSQP",
+        options={"maxiter": 500, "ftol": 1e-12},
+    )
+    return np.clip(sol.x, 0.0, 1.0) * s
+
+
+def governor_map(
+    config: PlantConfig | None,
+    reference_c: npt.ArrayLike,
+    upper_w: npt.ArrayLike,
+    *,
+    max_over_c: float = 0.0,
+    tolerance_c: float = 1.0,
+    weight_unreachable: float = 0.01,
+) -> Reachability:
+    """The map a reference governor retargets to when heaters are bounded by ``upper_w`` (a
+    flagged heater at zero): first the plain nearest map; the zones it leaves more than
+    ``tolerance_c`` off are the unreachable ones and weigh ``weight_unreachable`` in a second
+    fit that also keeps every zone at most ``max_over_c`` above its reference. So the reachable
+    zones are held as close as the plant allows and none is overheated to bring an unreachable one
+    (a dead heater's own zone) a little closer."""
+    plain = check_reachability(config, reference_c, upper_w)
+    if plain.reachable:
+        return plain
+    r = plain.reference_c
+    far = np.abs(plain.nearest_c - r) > tolerance_c
+    w = np.where(far, weight_unreachable, 1.0)
+    out = check_reachability(config, r, upper_w, max_over_c=max_over_c, weights=w)
+    out.method = (
+        f"reference governor (zones {', '.join(str(int(i) + 1) for i in np.flatnonzero(far)) or 'none'} unreachable)"
+    )
+    return out

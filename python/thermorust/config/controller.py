@@ -92,6 +92,9 @@ class ControllerSettings:
     fault_min_delivered: float = 0.45
     # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost)
     fault_action: str = "flag"
+    # after a flag, track the nearest map reachable with the flagged heaters at zero (a reference
+    # governor; needs the configured plant, analysis/reachability.py governor_map)
+    fault_retarget: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, dict):
@@ -112,7 +115,7 @@ class ControllerSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 0")
-        for name in ("reference_preview", "fault_detection"):
+        for name in ("reference_preview", "fault_detection", "fault_retarget"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"controller setting {name} = {getattr(self, name)!r} must be true or false")
         db = self.du_deadband_w

@@ -22,7 +22,7 @@ from typing import Any
 
 from thermorust.analysis.metrics import write_metrics
 from thermorust.analysis.phases import timeline_metrics
-from thermorust.analysis.reachability import check_reachability
+from thermorust.analysis.reachability import check_reachability, governor_map
 from thermorust.analysis.report import run_metrics, write_report
 from thermorust.config.controller import ControllerSettings, plant_circuits
 from thermorust.config.plant import PlantConfig
@@ -209,7 +209,19 @@ def narx_mpc_for(
     if scenario.events:  # the QP plans against the timeline's maps over its horizon
         timeline, ts, n = scenario.timeline, scenario.sample_time_s, settings.np
         controller.reference_plan = lambda k: timeline.reference_trajectory(k * ts, n, ts)
+    controller.retarget = _governor_of(plant)
     return controller
+
+
+def _governor_of(plant: Plant) -> Any:
+    """The reference governor's map on the configured plant (its faults not told), or None for a
+    plant without a simulator configuration (the rig without a lab-like model)."""
+    cfg_dict = {k: v for k, v in plant.configuration().items() if k != "faults"}
+    try:
+        cfg = PlantConfig.from_dict(cfg_dict)
+    except (ValueError, TypeError, KeyError):
+        return None
+    return lambda r, upper: governor_map(cfg, r, upper)
 
 
 def run_scenario(

@@ -29,7 +29,12 @@ Through faults (docs/scenarios.md):
   for a heater that does not act as commanded and flags it (signals ``heater_fault``,
   ``heater_loss`` and ``heater_deviation``);
 - with ``reference_preview`` and a :attr:`reference_plan`, the QP tracks the reference
-  trajectory over the horizon (a ramp is planned, not chased).
+  trajectory over the horizon (a ramp is planned, not chased);
+- a reference governor: once a heater is flagged (``fault_retarget``) and a :attr:`retarget`
+  is set (the pipeline sets it from the configured plant, analysis/reachability.py), the QP
+  tracks the nearest map reachable with the flagged heaters at zero instead of the scenario's
+  map (signal ``governed_c``), recomputed when the reference moves by more than
+  ``GOVERNOR_MOVE_C``; each retarget is logged and listed in :attr:`retargets`.
 
 A failed or non-finite solve never leaves the heaters undefined: the MPC core returns its
 fallback input (hold the previous input, or all off), and a numerical failure in the step (a
@@ -105,10 +110,19 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
         column="lossdev{i}",
     ),
     "heater_fault": SignalSpec("heaters", "1", "1 once a heater is flagged as faulty", column="fault{i}", dtype="int"),
+    "governed_c": SignalSpec(
+        "zones",
+        "C",
+        "the map the QP tracks: the reference, or the nearest reachable map once a heater is flagged",
+        column="Rgov{i}_c",
+    ),
     "out_of_service": SignalSpec(
         "heaters", "1", "1 for a heater held at zero (declared or removed)", column="oos{i}", dtype="int"
     ),
 }
+
+
+GOVERNOR_MOVE_C = 1.0  # the governor recomputes its map when the reference moves more than this
 
 
 class NarxMpcController:
@@ -141,6 +155,9 @@ class NarxMpcController:
         #: the reference trajectory over the horizon as a function of the step index (set by the
         #: pipeline from the scenario's timeline): k -> [np, Z] maps for samples k+1 .. k+np
         self.reference_plan: Callable[[int], npt.NDArray[np.float64]] | None = None
+        #: reference governor: (map, per-heater upper bounds W) -> the nearest reachable map
+        #: (an object with ``nearest_c`` and ``summary()``, analysis/reachability.py); None: off
+        self.retarget: Callable[[FloatArray, FloatArray], Any] | None = None
         z, h, na, nb, nf = self.n_zones, self.n_heaters, self.na, self.nb, self.nf
         self._nxi = z * na + h * (nb - 1) + h * nf
         # Constant parts of the xi-model: output shift and input shift.
@@ -194,6 +211,11 @@ class NarxMpcController:
             filter_poles=np.asarray(self.model.filter_poles) if self.nf else (),
         )
         self._detector.reset(y0, u0)
+        self._gov_upper: FloatArray | None = None  # heater bounds of the governor's map
+        self._gov_for: FloatArray | None = None  # the reference its offset was computed for
+        self._gov_offset = np.zeros(self.n_zones)
+        #: retargets so far: {"step", "heaters", "reference_c", "governed_c", "summary", "seconds"}
+        self.retargets: list[dict[str, Any]] = []
         if self._oos != set(self._declared_oos):
             self._oos = set(self._declared_oos)
             self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
@@ -305,6 +327,10 @@ class NarxMpcController:
             r_plan = np.asarray(self.reference_plan(self._k), dtype=np.float64)
             if r_plan.shape != (s.np, z) or not np.all(np.isfinite(r_plan)):
                 raise ValueError(f"reference_plan({self._k}) must be [{s.np}, {z}] finite maps, got {r_plan.shape}")
+        if self._gov_upper is not None:
+            if self._gov_for is None or np.max(np.abs(r - self._gov_for)) > GOVERNOR_MOVE_C:
+                self._govern(r)
+            r_plan = r_plan + self._gov_offset  # the same offset over the horizon
         try:
             # X_op = [T(t), ..., T(t-na+1), u_guess(t), u(t-1), ..., u(t-nb+1), w_guess(t)]: the
             # regressor the first prediction uses (w_guess = a w(t-1) + (1 - a) u_guess); xi_t is
@@ -399,6 +425,7 @@ class NarxMpcController:
             "heater_deviation": self._detector.deviation.copy(),
             "heater_fault": np.array([1.0 if j in self._detector.flagged else 0.0 for j in range(h)]),
             "out_of_service": np.array([1.0 if j in self._oos else 0.0 for j in range(h)]),
+            "governed_c": r + self._gov_offset,
         }
         self._k += 1
         if pred is not None:
@@ -423,6 +450,33 @@ class NarxMpcController:
             log.warning(
                 "heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j]
             )
+        if new and self.settings.fault_retarget and self.retarget is not None:
+            upper = np.full(self.n_heaters, float(self.settings.p_max_w))
+            upper[sorted(self._detector.flagged | self._oos)] = 0.0
+            self._gov_upper = upper
+            self._gov_for = None  # recomputed in this step, for its reference
+
+    def _govern(self, r: FloatArray) -> None:
+        """The reference governor's map for reference r with the flagged heaters at zero."""
+        assert self.retarget is not None and self._gov_upper is not None
+        t0 = time.perf_counter()
+        res = self.retarget(r.copy(), self._gov_upper.copy())
+        nearest = np.asarray(res.nearest_c, dtype=np.float64)
+        if nearest.shape != r.shape or not np.all(np.isfinite(nearest)):
+            raise ValueError(f"retarget returned {nearest!r} for a map of {r.size} zones")
+        self._gov_for, self._gov_offset = r.copy(), nearest - r
+        entry = {
+            "step": self._k,
+            "heaters": [int(j) + 1 for j in np.flatnonzero(self._gov_upper == 0.0)],
+            "reference_c": r.tolist(),
+            "governed_c": nearest.tolist(),
+            "summary": str(res.summary()),
+            "seconds": time.perf_counter() - t0,
+        }
+        self.retargets.append(entry)
+        log.warning(
+            "retargeted to the nearest reachable map with heaters %s at zero: %s", entry["heaters"], entry["summary"]
+        )
 
     def _xi_model(self, c_op: FloatArray, f_aff: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """xi+ = A xi + B u + e from T(t+1) = C X_{t+1} + f_aff,
