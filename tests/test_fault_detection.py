@@ -125,3 +125,99 @@ def test_bad_detector_settings_are_named() -> None:
         HeaterFaultDetector(m.to_rust(), 3, 3, 2, 2, min_delivered=0.0)
     with pytest.raises(ValueError, match="fault_min_delivered"):
         ControllerSettings(fault_min_delivered=1.5)
+
+
+# --------------------------------------------------------------------------- reference governor
+class _Nearest:
+    """The nearest reachable map of the harness's ARX system in closed form: y_ss = 21 + G u / 0.02
+    (loop_harness: A1 + A2 = 0.98), box-constrained least squares over u."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def __call__(self, r: np.ndarray, upper: np.ndarray) -> Any:
+        from scipy.optimize import lsq_linear
+
+        from loop_harness import G
+
+        self.calls.append((r.copy(), upper.copy()))
+        gain = G / (1.0 - 1.3 + 0.32)
+        u = lsq_linear(gain, r - 21.0, bounds=(np.zeros(3), np.maximum(upper, 1e-9))).x
+        nearest = 21.0 + gain @ u
+
+        class _Res:
+            nearest_c = nearest
+
+            @staticmethod
+            def summary() -> str:
+                return "closed form"
+
+        return _Res()
+
+
+def test_governor_retargets_to_the_constrained_least_squares_map_and_the_loop_holds_it(tmp_path: Path) -> None:
+    plant = HeaterFaultPlant(ModelPlant(fit_linear_model()), [HeaterFault(0.0, 1, "dead")])
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings())
+    nearest = _Nearest()
+    ctrl.retarget = nearest
+    with RunStore(tmp_path / "r.sqlite") as store:
+        res = run_closed_loop(plant, ctrl, _loop(900.0), store)
+        run = store.load_run(res.run_id)
+    assert ctrl.flagged_heaters == frozenset({1}) and len(nearest.calls) == 1
+    r, upper = nearest.calls[0]
+    np.testing.assert_array_equal(r, REF)
+    np.testing.assert_array_equal(upper, [500.0, 0.0, 500.0])
+    want = nearest(REF, upper).nearest_c
+    assert np.max(np.abs(want - REF)) > 1.0  # the map is out of reach with heater 2 dead
+    k = int(np.flatnonzero(run.signals["heater_fault"][:, 1] > 0.5)[0])
+    np.testing.assert_allclose(run.signals["governed_c"][:k], run.reference_c[:k])  # no governor before
+    np.testing.assert_allclose(run.signals["governed_c"][k:], np.tile(want, (run.n_samples - k, 1)), atol=1e-9)
+    assert ctrl.retargets[0]["heaters"] == [2]
+    np.testing.assert_allclose(run.temperatures_c[-1], want, atol=0.2)  # and the loop holds that map
+
+
+def test_governor_map_reaches_the_reachable_zones_and_overheats_none() -> None:
+    from thermorust.analysis.reachability import _Forward, check_reachability, governor_map
+    from thermorust.config.plant import PlantConfig
+    from thermorust.plant.simulated import steady_state
+
+    small = PlantConfig.default().replace(sheet={"nx": 7, "ny": 5}, heaters={"gap_m": 0.08})
+    r = _Forward(small, 4000.0)(np.full(15, 250.0))  # reachable by construction, nominal heaters
+    upper = np.full(15, 500.0)
+    upper[7] = 0.0  # the centre heater dead
+    plain = check_reachability(small, r, upper)
+    gov = governor_map(small, r, upper)
+    assert not gov.reachable and np.max(plain.nearest_c - r) > 1.0  # the plain map overheats a zone
+    assert np.all(gov.nearest_c <= r + 0.05)  # the governor's overheats none
+    near = np.abs(plain.nearest_c - r) <= 1.0
+    assert near.sum() >= 6 and np.all(np.abs(gov.nearest_c - r)[near] < 0.1)
+    assert gov.nearest_c[7] < r[7] - 1.0  # the dead heater's own zone stays out of reach
+    # held by powers inside the bounds, says the independent Newton inverse
+    p = np.asarray(steady_state(small, gov.nearest_c)["powers_w"])
+    assert np.all(p > -1.0) and np.all(p < upper + 1.0) and abs(p[7]) < 1.0
+
+
+def test_on_the_simulator_no_false_flag_from_cold_and_a_dead_heater_found_within_120_s(tmp_path: Path) -> None:
+    """Reduced size: a demo-sized model (the default coverage experiment, 12000 samples, seed 0),
+    paper-sim for 600 s (the heat-up from cold, with most heaters at p_max, is where model error
+    is largest) and dead-heater for 240 s. Full runs and the robustness sweep:
+    benchmarks/scenario_events.py, benchmarks/RESULTS.md section 15."""
+    from thermorust.config.plant import PlantConfig
+    from thermorust.experiments.pipeline import DEMO_SAMPLES, identify, load_scenario_for_run, run_scenario
+
+    ident = identify(PlantConfig.default(), DEMO_SAMPLES, 0, tmp_path / "model")
+    first: dict[str, dict[int, float]] = {}
+    for name, duration in (("paper-sim", 600.0), ("dead-heater", 240.0)):
+        with RunStore(tmp_path / f"{name}.sqlite") as store:
+            res = run_scenario(
+                load_scenario_for_run(name, duration),
+                ident.model,
+                ident.model_path,
+                store,
+                overrides={"fault_retarget": False},
+            )
+            f = store.load_run(res.run_id).signals["heater_fault"] > 0.5
+            t = store.load_run(res.run_id).time_s
+        first[name] = {j + 1: float(t[np.flatnonzero(f[:, j])[0]]) for j in range(f.shape[1]) if f[:, j].any()}
+    assert first["paper-sim"] == {}
+    assert list(first["dead-heater"]) == [8] and first["dead-heater"][8] <= 120.0
