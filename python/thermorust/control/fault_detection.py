@@ -112,7 +112,8 @@ class HeaterFaultDetector:
         self._sens = np.zeros((horizon, self.na, z, h))  # and sensitivity lags
         self._age = np.full(horizon, -1)  # steps taken; -1: slot closed
         self._slot = 0
-        self._win: deque[tuple[FloatArray, FloatArray]] = deque(maxlen=window)
+        self._win: deque[tuple[FloatArray, FloatArray, FloatArray]] = deque(maxlen=window)
+        self._sums: list[FloatArray] = []  # the window's sums of the entries above
         self._above = np.zeros(h, dtype=int)
 
     def reset(self, y0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> None:
@@ -128,6 +129,7 @@ class HeaterFaultDetector:
         self._age[:] = -1
         self._slot = 0
         self._win.clear()
+        self._sums = []
         self._above[:] = 0
         self.loss = np.zeros(self.n_heaters)
         self.deviation = np.zeros(self.n_heaters)
@@ -145,7 +147,8 @@ class HeaterFaultDetector:
         if not self._ready:
             raise RuntimeError("HeaterFaultDetector.update before reset")
         # X_t, the regressor that predicts y(t): measured outputs, inputs up to u(t-1)
-        self._um = np.vstack([u[None, :], self._um[:-1]])
+        self._um[1:] = self._um[:-1].copy()
+        self._um[0] = u
         if self._nf:
             self._wm = self._poles[:, None] * self._wm + (1.0 - self._poles[:, None]) * u[None, :]
         x_t = np.concatenate([self._ym.ravel(), self._um.ravel(), self._wm.ravel()])
@@ -159,7 +162,8 @@ class HeaterFaultDetector:
             self._age[:] = -1  # no residual crosses a bridged sample
             self._valid = 0
             y_hist = f  # keeps the regressor defined; no chain starts on it
-        self._ym = np.vstack([y_hist[None, :], self._ym[:-1]])
+        self._ym[1:] = self._ym[:-1].copy()
+        self._ym[0] = y_hist
         if self._valid >= self.na:  # open a chain at t: it predicts y(t+1) from measured outputs
             self._eps[self._slot] = 0.0
             self._sens[self._slot] = 0.0
@@ -169,23 +173,26 @@ class HeaterFaultDetector:
 
     def _advance(self, x_t: FloatArray, r: FloatArray) -> frozenset[int]:
         """Step every open chain to y(t) with the residual r = y(t) - F(X_t); test the one that
-        completes its horizon."""
+        completes its horizon. Closed slots are stepped too (cheaper than selecting the open
+        ones); they are zeroed when they open."""
         z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
-        open_ = np.flatnonzero(self._age >= 0)
-        if open_.size == 0:
+        if not np.any(self._age >= 0):
             return frozenset()
         jac = np.asarray(self.narx.jacobian(x_t), dtype=np.float64)
         jy = jac[:, : z * na]
         # dF/d(effectiveness of heater j): the Jacobian times heater j's inputs held in X_t
-        d = np.einsum("zlh,lh->zh", jac[:, z * na : z * na + h * nb].reshape(z, nb, h), self._um)
+        d = (jac[:, z * na : z * na + h * nb].reshape(z, nb, h) * self._um[None]).sum(axis=1)
         if self._nf:
-            d += np.einsum("zfh,fh->zh", jac[:, z * na + h * nb :].reshape(z, self._nf, h), self._wm)
-        eps_new = self._eps[open_].reshape(open_.size, na * z) @ jy.T + r[None, :]
-        sens_new = np.einsum("yk,ckh->cyh", jy, self._sens[open_].reshape(open_.size, na * z, h)) + d[None]
-        self._eps[open_] = np.concatenate([eps_new[:, None], self._eps[open_, :-1]], axis=1)
-        self._sens[open_] = np.concatenate([sens_new[:, None], self._sens[open_, :-1]], axis=1)
-        self._age[open_] += 1
-        done = open_[self._age[open_] >= self.horizon]
+            d += (jac[:, z * na + h * nb :].reshape(z, self._nf, h) * self._wm[None]).sum(axis=1)
+        eps_new = self._eps.reshape(self.horizon, na * z) @ jy.T + r[None, :]
+        sens_new = np.matmul(jy, self._sens.reshape(self.horizon, na * z, h)) + d[None]
+        if na > 1:
+            self._eps[:, 1:] = self._eps[:, :-1].copy()
+            self._sens[:, 1:] = self._sens[:, :-1].copy()
+        self._eps[:, 0] = eps_new
+        self._sens[:, 0] = sens_new
+        self._age[self._age >= 0] += 1
+        done = np.flatnonzero(self._age >= self.horizon)
         if done.size == 0:
             return frozenset()
         c = int(done[0])  # only one: the chain opened ``horizon`` samples ago
@@ -196,23 +203,29 @@ class HeaterFaultDetector:
         """A completed chain's residual e [Z] and sensitivities s [Z, H]: refit and test."""
         h = self.n_heaters
         self.tests += 1
-        self._win.append((e, s))
+        # per chain only its normal-equation terms and squared shares, summed over the window
+        entry = (s.T @ s, s.T @ e, s * s)
+        if len(self._win) == self.window:
+            old = self._win[0]
+            self._sums = [a + b - c for a, b, c in zip(self._sums, entry, old, strict=True)]
+        else:
+            self._sums = [a + b for a, b in zip(self._sums, entry, strict=True)] if self._win else list(entry)
+        self._win.append(entry)
         if len(self._win) < self.window:
             return frozenset()
-        ee = np.stack([w[0] for w in self._win])  # [W, Z]
-        ss = np.stack([w[1] for w in self._win])  # [W, Z, H]
-        rms = np.sqrt(np.max(np.mean(ss**2, axis=0), axis=0))  # in the zone it heats most
-        testable = rms >= self.min_share_c
+        ata_all, atb_all, ss2 = self._sums
+        testable = (
+            np.sqrt(np.maximum(ss2.max(axis=0), 0.0) / self.window) >= self.min_share_c
+        )  # rms, in the zone it heats most
         cols = np.flatnonzero(testable)
         loss = np.zeros(h)
         if cols.size:
-            a = ss[:, :, cols].reshape(-1, cols.size)
-            ata = a.T @ a
+            ata = ata_all[np.ix_(cols, cols)]
             ridge = self.ridge * float(np.trace(ata)) / cols.size  # overlapping shares: conditioning
-            loss[cols] = np.linalg.solve(ata + ridge * np.eye(cols.size), -a.T @ ee.reshape(-1))
+            loss[cols] = np.linalg.solve(ata + ridge * np.eye(cols.size), -atb_all[cols])
         self.loss = loss
         self.deviation = np.zeros(h)
-        common = float(np.median(loss[cols])) if cols.size else 1.0
+        common = _median(loss[cols]) if cols.size else 1.0
         if 1.0 - common < self.min_delivered:  # nothing to compare with (the elements still cold)
             self._above[:] = 0
             return frozenset()
@@ -222,3 +235,10 @@ class HeaterFaultDetector:
         new = frozenset(int(j) for j in np.flatnonzero(self._above >= self.confirm)) - self.flagged
         self.flagged = self.flagged | new
         return new
+
+
+def _median(v: FloatArray) -> float:
+    """np.median without its NaN bookkeeping (a few heaters: that dominates its cost)."""
+    w = np.sort(v)
+    n = w.size
+    return float(w[n // 2]) if n % 2 else float(0.5 * (w[n // 2 - 1] + w[n // 2]))
