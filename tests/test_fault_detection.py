@@ -221,3 +221,16 @@ def test_on_the_simulator_no_false_flag_from_cold_and_a_dead_heater_found_within
         first[name] = {j + 1: float(t[np.flatnonzero(f[:, j])[0]]) for j in range(f.shape[1]) if f[:, j].any()}
     assert first["paper-sim"] == {}
     assert list(first["dead-heater"]) == [8] and first["dead-heater"][8] <= 120.0
+
+
+def test_declared_out_of_service_heater_is_retargeted_from_the_start(tmp_path: Path) -> None:
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(out_of_service=(2,)))
+    nearest = _Nearest()
+    ctrl.retarget = nearest
+    with RunStore(tmp_path / "r.sqlite") as store:
+        res = run_closed_loop(ModelPlant(fit_linear_model()), ctrl, _loop(60.0), store)
+        run = store.load_run(res.run_id)
+    assert len(nearest.calls) == 1
+    np.testing.assert_array_equal(nearest.calls[0][1], [500.0, 0.0, 500.0])
+    want = nearest(REF, nearest.calls[0][1]).nearest_c
+    np.testing.assert_allclose(run.signals["governed_c"], np.tile(want, (run.n_samples, 1)), atol=1e-9)

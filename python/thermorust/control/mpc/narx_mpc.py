@@ -30,7 +30,8 @@ Through faults (docs/scenarios.md):
   ``heater_loss`` and ``heater_deviation``);
 - with ``reference_preview`` and a :attr:`reference_plan`, the QP tracks the reference
   trajectory over the horizon (a ramp is planned, not chased);
-- a reference governor: once a heater is flagged (``fault_retarget``) and a :attr:`retarget`
+- a reference governor: once a heater is flagged or from the start for one declared out of
+  service (``fault_retarget``), when a :attr:`retarget`
   is set (the pipeline sets it from the configured plant, analysis/reachability.py), the QP
   tracks the nearest map reachable with the flagged heaters at zero instead of the scenario's
   map (signal ``governed_c``), recomputed when the reference moves by more than
@@ -150,14 +151,14 @@ class NarxMpcController:
         if bad:
             raise ValueError(f"controller setting out_of_service = {bad}: the model has heaters 1..{self.n_heaters}")
         self._declared_oos = frozenset(h - 1 for h in self.settings.out_of_service)
+        #: reference governor: (map, per-heater upper bounds W) -> the nearest reachable map
+        #: (an object with ``nearest_c`` and ``summary()``, analysis/reachability.py); None: off
+        self.retarget: Callable[[FloatArray, FloatArray], Any] | None = None
         self._oos = set(self._declared_oos)
         self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
         #: the reference trajectory over the horizon as a function of the step index (set by the
         #: pipeline from the scenario's timeline): k -> [np, Z] maps for samples k+1 .. k+np
         self.reference_plan: Callable[[int], npt.NDArray[np.float64]] | None = None
-        #: reference governor: (map, per-heater upper bounds W) -> the nearest reachable map
-        #: (an object with ``nearest_c`` and ``summary()``, analysis/reachability.py); None: off
-        self.retarget: Callable[[FloatArray, FloatArray], Any] | None = None
         z, h, na, nb, nf = self.n_zones, self.n_heaters, self.na, self.nb, self.nf
         self._nxi = z * na + h * (nb - 1) + h * nf
         # Constant parts of the xi-model: output shift and input shift.
@@ -212,6 +213,9 @@ class NarxMpcController:
         )
         self._detector.reset(y0, u0)
         self._gov_upper: FloatArray | None = None  # heater bounds of the governor's map
+        if self._declared_oos and self.settings.fault_retarget and self.retarget is not None:
+            self._gov_upper = np.full(self.n_heaters, float(self.settings.p_max_w))
+            self._gov_upper[sorted(self._declared_oos)] = 0.0  # declared out of service: retarget from the start
         self._gov_for: FloatArray | None = None  # the reference its offset was computed for
         self._gov_offset = np.zeros(self.n_zones)
         #: retargets so far: {"step", "heaters", "reference_c", "governed_c", "summary", "seconds"}
