@@ -90,8 +90,9 @@ class ControllerSettings:
     fault_confirm: int = 3  # consecutive estimates above the threshold before a flag
     # no test while the bank delivers less than this fraction of the model's expectation (cold elements)
     fault_min_delivered: float = 0.45
-    # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost)
-    fault_action: str = "flag"
+    # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost: the
+    # model then no longer counts on it, as the governor's map does not)
+    fault_action: str = "remove"
     # after a flag, track the nearest map reachable with the flagged heaters at zero (a reference
     # governor; needs the configured plant, analysis/reachability.py governor_map)
     fault_retarget: bool = True

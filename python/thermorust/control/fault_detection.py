@@ -223,6 +223,8 @@ class HeaterFaultDetector:
             ata = ata_all[np.ix_(cols, cols)]
             ridge = self.ridge * float(np.trace(ata)) / cols.size  # overlapping shares: conditioning
             loss[cols] = np.linalg.solve(ata + ridge * np.eye(cols.size), -atb_all[cols])
+        held = sorted(self.flagged)  # latched with the estimate that raised it (it may be held at zero now)
+        loss[held] = self.loss[held]
         self.loss = loss
         self.deviation = np.zeros(h)
         common = _median(loss[cols]) if cols.size else 1.0
