@@ -1,5 +1,6 @@
 """The shipped paper robustness study on the local pool: wall time, cells per minute (1 and 2
-workers), worst case over reachable cells next to the paper's and the goal.
+workers), worst case over reachable cells next to the paper's and the goal, and the fault
+detector's false flags (every heater of these plants is healthy).
 
     PYTHONPATH=python python benchmarks/sweep_paper.py [--out DIR] [--samples N]
 
@@ -39,6 +40,10 @@ def main() -> None:
         print(f"{workers} worker(s): {n} cells in {res.seconds:.1f} s = {rate:.1f} cells/min; {res.summary_path}")
     w = worst_case(res.rows)
     print(f"reachable {w['reachable_cases']}, unreachable {w['unreachable_cases']}")
+    # every heater of these plants is healthy: any flag is a false one
+    flagged = {r["case"]: r.get("heaters_flagged") for r in res.rows if r.get("heaters_flagged")}
+    n_flags = sum(len(v) for v in flagged.values())
+    print(f"false heater flags: {n_flags} in {len(flagged)} of {len(res.rows)} cells {flagged or ''}")
     for k in ("max_overshoot", "avg_error_after_1000s"):
         print(f"worst {k}: {w[k]:.3f} C ({w[k + '_case']}); paper < {PAPER_WORST[k]:g}; goal <= {GOAL_WORST[k]:g}")
 
