@@ -234,3 +234,17 @@ def test_declared_out_of_service_heater_is_retargeted_from_the_start(tmp_path: P
     np.testing.assert_array_equal(nearest.calls[0][1], [500.0, 0.0, 500.0])
     want = nearest(REF, nearest.calls[0][1]).nearest_c
     np.testing.assert_allclose(run.signals["governed_c"], np.tile(want, (run.n_samples, 1)), atol=1e-9)
+
+
+def test_a_failing_governor_keeps_the_scenario_map(tmp_path: Path) -> None:
+    def broken(r: np.ndarray, upper: np.ndarray) -> Any:
+        raise ValueError("steady state: no solution")
+
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(out_of_service=(2,)))
+    ctrl.retarget = broken
+    with RunStore(tmp_path / "r.sqlite") as store:
+        res = run_closed_loop(ModelPlant(fit_linear_model()), ctrl, _loop(60.0), store)
+        run = store.load_run(res.run_id)
+    assert res.status == "completed" and len(ctrl.retargets) == 1  # tried once, not every step
+    assert ctrl.retargets[0]["summary"].startswith("failed: ValueError")
+    np.testing.assert_allclose(run.signals["governed_c"], run.reference_c)

@@ -464,17 +464,22 @@ class NarxMpcController:
         """The reference governor's map for reference r with the flagged heaters at zero."""
         assert self.retarget is not None and self._gov_upper is not None
         t0 = time.perf_counter()
-        res = self.retarget(r.copy(), self._gov_upper.copy())
-        nearest = np.asarray(res.nearest_c, dtype=np.float64)
-        if nearest.shape != r.shape or not np.all(np.isfinite(nearest)):
-            raise ValueError(f"retarget returned {nearest!r} for a map of {r.size} zones")
+        try:
+            res = self.retarget(r.copy(), self._gov_upper.copy())
+            nearest = np.asarray(res.nearest_c, dtype=np.float64)
+            if nearest.shape != r.shape or not np.all(np.isfinite(nearest)):
+                raise ValueError(f"retarget returned {nearest!r} for a map of {r.size} zones")
+            summary = str(res.summary())
+        except (ArithmeticError, np.linalg.LinAlgError, ValueError) as err:  # keep the scenario's map
+            log.exception("reference governor failed; tracking the scenario's map")
+            nearest, summary = r.copy(), f"failed: {type(err).__name__}: {err}"
         self._gov_for, self._gov_offset = r.copy(), nearest - r
         entry = {
             "step": self._k,
             "heaters": [int(j) + 1 for j in np.flatnonzero(self._gov_upper == 0.0)],
             "reference_c": r.tolist(),
             "governed_c": nearest.tolist(),
-            "summary": str(res.summary()),
+            "summary": summary,
             "seconds": time.perf_counter() - t0,
         }
         self.retargets.append(entry)
