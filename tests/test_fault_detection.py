@@ -157,7 +157,7 @@ class _Nearest:
 
 def test_governor_retargets_to_the_constrained_least_squares_map_and_the_loop_holds_it(tmp_path: Path) -> None:
     plant = HeaterFaultPlant(ModelPlant(fit_linear_model()), [HeaterFault(0.0, 1, "dead")])
-    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings())
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(fault_retarget=True))
     nearest = _Nearest()
     ctrl.retarget = nearest
     with RunStore(tmp_path / "r.sqlite") as store:
@@ -224,7 +224,7 @@ def test_on_the_simulator_no_false_flag_from_cold_and_a_dead_heater_found_within
 
 
 def test_declared_out_of_service_heater_is_retargeted_from_the_start(tmp_path: Path) -> None:
-    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(out_of_service=(2,)))
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(out_of_service=(2,), fault_retarget=True))
     nearest = _Nearest()
     ctrl.retarget = nearest
     with RunStore(tmp_path / "r.sqlite") as store:
@@ -240,7 +240,7 @@ def test_a_failing_governor_keeps_the_scenario_map(tmp_path: Path) -> None:
     def broken(r: np.ndarray, upper: np.ndarray) -> Any:
         raise ValueError("steady state: no solution")
 
-    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(out_of_service=(2,)))
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(out_of_service=(2,), fault_retarget=True))
     ctrl.retarget = broken
     with RunStore(tmp_path / "r.sqlite") as store:
         res = run_closed_loop(ModelPlant(fit_linear_model()), ctrl, _loop(60.0), store)

@@ -91,11 +91,13 @@ class ControllerSettings:
     # no test while the bank delivers less than this fraction of the model's expectation (cold elements)
     fault_min_delivered: float = 0.45
     # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost: the
-    # model then no longer counts on it, as the governor's map does not)
-    fault_action: str = "remove"
-    # after a flag, track the nearest map reachable with the flagged heaters at zero (a reference
-    # governor; needs the configured plant, analysis/reachability.py governor_map)
-    fault_retarget: bool = True
+    # model then no longer counts on it). Report only by default: a false flag from a weak model
+    # would otherwise take a healthy heater away (benchmarks/RESULTS.md section 15)
+    fault_action: str = "flag"
+    # after a flag (or for a declared out-of-service heater), track the nearest map reachable with
+    # those heaters at zero (a reference governor; needs the configured plant,
+    # analysis/reachability.py governor_map). Off by default, as fault_action
+    fault_retarget: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, dict):
