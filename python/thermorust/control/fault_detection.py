@@ -214,15 +214,14 @@ class HeaterFaultDetector:
         if len(self._win) < self.window:
             return frozenset()
         ata_all, atb_all, ss2 = self._sums
-        testable = (
-            np.sqrt(np.maximum(ss2.max(axis=0), 0.0) / self.window) >= self.min_share_c
-        )  # rms, in the zone it heats most
+        # rms share over the window, in the zone the heater heats most
+        testable = ss2.max(axis=0) >= self.window * self.min_share_c**2
         cols = np.flatnonzero(testable)
         loss = np.zeros(h)
         if cols.size:
-            ata = ata_all[np.ix_(cols, cols)]
-            ridge = self.ridge * float(np.trace(ata)) / cols.size  # overlapping shares: conditioning
-            loss[cols] = np.linalg.solve(ata + ridge * np.eye(cols.size), -atb_all[cols])
+            ata = ata_all.copy() if cols.size == h else ata_all[np.ix_(cols, cols)]
+            ata.flat[:: cols.size + 1] += self.ridge * float(np.trace(ata)) / cols.size  # overlapping shares
+            loss[cols] = np.linalg.solve(ata, -atb_all[cols])
         held = sorted(self.flagged)  # latched with the estimate that raised it (it may be held at zero now)
         loss[held] = self.loss[held]
         self.loss = loss
