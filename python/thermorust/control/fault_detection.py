@@ -233,7 +233,10 @@ class HeaterFaultDetector:
         self.deviation[cols] = (loss[cols] - common) / (1.0 - common)
         above = testable & (loss > self.threshold) & (self.deviation > self.threshold)
         self._above = np.where(above, self._above + 1, 0)
-        new = frozenset(int(j) for j in np.flatnonzero(self._above >= self.confirm)) - self.flagged
+        hit = self._above >= self.confirm
+        if not hit.any():
+            return frozenset()
+        new = frozenset(int(j) for j in np.flatnonzero(hit)) - self.flagged
         self.flagged = self.flagged | new
         return new
 
