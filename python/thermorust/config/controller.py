@@ -121,12 +121,22 @@ class ControllerSettings:
     reference_preview: bool = True
     # residual-based detection of heaters that do not act as commanded (control/fault_detection.py)
     fault_detection: bool = True
-    fault_threshold: float = 0.6  # flag when the estimated lost fraction of a heater exceeds this
+    # flag when a heater's estimated lost fraction, and its loss above the bank's relative to what
+    # the bank delivers, both exceed this
+    fault_threshold: float = 0.8
     fault_horizon: int = 8  # samples of open-loop prediction per test (48 s at 6 s)
     fault_window: int = 4  # tests per estimate
     fault_confirm: int = 3  # consecutive estimates above the threshold before a flag
-    # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost)
+    # no test while the bank delivers less than this fraction of the model's expectation (cold elements)
+    fault_min_delivered: float = 0.45
+    # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost: the
+    # model then no longer counts on it). Report only by default: a false flag from a weak model
+    # would otherwise take a healthy heater away (benchmarks/RESULTS.md section 15)
     fault_action: str = "flag"
+    # after a flag (or for a declared out-of-service heater), track the nearest map reachable with
+    # those heaters at zero (a reference governor; needs the configured plant,
+    # analysis/reachability.py governor_map). Off by default, as fault_action
+    fault_retarget: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, dict):
@@ -161,7 +171,7 @@ class ControllerSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 0")
-        for name in ("reference_preview", "fault_detection"):
+        for name in ("reference_preview", "fault_detection", "fault_retarget"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"controller setting {name} = {getattr(self, name)!r} must be true or false")
         db = self.du_deadband_w
@@ -170,6 +180,9 @@ class ControllerSettings:
         ft = self.fault_threshold
         if isinstance(ft, bool) or not isinstance(ft, (int, float)) or not 0.0 < ft < 1.0:
             raise ValueError(f"controller setting fault_threshold = {ft!r} must be in (0, 1)")
+        fd = self.fault_min_delivered
+        if isinstance(fd, bool) or not isinstance(fd, (int, float)) or not 0.0 < fd <= 1.0:
+            raise ValueError(f"controller setting fault_min_delivered = {fd!r} must be in (0, 1]")
         if self.fault_action not in FAULT_ACTIONS:
             raise ValueError(f"controller setting fault_action = {self.fault_action!r}; allowed: {FAULT_ACTIONS}")
         for name in (

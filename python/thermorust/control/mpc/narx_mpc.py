@@ -31,11 +31,17 @@ Through faults (docs/scenarios.md):
   ``max_missing_frames`` samples; one more raises :class:`~thermorust.control.estimation.SafeStop`;
 - heaters out of service (declared in ``out_of_service``, or detected and ``fault_action =
   "remove"``) get an upper bound of zero in the QP, so their neighbours take over;
-- :class:`~thermorust.control.fault_detection.HeaterFaultDetector` watches the one-step residuals
-  for a heater that does not act as commanded and flags it (signals ``heater_fault`` and
-  ``heater_loss``);
+- :class:`~thermorust.control.fault_detection.HeaterFaultDetector` watches the multi-step residuals
+  for a heater that does not act as commanded and flags it (signals ``heater_fault``,
+  ``heater_loss`` and ``heater_deviation``);
 - with ``reference_preview`` and a :attr:`reference_plan`, the QP tracks the reference
-  trajectory over the horizon (a ramp is planned, not chased).
+  trajectory over the horizon (a ramp is planned, not chased);
+- a reference governor: once a heater is flagged or from the start for one declared out of
+  service (``fault_retarget``), when a :attr:`retarget`
+  is set (the pipeline sets it from the configured plant, analysis/reachability.py), the QP
+  tracks the nearest map reachable with the flagged heaters at zero instead of the scenario's
+  map (signal ``governed_c``), recomputed when the reference moves by more than
+  ``GOVERNOR_MOVE_C``; each retarget is logged and listed in :attr:`retargets`.
 
 A failed or non-finite solve never leaves the heaters undefined: the MPC core returns its
 fallback input (hold the previous input, or all off), and a numerical failure in the step (a
@@ -114,11 +120,26 @@ NARX_MPC_SIGNALS: Mapping[str, SignalSpec] = {
     "heater_loss": SignalSpec(
         "heaters", "1", "estimated fraction of its command a heater fails to deliver", column="loss{i}"
     ),
+    "heater_deviation": SignalSpec(
+        "heaters",
+        "1",
+        "a heater's loss above the bank's common loss, relative to what the bank delivers",
+        column="lossdev{i}",
+    ),
     "heater_fault": SignalSpec("heaters", "1", "1 once a heater is flagged as faulty", column="fault{i}", dtype="int"),
+    "governed_c": SignalSpec(
+        "zones",
+        "C",
+        "the map the QP tracks: the reference, or the nearest reachable map once a heater is flagged",
+        column="Rgov{i}_c",
+    ),
     "out_of_service": SignalSpec(
         "heaters", "1", "1 for a heater held at zero (declared or removed)", column="oos{i}", dtype="int"
     ),
 }
+
+
+GOVERNOR_MOVE_C = 1.0  # the governor recomputes its map when the reference moves more than this
 
 
 class NarxMpcController:
@@ -146,6 +167,9 @@ class NarxMpcController:
         if bad:
             raise ValueError(f"controller setting out_of_service = {bad}: the model has heaters 1..{self.n_heaters}")
         self._declared_oos = frozenset(h - 1 for h in self.settings.out_of_service)
+        #: reference governor: (map, per-heater upper bounds W) -> the nearest reachable map
+        #: (an object with ``nearest_c`` and ``summary()``, analysis/reachability.py); None: off
+        self.retarget: Callable[[FloatArray, FloatArray], Any] | None = None
         self._oos = set(self._declared_oos)
         self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
         self._reg_settings = self.settings.regulation_settings()
@@ -235,13 +259,21 @@ class NarxMpcController:
             self.na,
             self.nb,
             threshold=self.settings.fault_threshold,
-            p_max_w=self.settings.p_max_w,
+            min_delivered=self.settings.fault_min_delivered,
             horizon=self.settings.fault_horizon,
             window=self.settings.fault_window,
             confirm=self.settings.fault_confirm,
             filter_poles=np.asarray(self.model.filter_poles) if self.nf else (),
         )
         self._detector.reset(y0, u0)
+        self._gov_upper: FloatArray | None = None  # heater bounds of the governor's map
+        if self._declared_oos and self.settings.fault_retarget and self.retarget is not None:
+            self._gov_upper = np.full(self.n_heaters, float(self.settings.p_max_w))
+            self._gov_upper[sorted(self._declared_oos)] = 0.0  # declared out of service: retarget from the start
+        self._gov_for: FloatArray | None = None  # the reference its offset was computed for
+        self._gov_offset = np.zeros(self.n_zones)
+        #: retargets so far: {"step", "heaters", "reference_c", "governed_c", "summary", "seconds"}
+        self.retargets: list[dict[str, Any]] = []
         if self._oos != set(self._declared_oos):
             self._oos = set(self._declared_oos)
             self._rebuild_mpcs()
@@ -394,6 +426,11 @@ class NarxMpcController:
             r_plan = np.asarray(self.reference_plan(self._k), dtype=np.float64)
             if r_plan.shape != (s.np, z) or not np.all(np.isfinite(r_plan)):
                 raise ValueError(f"reference_plan({self._k}) must be [{s.np}, {z}] finite maps, got {r_plan.shape}")
+        if self._gov_upper is not None:
+            if self._gov_for is None or np.max(np.abs(r - self._gov_for)) > GOVERNOR_MOVE_C:
+                self._govern(r)
+            r_plan = r_plan + self._gov_offset  # the same offset over the horizon
+        r_track = r + self._gov_offset  # the map the QP tracks (the governor's, once it retargets)
         try:
             # X_op = [T(t), ..., T(t-na+1), u_guess(t), u(t-1), ..., u(t-nb+1), w_guess(t)]: the
             # regressor the first prediction uses (w_guess = a w(t-1) + (1 - a) u_guess); xi_t is
@@ -432,11 +469,11 @@ class NarxMpcController:
             a, b, e = self._xi_model(np.asarray(c_op), np.asarray(f_op) + self._d_hat)
             mpc = self._mpc
             if s.regulation_band_c is not None:
-                self._regulating = self._in_regulation(y, r, r_plan)
+                self._regulating = self._in_regulation(y, r_track, r_plan)
                 if self._regulating and self._mpc_reg is not None:
                     mpc = self._mpc_reg
                     be = s.regulation_beta_error_c
-                    if be is not None and self._mpc_reg_large is not None and float(np.max(np.abs(r - y))) > be:
+                    if be is not None and self._mpc_reg_large is not None and float(np.max(np.abs(r_track - y))) > be:
                         mpc = self._mpc_reg_large  # a real error: correct it at the approach's move weight
             if self._approaching and (
                 np.all(r - y <= s.approach_end_c) or self._k * self.sample_time_s >= s.approach_max_s
@@ -515,8 +552,10 @@ class NarxMpcController:
             "measured": 1.0 if measured else 0.0,
             "regulating": 1.0 if self._regulating else 0.0,
             "heater_loss": self._detector.loss.copy(),
+            "heater_deviation": self._detector.deviation.copy(),
             "heater_fault": np.array([1.0 if j in self._detector.flagged else 0.0 for j in range(h)]),
             "out_of_service": np.array([1.0 if j in self._oos else 0.0 for j in range(h)]),
+            "governed_c": r_track,
         }
         self._k += 1
         if pred is not None:
@@ -570,6 +609,38 @@ class NarxMpcController:
             log.warning(
                 "heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j]
             )
+        if new and self.settings.fault_retarget and self.retarget is not None:
+            upper = np.full(self.n_heaters, float(self.settings.p_max_w))
+            upper[sorted(self._detector.flagged | self._oos)] = 0.0
+            self._gov_upper = upper
+            self._gov_for = None  # recomputed in this step, for its reference
+
+    def _govern(self, r: FloatArray) -> None:
+        """The reference governor's map for reference r with the flagged heaters at zero."""
+        assert self.retarget is not None and self._gov_upper is not None
+        t0 = time.perf_counter()
+        try:
+            res = self.retarget(r.copy(), self._gov_upper.copy())
+            nearest = np.asarray(res.nearest_c, dtype=np.float64)
+            if nearest.shape != r.shape or not np.all(np.isfinite(nearest)):
+                raise ValueError(f"retarget returned {nearest!r} for a map of {r.size} zones")
+            summary = str(res.summary())
+        except (ArithmeticError, np.linalg.LinAlgError, ValueError) as err:  # keep the scenario's map
+            log.exception("reference governor failed; tracking the scenario's map")
+            nearest, summary = r.copy(), f"failed: {type(err).__name__}: {err}"
+        self._gov_for, self._gov_offset = r.copy(), nearest - r
+        entry = {
+            "step": self._k,
+            "heaters": [int(j) + 1 for j in np.flatnonzero(self._gov_upper == 0.0)],
+            "reference_c": r.tolist(),
+            "governed_c": nearest.tolist(),
+            "summary": summary,
+            "seconds": time.perf_counter() - t0,
+        }
+        self.retargets.append(entry)
+        log.warning(
+            "retargeted to the nearest reachable map with heaters %s at zero: %s", entry["heaters"], entry["summary"]
+        )
 
     def _xi_model(self, c_op: FloatArray, f_aff: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """xi+ = A xi + B u + e from T(t+1) = C X_{t+1} + f_aff,

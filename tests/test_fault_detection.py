@@ -1,0 +1,250 @@
+"""The heater fault detector: its incremental residuals equal open-loop simulation, it finds a dead
+heater within a bound in samples and flags nothing on fault-free runs.
+
+Expected residuals come from an independent open-loop simulation with the model's own
+``regressor``/``predict`` (exact for a linear model, where the detector's linearization is exact).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from loop_harness import REF, ModelPlant, fit_linear_model
+from thermorust.config.controller import ControllerSettings
+from thermorust.config.scenario import Scenario
+from thermorust.config.timeline import HeaterFault
+from thermorust.control.fault_detection import HeaterFaultDetector
+from thermorust.control.mpc.narx_mpc import NarxMpcController
+from thermorust.experiments.closed_loop import run_closed_loop
+from thermorust.plant.faults import HeaterFaultPlant
+from thermorust.store.run_store import RunStore
+
+TS = 6.0
+
+
+class _Spy(HeaterFaultDetector):
+    """Records every completed chain's residual and sensitivities with the sample it ended on."""
+
+    def __init__(self, *a: Any, **kw: Any) -> None:
+        super().__init__(*a, **kw)
+        self.k = -1
+        self.seen: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    def update(self, y: Any, u: Any) -> frozenset[int]:
+        self.k += 1
+        return super().update(y, u)
+
+    def _test(self, e: np.ndarray, s: np.ndarray) -> frozenset[int]:
+        self.seen.append((self.k, e.copy(), s.copy()))
+        return super()._test(e, s)
+
+
+def _open_loop(model: Any, ys: list[np.ndarray], us: list[np.ndarray], k: int, n: int, off: int | None) -> np.ndarray:
+    """y(k) predicted from the measured y(k-n), y(k-n-1), ... and the inputs, heater ``off``'s
+    inputs all zero (us[i] acts over [i, i+1); ys[i] measured at sample i)."""
+    na, nb = model.output_lags, model.input_lags
+    u = np.array(us, dtype=float)
+    if off is not None:
+        u[:, off] = 0.0
+    sim = {i: ys[i] for i in range(k - n - na + 1, k - n + 1)}
+    for t in range(k - n + 1, k + 1):
+        y_hist = np.array([sim[t - na + i] for i in range(na)])  # oldest first
+        u_hist = np.array([u[t - nb + i] for i in range(nb)])
+        sim[t] = model.predict(model.regressor(y_hist, u_hist))
+    return sim[k]
+
+
+def test_incremental_residuals_equal_open_loop_simulation_and_a_gap_closes_chains() -> None:
+    model = fit_linear_model()
+    z, h, n = model.n_zones, model.n_heaters, 5
+    det = _Spy(model.to_rust(), z, h, model.output_lags, model.input_lags, horizon=n)
+    rng = np.random.default_rng(4)
+    ys = [np.full(z, 21.0)] * 3  # samples -2, -1, 0 at rest (u = 0 before 0); updates from sample 1
+    us = [np.zeros(h)] * 2
+    det.reset(ys[-1])
+    det.k = 0
+    gap, na, last = 14, model.output_lags, 25
+    for _ in range(last):
+        u = rng.uniform(0, 400, h)
+        us.append(u)
+        y = ys[-1] + rng.normal(0, 1, z) + 0.01 * u
+        ys.append(y)
+        det.update(np.full(z, np.nan) if det.k + 1 == gap else y, u)
+    assert det.seen, "no chain completed"
+    ends = [k for k, _, _ in det.seen]
+    # one chain opens per measured sample once na are measured and ends n samples later; the
+    # gap closes the open ones and the next opens na samples after it
+    want = [k for k in range(1 + n, last + 1) if not gap <= k < gap + na + n]
+    assert ends == want
+    for k, e, s in det.seen:
+        kk = k + 2  # index into ys/us (two samples of rest before sample 0)
+        nominal = _open_loop(model, ys, us, kk, n, None)
+        np.testing.assert_allclose(e, ys[kk] - nominal, rtol=0, atol=1e-8)
+        for j in range(h):
+            np.testing.assert_allclose(s[:, j], nominal - _open_loop(model, ys, us, kk, n, j), rtol=0, atol=1e-8)
+
+
+def _loop(duration: float) -> Scenario:
+    return Scenario.from_dict(
+        {"schema_version": 2, "name": "loop", "reference_c": REF.tolist(), "duration_s": duration, "events": []}
+    )
+
+
+def _first_flag(plant: Any, tmp_path: Path, duration: float) -> tuple[frozenset[int], Any]:
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings())
+    with RunStore(tmp_path / "r.sqlite") as store:
+        res = run_closed_loop(plant, ctrl, _loop(duration), store)
+        return ctrl.flagged_heaters, store.load_run(res.run_id)
+
+
+@pytest.mark.parametrize("t_fault", [0.0, 300.0])
+def test_dead_heater_flagged_within_the_bound_in_samples(tmp_path: Path, t_fault: float) -> None:
+    # exact model: the fault is the only mismatch. Bound: a chain must span the fault (horizon),
+    # the window fill with such chains (window) and the flag be confirmed (confirm)
+    s = ControllerSettings()
+    plant = HeaterFaultPlant(ModelPlant(fit_linear_model()), [HeaterFault(t_fault, 1, "dead")])
+    flagged, run = _first_flag(plant, tmp_path, t_fault + 300.0)
+    assert flagged == frozenset({1})
+    first = run.time_s[np.flatnonzero(run.signals["heater_fault"][:, 1] > 0.5)[0]]
+    assert t_fault < first <= t_fault + (s.fault_horizon + s.fault_window + s.fault_confirm) * TS
+    assert run.signals["heater_loss"][-1, 1] > 0.8  # it delivers nothing of its command
+
+
+def test_no_flag_on_a_fault_free_exact_model(tmp_path: Path) -> None:
+    flagged, run = _first_flag(ModelPlant(fit_linear_model()), tmp_path, 900.0)
+    assert flagged == frozenset() and not np.any(run.signals["heater_fault"] > 0)
+
+
+def test_bad_detector_settings_are_named() -> None:
+    m = fit_linear_model()
+    with pytest.raises(ValueError, match="min_delivered"):
+        HeaterFaultDetector(m.to_rust(), 3, 3, 2, 2, min_delivered=0.0)
+    with pytest.raises(ValueError, match="fault_min_delivered"):
+        ControllerSettings(fault_min_delivered=1.5)
+
+
+# --------------------------------------------------------------------------- reference governor
+class _Nearest:
+    """The nearest reachable map of the harness's ARX system in closed form: y_ss = 21 + G u / 0.02
+    (loop_harness: A1 + A2 = 0.98), box-constrained least squares over u."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def __call__(self, r: np.ndarray, upper: np.ndarray) -> Any:
+        from scipy.optimize import lsq_linear
+
+        from loop_harness import G
+
+        self.calls.append((r.copy(), upper.copy()))
+        gain = G / (1.0 - 1.3 + 0.32)
+        u = lsq_linear(gain, r - 21.0, bounds=(np.zeros(3), np.maximum(upper, 1e-9))).x
+        nearest = 21.0 + gain @ u
+
+        class _Res:
+            nearest_c = nearest
+
+            @staticmethod
+            def summary() -> str:
+                return "closed form"
+
+        return _Res()
+
+
+def test_governor_retargets_to_the_constrained_least_squares_map_and_the_loop_holds_it(tmp_path: Path) -> None:
+    plant = HeaterFaultPlant(ModelPlant(fit_linear_model()), [HeaterFault(0.0, 1, "dead")])
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(fault_retarget=True))
+    nearest = _Nearest()
+    ctrl.retarget = nearest
+    with RunStore(tmp_path / "r.sqlite") as store:
+        res = run_closed_loop(plant, ctrl, _loop(900.0), store)
+        run = store.load_run(res.run_id)
+    assert ctrl.flagged_heaters == frozenset({1}) and len(nearest.calls) == 1
+    r, upper = nearest.calls[0]
+    np.testing.assert_array_equal(r, REF)
+    np.testing.assert_array_equal(upper, [500.0, 0.0, 500.0])
+    want = nearest(REF, upper).nearest_c
+    assert np.max(np.abs(want - REF)) > 1.0  # the map is out of reach with heater 2 dead
+    k = int(np.flatnonzero(run.signals["heater_fault"][:, 1] > 0.5)[0])
+    np.testing.assert_allclose(run.signals["governed_c"][:k], run.reference_c[:k])  # no governor before
+    np.testing.assert_allclose(run.signals["governed_c"][k:], np.tile(want, (run.n_samples - k, 1)), atol=1e-9)
+    assert ctrl.retargets[0]["heaters"] == [2]
+    np.testing.assert_allclose(run.temperatures_c[-1], want, atol=0.2)  # and the loop holds that map
+
+
+def test_governor_map_reaches_the_reachable_zones_and_overheats_none() -> None:
+    from thermorust.analysis.reachability import _Forward, check_reachability, governor_map
+    from thermorust.config.plant import PlantConfig
+    from thermorust.plant.simulated import steady_state
+
+    small = PlantConfig.default().replace(sheet={"nx": 7, "ny": 5}, heaters={"gap_m": 0.08})
+    r = _Forward(small, 4000.0)(np.full(15, 250.0))  # reachable by construction, nominal heaters
+    upper = np.full(15, 500.0)
+    upper[7] = 0.0  # the centre heater dead
+    plain = check_reachability(small, r, upper)
+    gov = governor_map(small, r, upper)
+    assert not gov.reachable and np.max(plain.nearest_c - r) > 1.0  # the plain map overheats a zone
+    assert np.all(gov.nearest_c <= r + 0.05)  # the governor's overheats none
+    near = np.abs(plain.nearest_c - r) <= 1.0
+    assert near.sum() >= 6 and np.all(np.abs(gov.nearest_c - r)[near] < 0.1)
+    assert gov.nearest_c[7] < r[7] - 1.0  # the dead heater's own zone stays out of reach
+    # held by powers inside the bounds, says the independent Newton inverse
+    p = np.asarray(steady_state(small, gov.nearest_c)["powers_w"])
+    assert np.all(p > -1.0) and np.all(p < upper + 1.0) and abs(p[7]) < 1.0
+
+
+def test_on_the_simulator_no_false_flag_from_cold_and_a_dead_heater_found_within_120_s(tmp_path: Path) -> None:
+    """Reduced size: a demo-sized model (the default coverage experiment, 12000 samples, seed 0),
+    paper-sim for 600 s (the heat-up from cold, with most heaters at p_max, is where model error
+    is largest) and dead-heater for 240 s. Full runs and the robustness sweep:
+    benchmarks/scenario_events.py, benchmarks/RESULTS.md section 15."""
+    from thermorust.config.plant import PlantConfig
+    from thermorust.experiments.pipeline import DEMO_SAMPLES, identify, load_scenario_for_run, run_scenario
+
+    ident = identify(PlantConfig.default(), DEMO_SAMPLES, 0, tmp_path / "model")
+    first: dict[str, dict[int, float]] = {}
+    for name, duration in (("paper-sim", 600.0), ("dead-heater", 240.0)):
+        with RunStore(tmp_path / f"{name}.sqlite") as store:
+            res = run_scenario(
+                load_scenario_for_run(name, duration),
+                ident.model,
+                ident.model_path,
+                store,
+                overrides={"fault_retarget": False},
+            )
+            f = store.load_run(res.run_id).signals["heater_fault"] > 0.5
+            t = store.load_run(res.run_id).time_s
+        first[name] = {j + 1: float(t[np.flatnonzero(f[:, j])[0]]) for j in range(f.shape[1]) if f[:, j].any()}
+    assert first["paper-sim"] == {}
+    assert list(first["dead-heater"]) == [8] and first["dead-heater"][8] <= 120.0
+
+
+def test_declared_out_of_service_heater_is_retargeted_from_the_start(tmp_path: Path) -> None:
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(out_of_service=(2,), fault_retarget=True))
+    nearest = _Nearest()
+    ctrl.retarget = nearest
+    with RunStore(tmp_path / "r.sqlite") as store:
+        res = run_closed_loop(ModelPlant(fit_linear_model()), ctrl, _loop(60.0), store)
+        run = store.load_run(res.run_id)
+    assert len(nearest.calls) == 1
+    np.testing.assert_array_equal(nearest.calls[0][1], [500.0, 0.0, 500.0])
+    want = nearest(REF, nearest.calls[0][1]).nearest_c
+    np.testing.assert_allclose(run.signals["governed_c"], np.tile(want, (run.n_samples, 1)), atol=1e-9)
+
+
+def test_a_failing_governor_keeps_the_scenario_map(tmp_path: Path) -> None:
+    def broken(r: np.ndarray, upper: np.ndarray) -> Any:
+        raise ValueError("steady state: no solution")
+
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings(out_of_service=(2,), fault_retarget=True))
+    ctrl.retarget = broken
+    with RunStore(tmp_path / "r.sqlite") as store:
+        res = run_closed_loop(ModelPlant(fit_linear_model()), ctrl, _loop(60.0), store)
+        run = store.load_run(res.run_id)
+    assert res.status == "completed" and len(ctrl.retargets) == 1  # tried once, not every step
+    assert ctrl.retargets[0]["summary"].startswith("failed: ValueError")
+    np.testing.assert_allclose(run.signals["governed_c"], run.reference_c)
