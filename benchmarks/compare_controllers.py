@@ -7,8 +7,16 @@ microbenchmark of every controller.
     python benchmarks/compare_controllers.py --model M --out D --policy D/policy.json   # reuse a trained policy
     python benchmarks/compare_controllers.py --model M --out D2 --policy D/policy.json \
         --ampc-model-config benchmarks/configs/ampc_mismatch.toml      # AMPC with a miscalibrated model
+    python benchmarks/compare_controllers.py --out D --second-plant none  # the nominal table only
 
-Prints the comparison table (comparison.md), the issue's goals met or missed (AMPC average error
+The second table (``--second-plant``, default the lab-like preset; written to D/<plant>/) runs
+the comparison on a plant that is not the configuration the user has, as on a real machine: the
+NARX model is identified on that plant (``--samples``), the PI's step test runs on it, and the
+AMPC's physics model, the PI's feed-forward come from the nominal configuration
+(``compare(known_config=...)``). The learned policy is the one of the first table (trained on
+simulators around the nominal configuration), deployed unchanged.
+
+Prints the comparison tables (comparison.md), the issue's goals met or missed (AMPC average error
 <= 2x the NARX-MPC's, learned policy <= 3x; step time: learned <= 0.1 ms, AMPC <= 20 ms,
 PI <= 0.05 ms), the wall time of each stage and the load average (timings depend on load).
 The step microbenchmark calls each controller's step on the measured zone temperatures of
@@ -28,7 +36,7 @@ from threadpoolctl import threadpool_limits
 
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.plant import PlantConfig
-from thermorust.config.scenario import load_scenario
+from thermorust.config.scenario import load_scenario, plant_config
 from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy
 from thermorust.control.baselines.pi import PiController, PiGains
 from thermorust.control.mpc.adaptive import AdaptiveMpcController
@@ -41,6 +49,13 @@ from thermorust.plant.simulated import simulated_plant
 from thermorust.store.run_store import RunStore
 
 STEP_GOALS_MS = {"learned": 0.1, "ampc": 20.0, "pi": 0.05}
+
+
+def _identify(config: PlantConfig, samples: int, out: Path) -> tuple[NarxModel, Path]:
+    t0 = time.perf_counter()
+    ident = identify(config, samples, 0, out / "ident")
+    print(f"identified {ident.model_path} in {time.perf_counter() - t0:.1f} s")
+    return ident.model, ident.model_path
 
 
 def _step_bench(out: Path, scenario_name: str, model: NarxModel, reps: int) -> dict[str, tuple[float, float]]:
@@ -92,18 +107,18 @@ def main() -> None:
     ap.add_argument("--policy", help="trained policy file (skip training)")
     ap.add_argument("--ampc-model-config", help="plant TOML for the AMPC's model (model mismatch study)")
     ap.add_argument("--reps", type=int, default=2000, help="step microbenchmark calls per controller")
+    ap.add_argument(
+        "--second-plant", default="lab-like", help="plant preset or TOML for the second table ('none': skip it)"
+    )
     args = ap.parse_args()
     out = Path(args.out)
     t_all = time.perf_counter()
+    scenario = load_scenario(args.scenario)
     if args.model:
         model_path = Path(args.model)
         model = NarxModel.load(model_path)
     else:
-        t0 = time.perf_counter()
-        ident = identify(PlantConfig.default(), args.samples, 0, out / "ident")
-        model, model_path = ident.model, ident.model_path
-        print(f"identified {model_path} in {time.perf_counter() - t0:.1f} s")
-    scenario = load_scenario(args.scenario)
+        model, model_path = _identify(plant_config(scenario), args.samples, out)
     ampc_config = PlantConfig.from_toml(args.ampc_model_config) if args.ampc_model_config else None
     result = compare(
         scenario,
@@ -124,6 +139,25 @@ def main() -> None:
         goal = STEP_GOALS_MS.get(key)
         verdict = "" if goal is None else f"  goal <= {goal:g}: {'met' if med <= goal else 'missed'} (median)"
         print(f"  {key:10s} {med:8.4f} / {mean:8.4f}{verdict}")
+    if args.second_plant != "none":
+        name = Path(args.second_plant).stem
+        second = PlantConfig.from_toml(args.second_plant) if Path(args.second_plant).is_file() else None
+        second = second or PlantConfig.preset(args.second_plant)
+        out2 = out / name
+        print(f"\nsecond table: the {name} plant, the user's configuration nominal")
+        model2, model2_path = _identify(plant_config(scenario, second), args.samples, out2)
+        result2 = compare(
+            scenario,
+            model2,
+            model2_path,
+            out2,
+            config=second,
+            policy=result.document["policy"]["path"] if "policy" in result.document else None,
+            known_config=PlantConfig.default(),
+            say=print,
+        )
+        print()
+        print(result2.markdown_path.read_text(encoding="utf-8"))
     print(f"total {time.perf_counter() - t_all:.1f} s; load average {os.getloadavg()}")
 
 

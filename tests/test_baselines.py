@@ -21,7 +21,13 @@ import pytest
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario
-from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy, fit_mlp, policy_features
+from thermorust.control.baselines.learned import (
+    LearnedPolicyController,
+    MlpPolicy,
+    fit_mlp,
+    policy_features,
+    rest_features,
+)
 from thermorust.control.baselines.pi import (
     Fopdt,
     PiController,
@@ -280,7 +286,7 @@ def test_tune_pi_step_test_recovers_a_first_order_plant_and_ends_off() -> None:
 
 
 # ----------------------------------------------------------------------------- learned policy
-def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
+def _loop_network(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
     """The network from the JSON file, one neuron at a time (independent of MlpPolicy.forward)."""
     h = [(x[i] - doc["x_mean"][i]) / doc["x_std"][i] for i in range(len(x))]
     layers = doc["layers"]
@@ -291,6 +297,16 @@ def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
             out.append(math.tanh(s) if li < len(layers) - 1 else s)
         h = out
     return np.array(h)
+
+
+def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
+    """The move as the file's format defines it: version 2 subtracts the network at rest on the
+    reference (errors and dy zero, u(t-2) = u(t-1)), written out from the feature layout."""
+    if doc["version"] == 1:
+        return _loop_network(doc, x)
+    z, h = doc["n_zones"], doc["n_heaters"]
+    rest = [0.0] * (3 * z) + list(x[3 * z : 4 * z + h]) + list(x[4 * z : 4 * z + h])
+    return _loop_network(doc, x) - _loop_network(doc, np.array(rest))
 
 
 def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0) -> MlpPolicy:
@@ -321,10 +337,47 @@ def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="checksum"):
         MlpPolicy.load(tmp_path / "bad.json")
     doc = json.loads(path.read_text())
-    doc["version"] = 2
-    (tmp_path / "v2.json").write_text(json.dumps(doc))
+    doc["version"] = 3
+    (tmp_path / "v3.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="version"):
-        MlpPolicy.load(tmp_path / "v2.json")
+        MlpPolicy.load(tmp_path / "v3.json")
+
+
+def test_policy_move_is_zero_at_rest_on_the_reference_and_version_1_files_still_load(tmp_path: Path) -> None:
+    pol = _random_policy()
+    c = LearnedPolicyController(pol)
+    r, u = np.array([120.0, 90.0]), np.array([210.0, 35.0])
+    c.reset(r)
+    c.observe_applied(r, u)
+    c.observe_applied(r, u)  # at rest: y(t) = y(t-1) = r, u(t-1) = u(t-2)
+    st = c.step(r, r)
+    np.testing.assert_array_equal(st.u, u)  # whatever the weights: no move
+    assert np.any(np.abs(pol.network(c.features(r, r))) > 1e-3)  # the raw network is not zero there
+    # a version 1 file (before the rest anchor): the raw network output is the move
+    v1 = MlpPolicy(pol.weights, pol.biases, pol.x_mean, pol.x_std, 2, 2, 500.0, 6.0, rest_anchor=False)
+    path = v1.save(tmp_path / "v1.json")
+    doc = json.loads(path.read_text())
+    assert doc["version"] == 1
+    loaded = MlpPolicy.load(path)
+    x = np.random.default_rng(4).normal(size=12)
+    assert not loaded.rest_anchor
+    np.testing.assert_allclose(loaded.forward(x), _loop_network(doc, x), rtol=1e-12, atol=1e-14)
+
+
+def test_fit_mlp_with_the_rest_anchor_learns_an_anchored_map() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-1, 1, size=(600, 12))
+    x_rest = rest_features(x, 2, 2)
+    assert np.all(x_rest[:, :6] == 0) and np.all(x_rest[:, 10:] == x[:, 8:10])
+
+    def g(a: np.ndarray) -> np.ndarray:
+        return np.column_stack([0.3 * np.sin(a[:, 0] + a[:, 8]) + a[:, 10] * a[:, 1], np.tanh(a[:, 2] - a[:, 11])])
+
+    y = g(x) - g(x_rest)
+    ws, bs, mean, std, info = fit_mlp(x, y, hidden=(16,), max_iter=500, l2=0.0, x_rest=x_rest)
+    pol = MlpPolicy(ws, bs, mean, std, 2, 2, 500.0, 6.0)
+    assert np.sqrt(np.mean((pol.forward(x) - y) ** 2)) == pytest.approx(info["train_rmse_fraction"])
+    assert info["train_rmse_fraction"] < 0.02 * y.std()
 
 
 def test_policy_inference_needs_no_scipy(tmp_path: Path) -> None:
@@ -349,11 +402,12 @@ def test_policy_controller_is_the_velocity_form_of_the_network() -> None:
     y0, r = np.array([21.0, 21.0]), np.array([100.0, 80.0])
     st1 = c.step(y0, r)
     f1 = policy_features(y0, y0, r, np.zeros(2), np.zeros(2), 500.0)
-    np.testing.assert_allclose(st1.u, np.clip(0.0 + 500.0 * pol.forward(f1), 0, 500))
+    doc = pol.to_dict()
+    np.testing.assert_allclose(st1.u, np.clip(0.0 + 500.0 * _loop_forward(doc, f1), 0, 500))
     y1 = np.array([25.0, 23.0])
     st2 = c.step(y1, r)
     f2 = policy_features(y1, y0, r, st1.u, np.zeros(2), 500.0)
-    np.testing.assert_allclose(st2.u, np.clip(st1.u + 500.0 * pol.forward(f2), 0, 500))
+    np.testing.assert_allclose(st2.u, np.clip(st1.u + 500.0 * _loop_forward(doc, f2), 0, 500))
 
 
 def test_fit_mlp_learns_a_smooth_map() -> None:

@@ -221,7 +221,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("scenario", help="shipped scenario name (paper-sim, paper-lab-refs) or a TOML file")
     sp.add_argument("--model", required=True, help="NARX model file (model.json) of the NARX-MPC (and the teacher)")
     sp.add_argument("--out", required=True, help="directory for comparison.md/.json, the figure and runs.sqlite")
-    sp.add_argument("--config", help="plant configuration TOML (scenario [plant] keys still apply)")
+    sp.add_argument(
+        "--config", help="the plant: configuration TOML or preset name (nominal, lab-like); scenario [plant] keys apply"
+    )
+    sp.add_argument(
+        "--known-config",
+        help="the configuration the user has (TOML or preset, e.g. nominal) for the AMPC's model, the PI's "
+        "feed-forward and the policy's training; default: the plant's own (exact)",
+    )
     sp.add_argument("--duration", type=_positive_float("--duration"), help="override the scenario length (s)")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="MPC setting override (NARX-MPC and AMPC)")
     sp.add_argument("--policy", help="learned policy file (policy.json) from an earlier compare; default: train one")

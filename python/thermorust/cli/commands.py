@@ -53,6 +53,14 @@ def _plant_config(path: str | None, flag: str = "--config") -> PlantConfig:
         return PlantConfig.from_toml(path)
 
 
+def _config_or_preset(value: str, flag: str) -> PlantConfig:
+    """A plant configuration TOML file, or the name of a shipped preset (PlantConfig.preset)."""
+    if Path(value).is_file():
+        return _plant_config(value, flag)
+    with user_input(f"{flag} {value!r} (no such file; as a preset name)"):
+        return PlantConfig.preset(value)
+
+
 def _load_model(path: str) -> NarxModel:
     if not Path(path).is_file():
         raise UserInputError(f"--model {path!r}: no such file")
@@ -252,7 +260,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     scenario = pipeline.load_scenario_for_run(args.scenario, args.duration)
     model = _load_model(args.model)
-    config = _plant_config(args.config) if args.config else None
+    config = _config_or_preset(args.config, "--config") if args.config else None
+    known = _config_or_preset(args.known_config, "--known-config") if args.known_config else None
     controllers = CONTROLLERS if not args.controllers else tuple(c.strip() for c in args.controllers.split(","))
     if args.policy is not None and not Path(args.policy).is_file():
         raise UserInputError(f"--policy {args.policy!r}: no such file")
@@ -279,6 +288,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         imitation=imitation,
         controllers=controllers,
         ampc_model_config=ampc_config,
+        known_config=known,
         say=_say_if(args),
     )
     figure = f", {result.figure_path}" if result.figure_path else ""

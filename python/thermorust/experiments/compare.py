@@ -32,7 +32,7 @@ from threadpoolctl import threadpool_limits
 
 from thermorust.analysis.settling_bound import scenario_settling_bound
 from thermorust.config.plant import PlantConfig
-from thermorust.config.scenario import Scenario
+from thermorust.config.scenario import Scenario, plant_config
 from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy
 from thermorust.control.baselines.pi import PiController, PiTuning, steady_state_feedforward, tune_pi
 from thermorust.control.mpc.adaptive import AdaptiveMpcController
@@ -144,19 +144,26 @@ def compare(
     imitation: ImitationOptions | None = None,
     controllers: Sequence[str] = CONTROLLERS,
     ampc_model_config: PlantConfig | None = None,
+    known_config: PlantConfig | None = None,
     say: Say = _quiet,
 ) -> Comparison:
     """Run every controller of ``controllers`` on ``scenario`` and write the comparison.
 
-    ``ampc_model_config``: the plant the AMPC's physics model believes in (default: the true
-    plant's configuration, which the simulator knows exactly and a real machine does not)."""
+    ``known_config``: the plant configuration the user has (geometry and datasheet values, as
+    written before any calibration), with the scenario's [plant] keys and ambient applied. The
+    parts that are not identified from data on the plant are built from it: the AMPC's physics
+    model, the PI's steady-state feed-forward and the simulator the learned policy trains on.
+    Default: the true plant's own configuration, exact as only a simulator study can have it.
+    The NARX model (``model``) and the PI's step test always come from the plant itself.
+    ``ampc_model_config``: the AMPC's model alone, as given (overrides ``known_config``)."""
     unknown = sorted(set(controllers) - set(CONTROLLERS))
     if unknown or not controllers:
         raise UserInputError(f"controllers {list(controllers)}: allowed a non-empty subset of {list(CONTROLLERS)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with threadpool_limits(1, "blas"):  # small matrices: BLAS threads only contend (benchmarks/RESULTS.md, "Baselines")
-        args = (policy, imitation, controllers, ampc_model_config)
+        known = None if known_config is None else plant_config(scenario, known_config)
+        args = (policy, imitation, controllers, ampc_model_config, known)
         return _compare(scenario, model, model_path, out, config, overrides or {}, *args, say)
 
 
@@ -176,6 +183,7 @@ def _compare(
     imitation: ImitationOptions | None,
     controllers: Sequence[str],
     ampc_model_config: PlantConfig | None,
+    known: PlantConfig | None,
     say: Say,
 ) -> Comparison:
     seconds: dict[str, float] = {}
@@ -186,6 +194,7 @@ def _compare(
         # The NARX-MPC's settings are every MPC's settings (same horizons, weights and bounds).
         with _fresh_plant(scenario, config) as probe:
             teacher = narx_mpc_for(scenario, probe, model, model_path, overrides)
+            plant_cfg = probe.config
         settings = teacher.settings
 
         def run(key: str, make: Callable[[SimulatedPlant], Controller], needs_heaters: bool) -> Row:
@@ -207,7 +216,10 @@ def _compare(
                     run(
                         key,
                         lambda p: AdaptiveMpcController.for_plant(
-                            p, settings, sample_time_s=scenario.sample_time_s, model_config=ampc_model_config
+                            p,
+                            settings,
+                            sample_time_s=scenario.sample_time_s,
+                            model_config=ampc_model_config if ampc_model_config is not None else known,
                         ),
                         True,
                     )
@@ -218,14 +230,14 @@ def _compare(
                         rows.append(Row(key, False, note=f"not applicable: {tp.n_zones} zones, {tp.n_heaters} heaters"))
                         continue
                     t0 = time.perf_counter()
-                    ff = steady_state_feedforward(tp.config)(ref)
+                    ff = steady_state_feedforward(known if known is not None else tp.config)(ref)
                     tuning = tune_pi(tp, ref, ff, sample_time_s=scenario.sample_time_s)
                     seconds["pi_tuning"] = time.perf_counter() - t0
                 extra["pi_tuning"] = tuning.to_dict()
 
                 def make_pi(p: SimulatedPlant, t: PiTuning = tuning) -> Controller:
                     return PiController.for_plant(
-                        p, t.gains, sample_time_s=scenario.sample_time_s, tuning=t, reference_c=ref
+                        p, t.gains, sample_time_s=scenario.sample_time_s, tuning=t, reference_c=ref, model_config=known
                     )
 
                 rows.append(run(key, make_pi, False))
@@ -239,7 +251,10 @@ def _compare(
                     where = str(policy_in)
                 else:
                     say("  training the learned policy (imitation of the NARX-MPC)")
-                    pol = train_policy(model, scenario, config=config, settings=settings, options=imitation, say=say)
+                    base = (
+                        known if known is not None else config
+                    )  # train_policy applies the scenario's [plant] keys to it again: idempotent
+                    pol = train_policy(model, scenario, config=base, settings=settings, options=imitation, say=say)
                     where = str(pol.save(out / "policy.json"))
                     seconds["policy_training"] = time.perf_counter() - t0
                 extra["policy"] = {"path": where, "training": pol.info}
@@ -263,9 +278,20 @@ def _compare(
                         note="settling bound only (analysis/settling_bound.py)",
                     )
                 )
+        by_key = {r.key: r for r in rows}
+        if known is not None:
+            extra["known_config"] = known.to_dict()
+            extra["known_config_differs"] = config_differences(known.to_dict(), plant_cfg.to_dict())
+            notes = {
+                "ampc": "physics model from the user's configuration, not the plant's",
+                "pi": "feed-forward from the user's configuration; gains from the step test on the plant",
+                "learned": "trained on simulators around the user's configuration",
+            }
+            for key, note in notes.items():
+                if key in by_key and not by_key[key].note:
+                    by_key[key].note = note
         if ampc_model_config is not None:
             extra["ampc_model_config"] = ampc_model_config.to_dict()
-            by_key = {r.key: r for r in rows}
             if "ampc" in by_key:
                 by_key["ampc"].note = "physics model from a configuration other than the plant's (model mismatch)"
         doc = _document(scenario, rows, seconds, extra)
@@ -275,6 +301,23 @@ def _compare(
     md = out / "comparison.md"
     md.write_text(_markdown(scenario, rows, doc, figure), encoding="utf-8")
     return Comparison(out, rows, md, json_path, figure, seconds, doc)
+
+
+def config_differences(known: dict[str, Any], plant: dict[str, Any], prefix: str = "") -> list[str]:
+    """Dotted keys where the plant's configuration differs from the user's: ``"a.b: known -> plant"``."""
+    out: list[str] = []
+    for k in sorted(set(known) | set(plant)):
+        a, b = known.get(k), plant.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_differences(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {_short(a)} -> {_short(b)}")
+    return out
+
+
+def _short(v: Any) -> str:
+    text = json.dumps(v, default=_jsonable)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _jsonable(v: Any) -> Any:
@@ -299,32 +342,78 @@ def _brief(m: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
+METRIC_NAMES = {
+    "avg_error_after_1000s": ("average error after 1000 s", "°C"),
+    "max_error_after_1000s": ("maximum error after 1000 s", "°C"),
+    "max_overshoot": ("maximum overshoot", "°C"),
+    "settling_time_s": ("settling time", "s"),
+}
+
+
+def _versus(v: float, nv: float, unit: str) -> str:
+    """How a value compares with the NARX-MPC's: the difference and the ratio."""
+    diff = f"{abs(v - nv):.3g} {unit} {'lower' if v < nv else 'higher'}"
+    return f"{diff}, {v / nv:.2f}x the NARX-MPC's" if nv > 0 else diff
+
+
 def _verdicts(rows: list[Row]) -> tuple[list[str], dict[str, Any]]:
-    """Plain sentences: who is best on each accuracy metric, where a baseline beats the NARX-MPC,
-    and whether each fairness goal is met."""
+    """Plain sentences: who wins each accuracy and overshoot metric and by how much, where a
+    baseline beats the NARX-MPC, and whether each fairness goal is met."""
     lines: list[str] = []
     goals: dict[str, Any] = {}
     by = {r.key: r for r in rows}
     narx = by.get("narx-mpc")
     controllers = [r for r in rows if r.key != "full-power" and r.metrics]
+    beaten: list[str] = []
+    winners: dict[str, Any] = {}
     for metric in ACCURACY:
+        name, unit = METRIC_NAMES[metric]
         vals: list[tuple[float, Row]] = [
             (float(r.metrics[metric]), r) for r in controllers if r.metrics.get(metric) is not None
         ]
         if not vals:
-            lines.append(f"- {metric}: no controller defines it in this run.")
+            lines.append(f"- {name}: no controller defines it in this run.")
             continue
         best_v, best = min(vals, key=lambda t: t[0])
+        winners[metric] = {"controller": best.key, "value": best_v}
         if narx is None or narx.metrics.get(metric) is None:
-            lines.append(f"- {metric}: best is {LABELS[best.key]} ({best_v:.3g}).")
+            lines.append(f"- {name}: best is {LABELS[best.key]} ({best_v:.3g} {unit}).")
             continue
-        nv = narx.metrics[metric]
-        beaters = [(v, r) for v, r in vals if r.key != "narx-mpc" and v < nv]
+        nv = float(narx.metrics[metric])
+        others = sorted(((v, r) for v, r in vals if r.key != "narx-mpc"), key=lambda t: t[0])
+        beaters = [(v, r) for v, r in others if v < nv]
+        ties = [LABELS[r.key] for v, r in others if v == nv]
+        tie = f" ({', '.join(ties)} ties with it)" if ties else ""
         if beaters:
-            who = ", ".join(f"{LABELS[r.key]} ({v:.3g})" for v, r in sorted(beaters, key=lambda t: t[0]))
-            lines.append(f"- {metric}: the NARX-MPC ({nv:.3g}) is beaten by {who}.")
+            beaten.append(name)
+            v, r = beaters[0]
+            line = (
+                f"- {name}: **{LABELS[r.key]} wins**, {v:.3g} {unit} against the NARX-MPC's {nv:.3g} {unit} "
+                f"({_versus(v, nv, unit)})"
+            )
+            more = [f"{LABELS[q.key]} {w:.3g} {unit} ({_versus(w, nv, unit)})" for w, q in beaters[1:]]
+            if more:
+                line += "; also better than the NARX-MPC: " + "; ".join(more)
+            lines.append(line + tie + ".")
+        elif others:
+            v, r = next(((w, q) for w, q in others if w > nv), others[0])
+            lines.append(
+                f"- {name}: the NARX-MPC is best with {nv:.3g} {unit}{tie}; next is {LABELS[r.key]} with "
+                f"{v:.3g} {unit} ({_versus(v, nv, unit)})."
+            )
         else:
-            lines.append(f"- {metric}: the NARX-MPC is best ({nv:.3g}).")
+            lines.append(f"- {name}: the NARX-MPC {nv:.3g} {unit} (no baseline defines it).")
+    if narx is not None and len(controllers) > 1:
+        if beaten:
+            lines.insert(
+                0,
+                f"- **A baseline beats the NARX-MPC on {len(beaten)} of {len(ACCURACY)} accuracy and "
+                f"overshoot metrics** ({', '.join(beaten)}).",
+            )
+        else:
+            lines.insert(0, "- The NARX-MPC is best (or tied) on every accuracy and overshoot metric.")
+        goals["narx_best_on_every_metric"] = not beaten
+    goals["winners"] = winners
     bound = by.get("full-power")
     if bound is not None and bound.metrics.get("settling_time_s") is not None:
         lines.append(f"- settling bound (every heater at p_max): {bound.metrics['settling_time_s']:.0f} s.")
@@ -405,6 +494,16 @@ def _markdown(scenario: Scenario, rows: list[Row], doc: dict[str, Any], figure: 
         cells = [_fmt(r.metrics.get(key)) for r in rows]
         paper = [_fmt(p.get(key)) for p in paper_cols]
         lines.append(f"| {name} | " + " | ".join(cells) + " | " + " | ".join(paper) + " |")
+    if "known_config" in doc:
+        diffs = doc["known_config_differs"]
+        lines += [
+            "",
+            "**The plant is not the configuration the user has.** The AMPC's physics model, the PI's feed-forward "
+            "and the policy's training simulators are built from the user's configuration; the NARX model and the "
+            f"PI's step test come from the plant. They differ in {len(diffs)} keys (user's -> plant's): "
+            + ("; ".join(f"`{d}`" for d in diffs) if diffs else "none")
+            + ".",
+        ]
     lines += ["", "## Verdict", "", *doc["verdicts"], ""]
     notes = [f"- {LABELS[r.key]}: {r.note}" for r in rows if r.note]
     if notes:

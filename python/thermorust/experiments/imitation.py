@@ -30,7 +30,14 @@ from threadpoolctl import threadpool_limits
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario, plant_config
-from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy, fit_mlp, n_features
+from thermorust.control.baselines.learned import (
+    LearnedPolicyController,
+    MlpPolicy,
+    fit_fine_gain,
+    fit_mlp,
+    n_features,
+    rest_features,
+)
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.plant.simulated import SimulatedPlant, steady_state_powers
 
@@ -54,6 +61,7 @@ class ImitationOptions:
     l2: float = 1e-6
     near_weight: float = 30.0  # loss weight of samples with every zone within NEAR_C of its reference
     duration_s: float | None = None  # episode length; default: the scenario's
+    fine: bool = True  # the near-reference linear term (learned.fit_fine_gain) on top of the network
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -202,17 +210,23 @@ def _train(
             ys.append(y)
             wts.append(w)
         t_data = time.perf_counter() - t0
+        x_all, y_all = np.concatenate(xs), np.concatenate(ys)
         ws, bs, mean, std, info = fit_mlp(
-            np.concatenate(xs),
-            np.concatenate(ys),
+            x_all,
+            y_all,
             hidden=opts.hidden,
             l2=opts.l2,
             max_iter=opts.max_iter,
             seed=opts.seed,
             init=policy,
             sample_weight=np.concatenate(wts),
+            x_rest=rest_features(x_all, teacher.n_zones, teacher.n_heaters),
         )
         policy = MlpPolicy(ws, bs, mean, std, teacher.n_zones, teacher.n_heaters, p_max, ts)
+        if opts.fine:
+            k, fine_info = fit_fine_gain(policy, x_all, y_all)
+            policy = MlpPolicy(ws, bs, mean, std, teacher.n_zones, teacher.n_heaters, p_max, ts, fine_gain=k)
+            info.update(fine_info)
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
         say(
             f"  imitation round {rnd} ({'behaviour cloning' if rnd == 0 else 'DAgger'}): {info['samples']} samples, "

@@ -4,13 +4,18 @@ The policy maps what the camera and the controller's own history give at sample 
 commands u(t), scaled by p_max::
 
     e = r - y(t)
-    features = [e / 50, tanh(e / 2), (y(t) - y(t-1)) / 5, (r - T_ref) / 150, u(t-1) / p_max, u(t-2) / p_max]
-    u(t) = clip(u(t-1) + p_max * (W3 tanh(W2 tanh(W1 (features - mean) / std + b1) + b2) + b3), 0, p_max)
+    x = [e / 50, tanh(e / 1), (y(t) - y(t-1)) / 5, (r - T_ref) / 150, u(t-1) / p_max, u(t-2) / p_max]
+    N(x) = W3 tanh(W2 tanh(W1 (x - mean) / std + b1) + b2) + b3
+    u(t) = clip(u(t-1) + p_max * (N(x) - N(x_rest)), 0, p_max)
 
-(temperatures in deg C, T_ref = 21 C). The network gives the move, not the level: a policy in
-this velocity form integrates, so a small bias of the fit leaves a small steady error (the
-error at which the learned move is zero) instead of a drift of the power. It needs no heater
-temperatures and no model at run time: one matrix-vector product per layer. Training
+(temperatures in deg C, T_ref = 21 C), where x_rest is x at rest on the reference: e = 0,
+y(t) = y(t-1), u(t-2) = u(t-1), same r and u(t-1). The network gives the move, not the level
+(velocity form: the policy integrates), and the move is zero at rest on the reference by
+construction, whatever the fit's error: every rest point of the loop with the heaters inside
+their bounds has zero tracking error, as the teacher's offset-free MPC has. Without that anchor
+(format version 1) the fit's small bias near equilibrium set a steady offset of 0.3-0.6 C
+(benchmarks/RESULTS.md section 19). It needs no heater temperatures and no model at run time:
+one matrix product per layer on two rows. Training
 (:mod:`thermorust.experiments.imitation`) fits the weights with scipy's L-BFGS on the analytic
 gradient (:func:`fit_mlp`); no deep-learning framework is needed at training or inference.
 
@@ -38,11 +43,14 @@ from thermorust.plant.protocol import Capability
 
 FloatArray = npt.NDArray[np.float64]
 FORMAT = "thermorust-mlp-policy"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)  # 1: no rest anchor (the raw network output is the move)
 FEATURES = "e/50, tanh(e/1), dy/5, (r-21)/150, u1/pmax, u2/pmax"
 OUTPUT = "move/pmax"
+OUTPUT_ANCHORED = "move/pmax = N(x) - N(x at rest on the reference)"
 E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
 E_FINE = 1.0  # tanh(e / 1 C): resolution near the reference, where the steady error is decided
+FINE_INNER_C, FINE_OUTER_C = 2.0, 4.0  # the near-reference linear term: full weight inside, none beyond
 
 LEARNED_SIGNALS: Mapping[str, SignalSpec] = {
     "move_w": SignalSpec("heaters", "W", "network output: the move from the last input, before clipping", "du{i}_w"),
@@ -56,6 +64,62 @@ def policy_features(
     e = r - y
     parts = [e / E_SCALE, np.tanh(e / E_FINE), (y - y_prev) / DY_SCALE, (r - R_OFFSET) / R_SCALE]
     return np.concatenate([*parts, u1 / p_max_w, u2 / p_max_w], axis=-1)
+
+
+def rest_features(features: npt.ArrayLike, n_zones: int, n_heaters: int) -> FloatArray:
+    """The features at rest on the reference (e = 0, dy = 0, u(t-2) = u(t-1)), same r and u(t-1)."""
+    x = np.array(features, dtype=np.float64, copy=True)
+    z, h = n_zones, n_heaters
+    x[..., : 3 * z] = 0.0
+    x[..., 4 * z + h : 4 * z + 2 * h] = x[..., 4 * z : 4 * z + h]
+    return x
+
+
+def fine_inputs(features: npt.ArrayLike, n_zones: int, n_heaters: int) -> tuple[FloatArray, FloatArray]:
+    """The near-reference linear term's inputs phi = [e / 1 C, dy / 1 C, (u(t-1) - u(t-2)) / p_max]
+    (zero at rest) and its weight g = clip((4 C - max|e|) / 2 C, 0, 1): 1 with every zone within
+    2 C of its reference, 0 beyond 4 C."""
+    x = np.asarray(features, dtype=np.float64)
+    z, h = n_zones, n_heaters
+    e = x[..., :z] * E_SCALE
+    phi = np.concatenate(
+        [e, x[..., 2 * z : 3 * z] * DY_SCALE, x[..., 4 * z : 4 * z + h] - x[..., 4 * z + h :]], axis=-1
+    )
+    g = np.clip((FINE_OUTER_C - np.max(np.abs(e), axis=-1)) / (FINE_OUTER_C - FINE_INNER_C), 0.0, 1.0)
+    return phi, g
+
+
+def fit_fine_gain(
+    policy: MlpPolicy, x: npt.ArrayLike, y: npt.ArrayLike, *, ridge: float = 1e-6
+) -> tuple[FloatArray, dict[str, Any]]:
+    """K of the near-reference linear term: least squares of what the network (without K) leaves
+    of the targets y on the samples with g > 0, regressed on g phi (closed form, ridge ``ridge``
+    relative to the mean diagonal)."""
+    xa = np.asarray(x, dtype=np.float64)
+    ya = np.asarray(y, dtype=np.float64)
+    phi, g = fine_inputs(xa, policy.n_zones, policy.n_heaters)
+    near = g > 0
+    n_in = phi.shape[1]
+    if int(near.sum()) < n_in:
+        return np.zeros((policy.n_heaters, n_in)), {"fine_samples": int(near.sum())}
+    bare = MlpPolicy(
+        policy.weights,
+        policy.biases,
+        policy.x_mean,
+        policy.x_std,
+        policy.n_zones,
+        policy.n_heaters,
+        policy.p_max_w,
+        policy.sample_time_s,
+    )
+    resid = ya[near] - bare.forward(xa[near])
+    a = g[near, None] * phi[near]
+    gram = a.T @ a
+    gram += ridge * max(float(np.trace(gram)) / n_in, 1e-12) * np.eye(n_in)
+    k = np.linalg.solve(gram, a.T @ resid).T
+    before = float(np.sqrt(np.mean(resid**2)))
+    after = float(np.sqrt(np.mean((resid - a @ k.T) ** 2)))
+    return k, {"fine_samples": int(near.sum()), "fine_rmse_before": before, "fine_rmse_after": after}
 
 
 def n_features(n_zones: int, n_heaters: int) -> int:
@@ -79,6 +143,8 @@ class MlpPolicy:
     p_max_w: float
     sample_time_s: float
     info: dict[str, Any] = field(default_factory=dict)
+    rest_anchor: bool = True  # move = N(x) - N(x_rest); False: move = N(x) (format version 1)
+    fine_gain: FloatArray | None = None  # K [H, 2Z + H] of the near-reference linear term (version 2)
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
@@ -101,12 +167,31 @@ class MlpPolicy:
         self.biases = [np.ascontiguousarray(b, dtype=np.float64) for b in self.biases]
         self.x_mean = np.asarray(self.x_mean, dtype=np.float64)
         self.x_std = np.asarray(self.x_std, dtype=np.float64)
-        for a in [*self.weights, *self.biases, self.x_mean, self.x_std]:
+        if self.fine_gain is not None:
+            self.fine_gain = np.ascontiguousarray(self.fine_gain, dtype=np.float64)
+            want = (self.n_heaters, 2 * self.n_zones + self.n_heaters)
+            if self.fine_gain.shape != want or not self.rest_anchor:
+                raise ValueError(f"fine_gain: shape {self.fine_gain.shape}; expected {want}, with the rest anchor")
+        fine = [] if self.fine_gain is None else [self.fine_gain]
+        for a in [*self.weights, *self.biases, self.x_mean, self.x_std, *fine]:
             if not np.all(np.isfinite(a)):
                 raise ValueError("policy weights must be finite")
 
     def forward(self, features: npt.ArrayLike) -> FloatArray:
-        """Network output (the move, fraction of p_max) for one feature vector or a matrix of rows."""
+        """The move (fraction of p_max) for one feature vector or a matrix of rows: N(x) - N(x_rest)
+        with the rest anchor, N(x) without."""
+        x = np.asarray(features, dtype=np.float64)
+        if not self.rest_anchor:
+            return self.network(x)
+        both = self.network(np.stack([x, rest_features(x, self.n_zones, self.n_heaters)]))
+        move = both[0] - both[1]
+        if self.fine_gain is not None:
+            phi, g = fine_inputs(x, self.n_zones, self.n_heaters)
+            move = move + g[..., None] * (phi @ self.fine_gain.T)
+        return np.asarray(move)
+
+    def network(self, features: npt.ArrayLike) -> FloatArray:
+        """N(x): the raw network output for one feature vector or rows (any leading axes)."""
         h = (np.asarray(features, dtype=np.float64) - self.x_mean) / self.x_std
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -119,10 +204,10 @@ class MlpPolicy:
     def to_dict(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
             "format": FORMAT,
-            "version": VERSION,
+            "version": VERSION if self.rest_anchor else 1,
             "features": FEATURES,
             "activation": "tanh",
-            "output": OUTPUT,
+            "output": OUTPUT_ANCHORED if self.rest_anchor else OUTPUT,
             "n_zones": self.n_zones,
             "n_heaters": self.n_heaters,
             "p_max_w": self.p_max_w,
@@ -132,6 +217,7 @@ class MlpPolicy:
             "layers": [
                 {"weights": w.tolist(), "biases": b.tolist()} for w, b in zip(self.weights, self.biases, strict=True)
             ],
+            "fine_gain": None if self.fine_gain is None else self.fine_gain.tolist(),
             "info": self.info,
         }
         doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
@@ -147,11 +233,12 @@ class MlpPolicy:
     def from_dict(cls, doc: Mapping[str, Any]) -> MlpPolicy:
         if doc.get("format") != FORMAT:
             raise ValueError(f"policy format = {doc.get('format')!r}; expected {FORMAT!r}")
-        if doc.get("version") != VERSION:
-            raise ValueError(f"policy version = {doc.get('version')!r}; this thermorust reads version {VERSION}")
+        version = doc.get("version")
+        if version not in READABLE_VERSIONS:
+            raise ValueError(f"policy version = {version!r}; this thermorust reads versions {list(READABLE_VERSIONS)}")
         got = (doc.get("features"), doc.get("activation"), doc.get("output"))
-        if got != (FEATURES, "tanh", OUTPUT):
-            want_kind = (FEATURES, "tanh", OUTPUT)
+        want_kind = (FEATURES, "tanh", OUTPUT_ANCHORED if version == 2 else OUTPUT)
+        if got != want_kind:
             raise ValueError(f"policy features/activation/output {got!r} unknown; expected {want_kind!r}")
         want = hashlib.sha256(_canonical(doc)).hexdigest()
         if doc.get("sha256") != want:
@@ -167,6 +254,8 @@ class MlpPolicy:
             p_max_w=float(doc["p_max_w"]),
             sample_time_s=float(doc["sample_time_s"]),
             info=dict(doc.get("info", {})),
+            rest_anchor=version == 2,
+            fine_gain=None if doc.get("fine_gain") is None else np.asarray(doc["fine_gain"], dtype=np.float64),
         )
 
     @classmethod
@@ -189,21 +278,28 @@ def fit_mlp(
     seed: int = 0,
     init: MlpPolicy | None = None,
     sample_weight: npt.ArrayLike | None = None,
+    x_rest: npt.ArrayLike | None = None,
 ) -> tuple[list[FloatArray], list[FloatArray], FloatArray, FloatArray, dict[str, Any]]:
     """Least-squares fit of a tanh MLP (L-BFGS on the analytic gradient, scipy). Returns
-    (weights, biases, x_mean, x_std, info); ``init`` warm-starts from a policy of the same shape."""
+    (weights, biases, x_mean, x_std, info); ``init`` warm-starts from a policy of the same shape.
+    With ``x_rest`` (one row per row of ``x``) the fitted map is N(x) - N(x_rest), the policy's
+    rest anchor; without it N(x)."""
     from scipy.optimize import minimize  # training only: inference needs numpy alone
 
     xa = np.asarray(x, dtype=np.float64)
     ya = np.asarray(y, dtype=np.float64)
     if xa.ndim != 2 or ya.ndim != 2 or xa.shape[0] != ya.shape[0] or xa.shape[0] < 2:
         raise ValueError(f"x [N, inputs] and y [N, outputs] with N >= 2; got {xa.shape} and {ya.shape}")
+    xr = None if x_rest is None else np.asarray(x_rest, dtype=np.float64)
+    if xr is not None and xr.shape != xa.shape:
+        raise ValueError(f"x_rest must have the shape of x {xa.shape}; got {xr.shape}")
     if init is not None:
         mean, std = init.x_mean, init.x_std
     else:
         mean = xa.mean(axis=0)
         std = np.maximum(xa.std(axis=0), 1e-3)  # a constant feature (one reference map) stays finite
     xs = (xa - mean) / std
+    xrs = None if xr is None else (xr - mean) / std
     dims = [xa.shape[1], *[int(h) for h in hidden], ya.shape[1]]
     rng = np.random.default_rng(seed)
     shapes = [(dims[i + 1], dims[i]) for i in range(len(dims) - 1)]
@@ -234,35 +330,46 @@ def fit_mlp(
             k += o
         return ws, bs
 
-    def loss_grad(theta: FloatArray) -> tuple[float, FloatArray]:
-        ws, bs = unpack(theta)
-        acts = [xs]
-        h = xs
+    def forward(ws: list[FloatArray], bs: list[FloatArray], inp: FloatArray) -> list[FloatArray]:
+        acts = [inp]
+        h = inp
         for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
             h = h @ w.T + b
             if li < len(ws) - 1:
                 h = np.tanh(h)
             acts.append(h)
-        err = acts[-1] - ya
-        loss = 0.5 * float(np.sum(sw * err**2)) / n + 0.5 * l2 * sum(float(np.sum(w**2)) for w in ws)
+        return acts
+
+    def backward(ws: list[FloatArray], acts: list[FloatArray], delta: FloatArray) -> list[FloatArray]:
         grads: list[FloatArray] = []
-        delta = sw * err / n
         for li in range(len(ws) - 1, -1, -1):
-            gw = delta.T @ acts[li] + l2 * ws[li]
-            gb = delta.sum(axis=0)
-            grads = [gw.ravel(), gb, *grads]
+            grads = [(delta.T @ acts[li]).ravel(), delta.sum(axis=0), *grads]
             if li > 0:
                 delta = (delta @ ws[li]) * (1.0 - acts[li] ** 2)
+        return grads
+
+    def predict(ws: list[FloatArray], bs: list[FloatArray]) -> tuple[FloatArray, list[FloatArray], list[FloatArray]]:
+        acts = forward(ws, bs, xs)
+        acts_r = [] if xrs is None else forward(ws, bs, xrs)
+        return (acts[-1] if xrs is None else acts[-1] - acts_r[-1]), acts, acts_r
+
+    def loss_grad(theta: FloatArray) -> tuple[float, FloatArray]:
+        ws, bs = unpack(theta)
+        pred, acts, acts_r = predict(ws, bs)
+        err = pred - ya
+        loss = 0.5 * float(np.sum(sw * err**2)) / n + 0.5 * l2 * sum(float(np.sum(w**2)) for w in ws)
+        delta = sw * err / n
+        grads = backward(ws, acts, delta)
+        if acts_r:  # d/dtheta of -N(x_rest)
+            grads = [g - gr for g, gr in zip(grads, backward(ws, acts_r, delta), strict=True)]
+        for li, w in enumerate(ws):  # weight decay on the weights, not the biases
+            grads[2 * li] = grads[2 * li] + l2 * w.ravel()
         return loss, np.concatenate(grads)
 
     t0 = time.perf_counter()
     res = minimize(loss_grad, theta0, jac=True, method="L-BFGS-B", options={"maxiter": int(max_iter)})
     ws, bs = unpack(np.asarray(res.x))
-    pred = xs
-    for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
-        pred = pred @ w.T + b
-        if li < len(ws) - 1:
-            pred = np.tanh(pred)
+    pred = predict(ws, bs)[0]
     rmse = float(np.sqrt(np.mean((pred - ya) ** 2)))
     info = {
         "optimizer": "scipy L-BFGS-B",
@@ -271,6 +378,7 @@ def fit_mlp(
         "samples": int(n),
         "hidden": list(dims[1:-1]),
         "l2": l2,
+        "rest_anchor": xr is not None,
         "fit_seconds": time.perf_counter() - t0,
     }
     return [w.copy() for w in ws], [b.copy() for b in bs], mean, std, info

@@ -267,10 +267,15 @@ class PiController:
         anti_windup: str = "clamping",
         integral_band_c: float | None = DEFAULT_INTEGRAL_BAND_C,
         reference_c: npt.ArrayLike | None = None,
+        model_config: PlantConfig | None = None,
     ) -> PiController:
-        """Feed-forward from the plant's configuration (none for a plant that gives none)."""
+        """Feed-forward from ``model_config`` (what the engineer believes the plant is) or, by
+        default, the plant's configuration (none for a plant that gives none)."""
         conf = plant.configuration()
-        ff = steady_state_feedforward(PlantConfig.from_dict(conf)) if conf else None
+        if model_config is not None:
+            ff = steady_state_feedforward(model_config)
+        else:
+            ff = steady_state_feedforward(PlantConfig.from_dict(conf)) if conf else None
         return cls(
             gains,
             p_max_w=plant.p_max_w,
