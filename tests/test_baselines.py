@@ -306,10 +306,15 @@ def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
         return _loop_network(doc, x)
     z, h = doc["n_zones"], doc["n_heaters"]
     rest = [0.0] * (3 * z) + list(x[3 * z : 4 * z + h]) + list(x[4 * z : 4 * z + h])
-    return _loop_network(doc, x) - _loop_network(doc, np.array(rest))
+    move = _loop_network(doc, x) - _loop_network(doc, np.array(rest))
+    if doc.get("integral_gain") is not None:  # g K_I e, g from 1 (max |e| <= 2 C) down to 0 (>= 4 C)
+        e = [50.0 * v for v in x[:z]]
+        g = min(1.0, max(0.0, (4.0 - max(abs(v) for v in e)) / 2.0))
+        move = move + np.array([g * sum(k * v for k, v in zip(row, e, strict=True)) for row in doc["integral_gain"]])
+    return move
 
 
-def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0) -> MlpPolicy:
+def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0, integral: bool = True) -> MlpPolicy:
     rng = np.random.default_rng(seed)
     n_in = 4 * z + 2 * h
     return MlpPolicy(
@@ -321,6 +326,7 @@ def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0) -> Ml
         n_heaters=h,
         p_max_w=500.0,
         sample_time_s=6.0,
+        integral_gain=rng.uniform(0.0, 0.01, size=(h, z)) if integral else None,
     )
 
 
@@ -329,8 +335,10 @@ def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
     path = pol.save(tmp_path / "policy.json")
     doc = json.loads(path.read_text())
     loaded = MlpPolicy.load(path)
-    x = np.random.default_rng(3).normal(size=12)
-    np.testing.assert_allclose(loaded.forward(x), _loop_forward(doc, x), rtol=1e-12, atol=1e-14)
+    for scale in (0.01, 0.05, 1.0):  # errors of 0.5 C, 2.5 C (integral term half on) and 50 C (off)
+        x = np.random.default_rng(3).normal(size=12)
+        x[:2] = scale * np.sign(x[:2])
+        np.testing.assert_allclose(loaded.forward(x), _loop_forward(doc, x), rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(loaded.forward(x), pol.forward(x))
     doc["layers"][0]["biases"][0] += 1e-9  # an edited weight
     (tmp_path / "bad.json").write_text(json.dumps(doc))
@@ -353,8 +361,31 @@ def test_policy_move_is_zero_at_rest_on_the_reference_and_version_1_files_still_
     st = c.step(r, r)
     np.testing.assert_array_equal(st.u, u)  # whatever the weights: no move
     assert np.any(np.abs(pol.network(c.features(r, r))) > 1e-3)  # the raw network is not zero there
+    # with zero weights the move is the integral term alone: g K_I e
+    zero = MlpPolicy(
+        [w * 0 for w in pol.weights],
+        [b * 0 for b in pol.biases],
+        pol.x_mean,
+        pol.x_std,
+        2,
+        2,
+        500.0,
+        6.0,
+        integral_gain=np.array([[0.01, 0.002], [0.0, 0.02]]),
+    )
+    c0 = LearnedPolicyController(zero)
+    for e, g in (([1.0, -0.5], 1.0), ([3.0, 1.0], 0.5), ([0.5, 5.0], 0.0)):
+        c0.reset(r)
+        c0.observe_applied(r, u)
+        c0.observe_applied(r, u)
+        y = r - np.array(e)
+        c0.observe_applied(y, u)  # dy = 0 at y
+        st = c0.step(y, r)
+        want = u + 500.0 * g * np.array([0.01 * e[0] + 0.002 * e[1], 0.02 * e[1]])
+        np.testing.assert_allclose(st.u, want, rtol=1e-12, atol=1e-9)
     # a version 1 file (before the rest anchor): the raw network output is the move
     v1 = MlpPolicy(pol.weights, pol.biases, pol.x_mean, pol.x_std, 2, 2, 500.0, 6.0, rest_anchor=False)
+    assert v1.integral_gain is None
     path = v1.save(tmp_path / "v1.json")
     doc = json.loads(path.read_text())
     assert doc["version"] == 1
@@ -362,6 +393,18 @@ def test_policy_move_is_zero_at_rest_on_the_reference_and_version_1_files_still_
     x = np.random.default_rng(4).normal(size=12)
     assert not loaded.rest_anchor
     np.testing.assert_allclose(loaded.forward(x), _loop_network(doc, x), rtol=1e-12, atol=1e-14)
+
+
+def test_integral_gain_is_the_steady_state_jacobian(small_config: PlantConfig) -> None:
+    from thermorust.experiments.imitation import integral_gain
+
+    r = np.array(SMALL_REF)
+    k_i = integral_gain(small_config, r, 6.0, 240.0)
+    jac = k_i * small_config.heaters.p_max_w * 240.0 / 6.0
+    delta = np.array([0.4, -0.3, 0.2, 0.5])  # a small change of the map: powers change by J delta
+    dp = steady_state(small_config, r + delta)["powers_w"] - steady_state(small_config, r)["powers_w"]
+    np.testing.assert_allclose(jac @ delta, dp, rtol=0.02, atol=0.02)
+    assert np.all(np.diag(jac) > 0)  # a hotter zone needs more of its own heater
 
 
 def test_fit_mlp_with_the_rest_anchor_learns_an_anchored_map() -> None:
@@ -514,11 +557,23 @@ def test_compare_cli_on_a_scenario_file(
     assert "paper NARX-MPC" in md and "needs heater temperature feedback" in md and "## Verdict" in md
     assert (out / "compare_worst_zone.png").stat().st_size > 0
     assert MlpPolicy.load(out / "policy.json").n_zones == 4
-    # a second compare reuses the trained policy
+    # a second compare reuses the trained policy, on a plant that is not the user's configuration
+    known = tmp_path / "known.toml"
+    known.write_text("schema_version = 1\n[environment]\nh_top_w_m2k = 6.5\n")
     out2 = tmp_path / "cmp2"
     argv2 = ["compare", str(scen), "--model", str(small_model[1]), "--out", str(out2), "--no-progress"]
-    assert main([*argv2, "--policy", str(out / "policy.json"), "--controllers", "learned,full-power"]) == 0
+    argv2 += ["--policy", str(out / "policy.json"), "--controllers", "ampc,pi,learned", "--known-config", str(known)]
+    assert main(argv2) == 0
     assert not (out2 / "policy.json").exists()
+    doc2 = json.loads((out2 / "comparison.json").read_text())
+    assert doc2["known_config_differs"] == ["environment.h_top_w_m2k: 6.5 -> 5.0"]
+    assert doc2["known_config"]["zones"] == {**doc2["known_config"]["zones"], "rows": 2, "cols": 2}  # scenario keys
+    rows2 = {r["controller"]: r for r in doc2["rows"]}
+    assert all(rows2[k]["status"] == "completed" for k in ("ampc", "pi", "learned"))
+    assert "user's configuration" in rows2["ampc"]["note"]
+    assert doc2["pi_tuning"]["base_w"] != doc["pi_tuning"]["base_w"]  # from h_top 6.5
+    md2 = (out2 / "comparison.md").read_text()
+    assert "The plant is not the configuration the user has" in md2
 
 
 def test_ampc_model_config_is_the_model_and_must_match_the_bank(small_config: PlantConfig) -> None:

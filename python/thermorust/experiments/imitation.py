@@ -33,13 +33,13 @@ from thermorust.config.scenario import Scenario, plant_config
 from thermorust.control.baselines.learned import (
     LearnedPolicyController,
     MlpPolicy,
-    fit_fine_gain,
     fit_mlp,
+    integral_term,
     n_features,
     rest_features,
 )
 from thermorust.control.mpc.narx_mpc import NarxMpcController
-from thermorust.plant.simulated import SimulatedPlant, steady_state_powers
+from thermorust.plant.simulated import SimulatedPlant, steady_state, steady_state_powers
 
 FloatArray = npt.NDArray[np.float64]
 Say = Callable[[str], None]
@@ -61,7 +61,7 @@ class ImitationOptions:
     l2: float = 1e-6
     near_weight: float = 30.0  # loss weight of samples with every zone within NEAR_C of its reference
     duration_s: float | None = None  # episode length; default: the scenario's
-    fine: bool = True  # the near-reference linear term (learned.fit_fine_gain) on top of the network
+    integral_time_s: float | None = 240.0  # T_I of the integral term (None: none); see integral_gain()
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -77,6 +77,9 @@ class ImitationOptions:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed a number in [0, 1]")
+        t_i = self.integral_time_s
+        if t_i is not None and not (isinstance(t_i, int | float) and np.isfinite(t_i) and t_i > 0):
+            raise ValueError(f"imitation option integral_time_s = {t_i!r}: allowed None or a number > 0 (s)")
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"imitation option hidden = {self.hidden!r}: allowed a list of layer sizes >= 1")
 
@@ -143,6 +146,22 @@ def _episode(
     return np.asarray(xs), np.asarray(ys), np.asarray(ws)
 
 
+def integral_gain(
+    config: PlantConfig, reference_c: FloatArray, sample_time_s: float, integral_time_s: float
+) -> FloatArray:
+    """K_I = (Ts / T_I) J / p_max, J = d u_ss / d r the steady-state powers' Jacobian at the map
+    (central differences of 1 C on the steady-state solver, no bound check): per sample the term
+    moves the powers by Ts / T_I of the steady-state change that removes the present error, in
+    every zone at once (J decouples the neighbours' heat)."""
+    r = np.asarray(reference_c, dtype=np.float64)
+    jac = np.empty((config.heaters.rows * config.heaters.cols, r.size))
+    for j in range(r.size):
+        d = np.zeros(r.size)
+        d[j] = 1.0
+        jac[:, j] = (steady_state(config, r + d)["powers_w"] - steady_state(config, r - d)["powers_w"]) / 2.0
+    return np.asarray(jac * (sample_time_s / integral_time_s) / config.heaters.p_max_w)
+
+
 def _feature_tracker(z: int, h: int, p_max: float, ts: float) -> LearnedPolicyController:
     """A controller shell that only keeps the feature history (behaviour-cloning rounds)."""
     policy = MlpPolicy(
@@ -193,6 +212,7 @@ def _train(
     ts = scenario.sample_time_s
     n_steps = int(round((opts.duration_s or scenario.duration_s) / ts))
     rng = np.random.default_rng(opts.seed)
+    k_i = None if opts.integral_time_s is None else integral_gain(base, scenario.reference(), ts, opts.integral_time_s)
     xs: list[FloatArray] = []
     ys: list[FloatArray] = []
     wts: list[FloatArray] = []
@@ -211,6 +231,8 @@ def _train(
             wts.append(w)
         t_data = time.perf_counter() - t0
         x_all, y_all = np.concatenate(xs), np.concatenate(ys)
+        if k_i is not None:  # the network learns what the teacher does beyond the integral term
+            y_all = y_all - integral_term(x_all, k_i, teacher.n_zones)
         ws, bs, mean, std, info = fit_mlp(
             x_all,
             y_all,
@@ -222,11 +244,7 @@ def _train(
             sample_weight=np.concatenate(wts),
             x_rest=rest_features(x_all, teacher.n_zones, teacher.n_heaters),
         )
-        policy = MlpPolicy(ws, bs, mean, std, teacher.n_zones, teacher.n_heaters, p_max, ts)
-        if opts.fine:
-            k, fine_info = fit_fine_gain(policy, x_all, y_all)
-            policy = MlpPolicy(ws, bs, mean, std, teacher.n_zones, teacher.n_heaters, p_max, ts, fine_gain=k)
-            info.update(fine_info)
+        policy = MlpPolicy(ws, bs, mean, std, teacher.n_zones, teacher.n_heaters, p_max, ts, integral_gain=k_i)
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
         say(
             f"  imitation round {rnd} ({'behaviour cloning' if rnd == 0 else 'DAgger'}): {info['samples']} samples, "

@@ -50,7 +50,7 @@ OUTPUT = "move/pmax"
 OUTPUT_ANCHORED = "move/pmax = N(x) - N(x at rest on the reference)"
 E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
 E_FINE = 1.0  # tanh(e / 1 C): resolution near the reference, where the steady error is decided
-FINE_INNER_C, FINE_OUTER_C = 2.0, 4.0  # the near-reference linear term: full weight inside, none beyond
+INTEGRAL_INNER_C, INTEGRAL_OUTER_C = 2.0, 4.0  # the integral term: full weight inside, none beyond
 
 LEARNED_SIGNALS: Mapping[str, SignalSpec] = {
     "move_w": SignalSpec("heaters", "W", "network output: the move from the last input, before clipping", "du{i}_w"),
@@ -75,51 +75,20 @@ def rest_features(features: npt.ArrayLike, n_zones: int, n_heaters: int) -> Floa
     return x
 
 
-def fine_inputs(features: npt.ArrayLike, n_zones: int, n_heaters: int) -> tuple[FloatArray, FloatArray]:
-    """The near-reference linear term's inputs phi = [e / 1 C, dy / 1 C, (u(t-1) - u(t-2)) / p_max]
-    (zero at rest) and its weight g = clip((4 C - max|e|) / 2 C, 0, 1): 1 with every zone within
-    2 C of its reference, 0 beyond 4 C."""
+def integral_weight(features: npt.ArrayLike, n_zones: int) -> FloatArray:
+    """Weight of the integral term: g = clip((4 C - max|e|) / 2 C, 0, 1), 1 with every zone within
+    2 C of its reference, 0 beyond 4 C (no integration during the heat-up)."""
+    e = np.asarray(features, dtype=np.float64)[..., :n_zones] * E_SCALE
+    return np.asarray(
+        np.clip((INTEGRAL_OUTER_C - np.max(np.abs(e), axis=-1)) / (INTEGRAL_OUTER_C - INTEGRAL_INNER_C), 0.0, 1.0)
+    )
+
+
+def integral_term(features: npt.ArrayLike, gain: FloatArray, n_zones: int) -> FloatArray:
+    """g K_I e (fraction of p_max per sample) for one feature vector or rows."""
     x = np.asarray(features, dtype=np.float64)
-    z, h = n_zones, n_heaters
-    e = x[..., :z] * E_SCALE
-    phi = np.concatenate(
-        [e, x[..., 2 * z : 3 * z] * DY_SCALE, x[..., 4 * z : 4 * z + h] - x[..., 4 * z + h :]], axis=-1
-    )
-    g = np.clip((FINE_OUTER_C - np.max(np.abs(e), axis=-1)) / (FINE_OUTER_C - FINE_INNER_C), 0.0, 1.0)
-    return phi, g
-
-
-def fit_fine_gain(
-    policy: MlpPolicy, x: npt.ArrayLike, y: npt.ArrayLike, *, ridge: float = 1e-6
-) -> tuple[FloatArray, dict[str, Any]]:
-    """K of the near-reference linear term: least squares of what the network (without K) leaves
-    of the targets y on the samples with g > 0, regressed on g phi (closed form, ridge ``ridge``
-    relative to the mean diagonal)."""
-    xa = np.asarray(x, dtype=np.float64)
-    ya = np.asarray(y, dtype=np.float64)
-    phi, g = fine_inputs(xa, policy.n_zones, policy.n_heaters)
-    near = g > 0
-    n_in = phi.shape[1]
-    if int(near.sum()) < n_in:
-        return np.zeros((policy.n_heaters, n_in)), {"fine_samples": int(near.sum())}
-    bare = MlpPolicy(
-        policy.weights,
-        policy.biases,
-        policy.x_mean,
-        policy.x_std,
-        policy.n_zones,
-        policy.n_heaters,
-        policy.p_max_w,
-        policy.sample_time_s,
-    )
-    resid = ya[near] - bare.forward(xa[near])
-    a = g[near, None] * phi[near]
-    gram = a.T @ a
-    gram += ridge * max(float(np.trace(gram)) / n_in, 1e-12) * np.eye(n_in)
-    k = np.linalg.solve(gram, a.T @ resid).T
-    before = float(np.sqrt(np.mean(resid**2)))
-    after = float(np.sqrt(np.mean((resid - a @ k.T) ** 2)))
-    return k, {"fine_samples": int(near.sum()), "fine_rmse_before": before, "fine_rmse_after": after}
+    e = x[..., :n_zones] * E_SCALE
+    return np.asarray(integral_weight(x, n_zones)[..., None] * (e @ gain.T))
 
 
 def n_features(n_zones: int, n_heaters: int) -> int:
@@ -144,7 +113,7 @@ class MlpPolicy:
     sample_time_s: float
     info: dict[str, Any] = field(default_factory=dict)
     rest_anchor: bool = True  # move = N(x) - N(x_rest); False: move = N(x) (format version 1)
-    fine_gain: FloatArray | None = None  # K [H, 2Z + H] of the near-reference linear term (version 2)
+    integral_gain: FloatArray | None = None  # K_I [H, Z], fraction of p_max per sample per deg C (version 2)
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
@@ -167,12 +136,14 @@ class MlpPolicy:
         self.biases = [np.ascontiguousarray(b, dtype=np.float64) for b in self.biases]
         self.x_mean = np.asarray(self.x_mean, dtype=np.float64)
         self.x_std = np.asarray(self.x_std, dtype=np.float64)
-        if self.fine_gain is not None:
-            self.fine_gain = np.ascontiguousarray(self.fine_gain, dtype=np.float64)
-            want = (self.n_heaters, 2 * self.n_zones + self.n_heaters)
-            if self.fine_gain.shape != want or not self.rest_anchor:
-                raise ValueError(f"fine_gain: shape {self.fine_gain.shape}; expected {want}, with the rest anchor")
-        fine = [] if self.fine_gain is None else [self.fine_gain]
+        if self.integral_gain is not None:
+            self.integral_gain = np.ascontiguousarray(self.integral_gain, dtype=np.float64)
+            want = (self.n_heaters, self.n_zones)
+            if self.integral_gain.shape != want or not self.rest_anchor:
+                raise ValueError(
+                    f"integral_gain: shape {self.integral_gain.shape}; expected {want}, with the rest anchor"
+                )
+        fine = [] if self.integral_gain is None else [self.integral_gain]
         for a in [*self.weights, *self.biases, self.x_mean, self.x_std, *fine]:
             if not np.all(np.isfinite(a)):
                 raise ValueError("policy weights must be finite")
@@ -185,9 +156,8 @@ class MlpPolicy:
             return self.network(x)
         both = self.network(np.stack([x, rest_features(x, self.n_zones, self.n_heaters)]))
         move = both[0] - both[1]
-        if self.fine_gain is not None:
-            phi, g = fine_inputs(x, self.n_zones, self.n_heaters)
-            move = move + g[..., None] * (phi @ self.fine_gain.T)
+        if self.integral_gain is not None:
+            move = move + integral_term(x, self.integral_gain, self.n_zones)
         return np.asarray(move)
 
     def network(self, features: npt.ArrayLike) -> FloatArray:
@@ -217,7 +187,7 @@ class MlpPolicy:
             "layers": [
                 {"weights": w.tolist(), "biases": b.tolist()} for w, b in zip(self.weights, self.biases, strict=True)
             ],
-            "fine_gain": None if self.fine_gain is None else self.fine_gain.tolist(),
+            "integral_gain": None if self.integral_gain is None else self.integral_gain.tolist(),
             "info": self.info,
         }
         doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
@@ -255,7 +225,9 @@ class MlpPolicy:
             sample_time_s=float(doc["sample_time_s"]),
             info=dict(doc.get("info", {})),
             rest_anchor=version == 2,
-            fine_gain=None if doc.get("fine_gain") is None else np.asarray(doc["fine_gain"], dtype=np.float64),
+            integral_gain=None
+            if doc.get("integral_gain") is None
+            else np.asarray(doc["integral_gain"], dtype=np.float64),
         )
 
     @classmethod
