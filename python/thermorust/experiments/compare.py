@@ -418,10 +418,10 @@ def _verdicts(rows: list[Row]) -> tuple[list[str], dict[str, Any]]:
     if bound is not None and bound.metrics.get("settling_time_s") is not None:
         lines.append(f"- settling bound (every heater at p_max): {bound.metrics['settling_time_s']:.0f} s.")
     for key, factor in ERROR_FACTOR_GOALS.items():
-        r = by.get(key)
-        if r is None or narx is None:
+        goal_row = by.get(key)
+        if goal_row is None or narx is None:
             continue
-        a, n = r.metrics.get("avg_error_after_1000s"), narx.metrics.get("avg_error_after_1000s")
+        a, n = goal_row.metrics.get("avg_error_after_1000s"), narx.metrics.get("avg_error_after_1000s")
         if a is None or n is None or n <= 0:
             goals[key] = {"goal": f"average error <= {factor:g} x NARX-MPC", "ratio": None, "met": None}
             continue

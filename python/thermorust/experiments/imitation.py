@@ -3,7 +3,8 @@
 Data come from closed loops on the simulator around the scenario (its plant and reference map):
 
 - every episode draws a reference map (the scenario's map scaled about ambient by U(0.75, 1.1)
-  plus N(0, 4 C) per zone, redrawn until the steady-state powers are within [0, p_max]) and a
+  plus N(0, 4 C) per zone, redrawn until the steady-state powers are within
+  [power_margin, 1 - power_margin] x p_max, 5 % of p_max from either bound by default) and a
   plant (h_top x U(0.85, 1.15) with h_bot = h_top / 5, gap U(0.14, 0.16) m, absorptivity
   U(0.76, 0.84)), and runs from ambient for the scenario's duration;
 - round 0 (behaviour cloning) applies the teacher's input, with exploration noise on a random
@@ -13,7 +14,9 @@ Data come from closed loops on the simulator around the scenario (its plant and 
   teacher's history records what was applied (``NarxMpcController.observe_applied``);
 - after each round the MLP is refitted on all data so far (warm start from the last fit), the
   samples with every zone within the settling band weighted ``near_weight`` times (they decide
-  the steady error; the heat-up's large moves would otherwise dominate the squared error).
+  the steady error; the heat-up's large moves would otherwise dominate the squared error), to
+  the teacher's move minus the policy's integral term (:func:`integral_gain`, from the
+  steady-state solver on the training configuration at the scenario's map).
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from thermorust.plant.simulated import SimulatedPlant, steady_state, steady_stat
 FloatArray = npt.NDArray[np.float64]
 Say = Callable[[str], None]
 NEAR_C = 10.0  # the settling band: where the steady error is decided
+REST_C = 2.0  # where the integral term is fully on: regulation
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,8 @@ class ImitationOptions:
     max_iter: int = 300
     l2: float = 1e-6
     near_weight: float = 30.0  # loss weight of samples with every zone within NEAR_C of its reference
+    rest_weight: float = 1.0  # further factor for samples with every zone within REST_C
+    power_margin: float = 0.05  # episodes' steady-state powers within [m, 1 - m] x p_max
     duration_s: float | None = None  # episode length; default: the scenario's
     integral_time_s: float | None = 240.0  # T_I of the integral term (None: none); see integral_gain()
     seed: int = 0
@@ -73,7 +79,7 @@ class ImitationOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 0")
-        for name in ("beta", "noise_share"):
+        for name in ("beta", "noise_share", "power_margin"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed a number in [0, 1]")
@@ -84,8 +90,11 @@ class ImitationOptions:
             raise ValueError(f"imitation option hidden = {self.hidden!r}: allowed a list of layer sizes >= 1")
 
 
-def _draw_episode(rng: np.random.Generator, scenario: Scenario, base: PlantConfig) -> tuple[PlantConfig, FloatArray]:
+def _draw_episode(
+    rng: np.random.Generator, scenario: Scenario, base: PlantConfig, margin: float = 0.0
+) -> tuple[PlantConfig, FloatArray]:
     ta = scenario.ambient_c
+    p_max = base.heaters.p_max_w
     r0 = scenario.reference()
     env = base.environment
     for _ in range(50):
@@ -98,8 +107,12 @@ def _draw_episode(rng: np.random.Generator, scenario: Scenario, base: PlantConfi
         r = ta + (r0 - ta) * rng.uniform(0.75, 1.1) + rng.normal(0.0, 4.0, size=r0.shape)
         r = np.maximum(r, ta + 5.0)
         try:
-            steady_state_powers(cfg, r)  # raises when the map needs powers outside [0, p_max]
+            p = steady_state_powers(cfg, r)  # raises when the map needs powers outside [0, p_max]
         except ValueError:
+            continue
+        # A heater held near a bound leaves the teacher itself with a steady error (its
+        # neighbours compromise); such labels would teach the policy to accept an offset.
+        if np.min(p) < margin * p_max or np.max(p) > (1.0 - margin) * p_max:
             continue
         return cfg, r
     return plant_config(scenario, base), r0  # no reachable draw: the scenario itself
@@ -129,7 +142,8 @@ def _episode(
             u_t = np.asarray(teacher.step(y, r).u)
             xs.append(feats)
             ys.append((u_t - shadow.last_input) / p_max)  # the teacher's move from what was applied
-            ws.append(opts.near_weight if np.max(np.abs(r - y)) <= NEAR_C else 1.0)
+            e_max = float(np.max(np.abs(r - y)))
+            ws.append(opts.near_weight * (opts.rest_weight if e_max <= REST_C else 1.0) if e_max <= NEAR_C else 1.0)
             if learner is None:
                 u = u_t
                 if rng.random() < opts.noise_share:
@@ -224,7 +238,7 @@ def _train(
         n_ep = opts.episodes if rnd == 0 else opts.dagger_episodes
         learner = None if policy is None else LearnedPolicyController(policy)
         for _ in range(n_ep):
-            cfg, r = _draw_episode(rng, scenario, base)
+            cfg, r = _draw_episode(rng, scenario, base, opts.power_margin)
             x, y, w = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng)
             xs.append(x)
             ys.append(y)

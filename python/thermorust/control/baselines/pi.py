@@ -272,6 +272,7 @@ class PiController:
         """Feed-forward from ``model_config`` (what the engineer believes the plant is) or, by
         default, the plant's configuration (none for a plant that gives none)."""
         conf = plant.configuration()
+        ff: Callable[[FloatArray], FloatArray] | None
         if model_config is not None:
             ff = steady_state_feedforward(model_config)
         else:
