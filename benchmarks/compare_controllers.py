@@ -9,12 +9,13 @@ microbenchmark of every controller.
         --ampc-model-config benchmarks/configs/ampc_mismatch.toml      # AMPC with a miscalibrated model
     python benchmarks/compare_controllers.py --out D --second-plant none  # the nominal table only
 
-The second table (``--second-plant``, default the lab-like preset; written to D/<plant>/) runs
-the comparison on a plant that is not the configuration the user has, as on a real machine: the
-NARX model is identified on that plant (``--samples``), the PI's step test runs on it, and the
-AMPC's physics model, the PI's feed-forward come from the nominal configuration
-(``compare(known_config=...)``). The learned policy is the one of the first table (trained on
-simulators around the nominal configuration), deployed unchanged.
+The second tables (``--second-plant``, default benchmarks/configs/perturbed_plant.toml and the
+lab-like preset; written to D/<plant>/) run the comparison on a plant that is not the
+configuration the user has, as on a real machine: the NARX model is identified on that plant
+(``--samples``), the PI's step test runs on it, and the AMPC's physics model and the PI's
+feed-forward come from the nominal configuration (``compare(known_config=...)``). The learned
+policy is the one of the first table (trained on simulators around the nominal configuration),
+deployed unchanged.
 
 Prints the comparison tables (comparison.md), the issue's goals met or missed (AMPC average error
 <= 2x the NARX-MPC's, learned policy <= 3x; step time: learned <= 0.1 ms, AMPC <= 20 ms,
@@ -108,8 +109,12 @@ def main() -> None:
     ap.add_argument("--ampc-model-config", help="plant TOML for the AMPC's model (model mismatch study)")
     ap.add_argument("--reps", type=int, default=2000, help="step microbenchmark calls per controller")
     ap.add_argument(
-        "--second-plant", default="lab-like", help="plant preset or TOML for the second table ('none': skip it)"
+        "--second-plant",
+        nargs="+",
+        default=[str(Path(__file__).parent / "configs" / "perturbed_plant.toml"), "lab-like"],
+        help="plant presets or TOMLs for the second tables ('none': skip them)",
     )
+    ap.add_argument("--reuse-models", action="store_true", help="reuse D/<plant>/ident/model.json where it exists")
     args = ap.parse_args()
     out = Path(args.out)
     t_all = time.perf_counter()
@@ -139,13 +144,17 @@ def main() -> None:
         goal = STEP_GOALS_MS.get(key)
         verdict = "" if goal is None else f"  goal <= {goal:g}: {'met' if med <= goal else 'missed'} (median)"
         print(f"  {key:10s} {med:8.4f} / {mean:8.4f}{verdict}")
-    if args.second_plant != "none":
-        name = Path(args.second_plant).stem
-        second = PlantConfig.from_toml(args.second_plant) if Path(args.second_plant).is_file() else None
-        second = second or PlantConfig.preset(args.second_plant)
+    for second_plant in [] if args.second_plant == ["none"] else args.second_plant:
+        name = Path(second_plant).stem
+        second = PlantConfig.from_toml(second_plant) if Path(second_plant).is_file() else None
+        second = second or PlantConfig.preset(second_plant)
         out2 = out / name
         print(f"\nsecond table: the {name} plant, the user's configuration nominal")
-        model2, model2_path = _identify(plant_config(scenario, second), args.samples, out2)
+        if args.reuse_models and (out2 / "ident" / "model.json").is_file():
+            model2_path = out2 / "ident" / "model.json"
+            model2 = NarxModel.load(model2_path)
+        else:
+            model2, model2_path = _identify(plant_config(scenario, second), args.samples, out2)
         result2 = compare(
             scenario,
             model2,
@@ -158,7 +167,8 @@ def main() -> None:
         )
         print()
         print(result2.markdown_path.read_text(encoding="utf-8"))
-    print(f"total {time.perf_counter() - t_all:.1f} s; load average {os.getloadavg()}")
+    cpu = time.process_time()  # this process's CPU time: less dependent on the machine's load than the wall time
+    print(f"total {time.perf_counter() - t_all:.1f} s wall, {cpu:.1f} s CPU; load average {os.getloadavg()}")
 
 
 if __name__ == "__main__":

@@ -306,7 +306,13 @@ def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
         return _loop_network(doc, x)
     z, h = doc["n_zones"], doc["n_heaters"]
     rest = [0.0] * (3 * z) + list(x[3 * z : 4 * z + h]) + list(x[4 * z : 4 * z + h])
-    move = _loop_network(doc, x) - _loop_network(doc, np.array(rest))
+    seen = list(x)  # the network's error blocks through the dead zone: sign(e) max(|e| - dz, 0)
+    dz = doc["dead_zone_c"]
+    for i in range(z):
+        e = 50.0 * x[i]
+        e_dz = math.copysign(max(abs(e) - dz, 0.0), e)
+        seen[i], seen[z + i] = e_dz / 50.0, math.tanh(e_dz)
+    move = _loop_network(doc, np.array(seen)) - _loop_network(doc, np.array(rest))
     if doc.get("integral_gain") is not None:  # g K_I e, g from 1 (max |e| <= 2 C) down to 0 (>= 4 C)
         e = [50.0 * v for v in x[:z]]
         g = min(1.0, max(0.0, (4.0 - max(abs(v) for v in e)) / 2.0))
@@ -327,6 +333,7 @@ def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0, integ
         p_max_w=500.0,
         sample_time_s=6.0,
         integral_gain=rng.uniform(0.0, 0.01, size=(h, z)) if integral else None,
+        dead_zone_c=0.5 if integral else 0.0,
     )
 
 
@@ -335,7 +342,7 @@ def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
     path = pol.save(tmp_path / "policy.json")
     doc = json.loads(path.read_text())
     loaded = MlpPolicy.load(path)
-    for scale in (0.01, 0.05, 1.0):  # errors of 0.5 C, 2.5 C (integral term half on) and 50 C (off)
+    for scale in (0.004, 0.01, 0.05, 1.0):  # errors 0.2 C (in the dead zone), 0.5, 2.5 (integral half on), 50 C
         x = np.random.default_rng(3).normal(size=12)
         x[:2] = scale * np.sign(x[:2])
         np.testing.assert_allclose(loaded.forward(x), _loop_forward(doc, x), rtol=1e-12, atol=1e-14)
@@ -361,6 +368,13 @@ def test_policy_move_is_zero_at_rest_on_the_reference_and_version_1_files_still_
     st = c.step(r, r)
     np.testing.assert_array_equal(st.u, u)  # whatever the weights: no move
     assert np.any(np.abs(pol.network(c.features(r, r))) > 1e-3)  # the raw network is not zero there
+    # at rest with errors inside the network's dead zone (0.5 C) only the integral term moves
+    y = r - np.array([0.3, -0.2])
+    c.reset(y)
+    c.observe_applied(y, u)
+    c.observe_applied(y, u)
+    assert pol.integral_gain is not None
+    np.testing.assert_allclose(c.step(y, r).u, u + 500.0 * pol.integral_gain @ (r - y), rtol=1e-12)
     # with zero weights the move is the integral term alone: g K_I e
     zero = MlpPolicy(
         [w * 0 for w in pol.weights],

@@ -39,6 +39,7 @@ from thermorust.control.baselines.learned import (
     fit_mlp,
     integral_term,
     n_features,
+    network_inputs,
     rest_features,
 )
 from thermorust.control.mpc.narx_mpc import NarxMpcController
@@ -68,6 +69,7 @@ class ImitationOptions:
     power_margin: float = 0.05  # episodes' steady-state powers within [m, 1 - m] x p_max
     duration_s: float | None = None  # episode length; default: the scenario's
     integral_time_s: float | None = 240.0  # T_I of the integral term (None: none); see integral_gain()
+    dead_zone_c: float = 0.0  # the network's error dead zone (learned.network_inputs)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -248,7 +250,7 @@ def _train(
         if k_i is not None:  # the network learns what the teacher does beyond the integral term
             y_all = y_all - integral_term(x_all, k_i, teacher.n_zones)
         ws, bs, mean, std, info = fit_mlp(
-            x_all,
+            network_inputs(x_all, teacher.n_zones, opts.dead_zone_c),
             y_all,
             hidden=opts.hidden,
             l2=opts.l2,
@@ -258,7 +260,18 @@ def _train(
             sample_weight=np.concatenate(wts),
             x_rest=rest_features(x_all, teacher.n_zones, teacher.n_heaters),
         )
-        policy = MlpPolicy(ws, bs, mean, std, teacher.n_zones, teacher.n_heaters, p_max, ts, integral_gain=k_i)
+        policy = MlpPolicy(
+            ws,
+            bs,
+            mean,
+            std,
+            teacher.n_zones,
+            teacher.n_heaters,
+            p_max,
+            ts,
+            integral_gain=k_i,
+            dead_zone_c=opts.dead_zone_c,
+        )
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
         say(
             f"  imitation round {rnd} ({'behaviour cloning' if rnd == 0 else 'DAgger'}): {info['samples']} samples, "

@@ -75,6 +75,21 @@ def rest_features(features: npt.ArrayLike, n_zones: int, n_heaters: int) -> Floa
     return x
 
 
+def network_inputs(features: npt.ArrayLike, n_zones: int, dead_zone_c: float) -> FloatArray:
+    """The features as the network sees them: the error through a dead zone, sign(e) max(|e| - dz, 0),
+    in both error blocks (the integral term alone acts on errors within dz: the network cannot
+    hold the loop at rest with a small error). dz = 0: the features unchanged."""
+    x = np.asarray(features, dtype=np.float64)
+    if dead_zone_c <= 0.0:
+        return x
+    x = x.copy()
+    e = x[..., :n_zones] * E_SCALE
+    e_dz = np.sign(e) * np.maximum(np.abs(e) - dead_zone_c, 0.0)
+    x[..., :n_zones] = e_dz / E_SCALE
+    x[..., n_zones : 2 * n_zones] = np.tanh(e_dz / E_FINE)
+    return x
+
+
 def integral_weight(features: npt.ArrayLike, n_zones: int) -> FloatArray:
     """Weight of the integral term: g = clip((4 C - max|e|) / 2 C, 0, 1), 1 with every zone within
     2 C of its reference, 0 beyond 4 C (no integration during the heat-up)."""
@@ -114,6 +129,7 @@ class MlpPolicy:
     info: dict[str, Any] = field(default_factory=dict)
     rest_anchor: bool = True  # move = N(x) - N(x_rest); False: move = N(x) (format version 1)
     integral_gain: FloatArray | None = None  # K_I [H, Z], fraction of p_max per sample per deg C (version 2)
+    dead_zone_c: float = 0.0  # the network sees the error less this (0 within it); version 2
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
@@ -143,6 +159,10 @@ class MlpPolicy:
                 raise ValueError(
                     f"integral_gain: shape {self.integral_gain.shape}; expected {want}, with the rest anchor"
                 )
+        if not (np.isfinite(self.dead_zone_c) and self.dead_zone_c >= 0.0) or (
+            self.dead_zone_c and not self.rest_anchor
+        ):
+            raise ValueError(f"dead_zone_c = {self.dead_zone_c!r}: allowed a number >= 0 (C), with the rest anchor")
         fine = [] if self.integral_gain is None else [self.integral_gain]
         for a in [*self.weights, *self.biases, self.x_mean, self.x_std, *fine]:
             if not np.all(np.isfinite(a)):
@@ -154,7 +174,8 @@ class MlpPolicy:
         x = np.asarray(features, dtype=np.float64)
         if not self.rest_anchor:
             return self.network(x)
-        both = self.network(np.stack([x, rest_features(x, self.n_zones, self.n_heaters)]))
+        xn = network_inputs(x, self.n_zones, self.dead_zone_c)
+        both = self.network(np.stack([xn, rest_features(x, self.n_zones, self.n_heaters)]))
         move = both[0] - both[1]
         if self.integral_gain is not None:
             move = move + integral_term(x, self.integral_gain, self.n_zones)
@@ -188,6 +209,7 @@ class MlpPolicy:
                 {"weights": w.tolist(), "biases": b.tolist()} for w, b in zip(self.weights, self.biases, strict=True)
             ],
             "integral_gain": None if self.integral_gain is None else self.integral_gain.tolist(),
+            "dead_zone_c": self.dead_zone_c,
             "info": self.info,
         }
         doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
@@ -228,6 +250,7 @@ class MlpPolicy:
             integral_gain=None
             if doc.get("integral_gain") is None
             else np.asarray(doc["integral_gain"], dtype=np.float64),
+            dead_zone_c=float(doc.get("dead_zone_c", 0.0)),
         )
 
     @classmethod
