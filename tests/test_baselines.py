@@ -623,3 +623,16 @@ def test_refused_frames_are_held_then_safe_stop(
             np.testing.assert_array_equal(st.u, u)  # the last input, held
     with pytest.raises(SafeStop):
         c.step(nan, ref)
+
+
+def test_compare_plant_options_take_a_file_or_a_preset_name(tmp_path: Path) -> None:
+    from thermorust.cli.commands import _config_or_preset
+    from thermorust.errors import UserInputError
+
+    assert _config_or_preset("lab-like", "--config") == PlantConfig.preset("lab-like")
+    assert _config_or_preset("nominal", "--known-config") == PlantConfig.default()
+    f = tmp_path / "p.toml"
+    f.write_text("schema_version = 1\n[environment]\nh_top_w_m2k = 6.5\n")
+    assert _config_or_preset(str(f), "--known-config").environment.h_top_w_m2k == 6.5
+    with pytest.raises(UserInputError, match=r"--known-config 'no-such'.*allowed \['nominal'"):
+        _config_or_preset("no-such", "--known-config")

@@ -462,7 +462,8 @@ def _fmt(v: Any, digits: int = 3) -> str:
 
 def _markdown(scenario: Scenario, rows: list[Row], doc: dict[str, Any], figure: Path | None) -> str:
     lines = [
-        f"# Controller comparison: {scenario.name}",
+        f"# Controller comparison: {scenario.name}"
+        + (", on a plant other than the user's configuration" if "known_config" in doc else ""),
         "",
         f"Every controller on the same plant, seed ({scenario.seed}) and scenario ({scenario.duration_s:g} s at "
         f"{scenario.sample_time_s:g} s). The paper's numbers (its simulator, nominal plant) are in the last columns. "
