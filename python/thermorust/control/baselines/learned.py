@@ -6,22 +6,24 @@ commands u(t), scaled by p_max::
     e = r - y(t)
     x = [e / 50, tanh(e / 1), (y(t) - y(t-1)) / 5, (r - T_ref) / 150, u(t-1) / p_max, u(t-2) / p_max]
     N(x) = W3 tanh(W2 tanh(W1 (x - mean) / std + b1) + b2) + b3
-    u(t) = clip(u(t-1) + p_max * (N(x) - N(x_rest)), 0, p_max)
+    u(t) = clip(u(t-1) + p_max * (N(x') - N(x_rest) + g K_I e), 0, p_max),   g = clip((4 - max|e|) / 2, 0, 1)
 
-(temperatures in deg C, T_ref = 21 C), where x_rest is x at rest on the reference: e = 0,
-y(t) = y(t-1), u(t-2) = u(t-1), same r and u(t-1). The network gives the move, not the level
-(velocity form: the policy integrates), and the move is zero at rest on the reference by
-construction, whatever the fit's error: every rest point of the loop with the heaters inside
-their bounds has zero tracking error, as the teacher's offset-free MPC has. Without that anchor
-(format version 1) the fit's small bias near equilibrium set a steady offset of 0.3-0.6 C
-(benchmarks/RESULTS.md section 19). It needs no heater temperatures and no model at run time:
-one matrix product per layer on two rows. Training
+(temperatures in deg C, T_ref = 21 C). x_rest is x at rest on the reference: e = 0,
+y(t) = y(t-1), u(t-2) = u(t-1), same r and u(t-1). x' is x with the error seen through an
+optional dead zone (``dead_zone_c``, default 0: x' = x). The network gives the move, not the
+level (velocity form), and its move is exactly zero at rest on the reference whatever the fit's
+error (the rest anchor), so e = 0 is always a rest point. The network may have learned other
+rest points near it; the integral term g K_I e (K_I from the steady-state solver, fixed at
+training; :func:`thermorust.experiments.imitation.integral_gain`) works against those, within
+4 C of the reference only. Measured effects: benchmarks/RESULTS.md section 19. It needs no
+heater temperatures and no model at run time: one matrix product per layer on two rows. Training
 (:mod:`thermorust.experiments.imitation`) fits the weights with scipy's L-BFGS on the analytic
 gradient (:func:`fit_mlp`); no deep-learning framework is needed at training or inference.
 
-File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 1, ...}`` with the weights
-as nested lists and ``sha256``, the checksum of the canonical JSON of everything else, so a file
-edited by hand or truncated is refused instead of driving the heaters.
+File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2, ...}`` with the weights
+as nested lists, ``integral_gain`` (or null), ``dead_zone_c`` and ``sha256``, the checksum of the
+canonical JSON of everything else, so a file edited by hand or truncated is refused instead of
+driving the heaters. Version 1 files (no anchor, no integral term) load and run as before.
 """
 
 from __future__ import annotations
