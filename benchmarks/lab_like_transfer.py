@@ -10,9 +10,10 @@
 4. The transfer procedure (thermorust.experiments.transfer): a 2.5 h on-plant experiment, the
    model updated on it, the estimator gain lowered, a 4-minute horizon; the updated model on the
    lab-like plant.
-5. Five sheets in sequence on the lab-like plant with the lab-like model, without and with the
-   bank warm-up of the shipped ``production-lab-like`` scenario: per-sheet overshoot and the
-   spread of settling times.
+5. Five sheets in sequence on the lab-like plant with the lab-like model: without warm-up, with
+   the idle warm-up only, and the shipped ``production-lab-like`` cycle (idle warm-up, one
+   warm-up sheet, the scenario's [controller] settings): per-sheet overshoot and the spread of
+   settling times.
 
     PYTHONPATH=python python benchmarks/lab_like_transfer.py [--samples N] [--seeds 0,1,...]
         [--sheets K] [--diagnose] [--ablate] [--no-production] [--out DIR]
@@ -92,10 +93,15 @@ def _print_rows(title: str, rows: dict[str, list[dict[str, float | None]]]) -> N
 
 
 def _production(
-    lab: PlantConfig, scenario: Scenario, ident: Any, settings: ProductionSettings, label: str
+    lab: PlantConfig,
+    scenario: Scenario,
+    ident: Any,
+    settings: ProductionSettings,
+    label: str,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     plant = SimulatedPlant(lab, seed=scenario.seed)
-    ctrl = narx_mpc_for(scenario, plant, ident.model, ident.model_path)
+    ctrl = narx_mpc_for(scenario, plant, ident.model, ident.model_path, overrides)
     recs, spread = run_production(plant, ctrl, scenario.reference(), settings, scenario.sample_time_s)
     print(
         f"\nproduction ({label}): {settings.sheets} sheets, {settings.heat_s:g} s each, {settings.unload_s:g} s "
@@ -184,17 +190,29 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
     result: dict[str, Any] = {"before": before, "diagnosis": diagnosis, "after": after}
     if not a.no_production:
-        shipped = load_scenario("production-lab-like").production
+        shipped_scenario = load_scenario("production-lab-like")
+        shipped = shipped_scenario.production
         ident = idents["lab-like", seeds[0]]
-        for label, warm in (("no warm-up", 0.0), ("shipped warm-up", shipped.warmup_s)):
+        cycles: tuple[tuple[str, float, int, dict[str, Any]], ...] = (
+            ("no warm-up", 0.0, 0, {}),
+            ("idle warm-up only", shipped.warmup_s, 0, {}),
+            (
+                "shipped cycle: warm-up sheet, scenario [controller]",
+                shipped.warmup_s,
+                shipped.warmup_sheets,
+                dict(shipped_scenario.controller),
+            ),
+        )
+        for label, warm, warm_sheets, overrides in cycles:
             settings = ProductionSettings(
                 sheets=a.sheets,
                 heat_s=a.duration,
                 unload_s=shipped.unload_s,
                 idle_power_w=shipped.idle_power_w,
                 warmup_s=warm,
+                warmup_sheets=warm_sheets,
             )
-            result[f"production, {label}"] = _production(lab, scenario, ident, settings, label)
+            result[f"production, {label}"] = _production(lab, scenario, ident, settings, label, overrides)
     return result
 
 
