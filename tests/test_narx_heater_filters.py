@@ -103,7 +103,7 @@ def test_simulate_with_filter_state_matches_step_by_step_prediction(filt_model: 
 def test_version_2_round_trip_and_rust_matches_numpy(filt_model: NarxModel) -> None:
     m = filt_model
     d = json.loads(m.to_json())
-    assert d["version"] == 3 and d["input_filters"] == {"time_constants_s": [120.0]}
+    assert d["version"] == 4 and d["input_filters"] == {"time_constants_s": [120.0]}
     back = NarxModel.from_json(m.to_json())
     assert back.input_filter_tau_s == (120.0,) and back.to_json() == m.to_json()
     r = m.to_rust()
@@ -134,7 +134,7 @@ def test_version_1_files_are_read_by_both_readers() -> None:
     # version 2 must list its filters; an unknown version is refused by both
     d2 = as_version(json.loads(m.to_json()), 2)
     del d2["input_filters"]
-    for bad, match in ((d2, "input_filters"), ({**d, "version": 4}, "version")):
+    for bad, match in ((d2, "input_filters"), ({**d, "version": 5}, "version")):
         with pytest.raises(ModelFileError, match=match):
             NarxModel.from_json(json.dumps(bad))
         with pytest.raises(ValueError, match=match):

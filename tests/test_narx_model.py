@@ -51,7 +51,7 @@ def test_json_round_trip_is_exact(fitted: tuple[NarxModel, np.ndarray], tmp_path
     assert np.array_equal(back.predict(x[:200]), m.predict(x[:200]))
     assert np.array_equal(back.jacobian(x[7]), m.jacobian(x[7]))
     d = json.loads(m.to_json())
-    assert d["format"] == "thermorust.narx" and d["version"] == 3
+    assert d["format"] == "thermorust.narx" and d["version"] == 4
     assert len(d["bases"]) == 1 and {o["basis"] for o in d["outputs"]} == {0}  # one shared basis, stored once
     # the same model written for a version-2 reader (r, P, Q in every output) reads back identically
     v2 = NarxModel.from_json(json.dumps(as_version(d, 2)))
@@ -62,7 +62,7 @@ def test_json_round_trip_is_exact(fitted: tuple[NarxModel, np.ndarray], tmp_path
 @pytest.mark.parametrize(
     "mutate, match",
     [
-        (lambda d: d.update(version=4), "version = 4"),
+        (lambda d: d.update(version=5), "version = 5"),
         (lambda d: d.update(format="x"), "format"),
         (lambda d: d.pop("scaling"), "scaling"),
         (lambda d: d["scaling"].update(y_scale=[1.0]), "scaling.y_scale"),

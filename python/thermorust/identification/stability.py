@@ -40,7 +40,7 @@ def _companion(blocks: FloatArray, z: int, na: int) -> FloatArray:
 def linear_part_radius(model: Any) -> float:
     """Spectral radius of the output recursion of the model's linear part (units removed)."""
     z, na = model.n_zones, model.output_lags
-    theta = np.stack([f.p @ f.l_coef for f in model.outputs])  # scaled units, (Z, n)
+    theta = np.stack([f.theta_full(model.n_regressors) for f in model.outputs])  # scaled units, (Z, n)
     if model.target == "increment":
         theta[np.arange(z), np.arange(z)] += 1.0
     # every lag of zone j shares y_scale[j]: the scaled companion is similar to the physical one
@@ -101,7 +101,7 @@ def stabilize_linear_part(
 def _ar_blocks(model: Any) -> FloatArray:
     """The output recursion's blocks [A_1 .. A_na] (Z, Z na), scaled units, increment included."""
     z, na = model.n_zones, model.output_lags
-    blocks = np.stack([(f.p @ f.l_coef)[: z * na] for f in model.outputs])
+    blocks = np.stack([f.theta_full(model.n_regressors)[: z * na] for f in model.outputs])
     if model.target == "increment":
         blocks[:, :z] += np.eye(z)
     return blocks
@@ -113,12 +113,11 @@ def _set_ar_blocks(model: Any, blocks: FloatArray) -> None:
     if model.target == "increment":
         new[:, :z] -= np.eye(z)
     for j, f in enumerate(model.outputs):
-        theta = f.p @ f.l_coef
+        theta = f.theta_full(model.n_regressors)
         theta[: z * na] = new[j]
         # P spans every non-null direction of the training regressors: L = P^T theta keeps the
-        # part the data can see
-        f.l_coef = f.p.T @ theta
-        f.__post_init__()
+        # part the data can see (a neighbourhood function keeps its own entries only)
+        f.set_theta_full(theta)
 
 
 def _clamp_poles(model: Any, max_radius: float, z: int, na: int) -> int:
@@ -146,13 +145,14 @@ def _clamp_poles(model: Any, max_radius: float, z: int, na: int) -> int:
 def _refit_inputs(model: Any, xs: FloatArray, targets: FloatArray) -> None:
     n_ar = model.n_zones * model.output_lags  # the layout puts every output lag first
     for j, f in enumerate(model.outputs):
-        theta = f.p @ f.l_coef
-        xc = xs - f.r
+        theta = f.p @ f.l_coef  # over the function's own entries
+        xc = f.local(xs) - f.r
         units = f.evaluate(xs) - (xc @ theta + f.offset)
-        rest = targets[:, j] - units - xc[:, :n_ar] @ theta[:n_ar]
-        a = np.column_stack([np.ones(xs.shape[0]), xc[:, n_ar:]])
+        ar = (np.arange(xc.shape[1]) if f.index is None else f.index) < n_ar
+        rest = targets[:, j] - units - xc[:, ar] @ theta[ar]
+        a = np.column_stack([np.ones(xs.shape[0]), xc[:, ~ar]])
         coef = np.linalg.lstsq(a, rest, rcond=None)[0]
-        theta[n_ar:] = coef[1:]
+        theta[~ar] = coef[1:]
         f.offset = float(coef[0])
         f.l_coef = f.p.T @ theta
         f.__post_init__()

@@ -7,6 +7,7 @@ held-out tail is what :func:`thermorust.identification.validation.validate` test
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -17,6 +18,7 @@ import numpy.typing as npt
 
 from thermorust.identification.coverage import fingerprint
 from thermorust.identification.domain import build_domain
+from thermorust.identification.narx.neighbourhood import default_radius, grids_from, neighbours, regressor_index
 from thermorust.identification.narx.model import TARGETS, NarxModel, build_regressors, filter_states
 from thermorust.identification.narx.wavenet import (
     OutputFunction,
@@ -62,6 +64,13 @@ class FitOptions:
     # time constants (s); None identifies them from the data (identify_filter_time_constants).
     heater_filters: int = 0
     heater_filter_tau_s: tuple[float, ...] | None = None
+    # Neighbourhood NARX (narx/neighbourhood.py): each zone's function sees the zones and heaters
+    # within this many heater pitches; None = default_radius(zones) (the whole bank for small
+    # banks, the paper's 15 included), inf = the whole bank. The grids (rows, cols) default to
+    # the plant configuration the datasets carry.
+    neighbourhood_radius: float | None = None
+    zone_grid: tuple[int, int] | None = None
+    heater_grid: tuple[int, int] | None = None
 
     def validate(self) -> None:
         if self.output_lags < 1 or self.input_lags < 1:
@@ -77,6 +86,17 @@ class FitOptions:
             raise ValueError(f"refine_iterations = {self.refine_iterations}; must be >= 0")
         if isinstance(self.heater_filters, bool) or not isinstance(self.heater_filters, int) or self.heater_filters < 0:
             raise ValueError(f"invalid heater_filters = {self.heater_filters!r}: allowed an integer >= 0")
+        rad = self.neighbourhood_radius
+        if rad is not None and (
+            isinstance(rad, bool) or not isinstance(rad, (int, float)) or math.isnan(rad) or rad <= 0
+        ):
+            raise ValueError(
+                f"invalid neighbourhood_radius = {rad!r}: allowed None (default), a number > 0 (heater pitches) or inf"
+            )
+        if (self.zone_grid is None) != (self.heater_grid is None):
+            raise ValueError(
+                f"zone_grid = {self.zone_grid!r}, heater_grid = {self.heater_grid!r}: give both (rows, cols) or neither"
+            )
         if self.heater_filter_tau_s is not None:
             taus = tuple(self.heater_filter_tau_s)
             if len(taus) != self.heater_filters or not all(np.isfinite(t) and t > 0 for t in taus):
@@ -141,73 +161,25 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
     if opts.target == "increment":
         targ = targ - xs[:, :z]
     n_samples = xs.shape[0]
-
-    basis = build_basis(xs, opts.wavelet, opts.nonlinear and opts.wavelet.max_units > 0)
-    # The linear columns [1, (x - r) P] are orthogonal (PCA scores), so projections need no QR
-    # and every solve below is small: few LAPACK calls on big arrays (they crawl when the BLAS
-    # threads compete for busy cores).
-    q_lin, lin_norms = basis.lin_basis, basis.lin_norms
-    e_lin = targ - q_lin @ (q_lin.T @ targ)
-    phi = candidate_matrix(basis)
-    if phi.shape[1]:
-        phi_perp = phi - q_lin @ (q_lin.T @ phi)
-        gram = phi_perp.T @ phi_perp
-        hmat = phi_perp.T @ e_lin
-        del phi_perp
-    t_basis = time.perf_counter() - t0
-
-    outputs: list[OutputFunction] = []
-    # one copy of the basis shared by every zone (the file stores it once too): per-zone copies
-    # of P (n x n) were 2.8 GB at 240 zones
-    r_sh, p_sh, q_sh = basis.r.copy(), basis.p.copy(), basis.q_mat.copy()
-    zone_info: list[dict[str, Any]] = []
-    npl = q_lin.shape[1]
-    for j in range(z):
-        sel: list[int] = []
-        gcv: list[float] = []
-        if phi.shape[1]:
-            res = forward_ols(gram, hmat[:, j], float(e_lin[:, j] @ e_lin[:, j]), n_samples, npl, opts.wavelet)
-            sel, gcv = res.selected[: res.n_chosen], res.gcv
-        a_units = np.zeros(0)
-        rest = targ[:, j]
-        if sel:
-            # least squares on [lin, Phi_S]: units from the Gram system of the orthogonalised
-            # candidates, then the linear part from what they leave
-            g_ss = gram[np.ix_(sel, sel)]
-            a_units = np.asarray(np.linalg.lstsq(g_ss, hmat[sel, j], rcond=1e-12)[0], dtype=np.float64)
-            rest = rest - phi[:, sel] @ a_units
-        theta_lin = (q_lin.T @ rest) / lin_norms
-        coef = np.concatenate([theta_lin, a_units])
-        s_units, w_units = (
-            units_from_selection(basis, sel, coef[npl:])
-            if sel
-            else (UnitSet.empty(basis.q_mat.shape[1]), UnitSet.empty(basis.q_mat.shape[1]))
-        )
-        f = OutputFunction(float(coef[0]), r_sh, p_sh, coef[1:npl].copy(), q_sh, s_units, w_units)
-        if opts.refine_iterations and f.n_units:
-            from thermorust.identification.narx.refine import refine_output
-
-            f = refine_output(f, xs, targ[:, j], opts.refine_iterations)
-        resid = f.evaluate(xs) - targ[:, j]
-        outputs.append(f)
-        zone_info.append(
-            {
-                "units": f.n_units,
-                "scaling_functions": len(f.scaling),
-                "wavelets": len(f.wavelets),
-                "gcv_min": float(min(gcv)) if gcv else None,
-                "train_rmse_c": float(np.sqrt(np.mean(resid**2)) * y_sc[j]),
-            }
-        )
+    nf = len(taus)
+    neighbourhood, index = _neighbourhoods(exps, opts, z, h, nf)
+    if index is not None:
+        outputs, zone_info, dims = _fit_local(xs, targ, index, y_sc, opts)
+        t_basis = 0.0
+        n_cand = int(max(d[2] for d in dims))
+        nl_dims, lin_dims = int(max(d[0] for d in dims)), int(max(d[1] for d in dims))
+    else:
+        outputs, zone_info, t_basis, n_cand, nl_dims, lin_dims = _fit_global(xs, targ, y_sc, opts, t0)
     info = {
         "n_train_samples": n_samples,
         "n_experiments": len(exps),
-        "n_candidates": int(phi.shape[1]),
-        "nonlinear_dims": int(basis.q_mat.shape[1]),
-        "linear_dims": int(basis.p.shape[1]),
+        "n_candidates": n_cand,
+        "nonlinear_dims": nl_dims,
+        "linear_dims": lin_dims,
         "fit_seconds": time.perf_counter() - t0,
         "basis_seconds": t_basis,
-        "options": asdict(opts),
+        "options": _options_record(opts),
+        "neighbourhood": neighbourhood,
         "zones": zone_info,
         # recognises the training experiments later (validate scores only their held-out tails)
         "training_fingerprints": [fingerprint(e.outputs_c, e.inputs_w) for e in exps],
@@ -238,6 +210,170 @@ def fit_narx(datasets: Experiment | Sequence[Experiment], options: FitOptions | 
     spread = x_phys[np.linspace(0, x_phys.shape[0] - 1, min(60, x_phys.shape[0])).astype(int)]
     info["stability"]["linearization_radius_max"] = float(linearization_radii(model, spread).max())
     return model
+
+
+def _options_record(opts: FitOptions) -> dict[str, Any]:
+    d = asdict(opts)
+    rad = d.get("neighbourhood_radius")
+    if rad is not None and not math.isfinite(rad):
+        d["neighbourhood_radius"] = "inf"  # the model file is strict JSON (no Infinity)
+    return d
+
+
+def _neighbourhoods(
+    exps: Sequence[Experiment], opts: FitOptions, z: int, h: int, nf: int
+) -> tuple[dict[str, Any], list[npt.NDArray[np.int64]] | None]:
+    """The fit's neighbourhood record and each zone's regressor positions (None: whole bank)."""
+    radius = opts.neighbourhood_radius
+    explicit = radius is not None
+    rad = float(radius) if radius is not None else default_radius(z)
+    if opts.zone_grid is not None and opts.heater_grid is not None:
+        grids: tuple[tuple[int, int], tuple[int, int]] | None = (tuple(opts.zone_grid), tuple(opts.heater_grid))  # type: ignore[assignment]  # (rows, cols) pairs
+    else:
+        grids = grids_from(exps, z, h)
+    rec: dict[str, Any] = {"radius": rad if math.isfinite(rad) else None, "zone_grid": None, "heater_grid": None}
+    if not math.isfinite(rad):
+        return rec, None
+    if grids is None:
+        if explicit:
+            raise ValueError(
+                f"neighbourhood_radius = {rad:g} needs the bank's grids: give zone_grid and heater_grid, or "
+                "datasets that carry their plant configuration"
+            )
+        rec["radius"] = None  # grids unknown: the whole bank
+        return rec, None
+    (zr, zc), (hr, hc) = grids
+    if zr * zc != z or hr * hc != h:
+        raise ValueError(f"zone_grid {grids[0]} / heater_grid {grids[1]} do not match {z} zones / {h} heaters")
+    zs, hs = neighbours(grids[0], grids[1], rad)
+    rec.update(zone_grid=list(grids[0]), heater_grid=list(grids[1]))
+    if all(a.size == z for a in zs) and all(b.size == h for b in hs):
+        rec["radius"] = None  # the radius covers the bank: the global model
+        return rec, None
+    index = [regressor_index(a, b, z, h, opts.output_lags, opts.input_lags, nf) for a, b in zip(zs, hs, strict=True)]
+    rec["zones_per_zone"] = [int(min(a.size for a in zs)), int(max(a.size for a in zs))]
+    rec["heaters_per_zone"] = [int(min(b.size for b in hs)), int(max(b.size for b in hs))]
+    rec["regressors_per_zone"] = [int(min(i.size for i in index)), int(max(i.size for i in index))]
+    return rec, index
+
+
+def _zone_function(
+    basis: Any,
+    phi: FloatArray,
+    gram: FloatArray | None,
+    h_j: FloatArray | None,
+    e_lin_j: FloatArray,
+    t_j: FloatArray,
+    opts: FitOptions,
+    shared: tuple[FloatArray, FloatArray, FloatArray],
+    index: npt.NDArray[np.int64] | None,
+) -> tuple[OutputFunction, list[float]]:
+    """One zone's wavelet network: units by forward OLS, then the linear part from what they leave."""
+    q_lin, lin_norms = basis.lin_basis, basis.lin_norms
+    npl = q_lin.shape[1]
+    sel: list[int] = []
+    gcv: list[float] = []
+    if phi.shape[1] and gram is not None and h_j is not None:
+        res = forward_ols(gram, h_j, float(e_lin_j @ e_lin_j), t_j.shape[0], npl, opts.wavelet)
+        sel, gcv = res.selected[: res.n_chosen], res.gcv
+    a_units = np.zeros(0)
+    rest = t_j
+    if sel:
+        # least squares on [lin, Phi_S]: units from the Gram system of the orthogonalised
+        # candidates, then the linear part from what they leave
+        g_ss = gram[np.ix_(sel, sel)]  # type: ignore[index]  # gram is set whenever sel is
+        a_units = np.asarray(np.linalg.lstsq(g_ss, h_j[sel], rcond=1e-12)[0], dtype=np.float64)  # type: ignore[index]
+        rest = rest - phi[:, sel] @ a_units
+    theta_lin = (q_lin.T @ rest) / lin_norms
+    coef = np.concatenate([theta_lin, a_units])
+    q = basis.q_mat.shape[1]
+    s_units, w_units = (
+        units_from_selection(basis, sel, coef[npl:]) if sel else (UnitSet.empty(q), UnitSet.empty(q))
+    )
+    r, p, qm = shared
+    return OutputFunction(float(coef[0]), r, p, coef[1:npl].copy(), qm, s_units, w_units, index), gcv
+
+
+def _zone_record(f: OutputFunction, xs: FloatArray, t_j: FloatArray, gcv: list[float], y_sc: float) -> dict[str, Any]:
+    resid = f.evaluate(xs) - t_j
+    return {
+        "units": f.n_units,
+        "scaling_functions": len(f.scaling),
+        "wavelets": len(f.wavelets),
+        "gcv_min": float(min(gcv)) if gcv else None,
+        "train_rmse_c": float(np.sqrt(np.mean(resid**2)) * y_sc),
+        "regressors": f.n_inputs,
+    }
+
+
+def _fit_local(
+    xs: FloatArray, targ: FloatArray, index: list[npt.NDArray[np.int64]], y_sc: FloatArray, opts: FitOptions
+) -> tuple[list[OutputFunction], list[dict[str, Any]], list[tuple[int, int, int]]]:
+    """Neighbourhood model: every zone's basis (PCA, whitening, candidates) on its own regressors.
+    Memory is one zone's candidate matrix and Gram at a time, whatever the bank size."""
+    nonlinear = opts.nonlinear and opts.wavelet.max_units > 0
+    outputs: list[OutputFunction] = []
+    zone_info: list[dict[str, Any]] = []
+    dims: list[tuple[int, int, int]] = []
+    for j, ix in enumerate(index):
+        xl = np.ascontiguousarray(xs[:, ix])
+        basis = build_basis(xl, opts.wavelet, nonlinear)
+        q_lin = basis.lin_basis
+        t_j = targ[:, j]
+        e_lin = t_j - q_lin @ (q_lin.T @ t_j)
+        phi = candidate_matrix(basis)
+        gram = h_j = None
+        if phi.shape[1]:
+            phi_perp = phi - q_lin @ (q_lin.T @ phi)
+            gram = phi_perp.T @ phi_perp
+            h_j = phi_perp.T @ e_lin
+            del phi_perp
+        f, gcv = _zone_function(basis, phi, gram, h_j, e_lin, t_j, opts, (basis.r, basis.p, basis.q_mat), ix)
+        if opts.refine_iterations and f.n_units:
+            from thermorust.identification.narx.refine import refine_output
+
+            f = refine_output(f, xs, t_j, opts.refine_iterations)
+        outputs.append(f)
+        zone_info.append(_zone_record(f, xs, t_j, gcv, float(y_sc[j])))
+        dims.append((int(basis.q_mat.shape[1]), int(basis.p.shape[1]), int(phi.shape[1])))
+    return outputs, zone_info, dims
+
+
+def _fit_global(
+    xs: FloatArray, targ: FloatArray, y_sc: FloatArray, opts: FitOptions, t0: float
+) -> tuple[list[OutputFunction], list[dict[str, Any]], float, int, int, int]:
+    """Every zone on the whole regressor: one basis and one candidate Gram shared by all zones."""
+    z = targ.shape[1]
+    basis = build_basis(xs, opts.wavelet, opts.nonlinear and opts.wavelet.max_units > 0)
+    # The linear columns [1, (x - r) P] are orthogonal (PCA scores), so projections need no QR
+    # and every solve below is small: few LAPACK calls on big arrays (they crawl when the BLAS
+    # threads compete for busy cores).
+    q_lin = basis.lin_basis
+    e_lin = targ - q_lin @ (q_lin.T @ targ)
+    phi = candidate_matrix(basis)
+    gram = hmat = None
+    if phi.shape[1]:
+        phi_perp = phi - q_lin @ (q_lin.T @ phi)
+        gram = phi_perp.T @ phi_perp
+        hmat = phi_perp.T @ e_lin
+        del phi_perp
+    t_basis = time.perf_counter() - t0
+
+    outputs: list[OutputFunction] = []
+    # one copy of the basis shared by every zone (the file stores it once too): per-zone copies
+    # of P (n x n) were 2.8 GB at 240 zones
+    shared = (basis.r.copy(), basis.p.copy(), basis.q_mat.copy())
+    zone_info: list[dict[str, Any]] = []
+    for j in range(z):
+        h_j = hmat[:, j] if hmat is not None else None
+        f, gcv = _zone_function(basis, phi, gram, h_j, e_lin[:, j], targ[:, j], opts, shared, None)
+        if opts.refine_iterations and f.n_units:
+            from thermorust.identification.narx.refine import refine_output
+
+            f = refine_output(f, xs, targ[:, j], opts.refine_iterations)
+        outputs.append(f)
+        zone_info.append(_zone_record(f, xs, targ[:, j], gcv, float(y_sc[j])))
+    return outputs, zone_info, t_basis, int(phi.shape[1]), int(basis.q_mat.shape[1]), int(basis.p.shape[1])
 
 
 @dataclass

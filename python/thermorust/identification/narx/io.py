@@ -6,7 +6,11 @@ Version 2 adds ``input_filters.time_constants_s`` (the heater filters of the reg
 Version 3 stores the regressor bases (centring r, linear directions P, nonlinear directions Q)
 once in ``bases`` and each output names its basis by index (``"basis": k``): a fit shares one
 basis across all zones, and per-zone copies made a 240-zone file gigabytes long. Versions 1 and
-2 (r, P, Q inside every output) are still read. Files are written as version 3."""
+2 (r, P, Q inside every output) are still read. Version 4 adds the neighbourhood model: an
+output may carry ``"regressors"``, the ascending positions in the full regressor of the entries
+it sees, and its basis is then over those entries only (one basis per zone, of the size of its
+neighbourhood, so the file grows linearly with the bank). Files are written as version 4;
+:func:`as_version` rewrites a model without neighbourhoods for older readers."""
 
 from __future__ import annotations
 
@@ -23,8 +27,8 @@ if TYPE_CHECKING:  # the model calls this module; at run time nothing here impor
     from thermorust.identification.narx.model import NarxModel
 
 FORMAT = "thermorust.narx"
-VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
+VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)
 
 
 class ModelFileError(ValueError):
@@ -41,6 +45,8 @@ def _shared_bases(model: NarxModel) -> tuple[list[dict[str, Any]], list[int]]:
     index: list[int] = []
     for f in model.outputs:
         for k, (r, p, q) in enumerate(bases):
+            if r.shape != f.r.shape or p.shape != f.p.shape or q.shape != f.q_mat.shape:
+                continue
             same = (r is f.r or np.array_equal(r, f.r)) and (p is f.p or np.array_equal(p, f.p))
             if same and (q is f.q_mat or np.array_equal(q, f.q_mat)):
                 index.append(k)
@@ -78,6 +84,7 @@ def model_to_dict(model: NarxModel) -> dict[str, Any]:
                 "L": f.l_coef.tolist(),
                 "scaling_functions": _units(f.scaling),
                 "wavelets": _units(f.wavelets),
+                **({} if f.index is None else {"regressors": f.index.tolist()}),
             }
             for f, k in zip(model.outputs, index, strict=True)
         ],
@@ -87,12 +94,17 @@ def model_to_dict(model: NarxModel) -> dict[str, Any]:
 
 
 def as_version(d: dict[str, Any], version: int) -> dict[str, Any]:
-    """A version-3 model dict rewritten for an older reader (1 or 2: bases copied into every
-    output; 1 also drops the heater filters, so it needs a model without them)."""
+    """A version-4 model dict rewritten for an older reader (3: the same without neighbourhoods;
+    1 or 2: bases copied into every output; 1 also drops the heater filters, so it needs a model
+    without them). Versions before 4 have no neighbourhoods: a model with some is refused."""
     if d.get("version") != VERSION or version not in READABLE_VERSIONS:
         raise ValueError(f"as_version: converts a version-{VERSION} dict to one of {list(READABLE_VERSIONS)}")
     if version == VERSION:
         return dict(d)
+    if any("regressors" in o for o in d["outputs"]):
+        raise ValueError(f"as_version: version {version} has no neighbourhood outputs; this model has some")
+    if version == 3:
+        return {**d, "version": 3}
     if version == 1 and d["input_filters"]["time_constants_s"]:
         raise ValueError("as_version: version 1 has no heater filters; this model has some")
     out = {k: v for k, v in d.items() if k != "bases"}
@@ -143,8 +155,18 @@ def _load_units(d: Any, q: int, where: str) -> UnitSet:
     return UnitSet(coef, dil, cen)
 
 
-def _basis(o: Any, n: int, w: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _index(value: Any, n: int, where: str) -> np.ndarray:
+    if not isinstance(value, list) or not value or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+        raise ModelFileError(f"model file: {where} must be a non-empty list of integers")
+    idx = np.asarray(value, dtype=np.int64)
+    if idx.min() < 0 or idx.max() >= n or np.any(np.diff(idx) <= 0):
+        raise ModelFileError(f"model file: {where} must be strictly increasing positions in 0..{n - 1}")
+    return idx
+
+
+def _basis(o: Any, n: int | None, w: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r = _array(_get(o, "r", w), (n,), w + "r")
+    n = r.shape[0]
     p_raw = _get(o, "P", w)
     p = _array(p_raw, (n, None), w + "P") if len(p_raw) else np.zeros((n, 0))
     q_raw = _get(o, "Q", w)
@@ -199,7 +221,8 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
         raw = _get(d, "bases", "")
         if not isinstance(raw, list) or not raw:
             raise ModelFileError("model file: bases must be a non-empty list of {r, P, Q} objects")
-        bases = [_basis(b, n, f"bases[{k}].") for k, b in enumerate(raw)]
+        # version 4: a basis is over its outputs' neighbourhood (checked against them below)
+        bases = [_basis(b, n if ver == 3 else None, f"bases[{k}].") for k, b in enumerate(raw)]
     functions = []
     for j, o in enumerate(outs):
         w = f"outputs[{j}]."
@@ -211,11 +234,20 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
             r, p, qm = bases[k]  # shared, not copied: one basis for many zones
         else:
             r, p, qm = _basis(o, n, w)
+        index = None
+        if ver >= 4 and "regressors" in o:
+            index = _index(o["regressors"], n, w + "regressors")
+        if r.shape[0] != (n if index is None else index.shape[0]):
+            want = "n_regressors" if index is None else "its regressors"
+            raise ModelFileError(
+                f"model file: {w}basis has {r.shape[0]} entries; expected {want} = "
+                f"{n if index is None else index.shape[0]}"
+            )
         l_coef = _array(_get(o, "L", w), (p.shape[1],), w + "L")
         q = qm.shape[1]
         s_units = _load_units(_get(o, "scaling_functions", w), q, w + "scaling_functions.")
         w_units = _load_units(_get(o, "wavelets", w), q, w + "wavelets.")
-        functions.append(OutputFunction(float(off), r, p, l_coef, qm, s_units, w_units))
+        functions.append(OutputFunction(float(off), r, p, l_coef, qm, s_units, w_units, index))
     info = d.get("fit_info", {})
     dom = None
     if domain.SECTION in d:  # optional section (files written before it existed have none)

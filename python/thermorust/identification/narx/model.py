@@ -92,15 +92,27 @@ class NarxModel:
         if len(self.outputs) != self.n_zones:
             raise ValueError(f"{len(self.outputs)} output functions for n_zones = {self.n_zones}")
         for j, f in enumerate(self.outputs):
-            if f.n_inputs != self.n_regressors:
+            if f.index is None and f.n_inputs != self.n_regressors:
                 raise ValueError(
                     f"output function {j} takes {f.n_inputs} regressors; the layout has {self.n_regressors}"
                 )
-        # outputs that share centring and whitening evaluate (x - r) Q once
+            if f.index is not None:
+                idx = f.index
+                if idx.shape != (f.n_inputs,) or (idx.size and (idx.min() < 0 or idx.max() >= self.n_regressors)):
+                    raise ValueError(
+                        f"output function {j}: regressor index {idx.tolist()} must hold {f.n_inputs} positions "
+                        f"in 0..{self.n_regressors - 1}"
+                    )
+                if np.any(np.diff(idx) <= 0):
+                    raise ValueError(f"output function {j}: regressor index must be strictly increasing")
+        # outputs that share centring, whitening and neighbourhood evaluate (x - r) Q once
         self._groups = []
         for j, f in enumerate(self.outputs):
             for head, members in self._groups:
-                if np.array_equal(head.r, f.r) and np.array_equal(head.q_mat, f.q_mat):
+                same_index = (head.index is None and f.index is None) or (
+                    head.index is not None and f.index is not None and np.array_equal(head.index, f.index)
+                )
+                if same_index and np.array_equal(head.r, f.r) and np.array_equal(head.q_mat, f.q_mat):
                     members.append(j)
                     break
             else:
@@ -136,6 +148,23 @@ class NarxModel:
         """
         uu = _as_2d("u", u, self.n_heaters)
         return filter_states(uu, self.filter_poles, w_before)
+
+    @property
+    def is_neighbourhood(self) -> bool:
+        """True when some zone's function sees only part of the regressor (file version 4)."""
+        return any(f.index is not None for f in self.outputs)
+
+    @property
+    def n_parameters(self) -> int:
+        """Stored numbers of the output functions (offsets, L, units; each distinct basis once)."""
+        seen: set[int] = set()
+        total = 0
+        for f in self.outputs:
+            total += 1 + f.l_coef.size + sum(u.coefficient.size * (2 + f.q) for u in (f.scaling, f.wavelets))
+            if id(f.p) not in seen:
+                seen.add(id(f.p))
+                total += f.r.size + f.p.size + f.q_mat.size
+        return total
 
     @property
     def is_linear(self) -> bool:
@@ -200,7 +229,7 @@ class NarxModel:
     def _scaled_outputs(self, xs: FloatArray) -> FloatArray:
         g = np.empty((xs.shape[0], self.n_zones))
         for head, members in self._groups:
-            z = (xs - head.r) @ head.q_mat if head.q else None
+            z = (head.local(xs) - head.r) @ head.q_mat if head.q else None
             for j in members:
                 g[:, j] = self.outputs[j].evaluate(xs, z)
         if self.target == "increment":
@@ -220,9 +249,12 @@ class NarxModel:
         if not single:
             raise ValueError("jacobian takes one regressor of shape (n,)")
         xs = (x - self.x_offset) / self.x_scale
-        jac = np.empty((self.n_zones, self.n_regressors))
+        jac = np.zeros((self.n_zones, self.n_regressors))
         for j, f in enumerate(self.outputs):
-            jac[j] = f.gradient(xs)[0]
+            if f.index is None:
+                jac[j] = f.gradient(xs)[0]
+            else:  # zero outside the zone's neighbourhood
+                jac[j, f.index] = f.local_gradient(xs)[0]
         if self.target == "increment":
             jac[np.arange(self.n_zones), np.arange(self.n_zones)] += 1.0
         return jac * self.y_scale[:, None] / self.x_scale[None, :]

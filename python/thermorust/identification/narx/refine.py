@@ -31,12 +31,12 @@ def _unpack(f: OutputFunction, theta: FloatArray) -> OutputFunction:
         c = theta[pos + 2 * k : pos + 2 * k + k * q].reshape(k, q)
         pos += k * (q + 2)
         sets.append(UnitSet(a.copy(), b.copy(), c.copy()))
-    return OutputFunction(float(theta[0]), f.r, f.p, theta[1 : 1 + p].copy(), f.q_mat, sets[0], sets[1])
+    return OutputFunction(float(theta[0]), f.r, f.p, theta[1 : 1 + p].copy(), f.q_mat, sets[0], sets[1], f.index)
 
 
 def refine_output(f: OutputFunction, xs: FloatArray, target: FloatArray, max_nfev: int) -> OutputFunction:
-    """Refined copy of ``f``; kept only if it lowers the training error."""
-    xc = xs - f.r
+    """Refined copy of ``f``; kept only if it lowers the training error. ``xs``: full regressors."""
+    xc = f.local(xs) - f.r
     xp = xc @ f.p
     z = xc @ f.q_mat
     q = f.q

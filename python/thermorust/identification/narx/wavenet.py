@@ -50,9 +50,14 @@ class OutputFunction:
     q_mat: FloatArray  # (n, q)
     scaling: UnitSet
     wavelets: UnitSet
+    #: neighbourhood model: the positions in the full regressor of the entries this function
+    #: sees (r, P, Q are over those only); None: the whole regressor
+    index: npt.NDArray[np.int64] | None = None
     _theta: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        if self.index is not None:
+            self.index = np.asarray(self.index, dtype=np.int64).reshape(-1)
         self.r = np.asarray(self.r, dtype=np.float64)
         self.p = np.asarray(self.p, dtype=np.float64).reshape(self.r.shape[0], -1)
         self.l_coef = np.asarray(self.l_coef, dtype=np.float64).reshape(-1)
@@ -61,7 +66,26 @@ class OutputFunction:
 
     @property
     def n_inputs(self) -> int:
+        """Entries this function sees (its local regressor)."""
         return int(self.r.shape[0])
+
+    def local(self, x: FloatArray) -> FloatArray:
+        """The entries of the full regressor rows x (N, n) this function sees."""
+        return x if self.index is None else x[:, self.index]
+
+    def theta_full(self, n: int) -> FloatArray:
+        """The linear weights P L on the full regressor of length n (zero outside the neighbourhood)."""
+        if self.index is None:
+            return self._theta.copy()
+        out = np.zeros(n)
+        out[self.index] = self._theta
+        return out
+
+    def set_theta_full(self, theta: FloatArray) -> None:
+        """L = P^T theta from full-regressor weights (P spans the data's non-null directions)."""
+        t = theta if self.index is None else theta[self.index]
+        self.l_coef = self.p.T @ t
+        self._theta = self.p @ self.l_coef
 
     @property
     def q(self) -> int:
@@ -80,8 +104,9 @@ class OutputFunction:
         return d2 * b2[None, :], b2
 
     def evaluate(self, x: FloatArray, z: FloatArray | None = None) -> FloatArray:
-        """F at each row of x (N, n) -> (N,). ``z`` = (x - r) Q when the caller already has it."""
-        xc = x - self.r
+        """F at each row of the full regressor x (N, n) -> (N,). ``z`` = (x - r) Q (local x) when
+        the caller already has it."""
+        xc = self.local(x) - self.r
         out = xc @ self._theta + self.offset
         if self.n_units == 0:
             return out
@@ -96,8 +121,17 @@ class OutputFunction:
         return out
 
     def gradient(self, x: FloatArray) -> FloatArray:
-        """dF/dx at each row of x (N, n) -> (N, n), analytic."""
-        xc = x - self.r
+        """dF/dx at each row of the full regressor x (N, n) -> (N, n), analytic."""
+        g = self.local_gradient(x)
+        if self.index is None:
+            return g
+        out = np.zeros(x.shape)
+        out[:, self.index] = g
+        return out
+
+    def local_gradient(self, x: FloatArray) -> FloatArray:
+        """dF/dx_local at each row of the full regressor x (N, n) -> (N, n_inputs)."""
+        xc = self.local(x) - self.r
         grad = np.broadcast_to(self._theta, xc.shape).copy()
         if self.n_units == 0:
             return grad
