@@ -14,6 +14,12 @@
 //! the inputs have reached); and when C's rows equal the dense rows of A, h_t is read off the
 //! dense part of V_{t+1} = A V_t instead of a second product. Every path is exact for any model,
 //! only the operation count depends on the structure.
+//!
+//! A neighbourhood NARX model (each zone's function on its neighbours' lags only) has no dense
+//! row at all: every row of A and C has a few dozen nonzeros. Then the step responses run on
+//! V_t^T (nu x nx, each state's row of V_t contiguous), V_{t+1}^T[:, i] = sum_j A_ij V_t^T[:, j]
+//! and h_t^T[:, q] = sum_j C_qj V_t^T[:, j]: one contiguous axpy of length nu per nonzero, so a
+//! step costs nnz(A) nu instead of nx^2 nu (`compute_sparse_steps`).
 use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut, DVector};
 
 use crate::model::StateSpace;
@@ -180,6 +186,11 @@ pub struct Prediction {
     ax: DVector<f64>,
     bu_e: DVector<f64>,
     y_const: DVector<f64>,
+    // all-sparse path: V_t^T and V_{t+1}^T (nu x nx), C's nonzeros, h_t^T (nu x ny)
+    vt: Vec<f64>,
+    vt_next: Vec<f64>,
+    c_sparse: Vec<(usize, usize, f64)>,
+    ht: Vec<f64>,
 }
 
 impl Prediction {
@@ -223,7 +234,10 @@ impl Prediction {
             }
         }
         self.ystep[0].copy_from(&m.d);
-        for t in 0..np {
+        if nr == 0 {
+            self.compute_sparse_steps(m, np);
+        }
+        for t in (0..np).filter(|_| nr > 0) {
             // nz = nonzero rows of V_t. The products take the rows lo..hi of V_t (and columns of
             // A_dense, C) as views when that span holds few zero rows, else gathered copies.
             self.nz.clear();
@@ -360,6 +374,68 @@ impl Prediction {
                     xn[i] += a_ij * self.x[j];
                 }
                 std::mem::swap(&mut self.x, &mut self.x_next);
+            }
+        }
+    }
+}
+
+impl Prediction {
+    /// Ystep_1..Np when A has no dense row (see the module docs): V_t^T with one contiguous axpy
+    /// of length nu per nonzero of A and of C. `self.nz_mask` holds the nonzero rows of B.
+    fn compute_sparse_steps(&mut self, m: &StateSpace, np: usize) {
+        let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
+        self.vt.clear();
+        self.vt.resize(nu * nx, 0.0);
+        for (c, col) in m.b.as_slice().chunks_exact(nx.max(1)).enumerate() {
+            for (i, &v) in col.iter().enumerate() {
+                self.vt[i * nu + c] = v;
+            }
+        }
+        self.vt_next.clear();
+        self.vt_next.resize(nu * nx, 0.0);
+        self.c_sparse.clear();
+        for (j, col) in m.c.as_slice().chunks_exact(ny.max(1)).enumerate() {
+            for (q, &v) in col.iter().enumerate() {
+                if v != 0.0 {
+                    self.c_sparse.push((q, j, v));
+                }
+            }
+        }
+        // A's entries by destination row: V_{t+1}^T[:, i] is then built in one place
+        self.split.sparse.sort_unstable_by_key(|&(i, j, _)| (i, j));
+        for t in 0..np {
+            self.ht.clear();
+            self.ht.resize(nu * ny, 0.0);
+            for &(q, j, c_qj) in &self.c_sparse {
+                if self.nz_mask[j] {
+                    let (dst, src) = (&mut self.ht[q * nu..(q + 1) * nu], &self.vt[j * nu..(j + 1) * nu]);
+                    for (d, &v) in dst.iter_mut().zip(src) {
+                        *d += c_qj * v;
+                    }
+                }
+            }
+            let (prev, rest) = self.ystep.split_at_mut(t + 1);
+            let (ys, yp) = (rest[0].as_mut_slice(), prev[t].as_slice());
+            for c in 0..nu {
+                for q in 0..ny {
+                    ys[c * ny + q] = yp[c * ny + q] + self.ht[q * nu + c];
+                }
+            }
+            if t + 1 < np {
+                self.vt_next.fill(0.0);
+                self.nz_next.clear();
+                self.nz_next.resize(nx, false);
+                for &(i, j, a_ij) in &self.split.sparse {
+                    if self.nz_mask[j] {
+                        self.nz_next[i] = true;
+                        let (dst, src) = (&mut self.vt_next[i * nu..(i + 1) * nu], &self.vt[j * nu..(j + 1) * nu]);
+                        for (d, &v) in dst.iter_mut().zip(src) {
+                            *d += a_ij * v;
+                        }
+                    }
+                }
+                std::mem::swap(&mut self.vt, &mut self.vt_next);
+                std::mem::swap(&mut self.nz_mask, &mut self.nz_next);
             }
         }
     }
@@ -533,6 +609,23 @@ mod tests {
                     nc,
                     &format!("trial {trial} nx={nx} nu={nu} ny={ny} density={density} D={with_d}"),
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn all_sparse_rows_take_the_transposed_path_and_match_the_reference() {
+        // Neighbourhood-model shape: no row of A dense enough for the gemm (nnz * 8 <= nx).
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut pred = Prediction::default();
+        for (nx, nu, ny, with_d) in [(80, 6, 5, false), (120, 10, 10, true), (64, 1, 3, false)] {
+            let m = random_model(&mut rng, nx, nu, ny, 0.03, with_d);
+            let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let u: Vec<f64> = (0..nu).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let d: Vec<f64> = (0..ny).map(|_| rng.random_range(-1.0..1.0)).collect();
+            for (np, nc) in [(12, 3), (5, 1), (1, 1)] {
+                check(&mut pred, &m, &x0, &u, &d, np, nc, &format!("sparse nx={nx} nu={nu} ny={ny} np={np}"));
+                assert!(pred.split.dense_rows.is_empty(), "nx={nx}: the model has dense rows");
             }
         }
     }

@@ -2,6 +2,9 @@
 //! linearization the MPC re-builds every step. Reads the versioned JSON file written by
 //! `thermorust.narx` (format "thermorust.narx", versions 1 to 3) and agrees with its numpy code.
 //! Version 3 stores each distinct basis (r, P, Q) once in `bases`; outputs name theirs by index.
+//! Version 4 adds neighbourhood outputs: `regressors` lists the (ascending) positions in X_t of
+//! the entries a zone's function sees, and its basis is over those entries only. Its Jacobian row
+//! is zero elsewhere, which the condensing's sparse-row path exploits.
 //!
 //! Regressor (physical units): X_t = [T(t-1), .., T(t-na), u(t-1), .., u(t-nb), w_1(t-1), ..,
 //! w_nf(t-1)], T(t) = F(X_t). w_f are first-order filters of the heater powers (the heat stored in
@@ -19,7 +22,7 @@ use crate::model::StateSpace;
 
 pub const FORMAT: &str = "thermorust.narx";
 /// The version this build writes (Python writes it); versions 1..=VERSION are read.
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
 
 #[derive(Deserialize)]
 struct UnitsJson {
@@ -31,8 +34,9 @@ struct UnitsJson {
 #[derive(Deserialize)]
 struct BasisJson {
     r: Vec<f64>,
+    /// Version 4: null is the identity (a full-rank neighbourhood basis).
     #[serde(rename = "P")]
-    p: Vec<Vec<f64>>,
+    p: Option<Vec<Vec<f64>>>,
     #[serde(rename = "Q")]
     q: Vec<Vec<f64>>,
 }
@@ -46,6 +50,9 @@ struct OutputJson {
     /// Version 3: index into `bases`.
     #[serde(default)]
     basis: Option<usize>,
+    /// Version 4: the positions in X_t this output sees (absent: all of them).
+    #[serde(default)]
+    regressors: Option<Vec<usize>>,
     #[serde(rename = "L")]
     l: Vec<f64>,
     scaling_functions: UnitsJson,
@@ -103,9 +110,11 @@ struct ZoneFn {
     n_scaling: usize,
 }
 
-/// Zones sharing one centring r and whitening Q compute z = (x - r) Q once.
+/// Zones sharing one centring r, whitening Q and neighbourhood compute z = (x - r) Q once.
 #[derive(Debug, Clone)]
 struct Group {
+    /// Positions in X_t of the entries the group's zones see (None: all; r and Q are over them).
+    index: Option<Vec<usize>>,
     r: DVector<f64>,
     /// Q^T (q x n): z = Q^T (x - r).
     qt: DMatrix<f64>,
@@ -165,7 +174,7 @@ fn matrix(name: &str, m: &[Vec<f64>], rows: usize, cols: Option<usize>) -> Resul
 }
 
 impl WaveletNarx {
-    /// Parses and validates the model file text (format "thermorust.narx", version 1 or 2).
+    /// Parses and validates the model file text (format "thermorust.narx", versions 1 to 4).
     pub fn from_json(text: &str) -> Result<Self, MpcError> {
         let head: serde_json::Value =
             serde_json::from_str(text).map_err(|e| MpcError::ModelFormat(format!("not valid JSON ({e})")))?;
@@ -257,12 +266,20 @@ impl WaveletNarx {
                 format!("one per zone (n_zones = {nz})"),
             ));
         }
-        let parse_basis = |b: &BasisJson, w: &dyn Fn(&str) -> String| -> Result<_, MpcError> {
-            Ok((vector(&w("r"), &b.r, n)?, matrix(&w("P"), &b.p, n, None)?, matrix(&w("Q"), &b.q, n, None)?))
+        let version = m.version;
+        let parse_basis = |b: &BasisJson, len: usize, w: &dyn Fn(&str) -> String| -> Result<_, MpcError> {
+            let p = match &b.p {
+                Some(p) => matrix(&w("P"), p, len, None)?,
+                None if version >= 4 => DMatrix::identity(len, len),
+                None => return Err(MpcError::model(w("P"), "null", "a list of rows (null = identity from version 4)")),
+            };
+            Ok((vector(&w("r"), &b.r, len)?, p, matrix(&w("Q"), &b.q, len, None)?))
         };
         let mut shared = Vec::with_capacity(m.bases.len());
         for (k, b) in m.bases.iter().enumerate() {
-            shared.push(parse_basis(b, &|s: &str| format!("bases[{k}].{s}"))?);
+            // version 4: a basis is as long as its outputs' neighbourhood (checked per output below)
+            let len = if m.version >= 4 { b.r.len() } else { n };
+            shared.push(parse_basis(b, len, &|s: &str| format!("bases[{k}].{s}"))?);
         }
         if m.version >= 3 && shared.is_empty() {
             return Err(MpcError::model("bases", "absent or empty", "a non-empty list of {r, P, Q} (version 3)"));
@@ -289,7 +306,7 @@ impl WaveletNarx {
                     ))
                 }
                 (false, _, Some(b)) => {
-                    own = parse_basis(b, &w)?;
+                    own = parse_basis(b, n, &w)?;
                     (&own.0, &own.1, &own.2)
                 }
                 (false, _, None) => {
@@ -300,6 +317,28 @@ impl WaveletNarx {
                     ))
                 }
             };
+            let index = match (&o.regressors, m.version >= 4) {
+                (Some(ix), true) => {
+                    let ok = !ix.is_empty() && ix.windows(2).all(|p| p[0] < p[1]) && ix.last().is_some_and(|&l| l < n);
+                    if !ok {
+                        return Err(MpcError::model(
+                            w("regressors"),
+                            format!("{ix:?}"),
+                            format!("a non-empty strictly increasing list of positions in 0..{n}"),
+                        ));
+                    }
+                    Some(ix.clone())
+                }
+                _ => None,
+            };
+            let len = index.as_ref().map_or(n, |ix| ix.len());
+            if r.len() != len {
+                return Err(MpcError::dimension(
+                    format!("narx model: {}", w("basis")),
+                    format!("{} entries", r.len()),
+                    format!("{len} (the output's regressors)"),
+                ));
+            }
             let l = vector(&w("L"), &o.l, p.ncols())?;
             let qd = q.ncols();
             let ks = o.scaling_functions.coefficient.len();
@@ -341,13 +380,13 @@ impl WaveletNarx {
             };
             let slot = o.basis.filter(|_| m.version >= 3);
             let found = match slot.and_then(|k| group_of[k]) {
-                Some(g) => Some(g),
-                None => groups.iter().position(|g| &g.r == r && &g.q == q),
+                Some(g) if groups[g].index == index => Some(g),
+                _ => groups.iter().position(|g| g.index == index && &g.r == r && &g.q == q),
             };
             match found {
                 Some(g) => groups[g].zones.push(zf),
                 None => {
-                    groups.push(Group { qt: q.transpose(), r: r.clone(), q: q.clone(), zones: vec![zf] });
+                    groups.push(Group { index, qt: q.transpose(), r: r.clone(), q: q.clone(), zones: vec![zf] });
                     if let Some(k) = slot {
                         group_of[k] = Some(groups.len() - 1);
                     }
@@ -410,7 +449,10 @@ impl WaveletNarx {
         let mut g = DVector::zeros(self.n_zones);
         let mut grad = if want_grad { Some(DMatrix::zeros(n, self.n_zones)) } else { None };
         for grp in &self.groups {
-            let xc = xs - &grp.r;
+            let xc = match &grp.index {
+                None => xs - &grp.r,
+                Some(ix) => DVector::from_fn(ix.len(), |i, _| xs[ix[i]] - grp.r[i]),
+            };
             let qd = grp.qt.nrows();
             let z = &grp.qt * &xc;
             let zz = z.norm_squared();
@@ -447,9 +489,19 @@ impl WaveletNarx {
                 let gx = &grp.q * &gz_all;
                 for (col, zf) in grp.zones.iter().enumerate() {
                     let mut c = gr.column_mut(zf.zone);
-                    c.copy_from(&zf.theta);
-                    if qd > 0 {
-                        c += gx.column(col);
+                    match &grp.index {
+                        None => {
+                            c.copy_from(&zf.theta);
+                            if qd > 0 {
+                                c += gx.column(col);
+                            }
+                        }
+                        // the rest of the column stays zero: the zone does not see those entries
+                        Some(ix) => {
+                            for (i, &pos) in ix.iter().enumerate() {
+                                c[pos] = zf.theta[i] + if qd > 0 { gx[(i, col)] } else { 0.0 };
+                            }
+                        }
                     }
                 }
             }

@@ -296,3 +296,74 @@ fn version_3_shared_bases_read_like_per_output_copies() {
     let none = shared_basis_json().replace("\"version\":3", "\"version\":2");
     assert!(WaveletNarx::from_json(&none).unwrap_err().to_string().contains("r/P/Q"));
 }
+
+/// `shared_basis_json` as a neighbourhood model (version 4): output j sees only `seen[j]`, its
+/// basis the rows of those entries; and, as the independent reference, the same functions in
+/// version 3 with the full basis whose rows outside `seen[j]` are zero (then (x - r) P and
+/// (x - r) Q do not depend on those entries, so both files define the same functions).
+fn neighbourhood_jsons(seen: [&[usize]; 2]) -> (String, String) {
+    let v: serde_json::Value = serde_json::from_str(&shared_basis_json()).unwrap();
+    let basis = &v["bases"][0];
+    let rows = |key: &str, ix: &[usize], keep: bool| -> serde_json::Value {
+        let all = basis[key].as_array().unwrap();
+        let pick: Vec<serde_json::Value> = if keep {
+            ix.iter().map(|&i| all[i].clone()).collect()
+        } else {
+            all.iter()
+                .enumerate()
+                .map(|(i, row)| {
+                    if ix.contains(&i) || !row.is_array() {
+                        row.clone()
+                    } else {
+                        serde_json::Value::Array(vec![0.0.into(); row.as_array().unwrap().len()])
+                    }
+                })
+                .collect()
+        };
+        serde_json::Value::Array(pick)
+    };
+    let (mut local, mut padded) = (v.clone(), v.clone());
+    let mut lb = Vec::new();
+    let mut pb = Vec::new();
+    for (j, ix) in seen.iter().enumerate() {
+        let mut b = serde_json::Map::new();
+        let mut p = serde_json::Map::new();
+        for key in ["r", "P", "Q"] {
+            b.insert(key.into(), rows(key, ix, true));
+            p.insert(key.into(), rows(key, ix, false));
+        }
+        lb.push(serde_json::Value::Object(b));
+        pb.push(serde_json::Value::Object(p));
+        local["outputs"][j]["basis"] = j.into();
+        local["outputs"][j]["regressors"] = ix.to_vec().into();
+        padded["outputs"][j]["basis"] = j.into();
+    }
+    local["bases"] = lb.into();
+    padded["bases"] = pb.into();
+    local["version"] = 4.into();
+    (local.to_string(), padded.to_string())
+}
+
+#[test]
+fn version_4_neighbourhood_outputs_match_the_zero_padded_global_model() {
+    let (local, padded) = neighbourhood_jsons([&[0, 2, 4, 6], &[1, 3, 5]]);
+    let (a, b) = (WaveletNarx::from_json(&local).unwrap(), WaveletNarx::from_json(&padded).unwrap());
+    for xo in [[120.0, 95.0, 118.0, 93.0, 300.0, 200.0, 260.0], [60.0, 40.0, 70.0, 45.0, 0.0, 500.0, 100.0]] {
+        let (ya, ja) = a.evaluate_with_jacobian(&xo).unwrap();
+        let (yb, jb) = b.evaluate_with_jacobian(&xo).unwrap();
+        assert!((ya - yb).amax() < 1e-12);
+        assert!((&ja - &jb).amax() < 1e-12 * jb.amax().max(1.0));
+        // the rows are zero outside each output's neighbourhood
+        for i in [1, 3, 5] {
+            assert_eq!(ja[(0, i)], 0.0);
+        }
+        for i in [0, 2, 4, 6] {
+            assert_eq!(ja[(1, i)], 0.0);
+        }
+    }
+    // bad neighbourhoods are refused, naming the field
+    let err = |s: &str| WaveletNarx::from_json(s).unwrap_err().to_string();
+    assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[3,1,5]")).contains("outputs[1].regressors"));
+    assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[1,3,9]")).contains("outputs[1].regressors"));
+    assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[1,3]")).contains("outputs[1].basis"));
+}

@@ -329,6 +329,10 @@ def _fit_local(
             h_j = phi_perp.T @ e_lin
             del phi_perp
         f, gcv = _zone_function(basis, phi, gram, h_j, e_lin, t_j, opts, (basis.r, basis.p, basis.q_mat), ix)
+        if f.p.shape[0] == f.p.shape[1]:
+            # full rank (the usual case for a small neighbourhood): P is orthogonal, so with
+            # P' = I and L' = P L the function is the same and the file need not store P
+            f = OutputFunction(f.offset, f.r, np.eye(f.p.shape[0]), f.p @ f.l_coef, f.q_mat, f.scaling, f.wavelets, ix)
         if opts.refine_iterations and f.n_units:
             from thermorust.identification.narx.refine import refine_output
 

@@ -9,7 +9,8 @@ basis across all zones, and per-zone copies made a 240-zone file gigabytes long.
 2 (r, P, Q inside every output) are still read. Version 4 adds the neighbourhood model: an
 output may carry ``"regressors"``, the ascending positions in the full regressor of the entries
 it sees, and its basis is then over those entries only (one basis per zone, of the size of its
-neighbourhood, so the file grows linearly with the bank). Files are written as version 4;
+neighbourhood, so the file grows linearly with the bank); a basis's ``"P": null`` is the
+identity (full-rank neighbourhoods: the linear weights are then L itself). Files are written as version 4;
 :func:`as_version` rewrites a model without neighbourhoods for older readers."""
 
 from __future__ import annotations
@@ -54,7 +55,12 @@ def _shared_bases(model: NarxModel) -> tuple[list[dict[str, Any]], list[int]]:
         else:
             index.append(len(bases))
             bases.append((f.r, f.p, f.q_mat))
-    return [{"r": r.tolist(), "P": p.tolist(), "Q": q.tolist()} for r, p, q in bases], index
+    # version 4: P = null is the identity (a full-rank neighbourhood basis, see fit._fit_local)
+    return [{"r": r.tolist(), "P": None if _identity(p) else p.tolist(), "Q": q.tolist()} for r, p, q in bases], index
+
+
+def _identity(p: np.ndarray) -> bool:
+    return p.shape[0] == p.shape[1] and p.shape[0] > 0 and bool(np.array_equal(p, np.eye(p.shape[0])))
 
 
 def model_to_dict(model: NarxModel) -> dict[str, Any]:
@@ -103,6 +109,8 @@ def as_version(d: dict[str, Any], version: int) -> dict[str, Any]:
         return dict(d)
     if any("regressors" in o for o in d["outputs"]):
         raise ValueError(f"as_version: version {version} has no neighbourhood outputs; this model has some")
+    if any(b["P"] is None for b in d["bases"]):  # older readers know no identity shorthand
+        d = {**d, "bases": [{**b, "P": np.eye(len(b["r"])).tolist()} if b["P"] is None else b for b in d["bases"]]}
     if version == 3:
         return {**d, "version": 3}
     if version == 1 and d["input_filters"]["time_constants_s"]:
@@ -164,11 +172,16 @@ def _index(value: Any, n: int, where: str) -> np.ndarray:
     return idx
 
 
-def _basis(o: Any, n: int | None, w: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _basis(o: Any, n: int | None, w: str, identity_ok: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r = _array(_get(o, "r", w), (n,), w + "r")
     n = r.shape[0]
     p_raw = _get(o, "P", w)
-    p = _array(p_raw, (n, None), w + "P") if len(p_raw) else np.zeros((n, 0))
+    if p_raw is None and identity_ok:
+        p = np.eye(n)
+    else:
+        p = _array(p_raw, (n, None), w + "P") if isinstance(p_raw, list) and len(p_raw) else np.zeros((n, 0))
+        if not isinstance(p_raw, list):
+            raise ModelFileError(f"model file: {w}P must be a list of rows" + (" or null (identity)" if identity_ok else ""))
     q_raw = _get(o, "Q", w)
     qm = _array(q_raw, (n, None), w + "Q") if len(q_raw) else np.zeros((n, 0))
     return r, p, qm
@@ -222,7 +235,7 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
         if not isinstance(raw, list) or not raw:
             raise ModelFileError("model file: bases must be a non-empty list of {r, P, Q} objects")
         # version 4: a basis is over its outputs' neighbourhood (checked against them below)
-        bases = [_basis(b, n if ver == 3 else None, f"bases[{k}].") for k, b in enumerate(raw)]
+        bases = [_basis(b, n if ver == 3 else None, f"bases[{k}].", ver >= 4) for k, b in enumerate(raw)]
     functions = []
     for j, o in enumerate(outs):
         w = f"outputs[{j}]."

@@ -156,14 +156,15 @@ class NarxModel:
 
     @property
     def n_parameters(self) -> int:
-        """Stored numbers of the output functions (offsets, L, units; each distinct basis once)."""
+        """Stored numbers of the output functions (offsets, L, units; each distinct basis once;
+        an identity P, as a full-rank neighbourhood basis has, is not stored)."""
         seen: set[int] = set()
         total = 0
         for f in self.outputs:
             total += 1 + f.l_coef.size + sum(u.coefficient.size * (2 + f.q) for u in (f.scaling, f.wavelets))
-            if id(f.p) not in seen:
-                seen.add(id(f.p))
-                total += f.r.size + f.p.size + f.q_mat.size
+            if id(f.r) not in seen:  # a shared basis is one array object (fit and file alike)
+                seen.add(id(f.r))
+                total += f.r.size + f.q_mat.size + (0 if _is_identity(f.p) else f.p.size)
         return total
 
     @property
@@ -349,6 +350,10 @@ class NarxModel:
     def to_rust(self) -> WaveletNarx:
         """The same model as ``thermorust._core.WaveletNarx`` (evaluate, jacobian, linearize in Rust)."""
         return WaveletNarx.from_json(self.to_json())
+
+
+def _is_identity(p: FloatArray) -> bool:
+    return p.shape[0] == p.shape[1] and bool(np.array_equal(p, np.eye(p.shape[0])))
 
 
 def filter_states(u: FloatArray, poles: npt.ArrayLike, w_before: npt.ArrayLike | None = None) -> FloatArray:
