@@ -34,6 +34,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 BANKS = {48: (8, 6), 120: (12, 10), 240: (16, 15)}  # heaters: (cols, rows)
 REF_C = 150.0
+#: the MPC formulation for large banks (the Rust core's MpcSettings::large_bank(5): one move,
+#: a 5-step horizon, the output bound on steps 1 and 5); the shipped settings below --large-from
+LARGE_BANK: dict[str, Any] = {"np": 5, "nc": 1, "constraint_steps": [1, 5]}
 OPEN_LOOP_S = 6000.0
 
 
@@ -57,7 +60,7 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
 
 
-def one(n: int, samples: int, closed_loop_s: float, out: Path) -> dict[str, Any]:
+def one(n: int, samples: int, closed_loop_s: float, out: Path, large_from: int) -> dict[str, Any]:
     from thermorust.config.scenario import Scenario
     from thermorust.experiments.closed_loop import run_closed_loop
     from thermorust.experiments.pipeline import identify, narx_mpc_for
@@ -80,8 +83,10 @@ def one(n: int, samples: int, closed_loop_s: float, out: Path) -> dict[str, Any]
 
     lines: list[str] = []
     t0 = time.perf_counter()
+    c0 = time.process_time()
     ident = identify(cfg, samples, 0, out, say=lines.append)
     res["identify_total_s"] = time.perf_counter() - t0
+    res["identify_cpu_s"] = time.process_time() - c0  # this process's CPU: less load-dependent
     for ln in lines:  # "identification experiment ... in X s", "NARX fit in Y s"
         if "experiment" in ln:
             res["experiment_s"] = float(ln.rsplit(" in ", 1)[1].split()[0])
@@ -91,6 +96,8 @@ def one(n: int, samples: int, closed_loop_s: float, out: Path) -> dict[str, Any]
     res["peak_rss_identify_fit_save_mb"] = _rss_mb()
     res["model_mb"] = ident.model_path.stat().st_size / 1e6
     res["regressors"] = ident.model.n_regressors
+    res["parameters"] = ident.model.n_parameters
+    res["neighbourhood"] = ident.model.fit_info.get("neighbourhood")
     del ident
 
     t0 = time.perf_counter()
@@ -104,7 +111,9 @@ def one(n: int, samples: int, closed_loop_s: float, out: Path) -> dict[str, Any]
     with tempfile.TemporaryDirectory() as tmp:
         store = RunStore(Path(tmp) / "runs.sqlite")
         with SimulatedPlant(cfg, seed=1) as plant:
-            ctl = narx_mpc_for(sc, plant, model, out / "model.json")
+            overrides = LARGE_BANK if n >= large_from else None
+            res["controller_overrides"] = overrides
+            ctl = narx_mpc_for(sc, plant, model, out / "model.json", overrides)
             t0 = time.perf_counter()
             run = run_closed_loop(plant, ctl, sc, store)
             res["closed_loop_wall_s"] = time.perf_counter() - t0
@@ -128,6 +137,7 @@ COLUMNS = [
     ("save_s", "save s"),
     ("peak_rss_identify_fit_save_mb", "peak MB"),
     ("model_mb", "model MB"),
+    ("parameters", "params"),
     ("load_s", "load s"),
     ("step_ms_p50", "step p50 ms"),
     ("step_ms_p99", "step p99 ms"),
@@ -135,7 +145,17 @@ COLUMNS = [
     ("max_overshoot", "overshoot C"),
     ("steady_vs_open_loop_c", "ss vs OL C"),
 ]
-FIT = ["experiment_s", "fit_s", "peak_rss_identify_fit_save_mb", "model_mb", "load_s", "step_ms_p50", "steady_s"]
+FIT = [
+    "experiment_s",
+    "fit_s",
+    "identify_cpu_s",
+    "peak_rss_identify_fit_save_mb",
+    "model_mb",
+    "parameters",
+    "load_s",
+    "step_ms_p50",
+    "steady_s",
+]
 
 
 def exponents(rows: list[dict[str, Any]]) -> dict[str, float]:
@@ -158,7 +178,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 5))
     n = np.array([r["heaters"] for r in rows], dtype=float)
-    for key, label in COLUMNS[:8]:
+    for key, label in COLUMNS[:9]:
         y = np.array([r.get(key) or np.nan for r in rows], dtype=float)
         ax.loglog(n, y, "o-", label=label)
     ax.loglog(n, n / n[0] * 0.1, "k:", label="~N (reference slope)")
@@ -176,12 +196,15 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=12000, help="identification samples per size")
     ap.add_argument("--closed-loop-s", type=float, default=1500.0, help="closed-loop duration (s)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "scale")
+    ap.add_argument(
+        "--large-from", type=int, default=240, help="banks of at least this many heaters run the large-bank formulation"
+    )
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)  # child: one size, JSON on stdout
     a = ap.parse_args()
     if a.one is not None:
         out = a.out / f"h{a.one}"
         out.mkdir(parents=True, exist_ok=True)
-        print(json.dumps(one(a.one, a.samples, a.closed_loop_s, out)))
+        print(json.dumps(one(a.one, a.samples, a.closed_loop_s, out, a.large_from)))
         return
     sizes = [int(s) for s in a.sizes.split(",")]
     for s in sizes:
@@ -190,7 +213,7 @@ def main() -> None:
     rows = []
     for n in sizes:
         cmd = [sys.executable, __file__, "--one", str(n), "--samples", str(a.samples)]
-        cmd += ["--closed-loop-s", str(a.closed_loop_s), "--out", str(a.out)]
+        cmd += ["--closed-loop-s", str(a.closed_loop_s), "--out", str(a.out), "--large-from", str(a.large_from)]
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if proc.returncode != 0:
             print(f"{n} heaters FAILED:\n{proc.stderr[-3000:]}", file=sys.stderr)

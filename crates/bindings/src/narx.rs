@@ -72,15 +72,9 @@ impl PyWaveletNarx {
         regressors: PyReadonlyArray2<'_, f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let x = regressors.as_array();
-        let (rows, z) = (x.shape()[0], self.inner.n_zones());
-        let mut out = mpc_core::nalgebra::DMatrix::zeros(rows, z);
-        let mut row = Vec::with_capacity(x.shape()[1]);
-        for i in 0..rows {
-            row.clear();
-            row.extend(x.row(i).iter().copied());
-            let y = self.inner.evaluate(&row).map_err(mpc_error)?;
-            out.row_mut(i).copy_from(&y.transpose());
-        }
+        let (rows, n) = (x.shape()[0], x.shape()[1]);
+        let m = mpc_core::nalgebra::DMatrix::from_fn(rows, n, |i, j| x[(i, j)]);
+        let out = self.inner.evaluate_rows(&m).map_err(mpc_error)?;
         Ok(to_py2(py, &out))
     }
 

@@ -524,6 +524,64 @@ impl WaveletNarx {
         Ok(self.y_offset.clone() + self.y_scale.component_mul(&g))
     }
 
+    /// F at every row of `regressors` (rows x n) -> (rows x Z), deg C: one pass per group of
+    /// zones with matrix products over all rows (the heater fault detector predicts hundreds of
+    /// counterfactual rows per step). Same numbers as `evaluate` row by row, up to rounding.
+    pub fn evaluate_rows(&self, regressors: &DMatrix<f64>) -> Result<DMatrix<f64>, MpcError> {
+        let (rows, n) = regressors.shape();
+        if n != self.n_regressors() {
+            return Err(MpcError::dimension(
+                "regressors",
+                format!("{n} columns"),
+                format!("{} (n_zones*output_lags + n_heaters*(input_lags + filters))", self.n_regressors()),
+            ));
+        }
+        check_finite("regressors", regressors.as_slice())?;
+        let mut xs = regressors.clone();
+        for (i, mut col) in xs.column_iter_mut().enumerate() {
+            col.apply(|v| *v = (*v - self.x_offset[i]) / self.x_scale[i]);
+        }
+        let mut g = DMatrix::zeros(rows, self.n_zones);
+        for grp in &self.groups {
+            let m = grp.r.len();
+            let xc = match &grp.index {
+                None => DMatrix::from_fn(rows, m, |r, i| xs[(r, i)] - grp.r[i]),
+                Some(ix) => DMatrix::from_fn(rows, m, |r, i| xs[(r, ix[i])] - grp.r[i]),
+            };
+            let qd = grp.q.ncols();
+            let z = &xc * &grp.q;
+            let zz: Vec<f64> = (0..rows).map(|r| z.row(r).norm_squared()).collect();
+            for zf in &grp.zones {
+                let mut val = &xc * &zf.theta;
+                val.add_scalar_mut(zf.offset);
+                let k = zf.coef.len();
+                if k > 0 {
+                    let cz = &z * zf.centres.transpose(); // rows x K
+                    for u in 0..k {
+                        let (csq, b2, a) = (zf.centre_sq[u], zf.b2[u], zf.coef[u]);
+                        let wavelet = u >= zf.n_scaling;
+                        for r in 0..rows {
+                            let rho = (zz[r] - 2.0 * cz[(r, u)] + csq).max(0.0) * b2;
+                            let ex = (-0.5 * rho).exp();
+                            val[r] += a * if wavelet { (qd as f64 - rho) * ex } else { ex };
+                        }
+                    }
+                }
+                g.set_column(zf.zone, &val);
+            }
+        }
+        let mut out = g;
+        for j in 0..self.n_zones {
+            let (off, sc) = (self.y_offset[j], self.y_scale[j]);
+            let inc = self.increment;
+            for r in 0..rows {
+                let v = out[(r, j)] + if inc { xs[(r, j)] } else { 0.0 };
+                out[(r, j)] = off + sc * v;
+            }
+        }
+        Ok(out)
+    }
+
     /// Output and analytic Jacobian dT(t)/dX_t (Z x n), physical units.
     pub fn evaluate_with_jacobian(&self, regressor: &[f64]) -> Result<(DVector<f64>, DMatrix<f64>), MpcError> {
         let xs = self.scaled(regressor)?;
