@@ -116,7 +116,10 @@ def test_local_fit_is_no_worse_than_the_global_one_and_drives_the_controller(loc
     assert glob.fit_info["neighbourhood"]["radius"] is None and not glob.is_neighbourhood
     x, y = local.build_regressors(data.outputs_c, data.inputs_w)
     test = slice(int(0.75 * x.shape[0]), None)
-    rmse = {name: float(np.sqrt(np.mean((m.predict(x[test]) - y[test]) ** 2))) for name, m in (("local", local), ("global", glob))}
+    rmse = {
+        name: float(np.sqrt(np.mean((m.predict(x[test]) - y[test]) ** 2)))
+        for name, m in (("local", local), ("global", glob))
+    }
     # the held-out one-step error: fewer parameters on the same data generalise at least as well
     assert rmse["local"] <= 1.1 * rmse["global"], rmse
     ctl = NarxMpcController(local)

@@ -275,10 +275,16 @@ impl WaveletNarx {
             };
             Ok((vector(&w("r"), &b.r, len)?, p, matrix(&w("Q"), &b.q, len, None)?))
         };
+        // version 4: a basis is as long as the neighbourhood of the outputs that use it
+        let mut want: Vec<Option<usize>> = vec![None; m.bases.len()];
+        for o in &m.outputs {
+            if let Some(w) = o.basis.and_then(|k| want.get_mut(k)) {
+                w.get_or_insert(o.regressors.as_ref().map_or(n, |ix| ix.len()));
+            }
+        }
         let mut shared = Vec::with_capacity(m.bases.len());
         for (k, b) in m.bases.iter().enumerate() {
-            // version 4: a basis is as long as its outputs' neighbourhood (checked per output below)
-            let len = if m.version >= 4 { b.r.len() } else { n };
+            let len = if m.version >= 4 { want[k].unwrap_or(b.r.len()) } else { n };
             shared.push(parse_basis(b, len, &|s: &str| format!("bases[{k}].{s}"))?);
         }
         if m.version >= 3 && shared.is_empty() {

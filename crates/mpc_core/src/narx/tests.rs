@@ -365,7 +365,7 @@ fn version_4_neighbourhood_outputs_match_the_zero_padded_global_model() {
     let err = |s: &str| WaveletNarx::from_json(s).unwrap_err().to_string();
     assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[3,1,5]")).contains("outputs[1].regressors"));
     assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[1,3,9]")).contains("outputs[1].regressors"));
-    assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[1,3]")).contains("outputs[1].basis"));
+    assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[1,3]")).contains("bases[1].r"));
 }
 
 #[test]
@@ -373,7 +373,8 @@ fn evaluate_rows_matches_row_by_row() {
     let (local, _) = neighbourhood_jsons([&[0, 2, 4, 6], &[1, 3, 5]]);
     for text in [local, shared_basis_json(), filter_model_json()] {
         let m = WaveletNarx::from_json(&text).unwrap();
-        let x = DMatrix::from_fn(5, 7, |r, c| 40.0 + 17.0 * ((r * 7 + c) as f64).sin() + if c >= 4 { 200.0 } else { 60.0 });
+        let x =
+            DMatrix::from_fn(5, 7, |r, c| 40.0 + 17.0 * ((r * 7 + c) as f64).sin() + if c >= 4 { 200.0 } else { 60.0 });
         let batch = m.evaluate_rows(&x).unwrap();
         for r in 0..5 {
             let row: Vec<f64> = x.row(r).iter().copied().collect();

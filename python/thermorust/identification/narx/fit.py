@@ -18,8 +18,8 @@ import numpy.typing as npt
 
 from thermorust.identification.coverage import fingerprint
 from thermorust.identification.domain import build_domain
-from thermorust.identification.narx.neighbourhood import default_radius, grids_from, neighbours, regressor_index
 from thermorust.identification.narx.model import TARGETS, NarxModel, build_regressors, filter_states
+from thermorust.identification.narx.neighbourhood import default_radius, grids_from, neighbours, regressor_index
 from thermorust.identification.narx.wavenet import (
     OutputFunction,
     UnitSet,
@@ -287,9 +287,7 @@ def _zone_function(
     theta_lin = (q_lin.T @ rest) / lin_norms
     coef = np.concatenate([theta_lin, a_units])
     q = basis.q_mat.shape[1]
-    s_units, w_units = (
-        units_from_selection(basis, sel, coef[npl:]) if sel else (UnitSet.empty(q), UnitSet.empty(q))
-    )
+    s_units, w_units = units_from_selection(basis, sel, coef[npl:]) if sel else (UnitSet.empty(q), UnitSet.empty(q))
     r, p, qm = shared
     return OutputFunction(float(coef[0]), r, p, coef[1:npl].copy(), qm, s_units, w_units, index), gcv
 

@@ -181,7 +181,9 @@ def _basis(o: Any, n: int | None, w: str, identity_ok: bool = False) -> tuple[np
     else:
         p = _array(p_raw, (n, None), w + "P") if isinstance(p_raw, list) and len(p_raw) else np.zeros((n, 0))
         if not isinstance(p_raw, list):
-            raise ModelFileError(f"model file: {w}P must be a list of rows" + (" or null (identity)" if identity_ok else ""))
+            raise ModelFileError(
+                f"model file: {w}P must be a list of rows" + (" or null (identity)" if identity_ok else "")
+            )
     q_raw = _get(o, "Q", w)
     qm = _array(q_raw, (n, None), w + "Q") if len(q_raw) else np.zeros((n, 0))
     return r, p, qm
@@ -234,8 +236,13 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
         raw = _get(d, "bases", "")
         if not isinstance(raw, list) or not raw:
             raise ModelFileError("model file: bases must be a non-empty list of {r, P, Q} objects")
-        # version 4: a basis is over its outputs' neighbourhood (checked against them below)
-        bases = [_basis(b, n if ver == 3 else None, f"bases[{k}].", ver >= 4) for k, b in enumerate(raw)]
+        # version 4: a basis is as long as the neighbourhood of the outputs that use it
+        basis_len: dict[int, int] = {}
+        for o in outs if ver >= 4 else ():
+            k, ix = (o.get("basis"), o.get("regressors")) if isinstance(o, dict) else (None, None)
+            if isinstance(k, int) and not isinstance(k, bool):
+                basis_len.setdefault(k, len(ix) if isinstance(ix, list) else n)
+        bases = [_basis(b, n if ver == 3 else basis_len.get(k), f"bases[{k}].", ver >= 4) for k, b in enumerate(raw)]
     functions = []
     for j, o in enumerate(outs):
         w = f"outputs[{j}]."

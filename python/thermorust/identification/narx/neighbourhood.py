@@ -77,7 +77,9 @@ def regressor_index(
     return np.concatenate(parts).astype(np.int64)
 
 
-def grids_from(experiments: Sequence[Any], n_zones: int, n_heaters: int) -> tuple[tuple[int, int], tuple[int, int]] | None:
+def grids_from(
+    experiments: Sequence[Any], n_zones: int, n_heaters: int
+) -> tuple[tuple[int, int], tuple[int, int]] | None:
     """(zone grid, heater grid) from the plant configuration a dataset carries, if it matches."""
     for e in experiments:
         cfg = getattr(e, "plant_config", None)
