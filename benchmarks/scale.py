@@ -13,6 +13,12 @@ the identification experiment, the NARX fit, the save, a fresh load (file + Rust
 closed loop of the NARX-MPC on that map (metrics from :func:`run_closed_loop`). The parent prints
 the table, the exponents b of cost ~ N^b fitted between 48 and 240 heaters, and a log-log plot.
 
+The fit uses the default NARX structure: the whole bank for up to 24 zones (the paper's 15), a
+neighbourhood of 2 heater pitches per zone above (identification/narx/neighbourhood.py). Banks
+of at least ``--large-from`` heaters (default 240) run the large-bank MPC formulation
+(``LARGE_BANK``: one move, Np = 5), the others the shipped settings. ``identify_cpu_s`` is the
+process's CPU time for experiment + fit + save: on a shared machine it moves less than wall time.
+
     PYTHONPATH=python python benchmarks/scale.py                      # 15 48 120 240
     PYTHONPATH=python python benchmarks/scale.py --sizes 15,48 --samples 4000
 """
