@@ -127,3 +127,20 @@ def test_local_fit_is_no_worse_than_the_global_one_and_drives_the_controller(loc
     for _ in range(3):
         step = ctl.step(data.outputs_c[0], np.full(ROWS * COLS, 120.0))
         assert not step.fallback and np.all(step.u >= 0) and np.all(step.u <= ctl.p_max_w)
+
+
+def test_stabilizing_a_neighbourhood_model_keeps_its_slow_poles(local: NarxModel) -> None:
+    from thermorust.identification import stability as st
+
+    m = NarxModel.from_json(local.to_json())
+    z = m.n_zones
+    b = st._ar_blocks(m)
+    b[:, :z] *= 1.05  # push the slow poles outside the unit circle
+    st._set_ar_blocks(m, b)
+    assert st.linear_part_radius(m) > 1.0
+    info = st.stabilize_linear_part(m)
+    # the offending poles are clamped (again after each projection on the neighbourhoods), so
+    # the uniform contraction that would shorten every time constant is (almost) not needed
+    assert info["linear_radius"] < st.MAX_RADIUS + 1e-9 and info["contraction"] > 0.999
+    for f in m.outputs:  # still a neighbourhood model: nothing outside its own entries
+        assert f.index is not None and f.p.shape[0] == f.index.size

@@ -77,6 +77,17 @@ def stabilize_linear_part(
     z, na = model.n_zones, model.output_lags
     moved = _clamp_poles(model, max_radius, z, na)
     radius = linear_part_radius(model)
+    # A neighbourhood model keeps only its own entries of the rebuilt (dense) blocks, which
+    # moves the clamped poles a little: clamp again rather than contract every pole (a uniform
+    # c = 0.99 turns a 100-minute time constant into a 10-minute one)
+    for _ in range(12 if getattr(model, "is_neighbourhood", False) else 0):
+        if radius < max_radius + 1e-9:
+            break
+        again = _clamp_poles(model, max_radius, z, na)
+        if again == 0:
+            break
+        moved += again
+        radius = linear_part_radius(model)
     c_total = 1.0
     for _ in range(8):  # clamping ill-conditioned modes, or the projection on span(P), can leave a rest
         if radius < max_radius + 1e-9:
