@@ -13,6 +13,7 @@ count) alone; ``both`` fits the two as separate experiments. How the kinds compa
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -22,11 +23,12 @@ from typing import Any
 
 from thermorust.analysis.metrics import write_metrics
 from thermorust.analysis.phases import timeline_metrics
-from thermorust.analysis.reachability import check_reachability
+from thermorust.analysis.reachability import check_reachability, governor_map
 from thermorust.analysis.report import run_metrics, write_report
 from thermorust.config.controller import ControllerSettings, plant_circuits
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario, load_scenario
+from thermorust.control.estimation import plant_zone_noise_c
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.errors import UserInputError, user_input
 from thermorust.experiments.closed_loop import RunResult, check_compatible, run_closed_loop
@@ -198,6 +200,10 @@ def narx_mpc_for(
         settings = ControllerSettings(p_max_w=plant.p_max_w, circuits=circuits).with_overrides(
             {**scenario.controller, **(overrides or {})}
         )
+    if settings.estimator != "measured" and settings.measurement_noise_c is None:
+        noise = plant_zone_noise_c(plant)  # the camera's NETD over each zone's pixels, if it says
+        if noise is not None:
+            settings = dataclasses.replace(settings, measurement_noise_c=tuple(float(v) for v in noise))
     if settings.p_max_w > plant.p_max_w:
         raise UserInputError(
             f"controller setting p_max_w = {settings.p_max_w:g} W exceeds the plant's heater limit {plant.p_max_w:g} W"
@@ -209,7 +215,19 @@ def narx_mpc_for(
     if scenario.events:  # the QP plans against the timeline's maps over its horizon
         timeline, ts, n = scenario.timeline, scenario.sample_time_s, settings.np
         controller.reference_plan = lambda k: timeline.reference_trajectory(k * ts, n, ts)
+    controller.retarget = _governor_of(plant)
     return controller
+
+
+def _governor_of(plant: Plant) -> Any:
+    """The reference governor's map on the configured plant (its faults not told), or None for a
+    plant without a simulator configuration (the rig without a lab-like model)."""
+    cfg_dict = {k: v for k, v in plant.configuration().items() if k != "faults"}
+    try:
+        cfg = PlantConfig.from_dict(cfg_dict)
+    except (ValueError, TypeError, KeyError):
+        return None
+    return lambda r, upper: governor_map(cfg, r, upper)
 
 
 def run_scenario(
@@ -224,7 +242,14 @@ def run_scenario(
     plant: Plant | None = None,
 ) -> RunResult:
     """One closed loop of ``scenario`` with the NARX-MPC controller, on ``plant`` (e.g. the rig;
-    it is closed at the end) or, by default, on the simulator built from the scenario and ``config``."""
+    it is closed at the end) or, by default, on the simulator built from the scenario and ``config``.
+    A scenario with a ``[production]`` table is a sequence of sheets: run it with
+    :func:`thermorust.experiments.production.run_production_scenario`."""
+    if scenario.production is not None:
+        raise UserInputError(
+            f"scenario {scenario.name!r} has a [production] table (a sequence of sheets): run it with "
+            "`thermorust run` or experiments.production.run_production_scenario, not as one closed loop"
+        )
     if plant is None:
         with user_input(f"scenario {scenario.name!r} [plant] and events"):
             plant = scenario_plant(scenario, config)
