@@ -14,7 +14,7 @@ closed loop of the NARX-MPC on that map (metrics from :func:`run_closed_loop`). 
 the table, the exponents b of cost ~ N^b fitted between 48 and 240 heaters, and a log-log plot.
 
 The fit uses the default NARX structure: the whole bank for up to 24 zones (the paper's 15), a
-neighbourhood of 2 heater pitches per zone above (identification/narx/neighbourhood.py). Banks
+neighbourhood of 3 heater pitches per zone above (identification/narx/neighbourhood.py). Banks
 of at least ``--large-from`` heaters (default 240) run the large-bank MPC formulation
 (``LARGE_BANK``: one move, Np = 5), the others the shipped settings. ``identify_cpu_s`` is the
 process's CPU time for experiment + fit + save: on a shared machine it moves less than wall time.

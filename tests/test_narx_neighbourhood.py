@@ -56,8 +56,8 @@ def test_neighbours_are_the_grid_disc() -> None:
     # a coarser zone grid over the bank: zone centres mapped onto the heater grid
     zc, hc = neighbours((2, 3), (ROWS, COLS), 1.0)
     assert [len(z) for z in zc] == [1] * 6 and hc[0].tolist() == [0, 1, 6, 7]  # zones 2 pitches apart
-    # the paper's 5 x 3 bank keeps the whole bank by default; large banks a radius of 2 pitches
-    assert math.isinf(default_radius(15)) and default_radius(240) == 2.0
+    # the paper's 5 x 3 bank keeps the whole bank by default; large banks a radius of 3 pitches
+    assert math.isinf(default_radius(15)) and default_radius(240) == 3.0
     idx = regressor_index(np.array([0, 2]), np.array([1]), 4, 3, 2, 2, 1)
     assert idx.tolist() == [0, 2, 4, 6, 8 + 1, 8 + 3 + 1, 8 + 6 + 1]
     with pytest.raises(ValueError, match="neighbourhood_radius"):

@@ -26,9 +26,11 @@ IntArray = npt.NDArray[np.int64]
 #: Banks up to this many zones get the whole bank in every neighbourhood by default (the paper's
 #: 15: its model stays the global one); larger banks get :data:`LARGE_BANK_RADIUS`.
 WHOLE_BANK_MAX_ZONES = 24
-#: default radius for large banks (heater pitches): the zone's own heater, the 4 next to it, the
-#: 4 diagonal ones and the 4 at two pitches along a row or column (13 heaters, 13 zones)
-LARGE_BANK_RADIUS = 2.0
+#: default radius for large banks (heater pitches): the 29 zones and heaters within 3 pitches of
+#: an interior zone (116 regressors at 2 + 2 lags). On the 48-heater bank radius 2 (13) left an
+#: unstable linear part and a loop 0.20 C off after 1000 s, radius 3 a stable one and 0.008 C
+#: (benchmarks/RESULTS.md section 20)
+LARGE_BANK_RADIUS = 3.0
 
 
 def default_radius(n_zones: int) -> float:
