@@ -268,12 +268,13 @@ impl WaveletNarx {
         }
         let version = m.version;
         let parse_basis = |b: &BasisJson, len: usize, w: &dyn Fn(&str) -> String| -> Result<_, MpcError> {
+            let r = vector(&w("r"), &b.r, len)?;
             let p = match &b.p {
                 Some(p) => matrix(&w("P"), p, len, None)?,
                 None if version >= 4 => DMatrix::identity(len, len),
                 None => return Err(MpcError::model(w("P"), "null", "a list of rows (null = identity from version 4)")),
             };
-            Ok((vector(&w("r"), &b.r, len)?, p, matrix(&w("Q"), &b.q, len, None)?))
+            Ok((r, p, matrix(&w("Q"), &b.q, len, None)?))
         };
         // version 4: a basis is as long as the neighbourhood of the outputs that use it
         let mut want: Vec<Option<usize>> = vec![None; m.bases.len()];

@@ -365,7 +365,8 @@ fn version_4_neighbourhood_outputs_match_the_zero_padded_global_model() {
     let err = |s: &str| WaveletNarx::from_json(s).unwrap_err().to_string();
     assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[3,1,5]")).contains("outputs[1].regressors"));
     assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[1,3,9]")).contains("outputs[1].regressors"));
-    assert!(err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[1,3]")).contains("bases[1].r"));
+    let short = err(&local.replace("\"regressors\":[1,3,5]", "\"regressors\":[1,3]"));
+    assert!(short.contains("bases[1].r"), "{short}");
 }
 
 #[test]
