@@ -21,7 +21,13 @@ import pytest
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario
-from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy, fit_mlp, policy_features
+from thermorust.control.baselines.learned import (
+    LearnedPolicyController,
+    MlpPolicy,
+    fit_mlp,
+    policy_features,
+    rest_features,
+)
 from thermorust.control.baselines.pi import (
     Fopdt,
     PiController,
@@ -280,7 +286,7 @@ def test_tune_pi_step_test_recovers_a_first_order_plant_and_ends_off() -> None:
 
 
 # ----------------------------------------------------------------------------- learned policy
-def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
+def _loop_network(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
     """The network from the JSON file, one neuron at a time (independent of MlpPolicy.forward)."""
     h = [(x[i] - doc["x_mean"][i]) / doc["x_std"][i] for i in range(len(x))]
     layers = doc["layers"]
@@ -293,7 +299,28 @@ def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
     return np.array(h)
 
 
-def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0) -> MlpPolicy:
+def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
+    """The move as the file's format defines it: version 2 subtracts the network at rest on the
+    reference (errors and dy zero, u(t-2) = u(t-1)), written out from the feature layout."""
+    if doc["version"] == 1:
+        return _loop_network(doc, x)
+    z, h = doc["n_zones"], doc["n_heaters"]
+    rest = [0.0] * (3 * z) + list(x[3 * z : 4 * z + h]) + list(x[4 * z : 4 * z + h])
+    seen = list(x)  # the network's error blocks through the dead zone: sign(e) max(|e| - dz, 0)
+    dz = doc["dead_zone_c"]
+    for i in range(z):
+        e = 50.0 * x[i]
+        e_dz = math.copysign(max(abs(e) - dz, 0.0), e)
+        seen[i], seen[z + i] = e_dz / 50.0, math.tanh(e_dz)
+    move = _loop_network(doc, np.array(seen)) - _loop_network(doc, np.array(rest))
+    if doc.get("integral_gain") is not None:  # g K_I e, g from 1 (max |e| <= 2 C) down to 0 (>= 4 C)
+        e = [50.0 * v for v in x[:z]]
+        g = min(1.0, max(0.0, (4.0 - max(abs(v) for v in e)) / 2.0))
+        move = move + np.array([g * sum(k * v for k, v in zip(row, e, strict=True)) for row in doc["integral_gain"]])
+    return move
+
+
+def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0, integral: bool = True) -> MlpPolicy:
     rng = np.random.default_rng(seed)
     n_in = 4 * z + 2 * h
     return MlpPolicy(
@@ -305,6 +332,8 @@ def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0) -> Ml
         n_heaters=h,
         p_max_w=500.0,
         sample_time_s=6.0,
+        integral_gain=rng.uniform(0.0, 0.01, size=(h, z)) if integral else None,
+        dead_zone_c=0.5 if integral else 0.0,
     )
 
 
@@ -313,18 +342,99 @@ def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
     path = pol.save(tmp_path / "policy.json")
     doc = json.loads(path.read_text())
     loaded = MlpPolicy.load(path)
-    x = np.random.default_rng(3).normal(size=12)
-    np.testing.assert_allclose(loaded.forward(x), _loop_forward(doc, x), rtol=1e-12, atol=1e-14)
+    for scale in (0.004, 0.01, 0.05, 1.0):  # errors 0.2 C (in the dead zone), 0.5, 2.5 (integral half on), 50 C
+        x = np.random.default_rng(3).normal(size=12)
+        x[:2] = scale * np.sign(x[:2])
+        np.testing.assert_allclose(loaded.forward(x), _loop_forward(doc, x), rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(loaded.forward(x), pol.forward(x))
     doc["layers"][0]["biases"][0] += 1e-9  # an edited weight
     (tmp_path / "bad.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="checksum"):
         MlpPolicy.load(tmp_path / "bad.json")
     doc = json.loads(path.read_text())
-    doc["version"] = 2
-    (tmp_path / "v2.json").write_text(json.dumps(doc))
+    doc["version"] = 3
+    (tmp_path / "v3.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="version"):
-        MlpPolicy.load(tmp_path / "v2.json")
+        MlpPolicy.load(tmp_path / "v3.json")
+
+
+def test_policy_move_is_zero_at_rest_on_the_reference_and_version_1_files_still_load(tmp_path: Path) -> None:
+    pol = _random_policy()
+    c = LearnedPolicyController(pol)
+    r, u = np.array([120.0, 90.0]), np.array([210.0, 35.0])
+    c.reset(r)
+    c.observe_applied(r, u)
+    c.observe_applied(r, u)  # at rest: y(t) = y(t-1) = r, u(t-1) = u(t-2)
+    st = c.step(r, r)
+    np.testing.assert_array_equal(st.u, u)  # whatever the weights: no move
+    assert np.any(np.abs(pol.network(c.features(r, r))) > 1e-3)  # the raw network is not zero there
+    # at rest with errors inside the network's dead zone (0.5 C) only the integral term moves
+    y = r - np.array([0.3, -0.2])
+    c.reset(y)
+    c.observe_applied(y, u)
+    c.observe_applied(y, u)
+    assert pol.integral_gain is not None
+    np.testing.assert_allclose(c.step(y, r).u, u + 500.0 * pol.integral_gain @ (r - y), rtol=1e-12)
+    # with zero weights the move is the integral term alone: g K_I e
+    zero = MlpPolicy(
+        [w * 0 for w in pol.weights],
+        [b * 0 for b in pol.biases],
+        pol.x_mean,
+        pol.x_std,
+        2,
+        2,
+        500.0,
+        6.0,
+        integral_gain=np.array([[0.01, 0.002], [0.0, 0.02]]),
+    )
+    c0 = LearnedPolicyController(zero)
+    for e, g in (([1.0, -0.5], 1.0), ([3.0, 1.0], 0.5), ([0.5, 5.0], 0.0)):
+        c0.reset(r)
+        c0.observe_applied(r, u)
+        c0.observe_applied(r, u)
+        y = r - np.array(e)
+        c0.observe_applied(y, u)  # dy = 0 at y
+        st = c0.step(y, r)
+        want = u + 500.0 * g * np.array([0.01 * e[0] + 0.002 * e[1], 0.02 * e[1]])
+        np.testing.assert_allclose(st.u, want, rtol=1e-12, atol=1e-9)
+    # a version 1 file (before the rest anchor): the raw network output is the move
+    v1 = MlpPolicy(pol.weights, pol.biases, pol.x_mean, pol.x_std, 2, 2, 500.0, 6.0, rest_anchor=False)
+    assert v1.integral_gain is None
+    path = v1.save(tmp_path / "v1.json")
+    doc = json.loads(path.read_text())
+    assert doc["version"] == 1
+    loaded = MlpPolicy.load(path)
+    x = np.random.default_rng(4).normal(size=12)
+    assert not loaded.rest_anchor
+    np.testing.assert_allclose(loaded.forward(x), _loop_network(doc, x), rtol=1e-12, atol=1e-14)
+
+
+def test_integral_gain_is_the_steady_state_jacobian(small_config: PlantConfig) -> None:
+    from thermorust.experiments.imitation import integral_gain
+
+    r = np.array(SMALL_REF)
+    k_i = integral_gain(small_config, r, 6.0, 240.0)
+    jac = k_i * small_config.heaters.p_max_w * 240.0 / 6.0
+    delta = np.array([0.4, -0.3, 0.2, 0.5])  # a small change of the map: powers change by J delta
+    dp = steady_state(small_config, r + delta)["powers_w"] - steady_state(small_config, r)["powers_w"]
+    np.testing.assert_allclose(jac @ delta, dp, rtol=0.02, atol=0.02)
+    assert np.all(np.diag(jac) > 0)  # a hotter zone needs more of its own heater
+
+
+def test_fit_mlp_with_the_rest_anchor_learns_an_anchored_map() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-1, 1, size=(600, 12))
+    x_rest = rest_features(x, 2, 2)
+    assert np.all(x_rest[:, :6] == 0) and np.all(x_rest[:, 10:] == x[:, 8:10])
+
+    def g(a: np.ndarray) -> np.ndarray:
+        return np.column_stack([0.3 * np.sin(a[:, 0] + a[:, 8]) + a[:, 10] * a[:, 1], np.tanh(a[:, 2] - a[:, 11])])
+
+    y = g(x) - g(x_rest)
+    ws, bs, mean, std, info = fit_mlp(x, y, hidden=(16,), max_iter=500, l2=0.0, x_rest=x_rest)
+    pol = MlpPolicy(ws, bs, mean, std, 2, 2, 500.0, 6.0)
+    assert np.sqrt(np.mean((pol.forward(x) - y) ** 2)) == pytest.approx(info["train_rmse_fraction"])
+    assert info["train_rmse_fraction"] < 0.02 * y.std()
 
 
 def test_policy_inference_needs_no_scipy(tmp_path: Path) -> None:
@@ -349,11 +459,12 @@ def test_policy_controller_is_the_velocity_form_of_the_network() -> None:
     y0, r = np.array([21.0, 21.0]), np.array([100.0, 80.0])
     st1 = c.step(y0, r)
     f1 = policy_features(y0, y0, r, np.zeros(2), np.zeros(2), 500.0)
-    np.testing.assert_allclose(st1.u, np.clip(0.0 + 500.0 * pol.forward(f1), 0, 500))
+    doc = pol.to_dict()
+    np.testing.assert_allclose(st1.u, np.clip(0.0 + 500.0 * _loop_forward(doc, f1), 0, 500))
     y1 = np.array([25.0, 23.0])
     st2 = c.step(y1, r)
     f2 = policy_features(y1, y0, r, st1.u, np.zeros(2), 500.0)
-    np.testing.assert_allclose(st2.u, np.clip(st1.u + 500.0 * pol.forward(f2), 0, 500))
+    np.testing.assert_allclose(st2.u, np.clip(st1.u + 500.0 * _loop_forward(doc, f2), 0, 500))
 
 
 def test_fit_mlp_learns_a_smooth_map() -> None:
@@ -460,11 +571,23 @@ def test_compare_cli_on_a_scenario_file(
     assert "paper NARX-MPC" in md and "needs heater temperature feedback" in md and "## Verdict" in md
     assert (out / "compare_worst_zone.png").stat().st_size > 0
     assert MlpPolicy.load(out / "policy.json").n_zones == 4
-    # a second compare reuses the trained policy
+    # a second compare reuses the trained policy, on a plant that is not the user's configuration
+    known = tmp_path / "known.toml"
+    known.write_text("schema_version = 1\n[environment]\nh_top_w_m2k = 6.5\n")
     out2 = tmp_path / "cmp2"
     argv2 = ["compare", str(scen), "--model", str(small_model[1]), "--out", str(out2), "--no-progress"]
-    assert main([*argv2, "--policy", str(out / "policy.json"), "--controllers", "learned,full-power"]) == 0
+    argv2 += ["--policy", str(out / "policy.json"), "--controllers", "ampc,pi,learned", "--known-config", str(known)]
+    assert main(argv2) == 0
     assert not (out2 / "policy.json").exists()
+    doc2 = json.loads((out2 / "comparison.json").read_text())
+    assert doc2["known_config_differs"] == ["environment.h_top_w_m2k: 6.5 -> 5.0"]
+    assert doc2["known_config"]["zones"] == {**doc2["known_config"]["zones"], "rows": 2, "cols": 2}  # scenario keys
+    rows2 = {r["controller"]: r for r in doc2["rows"]}
+    assert all(rows2[k]["status"] == "completed" for k in ("ampc", "pi", "learned"))
+    assert "user's configuration" in rows2["ampc"]["note"]
+    assert doc2["pi_tuning"]["base_w"] != doc["pi_tuning"]["base_w"]  # from h_top 6.5
+    md2 = (out2 / "comparison.md").read_text()
+    assert "The plant is not the configuration the user has" in md2
 
 
 def test_ampc_model_config_is_the_model_and_must_match_the_bank(small_config: PlantConfig) -> None:
@@ -500,3 +623,16 @@ def test_refused_frames_are_held_then_safe_stop(
             np.testing.assert_array_equal(st.u, u)  # the last input, held
     with pytest.raises(SafeStop):
         c.step(nan, ref)
+
+
+def test_compare_plant_options_take_a_file_or_a_preset_name(tmp_path: Path) -> None:
+    from thermorust.cli.commands import _config_or_preset
+    from thermorust.errors import UserInputError
+
+    assert _config_or_preset("lab-like", "--config") == PlantConfig.preset("lab-like")
+    assert _config_or_preset("nominal", "--known-config") == PlantConfig.default()
+    f = tmp_path / "p.toml"
+    f.write_text("schema_version = 1\n[environment]\nh_top_w_m2k = 6.5\n")
+    assert _config_or_preset(str(f), "--known-config").environment.h_top_w_m2k == 6.5
+    with pytest.raises(UserInputError, match=r"--known-config 'no-such'.*allowed \['nominal'"):
+        _config_or_preset("no-such", "--known-config")

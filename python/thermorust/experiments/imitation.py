@@ -3,7 +3,8 @@
 Data come from closed loops on the simulator around the scenario (its plant and reference map):
 
 - every episode draws a reference map (the scenario's map scaled about ambient by U(0.75, 1.1)
-  plus N(0, 4 C) per zone, redrawn until the steady-state powers are within [0, p_max]) and a
+  plus N(0, 4 C) per zone, redrawn until the steady-state powers are within
+  [power_margin, 1 - power_margin] x p_max, 5 % of p_max from either bound by default) and a
   plant (h_top x U(0.85, 1.15) with h_bot = h_top / 5, gap U(0.14, 0.16) m, absorptivity
   U(0.76, 0.84)), and runs from ambient for the scenario's duration;
 - round 0 (behaviour cloning) applies the teacher's input, with exploration noise on a random
@@ -13,7 +14,9 @@ Data come from closed loops on the simulator around the scenario (its plant and 
   teacher's history records what was applied (``NarxMpcController.observe_applied``);
 - after each round the MLP is refitted on all data so far (warm start from the last fit), the
   samples with every zone within the settling band weighted ``near_weight`` times (they decide
-  the steady error; the heat-up's large moves would otherwise dominate the squared error).
+  the steady error; the heat-up's large moves would otherwise dominate the squared error), to
+  the teacher's move minus the policy's integral term (:func:`integral_gain`, from the
+  steady-state solver on the training configuration at the scenario's map).
 """
 
 from __future__ import annotations
@@ -30,13 +33,22 @@ from threadpoolctl import threadpool_limits
 from thermorust.config.controller import ControllerSettings
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario, plant_config
-from thermorust.control.baselines.learned import LearnedPolicyController, MlpPolicy, fit_mlp, n_features
+from thermorust.control.baselines.learned import (
+    LearnedPolicyController,
+    MlpPolicy,
+    fit_mlp,
+    integral_term,
+    n_features,
+    network_inputs,
+    rest_features,
+)
 from thermorust.control.mpc.narx_mpc import NarxMpcController
-from thermorust.plant.simulated import SimulatedPlant, steady_state_powers
+from thermorust.plant.simulated import SimulatedPlant, steady_state, steady_state_powers
 
 FloatArray = npt.NDArray[np.float64]
 Say = Callable[[str], None]
 NEAR_C = 10.0  # the settling band: where the steady error is decided
+REST_C = 2.0  # where the integral term is fully on: regulation
 
 
 @dataclass(frozen=True)
@@ -53,7 +65,11 @@ class ImitationOptions:
     max_iter: int = 300
     l2: float = 1e-6
     near_weight: float = 30.0  # loss weight of samples with every zone within NEAR_C of its reference
+    rest_weight: float = 1.0  # further factor for samples with every zone within REST_C
+    power_margin: float = 0.05  # episodes' steady-state powers within [m, 1 - m] x p_max
     duration_s: float | None = None  # episode length; default: the scenario's
+    integral_time_s: float | None = 240.0  # T_I of the integral term (None: none); see integral_gain()
+    dead_zone_c: float = 0.0  # the network's error dead zone (learned.network_inputs)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -65,16 +81,22 @@ class ImitationOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 0")
-        for name in ("beta", "noise_share"):
+        for name in ("beta", "noise_share", "power_margin"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed a number in [0, 1]")
+        t_i = self.integral_time_s
+        if t_i is not None and not (isinstance(t_i, int | float) and np.isfinite(t_i) and t_i > 0):
+            raise ValueError(f"imitation option integral_time_s = {t_i!r}: allowed None or a number > 0 (s)")
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"imitation option hidden = {self.hidden!r}: allowed a list of layer sizes >= 1")
 
 
-def _draw_episode(rng: np.random.Generator, scenario: Scenario, base: PlantConfig) -> tuple[PlantConfig, FloatArray]:
+def _draw_episode(
+    rng: np.random.Generator, scenario: Scenario, base: PlantConfig, margin: float = 0.0
+) -> tuple[PlantConfig, FloatArray]:
     ta = scenario.ambient_c
+    p_max = base.heaters.p_max_w
     r0 = scenario.reference()
     env = base.environment
     for _ in range(50):
@@ -87,8 +109,12 @@ def _draw_episode(rng: np.random.Generator, scenario: Scenario, base: PlantConfi
         r = ta + (r0 - ta) * rng.uniform(0.75, 1.1) + rng.normal(0.0, 4.0, size=r0.shape)
         r = np.maximum(r, ta + 5.0)
         try:
-            steady_state_powers(cfg, r)  # raises when the map needs powers outside [0, p_max]
+            p = steady_state_powers(cfg, r)  # raises when the map needs powers outside [0, p_max]
         except ValueError:
+            continue
+        # A heater held near a bound leaves the teacher itself with a steady error (its
+        # neighbours compromise); such labels would teach the policy to accept an offset.
+        if np.min(p) < margin * p_max or np.max(p) > (1.0 - margin) * p_max:
             continue
         return cfg, r
     return plant_config(scenario, base), r0  # no reachable draw: the scenario itself
@@ -118,7 +144,8 @@ def _episode(
             u_t = np.asarray(teacher.step(y, r).u)
             xs.append(feats)
             ys.append((u_t - shadow.last_input) / p_max)  # the teacher's move from what was applied
-            ws.append(opts.near_weight if np.max(np.abs(r - y)) <= NEAR_C else 1.0)
+            e_max = float(np.max(np.abs(r - y)))
+            ws.append(opts.near_weight * (opts.rest_weight if e_max <= REST_C else 1.0) if e_max <= NEAR_C else 1.0)
             if learner is None:
                 u = u_t
                 if rng.random() < opts.noise_share:
@@ -133,6 +160,22 @@ def _episode(
             plant.advance(ts)
             y = np.asarray(plant.zone_temperatures())
     return np.asarray(xs), np.asarray(ys), np.asarray(ws)
+
+
+def integral_gain(
+    config: PlantConfig, reference_c: FloatArray, sample_time_s: float, integral_time_s: float
+) -> FloatArray:
+    """K_I = (Ts / T_I) J / p_max, J = d u_ss / d r the steady-state powers' Jacobian at the map
+    (central differences of 1 C on the steady-state solver, no bound check): per sample the term
+    moves the powers by Ts / T_I of the steady-state change that removes the present error, in
+    every zone at once (J decouples the neighbours' heat)."""
+    r = np.asarray(reference_c, dtype=np.float64)
+    jac = np.empty((config.heaters.rows * config.heaters.cols, r.size))
+    for j in range(r.size):
+        d = np.zeros(r.size)
+        d[j] = 1.0
+        jac[:, j] = (steady_state(config, r + d)["powers_w"] - steady_state(config, r - d)["powers_w"]) / 2.0
+    return np.asarray(jac * (sample_time_s / integral_time_s) / config.heaters.p_max_w)
 
 
 def _feature_tracker(z: int, h: int, p_max: float, ts: float) -> LearnedPolicyController:
@@ -185,6 +228,7 @@ def _train(
     ts = scenario.sample_time_s
     n_steps = int(round((opts.duration_s or scenario.duration_s) / ts))
     rng = np.random.default_rng(opts.seed)
+    k_i = None if opts.integral_time_s is None else integral_gain(base, scenario.reference(), ts, opts.integral_time_s)
     xs: list[FloatArray] = []
     ys: list[FloatArray] = []
     wts: list[FloatArray] = []
@@ -196,23 +240,38 @@ def _train(
         n_ep = opts.episodes if rnd == 0 else opts.dagger_episodes
         learner = None if policy is None else LearnedPolicyController(policy)
         for _ in range(n_ep):
-            cfg, r = _draw_episode(rng, scenario, base)
+            cfg, r = _draw_episode(rng, scenario, base, opts.power_margin)
             x, y, w = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng)
             xs.append(x)
             ys.append(y)
             wts.append(w)
         t_data = time.perf_counter() - t0
+        x_all, y_all = np.concatenate(xs), np.concatenate(ys)
+        if k_i is not None:  # the network learns what the teacher does beyond the integral term
+            y_all = y_all - integral_term(x_all, k_i, teacher.n_zones)
         ws, bs, mean, std, info = fit_mlp(
-            np.concatenate(xs),
-            np.concatenate(ys),
+            network_inputs(x_all, teacher.n_zones, opts.dead_zone_c),
+            y_all,
             hidden=opts.hidden,
             l2=opts.l2,
             max_iter=opts.max_iter,
             seed=opts.seed,
             init=policy,
             sample_weight=np.concatenate(wts),
+            x_rest=rest_features(x_all, teacher.n_zones, teacher.n_heaters),
         )
-        policy = MlpPolicy(ws, bs, mean, std, teacher.n_zones, teacher.n_heaters, p_max, ts)
+        policy = MlpPolicy(
+            ws,
+            bs,
+            mean,
+            std,
+            teacher.n_zones,
+            teacher.n_heaters,
+            p_max,
+            ts,
+            integral_gain=k_i,
+            dead_zone_c=opts.dead_zone_c,
+        )
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
         say(
             f"  imitation round {rnd} ({'behaviour cloning' if rnd == 0 else 'DAgger'}): {info['samples']} samples, "

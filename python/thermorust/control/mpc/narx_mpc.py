@@ -180,6 +180,9 @@ class NarxMpcController:
             else None
         )
         self._mpc_reg, self._mpc_reg_large = self._make_reg()
+        # the heat-up's own formulation (settings.approach), until the zones arrive
+        self._approach = self.settings.approach_settings()
+        self._mpc_approach = make_mpc(self._approach, self.n_heaters, self._oos) if self._approach else None
         #: the reference trajectory over the horizon as a function of the step index (set by the
         #: pipeline from the scenario's timeline): k -> [np, Z] maps for samples k+1 .. k+np
         self.reference_plan: Callable[[int], npt.NDArray[np.float64]] | None = None
@@ -221,6 +224,7 @@ class NarxMpcController:
         self._u_guess = u0.copy()  # previous plan's move for this sample
         self._n_fallbacks = 0  # consecutive failed steps so far
         self._k = 0  # steps since reset
+        self._approaching = self._approach is not None
         self._regulating = False
         self._inside = 0  # consecutive samples with every zone inside the regulation band
         self._hold = MeasurementHold(self.settings.max_missing_frames)
@@ -272,8 +276,7 @@ class NarxMpcController:
         self.retargets: list[dict[str, Any]] = []
         if self._oos != set(self._declared_oos):
             self._oos = set(self._declared_oos)
-            self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
-            self._mpc_reg, self._mpc_reg_large = self._make_reg()
+            self._rebuild_mpcs()
 
     def observe_applied(self, u: npt.ArrayLike) -> None:
         """The plant got ``u`` instead of this step's decision (imitation training lets a learner
@@ -472,6 +475,13 @@ class NarxMpcController:
                     be = s.regulation_beta_error_c
                     if be is not None and self._mpc_reg_large is not None and float(np.max(np.abs(r_track - y))) > be:
                         mpc = self._mpc_reg_large  # a real error: correct it at the approach's move weight
+            if self._approaching and (
+                np.all(r - y <= s.approach_end_c) or self._k * self.sample_time_s >= s.approach_max_s
+            ):
+                self._approaching = False  # for good: the settings above from here on
+            s_qp = s
+            if self._approaching and self._mpc_approach is not None and self._approach is not None:
+                mpc, s_qp = self._mpc_approach, self._approach  # the heat-up's formulation first
             res = mpc.step((a, b, self._c, self._d, e, self._f), xi, u_prev, r_plan.reshape(-1))
             u = np.asarray(res.u, dtype=np.float64)
             status = str(res.status)
@@ -483,7 +493,9 @@ class NarxMpcController:
             y_pred = np.asarray(res.y_pred, dtype=np.float64)
             pred = y_pred[0] if y_pred.size and np.all(np.isfinite(y_pred[0])) else None
             useq = np.asarray(res.u_sequence, dtype=np.float64)
-            next_guess = useq[1] if (not fallback and useq.shape[0] > 1) else u
+            # the plan's input for the next sample: the second move only if it is made at step 1
+            second_at_1 = useq.shape[0] > 1 and (not s_qp.move_steps or s_qp.move_steps[1] == 1)
+            next_guess = useq[1] if (not fallback and second_at_1) else u
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError(f"MPC returned a non-finite input {u.tolist()}")
         except NUMERICAL_FAILURES as err:  # numerical trouble in the step: fall back, never undefined
@@ -554,6 +566,18 @@ class NarxMpcController:
             u=u, status=status, fallback=fallback, step_time_s=time.perf_counter() - t_start, signals=signals
         )
 
+    def _rebuild_mpcs(self) -> None:
+        """New QPs for a changed set of heaters out of service."""
+        self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
+        self._mpc_reg, self._mpc_reg_large = self._make_reg()
+        if self._approach is not None:
+            self._mpc_approach = make_mpc(self._approach, self.n_heaters, self._oos)
+
+    @property
+    def approaching(self) -> bool:
+        """True while the approach phase's formulation (``settings.approach``) runs."""
+        return self._approaching
+
     def _in_regulation(self, y: FloatArray, r: FloatArray, r_plan: FloatArray) -> bool:
         """Regulation while every zone is within the band of its map (entered at the band, left
         beyond twice it) and the planned reference does not move by more than the band."""
@@ -580,8 +604,7 @@ class NarxMpcController:
             if lost - self._oos:
                 log.warning("heaters %s taken out of service (detected fault)", sorted(j + 1 for j in lost))
                 self._oos |= lost
-                self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
-                self._mpc_reg, self._mpc_reg_large = self._make_reg()
+                self._rebuild_mpcs()
         for j in new:
             log.warning(
                 "heater %d flagged: it delivers about %.0f %% less than commanded", j + 1, 100 * self._detector.loss[j]
