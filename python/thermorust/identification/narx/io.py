@@ -6,7 +6,12 @@ Version 2 adds ``input_filters.time_constants_s`` (the heater filters of the reg
 Version 3 stores the regressor bases (centring r, linear directions P, nonlinear directions Q)
 once in ``bases`` and each output names its basis by index (``"basis": k``): a fit shares one
 basis across all zones, and per-zone copies made a 240-zone file gigabytes long. Versions 1 and
-2 (r, P, Q inside every output) are still read. Files are written as version 3."""
+2 (r, P, Q inside every output) are still read. Version 4 adds the neighbourhood model: an
+output may carry ``"regressors"``, the ascending positions in the full regressor of the entries
+it sees, and its basis is then over those entries only (one basis per zone, of the size of its
+neighbourhood, so the file grows linearly with the bank); a basis's ``"P": null`` is the
+identity (full-rank neighbourhoods: the linear weights are then L itself). Files are written as version 4;
+:func:`as_version` rewrites a model without neighbourhoods for older readers."""
 
 from __future__ import annotations
 
@@ -23,8 +28,8 @@ if TYPE_CHECKING:  # the model calls this module; at run time nothing here impor
     from thermorust.identification.narx.model import NarxModel
 
 FORMAT = "thermorust.narx"
-VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
+VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)
 
 
 class ModelFileError(ValueError):
@@ -41,6 +46,8 @@ def _shared_bases(model: NarxModel) -> tuple[list[dict[str, Any]], list[int]]:
     index: list[int] = []
     for f in model.outputs:
         for k, (r, p, q) in enumerate(bases):
+            if r.shape != f.r.shape or p.shape != f.p.shape or q.shape != f.q_mat.shape:
+                continue
             same = (r is f.r or np.array_equal(r, f.r)) and (p is f.p or np.array_equal(p, f.p))
             if same and (q is f.q_mat or np.array_equal(q, f.q_mat)):
                 index.append(k)
@@ -48,7 +55,12 @@ def _shared_bases(model: NarxModel) -> tuple[list[dict[str, Any]], list[int]]:
         else:
             index.append(len(bases))
             bases.append((f.r, f.p, f.q_mat))
-    return [{"r": r.tolist(), "P": p.tolist(), "Q": q.tolist()} for r, p, q in bases], index
+    # version 4: P = null is the identity (a full-rank neighbourhood basis, see fit._fit_local)
+    return [{"r": r.tolist(), "P": None if _identity(p) else p.tolist(), "Q": q.tolist()} for r, p, q in bases], index
+
+
+def _identity(p: np.ndarray) -> bool:
+    return p.shape[0] == p.shape[1] and p.shape[0] > 0 and bool(np.array_equal(p, np.eye(p.shape[0])))
 
 
 def model_to_dict(model: NarxModel) -> dict[str, Any]:
@@ -78,6 +90,7 @@ def model_to_dict(model: NarxModel) -> dict[str, Any]:
                 "L": f.l_coef.tolist(),
                 "scaling_functions": _units(f.scaling),
                 "wavelets": _units(f.wavelets),
+                **({} if f.index is None else {"regressors": f.index.tolist()}),
             }
             for f, k in zip(model.outputs, index, strict=True)
         ],
@@ -87,12 +100,19 @@ def model_to_dict(model: NarxModel) -> dict[str, Any]:
 
 
 def as_version(d: dict[str, Any], version: int) -> dict[str, Any]:
-    """A version-3 model dict rewritten for an older reader (1 or 2: bases copied into every
-    output; 1 also drops the heater filters, so it needs a model without them)."""
+    """A version-4 model dict rewritten for an older reader (3: the same without neighbourhoods;
+    1 or 2: bases copied into every output; 1 also drops the heater filters, so it needs a model
+    without them). Versions before 4 have no neighbourhoods: a model with some is refused."""
     if d.get("version") != VERSION or version not in READABLE_VERSIONS:
         raise ValueError(f"as_version: converts a version-{VERSION} dict to one of {list(READABLE_VERSIONS)}")
     if version == VERSION:
         return dict(d)
+    if any("regressors" in o for o in d["outputs"]):
+        raise ValueError(f"as_version: version {version} has no neighbourhood outputs; this model has some")
+    if any(b["P"] is None for b in d["bases"]):  # older readers know no identity shorthand
+        d = {**d, "bases": [{**b, "P": np.eye(len(b["r"])).tolist()} if b["P"] is None else b for b in d["bases"]]}
+    if version == 3:
+        return {**d, "version": 3}
     if version == 1 and d["input_filters"]["time_constants_s"]:
         raise ValueError("as_version: version 1 has no heater filters; this model has some")
     out = {k: v for k, v in d.items() if k != "bases"}
@@ -143,10 +163,27 @@ def _load_units(d: Any, q: int, where: str) -> UnitSet:
     return UnitSet(coef, dil, cen)
 
 
-def _basis(o: Any, n: int, w: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _index(value: Any, n: int, where: str) -> np.ndarray:
+    if not isinstance(value, list) or not value or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+        raise ModelFileError(f"model file: {where} must be a non-empty list of integers")
+    idx = np.asarray(value, dtype=np.int64)
+    if idx.min() < 0 or idx.max() >= n or np.any(np.diff(idx) <= 0):
+        raise ModelFileError(f"model file: {where} must be strictly increasing positions in 0..{n - 1}")
+    return idx
+
+
+def _basis(o: Any, n: int | None, w: str, identity_ok: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r = _array(_get(o, "r", w), (n,), w + "r")
+    n = r.shape[0]
     p_raw = _get(o, "P", w)
-    p = _array(p_raw, (n, None), w + "P") if len(p_raw) else np.zeros((n, 0))
+    if p_raw is None and identity_ok:
+        p = np.eye(n)
+    else:
+        p = _array(p_raw, (n, None), w + "P") if isinstance(p_raw, list) and len(p_raw) else np.zeros((n, 0))
+        if not isinstance(p_raw, list):
+            raise ModelFileError(
+                f"model file: {w}P must be a list of rows" + (" or null (identity)" if identity_ok else "")
+            )
     q_raw = _get(o, "Q", w)
     qm = _array(q_raw, (n, None), w + "Q") if len(q_raw) else np.zeros((n, 0))
     return r, p, qm
@@ -199,7 +236,13 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
         raw = _get(d, "bases", "")
         if not isinstance(raw, list) or not raw:
             raise ModelFileError("model file: bases must be a non-empty list of {r, P, Q} objects")
-        bases = [_basis(b, n, f"bases[{k}].") for k, b in enumerate(raw)]
+        # version 4: a basis is as long as the neighbourhood of the outputs that use it
+        basis_len: dict[int, int] = {}
+        for o in outs if ver >= 4 else ():
+            k, ix = (o.get("basis"), o.get("regressors")) if isinstance(o, dict) else (None, None)
+            if isinstance(k, int) and not isinstance(k, bool):
+                basis_len.setdefault(k, len(ix) if isinstance(ix, list) else n)
+        bases = [_basis(b, n if ver == 3 else basis_len.get(k), f"bases[{k}].", ver >= 4) for k, b in enumerate(raw)]
     functions = []
     for j, o in enumerate(outs):
         w = f"outputs[{j}]."
@@ -211,11 +254,20 @@ def model_fields_from_dict(d: Any, source: str = "<string>") -> dict[str, Any]:
             r, p, qm = bases[k]  # shared, not copied: one basis for many zones
         else:
             r, p, qm = _basis(o, n, w)
+        index = None
+        if ver >= 4 and "regressors" in o:
+            index = _index(o["regressors"], n, w + "regressors")
+        if r.shape[0] != (n if index is None else index.shape[0]):
+            want = "n_regressors" if index is None else "its regressors"
+            raise ModelFileError(
+                f"model file: {w}basis has {r.shape[0]} entries; expected {want} = "
+                f"{n if index is None else index.shape[0]}"
+            )
         l_coef = _array(_get(o, "L", w), (p.shape[1],), w + "L")
         q = qm.shape[1]
         s_units = _load_units(_get(o, "scaling_functions", w), q, w + "scaling_functions.")
         w_units = _load_units(_get(o, "wavelets", w), q, w + "wavelets.")
-        functions.append(OutputFunction(float(off), r, p, l_coef, qm, s_units, w_units))
+        functions.append(OutputFunction(float(off), r, p, l_coef, qm, s_units, w_units, index))
     info = d.get("fit_info", {})
     dom = None
     if domain.SECTION in d:  # optional section (files written before it existed have none)
