@@ -301,26 +301,41 @@ def _loop_network(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
 
 def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
     """The move as the file's format defines it: version 2 subtracts the network at rest on the
-    reference (errors and dy zero, u(t-2) = u(t-1)), written out from the feature layout."""
+    reference (errors and dy zero, u(t-2) = u(t-1)), written out from the feature layout;
+    version 3 subtracts it at rest with the error g_z e_z, g_z = clip((4 - |e_z|) / 2, 0, 1),
+    and weights the integral term per zone."""
     if doc["version"] == 1:
         return _loop_network(doc, x)
     z, h = doc["n_zones"], doc["n_heaters"]
-    rest = [0.0] * (3 * z) + list(x[3 * z : 4 * z + h]) + list(x[4 * z : 4 * z + h])
-    seen = list(x)  # the network's error blocks through the dead zone: sign(e) max(|e| - dz, 0)
     dz = doc["dead_zone_c"]
+    e = [50.0 * v for v in x[:z]]
+    gz = [min(1.0, max(0.0, (4.0 - abs(v)) / 2.0)) for v in e]
+
+    def through_dead_zone(v: float) -> float:  # sign(e) max(|e| - dz, 0)
+        return math.copysign(max(abs(v) - dz, 0.0), v)
+
+    seen = list(x)  # the network's error blocks through the dead zone
+    rest = [0.0] * (3 * z) + list(x[3 * z : 4 * z + h]) + list(x[4 * z : 4 * z + h])
     for i in range(z):
-        e = 50.0 * x[i]
-        e_dz = math.copysign(max(abs(e) - dz, 0.0), e)
+        e_dz = through_dead_zone(e[i])
         seen[i], seen[z + i] = e_dz / 50.0, math.tanh(e_dz)
+        if doc["version"] == 3:
+            a_dz = through_dead_zone(gz[i] * e[i])
+            rest[i], rest[z + i] = a_dz / 50.0, math.tanh(a_dz)
     move = _loop_network(doc, np.array(seen)) - _loop_network(doc, np.array(rest))
-    if doc.get("integral_gain") is not None:  # g K_I e, g from 1 (max |e| <= 2 C) down to 0 (>= 4 C)
-        e = [50.0 * v for v in x[:z]]
-        g = min(1.0, max(0.0, (4.0 - max(abs(v) for v in e)) / 2.0))
-        move = move + np.array([g * sum(k * v for k, v in zip(row, e, strict=True)) for row in doc["integral_gain"]])
+    if doc.get("integral_gain") is not None:
+        if doc["version"] == 3:  # K_I (g * e)
+            ge = [g * v for g, v in zip(gz, e, strict=True)]
+        else:  # g K_I e, one g from 1 (max |e| <= 2 C) down to 0 (>= 4 C)
+            g = min(1.0, max(0.0, (4.0 - max(abs(v) for v in e)) / 2.0))
+            ge = [g * v for v in e]
+        move = move + np.array([sum(k * v for k, v in zip(row, ge, strict=True)) for row in doc["integral_gain"]])
     return move
 
 
-def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0, integral: bool = True) -> MlpPolicy:
+def _random_policy(
+    z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0, integral: bool = True, gated: bool = True
+) -> MlpPolicy:
     rng = np.random.default_rng(seed)
     n_in = 4 * z + 2 * h
     return MlpPolicy(
@@ -334,6 +349,7 @@ def _random_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0, integ
         sample_time_s=6.0,
         integral_gain=rng.uniform(0.0, 0.01, size=(h, z)) if integral else None,
         dead_zone_c=0.5 if integral else 0.0,
+        gated=gated,
     )
 
 
@@ -352,10 +368,19 @@ def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="checksum"):
         MlpPolicy.load(tmp_path / "bad.json")
     doc = json.loads(path.read_text())
-    doc["version"] = 3
-    (tmp_path / "v3.json").write_text(json.dumps(doc))
+    doc["version"] = 4
+    (tmp_path / "v4.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="version"):
-        MlpPolicy.load(tmp_path / "v3.json")
+        MlpPolicy.load(tmp_path / "v4.json")
+    v2 = _random_policy(gated=False)  # a version-2 file: anchor at e = 0, bank-wide g
+    doc = json.loads(v2.save(tmp_path / "v2.json").read_text())
+    assert doc["version"] == 2
+    loaded = MlpPolicy.load(tmp_path / "v2.json")
+    assert not loaded.gated
+    for scale in (0.004, 0.01, 0.05, 1.0):
+        x = np.random.default_rng(5).normal(size=12)
+        x[:2] = scale * np.sign(x[:2])
+        np.testing.assert_allclose(loaded.forward(x), _loop_forward(doc, x), rtol=1e-12, atol=1e-14)
 
 
 def test_policy_move_is_zero_at_rest_on_the_reference_and_version_1_files_still_load(tmp_path: Path) -> None:
@@ -375,7 +400,7 @@ def test_policy_move_is_zero_at_rest_on_the_reference_and_version_1_files_still_
     c.observe_applied(y, u)
     assert pol.integral_gain is not None
     np.testing.assert_allclose(c.step(y, r).u, u + 500.0 * pol.integral_gain @ (r - y), rtol=1e-12)
-    # with zero weights the move is the integral term alone: g K_I e
+    # with zero weights the move is the integral term alone: K_I (g * e), g per zone
     zero = MlpPolicy(
         [w * 0 for w in pol.weights],
         [b * 0 for b in pol.biases],
@@ -388,14 +413,15 @@ def test_policy_move_is_zero_at_rest_on_the_reference_and_version_1_files_still_
         integral_gain=np.array([[0.01, 0.002], [0.0, 0.02]]),
     )
     c0 = LearnedPolicyController(zero)
-    for e, g in (([1.0, -0.5], 1.0), ([3.0, 1.0], 0.5), ([0.5, 5.0], 0.0)):
+    for e, g in (([1.0, -0.5], [1.0, 1.0]), ([3.0, 1.0], [0.5, 1.0]), ([0.5, 5.0], [1.0, 0.0])):
         c0.reset(r)
         c0.observe_applied(r, u)
         c0.observe_applied(r, u)
         y = r - np.array(e)
         c0.observe_applied(y, u)  # dy = 0 at y
         st = c0.step(y, r)
-        want = u + 500.0 * g * np.array([0.01 * e[0] + 0.002 * e[1], 0.02 * e[1]])
+        ge = [g[0] * e[0], g[1] * e[1]]
+        want = u + 500.0 * np.array([0.01 * ge[0] + 0.002 * ge[1], 0.02 * ge[1]])
         np.testing.assert_allclose(st.u, want, rtol=1e-12, atol=1e-9)
     # a version 1 file (before the rest anchor): the raw network output is the move
     v1 = MlpPolicy(pol.weights, pol.biases, pol.x_mean, pol.x_std, 2, 2, 500.0, 6.0, rest_anchor=False)
@@ -432,7 +458,7 @@ def test_fit_mlp_with_the_rest_anchor_learns_an_anchored_map() -> None:
 
     y = g(x) - g(x_rest)
     ws, bs, mean, std, info = fit_mlp(x, y, hidden=(16,), max_iter=500, l2=0.0, x_rest=x_rest)
-    pol = MlpPolicy(ws, bs, mean, std, 2, 2, 500.0, 6.0)
+    pol = MlpPolicy(ws, bs, mean, std, 2, 2, 500.0, 6.0, gated=False)  # the version-2 anchor, x_rest above
     assert np.sqrt(np.mean((pol.forward(x) - y) ** 2)) == pytest.approx(info["train_rmse_fraction"])
     assert info["train_rmse_fraction"] < 0.02 * y.std()
 

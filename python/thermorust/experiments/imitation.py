@@ -16,7 +16,9 @@ Data come from closed loops on the simulator around the scenario (its plant and 
   samples with every zone within the settling band weighted ``near_weight`` times (they decide
   the steady error; the heat-up's large moves would otherwise dominate the squared error), to
   the teacher's move minus the policy's integral term (:func:`integral_gain`, from the
-  steady-state solver on the training configuration at the scenario's map).
+  steady-state solver on the training configuration at the scenario's map), through the
+  policy's anchor (version 3: at rest within 2 C the network's move is zero by construction, so
+  the fit cannot learn to cancel the integral term there).
 """
 
 from __future__ import annotations
@@ -36,11 +38,11 @@ from thermorust.config.scenario import Scenario, plant_config
 from thermorust.control.baselines.learned import (
     LearnedPolicyController,
     MlpPolicy,
+    anchor_inputs,
     fit_mlp,
     integral_term,
     n_features,
     network_inputs,
-    rest_features,
 )
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.plant.simulated import SimulatedPlant, steady_state, steady_state_powers
@@ -258,7 +260,7 @@ def _train(
             seed=opts.seed,
             init=policy,
             sample_weight=np.concatenate(wts),
-            x_rest=rest_features(x_all, teacher.n_zones, teacher.n_heaters),
+            x_rest=anchor_inputs(x_all, teacher.n_zones, teacher.n_heaters, opts.dead_zone_c),
         )
         policy = MlpPolicy(
             ws,

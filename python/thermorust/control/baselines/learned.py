@@ -6,24 +6,30 @@ commands u(t), scaled by p_max::
     e = r - y(t)
     x = [e / 50, tanh(e / 1), (y(t) - y(t-1)) / 5, (r - T_ref) / 150, u(t-1) / p_max, u(t-2) / p_max]
     N(x) = W3 tanh(W2 tanh(W1 (x - mean) / std + b1) + b2) + b3
-    u(t) = clip(u(t-1) + p_max * (N(x') - N(x_rest) + g K_I e), 0, p_max),   g = clip((4 - max|e|) / 2, 0, 1)
+    u(t) = clip(u(t-1) + p_max * (N(x') - N(x_a) + K_I (g * e)), 0, p_max),   g_z = clip((4 - |e_z|) / 2, 0, 1)
 
-(temperatures in deg C, T_ref = 21 C). x_rest is x at rest on the reference: e = 0,
-y(t) = y(t-1), u(t-2) = u(t-1), same r and u(t-1). x' is x with the error seen through an
-optional dead zone (``dead_zone_c``, default 0: x' = x). The network gives the move, not the
-level (velocity form), and its move is exactly zero at rest on the reference whatever the fit's
-error (the rest anchor), so e = 0 is always a rest point. The network may have learned other
-rest points near it; the integral term g K_I e (K_I from the steady-state solver, fixed at
-training; :func:`thermorust.experiments.imitation.integral_gain`) works against those, within
-4 C of the reference only. Measured effects: benchmarks/RESULTS.md section 19. It needs no
+(temperatures in deg C, T_ref = 21 C; g per zone). x_a, the anchor, is x at rest (y(t) = y(t-1),
+u(t-2) = u(t-1), same r and u(t-1)) with the error g * e: zone by zone the reference's rest
+(e = 0) beyond 4 C, the present error within 2 C. x' is x with the error seen through an optional
+dead zone (``dead_zone_c``, default 0: x' = x; the anchor's error goes through it too). The
+network gives the move, not the level (velocity form). With every zone within 2 C and the loop
+at rest, x' = x_a: the network's move is exactly zero whatever it learned, so only the integral
+term K_I (g * e) (K_I from the steady-state solver, fixed at training;
+:func:`thermorust.experiments.imitation.integral_gain`) acts there, and the only rest point
+with the heaters inside their bounds is e = 0. Within 2 C the network still moves the heaters
+from dy and u(t-1) - u(t-2) (its braking and damping), not from a standing error. Version 2
+anchored at e = 0 always (x_a = x at rest on the reference) with one bank-wide weight
+g = clip((4 - max|e|) / 2, 0, 1): a network that had learned a rest point a few tenths from the
+reference held it, its slope there outweighing K_I (benchmarks/RESULTS.md section 19). It needs no
 heater temperatures and no model at run time: one matrix product per layer on two rows. Training
 (:mod:`thermorust.experiments.imitation`) fits the weights with scipy's L-BFGS on the analytic
 gradient (:func:`fit_mlp`); no deep-learning framework is needed at training or inference.
 
-File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2, ...}`` with the weights
+File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 3, ...}`` with the weights
 as nested lists, ``integral_gain`` (or null), ``dead_zone_c`` and ``sha256``, the checksum of the
 canonical JSON of everything else, so a file edited by hand or truncated is refused instead of
-driving the heaters. Version 1 files (no anchor, no integral term) load and run as before.
+driving the heaters. Version 2 files (anchor at e = 0, bank-wide g) and version 1 files (no
+anchor, no integral term) load and run as before.
 """
 
 from __future__ import annotations
@@ -45,11 +51,13 @@ from thermorust.plant.protocol import Capability
 
 FloatArray = npt.NDArray[np.float64]
 FORMAT = "thermorust-mlp-policy"
-VERSION = 2
-READABLE_VERSIONS = (1, 2)  # 1: no rest anchor (the raw network output is the move)
+VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)  # 1: no rest anchor (the raw network output is the move); 2: anchor at e = 0
 FEATURES = "e/50, tanh(e/1), dy/5, (r-21)/150, u1/pmax, u2/pmax"
 OUTPUT = "move/pmax"
 OUTPUT_ANCHORED = "move/pmax = N(x) - N(x at rest on the reference)"
+OUTPUT_GATED = "move/pmax = N(x) - N(x at rest with error g*e) + K_I (g*e), g_z = clip((4 - |e_z|)/2, 0, 1)"
+OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED}
 E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
 E_FINE = 1.0  # tanh(e / 1 C): resolution near the reference, where the steady error is decided
 INTEGRAL_INNER_C, INTEGRAL_OUTER_C = 2.0, 4.0  # the integral term: full weight inside, none beyond
@@ -77,6 +85,32 @@ def rest_features(features: npt.ArrayLike, n_zones: int, n_heaters: int) -> Floa
     return x
 
 
+def zone_weights(features: npt.ArrayLike, n_zones: int) -> FloatArray:
+    """g_z = clip((4 C - |e_z|) / 2 C, 0, 1) per zone: 1 within 2 C of the reference, 0 beyond 4 C."""
+    e = np.asarray(features, dtype=np.float64)[..., :n_zones] * E_SCALE
+    return np.asarray(np.clip((INTEGRAL_OUTER_C - np.abs(e)) / (INTEGRAL_OUTER_C - INTEGRAL_INNER_C), 0.0, 1.0))
+
+
+def gated_rest_features(features: npt.ArrayLike, n_zones: int, n_heaters: int) -> FloatArray:
+    """The version-3 anchor: the features at rest (dy = 0, u(t-2) = u(t-1)), same r and u(t-1),
+    with the error g * e (both error blocks)."""
+    x = rest_features(features, n_zones, n_heaters)
+    e = np.asarray(features, dtype=np.float64)[..., :n_zones] * E_SCALE * zone_weights(features, n_zones)
+    x[..., :n_zones] = e / E_SCALE
+    x[..., n_zones : 2 * n_zones] = np.tanh(e / E_FINE)
+    return x
+
+
+def anchor_inputs(
+    features: npt.ArrayLike, n_zones: int, n_heaters: int, dead_zone_c: float, gated: bool = True
+) -> FloatArray:
+    """The anchor as the network sees it: version 3 (``gated``) the gated rest features through the
+    dead zone, version 2 the rest on the reference (error 0, which the dead zone leaves at 0)."""
+    if not gated:
+        return rest_features(features, n_zones, n_heaters)
+    return network_inputs(gated_rest_features(features, n_zones, n_heaters), n_zones, dead_zone_c)
+
+
 def network_inputs(features: npt.ArrayLike, n_zones: int, dead_zone_c: float) -> FloatArray:
     """The features as the network sees them: the error through a dead zone, sign(e) max(|e| - dz, 0),
     in both error blocks (the integral term alone acts on errors within dz: the network cannot
@@ -101,10 +135,13 @@ def integral_weight(features: npt.ArrayLike, n_zones: int) -> FloatArray:
     )
 
 
-def integral_term(features: npt.ArrayLike, gain: FloatArray, n_zones: int) -> FloatArray:
-    """g K_I e (fraction of p_max per sample) for one feature vector or rows."""
+def integral_term(features: npt.ArrayLike, gain: FloatArray, n_zones: int, per_zone: bool = True) -> FloatArray:
+    """K_I (g * e) with per-zone weights (version 3), or g K_I e with the bank-wide weight
+    (``per_zone=False``, version 2); fraction of p_max per sample, one feature vector or rows."""
     x = np.asarray(features, dtype=np.float64)
     e = x[..., :n_zones] * E_SCALE
+    if per_zone:
+        return np.asarray((zone_weights(x, n_zones) * e) @ gain.T)
     return np.asarray(integral_weight(x, n_zones)[..., None] * (e @ gain.T))
 
 
@@ -132,6 +169,7 @@ class MlpPolicy:
     rest_anchor: bool = True  # move = N(x) - N(x_rest); False: move = N(x) (format version 1)
     integral_gain: FloatArray | None = None  # K_I [H, Z], fraction of p_max per sample per deg C (version 2)
     dead_zone_c: float = 0.0  # the network sees the error less this (0 within it); version 2
+    gated: bool = True  # version 3: anchor at the gated error, per-zone integral weights; False: version 2
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
@@ -177,10 +215,11 @@ class MlpPolicy:
         if not self.rest_anchor:
             return self.network(x)
         xn = network_inputs(x, self.n_zones, self.dead_zone_c)
-        both = self.network(np.stack([xn, rest_features(x, self.n_zones, self.n_heaters)]))
+        xa = anchor_inputs(x, self.n_zones, self.n_heaters, self.dead_zone_c, self.gated)
+        both = self.network(np.stack([xn, xa]))
         move = both[0] - both[1]
         if self.integral_gain is not None:
-            move = move + integral_term(x, self.integral_gain, self.n_zones)
+            move = move + integral_term(x, self.integral_gain, self.n_zones, self.gated)
         return np.asarray(move)
 
     def network(self, features: npt.ArrayLike) -> FloatArray:
@@ -194,13 +233,18 @@ class MlpPolicy:
         return np.asarray(h)
 
     # ------------------------------------------------------------------ files
+    @property
+    def version(self) -> int:
+        """The file format version this policy's arithmetic is."""
+        return 1 if not self.rest_anchor else (VERSION if self.gated else 2)
+
     def to_dict(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
             "format": FORMAT,
-            "version": VERSION if self.rest_anchor else 1,
+            "version": self.version,
             "features": FEATURES,
             "activation": "tanh",
-            "output": OUTPUT_ANCHORED if self.rest_anchor else OUTPUT,
+            "output": OUTPUTS[self.version],
             "n_zones": self.n_zones,
             "n_heaters": self.n_heaters,
             "p_max_w": self.p_max_w,
@@ -231,7 +275,7 @@ class MlpPolicy:
         if version not in READABLE_VERSIONS:
             raise ValueError(f"policy version = {version!r}; this thermorust reads versions {list(READABLE_VERSIONS)}")
         got = (doc.get("features"), doc.get("activation"), doc.get("output"))
-        want_kind = (FEATURES, "tanh", OUTPUT_ANCHORED if version == 2 else OUTPUT)
+        want_kind = (FEATURES, "tanh", OUTPUTS[version])
         if got != want_kind:
             raise ValueError(f"policy features/activation/output {got!r} unknown; expected {want_kind!r}")
         want = hashlib.sha256(_canonical(doc)).hexdigest()
@@ -248,7 +292,8 @@ class MlpPolicy:
             p_max_w=float(doc["p_max_w"]),
             sample_time_s=float(doc["sample_time_s"]),
             info=dict(doc.get("info", {})),
-            rest_anchor=version == 2,
+            rest_anchor=version >= 2,
+            gated=version >= 3,
             integral_gain=None
             if doc.get("integral_gain") is None
             else np.asarray(doc["integral_gain"], dtype=np.float64),
