@@ -662,3 +662,40 @@ def test_compare_plant_options_take_a_file_or_a_preset_name(tmp_path: Path) -> N
     assert _config_or_preset(str(f), "--known-config").environment.h_top_w_m2k == 6.5
     with pytest.raises(UserInputError, match=r"--known-config 'no-such'.*allowed \['nominal'"):
         _config_or_preset("no-such", "--known-config")
+
+
+def test_integral_term_removes_the_offset_of_a_network_with_a_spurious_rest_point() -> None:
+    """One zone, one heater, a static plant y = 21 C + G u. The network's move is A e/50 + B tanh(e),
+    which with the version-2 anchor and K_I has a stable rest point at e0 != 0, the root of
+    (A/50 + K) e = -B tanh(e), e = 0 itself being unstable. Version 3 anchors the network at the
+    present error within 2 C, so the integral term alone acts there and the offset goes to zero."""
+    from scipy.optimize import brentq
+
+    gain_c_per_w, p_max, k_i, a, b = 0.2, 500.0, 0.005, 0.25, -0.012  # G p K_I = 0.5: the integral alone is stable
+    r = np.array([81.0])  # needs u = 300 W, inside the bounds
+    e0 = brentq(lambda e: (a / 50.0 + k_i) * e + b * np.tanh(e), 0.1, 2.0)
+    assert 0.5 < e0 < 2.0
+    final = {}
+    for gated in (False, True):
+        pol = MlpPolicy(
+            weights=[np.array([[a, b, 0.0, 0.0, 0.0, 0.0]])],
+            biases=[np.zeros(1)],
+            x_mean=np.zeros(6),
+            x_std=np.ones(6),
+            n_zones=1,
+            n_heaters=1,
+            p_max_w=p_max,
+            sample_time_s=6.0,
+            integral_gain=np.array([[k_i]]),
+            gated=gated,
+        )
+        c = LearnedPolicyController(pol)
+        y = np.array([21.0])
+        c.reset(y)
+        for _ in range(400):
+            u = c.step(y, r).u
+            assert 0.0 < u[0] < p_max  # never at a bound: an offset would be the network's, not the clip's
+            y = 21.0 + gain_c_per_w * u
+        final[gated] = float((r - y)[0])
+    assert abs(final[False]) == pytest.approx(e0, rel=1e-3)  # version 2 holds the network's rest point
+    assert abs(final[True]) < 1e-6  # version 3: no offset
