@@ -411,6 +411,7 @@ def test_policy_move_is_zero_at_rest_on_the_reference_and_version_1_files_still_
         500.0,
         6.0,
         integral_gain=np.array([[0.01, 0.002], [0.0, 0.02]]),
+        gated=True,
     )
     c0 = LearnedPolicyController(zero)
     for e, g in (([1.0, -0.5], [1.0, 1.0]), ([3.0, 1.0], [0.5, 1.0]), ([0.5, 5.0], [1.0, 0.0])):

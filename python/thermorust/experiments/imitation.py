@@ -17,8 +17,8 @@ Data come from closed loops on the simulator around the scenario (its plant and 
   the steady error; the heat-up's large moves would otherwise dominate the squared error), to
   the teacher's move minus the policy's integral term (:func:`integral_gain`, from the
   steady-state solver on the training configuration at the scenario's map), through the
-  policy's anchor (version 3: at rest within 2 C the network's move is zero by construction, so
-  the fit cannot learn to cancel the integral term there).
+  policy's anchor (with ``gated_anchor``, format 3: at rest within 2 C the network's move is zero
+  by construction, and the integral term alone acts there).
 """
 
 from __future__ import annotations
@@ -72,6 +72,9 @@ class ImitationOptions:
     duration_s: float | None = None  # episode length; default: the scenario's
     integral_time_s: float | None = 240.0  # T_I of the integral term (None: none); see integral_gain()
     dead_zone_c: float = 0.0  # the network's error dead zone (learned.network_inputs)
+    # Format 3 (learned.gated_rest_features): the network anchored at the present error within
+    # 2 C, per-zone integral weights. Off by default: it measured worse (benchmarks/RESULTS.md 19).
+    gated_anchor: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -90,6 +93,8 @@ class ImitationOptions:
         t_i = self.integral_time_s
         if t_i is not None and not (isinstance(t_i, int | float) and np.isfinite(t_i) and t_i > 0):
             raise ValueError(f"imitation option integral_time_s = {t_i!r}: allowed None or a number > 0 (s)")
+        if not isinstance(self.gated_anchor, bool):
+            raise ValueError(f"imitation option gated_anchor = {self.gated_anchor!r}: allowed true or false")
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"imitation option hidden = {self.hidden!r}: allowed a list of layer sizes >= 1")
 
@@ -250,7 +255,7 @@ def _train(
         t_data = time.perf_counter() - t0
         x_all, y_all = np.concatenate(xs), np.concatenate(ys)
         if k_i is not None:  # the network learns what the teacher does beyond the integral term
-            y_all = y_all - integral_term(x_all, k_i, teacher.n_zones)
+            y_all = y_all - integral_term(x_all, k_i, teacher.n_zones, opts.gated_anchor)
         ws, bs, mean, std, info = fit_mlp(
             network_inputs(x_all, teacher.n_zones, opts.dead_zone_c),
             y_all,
@@ -260,7 +265,7 @@ def _train(
             seed=opts.seed,
             init=policy,
             sample_weight=np.concatenate(wts),
-            x_rest=anchor_inputs(x_all, teacher.n_zones, teacher.n_heaters, opts.dead_zone_c),
+            x_rest=anchor_inputs(x_all, teacher.n_zones, teacher.n_heaters, opts.dead_zone_c, opts.gated_anchor),
         )
         policy = MlpPolicy(
             ws,
@@ -273,6 +278,7 @@ def _train(
             ts,
             integral_gain=k_i,
             dead_zone_c=opts.dead_zone_c,
+            gated=opts.gated_anchor,
         )
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
         say(

@@ -6,30 +6,30 @@ commands u(t), scaled by p_max::
     e = r - y(t)
     x = [e / 50, tanh(e / 1), (y(t) - y(t-1)) / 5, (r - T_ref) / 150, u(t-1) / p_max, u(t-2) / p_max]
     N(x) = W3 tanh(W2 tanh(W1 (x - mean) / std + b1) + b2) + b3
-    u(t) = clip(u(t-1) + p_max * (N(x') - N(x_a) + K_I (g * e)), 0, p_max),   g_z = clip((4 - |e_z|) / 2, 0, 1)
+    u(t) = clip(u(t-1) + p_max * (N(x') - N(x_a) + I), 0, p_max)
 
-(temperatures in deg C, T_ref = 21 C; g per zone). x_a, the anchor, is x at rest (y(t) = y(t-1),
-u(t-2) = u(t-1), same r and u(t-1)) with the error g * e: zone by zone the reference's rest
-(e = 0) beyond 4 C, the present error within 2 C. x' is x with the error seen through an optional
-dead zone (``dead_zone_c``, default 0: x' = x; the anchor's error goes through it too). The
-network gives the move, not the level (velocity form). With every zone within 2 C and the loop
-at rest, x' = x_a: the network's move is exactly zero whatever it learned, so only the integral
-term K_I (g * e) (K_I from the steady-state solver, fixed at training;
-:func:`thermorust.experiments.imitation.integral_gain`) acts there, and the only rest point
-with the heaters inside their bounds is e = 0. Within 2 C the network still moves the heaters
-from dy and u(t-1) - u(t-2) (its braking and damping), not from a standing error. Version 2
-anchored at e = 0 always (x_a = x at rest on the reference) with one bank-wide weight
-g = clip((4 - max|e|) / 2, 0, 1): a network that had learned a rest point a few tenths from the
-reference held it, its slope there outweighing K_I (benchmarks/RESULTS.md section 19). It needs no
-heater temperatures and no model at run time: one matrix product per layer on two rows. Training
+(temperatures in deg C, T_ref = 21 C). The network gives the move, not the level (velocity
+form). x' is x with the error seen through an optional dead zone (``dead_zone_c``, default 0:
+x' = x). The anchor x_a and the integral term I (K_I from the steady-state solver, fixed at
+training; :func:`thermorust.experiments.imitation.integral_gain`) depend on the format version:
+
+- version 2 (the default): x_a is x at rest on the reference (e = 0, y(t) = y(t-1),
+  u(t-2) = u(t-1), same r and u(t-1)), so the move is exactly zero at rest on the reference
+  whatever the fit's error; I = g K_I e with one bank-wide g = clip((4 - max|e|) / 2, 0, 1).
+- version 3 (``gated``): x_a is x at rest with the error g * e, g_z = clip((4 - |e_z|) / 2, 0, 1)
+  per zone (through the dead zone too), and I = K_I (g * e). With every zone within 2 C and the
+  loop at rest x' = x_a, so only I acts and the only rest point inside the bounds is e = 0; the
+  network keeps its moves from dy and u(t-1) - u(t-2) there, not from a standing error.
+
+Measured effects, and why version 3 is not the default: benchmarks/RESULTS.md section 19.
+It needs no heater temperatures and no model at run time: one matrix product per layer on two rows. Training
 (:mod:`thermorust.experiments.imitation`) fits the weights with scipy's L-BFGS on the analytic
 gradient (:func:`fit_mlp`); no deep-learning framework is needed at training or inference.
 
-File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 3, ...}`` with the weights
+File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2 or 3, ...}`` with the weights
 as nested lists, ``integral_gain`` (or null), ``dead_zone_c`` and ``sha256``, the checksum of the
 canonical JSON of everything else, so a file edited by hand or truncated is refused instead of
-driving the heaters. Version 2 files (anchor at e = 0, bank-wide g) and version 1 files (no
-anchor, no integral term) load and run as before.
+driving the heaters. Version 1 files (no anchor, no integral term) load and run as before.
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ class MlpPolicy:
     rest_anchor: bool = True  # move = N(x) - N(x_rest); False: move = N(x) (format version 1)
     integral_gain: FloatArray | None = None  # K_I [H, Z], fraction of p_max per sample per deg C (version 2)
     dead_zone_c: float = 0.0  # the network sees the error less this (0 within it); version 2
-    gated: bool = True  # version 3: anchor at the gated error, per-zone integral weights; False: version 2
+    gated: bool = False  # True: version 3, anchor at the gated error, per-zone integral weights; False: version 2
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:

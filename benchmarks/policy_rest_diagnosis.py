@@ -1,0 +1,86 @@
+"""Where a trained learned policy's loop ends on a scenario: runs it closed loop on the simulator
+and prints, after ``--after`` s, the average error, per zone the error's mean and standard
+deviation, the network's move and the integral term (W per sample, mean of |.|), the largest
+integral weight g, the heaters' range, and the network's own d(move)/de for each zone's heater
+against K_I's diagonal (W/C per sample).
+
+    python benchmarks/policy_rest_diagnosis.py runs/pG/policy.json --ki-scale 1
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from thermorust.config.scenario import load_scenario
+from thermorust.control.baselines.learned import (
+    E_FINE,
+    E_SCALE,
+    LearnedPolicyController,
+    MlpPolicy,
+    integral_term,
+    integral_weight,
+    zone_weights,
+)
+from thermorust.plant.simulated import simulated_plant
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("policy")
+    ap.add_argument("--scenario", default="paper-sim")
+    ap.add_argument("--ki-scale", type=float, default=1.0, help="K_I times this at inference")
+    ap.add_argument("--after", type=float, default=1000.0)
+    args = ap.parse_args()
+    sc = load_scenario(args.scenario)
+    pol = MlpPolicy.load(args.policy)
+    if pol.integral_gain is not None:
+        pol.integral_gain = pol.integral_gain * args.ki_scale
+    ctl = LearnedPolicyController(pol)
+    r, ts, z, p = sc.reference(), sc.sample_time_s, pol.n_zones, pol.p_max_w
+    errs, nets, ints, gs, us = [], [], [], [], []
+    with simulated_plant(sc) as plant:
+        y = np.asarray(plant.zone_temperatures())
+        ctl.reset(y)
+        for k in range(int(round(sc.duration_s / ts))):
+            x = ctl.features(y, r)
+            it = (
+                np.zeros(pol.n_heaters)
+                if pol.integral_gain is None
+                else integral_term(x, pol.integral_gain, z, pol.gated)
+            )
+            u = np.asarray(ctl.step(y, r).u)
+            if k * ts >= args.after:
+                errs.append(r - y)
+                nets.append((pol.forward(x) - it) * p)
+                ints.append(it * p)
+                gs.append(float(zone_weights(x, z).min() if pol.gated else integral_weight(x, z)))
+                us.append(u)
+            plant.apply(u)
+            plant.advance(ts)
+            y = np.asarray(plant.zone_temperatures())
+        x = ctl.features(y, r)
+    e = np.asarray(errs)
+    print(f"average error after {args.after:.0f} s: {np.mean(np.abs(e)):.4f} C (K_I x {args.ki_scale})")
+    print("error mean per zone (C):", np.round(e.mean(axis=0), 3).tolist())
+    print("error std per zone (C): ", np.round(e.std(axis=0), 3).tolist())
+    print(
+        f"network move |.| mean {np.mean(np.abs(nets)):.2f} W/sample; "
+        f"integral term |.| mean {np.mean(np.abs(ints)):.3f}"
+    )
+    print(f"integral weight g: min {min(gs):.2f}; heaters {np.min(us):.1f}-{np.max(us):.1f} W of {p:.0f}")
+    slope = np.empty(z)
+    for j in range(z):  # central difference of the raw network in zone j's error, at the last state
+        xp, xm = x.copy(), x.copy()
+        e_j = x[j] * E_SCALE
+        xp[j], xp[z + j] = (e_j + 1e-3) / E_SCALE, np.tanh((e_j + 1e-3) / E_FINE)
+        xm[j], xm[z + j] = (e_j - 1e-3) / E_SCALE, np.tanh((e_j - 1e-3) / E_FINE)
+        slope[j] = (pol.network(xp)[j] - pol.network(xm)[j]) / 2e-3 * p
+    print("network d(move_j)/de_j (W/C per sample):", np.round(slope, 1).tolist())
+    if pol.integral_gain is not None:
+        print("K_I diagonal (W/C per sample):        ", np.round(np.diag(pol.integral_gain) * p, 3).tolist())
+
+
+if __name__ == "__main__":
+    main()
