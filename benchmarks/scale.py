@@ -15,8 +15,10 @@ the table, the exponents b of cost ~ N^b fitted between 48 and 240 heaters, and 
 
 The fit uses the default NARX structure: the whole bank for up to 24 zones (the paper's 15), a
 neighbourhood of 3 heater pitches per zone above (identification/narx/neighbourhood.py). Banks
-of at least ``--large-from`` heaters (default 240) run the large-bank MPC formulation
-(``LARGE_BANK``: one move, Np = 5), the others the shipped settings. ``identify_cpu_s`` is the
+of at least ``--large-from`` heaters (default 240) run the large-bank preset
+(``config/controller.py`` ``large_bank_overrides``: Np = 10, per-zone Kalman filter, no fault
+detector; the pipeline applies it from ``LARGE_BANK_ZONES`` zones anyway), the others the
+shipped settings. ``identify_cpu_s`` is the
 process's CPU time for experiment + fit + save: on a shared machine it moves less than wall time.
 
     PYTHONPATH=python python benchmarks/scale.py                      # 15 48 120 240
@@ -37,12 +39,13 @@ from typing import Any
 
 import numpy as np
 
+from thermorust.config.controller import LARGE_BANK_ZONES, large_bank_overrides
+
 ROOT = Path(__file__).resolve().parents[1]
 BANKS = {48: (8, 6), 120: (12, 10), 240: (16, 15)}  # heaters: (cols, rows)
 REF_C = 150.0
-#: the MPC formulation for large banks (the Rust core's MpcSettings::large_bank(5): one move,
-#: a 5-step horizon, the output bound on steps 1 and 5); the shipped settings below --large-from
-LARGE_BANK: dict[str, Any] = {"np": 5, "nc": 1, "constraint_steps": [1, 5]}
+#: the large-bank controller preset (forced from --large-from heaters); the shipped settings below
+LARGE_BANK: dict[str, Any] = large_bank_overrides(LARGE_BANK_ZONES)
 OPEN_LOOP_S = 6000.0
 
 

@@ -93,6 +93,9 @@ class ControllerSettings:
     measurement_noise_c: PerChannel | None = None
     kalman_process_c: float = 2e-4  # std of the model's one-step error on T [C per sample]
     kalman_disturbance_c: float = 7e-4  # std of the disturbance's random walk [C per sample]
+    # one small filter per zone (cross-zone error covariances dropped): O(Z) per sample instead of
+    # O(Z^3); the large-bank preset (large_bank_overrides) turns it on
+    kalman_decoupled: bool = False
     # Regulation schedule: once every zone has been within regulation_band_c of its map for
     # regulation_dwell samples (and the planned reference moves by less than the band), the QP uses
     # regulation_beta and regulation_t_over; beyond twice the band it is back to beta and t_over.
@@ -171,7 +174,7 @@ class ControllerSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 0")
-        for name in ("reference_preview", "fault_detection", "fault_retarget"):
+        for name in ("reference_preview", "fault_detection", "fault_retarget", "kalman_decoupled"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"controller setting {name} = {getattr(self, name)!r} must be true or false")
         db = self.du_deadband_w
@@ -359,6 +362,28 @@ class ControllerSettings:
             "solver": dataclasses.asdict(self.solver),
         }
         return jsonable(s, "")
+
+
+#: banks of at least this many zones get :func:`large_bank_overrides` in the pipeline
+LARGE_BANK_ZONES = 150
+
+
+def large_bank_overrides(n_zones: int) -> dict[str, Any]:
+    """The documented large-bank defaults (applied by the pipeline before the scenario's
+    [controller] table and --set, which may override them), or {} below :data:`LARGE_BANK_ZONES`.
+
+    Measured on the identified 240-zone model (benchmarks/RESULTS.md section 20): Np = 10 with
+    the output bound on steps 1, 3 and 10 halves the condensing of the shipped Np = 20; the full
+    Kalman filter costs about 100 ms CPU per sample at 240 zones (dense 720 x 720 covariance), the
+    per-zone filter well under 1 ms; the heater fault detector raised dozens of false flags in a
+    fault-free run (its 8-step open-loop predictions are too poor at this size) and costs more
+    than the QP, so it is off unless asked for.
+    """
+    if isinstance(n_zones, bool) or not isinstance(n_zones, int) or n_zones < 1:
+        raise ValueError(f"n_zones = {n_zones!r} must be an integer >= 1")
+    if n_zones < LARGE_BANK_ZONES:
+        return {}
+    return {"np": 10, "constraint_steps": [1, 3, 10], "kalman_decoupled": True, "fault_detection": False}
 
 
 def _circuits(value: Any) -> tuple[dict[str, Any], ...]:

@@ -153,6 +153,12 @@ class OutputKalman:
     ``update(prediction, jac_lags, y)`` with ``prediction`` = F(X_t) (without d), ``jac_lags`` =
     [dF/dT(t-1), ..., dF/dT(t-na)] (each Z x Z) and ``y`` the measured T(t) or ``None`` (no valid
     frame: the prior is kept, the covariance grows).
+
+    ``decoupled=True``: one small filter per zone (its own lags and d, (na + 1) x (na + 1)
+    covariances), propagated with the diagonal of each A_k; the prior mean still uses the whole
+    model. The cross-zone error covariances are dropped: O(Z) per sample instead of the full
+    filter's O(Z^3) (about 100 ms CPU at 240 zones, na = 2), for large banks where the
+    off-diagonal A_k entries are small next to the diagonal.
     """
 
     def __init__(
@@ -164,6 +170,7 @@ class OutputKalman:
         disturbance_c: float,
         *,
         with_disturbance: bool = True,
+        decoupled: bool = False,
     ) -> None:
         z, na = int(n_zones), int(output_lags)
         if z < 1 or na < 1:
@@ -191,6 +198,20 @@ class OutputKalman:
         for k in range(1, na):
             phi[k * z : (k + 1) * z, (k - 1) * z : k * z] = np.eye(z)
         self._phi = phi
+        self.decoupled = bool(decoupled)
+        m = na + 1  # per zone: T(t), ..., T(t-na+1), d
+        phi_z = np.zeros((m, m))
+        for k in range(1, na):
+            phi_z[k, k - 1] = 1.0
+        if self.with_disturbance:
+            phi_z[0, na] = phi_z[na, na] = 1.0
+        self._phi_zone = phi_z
+        self._r_diag = r**2
+        q_z = np.zeros((z, m, m))
+        q_z[:, 0, 0] = process_c**2
+        if self.with_disturbance:
+            q_z[:, na, na] = disturbance_c**2
+        self._q_zone = q_z
         self.reset(np.zeros(z))
 
     def reset(self, y0: npt.ArrayLike, d0: npt.ArrayLike | None = None) -> None:
@@ -210,6 +231,9 @@ class OutputKalman:
             p0[z * na :] = np.diag(self._q)[z * na :] * 100.0  # d starts unknown at its own scale
         self.p = np.diag(p0)
         self.gain = np.zeros((self.n, z))
+        if self.decoupled:  # p[i] = zone i's covariance of (T(t), ..., T(t-na+1), d); gain[i] its gain
+            self.p = np.stack([np.diag(p0[i :: z]) for i in range(z)])
+            self.gain = np.zeros((z, na + 1))
 
     def update(self, prediction: npt.ArrayLike, jac_lags: list[FloatArray], y: FloatArray | None) -> FloatArray:
         """One sample: prior from the model, then the measurement (if any). Returns T(t) estimated."""
@@ -217,6 +241,8 @@ class OutputKalman:
         if len(jac_lags) != na:
             raise ValueError(f"jac_lags has {len(jac_lags)} blocks; the filter has {na} output lags")
         prior_t = np.asarray(prediction, dtype=np.float64) + self.d
+        if self.decoupled:
+            return self._update_decoupled(prior_t, jac_lags, y)
         phi = self._phi  # the constant blocks are set once; the Jacobian's each sample
         for k, a_k in enumerate(jac_lags):
             phi[:z, k * z : (k + 1) * z] = a_k
@@ -235,6 +261,27 @@ class OutputKalman:
         self.p = p
         self.lags = s[: z * na].reshape(na, z)
         self.d = s[z * na :] if self.with_disturbance else np.zeros(z)
+        return np.asarray(self.lags[0].copy(), dtype=np.float64)
+
+    def _update_decoupled(self, prior_t: FloatArray, jac_lags: list[FloatArray], y: FloatArray | None) -> FloatArray:
+        z, na = self.n_zones, self.na
+        phi = np.broadcast_to(self._phi_zone, (z, na + 1, na + 1)).copy()
+        for k, a_k in enumerate(jac_lags):
+            phi[:, 0, k] = np.diagonal(a_k)
+        p: FloatArray = phi @ self.p @ phi.transpose(0, 2, 1) + self._q_zone
+        s = np.concatenate([prior_t[:, None], self.lags[:-1].T, self.d[:, None]], axis=1)  # (z, na + 1)
+        if y is not None:
+            innov = np.asarray(y, dtype=np.float64) - prior_t
+            gain = p[:, :, 0] / (p[:, 0, 0] + self._r_diag)[:, None]
+            s = s + gain * innov[:, None]
+            p = p - gain[:, :, None] * p[:, None, 0, :]
+            p = 0.5 * (p + p.transpose(0, 2, 1))
+            self.gain = gain
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(p))):
+            raise FloatingPointError("non-finite Kalman estimate")
+        self.p = p
+        self.lags = np.ascontiguousarray(s[:, :na].T)
+        self.d = s[:, na].copy() if self.with_disturbance else np.zeros(z)
         return np.asarray(self.lags[0].copy(), dtype=np.float64)
 
     def state(self) -> tuple[FloatArray, FloatArray, FloatArray]:

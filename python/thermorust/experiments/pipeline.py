@@ -25,7 +25,7 @@ from thermorust.analysis.metrics import write_metrics
 from thermorust.analysis.phases import timeline_metrics
 from thermorust.analysis.reachability import check_reachability, governor_map
 from thermorust.analysis.report import run_metrics, write_report
-from thermorust.config.controller import ControllerSettings, plant_circuits
+from thermorust.config.controller import ControllerSettings, large_bank_overrides, plant_circuits
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario, load_scenario
 from thermorust.control.estimation import plant_zone_noise_c
@@ -197,8 +197,9 @@ def narx_mpc_for(
     with user_input("controller settings (scenario [controller] and --set)"):
         # the plant's supply circuits (the rig file's [power] table) bound the QP too
         circuits = plant_circuits(plant.configuration())
+        # large banks: the documented preset first (config/controller.py large_bank_overrides)
         settings = ControllerSettings(p_max_w=plant.p_max_w, circuits=circuits).with_overrides(
-            {**scenario.controller, **(overrides or {})}
+            {**large_bank_overrides(model.n_zones), **scenario.controller, **(overrides or {})}
         )
     if settings.estimator != "measured" and settings.measurement_noise_c is None:
         noise = plant_zone_noise_c(plant)  # the camera's NETD over each zone's pixels, if it says

@@ -249,6 +249,7 @@ class NarxMpcController:
                 s.kalman_process_c,
                 s.kalman_disturbance_c,
                 with_disturbance=s.disturbance == "equation",
+                decoupled=s.kalman_decoupled,
             )
             self._kf.reset(np.tile(y0, (self.na, 1)))
         self._kf_active = self._kf is not None and self.settings.estimator == "kalman"
