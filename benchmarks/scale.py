@@ -16,8 +16,8 @@ the table, the exponents b of cost ~ N^b fitted between 48 and 240 heaters, and 
 The fit uses the default NARX structure: the whole bank for up to 24 zones (the paper's 15), a
 neighbourhood of 3 heater pitches per zone above (identification/narx/neighbourhood.py). Banks
 of at least ``--large-from`` heaters (default 240) run the large-bank preset
-(``config/controller.py`` ``large_bank_overrides``: Np = 10, per-zone Kalman filter, no fault
-detector; the pipeline applies it from ``LARGE_BANK_ZONES`` zones anyway), the others the
+(``config/controller.py`` ``large_bank_overrides``: the shipped Np = 20, a per-zone Kalman
+filter, no fault detector; the pipeline applies it from ``LARGE_BANK_ZONES`` zones anyway), the others the
 shipped settings. ``identify_cpu_s`` is the
 process's CPU time for experiment + fit + save: on a shared machine it moves less than wall time.
 

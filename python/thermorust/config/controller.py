@@ -372,18 +372,18 @@ def large_bank_overrides(n_zones: int) -> dict[str, Any]:
     """The documented large-bank defaults (applied by the pipeline before the scenario's
     [controller] table and --set, which may override them), or {} below :data:`LARGE_BANK_ZONES`.
 
-    Measured on the identified 240-zone model (benchmarks/RESULTS.md section 20): Np = 10 with
-    the output bound on steps 1, 3 and 10 halves the condensing of the shipped Np = 20; the full
-    Kalman filter costs about 100 ms CPU per sample at 240 zones (dense 720 x 720 covariance), the
-    per-zone filter well under 1 ms; the heater fault detector raised dozens of false flags in a
-    fault-free run (its 8-step open-loop predictions are too poor at this size) and costs more
-    than the QP, so it is off unless asked for.
+    Measured on the identified 240-zone model (benchmarks/RESULTS.md section 20): the full Kalman
+    filter costs about 100 ms CPU per sample at 240 zones (dense 720 x 720 covariance), the
+    per-zone filter well under 1 ms, with the same tracking; the heater fault detector raised 48
+    false flags in a fault-free run (its 8-step open-loop predictions are too poor at this size)
+    and cost more than the QP, so it is off unless asked for. The horizon stays the shipped one:
+    Np = 10 halved the condensing but doubled the tracking error (0.24 against 0.11 C).
     """
     if isinstance(n_zones, bool) or not isinstance(n_zones, int) or n_zones < 1:
         raise ValueError(f"n_zones = {n_zones!r} must be an integer >= 1")
     if n_zones < LARGE_BANK_ZONES:
         return {}
-    return {"np": 10, "constraint_steps": [1, 3, 10], "kalman_decoupled": True, "fault_detection": False}
+    return {"kalman_decoupled": True, "fault_detection": False}
 
 
 def _circuits(value: Any) -> tuple[dict[str, Any], ...]:
