@@ -232,7 +232,7 @@ class OutputKalman:
         self.p = np.diag(p0)
         self.gain = np.zeros((self.n, z))
         if self.decoupled:  # p[i] = zone i's covariance of (T(t), ..., T(t-na+1), d); gain[i] its gain
-            self.p = np.stack([np.diag(p0[i :: z]) for i in range(z)])
+            self.p = np.stack([np.diag(p0[i::z]) for i in range(z)])
             self.gain = np.zeros((z, na + 1))
 
     def update(self, prediction: npt.ArrayLike, jac_lags: list[FloatArray], y: FloatArray | None) -> FloatArray:
