@@ -34,7 +34,7 @@ def test_the_preset_applies_from_the_large_bank_size_and_can_be_overridden() -> 
     assert large_bank_overrides(LARGE_BANK_ZONES - 1) == {}
     preset = large_bank_overrides(240)
     s = ControllerSettings().with_overrides(preset)
-    assert (s.kalman_decoupled, s.fault_detection) == (True, False)
+    assert (s.kalman_decoupled, s.fault_detection, s.kalman_disturbance_c) == (True, False, 2e-3)
     assert s.np == ControllerSettings().np  # the shipped horizon
     assert ControllerSettings().with_overrides({**preset, "fault_detection": True}).fault_detection
     with pytest.raises(ValueError, match="n_zones"):

@@ -374,7 +374,9 @@ def large_bank_overrides(n_zones: int) -> dict[str, Any]:
 
     Measured on the identified 240-zone model (benchmarks/RESULTS.md section 20): the full Kalman
     filter costs about 100 ms CPU per sample at 240 zones (dense 720 x 720 covariance), the
-    per-zone filter well under 1 ms, with the same tracking; the heater fault detector raised 48
+    per-zone filter well under 1 ms, with the same tracking; its disturbance random walk
+    2e-3 C per sample (7e-4 shipped) removes the zones' offsets faster: average error after
+    1000 s 0.057 instead of 0.106 C (one run, seed 1); the heater fault detector raised 48
     false flags in a fault-free run (its 8-step open-loop predictions are too poor at this size)
     and cost more than the QP, so it is off unless asked for. The horizon stays the shipped one:
     Np = 10 halved the condensing but doubled the tracking error (0.24 against 0.11 C).
@@ -383,7 +385,7 @@ def large_bank_overrides(n_zones: int) -> dict[str, Any]:
         raise ValueError(f"n_zones = {n_zones!r} must be an integer >= 1")
     if n_zones < LARGE_BANK_ZONES:
         return {}
-    return {"kalman_decoupled": True, "fault_detection": False}
+    return {"kalman_decoupled": True, "kalman_disturbance_c": 2e-3, "fault_detection": False}
 
 
 def _circuits(value: Any) -> tuple[dict[str, Any], ...]:
