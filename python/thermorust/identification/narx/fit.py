@@ -316,16 +316,9 @@ def _fit_local(
     for j, ix in enumerate(index):
         xl = np.ascontiguousarray(xs[:, ix])
         basis = build_basis(xl, opts.wavelet, nonlinear)
-        q_lin = basis.lin_basis
         t_j = targ[:, j]
-        e_lin = t_j - q_lin @ (q_lin.T @ t_j)
         phi = candidate_matrix(basis)
-        gram = h_j = None
-        if phi.shape[1]:
-            phi_perp = phi - q_lin @ (q_lin.T @ phi)
-            gram = phi_perp.T @ phi_perp
-            h_j = phi_perp.T @ e_lin
-            del phi_perp
+        e_lin, gram, h_j = _linear_residual_and_gram(basis.lin_basis, t_j, phi)
         f, gcv = _zone_function(basis, phi, gram, h_j, e_lin, t_j, opts, (basis.r, basis.p, basis.q_mat), ix)
         if f.p.shape[0] == f.p.shape[1]:
             # full rank (the usual case for a small neighbourhood): P is orthogonal, so with
@@ -341,6 +334,18 @@ def _fit_local(
     return outputs, zone_info, dims
 
 
+def _linear_residual_and_gram(
+    q_lin: FloatArray, targ: FloatArray, phi: FloatArray
+) -> tuple[FloatArray, FloatArray | None, FloatArray | None]:
+    """The targets' residual after the linear columns q_lin (orthonormal), and the Gram matrix and
+    right-hand side of the candidate units projected off those columns (None without candidates)."""
+    e_lin = targ - q_lin @ (q_lin.T @ targ)
+    if not phi.shape[1]:
+        return e_lin, None, None
+    phi_perp = phi - q_lin @ (q_lin.T @ phi)
+    return e_lin, phi_perp.T @ phi_perp, phi_perp.T @ e_lin
+
+
 def _fit_global(
     xs: FloatArray, targ: FloatArray, y_sc: FloatArray, opts: FitOptions, t0: float
 ) -> tuple[list[OutputFunction], list[dict[str, Any]], float, int, int, int]:
@@ -350,15 +355,8 @@ def _fit_global(
     # The linear columns [1, (x - r) P] are orthogonal (PCA scores), so projections need no QR
     # and every solve below is small: few LAPACK calls on big arrays (they crawl when the BLAS
     # threads compete for busy cores).
-    q_lin = basis.lin_basis
-    e_lin = targ - q_lin @ (q_lin.T @ targ)
     phi = candidate_matrix(basis)
-    gram = hmat = None
-    if phi.shape[1]:
-        phi_perp = phi - q_lin @ (q_lin.T @ phi)
-        gram = phi_perp.T @ phi_perp
-        hmat = phi_perp.T @ e_lin
-        del phi_perp
+    e_lin, gram, hmat = _linear_residual_and_gram(basis.lin_basis, targ, phi)
     t_basis = time.perf_counter() - t0
 
     outputs: list[OutputFunction] = []
