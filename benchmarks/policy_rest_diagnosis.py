@@ -2,7 +2,9 @@
 and prints, after ``--after`` s, the average error, per zone the error's mean and standard
 deviation, the network's move and the integral term (W per sample, mean of |.|), the largest
 integral weight g, the heaters' range, and the network's own d(move)/de for each zone's heater
-against K_I's diagonal (W/C per sample).
+against K_I's diagonal (W/C per sample). For a position-form policy (version 4) the network's
+part is a level, not a move: it prints the network's level |N| and the integral state |z| (W),
+their change per sample, and d(N_j)/de_j is a proportional gain (W/C).
 
     python benchmarks/policy_rest_diagnosis.py runs/pG/policy.json --ki-scale 1
 """
@@ -45,15 +47,16 @@ def main() -> None:
         ctl.reset(y)
         for k in range(int(round(sc.duration_s / ts))):
             x = ctl.features(y, r)
-            it = (
-                np.zeros(pol.n_heaters)
-                if pol.integral_gain is None
-                else integral_term(x, pol.integral_gain, z, pol.gated)
-            )
+            if pol.position:  # the network's level and the integral state, W
+                it = ctl.integral_state.copy()
+            elif pol.integral_gain is None:
+                it = np.zeros(pol.n_heaters)
+            else:
+                it = integral_term(x, pol.integral_gain, z, pol.gated)
             u = np.asarray(ctl.step(y, r).u)
             if k * ts >= args.after:
                 errs.append(r - y)
-                nets.append((pol.forward(x) - it) * p)
+                nets.append((pol.network(x) if pol.position else pol.forward(x) - it) * p)
                 ints.append(it * p)
                 gs.append(float(zone_weights(x, z).min() if pol.gated else integral_weight(x, z)))
                 us.append(u)
@@ -65,10 +68,18 @@ def main() -> None:
     print(f"average error after {args.after:.0f} s: {np.mean(np.abs(e)):.4f} C (K_I x {args.ki_scale})")
     print("error mean per zone (C):", np.round(e.mean(axis=0), 3).tolist())
     print("error std per zone (C): ", np.round(e.std(axis=0), 3).tolist())
-    print(
-        f"network move |.| mean {np.mean(np.abs(nets)):.2f} W/sample; "
-        f"integral term |.| mean {np.mean(np.abs(ints)):.3f}"
-    )
+    if pol.position:
+        print(
+            f"network level |N| mean {np.mean(np.abs(nets)):.2f} W, change per sample |dN| "
+            f"{np.mean(np.abs(np.diff(nets, axis=0))):.3f} W; integral state |z| mean {np.mean(np.abs(ints)):.2f} W, "
+            f"|dz| {np.mean(np.abs(np.diff(ints, axis=0))):.4f} W; "
+            f"heater moves |du| {np.mean(np.abs(np.diff(us, axis=0))):.3f} W"
+        )
+    else:
+        print(
+            f"network move |.| mean {np.mean(np.abs(nets)):.2f} W/sample; "
+            f"integral term |.| mean {np.mean(np.abs(ints)):.3f}"
+        )
     print(f"integral weight g: min {min(gs):.2f}; heaters {np.min(us):.1f}-{np.max(us):.1f} W of {p:.0f}")
     slope = np.empty(z)
     for j in range(z):  # central difference of the raw network in zone j's error, at the last state
@@ -77,7 +88,8 @@ def main() -> None:
         xp[j], xp[z + j] = (e_j + 1e-3) / E_SCALE, np.tanh((e_j + 1e-3) / E_FINE)
         xm[j], xm[z + j] = (e_j - 1e-3) / E_SCALE, np.tanh((e_j - 1e-3) / E_FINE)
         slope[j] = (pol.network(xp)[j] - pol.network(xm)[j]) / 2e-3 * p
-    print("network d(move_j)/de_j (W/C per sample):", np.round(slope, 1).tolist())
+    unit = "W/C, a proportional gain" if pol.position else "W/C per sample"
+    print(f"network d(N_j)/de_j ({unit}):", np.round(slope, 1).tolist())
     if pol.integral_gain is not None:
         print("K_I diagonal (W/C per sample):        ", np.round(np.diag(pol.integral_gain) * p, 3).tolist())
 

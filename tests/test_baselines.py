@@ -8,6 +8,7 @@ Reduced sizes: a 2 x 2 bank on a small sheet; the full comparison is benchmarks/
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import subprocess
@@ -368,10 +369,10 @@ def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="checksum"):
         MlpPolicy.load(tmp_path / "bad.json")
     doc = json.loads(path.read_text())
-    doc["version"] = 4
-    (tmp_path / "v4.json").write_text(json.dumps(doc))
+    doc["version"] = 5
+    (tmp_path / "v5.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="version"):
-        MlpPolicy.load(tmp_path / "v4.json")
+        MlpPolicy.load(tmp_path / "v5.json")
     v2 = _random_policy(gated=False)  # a version-2 file: anchor at e = 0, bank-wide g
     doc = json.loads(v2.save(tmp_path / "v2.json").read_text())
     assert doc["version"] == 2
@@ -700,3 +701,122 @@ def test_integral_term_removes_the_offset_of_a_network_with_a_spurious_rest_poin
         final[gated] = float((r - y)[0])
     assert abs(final[False]) == pytest.approx(e0, rel=1e-3)  # version 2 holds the network's rest point
     assert abs(final[True]) < 1e-6  # version 3: no offset
+
+
+def _position_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0) -> MlpPolicy:
+    rng = np.random.default_rng(seed)
+    n_in = 5 * z
+    return MlpPolicy(
+        weights=[rng.normal(size=(hidden, n_in)), rng.normal(size=(h, hidden)) * 0.1],
+        biases=[rng.normal(size=hidden), rng.normal(size=h) * 0.01],
+        x_mean=rng.normal(size=n_in),
+        x_std=rng.uniform(0.5, 2.0, size=n_in),
+        n_zones=z,
+        n_heaters=h,
+        p_max_w=500.0,
+        sample_time_s=6.0,
+        integral_gain=rng.uniform(0.0, 0.01, size=(h, z)),
+        position=True,
+        feedforward_u0_w=rng.uniform(100.0, 400.0, size=h),
+        feedforward_r0_c=rng.uniform(90.0, 150.0, size=z),
+        feedforward_jacobian=rng.uniform(0.5, 3.0, size=(h, z)),
+    )
+
+
+def test_position_form_file_round_trip_and_command_against_its_definition(tmp_path: Path) -> None:
+    """Version 4: u = u0 + J (r - r0) + p_max (N(x) + z), x = [e/50, tanh(e), dy/5, dy1/5, (r-21)/150],
+    written out from the file; z integrates g K_I e (g = 1 within 2 C of every reference)."""
+    pol = _position_policy()
+    path = pol.save(tmp_path / "policy.json")
+    doc = json.loads(path.read_text())
+    assert doc["version"] == 4 and doc["features"] == "e/50, tanh(e/1), dy/5, dy1/5, (r-21)/150"
+    c = LearnedPolicyController(MlpPolicy.load(path))
+    r = np.array([120.0, 95.0])
+    ys = [np.array([119.0, 96.0]), np.array([119.5, 95.4]), np.array([119.8, 95.1]), np.array([120.3, 94.9])]
+    c.reset(ys[0])
+    hist = [ys[0], ys[0]]  # y(t-1), y(t-2) start at y0
+    z = np.zeros(2)
+    table = doc["feedforward"]
+    ff = [
+        table["u0_w"][i]
+        + sum(j * (rv - r0) for j, rv, r0 in zip(table["jacobian_w_per_c"][i], r, table["r0_c"], strict=True))
+        for i in range(2)
+    ]
+    for y in ys:
+        dy, dy1 = (y - hist[0]) / 5.0, (hist[0] - hist[1]) / 5.0
+        x = np.concatenate([(r - y) / 50.0, np.tanh(r - y), dy, dy1, (r - 21) / 150])
+        want = np.clip(np.array(ff) + 500.0 * (_loop_network(doc, x) + z), 0.0, 500.0)
+        np.testing.assert_allclose(c.step(y, r).u, want, rtol=1e-12)
+        e = r - y  # every |e| <= 2 C: g = 1, and no heater at a bound here
+        assert np.all((want > 0) & (want < 500))
+        z = z + np.array([sum(k * v for k, v in zip(row, e, strict=True)) for row in doc["integral_gain"]])
+        hist = [y, hist[0]]
+    np.testing.assert_allclose(c.integral_state, z, rtol=1e-12)
+    del doc["feedforward"]  # a version-4 file without its feed-forward is refused, even re-signed
+    body = json.dumps({k: v for k, v in doc.items() if k != "sha256"}, sort_keys=True, separators=(",", ":"))
+    doc["sha256"] = hashlib.sha256(body.encode()).hexdigest()
+    (tmp_path / "noff.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="feedforward"):
+        MlpPolicy.load(tmp_path / "noff.json")
+    with pytest.raises(ValueError, match="feed-forward"):  # and so is a velocity-form policy that carries one
+        _random_policy().__class__(**{**_random_policy().__dict__, "feedforward_u0_w": np.zeros(2)})
+
+
+def test_position_form_integral_clamps_at_a_bound() -> None:
+    """A zero network whose feed-forward already asks for more than p_max: the heater is clipped,
+    so a positive error does not charge z (clamping); a negative error does discharge it."""
+    pol = MlpPolicy(
+        [np.zeros((1, 5))],
+        [np.zeros(1)],
+        np.zeros(5),
+        np.ones(5),
+        1,
+        1,
+        500.0,
+        6.0,
+        integral_gain=np.array([[0.01]]),
+        position=True,
+        feedforward_u0_w=np.array([600.0]),
+        feedforward_r0_c=np.array([100.0]),
+        feedforward_jacobian=np.array([[2.0]]),
+    )
+    c = LearnedPolicyController(pol)
+    c.reset(np.array([99.0]))
+    for _ in range(5):
+        assert c.step(np.array([99.0]), np.array([100.0])).u[0] == 500.0
+    assert c.integral_state[0] == 0.0
+    c.step(np.array([101.0]), np.array([100.0]))  # e = -1 C: u still clipped at 500 W, z moves down
+    assert c.integral_state[0] == pytest.approx(-0.01)
+
+
+def test_position_form_removes_the_offset_of_a_biased_network() -> None:
+    """One zone, one heater, a static plant y = 21 C + G u. A velocity-form network with a
+    spurious rest point (the version-2 test above) keeps it; in the position form the network
+    gives a level with a bias (2 W) and a feed-forward 5 W off, and the integral state, the
+    only accumulating term, takes both out: the loop ends at e = 0."""
+    gain_c_per_w, p_max, k_i, b, bias = 0.2, 500.0, 0.002, 0.005, 0.004
+    r = np.array([81.0])  # needs u = 300 W
+    pol = MlpPolicy(
+        weights=[np.array([[0.0, b, 0.0, 0.0, 0.0]])],
+        biases=[np.array([bias])],
+        x_mean=np.zeros(5),
+        x_std=np.ones(5),
+        n_zones=1,
+        n_heaters=1,
+        p_max_w=p_max,
+        sample_time_s=6.0,
+        integral_gain=np.array([[k_i]]),
+        position=True,
+        feedforward_u0_w=np.array([305.0]),
+        feedforward_r0_c=np.array([81.0]),
+        feedforward_jacobian=np.array([[5.0]]),
+    )
+    c = LearnedPolicyController(pol)
+    y = np.array([79.5])
+    c.reset(y)
+    for _ in range(400):
+        u = c.step(y, r).u
+        assert 0.0 < u[0] < p_max
+        y = 21.0 + gain_c_per_w * u
+    assert abs(float((r - y)[0])) < 1e-6
+    assert float(c.integral_state[0]) == pytest.approx((300.0 - 305.0) / p_max - bias, rel=1e-4)

@@ -75,6 +75,9 @@ class ImitationOptions:
     # Format 3 (learned.gated_rest_features): the network anchored at the present error within
     # 2 C, per-zone integral weights. Off by default: it measured worse (benchmarks/RESULTS.md 19).
     gated_anchor: bool = False
+    # Format 4 (learned.position_features): the network gives the level beside a linearized
+    # steady-state feed-forward and the integral state, which is the only accumulating term
+    position_form: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -93,8 +96,14 @@ class ImitationOptions:
         t_i = self.integral_time_s
         if t_i is not None and not (isinstance(t_i, int | float) and np.isfinite(t_i) and t_i > 0):
             raise ValueError(f"imitation option integral_time_s = {t_i!r}: allowed None or a number > 0 (s)")
-        if not isinstance(self.gated_anchor, bool):
-            raise ValueError(f"imitation option gated_anchor = {self.gated_anchor!r}: allowed true or false")
+        for name in ("gated_anchor", "position_form"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"imitation option {name} = {getattr(self, name)!r}: allowed true or false")
+        if self.position_form and (self.gated_anchor or self.dead_zone_c or t_i is None):
+            raise ValueError(
+                "imitation option position_form = true needs integral_time_s (a number), gated_anchor = false "
+                "and dead_zone_c = 0"
+            )
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"imitation option hidden = {self.hidden!r}: allowed a list of layer sizes >= 1")
 
@@ -137,10 +146,11 @@ def _episode(
     seed: int,
     opts: ImitationOptions,
     rng: np.random.Generator,
+    tracker: MlpPolicy,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     p_max = teacher.p_max_w
-    z, h = teacher.n_zones, teacher.n_heaters
-    shadow = learner if learner is not None else _feature_tracker(z, h, p_max, ts)
+    h = teacher.n_heaters
+    shadow = learner if learner is not None else _feature_tracker(tracker)
     xs, ys, ws = [], [], []
     with SimulatedPlant(cfg, seed=seed) as plant:
         y = np.asarray(plant.zone_temperatures())
@@ -150,7 +160,7 @@ def _episode(
             feats = shadow.features(y, r)
             u_t = np.asarray(teacher.step(y, r).u)
             xs.append(feats)
-            ys.append((u_t - shadow.last_input) / p_max)  # the teacher's move from what was applied
+            ys.append(shadow.network_target(u_t))  # the teacher's command, from what was applied
             e_max = float(np.max(np.abs(r - y)))
             ws.append(opts.near_weight * (opts.rest_weight if e_max <= REST_C else 1.0) if e_max <= NEAR_C else 1.0)
             if learner is None:
@@ -160,7 +170,7 @@ def _episode(
             elif rng.random() < opts.beta:
                 u = u_t
             else:
-                u = np.clip(learner.last_input + learner.policy.forward(feats) * learner.policy.p_max_w, 0.0, p_max)
+                u = np.clip(learner.command(feats), 0.0, p_max)
             teacher.observe_applied(u)
             shadow.observe_applied(y, u)
             plant.apply(u)
@@ -169,35 +179,49 @@ def _episode(
     return np.asarray(xs), np.asarray(ys), np.asarray(ws)
 
 
-def integral_gain(
-    config: PlantConfig, reference_c: FloatArray, sample_time_s: float, integral_time_s: float
-) -> FloatArray:
-    """K_I = (Ts / T_I) J / p_max, J = d u_ss / d r the steady-state powers' Jacobian at the map
-    (central differences of 1 C on the steady-state solver, no bound check): per sample the term
-    moves the powers by Ts / T_I of the steady-state change that removes the present error, in
-    every zone at once (J decouples the neighbours' heat)."""
+def steady_state_jacobian(config: PlantConfig, reference_c: FloatArray) -> FloatArray:
+    """J = d u_ss / d r [H, Z] in W/C: central differences of 1 C on the steady-state solver, no
+    bound check."""
     r = np.asarray(reference_c, dtype=np.float64)
     jac = np.empty((config.heaters.rows * config.heaters.cols, r.size))
     for j in range(r.size):
         d = np.zeros(r.size)
         d[j] = 1.0
         jac[:, j] = (steady_state(config, r + d)["powers_w"] - steady_state(config, r - d)["powers_w"]) / 2.0
+    return jac
+
+
+def integral_gain(
+    config: PlantConfig, reference_c: FloatArray, sample_time_s: float, integral_time_s: float
+) -> FloatArray:
+    """K_I = (Ts / T_I) J / p_max, J = d u_ss / d r the steady-state powers' Jacobian at the map
+    (:func:`steady_state_jacobian`): per sample the term moves the powers by Ts / T_I of the
+    steady-state change that removes the present error, in every zone at once (J decouples the
+    neighbours' heat)."""
+    jac = steady_state_jacobian(config, reference_c)
     return np.asarray(jac * (sample_time_s / integral_time_s) / config.heaters.p_max_w)
 
 
-def _feature_tracker(z: int, h: int, p_max: float, ts: float) -> LearnedPolicyController:
-    """A controller shell that only keeps the feature history (behaviour-cloning rounds)."""
-    policy = MlpPolicy(
-        weights=[np.zeros((h, n_features(z, h)))],
+def _shell(z: int, h: int, p_max: float, ts: float, **structure: Any) -> MlpPolicy:
+    """A policy with a zero network and the given structure (integral gain, feed-forward, form)."""
+    n_in = n_features(z, h, bool(structure.get("position", False)))
+    return MlpPolicy(
+        weights=[np.zeros((h, n_in))],
         biases=[np.zeros(h)],
-        x_mean=np.zeros(n_features(z, h)),
-        x_std=np.ones(n_features(z, h)),
+        x_mean=np.zeros(n_in),
+        x_std=np.ones(n_in),
         n_zones=z,
         n_heaters=h,
         p_max_w=p_max,
         sample_time_s=ts,
+        **structure,
     )
-    return LearnedPolicyController(policy)
+
+
+def _feature_tracker(template: MlpPolicy) -> LearnedPolicyController:
+    """A controller shell that only keeps the feature history and, in the position form, the
+    integral state (behaviour-cloning rounds)."""
+    return LearnedPolicyController(template)
 
 
 def train_policy(
@@ -235,7 +259,18 @@ def _train(
     ts = scenario.sample_time_s
     n_steps = int(round((opts.duration_s or scenario.duration_s) / ts))
     rng = np.random.default_rng(opts.seed)
+    z, h = teacher.n_zones, teacher.n_heaters
     k_i = None if opts.integral_time_s is None else integral_gain(base, scenario.reference(), ts, opts.integral_time_s)
+    structure: dict[str, Any] = {"integral_gain": k_i, "dead_zone_c": opts.dead_zone_c, "gated": opts.gated_anchor}
+    if opts.position_form:  # u_ff(r) = u0 + J (r - r0) at the scenario's map, on the training configuration
+        r0 = scenario.reference()
+        structure.update(
+            position=True,
+            feedforward_u0_w=np.asarray(steady_state(base, r0)["powers_w"], dtype=np.float64),
+            feedforward_r0_c=r0,
+            feedforward_jacobian=steady_state_jacobian(base, r0),
+        )
+    tracker = _shell(z, h, p_max, ts, **structure)
     xs: list[FloatArray] = []
     ys: list[FloatArray] = []
     wts: list[FloatArray] = []
@@ -248,16 +283,18 @@ def _train(
         learner = None if policy is None else LearnedPolicyController(policy)
         for _ in range(n_ep):
             cfg, r = _draw_episode(rng, scenario, base, opts.power_margin)
-            x, y, w = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng)
+            x, y, w = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng, tracker)
             xs.append(x)
             ys.append(y)
             wts.append(w)
         t_data = time.perf_counter() - t0
         x_all, y_all = np.concatenate(xs), np.concatenate(ys)
-        if k_i is not None:  # the network learns what the teacher does beyond the integral term
-            y_all = y_all - integral_term(x_all, k_i, teacher.n_zones, opts.gated_anchor)
+        if k_i is not None and not opts.position_form:  # the network learns the move beyond the integral term
+            y_all = y_all - integral_term(x_all, k_i, z, opts.gated_anchor)
+        # version 4: the labels already are the level less the feed-forward and the integral state
+        x_rest = None if opts.position_form else anchor_inputs(x_all, z, h, opts.dead_zone_c, opts.gated_anchor)
         ws, bs, mean, std, info = fit_mlp(
-            network_inputs(x_all, teacher.n_zones, opts.dead_zone_c),
+            network_inputs(x_all, z, opts.dead_zone_c),
             y_all,
             hidden=opts.hidden,
             l2=opts.l2,
@@ -265,21 +302,9 @@ def _train(
             seed=opts.seed,
             init=policy,
             sample_weight=np.concatenate(wts),
-            x_rest=anchor_inputs(x_all, teacher.n_zones, teacher.n_heaters, opts.dead_zone_c, opts.gated_anchor),
+            x_rest=x_rest,
         )
-        policy = MlpPolicy(
-            ws,
-            bs,
-            mean,
-            std,
-            teacher.n_zones,
-            teacher.n_heaters,
-            p_max,
-            ts,
-            integral_gain=k_i,
-            dead_zone_c=opts.dead_zone_c,
-            gated=opts.gated_anchor,
-        )
+        policy = MlpPolicy(ws, bs, mean, std, z, h, p_max, ts, **structure)
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
         say(
             f"  imitation round {rnd} ({'behaviour cloning' if rnd == 0 else 'DAgger'}): {info['samples']} samples, "

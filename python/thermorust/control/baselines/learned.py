@@ -51,13 +51,21 @@ from thermorust.plant.protocol import Capability
 
 FloatArray = npt.NDArray[np.float64]
 FORMAT = "thermorust-mlp-policy"
-VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)  # 1: no rest anchor (the raw network output is the move); 2: anchor at e = 0
+VERSION = 4
+# 1: no rest anchor (the raw network output is the move); 2: anchor at e = 0; 3: gated anchor;
+# 4: position form (level = feed-forward + network + integral state)
+READABLE_VERSIONS = (1, 2, 3, 4)
 FEATURES = "e/50, tanh(e/1), dy/5, (r-21)/150, u1/pmax, u2/pmax"
+FEATURES_POSITION = "e/50, tanh(e/1), dy/5, dy1/5, (r-21)/150"
 OUTPUT = "move/pmax"
 OUTPUT_ANCHORED = "move/pmax = N(x) - N(x at rest on the reference)"
 OUTPUT_GATED = "move/pmax = N(x) - N(x at rest with error g*e) + K_I (g*e), g_z = clip((4 - |e_z|)/2, 0, 1)"
-OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED}
+OUTPUT_POSITION = (
+    "u/pmax = (u0 + J (r - r0))/pmax + N(x) + z, z <- z + g K_I e unless the heater is clipped that way, "
+    "g = clip((4 - max|e|)/2, 0, 1)"
+)
+OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED, 4: OUTPUT_POSITION}
+FEATURE_NAMES = {1: FEATURES, 2: FEATURES, 3: FEATURES, 4: FEATURES_POSITION}
 E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
 E_FINE = 1.0  # tanh(e / 1 C): resolution near the reference, where the steady error is decided
 INTEGRAL_INNER_C, INTEGRAL_OUTER_C = 2.0, 4.0  # the integral term: full weight inside, none beyond
@@ -74,6 +82,15 @@ def policy_features(
     e = r - y
     parts = [e / E_SCALE, np.tanh(e / E_FINE), (y - y_prev) / DY_SCALE, (r - R_OFFSET) / R_SCALE]
     return np.concatenate([*parts, u1 / p_max_w, u2 / p_max_w], axis=-1)
+
+
+def position_features(y: FloatArray, y1: FloatArray, y2: FloatArray, r: FloatArray) -> FloatArray:
+    """The version-4 features: no past inputs (a network fed u(t-1) learns u(t) ~ u(t-1) + f(e), an
+    integrator of its own), the last two temperature changes instead (dy1 = y(t-1) - y(t-2) stands
+    in for the heaters' stored heat)."""
+    e = r - y
+    parts = [e / E_SCALE, np.tanh(e / E_FINE), (y - y1) / DY_SCALE, (y1 - y2) / DY_SCALE, (r - R_OFFSET) / R_SCALE]
+    return np.concatenate(parts, axis=-1)
 
 
 def rest_features(features: npt.ArrayLike, n_zones: int, n_heaters: int) -> FloatArray:
@@ -145,8 +162,8 @@ def integral_term(features: npt.ArrayLike, gain: FloatArray, n_zones: int, per_z
     return np.asarray(integral_weight(x, n_zones)[..., None] * (e @ gain.T))
 
 
-def n_features(n_zones: int, n_heaters: int) -> int:
-    return 4 * n_zones + 2 * n_heaters
+def n_features(n_zones: int, n_heaters: int, position: bool = False) -> int:
+    return 5 * n_zones if position else 4 * n_zones + 2 * n_heaters
 
 
 def _canonical(doc: Mapping[str, Any]) -> bytes:
@@ -170,11 +187,19 @@ class MlpPolicy:
     integral_gain: FloatArray | None = None  # K_I [H, Z], fraction of p_max per sample per deg C (version 2)
     dead_zone_c: float = 0.0  # the network sees the error less this (0 within it); version 2
     gated: bool = False  # True: version 3, anchor at the gated error, per-zone integral weights; False: version 2
+    # Version 4, position form: u = u_ff(r) + p_max (N(x) + z), u_ff(r) = u0 + J (r - r0) the
+    # steady-state powers linearized at the training map, z the integral state (LearnedPolicyController)
+    position: bool = False
+    feedforward_u0_w: FloatArray | None = None  # u0 [H], W
+    feedforward_r0_c: FloatArray | None = None  # r0 [Z], C
+    feedforward_jacobian: FloatArray | None = None  # J [H, Z], W/C
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
             raise ValueError(f"policy has {len(self.weights)} weight and {len(self.biases)} bias arrays")
-        n_in = n_features(self.n_zones, self.n_heaters)
+        if self.position and (self.gated or not self.rest_anchor):
+            raise ValueError("a position-form policy (version 4) has neither the gated nor the missing anchor")
+        n_in = n_features(self.n_zones, self.n_heaters, self.position)
         dims = [n_in] + [int(np.asarray(b).size) for b in self.biases]
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if np.asarray(w).shape != (dims[i + 1], dims[i]) or np.asarray(b).shape != (dims[i + 1],):
@@ -185,7 +210,7 @@ class MlpPolicy:
         if dims[-1] != self.n_heaters:
             raise ValueError(f"policy output has {dims[-1]} values; the bank has {self.n_heaters} heaters")
         if np.asarray(self.x_mean).shape != (n_in,) or np.asarray(self.x_std).shape != (n_in,):
-            raise ValueError(f"x_mean and x_std must have {n_in} values (4 x zones + 2 x heaters)")
+            raise ValueError(f"x_mean and x_std must have {n_in} values (the features {FEATURE_NAMES[self.version]})")
         if not np.all(np.asarray(self.x_std) > 0):
             raise ValueError("x_std must be > 0")
         self.weights = [np.ascontiguousarray(w, dtype=np.float64) for w in self.weights]
@@ -203,7 +228,21 @@ class MlpPolicy:
             self.dead_zone_c and not self.rest_anchor
         ):
             raise ValueError(f"dead_zone_c = {self.dead_zone_c!r}: allowed a number >= 0 (C), with the rest anchor")
+        ff = (self.feedforward_u0_w, self.feedforward_r0_c, self.feedforward_jacobian)
+        if self.position:
+            if self.integral_gain is None or any(a is None for a in ff) or self.dead_zone_c:
+                raise ValueError("a position-form policy needs integral_gain and the feed-forward, and no dead zone")
+            self.feedforward_u0_w = np.ascontiguousarray(self.feedforward_u0_w, dtype=np.float64)
+            self.feedforward_r0_c = np.ascontiguousarray(self.feedforward_r0_c, dtype=np.float64)
+            self.feedforward_jacobian = np.ascontiguousarray(self.feedforward_jacobian, dtype=np.float64)
+            shapes = (self.feedforward_u0_w.shape, self.feedforward_r0_c.shape, self.feedforward_jacobian.shape)
+            want_ff = ((self.n_heaters,), (self.n_zones,), (self.n_heaters, self.n_zones))
+            if shapes != want_ff:
+                raise ValueError(f"feed-forward u0, r0, J: shapes {shapes}; expected {want_ff}")
+        elif any(a is not None for a in ff):
+            raise ValueError("the feed-forward belongs to a position-form policy (version 4) only")
         fine = [] if self.integral_gain is None else [self.integral_gain]
+        fine += [a for a in ff if a is not None and self.position]
         for a in [*self.weights, *self.biases, self.x_mean, self.x_std, *fine]:
             if not np.all(np.isfinite(a)):
                 raise ValueError("policy weights must be finite")
@@ -212,7 +251,7 @@ class MlpPolicy:
         """The move (fraction of p_max) for one feature vector or a matrix of rows: N(x) - N(x_rest)
         with the rest anchor, N(x) without."""
         x = np.asarray(features, dtype=np.float64)
-        if not self.rest_anchor:
+        if not self.rest_anchor or self.position:  # version 4: the network's part of the level
             return self.network(x)
         xn = network_inputs(x, self.n_zones, self.dead_zone_c)
         xa = anchor_inputs(x, self.n_zones, self.n_heaters, self.dead_zone_c, self.gated)
@@ -221,6 +260,14 @@ class MlpPolicy:
         if self.integral_gain is not None:
             move = move + integral_term(x, self.integral_gain, self.n_zones, self.gated)
         return np.asarray(move)
+
+    def feedforward(self, reference_c: npt.ArrayLike) -> FloatArray:
+        """u_ff(r) = u0 + J (r - r0), W (version 4): the steady-state powers at the training map,
+        to first order in the map."""
+        if self.feedforward_u0_w is None or self.feedforward_r0_c is None or self.feedforward_jacobian is None:
+            raise ValueError("this policy has no feed-forward (it is not a position-form, version-4 policy)")
+        dr = np.asarray(reference_c, dtype=np.float64) - self.feedforward_r0_c
+        return np.asarray(self.feedforward_u0_w + dr @ self.feedforward_jacobian.T)
 
     def network(self, features: npt.ArrayLike) -> FloatArray:
         """N(x): the raw network output for one feature vector or rows (any leading axes)."""
@@ -236,13 +283,15 @@ class MlpPolicy:
     @property
     def version(self) -> int:
         """The file format version this policy's arithmetic is."""
-        return 1 if not self.rest_anchor else (VERSION if self.gated else 2)
+        if self.position:
+            return 4
+        return 1 if not self.rest_anchor else (3 if self.gated else 2)
 
     def to_dict(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
             "format": FORMAT,
             "version": self.version,
-            "features": FEATURES,
+            "features": FEATURE_NAMES[self.version],
             "activation": "tanh",
             "output": OUTPUTS[self.version],
             "n_zones": self.n_zones,
@@ -258,6 +307,14 @@ class MlpPolicy:
             "dead_zone_c": self.dead_zone_c,
             "info": self.info,
         }
+        if self.position:
+            assert self.feedforward_u0_w is not None and self.feedforward_r0_c is not None
+            assert self.feedforward_jacobian is not None
+            doc["feedforward"] = {
+                "u0_w": self.feedforward_u0_w.tolist(),
+                "r0_c": self.feedforward_r0_c.tolist(),
+                "jacobian_w_per_c": self.feedforward_jacobian.tolist(),
+            }
         doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
         return doc
 
@@ -275,13 +332,20 @@ class MlpPolicy:
         if version not in READABLE_VERSIONS:
             raise ValueError(f"policy version = {version!r}; this thermorust reads versions {list(READABLE_VERSIONS)}")
         got = (doc.get("features"), doc.get("activation"), doc.get("output"))
-        want_kind = (FEATURES, "tanh", OUTPUTS[version])
+        want_kind = (FEATURE_NAMES[version], "tanh", OUTPUTS[version])
         if got != want_kind:
             raise ValueError(f"policy features/activation/output {got!r} unknown; expected {want_kind!r}")
         want = hashlib.sha256(_canonical(doc)).hexdigest()
         if doc.get("sha256") != want:
             raise ValueError(f"policy checksum sha256 = {doc.get('sha256')!r} does not match its content ({want})")
         layers = doc["layers"]
+        ff = doc.get("feedforward") if version >= 4 else None
+        if version >= 4 and not isinstance(ff, Mapping):
+            raise ValueError("a version-4 policy file needs its feedforward table (u0_w, r0_c, jacobian_w_per_c)")
+
+        def ff_array(key: str) -> FloatArray | None:
+            return None if ff is None else np.asarray(ff[key], dtype=np.float64)
+
         return cls(
             weights=[np.asarray(layer["weights"], dtype=np.float64) for layer in layers],
             biases=[np.asarray(layer["biases"], dtype=np.float64) for layer in layers],
@@ -293,11 +357,15 @@ class MlpPolicy:
             sample_time_s=float(doc["sample_time_s"]),
             info=dict(doc.get("info", {})),
             rest_anchor=version >= 2,
-            gated=version >= 3,
+            gated=version == 3,
             integral_gain=None
             if doc.get("integral_gain") is None
             else np.asarray(doc["integral_gain"], dtype=np.float64),
             dead_zone_c=float(doc.get("dead_zone_c", 0.0)),
+            position=version >= 4,
+            feedforward_u0_w=ff_array("u0_w"),
+            feedforward_r0_c=ff_array("r0_c"),
+            feedforward_jacobian=ff_array("jacobian_w_per_c"),
         )
 
     @classmethod
@@ -469,7 +537,7 @@ class LearnedPolicyController:
             "controller": "learned-policy",
             "policy_path": self.policy_path,
             "hidden": [int(b.size) for b in self.policy.biases[:-1]],
-            "features": FEATURES,
+            "features": FEATURE_NAMES[self.policy.version],
             "p_max_w": self._p_max,
             "training": self.policy.info,
         }
@@ -479,12 +547,47 @@ class LearnedPolicyController:
         if y.shape != (self.n_zones,):
             raise ValueError(f"zone temperatures must have shape ({self.n_zones},), got {y.shape}")
         self._y_prev = y.copy()
+        self._y_prev2 = y.copy()
         self._u1 = np.zeros(self.n_heaters)
         self._u2 = np.zeros(self.n_heaters)
+        self._z = np.zeros(self.n_heaters)  # version 4: the integral state, fraction of p_max
+        self._x: FloatArray | None = None  # the features of the present sample (the integral's error)
+        self._r: FloatArray | None = None
         self._hold.reset()
 
     def features(self, y: FloatArray, reference: FloatArray) -> FloatArray:
-        return policy_features(y, self._y_prev, reference, self._u1, self._u2, self.policy.p_max_w)
+        """The network's features at this sample; they also fix the error the integral state
+        (version 4) takes up when the applied input is observed."""
+        r = np.asarray(reference, dtype=np.float64)
+        if self.policy.position:
+            x = position_features(y, self._y_prev, self._y_prev2, r)
+        else:
+            x = policy_features(y, self._y_prev, r, self._u1, self._u2, self.policy.p_max_w)
+        self._x, self._r = x, r
+        return x
+
+    def command(self, features: FloatArray) -> FloatArray:
+        """The unclipped command [W] for the features of this sample: u(t-1) + the move (versions
+        1-3), or u_ff(r) + p_max (N(x) + z) (version 4)."""
+        p = self.policy.p_max_w
+        if self.policy.position:
+            assert self._r is not None  # features() was called for this sample
+            return np.asarray(self.policy.feedforward(self._r) + p * (self.policy.network(features) + self._z))
+        return np.asarray(self._u1 + self.policy.forward(features) * p)
+
+    def network_target(self, u: FloatArray) -> FloatArray:
+        """What the network should have output for the command u [W] at this sample (training
+        labels): the move (u - u(t-1)) / p_max, or (u - u_ff(r)) / p_max - z in version 4."""
+        p = self.policy.p_max_w
+        if self.policy.position:
+            assert self._r is not None
+            return np.asarray((u - self.policy.feedforward(self._r)) / p - self._z)
+        return np.asarray((u - self._u1) / p)
+
+    @property
+    def integral_state(self) -> FloatArray:
+        """z (version 4), fraction of p_max; zero in the velocity-form versions."""
+        return self._z
 
     @property
     def last_input(self) -> FloatArray:
@@ -492,10 +595,21 @@ class LearnedPolicyController:
         return self._u1
 
     def observe_applied(self, y: FloatArray, u: FloatArray) -> None:
-        """Advance the history with the input actually applied (imitation training mixes inputs)."""
+        """Advance the history with the input actually applied (imitation training mixes inputs).
+        Version 4: z <- z + g K_I e with the error of this sample's features, except for a heater
+        that u holds at a bound and the step would push further (clamping anti-windup)."""
+        uu = np.asarray(u, dtype=np.float64)
+        if self.policy.position and self._x is not None:
+            assert self.policy.integral_gain is not None
+            dz = integral_term(self._x, self.policy.integral_gain, self.n_zones, per_zone=False)
+            p = self._p_max
+            dz[((uu >= p) & (dz > 0)) | ((uu <= 0.0) & (dz < 0))] = 0.0
+            self._z = self._z + dz
+        self._x = None
+        self._y_prev2 = self._y_prev
         self._y_prev = np.asarray(y, dtype=np.float64).copy()
         self._u2 = self._u1
-        self._u1 = np.asarray(u, dtype=np.float64).copy()
+        self._u1 = uu.copy()
 
     def step(self, y: npt.ArrayLike, reference: npt.ArrayLike) -> ControlStep:
         t0 = time.perf_counter()
@@ -511,8 +625,8 @@ class LearnedPolicyController:
             raise ValueError(f"zone temperatures must be {self.n_zones} finite values, got {yy.tolist()}")
         if r.shape != (self.n_zones,) or not np.all(np.isfinite(r)):
             raise ValueError(f"reference must be {self.n_zones} finite values, got {r.tolist()}")
-        move = self.policy.forward(self.features(yy, r)) * self.policy.p_max_w
-        raw = self._u1 + move
+        raw = self.command(self.features(yy, r))
+        move = raw - self._u1
         if not np.all(np.isfinite(raw)):  # cannot happen with finite weights and inputs; never undefined
             u = np.zeros(self.n_heaters)
             self.observe_applied(yy, u)
