@@ -82,11 +82,12 @@ def main() -> None:
         )
     print(f"integral weight g: min {min(gs):.2f}; heaters {np.min(us):.1f}-{np.max(us):.1f} W of {p:.0f}")
     slope = np.empty(z)
+    fine = pol.fine_error_c if pol.position else E_FINE
     for j in range(z):  # central difference of the raw network in zone j's error, at the last state
         xp, xm = x.copy(), x.copy()
         e_j = x[j] * E_SCALE
-        xp[j], xp[z + j] = (e_j + 1e-3) / E_SCALE, np.tanh((e_j + 1e-3) / E_FINE)
-        xm[j], xm[z + j] = (e_j - 1e-3) / E_SCALE, np.tanh((e_j - 1e-3) / E_FINE)
+        xp[j], xp[z + j] = (e_j + 1e-3) / E_SCALE, np.tanh((e_j + 1e-3) / fine)
+        xm[j], xm[z + j] = (e_j - 1e-3) / E_SCALE, np.tanh((e_j - 1e-3) / fine)
         slope[j] = (pol.network(xp)[j] - pol.network(xm)[j]) / 2e-3 * p
     unit = "W/C, a proportional gain" if pol.position else "W/C per sample"
     print(f"network d(N_j)/de_j ({unit}):", np.round(slope, 1).tolist())

@@ -729,7 +729,8 @@ def test_position_form_file_round_trip_and_command_against_its_definition(tmp_pa
     pol = _position_policy()
     path = pol.save(tmp_path / "policy.json")
     doc = json.loads(path.read_text())
-    assert doc["version"] == 4 and doc["features"] == "e/50, tanh(e/1), dy/5, dy1/5, (r-21)/150"
+    assert doc["version"] == 4 and doc["features"] == "e/50, tanh(e/fine_error_c), dy/5, dy1/5, (r-21)/150"
+    assert doc["fine_error_c"] == 1.0
     c = LearnedPolicyController(MlpPolicy.load(path))
     r = np.array([120.0, 95.0])
     ys = [np.array([119.0, 96.0]), np.array([119.5, 95.4]), np.array([119.8, 95.1]), np.array([120.3, 94.9])]

@@ -78,6 +78,7 @@ class ImitationOptions:
     # Format 4 (learned.position_features): the network gives the level beside a linearized
     # steady-state feed-forward and the integral state, which is the only accumulating term
     position_form: bool = False
+    fine_error_c: float = 1.0  # format 4: the fine error feature tanh(e / fine_error_c)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -149,6 +150,8 @@ def _episode(
     tracker: MlpPolicy,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     p_max = teacher.p_max_w
+    # The episode plant's own steady-state powers at its map: known in training only
+    level_w = np.asarray(steady_state(cfg, r)["powers_w"], dtype=np.float64) if tracker.position else None
     h = teacher.n_heaters
     shadow = learner if learner is not None else _feature_tracker(tracker)
     xs, ys, ws = [], [], []
@@ -160,7 +163,10 @@ def _episode(
             feats = shadow.features(y, r)
             u_t = np.asarray(teacher.step(y, r).u)
             xs.append(feats)
-            ys.append(shadow.network_target(u_t))  # the teacher's command, from what was applied
+            if level_w is None:
+                ys.append(shadow.network_target(u_t))  # the teacher's move, from what was applied
+            else:  # version 4: the teacher's level less this plant's steady state (module docstring)
+                ys.append((u_t - level_w) / p_max)
             e_max = float(np.max(np.abs(r - y)))
             ws.append(opts.near_weight * (opts.rest_weight if e_max <= REST_C else 1.0) if e_max <= NEAR_C else 1.0)
             if learner is None:
@@ -269,6 +275,7 @@ def _train(
             feedforward_u0_w=np.asarray(steady_state(base, r0)["powers_w"], dtype=np.float64),
             feedforward_r0_c=r0,
             feedforward_jacobian=steady_state_jacobian(base, r0),
+            fine_error_c=opts.fine_error_c,
         )
     tracker = _shell(z, h, p_max, ts, **structure)
     xs: list[FloatArray] = []

@@ -56,7 +56,7 @@ VERSION = 4
 # 4: position form (level = feed-forward + network + integral state)
 READABLE_VERSIONS = (1, 2, 3, 4)
 FEATURES = "e/50, tanh(e/1), dy/5, (r-21)/150, u1/pmax, u2/pmax"
-FEATURES_POSITION = "e/50, tanh(e/1), dy/5, dy1/5, (r-21)/150"
+FEATURES_POSITION = "e/50, tanh(e/fine_error_c), dy/5, dy1/5, (r-21)/150"
 OUTPUT = "move/pmax"
 OUTPUT_ANCHORED = "move/pmax = N(x) - N(x at rest on the reference)"
 OUTPUT_GATED = "move/pmax = N(x) - N(x at rest with error g*e) + K_I (g*e), g_z = clip((4 - |e_z|)/2, 0, 1)"
@@ -84,12 +84,15 @@ def policy_features(
     return np.concatenate([*parts, u1 / p_max_w, u2 / p_max_w], axis=-1)
 
 
-def position_features(y: FloatArray, y1: FloatArray, y2: FloatArray, r: FloatArray) -> FloatArray:
+def position_features(
+    y: FloatArray, y1: FloatArray, y2: FloatArray, r: FloatArray, fine_error_c: float = E_FINE
+) -> FloatArray:
     """The version-4 features: no past inputs (a network fed u(t-1) learns u(t) ~ u(t-1) + f(e), an
     integrator of its own), the last two temperature changes instead (dy1 = y(t-1) - y(t-2) stands
-    in for the heaters' stored heat)."""
+    in for the heaters' stored heat). ``fine_error_c`` sets the fine error feature's scale: the
+    smaller, the steeper the level the network can learn near the reference."""
     e = r - y
-    parts = [e / E_SCALE, np.tanh(e / E_FINE), (y - y1) / DY_SCALE, (y1 - y2) / DY_SCALE, (r - R_OFFSET) / R_SCALE]
+    parts = [e / E_SCALE, np.tanh(e / fine_error_c), (y - y1) / DY_SCALE, (y1 - y2) / DY_SCALE, (r - R_OFFSET) / R_SCALE]
     return np.concatenate(parts, axis=-1)
 
 
@@ -193,6 +196,7 @@ class MlpPolicy:
     feedforward_u0_w: FloatArray | None = None  # u0 [H], W
     feedforward_r0_c: FloatArray | None = None  # r0 [Z], C
     feedforward_jacobian: FloatArray | None = None  # J [H, Z], W/C
+    fine_error_c: float = E_FINE  # version 4: the fine error feature is tanh(e / fine_error_c)
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
@@ -239,8 +243,10 @@ class MlpPolicy:
             want_ff = ((self.n_heaters,), (self.n_zones,), (self.n_heaters, self.n_zones))
             if shapes != want_ff:
                 raise ValueError(f"feed-forward u0, r0, J: shapes {shapes}; expected {want_ff}")
-        elif any(a is not None for a in ff):
-            raise ValueError("the feed-forward belongs to a position-form policy (version 4) only")
+        elif any(a is not None for a in ff) or self.fine_error_c != E_FINE:
+            raise ValueError("the feed-forward and fine_error_c belong to a position-form policy (version 4) only")
+        if not (np.isfinite(self.fine_error_c) and self.fine_error_c > 0):
+            raise ValueError(f"fine_error_c = {self.fine_error_c!r}: allowed a number > 0 (C)")
         fine = [] if self.integral_gain is None else [self.integral_gain]
         fine += [a for a in ff if a is not None and self.position]
         for a in [*self.weights, *self.biases, self.x_mean, self.x_std, *fine]:
@@ -315,6 +321,7 @@ class MlpPolicy:
                 "r0_c": self.feedforward_r0_c.tolist(),
                 "jacobian_w_per_c": self.feedforward_jacobian.tolist(),
             }
+            doc["fine_error_c"] = self.fine_error_c
         doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
         return doc
 
@@ -366,6 +373,7 @@ class MlpPolicy:
             feedforward_u0_w=ff_array("u0_w"),
             feedforward_r0_c=ff_array("r0_c"),
             feedforward_jacobian=ff_array("jacobian_w_per_c"),
+            fine_error_c=float(doc["fine_error_c"]) if version >= 4 else E_FINE,
         )
 
     @classmethod
@@ -560,7 +568,7 @@ class LearnedPolicyController:
         (version 4) takes up when the applied input is observed."""
         r = np.asarray(reference, dtype=np.float64)
         if self.policy.position:
-            x = position_features(y, self._y_prev, self._y_prev2, r)
+            x = position_features(y, self._y_prev, self._y_prev2, r, self.policy.fine_error_c)
         else:
             x = policy_features(y, self._y_prev, r, self._u1, self._u2, self.policy.p_max_w)
         self._x, self._r = x, r
