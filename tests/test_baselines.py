@@ -821,3 +821,17 @@ def test_position_form_removes_the_offset_of_a_biased_network() -> None:
         y = 21.0 + gain_c_per_w * u
     assert abs(float((r - y)[0])) < 1e-6
     assert float(c.integral_state[0]) == pytest.approx((300.0 - 305.0) / p_max - bias, rel=1e-4)
+
+
+def test_fit_mlp_treats_saturated_targets_as_bounds() -> None:
+    """Targets min(2x, 0.5) with the clipped ones marked at_upper: the fit follows 2x below the
+    bound and is free above it (it keeps rising), which a plain fit of the clipped values is not."""
+    x = np.linspace(-1.0, 1.0, 201).reshape(-1, 1)
+    y_true = 2.0 * x
+    y = np.minimum(y_true, 0.5)
+    upper = y_true >= 0.5
+    ws, bs, mean, std, info = fit_mlp(x, y, hidden=(6,), max_iter=600, l2=0.0, at_upper=upper)
+    pred = np.tanh(((x - mean) / std) @ ws[0].T + bs[0]) @ ws[1].T + bs[1]
+    assert np.max(np.abs(pred[~upper] - y[~upper])) < 0.02
+    assert np.all(pred[upper] >= 0.5 - 0.02)
+    assert info["train_rmse_fraction"] < 0.01  # the bound targets count as met

@@ -79,6 +79,8 @@ class ImitationOptions:
     # steady-state feed-forward and the integral state, which is the only accumulating term
     position_form: bool = False
     fine_error_c: float = 1.0  # format 4: the fine error feature tanh(e / fine_error_c)
+    # format 4: a teacher's command at p_max (0) is a bound for the level, not a value to fit
+    saturation_hinge: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -97,7 +99,7 @@ class ImitationOptions:
         t_i = self.integral_time_s
         if t_i is not None and not (isinstance(t_i, int | float) and np.isfinite(t_i) and t_i > 0):
             raise ValueError(f"imitation option integral_time_s = {t_i!r}: allowed None or a number > 0 (s)")
-        for name in ("gated_anchor", "position_form"):
+        for name in ("gated_anchor", "position_form", "saturation_hinge"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"imitation option {name} = {getattr(self, name)!r}: allowed true or false")
         if self.position_form and (self.gated_anchor or self.dead_zone_c or t_i is None):
@@ -148,13 +150,13 @@ def _episode(
     opts: ImitationOptions,
     rng: np.random.Generator,
     tracker: MlpPolicy,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray, npt.NDArray[np.bool_]]:
     p_max = teacher.p_max_w
     # The episode plant's own steady-state powers at its map: known in training only
     level_w = np.asarray(steady_state(cfg, r)["powers_w"], dtype=np.float64) if tracker.position else None
     h = teacher.n_heaters
     shadow = learner if learner is not None else _feature_tracker(tracker)
-    xs, ys, ws = [], [], []
+    xs, ys, ws, sat = [], [], [], []
     with SimulatedPlant(cfg, seed=seed) as plant:
         y = np.asarray(plant.zone_temperatures())
         teacher.reset(y)
@@ -163,6 +165,7 @@ def _episode(
             feats = shadow.features(y, r)
             u_t = np.asarray(teacher.step(y, r).u)
             xs.append(feats)
+            sat.append(np.stack([u_t >= p_max, u_t <= 0.0]))
             if level_w is None:
                 ys.append(shadow.network_target(u_t))  # the teacher's move, from what was applied
             else:  # version 4: the teacher's level less this plant's steady state (module docstring)
@@ -182,7 +185,7 @@ def _episode(
             plant.apply(u)
             plant.advance(ts)
             y = np.asarray(plant.zone_temperatures())
-    return np.asarray(xs), np.asarray(ys), np.asarray(ws)
+    return np.asarray(xs), np.asarray(ys), np.asarray(ws), np.asarray(sat)
 
 
 def steady_state_jacobian(config: PlantConfig, reference_c: FloatArray) -> FloatArray:
@@ -281,6 +284,7 @@ def _train(
     xs: list[FloatArray] = []
     ys: list[FloatArray] = []
     wts: list[FloatArray] = []
+    sats: list[npt.NDArray[np.bool_]] = []
     policy: MlpPolicy | None = None
     rounds = []
     t_start = time.perf_counter()
@@ -290,7 +294,8 @@ def _train(
         learner = None if policy is None else LearnedPolicyController(policy)
         for _ in range(n_ep):
             cfg, r = _draw_episode(rng, scenario, base, opts.power_margin)
-            x, y, w = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng, tracker)
+            x, y, w, s = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng, tracker)
+            sats.append(s)
             xs.append(x)
             ys.append(y)
             wts.append(w)
@@ -300,6 +305,8 @@ def _train(
             y_all = y_all - integral_term(x_all, k_i, z, opts.gated_anchor)
         # version 4: the labels already are the level less the feed-forward and the integral state
         x_rest = None if opts.position_form else anchor_inputs(x_all, z, h, opts.dead_zone_c, opts.gated_anchor)
+        sat_all = np.concatenate(sats)
+        hinge = opts.position_form and opts.saturation_hinge
         ws, bs, mean, std, info = fit_mlp(
             network_inputs(x_all, z, opts.dead_zone_c),
             y_all,
@@ -310,6 +317,8 @@ def _train(
             init=policy,
             sample_weight=np.concatenate(wts),
             x_rest=x_rest,
+            at_upper=sat_all[:, 0] if hinge else None,
+            at_lower=sat_all[:, 1] if hinge else None,
         )
         policy = MlpPolicy(ws, bs, mean, std, z, h, p_max, ts, **structure)
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})

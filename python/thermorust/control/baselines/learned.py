@@ -92,7 +92,8 @@ def position_features(
     in for the heaters' stored heat). ``fine_error_c`` sets the fine error feature's scale: the
     smaller, the steeper the level the network can learn near the reference."""
     e = r - y
-    parts = [e / E_SCALE, np.tanh(e / fine_error_c), (y - y1) / DY_SCALE, (y1 - y2) / DY_SCALE, (r - R_OFFSET) / R_SCALE]
+    dy, dy1 = (y - y1) / DY_SCALE, (y1 - y2) / DY_SCALE
+    parts = [e / E_SCALE, np.tanh(e / fine_error_c), dy, dy1, (r - R_OFFSET) / R_SCALE]
     return np.concatenate(parts, axis=-1)
 
 
@@ -397,11 +398,15 @@ def fit_mlp(
     init: MlpPolicy | None = None,
     sample_weight: npt.ArrayLike | None = None,
     x_rest: npt.ArrayLike | None = None,
+    at_upper: npt.ArrayLike | None = None,
+    at_lower: npt.ArrayLike | None = None,
 ) -> tuple[list[FloatArray], list[FloatArray], FloatArray, FloatArray, dict[str, Any]]:
     """Least-squares fit of a tanh MLP (L-BFGS on the analytic gradient, scipy). Returns
     (weights, biases, x_mean, x_std, info); ``init`` warm-starts from a policy of the same shape.
     With ``x_rest`` (one row per row of ``x``) the fitted map is N(x) - N(x_rest), the policy's
-    rest anchor; without it N(x)."""
+    rest anchor; without it N(x). ``at_upper`` / ``at_lower`` ([N, outputs] booleans): targets
+    that are bounds, not values (the teacher's command at p_max or 0, where any level past the
+    bound gives the same clipped input): only a prediction short of them is penalized."""
     from scipy.optimize import minimize  # training only: inference needs numpy alone
 
     xa = np.asarray(x, dtype=np.float64)
@@ -418,6 +423,13 @@ def fit_mlp(
         std = np.maximum(xa.std(axis=0), 1e-3)  # a constant feature (one reference map) stays finite
     xs = (xa - mean) / std
     xrs = None if xr is None else (xr - mean) / std
+    hinge = None
+    if at_upper is not None or at_lower is not None:
+        hu = np.zeros(ya.shape, bool) if at_upper is None else np.asarray(at_upper, dtype=bool)
+        hl = np.zeros(ya.shape, bool) if at_lower is None else np.asarray(at_lower, dtype=bool)
+        if hu.shape != ya.shape or hl.shape != ya.shape:
+            raise ValueError(f"at_upper and at_lower must have the shape of y {ya.shape}")
+        hinge = (hu, hl)
     dims = [xa.shape[1], *[int(h) for h in hidden], ya.shape[1]]
     rng = np.random.default_rng(seed)
     shapes = [(dims[i + 1], dims[i]) for i in range(len(dims) - 1)]
@@ -475,6 +487,8 @@ def fit_mlp(
         ws, bs = unpack(theta)
         pred, acts, acts_r = predict(ws, bs)
         err = pred - ya
+        if hinge is not None:  # a bound target: no error on the far side of the bound
+            err = np.where((hinge[0] & (err > 0)) | (hinge[1] & (err < 0)), 0.0, err)
         loss = 0.5 * float(np.sum(sw * err**2)) / n + 0.5 * l2 * sum(float(np.sum(w**2)) for w in ws)
         delta = sw * err / n
         grads = backward(ws, acts, delta)
@@ -488,7 +502,10 @@ def fit_mlp(
     res = minimize(loss_grad, theta0, jac=True, method="L-BFGS-B", options={"maxiter": int(max_iter)})
     ws, bs = unpack(np.asarray(res.x))
     pred = predict(ws, bs)[0]
-    rmse = float(np.sqrt(np.mean((pred - ya) ** 2)))
+    res_err = pred - ya
+    if hinge is not None:
+        res_err = np.where((hinge[0] & (res_err > 0)) | (hinge[1] & (res_err < 0)), 0.0, res_err)
+    rmse = float(np.sqrt(np.mean(res_err**2)))
     info = {
         "optimizer": "scipy L-BFGS-B",
         "iterations": int(res.nit),
