@@ -56,9 +56,9 @@ def main() -> None:
             u = np.asarray(ctl.step(y, r).u)
             if k * ts >= args.after:
                 errs.append(r - y)
-                nets.append((pol.network(x) if pol.position else pol.forward(x) - it) * p)
+                nets.append((pol.forward(x) if pol.position else pol.forward(x) - it) * p)
                 ints.append(it * p)
-                gs.append(float(zone_weights(x, z).min() if pol.gated else integral_weight(x, z)))
+                gs.append(float(zone_weights(x, z).min() if pol.gated else integral_weight(x, z, pol.integral_band_c)))
                 us.append(u)
             plant.apply(u)
             plant.advance(ts)

@@ -31,8 +31,9 @@ def main() -> None:
     ap.add_argument("options", nargs="?", default="{}", help="ImitationOptions as JSON")
     args = ap.parse_args()
     opts = json.loads(args.options)
-    if "hidden" in opts:
-        opts["hidden"] = tuple(opts["hidden"])
+    for key in ("hidden", "integral_band_c", "integral_rest_dy_c"):
+        if opts.get(key) is not None:
+            opts[key] = tuple(opts[key])
     t0, c0 = time.perf_counter(), time.process_time()
     res = compare(
         load_scenario(args.scenario),

@@ -27,6 +27,7 @@ from thermorust.control.baselines.learned import (
     MlpPolicy,
     fit_mlp,
     policy_features,
+    position_features,
     rest_features,
 )
 from thermorust.control.baselines.pi import (
@@ -835,3 +836,59 @@ def test_fit_mlp_treats_saturated_targets_as_bounds() -> None:
     assert np.max(np.abs(pred[~upper] - y[~upper])) < 0.02
     assert np.all(pred[upper] >= 0.5 - 0.02)
     assert info["train_rmse_fraction"] < 0.01  # the bound targets count as met
+
+
+def test_position_form_rest_gate_integrates_only_zones_at_rest() -> None:
+    """integral_rest_dy_c: per zone, g_z = clip((4 - |e_z|)/2, 0, 1) clip((0.03 - |dy_z|)/0.02, 0, 1).
+    A zone still moving (the approach) does not charge z; one at rest off its reference does."""
+    k_i = np.array([[0.01, 0.002], [0.003, 0.02]])
+    pol = MlpPolicy(
+        [np.zeros((2, 10))],
+        [np.zeros(2)],
+        np.zeros(10),
+        np.ones(10),
+        2,
+        2,
+        500.0,
+        6.0,
+        integral_gain=k_i,
+        position=True,
+        feedforward_u0_w=np.array([200.0, 200.0]),
+        feedforward_r0_c=np.array([100.0, 100.0]),
+        feedforward_jacobian=np.eye(2),
+        position_anchor=True,
+        integral_rest_dy_c=(0.01, 0.03),
+    )
+    r = np.array([100.0, 100.0])
+    c = LearnedPolicyController(MlpPolicy.from_dict(pol.to_dict()))
+    c.reset(np.array([99.0, 99.5]))
+    c.step(np.array([99.0, 99.5]), r)  # dy = 0: both at rest, e = (1, 0.5)
+    np.testing.assert_allclose(c.integral_state, k_i @ np.array([1.0, 0.5]), rtol=1e-12)
+    z0 = c.integral_state.copy()
+    c.step(np.array([99.0, 99.52]), r)  # zone 2 moves by 0.02 C: half weight; zone 1 at rest
+    np.testing.assert_allclose(c.integral_state, z0 + k_i @ np.array([1.0, 0.5 * 0.48]), rtol=1e-12)
+    z1 = c.integral_state.copy()
+    c.step(np.array([98.0, 97.0]), r)  # both move by > 0.03 C: no integration
+    np.testing.assert_allclose(c.integral_state, z1, rtol=0, atol=0)
+
+
+def test_position_form_anchor_gives_the_feedforward_at_rest_on_the_reference() -> None:
+    """With the anchor, u = u_ff(r) + p_max (N(x) - N(x at rest on the reference) + z): at rest on
+    the reference (e, dy, dy1 zero) the network adds nothing, whatever its weights, and z stays 0."""
+    base = _position_policy(seed=2)
+    pol = MlpPolicy(**{**base.__dict__, "position_anchor": True})
+    r = np.array([118.0, 101.0])
+    c = LearnedPolicyController(MlpPolicy.from_dict(pol.to_dict()))
+    c.reset(r)
+    want = pol.feedforward(r)
+    assert np.all((want > 0) & (want < 500))
+    for _ in range(3):
+        np.testing.assert_allclose(c.step(r, r).u, want, rtol=1e-12)
+    assert np.any(np.abs(pol.network(c.features(r, r))) > 1e-3)  # the raw network is not zero there
+    y = r - np.array([0.3, -0.1])  # off the reference the network acts: N(x) - N(x_rest)
+    c.reset(y)
+    x = position_features(y, y, y, r)
+    doc = pol.to_dict()
+    x_rest = x * np.r_[np.zeros(8), np.ones(2)]  # errors, dy and dy1 zero; r kept
+    want = pol.feedforward(r) + 500.0 * (_loop_network(doc, x) - _loop_network(doc, x_rest))
+    np.testing.assert_allclose(c.step(y, r).u, np.clip(want, 0, 500), rtol=1e-12)

@@ -43,6 +43,7 @@ from thermorust.control.baselines.learned import (
     integral_term,
     n_features,
     network_inputs,
+    position_rest_features,
 )
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.plant.simulated import SimulatedPlant, steady_state, steady_state_powers
@@ -70,17 +71,25 @@ class ImitationOptions:
     rest_weight: float = 1.0  # further factor for samples with every zone within REST_C
     power_margin: float = 0.05  # episodes' steady-state powers within [m, 1 - m] x p_max
     duration_s: float | None = None  # episode length; default: the scenario's
-    integral_time_s: float | None = 240.0  # T_I of the integral term (None: none); see integral_gain()
+    # T_I of the integral term (None: none); see integral_gain(). The velocity forms (formats 2
+    # and 3) were measured with 240 s; format 4 with its rest gate with 480 s (RESULTS.md 19)
+    integral_time_s: float | None = 480.0
     dead_zone_c: float = 0.0  # the network's error dead zone (learned.network_inputs)
     # Format 3 (learned.gated_rest_features): the network anchored at the present error within
     # 2 C, per-zone integral weights. Off by default: it measured worse (benchmarks/RESULTS.md 19).
     gated_anchor: bool = False
-    # Format 4 (learned.position_features): the network gives the level beside a linearized
-    # steady-state feed-forward and the integral state, which is the only accumulating term
-    position_form: bool = False
-    fine_error_c: float = 1.0  # format 4: the fine error feature tanh(e / fine_error_c)
+    # Format 4 (learned.position_features, the default): the network gives the level beside a
+    # linearized steady-state feed-forward and the integral state, which is the only accumulating
+    # term; labels are the teacher's level less the episode plant's own steady state. False: format 2
+    position_form: bool = True
+    fine_error_c: float = 5.0  # format 4: the fine error feature tanh(e / fine_error_c)
     # format 4: a teacher's command at p_max (0) is a bound for the level, not a value to fit
     saturation_hinge: bool = True
+    position_anchor: bool = True  # format 4: the network's level anchored at rest on the reference
+    integral_band_c: tuple[float, float] = (2.0, 4.0)  # format 4: where the integral state integrates
+    # format 4: per-zone integration only while |dy| is within this band (C per sample): at rest,
+    # not during the approach (learned.rest_weights); None: one bank-wide weight on max|e|
+    integral_rest_dy_c: tuple[float, float] | None = (0.01, 0.03)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -99,7 +108,7 @@ class ImitationOptions:
         t_i = self.integral_time_s
         if t_i is not None and not (isinstance(t_i, int | float) and np.isfinite(t_i) and t_i > 0):
             raise ValueError(f"imitation option integral_time_s = {t_i!r}: allowed None or a number > 0 (s)")
-        for name in ("gated_anchor", "position_form", "saturation_hinge"):
+        for name in ("gated_anchor", "position_form", "saturation_hinge", "position_anchor"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"imitation option {name} = {getattr(self, name)!r}: allowed true or false")
         if self.position_form and (self.gated_anchor or self.dead_zone_c or t_i is None):
@@ -279,6 +288,9 @@ def _train(
             feedforward_r0_c=r0,
             feedforward_jacobian=steady_state_jacobian(base, r0),
             fine_error_c=opts.fine_error_c,
+            position_anchor=opts.position_anchor,
+            integral_band_c=tuple(opts.integral_band_c),
+            integral_rest_dy_c=None if opts.integral_rest_dy_c is None else tuple(opts.integral_rest_dy_c),
         )
     tracker = _shell(z, h, p_max, ts, **structure)
     xs: list[FloatArray] = []
@@ -304,7 +316,10 @@ def _train(
         if k_i is not None and not opts.position_form:  # the network learns the move beyond the integral term
             y_all = y_all - integral_term(x_all, k_i, z, opts.gated_anchor)
         # version 4: the labels already are the level less the feed-forward and the integral state
-        x_rest = None if opts.position_form else anchor_inputs(x_all, z, h, opts.dead_zone_c, opts.gated_anchor)
+        if opts.position_form:
+            x_rest = position_rest_features(x_all, z) if opts.position_anchor else None
+        else:
+            x_rest = anchor_inputs(x_all, z, h, opts.dead_zone_c, opts.gated_anchor)
         sat_all = np.concatenate(sats)
         hinge = opts.position_form and opts.saturation_hinge
         ws, bs, mean, std, info = fit_mlp(

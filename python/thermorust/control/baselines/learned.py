@@ -61,8 +61,8 @@ OUTPUT = "move/pmax"
 OUTPUT_ANCHORED = "move/pmax = N(x) - N(x at rest on the reference)"
 OUTPUT_GATED = "move/pmax = N(x) - N(x at rest with error g*e) + K_I (g*e), g_z = clip((4 - |e_z|)/2, 0, 1)"
 OUTPUT_POSITION = (
-    "u/pmax = (u0 + J (r - r0))/pmax + N(x) + z, z <- z + g K_I e unless the heater is clipped that way, "
-    "g = clip((4 - max|e|)/2, 0, 1)"
+    "u/pmax = (u0 + J (r - r0))/pmax + N(x) - anchor N(x at rest on the reference) + z, "
+    "z <- z + g K_I e unless the heater is clipped that way, g = clip((outer - max|e|)/(outer - inner), 0, 1)"
 )
 OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED, 4: OUTPUT_POSITION}
 FEATURE_NAMES = {1: FEATURES, 2: FEATURES, 3: FEATURES, 4: FEATURES_POSITION}
@@ -147,23 +147,54 @@ def network_inputs(features: npt.ArrayLike, n_zones: int, dead_zone_c: float) ->
     return x
 
 
-def integral_weight(features: npt.ArrayLike, n_zones: int) -> FloatArray:
+def integral_weight(
+    features: npt.ArrayLike, n_zones: int, band_c: tuple[float, float] = (INTEGRAL_INNER_C, INTEGRAL_OUTER_C)
+) -> FloatArray:
     """Weight of the integral term: g = clip((4 C - max|e|) / 2 C, 0, 1), 1 with every zone within
-    2 C of its reference, 0 beyond 4 C (no integration during the heat-up)."""
+    2 C of its reference, 0 beyond 4 C (no integration during the heat-up); ``band_c`` = (inner,
+    outer) other than (2, 4) C in version 4."""
+    inner, outer = band_c
     e = np.asarray(features, dtype=np.float64)[..., :n_zones] * E_SCALE
-    return np.asarray(
-        np.clip((INTEGRAL_OUTER_C - np.max(np.abs(e), axis=-1)) / (INTEGRAL_OUTER_C - INTEGRAL_INNER_C), 0.0, 1.0)
-    )
+    return np.asarray(np.clip((outer - np.max(np.abs(e), axis=-1)) / (outer - inner), 0.0, 1.0))
 
 
-def integral_term(features: npt.ArrayLike, gain: FloatArray, n_zones: int, per_zone: bool = True) -> FloatArray:
+def rest_weights(
+    features: npt.ArrayLike, n_zones: int, band_c: tuple[float, float], dy_band_c: tuple[float, float]
+) -> FloatArray:
+    """Version 4 with a rest gate, per zone: g_z = clip((outer - |e_z|) / (outer - inner), 0, 1) x
+    clip((dy_outer - |dy_z|) / (dy_outer - dy_inner), 0, 1). The zone integrates only once its
+    temperature has stopped moving: not during the approach, which would wind the state up, but
+    wherever a plant the feed-forward does not know leaves the zone at rest off its reference."""
+    x = np.asarray(features, dtype=np.float64)
+    e = x[..., :n_zones] * E_SCALE
+    dy = x[..., 2 * n_zones : 3 * n_zones] * DY_SCALE
+    (inner, outer), (d_in, d_out) = band_c, dy_band_c
+    g_e = np.clip((outer - np.abs(e)) / (outer - inner), 0.0, 1.0)
+    return np.asarray(g_e * np.clip((d_out - np.abs(dy)) / (d_out - d_in), 0.0, 1.0))
+
+
+def position_rest_features(features: npt.ArrayLike, n_zones: int) -> FloatArray:
+    """The version-4 anchor: the features at rest on the reference (both error blocks, dy and dy1
+    zero), same r."""
+    x = np.array(features, dtype=np.float64, copy=True)
+    x[..., : 4 * n_zones] = 0.0
+    return x
+
+
+def integral_term(
+    features: npt.ArrayLike,
+    gain: FloatArray,
+    n_zones: int,
+    per_zone: bool = True,
+    band_c: tuple[float, float] = (INTEGRAL_INNER_C, INTEGRAL_OUTER_C),
+) -> FloatArray:
     """K_I (g * e) with per-zone weights (version 3), or g K_I e with the bank-wide weight
     (``per_zone=False``, version 2); fraction of p_max per sample, one feature vector or rows."""
     x = np.asarray(features, dtype=np.float64)
     e = x[..., :n_zones] * E_SCALE
     if per_zone:
         return np.asarray((zone_weights(x, n_zones) * e) @ gain.T)
-    return np.asarray(integral_weight(x, n_zones)[..., None] * (e @ gain.T))
+    return np.asarray(integral_weight(x, n_zones, band_c)[..., None] * (e @ gain.T))
 
 
 def n_features(n_zones: int, n_heaters: int, position: bool = False) -> int:
@@ -198,6 +229,11 @@ class MlpPolicy:
     feedforward_r0_c: FloatArray | None = None  # r0 [Z], C
     feedforward_jacobian: FloatArray | None = None  # J [H, Z], W/C
     fine_error_c: float = E_FINE  # version 4: the fine error feature is tanh(e / fine_error_c)
+    position_anchor: bool = False  # version 4: N(x) - N(x at rest on the reference) instead of N(x)
+    integral_band_c: tuple[float, float] = (INTEGRAL_INNER_C, INTEGRAL_OUTER_C)  # version 4: g's (inner, outer)
+    # version 4: per-zone weights gated on |dy| as well (rest_weights), (inner, outer) C per sample;
+    # None: one bank-wide g on max|e|
+    integral_rest_dy_c: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
@@ -244,8 +280,29 @@ class MlpPolicy:
             want_ff = ((self.n_heaters,), (self.n_zones,), (self.n_heaters, self.n_zones))
             if shapes != want_ff:
                 raise ValueError(f"feed-forward u0, r0, J: shapes {shapes}; expected {want_ff}")
-        elif any(a is not None for a in ff) or self.fine_error_c != E_FINE:
-            raise ValueError("the feed-forward and fine_error_c belong to a position-form policy (version 4) only")
+        elif (
+            any(a is not None for a in ff)
+            or self.fine_error_c != E_FINE
+            or self.position_anchor
+            or tuple(self.integral_band_c) != (INTEGRAL_INNER_C, INTEGRAL_OUTER_C)
+            or self.integral_rest_dy_c is not None
+        ):
+            raise ValueError(
+                "the feed-forward, fine_error_c, position_anchor and integral_band_c belong to a position-form "
+                "policy (version 4) only"
+            )
+        band = tuple(float(v) for v in self.integral_band_c)
+        if len(band) != 2 or not (np.all(np.isfinite(band)) and 0.0 <= band[0] < band[1]):
+            raise ValueError(f"integral_band_c = {self.integral_band_c!r}: allowed (inner, outer), 0 <= inner < outer")
+        self.integral_band_c = (band[0], band[1])
+        if self.integral_rest_dy_c is not None:
+            dyb = tuple(float(v) for v in self.integral_rest_dy_c)
+            if len(dyb) != 2 or not (np.all(np.isfinite(dyb)) and 0.0 <= dyb[0] < dyb[1]):
+                raise ValueError(
+                    f"integral_rest_dy_c = {self.integral_rest_dy_c!r}: allowed None or (inner, outer), "
+                    "0 <= inner < outer (C per sample)"
+                )
+            self.integral_rest_dy_c = (dyb[0], dyb[1])
         if not (np.isfinite(self.fine_error_c) and self.fine_error_c > 0):
             raise ValueError(f"fine_error_c = {self.fine_error_c!r}: allowed a number > 0 (C)")
         fine = [] if self.integral_gain is None else [self.integral_gain]
@@ -258,7 +315,12 @@ class MlpPolicy:
         """The move (fraction of p_max) for one feature vector or a matrix of rows: N(x) - N(x_rest)
         with the rest anchor, N(x) without."""
         x = np.asarray(features, dtype=np.float64)
-        if not self.rest_anchor or self.position:  # version 4: the network's part of the level
+        if self.position:  # version 4: the network's part of the level
+            if not self.position_anchor:
+                return self.network(x)
+            both = self.network(np.stack([x, position_rest_features(x, self.n_zones)]))
+            return np.asarray(both[0] - both[1])
+        if not self.rest_anchor:
             return self.network(x)
         xn = network_inputs(x, self.n_zones, self.dead_zone_c)
         xa = anchor_inputs(x, self.n_zones, self.n_heaters, self.dead_zone_c, self.gated)
@@ -323,6 +385,9 @@ class MlpPolicy:
                 "jacobian_w_per_c": self.feedforward_jacobian.tolist(),
             }
             doc["fine_error_c"] = self.fine_error_c
+            doc["anchor"] = self.position_anchor
+            doc["integral_band_c"] = list(self.integral_band_c)
+            doc["integral_rest_dy_c"] = None if self.integral_rest_dy_c is None else list(self.integral_rest_dy_c)
         doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
         return doc
 
@@ -375,6 +440,11 @@ class MlpPolicy:
             feedforward_r0_c=ff_array("r0_c"),
             feedforward_jacobian=ff_array("jacobian_w_per_c"),
             fine_error_c=float(doc["fine_error_c"]) if version >= 4 else E_FINE,
+            position_anchor=bool(doc["anchor"]) if version >= 4 else False,
+            integral_band_c=tuple(doc["integral_band_c"]) if version >= 4 else (INTEGRAL_INNER_C, INTEGRAL_OUTER_C),
+            integral_rest_dy_c=None
+            if version < 4 or doc.get("integral_rest_dy_c") is None
+            else tuple(doc["integral_rest_dy_c"]),
         )
 
     @classmethod
@@ -597,7 +667,7 @@ class LearnedPolicyController:
         p = self.policy.p_max_w
         if self.policy.position:
             assert self._r is not None  # features() was called for this sample
-            return np.asarray(self.policy.feedforward(self._r) + p * (self.policy.network(features) + self._z))
+            return np.asarray(self.policy.feedforward(self._r) + p * (self.policy.forward(features) + self._z))
         return np.asarray(self._u1 + self.policy.forward(features) * p)
 
     def network_target(self, u: FloatArray) -> FloatArray:
@@ -625,8 +695,14 @@ class LearnedPolicyController:
         that u holds at a bound and the step would push further (clamping anti-windup)."""
         uu = np.asarray(u, dtype=np.float64)
         if self.policy.position and self._x is not None:
-            assert self.policy.integral_gain is not None
-            dz = integral_term(self._x, self.policy.integral_gain, self.n_zones, per_zone=False)
+            pol = self.policy
+            k_i = pol.integral_gain
+            assert k_i is not None  # a position-form policy always has one (__post_init__)
+            if pol.integral_rest_dy_c is None:
+                dz = integral_term(self._x, k_i, self.n_zones, per_zone=False, band_c=pol.integral_band_c)
+            else:
+                g = rest_weights(self._x, self.n_zones, pol.integral_band_c, pol.integral_rest_dy_c)
+                dz = (g * (self._x[: self.n_zones] * E_SCALE)) @ k_i.T
             p = self._p_max
             dz[((uu >= p) & (dz > 0)) | ((uu <= 0.0) & (dz < 0))] = 0.0
             self._z = self._z + dz
