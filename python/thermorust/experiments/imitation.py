@@ -18,7 +18,12 @@ Data come from closed loops on the simulator around the scenario (its plant and 
   the teacher's move minus the policy's integral term (:func:`integral_gain`, from the
   steady-state solver on the training configuration at the scenario's map), through the
   policy's anchor (with ``gated_anchor``, format 3: at rest within 2 C the network's move is zero
-  by construction, and the integral term alone acts there).
+  by construction, and the integral term alone acts there);
+- in the position form (format 4, the default) the labels are the teacher's level less the
+  episode plant's own steady-state powers at its map (known in training only), so at rest on the
+  reference the label is zero on every randomised plant; the teacher's commands at p_max or 0 are
+  fitted as bounds. The policy's integral state runs along in every episode and only decides
+  which states the DAgger rounds visit.
 """
 
 from __future__ import annotations

@@ -21,12 +21,19 @@ training; :func:`thermorust.experiments.imitation.integral_gain`) depend on the 
   loop at rest x' = x_a, so only I acts and the only rest point inside the bounds is e = 0; the
   network keeps its moves from dy and u(t-1) - u(t-2) there, not from a standing error.
 
-Measured effects, and why version 3 is not the default: benchmarks/RESULTS.md section 19.
+- version 4 (``position``, the training default): the network gives the level, not the move:
+  u(t) = clip(u_ff(r) + p_max (N(x) - a N(x_rest) + z), 0, p_max) on the features
+  [e/50, tanh(e/fine_error_c), dy/5, dy1/5, (r - 21)/150] (no past inputs), with u_ff(r) = u0 +
+  J (r - r0) the steady-state powers linearized at the training map, a = 1 with the anchor (x_rest:
+  errors, dy and dy1 zero), and z the integral state, the only accumulating term (clamped at
+  the bounds; per-zone weights gated on |e| and |dy| with ``integral_rest_dy_c``).
+
+Measured effects, and why versions 2 and 3 are no longer the default: benchmarks/RESULTS.md section 19.
 It needs no heater temperatures and no model at run time: one matrix product per layer on two rows. Training
 (:mod:`thermorust.experiments.imitation`) fits the weights with scipy's L-BFGS on the analytic
 gradient (:func:`fit_mlp`); no deep-learning framework is needed at training or inference.
 
-File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2 or 3, ...}`` with the weights
+File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2, 3 or 4, ...}`` with the weights
 as nested lists, ``integral_gain`` (or null), ``dead_zone_c`` and ``sha256``, the checksum of the
 canonical JSON of everything else, so a file edited by hand or truncated is refused instead of
 driving the heaters. Version 1 files (no anchor, no integral term) load and run as before.
