@@ -2,7 +2,8 @@
 and prints, after ``--after`` s, the average error, per zone the error's mean and standard
 deviation, the network's move and the integral term (W per sample, mean of |.|), the largest
 integral weight g, the heaters' range, and the network's own d(move)/de for each zone's heater
-against K_I's diagonal (W/C per sample). For a position-form policy (version 4) the network's
+against K_I's diagonal (W/C per sample), and per --window the mean |e| (a transient or steady?).
+For a position-form policy (version 4) the network's
 part is a level, not a move: it prints the network's level |N| and the integral state |z| (W),
 their change per sample, and d(N_j)/de_j is a proportional gain (W/C).
 
@@ -34,6 +35,8 @@ def main() -> None:
     ap.add_argument("--scenario", default="paper-sim")
     ap.add_argument("--ki-scale", type=float, default=1.0, help="K_I times this at inference")
     ap.add_argument("--after", type=float, default=1000.0)
+    ap.add_argument("--duration", type=float, default=None, help="closed loop this long (default: the scenario's)")
+    ap.add_argument("--window", type=float, default=300.0, help="mean |e| and the largest std per window of this")
     args = ap.parse_args()
     sc = load_scenario(args.scenario)
     pol = MlpPolicy.load(args.policy)
@@ -41,11 +44,12 @@ def main() -> None:
         pol.integral_gain = pol.integral_gain * args.ki_scale
     ctl = LearnedPolicyController(pol)
     r, ts, z, p = sc.reference(), sc.sample_time_s, pol.n_zones, pol.p_max_w
-    errs, nets, ints, gs, us = [], [], [], [], []
+    errs, nets, ints, gs, us, all_e = [], [], [], [], [], []
+    duration = sc.duration_s if args.duration is None else args.duration
     with simulated_plant(sc) as plant:
         y = np.asarray(plant.zone_temperatures())
         ctl.reset(y)
-        for k in range(int(round(sc.duration_s / ts))):
+        for k in range(int(round(duration / ts))):
             x = ctl.features(y, r)
             if pol.position:  # the network's level and the integral state, W
                 it = ctl.integral_state.copy()
@@ -54,6 +58,7 @@ def main() -> None:
             else:
                 it = integral_term(x, pol.integral_gain, z, pol.gated)
             u = np.asarray(ctl.step(y, r).u)
+            all_e.append(r - y)
             if k * ts >= args.after:
                 errs.append(r - y)
                 nets.append((pol.forward(x) if pol.position else pol.forward(x) - it) * p)
@@ -65,6 +70,13 @@ def main() -> None:
             y = np.asarray(plant.zone_temperatures())
         x = ctl.features(y, r)
     e = np.asarray(errs)
+    ea, w = np.asarray(all_e), max(1, int(round(args.window / ts)))
+    for a in range(0, len(ea), w):  # is the error still falling (a transient) or steady?
+        blk = ea[a : a + w]
+        print(
+            f"  t {a * ts:5.0f}-{(a + len(blk)) * ts:5.0f} s: mean |e| {np.mean(np.abs(blk)):.4f} C, "
+            f"largest zone std {blk.std(axis=0).max():.3f} C"
+        )
     print(f"average error after {args.after:.0f} s: {np.mean(np.abs(e)):.4f} C (K_I x {args.ki_scale})")
     print("error mean per zone (C):", np.round(e.mean(axis=0), 3).tolist())
     print("error std per zone (C): ", np.round(e.std(axis=0), 3).tolist())
