@@ -422,6 +422,10 @@ class MlpPolicy:
         ff = doc.get("feedforward") if version >= 4 else None
         if version >= 4 and not isinstance(ff, Mapping):
             raise ValueError("a version-4 policy file needs its feedforward table (u0_w, r0_c, jacobian_w_per_c)")
+        absent = [k for k in ("fine_error_c", "anchor", "integral_band_c") if version >= 4 and k not in doc]
+        absent += [k for k in ("u0_w", "r0_c", "jacobian_w_per_c") if ff is not None and k not in ff]
+        if absent:
+            raise ValueError(f"version-4 policy file: missing {absent}")
 
         def ff_array(key: str) -> FloatArray | None:
             return None if ff is None else np.asarray(ff[key], dtype=np.float64)
