@@ -132,6 +132,11 @@ class ControllerSettings:
     fault_confirm: int = 3  # consecutive estimates above the threshold before a flag
     # no test while the bank delivers less than this fraction of the model's expectation (cold elements)
     fault_min_delivered: float = 0.45
+    # the saturated heat-up's single-heater test (control/fault_detection.py): flag the heater that
+    # best explains the window's residual beside the bank's common loss when its loss exceeds this
+    # fraction of the model's expectation, once the bank delivers this fraction
+    fault_saturated_threshold: float = 0.5
+    fault_saturated_min_delivered: float = 0.4
     # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost: the
     # model then no longer counts on it). Report only by default: a false flag from a weak model
     # would otherwise take a healthy heater away (benchmarks/RESULTS.md section 15)
@@ -183,9 +188,13 @@ class ControllerSettings:
         ft = self.fault_threshold
         if isinstance(ft, bool) or not isinstance(ft, (int, float)) or not 0.0 < ft < 1.0:
             raise ValueError(f"controller setting fault_threshold = {ft!r} must be in (0, 1)")
-        fd = self.fault_min_delivered
-        if isinstance(fd, bool) or not isinstance(fd, (int, float)) or not 0.0 < fd <= 1.0:
-            raise ValueError(f"controller setting fault_min_delivered = {fd!r} must be in (0, 1]")
+        for name in ("fault_min_delivered", "fault_saturated_min_delivered"):
+            fd = getattr(self, name)
+            if isinstance(fd, bool) or not isinstance(fd, (int, float)) or not 0.0 < fd <= 1.0:
+                raise ValueError(f"controller setting {name} = {fd!r} must be in (0, 1]")
+        fs = self.fault_saturated_threshold
+        if isinstance(fs, bool) or not isinstance(fs, (int, float)) or not 0.0 < fs < 1.0:
+            raise ValueError(f"controller setting fault_saturated_threshold = {fs!r} must be in (0, 1)")
         if self.fault_action not in FAULT_ACTIONS:
             raise ValueError(f"controller setting fault_action = {self.fault_action!r}; allowed: {FAULT_ACTIONS}")
         for name in (

@@ -42,17 +42,37 @@ for the run, as a protection relay's. A sample without a valid frame closes ever
 residual crosses a bridge). A loss common to all heaters (a supply voltage drop) is by
 construction indistinguishable from model error here, and so is a model whose own gain for one
 heater is wrong: that sets the smallest loss the test can flag (benchmarks/RESULTS.md section 15).
+
+A second test runs while a heater and at least half the bank have been at p_max over every input
+the window's chains hold (the heat-up from cold; ``p_max_w`` given): a generalized likelihood
+ratio test of a single heater's loss against the bank's common loss. Over the window, with
+A = sum S^T S and b = -sum S^T e, the common-only fit is c = 1^T b / 1^T A 1; hypothesis j adds
+one loss theta_j along s_j beside the nuisance directions N (the common loss and any heater
+already flagged):
+
+    theta_j = b'_j / a'_j,   drop_j = b'_j^2 / a'_j   (the fall in the residual sum of squares),
+    a'_j = A_jj - A_jN (N^T A N)^-1 A_Nj,   b'_j = b_j - A_jN (N^T A N)^-1 N^T b.
+
+The heater with the largest drop is the single-fault estimate; it is flagged when its theta_j
+exceeds ``saturated_threshold`` in ``confirm`` consecutive windows (the same heater each time),
+once the bank delivers at least ``saturated_min_delivered`` (1 - c). With every command equal,
+the element warm-up the model lacks is one common loss, so a localized loss stands out from it
+earlier than from the joint fit's independent L_j; after the heat-up the commands differ and
+this test stays silent.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import lapack
 
 FloatArray = npt.NDArray[np.float64]
+
+#: a command at least this fraction of p_max counts as saturated (the QP's own tolerance)
+SATURATED = 0.998
 
 
 class HeaterFaultDetector:
@@ -72,6 +92,9 @@ class HeaterFaultDetector:
         min_delivered: float = 0.45,
         ridge: float = 0.05,
         filter_poles: npt.ArrayLike = (),
+        p_max_w: float | None = None,
+        saturated_threshold: float = 0.5,
+        saturated_min_delivered: float = 0.4,
     ) -> None:
         for name, v in (
             ("n_zones", n_zones),
@@ -92,29 +115,46 @@ class HeaterFaultDetector:
             raise ValueError(f"min_share_c = {min_share_c!r} must be > 0")
         if not ridge >= 0.0:
             raise ValueError(f"ridge = {ridge!r} must be >= 0")
+        if p_max_w is not None and not (np.isfinite(p_max_w) and p_max_w > 0.0):
+            raise ValueError(f"p_max_w = {p_max_w!r} must be a finite number > 0 (or None: no saturated test)")
+        if not 0.0 < saturated_threshold < 1.0:
+            raise ValueError(f"saturated_threshold = {saturated_threshold!r} must be in (0, 1)")
+        if not 0.0 < saturated_min_delivered <= 1.0:
+            raise ValueError(f"saturated_min_delivered = {saturated_min_delivered!r} must be in (0, 1]")
         self.narx = narx
         self.n_zones, self.n_heaters, self.na, self.nb = n_zones, n_heaters, output_lags, input_lags
         self.threshold, self.horizon, self.window, self.confirm = threshold, horizon, window, confirm
         self.min_share_c, self.min_delivered, self.ridge = min_share_c, min_delivered, ridge
+        self.p_max_w = None if p_max_w is None else float(p_max_w)
+        self.saturated_threshold, self.saturated_min_delivered = saturated_threshold, saturated_min_delivered
+        # inputs a window's chains hold: window - 1 + horizon samples of chains, nb lags each
+        self._span = window - 1 + horizon + input_lags
         self._poles = np.asarray(filter_poles, dtype=np.float64).ravel()
         self._nf = int(self._poles.size)
         z, h = n_zones, n_heaters
+        self._oy, self._ou = z * self.na, z * self.na + h * self.nb  # offsets of the inputs, filter states in X
         self.loss = np.zeros(h)  # estimated lost fraction of each heater's command
         self.deviation = np.zeros(h)  # rho: loss above the bank's, relative to what the bank delivers
+        self.saturated_loss = np.zeros(h)  # theta_j / (1 - c) of the saturated test (0 while it waits)
         self.flagged: frozenset[int] = frozenset()
         self.tests = 0
         self._ready = False
-        self._ym = np.zeros((self.na, z))  # measured y(t-1), ..., y(t-na) (newest first)
-        self._um = np.zeros((self.nb, h))  # u(t-1), ..., u(t-nb)
-        self._wm = np.zeros((self._nf, h))  # heater-filter states w(t-1), filter-major
+        self._x = np.zeros(self._ou + self._nf * h)  # X_t: y lags (newest first), u lags, filter states
         self._valid = 0  # consecutive measured samples (a chain starts on na of them)
-        self._eps = np.zeros((horizon, self.na, z))  # open chains: deviation lags
-        self._sens = np.zeros((horizon, self.na, z, h))  # and sensitivity lags
+        # open chains, lag-major so one matrix product steps all of them: [lag, zone, chain, (eps, s_1..s_H)]
+        self._ch = np.zeros((self.na, z, horizon, 1 + h))
+        self._rhs = np.zeros((z, 1 + h))
         self._age = np.full(horizon, -1)  # steps taken; -1: slot closed
         self._slot = 0
-        self._win: deque[tuple[FloatArray, FloatArray, FloatArray]] = deque(maxlen=window)
-        self._sums: list[FloatArray] = []  # the window's sums of the entries above
+        # the window's per-chain normal-equation terms and squared shares, in a ring
+        self._w_gram = np.zeros((window, 1 + h, 1 + h))
+        self._w_ss = np.zeros((window, z, h))
+        self._g_sum = np.zeros((1 + h, 1 + h))  # their sums over the window
+        self._ss_sum = np.zeros((z, h))
+        self._w_n = 0
         self._above = np.zeros(h, dtype=int)
+        self._sat_run = np.zeros(h, dtype=int)  # consecutive samples each heater was commanded p_max
+        self._sat_above = np.zeros(h, dtype=int)
 
     def reset(self, y0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> None:
         """The plant at rest: past outputs y0, past inputs u0 (default 0), as the controller's."""
@@ -122,17 +162,22 @@ class HeaterFaultDetector:
         u0 = np.zeros(self.n_heaters) if u0 is None else np.asarray(u0, dtype=np.float64)
         if y0.shape != (self.n_zones,) or u0.shape != (self.n_heaters,):
             raise ValueError(f"y0 {y0.shape} / u0 {u0.shape}: expected ({self.n_zones},) / ({self.n_heaters},)")
-        self._ym[:] = y0
-        self._um[:] = u0
-        self._wm[:] = u0  # u0 held for ever
+        self._x[: self._oy] = np.tile(y0, self.na)
+        self._x[self._oy : self._ou] = np.tile(u0, self.nb)
+        self._x[self._ou :] = np.tile(u0, self._nf)  # u0 held for ever
         self._valid = self.na if np.all(np.isfinite(y0)) else 0
         self._age[:] = -1
         self._slot = 0
-        self._win.clear()
-        self._sums = []
+        self._w_n = 0
+        self._g_sum[:] = 0.0
+        self._ss_sum[:] = 0.0
         self._above[:] = 0
+        self._sat_above[:] = 0
+        held = u0 >= SATURATED * self.p_max_w if self.p_max_w is not None else np.zeros(self.n_heaters, dtype=bool)
+        self._sat_run[:] = np.where(held, self._span, 0)  # u0 held for ever
         self.loss = np.zeros(self.n_heaters)
         self.deviation = np.zeros(self.n_heaters)
+        self.saturated_loss = np.zeros(self.n_heaters)
         self.flagged = frozenset()
         self.tests = 0
         self._ready = True
@@ -142,103 +187,171 @@ class HeaterFaultDetector:
         applied over the previous sample. Returns the heaters newly flagged."""
         y = np.asarray(y, dtype=np.float64)
         u = np.asarray(u_applied_last, dtype=np.float64)
-        if y.shape != (self.n_zones,) or u.shape != (self.n_heaters,):
-            raise ValueError(f"y {y.shape} / u {u.shape}: expected ({self.n_zones},) / ({self.n_heaters},)")
+        z, h = self.n_zones, self.n_heaters
+        if y.shape != (z,) or u.shape != (h,):
+            raise ValueError(f"y {y.shape} / u {u.shape}: expected ({z},) / ({h},)")
         if not self._ready:
             raise RuntimeError("HeaterFaultDetector.update before reset")
         # X_t, the regressor that predicts y(t): measured outputs, inputs up to u(t-1)
-        self._um[1:] = self._um[:-1].copy()
-        self._um[0] = u
+        x, oy, ou = self._x, self._oy, self._ou
+        x[oy + h : ou] = x[oy : ou - h]
+        x[oy : oy + h] = u
         if self._nf:
-            self._wm = self._poles[:, None] * self._wm + (1.0 - self._poles[:, None]) * u[None, :]
-        x_t = np.concatenate([self._ym.ravel(), self._um.ravel(), self._wm.ravel()])
-        f = np.asarray(self.narx.evaluate(x_t), dtype=np.float64)
+            w = x[ou:].reshape(self._nf, h)
+            w[:] = self._poles[:, None] * w + (1.0 - self._poles[:, None]) * u[None, :]
+        if self.p_max_w is not None:
+            self._sat_run = np.where(u >= SATURATED * self.p_max_w, self._sat_run + 1, 0)
+        f = np.asarray(self.narx.evaluate(x), dtype=np.float64)
         new: frozenset[int] = frozenset()
         if np.all(np.isfinite(y)):
             self._valid += 1
-            new = self._advance(x_t, y - f)
+            new = self._advance(y - f)
             y_hist = y
         else:
             self._age[:] = -1  # no residual crosses a bridged sample
             self._valid = 0
             y_hist = f  # keeps the regressor defined; no chain starts on it
-        self._ym[1:] = self._ym[:-1].copy()
-        self._ym[0] = y_hist
+        x[z:oy] = x[: oy - z]
+        x[:z] = y_hist
         if self._valid >= self.na:  # open a chain at t: it predicts y(t+1) from measured outputs
-            self._eps[self._slot] = 0.0
-            self._sens[self._slot] = 0.0
+            self._ch[:, :, self._slot] = 0.0
             self._age[self._slot] = 0
         self._slot = (self._slot + 1) % self.horizon
         return new
 
-    def _advance(self, x_t: FloatArray, r: FloatArray) -> frozenset[int]:
+    def _advance(self, r: FloatArray) -> frozenset[int]:
         """Step every open chain to y(t) with the residual r = y(t) - F(X_t); test the one that
         completes its horizon. Closed slots are stepped too (cheaper than selecting the open
         ones); they are zeroed when they open."""
         z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
-        if not np.any(self._age >= 0):
+        age = self._age
+        if age.max() < 0:
             return frozenset()
-        jac = np.asarray(self.narx.jacobian(x_t), dtype=np.float64)
-        jy = jac[:, : z * na]
+        x, oy, ou = self._x, self._oy, self._ou
+        jac = np.asarray(self.narx.jacobian(x), dtype=np.float64)
         # dF/d(effectiveness of heater j): the Jacobian times heater j's inputs held in X_t
-        d = (jac[:, z * na : z * na + h * nb].reshape(z, nb, h) * self._um[None]).sum(axis=1)
+        rhs = self._rhs
+        rhs[:, 0] = r
+        np.einsum("zbh,bh->zh", jac[:, oy:ou].reshape(z, nb, h), x[oy:ou].reshape(nb, h), out=rhs[:, 1:])
         if self._nf:
-            d += (jac[:, z * na + h * nb :].reshape(z, self._nf, h) * self._wm[None]).sum(axis=1)
-        eps_new = self._eps.reshape(self.horizon, na * z) @ jy.T + r[None, :]
-        sens_new = np.matmul(jy, self._sens.reshape(self.horizon, na * z, h)) + d[None]
+            rhs[:, 1:] += np.einsum("zfh,fh->zh", jac[:, ou:].reshape(z, self._nf, h), x[ou:].reshape(self._nf, h))
+        ch = self._ch
+        new = (jac[:, :oy] @ ch.reshape(na * z, -1)).reshape(z, self.horizon, 1 + h)
         if na > 1:
-            self._eps[:, 1:] = self._eps[:, :-1].copy()
-            self._sens[:, 1:] = self._sens[:, :-1].copy()
-        self._eps[:, 0] = eps_new
-        self._sens[:, 0] = sens_new
-        self._age[self._age >= 0] += 1
-        done = np.flatnonzero(self._age >= self.horizon)
-        if done.size == 0:
+            ch[1:] = ch[:-1]  # numpy buffers the overlapping copy
+        np.add(new, rhs[:, None, :], out=ch[0])
+        age += age >= 0
+        c = self._slot  # the chain opened ``horizon`` samples ago is the slot that opens next
+        if age[c] < self.horizon:
             return frozenset()
-        c = int(done[0])  # only one: the chain opened ``horizon`` samples ago
-        self._age[c] = -1
-        return self._test(self._eps[c, 0].copy(), self._sens[c, 0].copy())
+        age[c] = -1
+        m = ch[0, :, c]  # [Z, 1 + H]: the residual e, then the sensitivities s
+        return self._test(m[:, 0].copy(), m[:, 1:].copy())
 
     def _test(self, e: FloatArray, s: FloatArray) -> frozenset[int]:
         """A completed chain's residual e [Z] and sensitivities s [Z, H]: refit and test."""
         h = self.n_heaters
         self.tests += 1
-        # per chain only its normal-equation terms and squared shares, summed over the window
-        entry = (s.T @ s, s.T @ e, s * s)
-        if len(self._win) == self.window:
-            old = self._win[0]
-            self._sums = [a + b - c for a, b, c in zip(self._sums, entry, old, strict=True)]
+        # per chain only its normal-equation terms [e s]^T [e s] and squared shares, summed over the window
+        m = np.empty((self.n_zones, 1 + h))
+        m[:, 0] = e
+        m[:, 1:] = s
+        i = self._w_n % self.window
+        gram, sq = m.T @ m, s * s
+        if self._w_n >= self.window:  # the oldest leaves the sums
+            self._g_sum += gram - self._w_gram[i]
+            self._ss_sum += sq - self._w_ss[i]
         else:
-            self._sums = [a + b for a, b in zip(self._sums, entry, strict=True)] if self._win else list(entry)
-        self._win.append(entry)
-        if len(self._win) < self.window:
+            self._g_sum += gram
+            self._ss_sum += sq
+        self._w_gram[i], self._w_ss[i] = gram, sq
+        self._w_n += 1
+        if self._w_n < self.window:
             return frozenset()
-        ata_all, atb_all, ss2 = self._sums
+        ata_all, atb_all = self._g_sum[1:, 1:], self._g_sum[1:, 0]
         # rms share over the window, in the zone the heater heats most
-        testable = ss2.max(axis=0) >= self.window * self.min_share_c**2
+        testable = self._ss_sum.max(axis=0) >= self.window * self.min_share_c**2
         cols = np.flatnonzero(testable)
         loss = np.zeros(h)
         if cols.size:
-            ata = ata_all.copy() if cols.size == h else ata_all[np.ix_(cols, cols)]
-            ata.flat[:: cols.size + 1] += self.ridge * float(np.trace(ata)) / cols.size  # overlapping shares
-            loss[cols] = np.linalg.solve(ata, -atb_all[cols])
-        held = sorted(self.flagged)  # latched with the estimate that raised it (it may be held at zero now)
-        loss[held] = self.loss[held]
+            ata = ata_all.copy() if cols.size == h else ata_all[cols][:, cols]
+            ata.flat[:: cols.size + 1] += self.ridge * float(ata.trace()) / cols.size  # overlapping shares
+            loss[cols] = _solve_spd(ata, -atb_all[cols])
+        if self.flagged:
+            held = sorted(self.flagged)  # latched with the estimate that raised it (it may be held at zero now)
+            loss[held] = self.loss[held]
         self.loss = loss
         self.deviation = np.zeros(h)
+        hit = self._saturated_test(ata_all, -atb_all, testable)
         common = _median(loss[cols]) if cols.size else 1.0
         if 1.0 - common < self.min_delivered:  # nothing to compare with (the elements still cold)
             self._above[:] = 0
-            return frozenset()
-        self.deviation[cols] = (loss[cols] - common) / (1.0 - common)
-        above = testable & (loss > self.threshold) & (self.deviation > self.threshold)
-        self._above = np.where(above, self._above + 1, 0)
-        hit = self._above >= self.confirm
-        if not hit.any():
+        else:
+            self.deviation[cols] = (loss[cols] - common) / (1.0 - common)
+            above = testable & (loss > self.threshold) & (self.deviation > self.threshold)
+            self._above = np.where(above, self._above + 1, 0)
+            if hit is None:
+                hit = self._above >= self.confirm
+            else:
+                hit |= self._above >= self.confirm
+        if hit is None or not hit.any():
             return frozenset()
         new = frozenset(int(j) for j in np.flatnonzero(hit)) - self.flagged
         self.flagged = self.flagged | new
         return new
+
+    def _saturated_test(
+        self, a: FloatArray, b: FloatArray, testable: npt.NDArray[np.bool_]
+    ) -> npt.NDArray[np.bool_] | None:
+        """The single-heater GLR test of the saturated heat-up over the window's normal equations
+        A = sum S^T S, b = -sum S^T e. Returns the heaters it confirms (None: it did not run)."""
+        h = self.n_heaters
+        if self.p_max_w is None:
+            return None
+        # a window that does not run the test, or names another heater, restarts the count
+        prev, self._sat_above = self._sat_above, np.zeros(h, dtype=int)
+        self.saturated_loss = np.zeros(h)
+        sat = self._sat_run >= self._span
+        if 2 * int(np.count_nonzero(sat)) < h:  # the common case after the heat-up: one count
+            return None
+        g2 = float(a.sum())  # 1^T A 1: the common direction's energy
+        if g2 <= 0.0:
+            return None
+        c = float(b.sum()) / g2  # the bank's common loss, one scale for every heater
+        if 1.0 - c < self.saturated_min_delivered:
+            return None
+        none = np.zeros(h, dtype=bool)
+        flagged = np.zeros(h, dtype=bool)
+        flagged[sorted(self.flagged)] = True
+        # nuisance directions N: the common loss, and every heater already flagged
+        n = np.zeros((h, 1 + int(flagged.sum())))
+        n[:, 0] = 1.0
+        for col, j in enumerate(np.flatnonzero(flagged), start=1):
+            n[j, col] = 1.0
+        an = a @ n
+        k = np.linalg.solve(n.T @ an, an.T).T  # A N (N^T A N)^-1, [H, q]
+        a_j = np.diag(a) - (k * an).sum(axis=1)
+        b_j = b - k @ (n.T @ b)
+        cand = testable & sat & ~flagged & (a_j > 1e-12 * float(np.max(np.diag(a))))
+        if not cand.any():
+            return none
+        theta = np.zeros(h)
+        theta[cand] = b_j[cand] / a_j[cand]
+        self.saturated_loss[cand] = theta[cand] / (1.0 - c)
+        drop = np.where(cand, b_j * theta, -np.inf)  # b_j^2 / a_j
+        best = int(np.argmax(drop))
+        self._sat_above[best] = prev[best] + 1 if theta[best] > self.saturated_threshold else 0
+        hit = self._sat_above >= self.confirm
+        for j in np.flatnonzero(hit):
+            self.loss[j] = max(float(self.loss[j]), float(self.saturated_loss[j]))  # latched with the flag
+        return hit
+
+
+def _solve_spd(a: FloatArray, b: FloatArray) -> FloatArray:
+    """a x = b for a symmetric positive definite a (Cholesky, LAPACK dposv: a small system, where
+    np.linalg.solve's overhead is most of its cost); np.linalg.solve when a is not."""
+    _, x, info = lapack.dposv(a, b)
+    return np.asarray(x if info == 0 else np.linalg.solve(a, b), dtype=np.float64)
 
 
 def _median(v: FloatArray) -> float:

@@ -265,6 +265,9 @@ class NarxMpcController:
             window=self.settings.fault_window,
             confirm=self.settings.fault_confirm,
             filter_poles=np.asarray(self.model.filter_poles) if self.nf else (),
+            p_max_w=float(self.settings.p_max_w),
+            saturated_threshold=self.settings.fault_saturated_threshold,
+            saturated_min_delivered=self.settings.fault_saturated_min_delivered,
         )
         self._detector.reset(y0, u0)
         self._gov_upper: FloatArray | None = None  # heater bounds of the governor's map
