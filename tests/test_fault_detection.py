@@ -197,15 +197,19 @@ def test_governor_map_reaches_the_reachable_zones_and_overheats_none() -> None:
     assert np.all(p > -1.0) and np.all(p < upper + 1.0) and abs(p[7]) < 1.0
 
 
-def test_on_the_simulator_no_false_flag_from_cold_and_a_dead_heater_found_within_120_s(tmp_path: Path) -> None:
-    """Reduced size: a demo-sized model (the default coverage experiment, 12000 samples, seed 0),
-    paper-sim for 600 s (the heat-up from cold, with most heaters at p_max, is where model error
-    is largest) and dead-heater for 240 s. Full runs and the robustness sweep:
-    benchmarks/scenario_events.py, benchmarks/RESULTS.md section 15."""
+@pytest.mark.parametrize("seed", [0, 2])
+def test_on_the_simulator_no_false_flag_from_cold_and_a_dead_heater_found_within_120_s(
+    tmp_path: Path, seed: int
+) -> None:
+    """Reduced size: a demo-sized model (the default coverage experiment, 12000 samples; seed 2's
+    model found the dead heater only at 264 s before the saturated heat-up test), paper-sim for
+    600 s (the heat-up from cold, with most heaters at p_max, is where model error is largest)
+    and dead-heater for 240 s. Full runs and the robustness sweep: benchmarks/scenario_events.py,
+    benchmarks/RESULTS.md section 15."""
     from thermorust.config.plant import PlantConfig
     from thermorust.experiments.pipeline import DEMO_SAMPLES, identify, load_scenario_for_run, run_scenario
 
-    ident = identify(PlantConfig.default(), DEMO_SAMPLES, 0, tmp_path / "model")
+    ident = identify(PlantConfig.default(), DEMO_SAMPLES, seed, tmp_path / "model")
     first: dict[str, dict[int, float]] = {}
     for name, duration in (("paper-sim", 600.0), ("dead-heater", 240.0)):
         with RunStore(tmp_path / f"{name}.sqlite") as store:
@@ -248,3 +252,79 @@ def test_a_failing_governor_keeps_the_scenario_map(tmp_path: Path) -> None:
     assert res.status == "completed" and len(ctrl.retargets) == 1  # tried once, not every step
     assert ctrl.retargets[0]["summary"].startswith("failed: ValueError")
     np.testing.assert_allclose(run.signals["governed_c"], run.reference_c)
+
+
+# --------------------------------------------------------------------------- saturated heat-up test
+def _saturated_detector(h: int, z: int, **kw: Any) -> _Spy:
+    """A detector whose bank has been at p_max for ever (reset with u0 = p_max), so its saturated
+    test runs on every window fed to ``_test``."""
+    det = _Spy(fit_linear_model().to_rust(), z, h, 2, 2, p_max_w=500.0, window=3, confirm=2, **kw)
+    det.reset(np.full(z, 21.0), np.full(h, 500.0))
+    return det
+
+
+def _glr_by_least_squares(es: list[np.ndarray], ss: list[np.ndarray], flagged: list[int]) -> tuple[float, np.ndarray]:
+    """Independent definition: the common loss c from least squares on g = S 1 alone, and per heater
+    j the loss theta_j of the stacked fit e = -(c' g + sum_f l_f s_f + theta_j s_j) (np.linalg.lstsq),
+    with the fall in the residual sum of squares it brings over the fit without s_j."""
+    e = np.concatenate(es)
+    s = np.vstack(ss)
+    g = s.sum(axis=1)
+    c = float(np.linalg.lstsq(g[:, None], -e, rcond=None)[0][0])
+    base = np.column_stack([g] + [s[:, f] for f in flagged])
+    rss0 = float(np.sum((e + base @ np.linalg.lstsq(base, -e, rcond=None)[0]) ** 2))
+    out = np.full((s.shape[1], 2), np.nan)
+    for j in range(s.shape[1]):
+        if j in flagged:
+            continue
+        m = np.column_stack([base, s[:, j]])
+        x = np.linalg.lstsq(m, -e, rcond=None)[0]
+        out[j] = x[-1], rss0 - float(np.sum((e + m @ x) ** 2))
+    return c, out
+
+
+@pytest.mark.parametrize("flagged", [[], [3]])
+def test_saturated_test_equals_stacked_least_squares_and_flags_the_best_heater(flagged: list[int]) -> None:
+    h, z = 5, 6
+    rng = np.random.default_rng(12)
+    det = _saturated_detector(h, z)
+    det.flagged = frozenset(flagged)
+    # a common 0.2, heater 3 at +0.55 (0.75 in all: below the joint fit's threshold 0.8, so only the
+    # saturated test can flag it)
+    loss = np.array([0.0, 0.0, 0.55, 0.9 if flagged else 0.0, 0.0]) + 0.2
+    es, ss = [], []
+    for _ in range(det.window + det.confirm - 1):
+        s = rng.uniform(0.5, 3.0, (z, h))
+        e = -s @ loss + rng.normal(0.0, 0.05, z)
+        es.append(e)
+        ss.append(s)
+        new = det._test(e, s)
+        if len(es) >= det.window:
+            c, want = _glr_by_least_squares(es[-det.window :], ss[-det.window :], flagged)
+            ok = np.isfinite(want[:, 0])
+            np.testing.assert_allclose(det.saturated_loss[ok], want[ok, 0] / (1.0 - c), rtol=1e-9, atol=1e-12)
+            assert int(np.nanargmax(want[:, 1])) == 2  # the largest fall names heater 3 (index 2)
+    assert new == frozenset({2})  # confirmed in `confirm` consecutive windows, then flagged
+    # latched at least at its loss against what the bank delivers, so `fault_action = "remove"` acts
+    assert det.loss[2] >= 0.55 / (1.0 - 0.2) - 0.1 > 0.5
+
+
+def test_saturated_test_ignores_a_common_loss_and_waits_for_saturation() -> None:
+    h, z = 5, 6
+    rng = np.random.default_rng(3)
+    det = _saturated_detector(h, z)
+    for _ in range(8):  # every heater 40 % short (the elements still warming): a common loss only
+        s = rng.uniform(0.5, 3.0, (z, h))
+        assert det._test(-s @ np.full(h, 0.4), s) == frozenset()
+        np.testing.assert_allclose(det.saturated_loss, 0.0, atol=1e-9)
+    cold = _saturated_detector(h, z)  # the same single-heater loss while the bank delivers < 40 %
+    warm = _saturated_detector(h, z)
+    idle = _Spy(fit_linear_model().to_rust(), z, h, 2, 2, p_max_w=500.0, window=3, confirm=2)
+    idle.reset(np.full(z, 21.0))  # commands at zero: not saturated, the test does not run
+    for _ in range(6):
+        s = rng.uniform(0.5, 3.0, (z, h))
+        loss = np.array([0.0, 0.0, 0.7, 0.0, 0.0])
+        assert cold._test(-s @ (loss + 0.65), s) == frozenset()
+        warm._test(-s @ loss, s)
+        assert idle._test(-s @ loss, s) == frozenset() and not idle.saturated_loss.any()
+    assert not cold.saturated_loss.any() and warm.flagged == frozenset({2})
