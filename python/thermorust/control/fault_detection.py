@@ -67,7 +67,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import lapack
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -144,7 +143,7 @@ class HeaterFaultDetector:
         # open chains, lag-major so one matrix product steps all of them: [lag, zone, chain, (eps, s_1..s_H)]
         self._ch = np.zeros((self.na, z, horizon, 1 + h))
         self._rhs = np.zeros((z, 1 + h))
-        self._age = np.full(horizon, -1)  # steps taken; -1: slot closed
+        self._age = [-1] * horizon  # steps taken; -1: slot closed (a list: 8 ints, cheaper than numpy here)
         self._slot = 0
         # the window's per-chain normal-equation terms and squared shares, in a ring
         self._w_gram = np.zeros((window, 1 + h, 1 + h))
@@ -166,7 +165,7 @@ class HeaterFaultDetector:
         self._x[self._oy : self._ou] = np.tile(u0, self.nb)
         self._x[self._ou :] = np.tile(u0, self._nf)  # u0 held for ever
         self._valid = self.na if np.all(np.isfinite(y0)) else 0
-        self._age[:] = -1
+        self._age = [-1] * self.horizon
         self._slot = 0
         self._w_n = 0
         self._g_sum[:] = 0.0
@@ -208,7 +207,7 @@ class HeaterFaultDetector:
             new = self._advance(y - f)
             y_hist = y
         else:
-            self._age[:] = -1  # no residual crosses a bridged sample
+            self._age = [-1] * self.horizon  # no residual crosses a bridged sample
             self._valid = 0
             y_hist = f  # keeps the regressor defined; no chain starts on it
         x[z:oy] = x[: oy - z]
@@ -224,23 +223,22 @@ class HeaterFaultDetector:
         completes its horizon. Closed slots are stepped too (cheaper than selecting the open
         ones); they are zeroed when they open."""
         z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
-        age = self._age
-        if age.max() < 0:
+        if max(self._age) < 0:
             return frozenset()
         x, oy, ou = self._x, self._oy, self._ou
         jac = np.asarray(self.narx.jacobian(x), dtype=np.float64)
         # dF/d(effectiveness of heater j): the Jacobian times heater j's inputs held in X_t
         rhs = self._rhs
         rhs[:, 0] = r
-        np.einsum("zbh,bh->zh", jac[:, oy:ou].reshape(z, nb, h), x[oy:ou].reshape(nb, h), out=rhs[:, 1:])
+        rhs[:, 1:] = (jac[:, oy:ou].reshape(z, nb, h) * x[oy:ou].reshape(nb, h)).sum(axis=1)
         if self._nf:
-            rhs[:, 1:] += np.einsum("zfh,fh->zh", jac[:, ou:].reshape(z, self._nf, h), x[ou:].reshape(self._nf, h))
+            rhs[:, 1:] += (jac[:, ou:].reshape(z, self._nf, h) * x[ou:].reshape(self._nf, h)).sum(axis=1)
         ch = self._ch
         new = (jac[:, :oy] @ ch.reshape(na * z, -1)).reshape(z, self.horizon, 1 + h)
         if na > 1:
             ch[1:] = ch[:-1]  # numpy buffers the overlapping copy
         np.add(new, rhs[:, None, :], out=ch[0])
-        age += age >= 0
+        age = self._age = [a + 1 if a >= 0 else a for a in self._age]
         c = self._slot  # the chain opened ``horizon`` samples ago is the slot that opens next
         if age[c] < self.horizon:
             return frozenset()
@@ -276,7 +274,7 @@ class HeaterFaultDetector:
         if cols.size:
             ata = ata_all.copy() if cols.size == h else ata_all[cols][:, cols]
             ata.flat[:: cols.size + 1] += self.ridge * float(ata.trace()) / cols.size  # overlapping shares
-            loss[cols] = _solve_spd(ata, -atb_all[cols])
+            loss[cols] = np.linalg.solve(ata, -atb_all[cols])
         if self.flagged:
             held = sorted(self.flagged)  # latched with the estimate that raised it (it may be held at zero now)
             loss[held] = self.loss[held]
@@ -345,13 +343,6 @@ class HeaterFaultDetector:
         for j in np.flatnonzero(hit):
             self.loss[j] = max(float(self.loss[j]), float(self.saturated_loss[j]))  # latched with the flag
         return hit
-
-
-def _solve_spd(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a x = b for a symmetric positive definite a (Cholesky, LAPACK dposv: a small system, where
-    np.linalg.solve's overhead is most of its cost); np.linalg.solve when a is not."""
-    _, x, info = lapack.dposv(a, b)
-    return np.asarray(x if info == 0 else np.linalg.solve(a, b), dtype=np.float64)
 
 
 def _median(v: FloatArray) -> float:
