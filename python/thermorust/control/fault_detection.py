@@ -146,14 +146,15 @@ class HeaterFaultDetector:
         self._age = [-1] * horizon  # steps taken; -1: slot closed (a list: 8 ints, cheaper than numpy here)
         self._slot = 0
         # the window's per-chain normal-equation terms and squared shares, in a ring
-        self._w_gram = np.zeros((window, 1 + h, 1 + h))
+        self._w_ata = np.zeros((window, h, h))
+        self._w_atb = np.zeros((window, h))
         self._w_ss = np.zeros((window, z, h))
-        self._g_sum = np.zeros((1 + h, 1 + h))  # their sums over the window
-        self._ss_sum = np.zeros((z, h))
         self._w_n = 0
         self._above = np.zeros(h, dtype=int)
         self._sat_run = np.zeros(h, dtype=int)  # consecutive samples each heater was commanded p_max
         self._sat_above = np.zeros(h, dtype=int)
+        self._sat_now = np.zeros(h, dtype=bool)
+        self._sat_dirty = False
 
     def reset(self, y0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> None:
         """The plant at rest: past outputs y0, past inputs u0 (default 0), as the controller's."""
@@ -168,10 +169,9 @@ class HeaterFaultDetector:
         self._age = [-1] * self.horizon
         self._slot = 0
         self._w_n = 0
-        self._g_sum[:] = 0.0
-        self._ss_sum[:] = 0.0
         self._above[:] = 0
         self._sat_above[:] = 0
+        self._sat_dirty = False
         held = u0 >= SATURATED * self.p_max_w if self.p_max_w is not None else np.zeros(self.n_heaters, dtype=bool)
         self._sat_run[:] = np.where(held, self._span, 0)  # u0 held for ever
         self.loss = np.zeros(self.n_heaters)
@@ -199,7 +199,9 @@ class HeaterFaultDetector:
             w = x[ou:].reshape(self._nf, h)
             w[:] = self._poles[:, None] * w + (1.0 - self._poles[:, None]) * u[None, :]
         if self.p_max_w is not None:
-            self._sat_run = np.where(u >= SATURATED * self.p_max_w, self._sat_run + 1, 0)
+            np.greater_equal(u, SATURATED * self.p_max_w, out=self._sat_now)
+            self._sat_run += 1
+            self._sat_run *= self._sat_now
         f = np.asarray(self.narx.evaluate(x), dtype=np.float64)
         new: frozenset[int] = frozenset()
         if np.all(np.isfinite(y)):
@@ -247,102 +249,107 @@ class HeaterFaultDetector:
         return self._test(m[:, 0].copy(), m[:, 1:].copy())
 
     def _test(self, e: FloatArray, s: FloatArray) -> frozenset[int]:
-        """A completed chain's residual e [Z] and sensitivities s [Z, H]: refit and test."""
+        """A completed chain's residual e [Z] and sensitivities s [Z, H]: refit and test. Few, whole-array
+        numpy calls: in the loop, between the simulator and the QP, each costs microseconds."""
         h = self.n_heaters
         self.tests += 1
-        # per chain only its normal-equation terms [e s]^T [e s] and squared shares, summed over the window
-        m = np.empty((self.n_zones, 1 + h))
-        m[:, 0] = e
-        m[:, 1:] = s
+        # per chain only its normal-equation terms and squared shares, summed over the window
         i = self._w_n % self.window
-        gram, sq = m.T @ m, s * s
-        if self._w_n >= self.window:  # the oldest leaves the sums
-            self._g_sum += gram - self._w_gram[i]
-            self._ss_sum += sq - self._w_ss[i]
-        else:
-            self._g_sum += gram
-            self._ss_sum += sq
-        self._w_gram[i], self._w_ss[i] = gram, sq
+        np.matmul(s.T, s, out=self._w_ata[i])
+        np.matmul(e, s, out=self._w_atb[i])
+        np.multiply(s, s, out=self._w_ss[i])
         self._w_n += 1
         if self._w_n < self.window:
             return frozenset()
-        ata_all, atb_all = self._g_sum[1:, 1:], self._g_sum[1:, 0]
+        ata, atb = self._w_ata.sum(axis=0), self._w_atb.sum(axis=0)
         # rms share over the window, in the zone the heater heats most
-        testable = self._ss_sum.max(axis=0) >= self.window * self.min_share_c**2
+        testable = self._w_ss.sum(axis=0).max(axis=0) >= self.window * self.min_share_c**2
         cols = np.flatnonzero(testable)
-        loss = np.zeros(h)
-        if cols.size:
-            ata = ata_all.copy() if cols.size == h else ata_all[cols][:, cols]
-            ata.flat[:: cols.size + 1] += self.ridge * float(ata.trace()) / cols.size  # overlapping shares
-            loss[cols] = np.linalg.solve(ata, -atb_all[cols])
+        sat_hit, sat_loss = self._saturated_test(ata, -atb, testable)  # before the ridge goes on A
+        n = cols.size
+        if n == h:
+            ata.flat[:: h + 1] += self.ridge * float(ata.trace()) / h  # overlapping shares
+            loss = np.linalg.solve(ata, -atb)
+        else:
+            loss = np.zeros(h)
+            if n:
+                sub = ata[cols][:, cols]
+                sub.flat[:: n + 1] += self.ridge * float(sub.trace()) / n
+                loss[cols] = np.linalg.solve(sub, -atb[cols])
         if self.flagged:
             held = sorted(self.flagged)  # latched with the estimate that raised it (it may be held at zero now)
             loss[held] = self.loss[held]
+        fitted = loss if n == h else loss[cols]  # the testable heaters' losses, latched ones included
         self.loss = loss
         self.deviation = np.zeros(h)
-        hit = self._saturated_test(ata_all, -atb_all, testable)
-        common = _median(loss[cols]) if cols.size else 1.0
+        common = _median(fitted) if n else 1.0
+        hit: list[int] = []
         if 1.0 - common < self.min_delivered:  # nothing to compare with (the elements still cold)
             self._above[:] = 0
         else:
-            self.deviation[cols] = (loss[cols] - common) / (1.0 - common)
-            above = testable & (loss > self.threshold) & (self.deviation > self.threshold)
-            self._above = np.where(above, self._above + 1, 0)
-            if hit is None:
-                hit = self._above >= self.confirm
-            else:
-                hit |= self._above >= self.confirm
-        if hit is None or not hit.any():
-            return frozenset()
-        new = frozenset(int(j) for j in np.flatnonzero(hit)) - self.flagged
-        self.flagged = self.flagged | new
+            self.deviation[cols] = (fitted - common) / (1.0 - common)
+            # L_j > threshold and rho_j > threshold, rho_j = (L_j - c) / (1 - c) with 1 - c > 0
+            above = loss > max(self.threshold, common + self.threshold * (1.0 - common))
+            above &= testable
+            self._above += 1
+            self._above *= above
+            if self._above.max() >= self.confirm:
+                hit = [int(j) for j in np.flatnonzero(self._above >= self.confirm)]
+        if sat_hit is not None:
+            self.loss[sat_hit] = max(float(self.loss[sat_hit]), sat_loss)  # latched with its flag
+            hit.append(sat_hit)
+        new = frozenset(hit) - self.flagged
+        if new:
+            self.flagged = self.flagged | new
         return new
 
     def _saturated_test(
         self, a: FloatArray, b: FloatArray, testable: npt.NDArray[np.bool_]
-    ) -> npt.NDArray[np.bool_] | None:
+    ) -> tuple[int | None, float]:
         """The single-heater GLR test of the saturated heat-up over the window's normal equations
-        A = sum S^T S, b = -sum S^T e. Returns the heaters it confirms (None: it did not run)."""
+        A = sum S^T S, b = -sum S^T e. Returns the heater it confirms (None: none) and that
+        heater's loss against what the bank delivers."""
         h = self.n_heaters
         if self.p_max_w is None:
-            return None
-        # a window that does not run the test, or names another heater, restarts the count
-        prev, self._sat_above = self._sat_above, np.zeros(h, dtype=int)
-        self.saturated_loss = np.zeros(h)
+            return None, 0.0
+        prev = self._sat_above
+        if self._sat_dirty:  # a window that does not run the test, or names another heater, restarts the count
+            self._sat_above = np.zeros(h, dtype=int)
+            self.saturated_loss = np.zeros(h)
+            self._sat_dirty = False
         sat = self._sat_run >= self._span
         if 2 * int(np.count_nonzero(sat)) < h:  # the common case after the heat-up: one count
-            return None
+            return None, 0.0
         g2 = float(a.sum())  # 1^T A 1: the common direction's energy
         if g2 <= 0.0:
-            return None
+            return None, 0.0
         c = float(b.sum()) / g2  # the bank's common loss, one scale for every heater
         if 1.0 - c < self.saturated_min_delivered:
-            return None
-        none = np.zeros(h, dtype=bool)
+            return None, 0.0
         flagged = np.zeros(h, dtype=bool)
         flagged[sorted(self.flagged)] = True
         # nuisance directions N: the common loss, and every heater already flagged
-        n = np.zeros((h, 1 + int(flagged.sum())))
-        n[:, 0] = 1.0
+        nn = np.zeros((h, 1 + int(flagged.sum())))
+        nn[:, 0] = 1.0
         for col, j in enumerate(np.flatnonzero(flagged), start=1):
-            n[j, col] = 1.0
-        an = a @ n
-        k = np.linalg.solve(n.T @ an, an.T).T  # A N (N^T A N)^-1, [H, q]
+            nn[j, col] = 1.0
+        an = a @ nn
+        k = np.linalg.solve(nn.T @ an, an.T).T  # A N (N^T A N)^-1, [H, q]
         a_j = np.diag(a) - (k * an).sum(axis=1)
-        b_j = b - k @ (n.T @ b)
+        b_j = b - k @ (nn.T @ b)
         cand = testable & sat & ~flagged & (a_j > 1e-12 * float(np.max(np.diag(a))))
         if not cand.any():
-            return none
+            return None, 0.0
+        self._sat_dirty = True
         theta = np.zeros(h)
         theta[cand] = b_j[cand] / a_j[cand]
         self.saturated_loss[cand] = theta[cand] / (1.0 - c)
         drop = np.where(cand, b_j * theta, -np.inf)  # b_j^2 / a_j
         best = int(np.argmax(drop))
         self._sat_above[best] = prev[best] + 1 if theta[best] > self.saturated_threshold else 0
-        hit = self._sat_above >= self.confirm
-        for j in np.flatnonzero(hit):
-            self.loss[j] = max(float(self.loss[j]), float(self.saturated_loss[j]))  # latched with the flag
-        return hit
+        if self._sat_above[best] >= self.confirm:
+            return best, float(self.saturated_loss[best])
+        return None, 0.0
 
 
 def _median(v: FloatArray) -> float:
