@@ -328,3 +328,50 @@ def test_saturated_test_ignores_a_common_loss_and_waits_for_saturation() -> None
         warm._test(-s @ loss, s)
         assert idle._test(-s @ loss, s) == frozenset() and not idle.saturated_loss.any()
     assert not cold.saturated_loss.any() and warm.flagged == frozenset({2})
+
+
+@pytest.mark.parametrize("filters", [0, 1])
+def test_native_chains_equal_the_numpy_chains(filters: int) -> None:
+    """The chains in Rust (mpc_core::fault_chains) and the numpy path are the same method: equal
+    residuals and sensitivities sample by sample, a missing frame included, with and without a
+    heater filter."""
+    from thermorust import _core
+
+    if not hasattr(_core, "FaultChains"):
+        pytest.skip("this build of thermorust._core has no FaultChains")
+    from loop_harness import arx_step
+    from thermorust.identification.dataset import Dataset
+    from thermorust.identification.excitation import prbs_staircase
+    from thermorust.identification.narx.fit import FitOptions, fit_narx
+
+    if filters:
+        ex = prbs_staircase(3, stage_minutes=30.0, min_hold_s=36.0, seed=1)
+        u = ex.powers_w
+        y = np.full((u.shape[0], 3), 21.0)
+        for k in range(2, u.shape[0]):
+            y[k] = arx_step(y[k - 1], y[k - 2], u[k - 1])
+        opts = FitOptions(nonlinear=False, train_fraction=1.0, heater_filters=1, heater_filter_tau_s=(60.0,))
+        model = fit_narx(Dataset(u, y, 6.0), opts)
+    else:
+        model = fit_linear_model()
+    core, z, h = model.to_rust(), model.n_zones, model.n_heaters
+    poles = np.asarray(model.filter_poles)
+    assert poles.size == filters
+    dets = [
+        _Spy(core, z, h, model.output_lags, model.input_lags, horizon=5, filter_poles=poles, native=native)
+        for native in (True, False)
+    ]
+    rng = np.random.default_rng(7)
+    yk = np.full(z, 21.0)
+    for d in dets:
+        d.reset(yk, np.full(h, 100.0))
+    for k in range(40):
+        uk = rng.uniform(0, 500, h)
+        yk = yk + rng.normal(0, 1, z) + 0.01 * uk
+        meas = np.full(z, np.nan) if k == 17 else yk
+        assert dets[0].update(meas, uk) == dets[1].update(meas, uk)
+    assert len(dets[0].seen) == len(dets[1].seen) > 20
+    for (ka, ea, sa), (kb, eb, sb) in zip(dets[0].seen, dets[1].seen, strict=True):
+        assert ka == kb
+        np.testing.assert_allclose(ea, eb, rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose(sa, sb, rtol=1e-10, atol=1e-9)

@@ -186,3 +186,22 @@ class WaveletNarx:
         y: _npt.NDArray[_np.float64],
         u: _npt.NDArray[_np.float64],
     ) -> _npt.NDArray[_np.float64]: ...
+
+class FaultChains:
+    """The heater fault detector's open-loop chains (mpc_core::fault_chains), one call per sample."""
+
+    def __init__(
+        self,
+        n_zones: int,
+        n_heaters: int,
+        output_lags: int,
+        input_lags: int,
+        filter_poles: list[float],
+        horizon: int,
+    ) -> None: ...
+    def reset(self, y0: _npt.NDArray[_np.float64], u0: _npt.NDArray[_np.float64]) -> None: ...
+    def update(
+        self, model: WaveletNarx, y: _npt.NDArray[_np.float64], u: _npt.NDArray[_np.float64]
+    ) -> tuple[_npt.NDArray[_np.float64], _npt.NDArray[_np.float64]] | None:
+        """y all NaN: no frame. The chain completing at this sample: (e [Z], S [Z, H]), or None."""
+        ...

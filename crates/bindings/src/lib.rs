@@ -3,6 +3,7 @@ use pyo3::prelude::*;
 
 mod convert;
 mod errors;
+mod fault;
 mod mpc;
 mod narx;
 mod sim;
@@ -13,5 +14,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     sim::register(m)?;
     mpc::register(m)?;
     narx::register(m)?;
+    fault::register(m)?;
     Ok(())
 }

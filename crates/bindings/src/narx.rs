@@ -18,7 +18,7 @@ type Linearized<'py> = (
 /// The Rust NARX wavelet-network model (mpc_core::narx::WaveletNarx).
 #[pyclass(name = "WaveletNarx", module = "thermorust._core", frozen)]
 pub struct PyWaveletNarx {
-    inner: WaveletNarx,
+    pub(crate) inner: WaveletNarx,
 }
 
 #[pymethods]

@@ -5,6 +5,7 @@ pub mod active_set;
 pub mod condense;
 pub mod controller;
 pub mod error;
+pub mod fault_chains;
 pub mod model;
 pub mod narx;
 pub mod qp;

@@ -19,7 +19,9 @@ that linearization,
     s(t)   = J_y(X_t) [s(t-1), ..., s(t-na)] + D(t),            D_j = dF/dX . (heater j's inputs in X_t),
 
 from zero at the chain's start (it starts on measured outputs), so no chain is re-simulated and
-the cost does not grow with the number of heaters' counterfactuals.
+the cost does not grow with the number of heaters' counterfactuals. For the Rust model the chains
+run in Rust (``_core.FaultChains``, crates/mpc_core/src/fault_chains.rs: one call per sample); the
+numpy path here is the same method, for other models and for an extension built without it.
 
 Over a sliding ``window`` of completed chains the losses of all heaters are fitted jointly by
 least squares, min_L sum_t |e(t) + S(t) L|^2 with a small ridge (neighbouring heaters' shares
@@ -68,6 +70,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from thermorust import _core
+
 FloatArray = npt.NDArray[np.float64]
 
 #: a command at least this fraction of p_max counts as saturated (the QP's own tolerance)
@@ -94,6 +98,7 @@ class HeaterFaultDetector:
         p_max_w: float | None = None,
         saturated_threshold: float = 0.5,
         saturated_min_delivered: float = 0.4,
+        native: bool | None = None,
     ) -> None:
         for name, v in (
             ("n_zones", n_zones),
@@ -155,6 +160,14 @@ class HeaterFaultDetector:
         self._sat_above = np.zeros(h, dtype=int)
         self._sat_now = np.zeros(h, dtype=bool)
         self._sat_dirty = False
+        # the chains in Rust (mpc_core::fault_chains, one call per sample) for the Rust model; the
+        # numpy path below is the same method, kept for other models and an extension without it
+        usable = hasattr(_core, "FaultChains") and isinstance(narx, _core.WaveletNarx)
+        if native and not usable:
+            raise ValueError("native = True needs thermorust._core.FaultChains and a _core.WaveletNarx model")
+        self._native: _core.FaultChains | None = None
+        if usable and native is not False:
+            self._native = _core.FaultChains(z, h, self.na, self.nb, self._poles.tolist(), horizon)
 
     def reset(self, y0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> None:
         """The plant at rest: past outputs y0, past inputs u0 (default 0), as the controller's."""
@@ -166,6 +179,8 @@ class HeaterFaultDetector:
         self._x[self._oy : self._ou] = np.tile(u0, self.nb)
         self._x[self._ou :] = np.tile(u0, self._nf)  # u0 held for ever
         self._valid = self.na if np.all(np.isfinite(y0)) else 0
+        if self._native is not None:
+            self._native.reset(y0, u0)
         self._age = [-1] * self.horizon
         self._slot = 0
         self._w_n = 0
@@ -191,6 +206,13 @@ class HeaterFaultDetector:
             raise ValueError(f"y {y.shape} / u {u.shape}: expected ({z},) / ({h},)")
         if not self._ready:
             raise RuntimeError("HeaterFaultDetector.update before reset")
+        if self.p_max_w is not None:
+            np.greater_equal(u, SATURATED * self.p_max_w, out=self._sat_now)
+            self._sat_run += 1
+            self._sat_run *= self._sat_now
+        if self._native is not None:
+            done = self._native.update(self.narx, y, u)
+            return frozenset() if done is None else self._test(done[0], done[1])
         # X_t, the regressor that predicts y(t): measured outputs, inputs up to u(t-1)
         x, oy, ou = self._x, self._oy, self._ou
         x[oy + h : ou] = x[oy : ou - h]
@@ -198,10 +220,6 @@ class HeaterFaultDetector:
         if self._nf:
             w = x[ou:].reshape(self._nf, h)
             w[:] = self._poles[:, None] * w + (1.0 - self._poles[:, None]) * u[None, :]
-        if self.p_max_w is not None:
-            np.greater_equal(u, SATURATED * self.p_max_w, out=self._sat_now)
-            self._sat_run += 1
-            self._sat_run *= self._sat_now
         f = np.asarray(self.narx.evaluate(x), dtype=np.float64)
         new: frozenset[int] = frozenset()
         if np.all(np.isfinite(y)):
