@@ -210,3 +210,23 @@ impl FaultChains {
         Some((e, s))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_sizes_and_poles_are_named() {
+        let err = FaultChains::new(3, 3, 2, 2, &[], 0).unwrap_err().to_string();
+        assert!(err.contains("horizon"), "{err}");
+        let err = FaultChains::new(3, 3, 2, 2, &[1.0], 8).unwrap_err().to_string();
+        assert!(err.contains("filter_poles"), "{err}");
+        let mut ch = FaultChains::new(3, 2, 2, 2, &[0.9], 8).unwrap();
+        let err = ch.reset(&[21.0; 2], &[0.0; 2]).unwrap_err().to_string();
+        assert!(err.contains('y'), "{err}");
+        ch.reset(&[21.0; 3], &[0.0; 2]).unwrap();
+        // the regressor: y lags, u lags, then the filter state, u0 held for ever
+        assert_eq!(ch.x.len(), 3 * 2 + 2 * (2 + 1));
+        assert!(ch.age.iter().all(|a| *a == -1) && ch.valid == 2);
+    }
+}
