@@ -125,6 +125,12 @@ def test_bad_detector_settings_are_named() -> None:
         HeaterFaultDetector(m.to_rust(), 3, 3, 2, 2, min_delivered=0.0)
     with pytest.raises(ValueError, match="fault_min_delivered"):
         ControllerSettings(fault_min_delivered=1.5)
+    with pytest.raises(ValueError, match="fault_saturated_threshold"):
+        ControllerSettings(fault_saturated_threshold=1.0)
+    with pytest.raises(ValueError, match="fault_saturated_min_delivered"):
+        ControllerSettings(fault_saturated_min_delivered=0.0)
+    with pytest.raises(ValueError, match="p_max_w"):
+        HeaterFaultDetector(m.to_rust(), 3, 3, 2, 2, p_max_w=-1.0)
 
 
 # --------------------------------------------------------------------------- reference governor
