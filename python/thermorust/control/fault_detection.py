@@ -19,7 +19,9 @@ that linearization,
     s(t)   = J_y(X_t) [s(t-1), ..., s(t-na)] + D(t),            D_j = dF/dX . (heater j's inputs in X_t),
 
 from zero at the chain's start (it starts on measured outputs), so no chain is re-simulated and
-the cost does not grow with the number of heaters' counterfactuals.
+the cost does not grow with the number of heaters' counterfactuals. For the Rust model the chains
+run in Rust (``_core.FaultChains``, crates/mpc_core/src/fault_chains.rs: one call per sample); the
+numpy path here is the same method, for other models and for an extension built without it.
 
 Over a sliding ``window`` of completed chains the losses of all heaters are fitted jointly by
 least squares, min_L sum_t |e(t) + S(t) L|^2 with a small ridge (neighbouring heaters' shares
@@ -42,17 +44,38 @@ for the run, as a protection relay's. A sample without a valid frame closes ever
 residual crosses a bridge). A loss common to all heaters (a supply voltage drop) is by
 construction indistinguishable from model error here, and so is a model whose own gain for one
 heater is wrong: that sets the smallest loss the test can flag (benchmarks/RESULTS.md section 15).
+
+A second test runs while a heater and at least half the bank have been at p_max over every input
+the window's chains hold (the heat-up from cold; ``p_max_w`` given): a generalized likelihood
+ratio test of a single heater's loss against the bank's common loss. Over the window, with
+A = sum S^T S and b = -sum S^T e, the common-only fit is c = 1^T b / 1^T A 1; hypothesis j adds
+one loss theta_j along s_j beside the nuisance directions N (the common loss and any heater
+already flagged):
+
+    theta_j = b'_j / a'_j,   drop_j = b'_j^2 / a'_j   (the fall in the residual sum of squares),
+    a'_j = A_jj - A_jN (N^T A N)^-1 A_Nj,   b'_j = b_j - A_jN (N^T A N)^-1 N^T b.
+
+The heater with the largest drop is the single-fault estimate; it is flagged when its theta_j
+exceeds ``saturated_threshold`` in ``confirm`` consecutive windows (the same heater each time),
+once the bank delivers at least ``saturated_min_delivered`` (1 - c). With every command equal,
+the element warm-up the model lacks is one common loss, so a localized loss stands out from it
+earlier than from the joint fit's independent L_j; after the heat-up the commands differ and
+this test stays silent.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from thermorust import _core
+
 FloatArray = npt.NDArray[np.float64]
+
+#: a command at least this fraction of p_max counts as saturated (the QP's own tolerance)
+SATURATED = 0.998
 
 
 class HeaterFaultDetector:
@@ -72,6 +95,10 @@ class HeaterFaultDetector:
         min_delivered: float = 0.45,
         ridge: float = 0.05,
         filter_poles: npt.ArrayLike = (),
+        p_max_w: float | None = None,
+        saturated_threshold: float = 0.5,
+        saturated_min_delivered: float = 0.4,
+        native: bool | None = None,
     ) -> None:
         for name, v in (
             ("n_zones", n_zones),
@@ -92,29 +119,55 @@ class HeaterFaultDetector:
             raise ValueError(f"min_share_c = {min_share_c!r} must be > 0")
         if not ridge >= 0.0:
             raise ValueError(f"ridge = {ridge!r} must be >= 0")
+        if p_max_w is not None and not (np.isfinite(p_max_w) and p_max_w > 0.0):
+            raise ValueError(f"p_max_w = {p_max_w!r} must be a finite number > 0 (or None: no saturated test)")
+        if not 0.0 < saturated_threshold < 1.0:
+            raise ValueError(f"saturated_threshold = {saturated_threshold!r} must be in (0, 1)")
+        if not 0.0 < saturated_min_delivered <= 1.0:
+            raise ValueError(f"saturated_min_delivered = {saturated_min_delivered!r} must be in (0, 1]")
         self.narx = narx
         self.n_zones, self.n_heaters, self.na, self.nb = n_zones, n_heaters, output_lags, input_lags
         self.threshold, self.horizon, self.window, self.confirm = threshold, horizon, window, confirm
         self.min_share_c, self.min_delivered, self.ridge = min_share_c, min_delivered, ridge
+        self.p_max_w = None if p_max_w is None else float(p_max_w)
+        self.saturated_threshold, self.saturated_min_delivered = saturated_threshold, saturated_min_delivered
+        # inputs a window's chains hold: window - 1 + horizon samples of chains, nb lags each
+        self._span = window - 1 + horizon + input_lags
         self._poles = np.asarray(filter_poles, dtype=np.float64).ravel()
         self._nf = int(self._poles.size)
         z, h = n_zones, n_heaters
+        self._oy, self._ou = z * self.na, z * self.na + h * self.nb  # offsets of the inputs, filter states in X
         self.loss = np.zeros(h)  # estimated lost fraction of each heater's command
         self.deviation = np.zeros(h)  # rho: loss above the bank's, relative to what the bank delivers
+        self.saturated_loss = np.zeros(h)  # theta_j / (1 - c) of the saturated test (0 while it waits)
         self.flagged: frozenset[int] = frozenset()
         self.tests = 0
         self._ready = False
-        self._ym = np.zeros((self.na, z))  # measured y(t-1), ..., y(t-na) (newest first)
-        self._um = np.zeros((self.nb, h))  # u(t-1), ..., u(t-nb)
-        self._wm = np.zeros((self._nf, h))  # heater-filter states w(t-1), filter-major
+        self._x = np.zeros(self._ou + self._nf * h)  # X_t: y lags (newest first), u lags, filter states
         self._valid = 0  # consecutive measured samples (a chain starts on na of them)
-        self._eps = np.zeros((horizon, self.na, z))  # open chains: deviation lags
-        self._sens = np.zeros((horizon, self.na, z, h))  # and sensitivity lags
-        self._age = np.full(horizon, -1)  # steps taken; -1: slot closed
+        # open chains, lag-major so one matrix product steps all of them: [lag, zone, chain, (eps, s_1..s_H)]
+        self._ch = np.zeros((self.na, z, horizon, 1 + h))
+        self._rhs = np.zeros((z, 1 + h))
+        self._age = [-1] * horizon  # steps taken; -1: slot closed (a list: 8 ints, cheaper than numpy here)
         self._slot = 0
-        self._win: deque[tuple[FloatArray, FloatArray, FloatArray]] = deque(maxlen=window)
-        self._sums: list[FloatArray] = []  # the window's sums of the entries above
+        # the window's per-chain normal-equation terms and squared shares, in a ring
+        self._w_ata = np.zeros((window, h, h))
+        self._w_atb = np.zeros((window, h))
+        self._w_ss = np.zeros((window, z, h))
+        self._w_n = 0
         self._above = np.zeros(h, dtype=int)
+        self._sat_run = np.zeros(h, dtype=int)  # consecutive samples each heater was commanded p_max
+        self._sat_above = np.zeros(h, dtype=int)
+        self._sat_now = np.zeros(h, dtype=bool)
+        self._sat_dirty = False
+        # the chains in Rust (mpc_core::fault_chains, one call per sample) for the Rust model; the
+        # numpy path below is the same method, kept for other models and an extension without it
+        usable = hasattr(_core, "FaultChains") and isinstance(narx, _core.WaveletNarx)
+        if native and not usable:
+            raise ValueError("native = True needs thermorust._core.FaultChains and a _core.WaveletNarx model")
+        self._native: _core.FaultChains | None = None
+        if usable and native is not False:
+            self._native = _core.FaultChains(z, h, self.na, self.nb, self._poles.tolist(), horizon)
 
     def reset(self, y0: npt.ArrayLike, u0: npt.ArrayLike | None = None) -> None:
         """The plant at rest: past outputs y0, past inputs u0 (default 0), as the controller's."""
@@ -122,17 +175,23 @@ class HeaterFaultDetector:
         u0 = np.zeros(self.n_heaters) if u0 is None else np.asarray(u0, dtype=np.float64)
         if y0.shape != (self.n_zones,) or u0.shape != (self.n_heaters,):
             raise ValueError(f"y0 {y0.shape} / u0 {u0.shape}: expected ({self.n_zones},) / ({self.n_heaters},)")
-        self._ym[:] = y0
-        self._um[:] = u0
-        self._wm[:] = u0  # u0 held for ever
+        self._x[: self._oy] = np.tile(y0, self.na)
+        self._x[self._oy : self._ou] = np.tile(u0, self.nb)
+        self._x[self._ou :] = np.tile(u0, self._nf)  # u0 held for ever
         self._valid = self.na if np.all(np.isfinite(y0)) else 0
-        self._age[:] = -1
+        if self._native is not None:
+            self._native.reset(y0, u0)
+        self._age = [-1] * self.horizon
         self._slot = 0
-        self._win.clear()
-        self._sums = []
+        self._w_n = 0
         self._above[:] = 0
+        self._sat_above[:] = 0
+        self._sat_dirty = False
+        held = u0 >= SATURATED * self.p_max_w if self.p_max_w is not None else np.zeros(self.n_heaters, dtype=bool)
+        self._sat_run[:] = np.where(held, self._span, 0)  # u0 held for ever
         self.loss = np.zeros(self.n_heaters)
         self.deviation = np.zeros(self.n_heaters)
+        self.saturated_loss = np.zeros(self.n_heaters)
         self.flagged = frozenset()
         self.tests = 0
         self._ready = True
@@ -142,103 +201,173 @@ class HeaterFaultDetector:
         applied over the previous sample. Returns the heaters newly flagged."""
         y = np.asarray(y, dtype=np.float64)
         u = np.asarray(u_applied_last, dtype=np.float64)
-        if y.shape != (self.n_zones,) or u.shape != (self.n_heaters,):
-            raise ValueError(f"y {y.shape} / u {u.shape}: expected ({self.n_zones},) / ({self.n_heaters},)")
+        z, h = self.n_zones, self.n_heaters
+        if y.shape != (z,) or u.shape != (h,):
+            raise ValueError(f"y {y.shape} / u {u.shape}: expected ({z},) / ({h},)")
         if not self._ready:
             raise RuntimeError("HeaterFaultDetector.update before reset")
+        if self.p_max_w is not None:
+            np.greater_equal(u, SATURATED * self.p_max_w, out=self._sat_now)
+            self._sat_run += 1
+            self._sat_run *= self._sat_now
+        if self._native is not None:
+            done = self._native.update(self.narx, y, u)
+            return frozenset() if done is None else self._test(done[0], done[1])
         # X_t, the regressor that predicts y(t): measured outputs, inputs up to u(t-1)
-        self._um[1:] = self._um[:-1].copy()
-        self._um[0] = u
+        x, oy, ou = self._x, self._oy, self._ou
+        x[oy + h : ou] = x[oy : ou - h]
+        x[oy : oy + h] = u
         if self._nf:
-            self._wm = self._poles[:, None] * self._wm + (1.0 - self._poles[:, None]) * u[None, :]
-        x_t = np.concatenate([self._ym.ravel(), self._um.ravel(), self._wm.ravel()])
-        f = np.asarray(self.narx.evaluate(x_t), dtype=np.float64)
+            w = x[ou:].reshape(self._nf, h)
+            w[:] = self._poles[:, None] * w + (1.0 - self._poles[:, None]) * u[None, :]
+        f = np.asarray(self.narx.evaluate(x), dtype=np.float64)
         new: frozenset[int] = frozenset()
         if np.all(np.isfinite(y)):
             self._valid += 1
-            new = self._advance(x_t, y - f)
+            new = self._advance(y - f)
             y_hist = y
         else:
-            self._age[:] = -1  # no residual crosses a bridged sample
+            self._age = [-1] * self.horizon  # no residual crosses a bridged sample
             self._valid = 0
             y_hist = f  # keeps the regressor defined; no chain starts on it
-        self._ym[1:] = self._ym[:-1].copy()
-        self._ym[0] = y_hist
+        x[z:oy] = x[: oy - z]
+        x[:z] = y_hist
         if self._valid >= self.na:  # open a chain at t: it predicts y(t+1) from measured outputs
-            self._eps[self._slot] = 0.0
-            self._sens[self._slot] = 0.0
+            self._ch[:, :, self._slot] = 0.0
             self._age[self._slot] = 0
         self._slot = (self._slot + 1) % self.horizon
         return new
 
-    def _advance(self, x_t: FloatArray, r: FloatArray) -> frozenset[int]:
+    def _advance(self, r: FloatArray) -> frozenset[int]:
         """Step every open chain to y(t) with the residual r = y(t) - F(X_t); test the one that
         completes its horizon. Closed slots are stepped too (cheaper than selecting the open
         ones); they are zeroed when they open."""
         z, h, na, nb = self.n_zones, self.n_heaters, self.na, self.nb
-        if not np.any(self._age >= 0):
+        if max(self._age) < 0:
             return frozenset()
-        jac = np.asarray(self.narx.jacobian(x_t), dtype=np.float64)
-        jy = jac[:, : z * na]
+        x, oy, ou = self._x, self._oy, self._ou
+        jac = np.asarray(self.narx.jacobian(x), dtype=np.float64)
         # dF/d(effectiveness of heater j): the Jacobian times heater j's inputs held in X_t
-        d = (jac[:, z * na : z * na + h * nb].reshape(z, nb, h) * self._um[None]).sum(axis=1)
+        rhs = self._rhs
+        rhs[:, 0] = r
+        rhs[:, 1:] = (jac[:, oy:ou].reshape(z, nb, h) * x[oy:ou].reshape(nb, h)).sum(axis=1)
         if self._nf:
-            d += (jac[:, z * na + h * nb :].reshape(z, self._nf, h) * self._wm[None]).sum(axis=1)
-        eps_new = self._eps.reshape(self.horizon, na * z) @ jy.T + r[None, :]
-        sens_new = np.matmul(jy, self._sens.reshape(self.horizon, na * z, h)) + d[None]
+            rhs[:, 1:] += (jac[:, ou:].reshape(z, self._nf, h) * x[ou:].reshape(self._nf, h)).sum(axis=1)
+        ch = self._ch
+        new = (jac[:, :oy] @ ch.reshape(na * z, -1)).reshape(z, self.horizon, 1 + h)
         if na > 1:
-            self._eps[:, 1:] = self._eps[:, :-1].copy()
-            self._sens[:, 1:] = self._sens[:, :-1].copy()
-        self._eps[:, 0] = eps_new
-        self._sens[:, 0] = sens_new
-        self._age[self._age >= 0] += 1
-        done = np.flatnonzero(self._age >= self.horizon)
-        if done.size == 0:
+            ch[1:] = ch[:-1]  # numpy buffers the overlapping copy
+        np.add(new, rhs[:, None, :], out=ch[0])
+        age = self._age = [a + 1 if a >= 0 else a for a in self._age]
+        c = self._slot  # the chain opened ``horizon`` samples ago is the slot that opens next
+        if age[c] < self.horizon:
             return frozenset()
-        c = int(done[0])  # only one: the chain opened ``horizon`` samples ago
-        self._age[c] = -1
-        return self._test(self._eps[c, 0].copy(), self._sens[c, 0].copy())
+        age[c] = -1
+        m = ch[0, :, c]  # [Z, 1 + H]: the residual e, then the sensitivities s
+        return self._test(m[:, 0].copy(), m[:, 1:].copy())
 
     def _test(self, e: FloatArray, s: FloatArray) -> frozenset[int]:
-        """A completed chain's residual e [Z] and sensitivities s [Z, H]: refit and test."""
+        """A completed chain's residual e [Z] and sensitivities s [Z, H]: refit and test. Few, whole-array
+        numpy calls: in the loop, between the simulator and the QP, each costs microseconds."""
         h = self.n_heaters
         self.tests += 1
         # per chain only its normal-equation terms and squared shares, summed over the window
-        entry = (s.T @ s, s.T @ e, s * s)
-        if len(self._win) == self.window:
-            old = self._win[0]
-            self._sums = [a + b - c for a, b, c in zip(self._sums, entry, old, strict=True)]
-        else:
-            self._sums = [a + b for a, b in zip(self._sums, entry, strict=True)] if self._win else list(entry)
-        self._win.append(entry)
-        if len(self._win) < self.window:
+        i = self._w_n % self.window
+        np.matmul(s.T, s, out=self._w_ata[i])
+        np.matmul(e, s, out=self._w_atb[i])
+        np.multiply(s, s, out=self._w_ss[i])
+        self._w_n += 1
+        if self._w_n < self.window:
             return frozenset()
-        ata_all, atb_all, ss2 = self._sums
+        ata, atb = self._w_ata.sum(axis=0), self._w_atb.sum(axis=0)
         # rms share over the window, in the zone the heater heats most
-        testable = ss2.max(axis=0) >= self.window * self.min_share_c**2
+        testable = self._w_ss.sum(axis=0).max(axis=0) >= self.window * self.min_share_c**2
         cols = np.flatnonzero(testable)
-        loss = np.zeros(h)
-        if cols.size:
-            ata = ata_all.copy() if cols.size == h else ata_all[np.ix_(cols, cols)]
-            ata.flat[:: cols.size + 1] += self.ridge * float(np.trace(ata)) / cols.size  # overlapping shares
-            loss[cols] = np.linalg.solve(ata, -atb_all[cols])
-        held = sorted(self.flagged)  # latched with the estimate that raised it (it may be held at zero now)
-        loss[held] = self.loss[held]
+        sat_hit, sat_loss = self._saturated_test(ata, -atb, testable)  # before the ridge goes on A
+        n = cols.size
+        if n == h:
+            ata.flat[:: h + 1] += self.ridge * float(ata.trace()) / h  # overlapping shares
+            loss = np.linalg.solve(ata, -atb)
+        else:
+            loss = np.zeros(h)
+            if n:
+                sub = ata[cols][:, cols]
+                sub.flat[:: n + 1] += self.ridge * float(sub.trace()) / n
+                loss[cols] = np.linalg.solve(sub, -atb[cols])
+        if self.flagged:
+            held = sorted(self.flagged)  # latched with the estimate that raised it (it may be held at zero now)
+            loss[held] = self.loss[held]
+        fitted = loss if n == h else loss[cols]  # the testable heaters' losses, latched ones included
         self.loss = loss
         self.deviation = np.zeros(h)
-        common = _median(loss[cols]) if cols.size else 1.0
+        common = _median(fitted) if n else 1.0
+        hit: list[int] = []
         if 1.0 - common < self.min_delivered:  # nothing to compare with (the elements still cold)
             self._above[:] = 0
-            return frozenset()
-        self.deviation[cols] = (loss[cols] - common) / (1.0 - common)
-        above = testable & (loss > self.threshold) & (self.deviation > self.threshold)
-        self._above = np.where(above, self._above + 1, 0)
-        hit = self._above >= self.confirm
-        if not hit.any():
-            return frozenset()
-        new = frozenset(int(j) for j in np.flatnonzero(hit)) - self.flagged
-        self.flagged = self.flagged | new
+        else:
+            self.deviation[cols] = (fitted - common) / (1.0 - common)
+            # L_j > threshold and rho_j > threshold, rho_j = (L_j - c) / (1 - c) with 1 - c > 0
+            above = loss > max(self.threshold, common + self.threshold * (1.0 - common))
+            above &= testable
+            self._above += 1
+            self._above *= above
+            if self._above.max() >= self.confirm:
+                hit = [int(j) for j in np.flatnonzero(self._above >= self.confirm)]
+        if sat_hit is not None:
+            self.loss[sat_hit] = max(float(self.loss[sat_hit]), sat_loss)  # latched with its flag
+            hit.append(sat_hit)
+        new = frozenset(hit) - self.flagged
+        if new:
+            self.flagged = self.flagged | new
         return new
+
+    def _saturated_test(
+        self, a: FloatArray, b: FloatArray, testable: npt.NDArray[np.bool_]
+    ) -> tuple[int | None, float]:
+        """The single-heater GLR test of the saturated heat-up over the window's normal equations
+        A = sum S^T S, b = -sum S^T e. Returns the heater it confirms (None: none) and that
+        heater's loss against what the bank delivers."""
+        h = self.n_heaters
+        if self.p_max_w is None:
+            return None, 0.0
+        prev = self._sat_above
+        if self._sat_dirty:  # a window that does not run the test, or names another heater, restarts the count
+            self._sat_above = np.zeros(h, dtype=int)
+            self.saturated_loss = np.zeros(h)
+            self._sat_dirty = False
+        sat = self._sat_run >= self._span
+        if 2 * int(np.count_nonzero(sat)) < h:  # the common case after the heat-up: one count
+            return None, 0.0
+        g2 = float(a.sum())  # 1^T A 1: the common direction's energy
+        if g2 <= 0.0:
+            return None, 0.0
+        c = float(b.sum()) / g2  # the bank's common loss, one scale for every heater
+        if 1.0 - c < self.saturated_min_delivered:
+            return None, 0.0
+        flagged = np.zeros(h, dtype=bool)
+        flagged[sorted(self.flagged)] = True
+        # nuisance directions N: the common loss, and every heater already flagged
+        nn = np.zeros((h, 1 + int(flagged.sum())))
+        nn[:, 0] = 1.0
+        for col, j in enumerate(np.flatnonzero(flagged), start=1):
+            nn[j, col] = 1.0
+        an = a @ nn
+        k = np.linalg.solve(nn.T @ an, an.T).T  # A N (N^T A N)^-1, [H, q]
+        a_j = np.diag(a) - (k * an).sum(axis=1)
+        b_j = b - k @ (nn.T @ b)
+        cand = testable & sat & ~flagged & (a_j > 1e-12 * float(np.max(np.diag(a))))
+        if not cand.any():
+            return None, 0.0
+        self._sat_dirty = True
+        theta = np.zeros(h)
+        theta[cand] = b_j[cand] / a_j[cand]
+        self.saturated_loss[cand] = theta[cand] / (1.0 - c)
+        drop = np.where(cand, b_j * theta, -np.inf)  # b_j^2 / a_j
+        best = int(np.argmax(drop))
+        self._sat_above[best] = prev[best] + 1 if theta[best] > self.saturated_threshold else 0
+        if self._sat_above[best] >= self.confirm:
+            return best, float(self.saturated_loss[best])
+        return None, 0.0
 
 
 def _median(v: FloatArray) -> float:
