@@ -57,6 +57,7 @@ FloatArray = npt.NDArray[np.float64]
 Say = Callable[[str], None]
 NEAR_C = 10.0  # the settling band: where the steady error is decided
 REST_C = 2.0  # where the integral term is fully on: regulation
+VALIDATION_AFTER_S = 1000.0  # the validation score counts samples from here (the comparison's metric)
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,11 @@ class ImitationOptions:
     # format 4: per-zone integration only while |dy| is within this band (C per sample): at rest,
     # not during the approach (learned.rest_weights); None: one bank-wide weight on max|e|
     integral_rest_dy_c: tuple[float, float] | None = (0.01, 0.03)
+    # Closed-loop validation: after every round the policy alone runs this many held-out episode
+    # draws (their own generator, the same draws every round) and the round with the lowest mean
+    # |e| after VALIDATION_AFTER_S is returned (DAgger's guarantee is for the best policy of the
+    # sequence, not the last). 0: the last round's policy.
+    validation_episodes: int = 0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -102,7 +108,7 @@ class ImitationOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 1")
-        for name in ("dagger_rounds", "dagger_episodes"):
+        for name in ("dagger_rounds", "dagger_episodes", "validation_episodes"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 0")
@@ -200,6 +206,29 @@ def _episode(
             plant.advance(ts)
             y = np.asarray(plant.zone_temperatures())
     return np.asarray(xs), np.asarray(ys), np.asarray(ws), np.asarray(sat)
+
+
+def _validation_error(
+    policy: MlpPolicy, draws: list[tuple[PlantConfig, FloatArray, int]], n_steps: int, ts: float
+) -> float:
+    """Mean |r - y| over zones and samples from VALIDATION_AFTER_S (or the last third of a shorter
+    episode) with the policy alone in the loop, averaged over the draws."""
+    start = int(round(VALIDATION_AFTER_S / ts))
+    if start >= n_steps:
+        start = (2 * n_steps) // 3
+    errs = []
+    for cfg, r, seed in draws:
+        ctl = LearnedPolicyController(policy)
+        with SimulatedPlant(cfg, seed=seed) as plant:
+            y = np.asarray(plant.zone_temperatures())
+            ctl.reset(y)
+            for k in range(n_steps):
+                plant.apply(ctl.step(y, r).u)
+                plant.advance(ts)
+                y = np.asarray(plant.zone_temperatures())
+                if k + 1 >= start:
+                    errs.append(float(np.mean(np.abs(r - y))))
+    return float(np.mean(errs))
 
 
 def steady_state_jacobian(config: PlantConfig, reference_c: FloatArray) -> FloatArray:
@@ -304,6 +333,12 @@ def _train(
     sats: list[npt.NDArray[np.bool_]] = []
     policy: MlpPolicy | None = None
     rounds = []
+    v_rng = np.random.default_rng([opts.seed, 1])  # held out: not the training draws' generator
+    v_draws = [
+        (*_draw_episode(v_rng, scenario, base, opts.power_margin), int(v_rng.integers(2**32)))
+        for _ in range(opts.validation_episodes)
+    ]
+    best: tuple[float, int, MlpPolicy] | None = None
     t_start = time.perf_counter()
     for rnd in range(opts.dagger_rounds + 1):
         t0 = time.perf_counter()
@@ -342,15 +377,26 @@ def _train(
         )
         policy = MlpPolicy(ws, bs, mean, std, z, h, p_max, ts, **structure)
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
+        said = ""
+        if v_draws:
+            v_err = _validation_error(policy, v_draws, n_steps, ts)
+            rounds[-1]["validation_error_c"] = v_err
+            said = f", validation {v_err:.4f} C"
+            if best is None or v_err < best[0]:
+                best = (v_err, rnd, policy)
         say(
             f"  imitation round {rnd} ({'behaviour cloning' if rnd == 0 else 'DAgger'}): {info['samples']} samples, "
-            f"fit rmse {info['train_rmse_fraction'] * p_max:.1f} W in {info['fit_seconds']:.1f} s"
+            f"fit rmse {info['train_rmse_fraction'] * p_max:.1f} W in {info['fit_seconds']:.1f} s{said}"
         )
     assert policy is not None  # the loop runs at least once (episodes >= 1)
+    if best is not None:
+        policy = best[2]
+        say(f"  imitation: round {best[1]} kept (lowest validation error, {best[0]:.4f} C)")
     policy.info = {
         "teacher": "narx-mpc",
         "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in opts.__dict__.items()},
         "rounds": rounds,
+        "selected_round": opts.dagger_rounds if best is None else best[1],
         "train_seconds": time.perf_counter() - t_start,
         "scenario": scenario.name,
     }
