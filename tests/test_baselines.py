@@ -583,6 +583,7 @@ def test_compare_cli_on_a_scenario_file(
     out = tmp_path / "cmp"
     argv = ["compare", str(scen), "--model", str(small_model[1]), "--out", str(out), "--no-progress"]
     argv += ["--episodes", "2", "--dagger-rounds", "1", "--dagger-episodes", "1", "--hidden", "8", "--max-iter", "20"]
+    argv += ["--validation-episodes", "1"]
     argv += ["--train-duration", "300"]
     assert main(argv) == 0
     doc = json.loads((out / "comparison.json").read_text())
@@ -600,6 +601,7 @@ def test_compare_cli_on_a_scenario_file(
     assert "paper NARX-MPC" in md and "needs heater temperature feedback" in md and "## Verdict" in md
     assert (out / "compare_worst_zone.png").stat().st_size > 0
     assert MlpPolicy.load(out / "policy.json").n_zones == 4
+    assert "validation_error_c" in MlpPolicy.load(out / "policy.json").info["rounds"][-1]  # --validation-episodes 1
     # a second compare reuses the trained policy, on a plant that is not the user's configuration
     known = tmp_path / "known.toml"
     known.write_text("schema_version = 1\n[environment]\nh_top_w_m2k = 6.5\n")
@@ -892,3 +894,38 @@ def test_position_form_anchor_gives_the_feedforward_at_rest_on_the_reference() -
     x_rest = x * np.r_[np.zeros(8), np.ones(2)]  # errors, dy and dy1 zero; r kept
     want = pol.feedforward(r) + 500.0 * (_loop_network(doc, x) - _loop_network(doc, x_rest))
     np.testing.assert_allclose(c.step(y, r).u, np.clip(want, 0, 500), rtol=1e-12)
+
+
+def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(small_model: tuple[Any, Path]) -> None:
+    from thermorust.config.scenario import plant_config
+    from thermorust.experiments import imitation as im
+
+    scen = small_scenario(duration_s=240.0)
+    opts = im.ImitationOptions(
+        episodes=2, dagger_rounds=2, dagger_episodes=1, hidden=(8,), max_iter=15, validation_episodes=1
+    )
+    pol = im.train_policy(small_model[0], scen, options=opts)
+    errs = [r["validation_error_c"] for r in pol.info["rounds"]]
+    assert len(errs) == 3 and all(np.isfinite(errs))
+    assert pol.info["selected_round"] == int(np.argmin(errs))
+    # the same held-out draw, rebuilt from its own generator, scores the returned policy at the minimum
+    v_rng = np.random.default_rng([opts.seed, 1])
+    cfg, r = im._draw_episode(v_rng, scen, plant_config(scen, None), opts.power_margin)
+    draw = (cfg, r, int(v_rng.integers(2**32)))
+    n_steps = int(round(scen.duration_s / scen.sample_time_s))
+    assert im._validation_error(pol, [draw], n_steps, scen.sample_time_s) == pytest.approx(min(errs), rel=1e-12)
+    # the score is the mean |r - y| over the last third (the episode is shorter than 1000 s)
+    with SimulatedPlant(cfg, seed=draw[2]) as plant:
+        ctl = LearnedPolicyController(pol)
+        y = np.asarray(plant.zone_temperatures())
+        ctl.reset(y)
+        late = []
+        for k in range(n_steps):
+            plant.apply(ctl.step(y, r).u)
+            plant.advance(scen.sample_time_s)
+            y = np.asarray(plant.zone_temperatures())
+            if k + 1 >= 2 * n_steps // 3:
+                late.append(np.abs(r - y))
+    assert float(np.mean(late)) == pytest.approx(min(errs), rel=1e-12)
+    with pytest.raises(ValueError, match="validation_episodes"):
+        im.ImitationOptions(validation_episodes=-1)

@@ -250,6 +250,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--episodes", type=_positive_int("--episodes"), help="policy training: behaviour-cloning episodes")
     sp.add_argument("--dagger-rounds", type=int, help="policy training: DAgger rounds (0: behaviour cloning only)")
     sp.add_argument("--dagger-episodes", type=int, help="policy training: episodes per DAgger round")
+    sp.add_argument(
+        "--validation-episodes",
+        type=int,
+        help="policy training: held-out closed-loop draws that pick the best round (0: the last round)",
+    )
     sp.add_argument("--hidden", type=_positive_int("--hidden"), nargs="+", help="policy hidden layer sizes")
     sp.add_argument("--max-iter", type=_positive_int("--max-iter"), help="policy training: L-BFGS iterations per fit")
     sp.add_argument("--train-duration", type=_positive_float("--train-duration"), help="policy training episode (s)")
