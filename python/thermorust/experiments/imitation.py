@@ -284,11 +284,13 @@ def train_policy(
     settings: ControllerSettings | None = None,
     options: ImitationOptions | None = None,
     say: Say = lambda _: None,
+    on_round: Callable[[int, MlpPolicy], None] | None = None,
 ) -> MlpPolicy:
     """Imitation of the NARX-MPC (``model``, with ``settings``) on the scenario's plant (see the
-    module docstring); returns the trained policy, its training record in ``info``."""
+    module docstring); returns the trained policy, its training record in ``info``.
+    ``on_round(round, policy)`` is called after every round's fit (studies of the rounds)."""
     with threadpool_limits(1, "blas"):  # small matrices: threads only contend (benchmarks/RESULTS.md, "Baselines")
-        return _train(model, scenario, config, settings, options or ImitationOptions(), say)
+        return _train(model, scenario, config, settings, options or ImitationOptions(), say, on_round)
 
 
 def _train(
@@ -298,6 +300,7 @@ def _train(
     settings: ControllerSettings | None,
     opts: ImitationOptions,
     say: Say,
+    on_round: Callable[[int, MlpPolicy], None] | None = None,
 ) -> MlpPolicy:
     base = plant_config(scenario, config)
     p_max = base.heaters.p_max_w
@@ -377,6 +380,8 @@ def _train(
         )
         policy = MlpPolicy(ws, bs, mean, std, z, h, p_max, ts, **structure)
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
+        if on_round is not None:
+            on_round(rnd, policy)
         said = ""
         if v_draws:
             v_err = _validation_error(policy, v_draws, n_steps, ts)

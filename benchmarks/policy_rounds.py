@@ -1,0 +1,68 @@
+"""The learned policy round by round: trains with the given ImitationOptions (JSON), saves every
+round's policy (D/round<k>.json) and runs each alone through `compare` on the scenario, beside
+the teacher, so the rounds' closed-loop errors can be set against the held-out validation errors
+that pick a round (``validation_episodes``).
+
+    python benchmarks/policy_rounds.py --model M --out D '{"seed": 1, "validation_episodes": 4}'
+
+Prints, per round, the validation error, the average error after 1000 s, its ratio to the
+teacher's, the maximum error and the overshoot; then the selected round and the training time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+from thermorust.config.scenario import load_scenario
+from thermorust.control.baselines.learned import MlpPolicy
+from thermorust.experiments.compare import compare
+from thermorust.experiments.imitation import ImitationOptions, train_policy
+from thermorust.identification.narx import NarxModel
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--scenario", default="paper-sim")
+    ap.add_argument("options", nargs="?", default="{}", help="ImitationOptions as JSON")
+    args = ap.parse_args()
+    opts = json.loads(args.options)
+    for key in ("hidden", "integral_band_c", "integral_rest_dy_c"):
+        if opts.get(key) is not None:
+            opts[key] = tuple(opts[key])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = load_scenario(args.scenario)
+    model = NarxModel.load(args.model)
+    teacher = compare(scenario, model, args.model, out / "teacher", controllers=("narx-mpc",)).rows[0].metrics
+    t_avg = teacher["avg_error_after_1000s"]
+    print(f"teacher: average error {t_avg:.5f} C")
+
+    def save(rnd: int, pol: MlpPolicy) -> None:
+        pol.save(out / f"round{rnd}.json")
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    pol = train_policy(model, scenario, options=ImitationOptions(**opts), say=print, on_round=save)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    pol.save(out / "policy.json")
+    print("round | validation [C] | average error [C] | ratio | maximum error [C] | overshoot [C]")
+    for info in pol.info["rounds"]:
+        k = info["round"]
+        res = compare(scenario, model, args.model, out / f"r{k}", policy=out / f"round{k}.json", controllers=("learned",))
+        m = res.rows[0].metrics
+        v = info.get("validation_error_c")
+        print(
+            f"{k} | {'-' if v is None else f'{v:.4f}'} | {m['avg_error_after_1000s']:.4f} | "
+            f"{m['avg_error_after_1000s'] / t_avg:.2f}x | {m['max_error_after_1000s']:.3f} | {m['max_overshoot']:.3f}"
+        )
+    print(f"selected round {pol.info['selected_round']}; training {wall:.0f} s wall, {cpu:.0f} s CPU")
+    print(f"load average {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
