@@ -101,6 +101,9 @@ class ImitationOptions:
     # |e| after VALIDATION_AFTER_S is returned (DAgger's guarantee is for the best policy of the
     # sequence, not the last). 0: the last round's policy.
     validation_episodes: int = 0
+    # "drawn": the validation maps are drawn like the training maps; "scenario": the scenario's
+    # own map (the one the policy is trained for) on randomised plants
+    validation_reference: str = "drawn"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -126,6 +129,10 @@ class ImitationOptions:
             raise ValueError(
                 "imitation option position_form = true needs integral_time_s (a number), gated_anchor = false "
                 "and dead_zone_c = 0"
+            )
+        if self.validation_reference not in ("drawn", "scenario"):
+            raise ValueError(
+                f"imitation option validation_reference = {self.validation_reference!r}: allowed 'drawn' or 'scenario'"
             )
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"imitation option hidden = {self.hidden!r}: allowed a list of layer sizes >= 1")
@@ -341,6 +348,8 @@ def _train(
         (*_draw_episode(v_rng, scenario, base, opts.power_margin), int(v_rng.integers(2**32)))
         for _ in range(opts.validation_episodes)
     ]
+    if opts.validation_reference == "scenario":  # same plants, the scenario's map
+        v_draws = [(cfg, scenario.reference(), seed) for cfg, _, seed in v_draws]
     best: tuple[float, int, MlpPolicy] | None = None
     t_start = time.perf_counter()
     for rnd in range(opts.dagger_rounds + 1):
