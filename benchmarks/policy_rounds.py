@@ -7,6 +7,11 @@ that pick a round (``validation_episodes``).
 
 Prints, per round, the validation error, the average error after 1000 s, its ratio to the
 teacher's, the maximum error and the overshoot; then the selected round and the training time.
+
+    python benchmarks/policy_rounds.py --rescore D --seed 1 --reference scenario --draws 4
+
+scores the saved rounds of D on the held-out validation draws of that seed again (no training):
+per round the mean and median over the draws and each draw's error.
 """
 
 from __future__ import annotations
@@ -17,20 +22,44 @@ import os
 import time
 from pathlib import Path
 
-from thermorust.config.scenario import load_scenario
+import numpy as np
+
+from thermorust.config.scenario import Scenario, load_scenario, plant_config
 from thermorust.control.baselines.learned import MlpPolicy
 from thermorust.experiments.compare import compare
-from thermorust.experiments.imitation import ImitationOptions, train_policy
+from thermorust.experiments.imitation import ImitationOptions, train_policy, validation_draws, validation_error
 from thermorust.identification.narx import NarxModel
+
+
+def rescore(d: Path, scenario: Scenario, seed: int, reference: str, n_draws: int) -> None:
+    opts = ImitationOptions(seed=seed, validation_episodes=n_draws, validation_reference=reference)
+    draws = validation_draws(scenario, plant_config(scenario, None), opts)
+    n_steps = int(round(scenario.duration_s / scenario.sample_time_s))
+    print("round | mean [C] | median [C] | per draw [C]")
+    k = 0
+    while (d / f"round{k}.json").is_file():
+        pol = MlpPolicy.load(d / f"round{k}.json")
+        per = [validation_error(pol, [dr], n_steps, scenario.sample_time_s) for dr in draws]
+        print(f"{k} | {np.mean(per):.4f} | {np.median(per):.4f} | " + " ".join(f"{p:.4f}" for p in per), flush=True)
+        k += 1
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", required=True)
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--model")
+    ap.add_argument("--out")
     ap.add_argument("--scenario", default="paper-sim")
     ap.add_argument("options", nargs="?", default="{}", help="ImitationOptions as JSON")
+    ap.add_argument("--rescore", help="a directory of saved rounds to score again (no training)")
+    ap.add_argument("--seed", type=int, default=0, help="--rescore: the training seed (its validation draws)")
+    ap.add_argument("--reference", choices=("drawn", "scenario"), default="drawn", help="--rescore: validation maps")
+    ap.add_argument("--draws", type=int, default=4, help="--rescore: validation draws")
     args = ap.parse_args()
+    if args.rescore:
+        rescore(Path(args.rescore), load_scenario(args.scenario), args.seed, args.reference, args.draws)
+        return
+    if args.model is None or args.out is None:
+        ap.error("--model and --out are needed to train")
     opts = json.loads(args.options)
     for key in ("hidden", "integral_band_c", "integral_rest_dy_c"):
         if opts.get(key) is not None:
@@ -53,7 +82,9 @@ def main() -> None:
     print("round | validation [C] | average error [C] | ratio | maximum error [C] | overshoot [C]")
     for info in pol.info["rounds"]:
         k = info["round"]
-        res = compare(scenario, model, args.model, out / f"r{k}", policy=out / f"round{k}.json", controllers=("learned",))
+        res = compare(
+            scenario, model, args.model, out / f"r{k}", policy=out / f"round{k}.json", controllers=("learned",)
+        )
         m = res.rows[0].metrics
         v = info.get("validation_error_c")
         print(

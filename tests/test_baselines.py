@@ -913,7 +913,7 @@ def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(sma
     cfg, r = im._draw_episode(v_rng, scen, plant_config(scen, None), opts.power_margin)
     draw = (cfg, r, int(v_rng.integers(2**32)))
     n_steps = int(round(scen.duration_s / scen.sample_time_s))
-    assert im._validation_error(pol, [draw], n_steps, scen.sample_time_s) == pytest.approx(min(errs), rel=1e-12)
+    assert im.validation_error(pol, [draw], n_steps, scen.sample_time_s) == pytest.approx(min(errs), rel=1e-12)
     # the score is the mean |r - y| over the last third (the episode is shorter than 1000 s)
     with SimulatedPlant(cfg, seed=draw[2]) as plant:
         ctl = LearnedPolicyController(pol)
@@ -929,3 +929,12 @@ def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(sma
     assert float(np.mean(late)) == pytest.approx(min(errs), rel=1e-12)
     with pytest.raises(ValueError, match="validation_episodes"):
         im.ImitationOptions(validation_episodes=-1)
+    # "scenario": the same held-out plants and noise seeds, the scenario's own map
+    drawn = im.validation_draws(scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2))
+    own = im.validation_draws(
+        scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2, validation_reference="scenario")
+    )
+    assert [(c, s) for c, _, s in own] == [(c, s) for c, _, s in drawn]
+    assert all(np.array_equal(r_, scen.reference()) for _, r_, _ in own)
+    with pytest.raises(ValueError, match="validation_reference"):
+        im.ImitationOptions(validation_reference="nominal")

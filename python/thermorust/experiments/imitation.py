@@ -215,7 +215,22 @@ def _episode(
     return np.asarray(xs), np.asarray(ys), np.asarray(ws), np.asarray(sat)
 
 
-def _validation_error(
+def validation_draws(
+    scenario: Scenario, base: PlantConfig, opts: ImitationOptions
+) -> list[tuple[PlantConfig, FloatArray, int]]:
+    """The held-out validation episodes (plant, map, noise seed) of ``opts``: drawn like the
+    training episodes but from their own generator, so every round is scored on the same ones."""
+    v_rng = np.random.default_rng([opts.seed, 1])
+    draws = [
+        (*_draw_episode(v_rng, scenario, base, opts.power_margin), int(v_rng.integers(2**32)))
+        for _ in range(opts.validation_episodes)
+    ]
+    if opts.validation_reference == "scenario":  # same plants, the scenario's map
+        draws = [(cfg, scenario.reference(), seed) for cfg, _, seed in draws]
+    return draws
+
+
+def validation_error(
     policy: MlpPolicy, draws: list[tuple[PlantConfig, FloatArray, int]], n_steps: int, ts: float
 ) -> float:
     """Mean |r - y| over zones and samples from VALIDATION_AFTER_S (or the last third of a shorter
@@ -343,13 +358,7 @@ def _train(
     sats: list[npt.NDArray[np.bool_]] = []
     policy: MlpPolicy | None = None
     rounds = []
-    v_rng = np.random.default_rng([opts.seed, 1])  # held out: not the training draws' generator
-    v_draws = [
-        (*_draw_episode(v_rng, scenario, base, opts.power_margin), int(v_rng.integers(2**32)))
-        for _ in range(opts.validation_episodes)
-    ]
-    if opts.validation_reference == "scenario":  # same plants, the scenario's map
-        v_draws = [(cfg, scenario.reference(), seed) for cfg, _, seed in v_draws]
+    v_draws = validation_draws(scenario, base, opts)
     best: tuple[float, int, MlpPolicy] | None = None
     t_start = time.perf_counter()
     for rnd in range(opts.dagger_rounds + 1):
@@ -393,7 +402,7 @@ def _train(
             on_round(rnd, policy)
         said = ""
         if v_draws:
-            v_err = _validation_error(policy, v_draws, n_steps, ts)
+            v_err = validation_error(policy, v_draws, n_steps, ts)
             rounds[-1]["validation_error_c"] = v_err
             said = f", validation {v_err:.4f} C"
             if best is None or v_err < best[0]:
