@@ -100,10 +100,10 @@ class ImitationOptions:
     # draws (their own generator, the same draws every round) and the round with the lowest mean
     # |e| after VALIDATION_AFTER_S is returned (DAgger's guarantee is for the best policy of the
     # sequence, not the last). 0: the last round's policy.
-    validation_episodes: int = 0
+    validation_episodes: int = 4
     # "drawn": the validation maps are drawn like the training maps; "scenario": the scenario's
     # own map (the one the policy is trained for) on randomised plants
-    validation_reference: str = "drawn"
+    validation_reference: str = "scenario"
     seed: int = 0
 
     def __post_init__(self) -> None:
