@@ -19,16 +19,24 @@ of at least ``--large-from`` heaters (default 240) run the large-bank preset
 (``config/controller.py`` ``large_bank_overrides``: the shipped Np = 20, a per-zone Kalman
 filter, no fault detector; the pipeline applies it from ``LARGE_BANK_ZONES`` zones anyway), the others the
 shipped settings. ``identify_cpu_s`` is the
-process's CPU time for experiment + fit + save: on a shared machine it moves less than wall time.
+process's CPU time for experiment + fit + save: on a shared machine it moves less than wall time;
+``experiment_cpu_s`` and ``fit_cpu_s`` split it at the pipeline's progress lines, and
+``step_cpu_ms_p50`` / ``step_cpu_ms_p99`` are the CPU time of each controller step (the wall step
+times are an upper bound under load). ``load_avg`` is the 1-minute load average at the start and
+end of each size. ``--reuse`` keeps a size's earlier identification (``hN/model.json`` and its
+figures in ``hN/row.json`` under ``--out``) and reruns only the load and the closed loop, so a
+controller change is measured on the very same models.
 
     PYTHONPATH=python python benchmarks/scale.py                      # 15 48 120 240
     PYTHONPATH=python python benchmarks/scale.py --sizes 15,48 --samples 4000
+    PYTHONPATH=python python benchmarks/scale.py --sizes 48,120,240 --out D --reuse   # closed loops again
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -69,7 +77,49 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
 
 
-def one(n: int, samples: int, closed_loop_s: float, out: Path, large_from: int) -> dict[str, Any]:
+def identify_size(
+    n: int, cfg: Any, samples: int, out: Path, identify: Any, steady_state_powers: Any, plant_cls: Any
+) -> dict[str, Any]:
+    """Steady state, its open-loop check, identification experiment + fit + save of one size."""
+    res: dict[str, Any] = {"heaters": n, "samples": samples, "elements": cfg.sheet.nx * cfg.sheet.ny}
+    res["load_avg_identify_start"] = os.getloadavg()[0]
+    ref = np.full(n, REF_C)
+    t0 = time.perf_counter()
+    p_ss = steady_state_powers(cfg, ref)
+    res["steady_s"] = time.perf_counter() - t0
+    res["steady_powers_w"] = [float(p_ss.min()), float(p_ss.max())]
+    with plant_cls(cfg, seed=0) as plant:
+        plant.apply(p_ss)
+        plant.advance(OPEN_LOOP_S)
+        res["steady_vs_open_loop_c"] = float(np.max(np.abs(plant.zone_temperatures() - ref)))
+    res["rss_before_identify_mb"] = _rss_mb()
+
+    lines: list[tuple[str, float]] = []  # (progress line, process CPU time when it was said)
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    ident = identify(cfg, samples, 0, out, say=lambda ln: lines.append((ln, time.process_time())))
+    res["identify_total_s"] = time.perf_counter() - t0
+    res["identify_cpu_s"] = time.process_time() - c0  # this process's CPU: less load-dependent
+    c_exp = c0
+    for ln, c in lines:  # "identification experiment ... in X s", "NARX fit in Y s"
+        if "experiment" in ln:
+            res["experiment_s"] = float(ln.rsplit(" in ", 1)[1].split()[0])
+            res["experiment_cpu_s"] = c - c0
+            c_exp = c
+        if "NARX fit" in ln:
+            res["fit_s"] = float(ln.rsplit(" in ", 1)[1].split()[0])
+            res["fit_cpu_s"] = c - c_exp  # includes the dataset write (small)
+    res["save_s"] = res["identify_total_s"] - res.get("experiment_s", 0.0) - res.get("fit_s", 0.0)
+    res["peak_rss_identify_fit_save_mb"] = _rss_mb()
+    res["model_mb"] = ident.model_path.stat().st_size / 1e6
+    res["regressors"] = ident.model.n_regressors
+    res["parameters"] = ident.model.n_parameters
+    res["neighbourhood"] = ident.model.fit_info.get("neighbourhood")
+    res["load_avg_identify_end"] = os.getloadavg()[0]
+    return res
+
+
+def one(n: int, samples: int, closed_loop_s: float, out: Path, large_from: int, reuse: bool = False) -> dict[str, Any]:
     from thermorust.config.scenario import Scenario
     from thermorust.experiments.closed_loop import run_closed_loop
     from thermorust.experiments.pipeline import identify, narx_mpc_for
@@ -78,36 +128,15 @@ def one(n: int, samples: int, closed_loop_s: float, out: Path, large_from: int) 
     from thermorust.store.run_store import RunStore
 
     cfg = bank_config(n)
-    res: dict[str, Any] = {"heaters": n, "samples": samples, "elements": cfg.sheet.nx * cfg.sheet.ny}
     ref = np.full(n, REF_C)
-    t0 = time.perf_counter()
-    p_ss = steady_state_powers(cfg, ref)
-    res["steady_s"] = time.perf_counter() - t0
-    res["steady_powers_w"] = [float(p_ss.min()), float(p_ss.max())]
-    with SimulatedPlant(cfg, seed=0) as plant:
-        plant.apply(p_ss)
-        plant.advance(OPEN_LOOP_S)
-        res["steady_vs_open_loop_c"] = float(np.max(np.abs(plant.zone_temperatures() - ref)))
-    res["rss_before_identify_mb"] = _rss_mb()
-
-    lines: list[str] = []
-    t0 = time.perf_counter()
-    c0 = time.process_time()
-    ident = identify(cfg, samples, 0, out, say=lines.append)
-    res["identify_total_s"] = time.perf_counter() - t0
-    res["identify_cpu_s"] = time.process_time() - c0  # this process's CPU: less load-dependent
-    for ln in lines:  # "identification experiment ... in X s", "NARX fit in Y s"
-        if "experiment" in ln:
-            res["experiment_s"] = float(ln.rsplit(" in ", 1)[1].split()[0])
-        if "NARX fit" in ln:
-            res["fit_s"] = float(ln.rsplit(" in ", 1)[1].split()[0])
-    res["save_s"] = res["identify_total_s"] - res.get("experiment_s", 0.0) - res.get("fit_s", 0.0)
-    res["peak_rss_identify_fit_save_mb"] = _rss_mb()
-    res["model_mb"] = ident.model_path.stat().st_size / 1e6
-    res["regressors"] = ident.model.n_regressors
-    res["parameters"] = ident.model.n_parameters
-    res["neighbourhood"] = ident.model.fit_info.get("neighbourhood")
-    del ident
+    row_path = out / "row.json"
+    if reuse and row_path.exists() and (out / "model.json").exists():
+        res = {k: v for k, v in json.loads(row_path.read_text()).items() if k in IDENTIFY_KEYS}
+        res["reused_identification"] = True
+    else:
+        res = identify_size(n, cfg, samples, out, identify, steady_state_powers, SimulatedPlant)
+        row_path.write_text(json.dumps(res))
+    res["load_avg_start"] = os.getloadavg()[0]
 
     t0 = time.perf_counter()
     model = NarxModel.load(out / "model.json")
@@ -123,9 +152,22 @@ def one(n: int, samples: int, closed_loop_s: float, out: Path, large_from: int) 
             overrides = LARGE_BANK if n >= large_from else None
             res["controller_overrides"] = overrides
             ctl = narx_mpc_for(sc, plant, model, out / "model.json", overrides)
-            t0 = time.perf_counter()
+            step_cpu: list[float] = []
+            ctl_step = ctl.step
+
+            def timed_step(y: Any, r: Any) -> Any:
+                c = time.process_time()
+                out_step = ctl_step(y, r)
+                step_cpu.append(1e3 * (time.process_time() - c))
+                return out_step
+
+            ctl.step = timed_step  # type: ignore[method-assign]  # CPU time of each controller step
+            t0, c0 = time.perf_counter(), time.process_time()
             run = run_closed_loop(plant, ctl, sc, store)
             res["closed_loop_wall_s"] = time.perf_counter() - t0
+            res["closed_loop_cpu_s"] = time.process_time() - c0
+    res["step_cpu_ms_p50"] = float(np.percentile(step_cpu, 50)) if step_cpu else None
+    res["step_cpu_ms_p99"] = float(np.percentile(step_cpu, 99)) if step_cpu else None
     m = run.metrics
     res.update(
         status=run.status,
@@ -136,7 +178,34 @@ def one(n: int, samples: int, closed_loop_s: float, out: Path, large_from: int) 
         fallback_steps=m.get("fallback_steps"),
     )
     res["peak_rss_mb"] = _rss_mb()
+    res["load_avg_end"] = os.getloadavg()[0]
     return res
+
+
+#: the identification figures a --reuse run carries over from the size's row.json
+IDENTIFY_KEYS = (
+    "heaters",
+    "samples",
+    "elements",
+    "steady_s",
+    "steady_powers_w",
+    "steady_vs_open_loop_c",
+    "rss_before_identify_mb",
+    "identify_total_s",
+    "identify_cpu_s",
+    "experiment_s",
+    "experiment_cpu_s",
+    "fit_s",
+    "fit_cpu_s",
+    "save_s",
+    "peak_rss_identify_fit_save_mb",
+    "model_mb",
+    "regressors",
+    "parameters",
+    "neighbourhood",
+    "load_avg_identify_start",
+    "load_avg_identify_end",
+)
 
 
 COLUMNS = [
@@ -150,19 +219,24 @@ COLUMNS = [
     ("load_s", "load s"),
     ("step_ms_p50", "step p50 ms"),
     ("step_ms_p99", "step p99 ms"),
+    ("step_cpu_ms_p50", "step CPU p50"),
+    ("step_cpu_ms_p99", "step CPU p99"),
     ("avg_error_after_1000s", "avg err C"),
     ("max_overshoot", "overshoot C"),
     ("steady_vs_open_loop_c", "ss vs OL C"),
 ]
 FIT = [
     "experiment_s",
+    "experiment_cpu_s",
     "fit_s",
+    "fit_cpu_s",
     "identify_cpu_s",
     "peak_rss_identify_fit_save_mb",
     "model_mb",
     "parameters",
     "load_s",
     "step_ms_p50",
+    "step_cpu_ms_p50",
     "steady_s",
 ]
 
@@ -208,12 +282,15 @@ def main() -> None:
     ap.add_argument(
         "--large-from", type=int, default=240, help="banks of at least this many heaters run the large-bank formulation"
     )
+    ap.add_argument(
+        "--reuse", action="store_true", help="keep each size's earlier model and identification figures (--out)"
+    )
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)  # child: one size, JSON on stdout
     a = ap.parse_args()
     if a.one is not None:
         out = a.out / f"h{a.one}"
         out.mkdir(parents=True, exist_ok=True)
-        print(json.dumps(one(a.one, a.samples, a.closed_loop_s, out, a.large_from)))
+        print(json.dumps(one(a.one, a.samples, a.closed_loop_s, out, a.large_from, a.reuse)))
         return
     sizes = [int(s) for s in a.sizes.split(",")]
     for s in sizes:
@@ -223,6 +300,7 @@ def main() -> None:
     for n in sizes:
         cmd = [sys.executable, __file__, "--one", str(n), "--samples", str(a.samples)]
         cmd += ["--closed-loop-s", str(a.closed_loop_s), "--out", str(a.out), "--large-from", str(a.large_from)]
+        cmd += ["--reuse"] if a.reuse else []
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if proc.returncode != 0:
             print(f"{n} heaters FAILED:\n{proc.stderr[-3000:]}", file=sys.stderr)

@@ -1,0 +1,134 @@
+//! Replays the MPC steps of a recorded closed loop and prints where each step's time goes:
+//! `cargo run --release -p mpc_core --example mpc_replay -- DIR [FIRST] [LAST]`.
+//!
+//! DIR holds `stepNNNN.bin` (the linearized model, state, previous input and reference of one
+//! `LinearMpc::step` call) and `stepNNNN.json` (that controller's settings), as written by
+//! `benchmarks/scale_step_profile.py --dump DIR`. One controller per distinct settings text, as
+//! in the NARX-MPC (approach / regulation instances keep their own warm starts). Per step: CPU
+//! time of the prediction (condensing), of the objective (Phi'Q Phi), and of the whole step, the
+//! QP solve time and its iterations. Times are process CPU time (the machine may be shared).
+use std::collections::HashMap;
+use std::fs;
+use std::io::Read;
+use std::path::Path;
+
+use mpc_core::condense::Prediction;
+use mpc_core::nalgebra::{DMatrix, DVector};
+use mpc_core::qp::{Objective, QpLayout};
+use mpc_core::{LinearMpc, MpcSettings, StateSpace};
+
+/// CPU time of this thread (s), from /proc/thread-self/schedstat (Linux; nanoseconds on the CPU).
+fn cpu_s() -> f64 {
+    let stat = fs::read_to_string("/proc/thread-self/schedstat").expect("/proc/thread-self/schedstat");
+    stat.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()).expect("schedstat format") * 1e-9
+}
+
+struct Reader(Vec<u8>, usize);
+
+impl Reader {
+    fn u64(&mut self) -> usize {
+        let v = u64::from_le_bytes(self.0[self.1..self.1 + 8].try_into().unwrap());
+        self.1 += 8;
+        v as usize
+    }
+    fn f64s(&mut self, n: usize) -> Vec<f64> {
+        (0..n).map(|_| f64::from_bits(self.u64() as u64)).collect()
+    }
+    fn sparse(&mut self, r: usize, c: usize) -> DMatrix<f64> {
+        let nnz = self.u64();
+        let idx: Vec<usize> = (0..nnz).map(|_| self.u64()).collect();
+        let val = self.f64s(nnz);
+        let mut m = DMatrix::zeros(r, c);
+        for (&i, &v) in idx.iter().zip(&val) {
+            m.as_mut_slice()[i] = v;
+        }
+        m
+    }
+}
+
+struct Step {
+    model: StateSpace,
+    x0: Vec<f64>,
+    u_prev: Vec<f64>,
+    reference: Vec<f64>,
+}
+
+fn read_step(path: &Path) -> Step {
+    let mut buf = Vec::new();
+    fs::File::open(path).expect("step file").read_to_end(&mut buf).unwrap();
+    let mut r = Reader(buf, 0);
+    let (nx, nu, ny, nref) = (r.u64(), r.u64(), r.u64(), r.u64());
+    let (a, b, c, d) = (r.sparse(nx, nx), r.sparse(nx, nu), r.sparse(ny, nx), r.sparse(ny, nu));
+    let (e, f) = (DVector::from_vec(r.f64s(nx)), DVector::from_vec(r.f64s(ny)));
+    let (x0, u_prev, reference) = (r.f64s(nx), r.f64s(nu), r.f64s(nref));
+    Step { model: StateSpace::new(a, b, c, d, e, f).expect("model"), x0, u_prev, reference }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let dir = Path::new(args.first().expect("usage: mpc_replay DIR [FIRST] [LAST]"));
+    let first: usize = args.get(1).map_or(0, |s| s.parse().unwrap());
+    let last: usize = args.get(2).map_or(usize::MAX, |s| s.parse().unwrap());
+    let mut names: Vec<_> = fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.starts_with("step") && n.ends_with(".bin"))
+        .collect();
+    names.sort();
+    let mut ctl: HashMap<String, (LinearMpc, Prediction, Objective)> = HashMap::new();
+    let (mut t_pred, mut t_obj, mut t_step, mut t_solve, mut iters) = (vec![], vec![], vec![], vec![], vec![]);
+    println!("step  inst  pred_ms  obj_ms  step_ms  solve_ms  iters  status");
+    for name in &names {
+        let k: usize = name[4..name.len() - 4].parse().unwrap();
+        let settings = fs::read_to_string(dir.join(format!("step{k:04}.json"))).unwrap();
+        let st = read_step(&dir.join(name));
+        let n_inst = ctl.len();
+        let (mpc, pred, obj) = ctl.entry(settings.clone()).or_insert_with(|| {
+            let s = MpcSettings::from_json(&settings).expect("settings");
+            (LinearMpc::new(s).unwrap(), Prediction::default(), Objective::default())
+        });
+        let s = mpc.settings().clone();
+        // The phases on their own (a second workspace, so the controller's state is untouched).
+        let c0 = cpu_s();
+        pred.compute(&st.model, &st.x0, &st.u_prev, &vec![0.0; st.model.ny()], s.np, s.nc);
+        let c1 = cpu_s();
+        let lay = QpLayout::new(&s, st.model.nu(), st.model.ny(), false);
+        obj.compute(&lay, &s, pred, &st.reference);
+        let c2 = cpu_s();
+        let sol = mpc.step(&st.model, &st.x0, &st.u_prev, &st.reference, None).expect("step");
+        let c3 = cpu_s();
+        println!(
+            "{k:4}  {n_inst:4}  {:7.1}  {:6.1}  {:7.1}  {:8.1}  {:5}  {}",
+            1e3 * (c1 - c0),
+            1e3 * (c2 - c1),
+            1e3 * (c3 - c2),
+            1e3 * sol.solve_time_s,
+            sol.iterations,
+            sol.status.as_str()
+        );
+        if (first..=last).contains(&k) {
+            t_pred.push(1e3 * (c1 - c0));
+            t_obj.push(1e3 * (c2 - c1));
+            t_step.push(1e3 * (c3 - c2));
+            t_solve.push(1e3 * sol.solve_time_s);
+            iters.push(sol.iterations as f64);
+        }
+    }
+    println!(
+        "steps {first}..={last}: medians pred {:.1} ms, objective {:.1} ms, step {:.1} ms CPU, solve {:.1} ms wall, {} iterations",
+        median(&mut t_pred),
+        median(&mut t_obj),
+        median(&mut t_step),
+        median(&mut t_solve),
+        median(&mut iters)
+    );
+}
