@@ -15,6 +15,11 @@ fn mat(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<DMatrix<f64>> {
     if r == 0 && c == 0 {
         return Err(value_error(format!("model matrix {name} is empty")));
     }
+    // numpy's row-major layout (the usual case) in one pass over a slice: indexing element by
+    // element costs milliseconds for a 240-heater model
+    if let Some(sl) = v.as_slice() {
+        return Ok(DMatrix::from_row_slice(r, c, sl));
+    }
     Ok(DMatrix::from_fn(r, c, |i, j| v[[i, j]]))
 }
 

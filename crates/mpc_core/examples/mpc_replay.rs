@@ -17,10 +17,12 @@ use mpc_core::nalgebra::{DMatrix, DVector};
 use mpc_core::qp::{Objective, QpLayout};
 use mpc_core::{LinearMpc, MpcSettings, StateSpace};
 
-/// CPU time of this thread (s), from /proc/thread-self/schedstat (Linux; nanoseconds on the CPU).
+/// CPU time of this thread (s), clock_gettime(CLOCK_THREAD_CPUTIME_ID).
 fn cpu_s() -> f64 {
-    let stat = fs::read_to_string("/proc/thread-self/schedstat").expect("/proc/thread-self/schedstat");
-    stat.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()).expect("schedstat format") * 1e-9
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: a valid timespec out-pointer for clock_gettime.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
 struct Reader(Vec<u8>, usize);
@@ -97,6 +99,35 @@ fn main() {
             (LinearMpc::new(s).unwrap(), Prediction::default(), Objective::default())
         });
         let s = mpc.settings().clone();
+        if let Ok(reps) = std::env::var("REPEAT") {
+            // min CPU over repetitions of each phase (robust to a shared machine)
+            let reps: usize = reps.parse().unwrap();
+            if (first..=last).contains(&k) {
+                let zero = vec![0.0; st.model.ny()];
+                let lay = QpLayout::new(&s, st.model.nu(), st.model.ny(), false);
+                let (mut bp, mut bo) = (f64::INFINITY, f64::INFINITY);
+                for _ in 0..reps {
+                    let c0 = cpu_s();
+                    pred.compute(&st.model, &st.x0, &st.u_prev, &zero, s.np, s.nc);
+                    let c1 = cpu_s();
+                    obj.compute(&lay, &s, pred, &st.reference);
+                    let c2 = cpu_s();
+                    bp = bp.min(c1 - c0);
+                    bo = bo.min(c2 - c1);
+                }
+                t_pred.push(1e3 * bp);
+                t_obj.push(1e3 * bo);
+            }
+            let c0 = cpu_s();
+            let sol = mpc.step(&st.model, &st.x0, &st.u_prev, &st.reference, None).expect("step");
+            let c1 = cpu_s();
+            if (first..=last).contains(&k) {
+                t_step.push(1e3 * (c1 - c0));
+                t_solve.push(1e3 * sol.solve_time_s);
+                iters.push(sol.iterations as f64);
+            }
+            continue;
+        }
         // The phases on their own (a second workspace, so the controller's state is untouched).
         let c0 = cpu_s();
         pred.compute(&st.model, &st.x0, &st.u_prev, &vec![0.0; st.model.ny()], s.np, s.nc);

@@ -193,6 +193,15 @@ pub struct Prediction {
     vt_next: Vec<f64>,
     c_sparse: Vec<(usize, usize, f64)>,
     ht: Vec<f64>,
+    a_csr: Csr,
+    c_csr: Csr,
+    ht_nz: Vec<bool>,
+    /// Running Ystep_t^T (nu x ny, row q of Ystep contiguous).
+    yst: Vec<f64>,
+    /// Phi's first block column transposed, nu x (Np*ny) column-major (column (k-1)*ny + q is
+    /// row q of Ystep_k); only when `phi_t_valid` (the all-sparse path fills it).
+    pub phi_t: Vec<f64>,
+    pub phi_t_valid: bool,
 }
 
 impl Prediction {
@@ -265,6 +274,7 @@ impl Prediction {
             }
         }
         self.ystep[0].copy_from(&m.d);
+        self.phi_t_valid = false;
         if nr == 0 {
             self.compute_sparse_steps(m, np);
         }
@@ -412,19 +422,23 @@ impl Prediction {
 }
 
 impl Prediction {
-    /// Ystep_1..Np when A has no dense row (see the module docs): V_t^T with one contiguous axpy
-    /// of length nu per nonzero of A and of C. `self.nz_mask` holds the nonzero rows of B.
+    /// Ystep_1..Np when A has no dense row (see the module docs), on V_t^T (nu x nx, each state's
+    /// row of V_t contiguous): V_{t+1}^T[:, i] = sum_j A_ij V_t^T[:, j] and h_t^T[:, q] =
+    /// sum_j C_qj V_t^T[:, j], row by row of A and C (`gather_rows`). Also leaves Ystep_k^T in
+    /// `phi_t` (Phi's first block column transposed), which the objective needs.
     fn compute_sparse_steps(&mut self, m: &StateSpace, np: usize) {
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
-        self.vt.clear();
+        // (resized, not cleared: every entry is written before it is read)
         self.vt.resize(nu * nx, 0.0);
         for (c, col) in m.b.as_slice().chunks_exact(nx.max(1)).enumerate() {
             for (i, &v) in col.iter().enumerate() {
                 self.vt[i * nu + c] = v;
             }
         }
-        self.vt_next.clear();
         self.vt_next.resize(nu * nx, 0.0);
+        // A's entries by destination row (CSR), then C's.
+        self.split.sparse.sort_unstable_by_key(|&(i, j, _)| (i, j));
+        self.a_csr.from_sorted(nx, self.split.sparse.iter().copied());
         self.c_sparse.clear();
         for (j, col) in m.c.as_slice().chunks_exact(ny.max(1)).enumerate() {
             for (q, &v) in col.iter().enumerate() {
@@ -433,41 +447,200 @@ impl Prediction {
                 }
             }
         }
-        // A's entries by destination row: V_{t+1}^T[:, i] is then built in one place
-        self.split.sparse.sort_unstable_by_key(|&(i, j, _)| (i, j));
+        self.c_sparse.sort_unstable_by_key(|&(q, j, _)| (q, j));
+        self.c_csr.from_sorted(ny, self.c_sparse.iter().copied());
+        // Ystep_0^T = D^T, then Ystep_{t+1}^T = Ystep_t^T + h_t^T, stored in phi_t's block t.
+        let rows = np * ny;
+        self.phi_t.resize(nu * rows, 0.0);
+        self.yst.clear();
+        self.yst.resize(nu * ny, 0.0);
+        for (c, col) in m.d.as_slice().chunks_exact(ny.max(1)).enumerate() {
+            for (q, &v) in col.iter().enumerate() {
+                self.yst[q * nu + c] = v;
+            }
+        }
+        self.ht.resize(nu * ny, 0.0);
+        // `nz_mask` holds the nonzero rows of V_0 = B; the ones of V_{t+1} come out of the kernel
+        self.ht_nz.clear();
+        self.ht_nz.resize(ny, false);
+        self.nz_next.clear();
+        self.nz_next.resize(nx, false);
         for t in 0..np {
-            self.ht.clear();
-            self.ht.resize(nu * ny, 0.0);
-            for &(q, j, c_qj) in &self.c_sparse {
-                if self.nz_mask[j] {
-                    let (dst, src) = (&mut self.ht[q * nu..(q + 1) * nu], &self.vt[j * nu..(j + 1) * nu]);
-                    for (d, &v) in dst.iter_mut().zip(src) {
-                        *d += c_qj * v;
-                    }
-                }
+            gather_rows(&self.c_csr, &self.vt, &self.nz_mask, &mut self.ht, &mut self.ht_nz, nu);
+            for (y, &h) in self.yst.iter_mut().zip(&self.ht) {
+                *y += h;
             }
-            let (prev, rest) = self.ystep.split_at_mut(t + 1);
-            let (ys, yp) = (rest[0].as_mut_slice(), prev[t].as_slice());
-            for c in 0..nu {
-                for q in 0..ny {
-                    ys[c * ny + q] = yp[c * ny + q] + self.ht[q * nu + c];
-                }
-            }
+            self.phi_t[t * ny * nu..(t + 1) * ny * nu].copy_from_slice(&self.yst);
+            // Ystep_{t+1} (ny x nu, column-major) from its transpose, in tiles that stay in cache.
+            let ys = self.ystep[t + 1].as_mut_slice();
+            transpose_into(&self.yst, ny, nu, ys);
             if t + 1 < np {
-                self.vt_next.fill(0.0);
-                self.nz_next.clear();
-                self.nz_next.resize(nx, false);
-                for &(i, j, a_ij) in &self.split.sparse {
-                    if self.nz_mask[j] {
-                        self.nz_next[i] = true;
-                        let (dst, src) = (&mut self.vt_next[i * nu..(i + 1) * nu], &self.vt[j * nu..(j + 1) * nu]);
-                        for (d, &v) in dst.iter_mut().zip(src) {
-                            *d += a_ij * v;
-                        }
-                    }
-                }
+                gather_rows(&self.a_csr, &self.vt, &self.nz_mask, &mut self.vt_next, &mut self.nz_next, nu);
                 std::mem::swap(&mut self.vt, &mut self.vt_next);
                 std::mem::swap(&mut self.nz_mask, &mut self.nz_next);
+            }
+        }
+        self.phi_t_valid = true;
+    }
+}
+
+/// Compressed sparse rows (row pointers, column indices, values).
+#[derive(Debug, Clone, Default)]
+struct Csr {
+    ptr: Vec<usize>,
+    col: Vec<usize>,
+    val: Vec<f64>,
+}
+
+impl Csr {
+    /// From (row, col, value) entries sorted by row (then column), for `rows` rows.
+    fn from_sorted(&mut self, rows: usize, entries: impl Iterator<Item = (usize, usize, f64)>) {
+        self.ptr.clear();
+        self.col.clear();
+        self.val.clear();
+        self.ptr.push(0);
+        for (i, j, v) in entries {
+            while self.ptr.len() <= i {
+                self.ptr.push(self.col.len());
+            }
+            self.col.push(j);
+            self.val.push(v);
+        }
+        while self.ptr.len() <= rows {
+            self.ptr.push(self.col.len());
+        }
+    }
+}
+
+/// dst row i (width w) = sum over row i's entries (j, a) with src row j nonzero (`src_nz[j]`) of
+/// a * src row j, for every row of `m`; `dst_nz[i]` says whether any entry counted (else the row
+/// is zeros). Summed in the entries' order from 0, as a row of axpys would, so every path gives
+/// the same bits; AVX2 / AVX-512 builds of the same kernel are chosen at run time (no FMA
+/// contraction in Rust, so again the same bits).
+fn gather_rows(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], dst_nz: &mut [bool], w: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked above).
+            unsafe { gather_rows_avx512(m, src, src_nz, dst, dst_nz, w) };
+            return;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked above).
+            unsafe { gather_rows_avx2(m, src, src_nz, dst, dst_nz, w) };
+            return;
+        }
+    }
+    gather_rows_kernel(m, src, src_nz, dst, dst_nz, w);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn gather_rows_avx2(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], dst_nz: &mut [bool], w: usize) {
+    gather_rows_kernel(m, src, src_nz, dst, dst_nz, w)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+unsafe fn gather_rows_avx512(
+    m: &Csr,
+    src: &[f64],
+    src_nz: &[bool],
+    dst: &mut [f64],
+    dst_nz: &mut [bool],
+    w: usize,
+) {
+    gather_rows_kernel(m, src, src_nz, dst, dst_nz, w)
+}
+
+/// Width of the register tile of `gather_rows_kernel` (doubles).
+const TILE: usize = 32;
+
+#[inline(always)]
+fn gather_rows_kernel(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], dst_nz: &mut [bool], w: usize) {
+    if w == 0 {
+        return;
+    }
+    let rows = m.ptr.len().saturating_sub(1);
+    for ((i, out), nz) in dst.chunks_exact_mut(w).enumerate().take(rows).zip(dst_nz.iter_mut()) {
+        let (lo, hi) = (m.ptr[i], m.ptr[i + 1]);
+        // the entries on nonzero rows of src, gathered (the NARX lag rows of V_t are zero)
+        let mut live = [(0usize, 0.0f64); 128];
+        let mut n = 0;
+        let mut overflow = false;
+        for p in lo..hi {
+            if src_nz[m.col[p]] {
+                if n == live.len() {
+                    overflow = true;
+                    break;
+                }
+                live[n] = (m.col[p], m.val[p]);
+                n += 1;
+            }
+        }
+        if overflow {
+            // a long row: plain axpys over all its live entries
+            out.fill(0.0);
+            *nz = false;
+            for p in lo..hi {
+                let j = m.col[p];
+                if src_nz[j] {
+                    *nz = true;
+                    let a = m.val[p];
+                    for (d, &v) in out.iter_mut().zip(&src[j * w..(j + 1) * w]) {
+                        *d += a * v;
+                    }
+                }
+            }
+            continue;
+        }
+        let live = &live[..n];
+        *nz = n > 0;
+        if n == 0 {
+            out.fill(0.0);
+            continue;
+        }
+        if n == 1 && live[0].1 == 1.0 {
+            // a shift row (NARX lag): a copy, the same bits as 0 + 1 * v
+            let j = live[0].0;
+            out.copy_from_slice(&src[j * w..(j + 1) * w]);
+            continue;
+        }
+        // Tiles of TILE columns accumulated in registers over all of the row's entries.
+        let mut c0 = 0;
+        while c0 + TILE <= w {
+            let mut acc = [0.0f64; TILE];
+            for &(j, a) in live {
+                let s: &[f64; TILE] = src[j * w + c0..j * w + c0 + TILE].try_into().expect("tile");
+                for l in 0..TILE {
+                    acc[l] += a * s[l];
+                }
+            }
+            out[c0..c0 + TILE].copy_from_slice(&acc);
+            c0 += TILE;
+        }
+        if c0 < w {
+            let tail = &mut out[c0..];
+            tail.fill(0.0);
+            for &(j, a) in live {
+                for (d, &v) in tail.iter_mut().zip(&src[j * w + c0..(j + 1) * w]) {
+                    *d += a * v;
+                }
+            }
+        }
+    }
+}
+
+/// dst = the ny x nu matrix, column-major (dst[c * ny + q]), whose rows are stored contiguous in
+/// src (src[q * nu + c]); by 16 x 16 tiles, so both sides stay in cache.
+fn transpose_into(src: &[f64], ny: usize, nu: usize, dst: &mut [f64]) {
+    const B: usize = 16;
+    for q0 in (0..ny).step_by(B) {
+        for c0 in (0..nu).step_by(B) {
+            for c in c0..(c0 + B).min(nu) {
+                for q in q0..(q0 + B).min(ny) {
+                    dst[c * ny + q] = src[q * nu + c];
+                }
             }
         }
     }
@@ -695,16 +868,33 @@ mod tests {
         // Neighbourhood-model shape: no row of A dense enough for the gemm (nnz * 8 <= nx).
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let mut pred = Prediction::default();
-        for (nx, nu, ny, with_d) in [(80, 6, 5, false), (120, 10, 10, true), (64, 1, 3, false)] {
-            let m = random_model(&mut rng, nx, nu, ny, 0.03, with_d);
+        // nu = 70: two register tiles and a tail; nx = 200: C's dense rows take the long-row path
+        for (nx, nu, ny, with_d, density) in
+            [(80, 6, 5, false, 0.03), (120, 10, 10, true, 0.03), (64, 1, 3, false, 0.03), (200, 70, 8, true, 0.02)]
+        {
+            let m = random_model(&mut rng, nx, nu, ny, density, with_d);
             let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-2.0..2.0)).collect();
             let u: Vec<f64> = (0..nu).map(|_| rng.random_range(-2.0..2.0)).collect();
             let d: Vec<f64> = (0..ny).map(|_| rng.random_range(-1.0..1.0)).collect();
             for (np, nc) in [(12, 3), (5, 1), (1, 1)] {
                 check(&mut pred, &m, &x0, &u, &d, np, nc, &format!("sparse nx={nx} nu={nu} ny={ny} np={np}"));
                 assert!(pred.split.dense_rows.is_empty(), "nx={nx}: the model has dense rows");
+                // phi_t is Phi's first block column transposed, exactly
+                assert!(pred.phi_t_valid);
+                let rows = np * ny;
+                for r in 0..rows {
+                    for c in 0..nu {
+                        assert_eq!(pred.phi_t[r * nu + c], pred.phi[(r, c)], "phi_t[{r}, {c}]");
+                    }
+                }
             }
         }
+        // a model with dense rows afterwards: phi_t no longer valid
+        let m = narx_thermal(2, 2, 21.0, 0.2);
+        let y = [120.0, 121.0, 122.0, 123.0];
+        let u = [100.0; 4];
+        pred.compute(&m, &narx_state(&y, &u), &u, &[0.0; 4], 6, 1);
+        assert!(!pred.phi_t_valid);
     }
 
     #[test]

@@ -53,7 +53,8 @@ impl StateSpace {
             }
         }
         for (name, m) in [("A", &self.a), ("B", &self.b), ("C", &self.c), ("D", &self.d)] {
-            if let Some(p) = m.iter().position(|v| !v.is_finite()) {
+            // on the slice: nalgebra's element iterator is several times slower (large banks)
+            if let Some(p) = m.as_slice().iter().position(|v| !v.is_finite()) {
                 let (i, j) = (p % m.nrows(), p / m.nrows());
                 return Err(MpcError::NotFinite { what: format!("model matrix {name}[{i}, {j}]"), value: m[(i, j)] });
             }

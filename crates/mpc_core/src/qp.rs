@@ -17,7 +17,7 @@
 //!   slack sign   -s <= 0
 //! The sparsity pattern depends only on the layout (dimensions, settings, whether D is zero),
 //! so successive steps update values in place.
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DMatrixView, DVector};
 
 use crate::condense::Prediction;
 use crate::settings::{reference_at, MpcSettings};
@@ -298,6 +298,13 @@ pub fn all_rows(steps: &[usize], ny: usize) -> Vec<(usize, usize)> {
     steps.iter().flat_map(|&k| (0..ny).map(move |i| (k, i))).collect()
 }
 
+/// From this many inputs the symmetric block Phi_0'Qa Phi_0 is computed by its lower column tiles
+/// and mirrored (about half the flops of the full product); below, one product (the shipped
+/// 15-heater step keeps its bits).
+const SYMMETRIC_TILES_FROM: usize = 64;
+/// Column tile of that product.
+const SYMMETRIC_TILE: usize = 48;
+
 /// Dense objective data: H (n x n, symmetric), g (n), constant c, plus scratch.
 #[derive(Debug, Clone, Default)]
 pub struct Objective {
@@ -356,23 +363,47 @@ impl Objective {
         //   G_11        = G_00 + Y_0' Qa Y_0 - Y_Np' Qa Y_Np     (Y_m = Ystep_m, Y_0 = D).
         let (nu, nc, np) = (lay.nu, lay.nc, lay.np);
         // Phi_0' materialised: nalgebra's gemm_tr is a loop of dot products, gemm is blocked
-        // (matrixmultiply), several times faster for large banks.
-        if self.phi0_t.shape() != (nu, rows) {
-            self.phi0_t = DMatrix::zeros(nu, rows);
-        }
-        // (Transposed on slices: writes contiguous, reads strided by `rows`.)
-        for (r, dst) in self.phi0_t.as_mut_slice().chunks_exact_mut(nu.max(1)).enumerate() {
-            for (c, d) in dst.iter_mut().enumerate() {
-                *d = pred.phi.as_slice()[c * rows + r];
+        // (matrixmultiply), several times faster for large banks. The all-sparse prediction path
+        // leaves it ready (`Prediction::phi_t`), else it is transposed here.
+        let ready = pred.phi_t_valid && pred.phi_t.len() == nu * rows;
+        if !ready {
+            if self.phi0_t.shape() != (nu, rows) {
+                self.phi0_t = DMatrix::zeros(nu, rows);
+            }
+            // (Transposed on slices: writes contiguous, reads strided by `rows`.)
+            for (r, dst) in self.phi0_t.as_mut_slice().chunks_exact_mut(nu.max(1)).enumerate() {
+                for (c, d) in dst.iter_mut().enumerate() {
+                    *d = pred.phi.as_slice()[c * rows + r];
+                }
             }
         }
+        let phi0_t = if ready {
+            DMatrixView::from_slice(&pred.phi_t, nu, rows)
+        } else {
+            DMatrixView::from_slice(self.phi0_t.as_slice(), nu, rows)
+        };
         if !pred.consecutive_moves() {
             // move blocking: Phi is not block Toeplitz; Phi'Qa Phi directly (small: Nc nu columns)
             self.h_du.gemm_tr(2.0, &pred.phi, &self.qphi, 0.0);
         } else {
             for j in 0..nc {
+                if j == 0 && nu >= SYMMETRIC_TILES_FROM {
+                    // G_00 is symmetric: its lower tiles only (about half the flops), then mirrored
+                    let mut blk = self.h_du.view_mut((0, 0), (nu, nu));
+                    for c0 in (0..nu).step_by(SYMMETRIC_TILE) {
+                        let w = SYMMETRIC_TILE.min(nu - c0);
+                        let mut t = blk.view_mut((c0, c0), (nu - c0, w));
+                        t.gemm(2.0, &phi0_t.rows(c0, nu - c0), &self.qphi.columns(c0, w), 0.0);
+                    }
+                    for c in 0..nu {
+                        for r in 0..c {
+                            blk[(r, c)] = blk[(c, r)];
+                        }
+                    }
+                    continue;
+                }
                 let mut blk = self.h_du.view_mut((0, j * nu), (nu, nu));
-                blk.gemm(2.0, &self.phi0_t, &self.qphi.columns(j * nu, nu), 0.0);
+                blk.gemm(2.0, &phi0_t, &self.qphi.columns(j * nu, nu), 0.0);
             }
         }
         if nc > 1 && pred.consecutive_moves() {
@@ -475,4 +506,83 @@ pub(crate) fn csc_to_dense(m: usize, n: usize, colptr: &[usize], rowval: &[usize
         }
     }
     a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::condense::Prediction;
+    use crate::model::StateSpace;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The objective at a large-bank size (nu >= SYMMETRIC_TILES_FROM, so the tiled symmetric
+    /// product, and the all-sparse prediction's phi_t) against its definition summed by plain
+    /// loops: H_du = 2 Phi' Qa Phi + 2 beta, g_du = 2 Phi' Qa (Y0 - R).
+    #[test]
+    fn large_bank_objective_matches_its_definition() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (nu, ny, np) = (SYMMETRIC_TILES_FROM + 13, SYMMETRIC_TILES_FROM + 13, 6);
+        let nx = 2 * ny + nu;
+        // NARX-like sparse model: y rows with a few neighbours, a shift block, input lag rows from B
+        let mut a = DMatrix::zeros(nx, nx);
+        let mut b = DMatrix::zeros(nx, nu);
+        for i in 0..ny {
+            for _ in 0..4 {
+                a[(i, rng.random_range(0..nx))] = rng.random_range(-0.2..0.2);
+            }
+            a[(i, i)] = 0.6;
+            a[(ny + i, i)] = 1.0;
+            b[(i, rng.random_range(0..nu))] = rng.random_range(0.0..0.1);
+        }
+        for c in 0..nu {
+            b[(2 * ny + c, c)] = 1.0;
+        }
+        let mut cm = DMatrix::zeros(ny, nx);
+        for i in 0..ny {
+            cm[(i, i)] = 1.0;
+        }
+        let m = StateSpace::new(
+            a,
+            b,
+            cm,
+            DMatrix::zeros(ny, nu),
+            DVector::from_fn(nx, |_, _| rng.random_range(-1.0..1.0)),
+            DVector::zeros(ny),
+        )
+        .unwrap();
+        let s = MpcSettings::default().into_builder().np(np).nc(1).alpha(vec![1.5; ny]).build().unwrap();
+        let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(100.0..140.0)).collect();
+        let u: Vec<f64> = (0..nu).map(|_| rng.random_range(0.0..500.0)).collect();
+        let r: Vec<f64> = (0..ny).map(|_| 150.0).collect();
+        let mut pred = Prediction::default();
+        pred.compute(&m, &x0, &u, &vec![0.0; ny], np, 1);
+        assert!(pred.phi_t_valid, "the model should take the all-sparse path");
+        let lay = QpLayout::new(&s, nu, ny, false);
+        let mut obj = Objective::default();
+        obj.compute(&lay, &s, &pred, &r);
+        let (phi, rows) = (&pred.phi, np * ny);
+        let w = |row: usize| s.alpha.get(row % ny);
+        let mut worst: f64 = 0.0;
+        let scale = obj.h.view((0, 0), (nu, nu)).amax();
+        for i in 0..nu {
+            for j in 0..nu {
+                let mut want = 0.0;
+                for k in 0..rows {
+                    want += 2.0 * phi[(k, i)] * w(k) * phi[(k, j)];
+                }
+                if i == j {
+                    want += 2.0 * s.beta.get(i);
+                }
+                worst = worst.max((obj.h[(i, j)] - want).abs());
+                assert_eq!(obj.h[(i, j)], obj.h[(j, i)], "H symmetric at ({i}, {j})");
+            }
+            let mut g = 0.0;
+            for k in 0..rows {
+                g += 2.0 * phi[(k, i)] * w(k) * (pred.y0[k] - r[k % ny]);
+            }
+            assert!((obj.g[i] - g).abs() <= 1e-10 * (1.0 + g.abs()), "g[{i}] = {} vs {g}", obj.g[i]);
+        }
+        assert!(worst <= 1e-12 * scale, "H: max error {worst:e} at scale {scale:e}");
+    }
 }

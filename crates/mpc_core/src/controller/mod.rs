@@ -221,7 +221,7 @@ impl LinearMpc {
         } else {
             self.pred.compute_blocked(model, x0, &self.u_base, d, s.np, &s.move_steps);
         }
-        let d_nonzero = model.d.iter().any(|v| *v != 0.0);
+        let d_nonzero = model.d.as_slice().iter().any(|v| *v != 0.0);
         let lay = QpLayout::new(s, nu, ny, d_nonzero);
         self.obj.compute(&lay, s, &self.pred, reference);
         Ok(lay)
