@@ -264,8 +264,10 @@ impl Prediction {
         self.a_cols.valid = false;
         self.c_cols.valid = false;
 
-        // V_0 = B and its nonzero rows.
-        self.v.copy_from(&m.b);
+        // V_0 = B and its nonzero rows (the all-sparse path keeps its own transposed copy).
+        if nr > 0 {
+            self.v.copy_from(&m.b);
+        }
         self.nz_mask.clear();
         self.nz_mask.resize(nx, false);
         for col in m.b.as_slice().chunks_exact(nx.max(1)) {
@@ -542,14 +544,7 @@ unsafe fn gather_rows_avx2(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2")]
-unsafe fn gather_rows_avx512(
-    m: &Csr,
-    src: &[f64],
-    src_nz: &[bool],
-    dst: &mut [f64],
-    dst_nz: &mut [bool],
-    w: usize,
-) {
+unsafe fn gather_rows_avx512(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], dst_nz: &mut [bool], w: usize) {
     gather_rows_kernel(m, src, src_nz, dst, dst_nz, w)
 }
 

@@ -74,9 +74,11 @@ impl DenseQp {
     /// NumericalError for non-finite data (NaN bounds), Infeasible for lb > ub or a bound no
     /// finite value meets (lb = +inf, ub = -inf).
     pub fn check(&self) -> Result<(), ActiveSetStatus> {
-        let finite =
-            self.h.iter().chain(self.g.iter()).chain(self.at.iter()).chain(self.b.iter()).all(|v| v.is_finite())
-                && self.lb.iter().chain(self.ub.iter()).all(|v| !v.is_nan());
+        // on slices: nalgebra's element iterators are several times slower (large banks)
+        let finite = [self.h.as_slice(), self.g.as_slice(), self.at.as_slice(), self.b.as_slice()]
+            .iter()
+            .all(|s| s.iter().all(|v| v.is_finite()))
+            && self.lb.as_slice().iter().chain(self.ub.as_slice()).all(|v| !v.is_nan());
         if !finite {
             return Err(ActiveSetStatus::NumericalError);
         }

@@ -81,7 +81,7 @@ impl ActiveSetBackend {
         let ub = DVector::from_column_slice(d.u_base);
         q.g.rows_mut(0, ndu).gemv(-1.0, &d.obj.h.view((0, 0), (ndu, nu)), &ub, 1.0);
         // Difference blocks in ascending order: block j+1 is still the original when j reads it.
-        q.h.copy_from(&d.obj.h);
+        q.h.as_mut_slice().copy_from_slice(d.obj.h.as_slice()); // (a slice copy: nalgebra's walks elements)
         for j in 0..nc.saturating_sub(1) {
             for c in 0..nu {
                 let (a, b) = (j * nu + c, (j + 1) * nu + c);
