@@ -154,8 +154,9 @@ fn main() {
             iters.push(sol.iterations as f64);
         }
     }
+    let span = if last == usize::MAX { format!("steps {first}..") } else { format!("steps {first}..={last}") };
     println!(
-        "steps {first}..={last}: medians pred {:.1} ms, objective {:.1} ms, step {:.1} ms CPU, solve {:.1} ms wall, {} iterations",
+        "{span}: medians pred {:.1} ms, objective {:.1} ms, step {:.1} ms CPU, solve {:.1} ms wall, {} iterations",
         median(&mut t_pred),
         median(&mut t_obj),
         median(&mut t_step),
