@@ -440,7 +440,7 @@ impl Prediction {
         self.vt_next.resize(nu * nx, 0.0);
         // A's entries by destination row (CSR), then C's.
         self.split.sparse.sort_unstable_by_key(|&(i, j, _)| (i, j));
-        self.a_csr.from_sorted(nx, self.split.sparse.iter().copied());
+        self.a_csr.fill_sorted(nx, self.split.sparse.iter().copied());
         self.c_sparse.clear();
         for (j, col) in m.c.as_slice().chunks_exact(ny.max(1)).enumerate() {
             for (q, &v) in col.iter().enumerate() {
@@ -450,7 +450,7 @@ impl Prediction {
             }
         }
         self.c_sparse.sort_unstable_by_key(|&(q, j, _)| (q, j));
-        self.c_csr.from_sorted(ny, self.c_sparse.iter().copied());
+        self.c_csr.fill_sorted(ny, self.c_sparse.iter().copied());
         // Ystep_0^T = D^T, then Ystep_{t+1}^T = Ystep_t^T + h_t^T, stored in phi_t's block t.
         let rows = np * ny;
         self.phi_t.resize(nu * rows, 0.0);
@@ -496,7 +496,7 @@ struct Csr {
 
 impl Csr {
     /// From (row, col, value) entries sorted by row (then column), for `rows` rows.
-    fn from_sorted(&mut self, rows: usize, entries: impl Iterator<Item = (usize, usize, f64)>) {
+    fn fill_sorted(&mut self, rows: usize, entries: impl Iterator<Item = (usize, usize, f64)>) {
         self.ptr.clear();
         self.col.clear();
         self.val.clear();
