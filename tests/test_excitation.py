@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from thermorust.identification.excitation import prbs_staircase, stage_lower_bounds
+from thermorust.identification.excitation import coverage_levels, prbs_staircase, random_levels, stage_lower_bounds
 
 
 def test_default_is_the_papers_experiment() -> None:
@@ -103,3 +103,33 @@ def test_full_range_companion_experiment() -> None:
     ex = prbs_staircase(15, band_w=500.0, rise_w=0.0, lo_max_w=0.0, min_hold_s=120.0, seed=3, n_samples=3000)
     assert set(np.unique(ex.powers_w)) == {0.0, 500.0}
     assert ex.powers_w.shape == (3000, 15)
+
+
+def test_coverage_heatup_segments_replace_samples_of_their_part() -> None:
+    n, h, ts = 1200, 3, 6.0
+    plain = coverage_levels(h, n, 4)
+    ex = coverage_levels(h, n, 4, heatup_s=60.0)
+    assert ex.powers_w.shape == plain.powers_w.shape == (n, h)
+    assert "heatup_s" not in plain.params  # off: the params (and the model files) are as before
+    assert ex.params["heatup_s"] == 60.0 and ex.params["reheat"] is True
+    k = int(60.0 / ts)  # 10 samples: every heater at p_max from ambient, then the staircase's lowest band
+    assert np.all(ex.powers_w[:k] == 500.0)
+    assert ex.powers_w[k].max() <= 100.0
+    # the second segment opens the random levels (second half), then the random levels of the same seed
+    assert np.all(ex.powers_w[n // 2 : n // 2 + k] == 500.0)
+    rest = random_levels(h, n // 2 - k, 4)
+    np.testing.assert_array_equal(ex.powers_w[n // 2 + k :], rest.powers_w)
+    assert ex.params["random_levels"]["n_samples"] == n // 2 - k
+    # without reheat only the first segment; the random levels are those of the plain experiment
+    once = coverage_levels(h, n, 4, heatup_s=60.0, reheat=False)
+    np.testing.assert_array_equal(once.powers_w[n // 2 :], plain.powers_w[n // 2 :])
+    assert json.loads(ex.to_json())["heatup_s"] == 60.0
+
+
+@pytest.mark.parametrize(
+    "heatup_s",
+    [-6.0, 3.0, float("nan"), float("inf"), 6.0 * 151],  # 151 samples > a quarter of a 600-sample part
+)
+def test_coverage_heatup_bad_values_are_named(heatup_s: float) -> None:
+    with pytest.raises(ValueError, match="heatup_s"):
+        coverage_levels(3, 1200, 0, heatup_s=heatup_s)

@@ -77,6 +77,7 @@ def identify(
     *,
     linear: bool = False,
     excitation: str = DEFAULT_EXCITATION,
+    heatup_s: float = 0.0,
     say: Say = _quiet,
 ) -> Identified:
     """Excitation experiment(s) on the simulator, then the NARX fit.
@@ -85,6 +86,7 @@ def identify(
     ``random-levels``, ``staircase`` (the paper's), or ``both`` (two experiments of n_samples / 2
     each, fitted together without joining them). Writes
     ``dataset.npz`` (the last experiment; ``dataset_1.npz`` the first of two) and ``model.json``.
+    ``heatup_s``: the ``coverage`` experiment's full-bank heat-up segments (:func:`coverage_levels`).
     """
     if excitation not in EXCITATIONS:
         raise UserInputError(f"excitation = {excitation!r}; allowed: {', '.join(EXCITATIONS)}")
@@ -105,7 +107,7 @@ def identify(
         elif excitation == "random-levels":
             plans = [random_levels(h, n_samples, seed, p_max_w=p_max)]
         else:
-            plans = [coverage_levels(h, n_samples, seed, p_max_w=p_max)]
+            plans = [coverage_levels(h, n_samples, seed, p_max_w=p_max, heatup_s=heatup_s)]
         for exc in plans:
             plant.reset()
             datasets.append(generate_dataset(plant, exc))
@@ -344,6 +346,7 @@ def demo(
     excitation: str = DEFAULT_EXCITATION,
     duration_s: float | None = None,
     seed: int = 0,
+    heatup_s: float = 0.0,
     overrides: dict[str, Any] | None = None,
     progress: bool = False,
     say: Say = _quiet,
@@ -366,7 +369,7 @@ def demo(
             bar.update(1)
 
     try:
-        ident = identify(config, samples, seed, out_dir, excitation=excitation, say=say)
+        ident = identify(config, samples, seed, out_dir, excitation=excitation, heatup_s=heatup_s, say=say)
         done("identify")
         # the tail of the model's own experiment, and a second experiment of another kind and seed
         check_seed = seed + DEMO_CHECK_SEED_OFFSET

@@ -206,6 +206,8 @@ def coverage_levels(
     staircase_fraction: float = 0.5,
     sample_time_s: float = 6.0,
     p_max_w: float = 500.0,
+    heatup_s: float = 0.0,
+    reheat: bool = True,
 ) -> Excitation:
     """The default identification input: the paper's staircase, then random levels, in one experiment.
 
@@ -215,13 +217,40 @@ def coverage_levels(
     operation, a hot sheet under cold heaters, and the held-out tail. The share was chosen by the
     measurements in benchmarks/RESULTS.md, "Identification coverage". On the rig, ``p_max_w`` is
     the configured safe maximum, which bounds the covered range.
+
+    ``heatup_s`` > 0 adds the production heat-up regime, which neither part contains (no sample
+    has the whole bank at p_max): the experiment opens with every heater at ``p_max_w`` for
+    ``heatup_s`` from ambient, cut by the staircase's first, lowest band; with ``reheat`` the
+    random-level part opens with a second full-bank segment of the same length, from the sheet
+    the staircase's last low band left partly cooled. Both segments replace samples of their part,
+    so ``n_samples`` and the held-out tail are unchanged.
     """
     _check("n_samples", n_samples, isinstance(n_samples, int) and n_samples >= 2, "an integer >= 2")
     _check("staircase_fraction", staircase_fraction, 0.0 < staircase_fraction < 1.0, "within (0, 1)")
+    _check("sample_time_s", sample_time_s, sample_time_s > 0 and math.isfinite(sample_time_s), "> 0")
+    _check("p_max_w", p_max_w, p_max_w > 0 and math.isfinite(p_max_w), "> 0")
+    _check(
+        "heatup_s",
+        heatup_s,
+        heatup_s == 0.0 or (math.isfinite(heatup_s) and heatup_s >= sample_time_s),
+        f"0 (off) or a finite time >= sample_time_s = {sample_time_s}",
+    )
+    _check("reheat", reheat, isinstance(reheat, bool), "True or False")
     n_stair = max(int(round(staircase_fraction * n_samples)), 1)
-    stair = staircase_for_length(n_heaters, n_stair, seed, sample_time_s, p_max_w)
-    levels = random_levels(n_heaters, n_samples - n_stair, seed, sample_time_s=sample_time_s, p_max_w=p_max_w)
-    params = {
+    n_heat = int(round(heatup_s / sample_time_s))
+    n_levels = n_samples - n_stair
+    # each segment must leave most of its part: at most a quarter of it
+    if n_heat > 0:
+        _check(
+            "heatup_s",
+            heatup_s,
+            4 * n_heat <= n_stair and (not reheat or 4 * n_heat <= n_levels),
+            f"at most a quarter of each part it opens ({n_stair} and {n_levels} samples of {sample_time_s} s)",
+        )
+    n_reheat = n_heat if reheat else 0
+    stair = staircase_for_length(n_heaters, n_stair - n_heat, seed, sample_time_s, p_max_w)
+    levels = random_levels(n_heaters, n_levels - n_reheat, seed, sample_time_s=sample_time_s, p_max_w=p_max_w)
+    params: dict[str, Any] = {
         "n_heaters": n_heaters,
         "n_samples": n_samples,
         "seed": seed,
@@ -231,5 +260,9 @@ def coverage_levels(
         "staircase": stair.params,
         "random_levels": levels.params,
     }
-    powers = np.concatenate([stair.powers_w, levels.powers_w])
+    if n_heat > 0:  # written only when on, so that models made without it keep their exact params
+        params["heatup_s"] = float(heatup_s)
+        params["reheat"] = reheat
+    full = np.full((n_heat, n_heaters), float(p_max_w))
+    powers = np.concatenate([full, stair.powers_w, full[:n_reheat], levels.powers_w])
     return Excitation(powers, float(sample_time_s), int(seed), params, kind="coverage")
