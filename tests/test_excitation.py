@@ -108,7 +108,7 @@ def test_full_range_companion_experiment() -> None:
 def test_coverage_heatup_segments_replace_samples_of_their_part() -> None:
     n, h, ts = 1200, 3, 6.0
     plain = coverage_levels(h, n, 4)
-    ex = coverage_levels(h, n, 4, heatup_s=60.0)
+    ex = coverage_levels(h, n, 4, heatup_s=60.0, heatup_band_w=0.0)
     assert ex.powers_w.shape == plain.powers_w.shape == (n, h)
     assert "heatup_s" not in plain.params  # off: the params (and the model files) are as before
     assert ex.params["heatup_s"] == 60.0 and ex.params["reheat"] is True
@@ -121,15 +121,36 @@ def test_coverage_heatup_segments_replace_samples_of_their_part() -> None:
     np.testing.assert_array_equal(ex.powers_w[n // 2 + k :], rest.powers_w)
     assert ex.params["random_levels"]["n_samples"] == n // 2 - k
     # without reheat only the first segment; the random levels are those of the plain experiment
-    once = coverage_levels(h, n, 4, heatup_s=60.0, reheat=False)
+    once = coverage_levels(h, n, 4, heatup_s=60.0, heatup_band_w=0.0, reheat=False)
     np.testing.assert_array_equal(once.powers_w[n // 2 :], plain.powers_w[n // 2 :])
     assert json.loads(ex.to_json())["heatup_s"] == 60.0
 
 
+def test_coverage_heatup_default_band_dithers_each_heater_below_p_max() -> None:
+    h, k = 15, 40  # 240 s at 6 s
+    ex = coverage_levels(h, 2000, 1, heatup_s=240.0)  # band p_max / 5, clock 12 s
+    seg = ex.powers_w[:k]
+    assert set(np.unique(seg)) == {400.0, 500.0}
+    assert np.all(seg[0::2] == seg[1::2]), "levels may only switch every 2 samples"
+    # each heater its own sequence: no two heaters' columns equal over the segment
+    cols = {tuple(seg[:, j]) for j in range(h)}
+    assert len(cols) == h
+    assert ex.params["heatup_band_w"] == 100.0 and ex.params["heatup_hold_s"] == 12.0
+
+
 @pytest.mark.parametrize(
-    "heatup_s",
-    [-6.0, 3.0, float("nan"), float("inf"), 6.0 * 151],  # 151 samples > a quarter of a 600-sample part
+    ("kwargs", "name"),
+    [
+        ({"heatup_s": -6.0}, "heatup_s"),
+        ({"heatup_s": 3.0}, "heatup_s"),
+        ({"heatup_s": float("nan")}, "heatup_s"),
+        ({"heatup_s": float("inf")}, "heatup_s"),
+        ({"heatup_s": 6.0 * 151}, "heatup_s"),  # 151 samples > a quarter of a 600-sample part
+        ({"heatup_s": 60.0, "heatup_band_w": 600.0}, "heatup_band_w"),
+        ({"heatup_s": 60.0, "heatup_band_w": -1.0}, "heatup_band_w"),
+        ({"heatup_s": 60.0, "heatup_hold_s": 1.0}, "heatup_hold_s"),
+    ],
 )
-def test_coverage_heatup_bad_values_are_named(heatup_s: float) -> None:
-    with pytest.raises(ValueError, match="heatup_s"):
-        coverage_levels(3, 1200, 0, heatup_s=heatup_s)
+def test_coverage_heatup_bad_values_are_named(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=name):
+        coverage_levels(3, 1200, 0, **kwargs)

@@ -106,6 +106,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="identification input: coverage (default: the paper's staircase then random levels), "
         "random-levels, the staircase alone, or both as two experiments",
     )
+    sp.add_argument(
+        "--heatup-s",
+        type=float,
+        default=0.0,
+        help="coverage only: open the staircase and the random levels with the whole bank at p_max for this "
+        "long (s; the production heat-up regime; default 0, off)",
+    )
     sp.add_argument("--out", required=True, help="directory for dataset.npz and model.json")
     rig_flag(sp, "run the experiment on the rig: logged sample by sample to OUT, resumed if run again")
     progress_flag(sp)
@@ -267,6 +274,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--scenario", default="paper-sim")
     sp.add_argument("--excitation", choices=EXCITATIONS, default=DEFAULT_EXCITATION)
+    sp.add_argument(
+        "--heatup-s",
+        type=float,
+        default=0.0,
+        help="coverage only: open the staircase and the random levels with the whole bank at p_max for this "
+        "long (s; the production heat-up regime; default 0, off)",
+    )
     sp.add_argument("--duration", type=_positive_float("--duration"), help="override the closed-loop length (s)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")

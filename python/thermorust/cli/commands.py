@@ -126,6 +126,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         Path(args.out),
         linear=args.linear,
         excitation=args.excitation,
+        heatup_s=args.heatup_s,
         say=_say_if(args),
     )
     _say(f"wrote {ident.dataset_path} and {ident.model_path}")
@@ -343,6 +344,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         samples=args.samples,
         scenario=args.scenario,
         excitation=args.excitation,
+        heatup_s=args.heatup_s,
         duration_s=args.duration,
         seed=args.seed,
         overrides=parse_overrides(args.set),

@@ -90,6 +90,8 @@ def identify(
     """
     if excitation not in EXCITATIONS:
         raise UserInputError(f"excitation = {excitation!r}; allowed: {', '.join(EXCITATIONS)}")
+    if heatup_s != 0.0 and excitation != "coverage":
+        raise UserInputError(f"heatup_s = {heatup_s!r} with excitation = {excitation!r}; allowed: only with coverage")
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     datasets = []
@@ -107,7 +109,8 @@ def identify(
         elif excitation == "random-levels":
             plans = [random_levels(h, n_samples, seed, p_max_w=p_max)]
         else:
-            plans = [coverage_levels(h, n_samples, seed, p_max_w=p_max, heatup_s=heatup_s)]
+            with user_input("coverage excitation"):
+                plans = [coverage_levels(h, n_samples, seed, p_max_w=p_max, heatup_s=heatup_s)]
         for exc in plans:
             plant.reset()
             datasets.append(generate_dataset(plant, exc))

@@ -208,6 +208,8 @@ def coverage_levels(
     p_max_w: float = 500.0,
     heatup_s: float = 0.0,
     reheat: bool = True,
+    heatup_band_w: float | None = None,
+    heatup_hold_s: float = 12.0,
 ) -> Excitation:
     """The default identification input: the paper's staircase, then random levels, in one experiment.
 
@@ -223,7 +225,10 @@ def coverage_levels(
     ``heatup_s`` from ambient, cut by the staircase's first, lowest band; with ``reheat`` the
     random-level part opens with a second full-bank segment of the same length, from the sheet
     the staircase's last low band left partly cooled. Both segments replace samples of their part,
-    so ``n_samples`` and the held-out tail are unchanged.
+    so ``n_samples`` and the held-out tail are unchanged. In a segment each heater is its own
+    seeded binary sequence in [p_max - ``heatup_band_w``, p_max] on a ``heatup_hold_s`` clock
+    (default band p_max / 5, the staircase's): with every heater equal (band 0) the data would
+    fix only the bank's sum there, not each heater's share, which the fault detector tests.
     """
     _check("n_samples", n_samples, isinstance(n_samples, int) and n_samples >= 2, "an integer >= 2")
     _check("staircase_fraction", staircase_fraction, 0.0 < staircase_fraction < 1.0, "within (0, 1)")
@@ -236,6 +241,14 @@ def coverage_levels(
         f"0 (off) or a finite time >= sample_time_s = {sample_time_s}",
     )
     _check("reheat", reheat, isinstance(reheat, bool), "True or False")
+    band = p_max_w / 5.0 if heatup_band_w is None else float(heatup_band_w)
+    _check("heatup_band_w", band, 0.0 <= band <= p_max_w, f"None (p_max_w / 5) or within [0, {p_max_w}]")
+    _check(
+        "heatup_hold_s",
+        heatup_hold_s,
+        math.isfinite(heatup_hold_s) and heatup_hold_s >= sample_time_s,
+        f">= sample_time_s = {sample_time_s}",
+    )
     n_stair = max(int(round(staircase_fraction * n_samples)), 1)
     n_heat = int(round(heatup_s / sample_time_s))
     n_levels = n_samples - n_stair
@@ -261,8 +274,14 @@ def coverage_levels(
         "random_levels": levels.params,
     }
     if n_heat > 0:  # written only when on, so that models made without it keep their exact params
-        params["heatup_s"] = float(heatup_s)
-        params["reheat"] = reheat
-    full = np.full((n_heat, n_heaters), float(p_max_w))
-    powers = np.concatenate([full, stair.powers_w, full[:n_reheat], levels.powers_w])
+        params.update(heatup_s=float(heatup_s), reheat=reheat, heatup_band_w=band, heatup_hold_s=float(heatup_hold_s))
+    # its own stream (seed + 1 offset), so that the staircase and the random levels keep their draws
+    rng = np.random.default_rng([seed, 1])
+    hold = int(round(heatup_hold_s / sample_time_s))
+    segments = []
+    for _ in range(2 if n_reheat else 1):
+        bits = rng.integers(0, 2, size=(-(-n_heat // hold), n_heaters)).astype(np.float64)
+        segments.append(float(p_max_w) - band * np.repeat(bits, hold, axis=0)[:n_heat])
+    first, second = segments[0], (segments[1] if n_reheat else np.empty((0, n_heaters)))
+    powers = np.concatenate([first, stair.powers_w, second, levels.powers_w])
     return Excitation(powers, float(sample_time_s), int(seed), params, kind="coverage")
