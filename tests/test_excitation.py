@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,3 +155,13 @@ def test_coverage_heatup_default_band_dithers_each_heater_below_p_max() -> None:
 def test_coverage_heatup_bad_values_are_named(kwargs: dict, name: str) -> None:
     with pytest.raises(ValueError, match=name):
         coverage_levels(3, 1200, 0, **kwargs)
+
+
+def test_cli_heatup_errors_are_one_line_user_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from thermorust.cli.app import main
+
+    out = str(tmp_path / "m")
+    assert main(["identify", "--samples", "200", "--heatup-s", "-5", "--out", out]) == 2
+    assert "heatup_s = -5.0" in capsys.readouterr().err
+    assert main(["identify", "--samples", "200", "--heatup-s", "60", "--excitation", "staircase", "--out", out]) == 2
+    assert "only with coverage" in capsys.readouterr().err
