@@ -19,14 +19,29 @@ below r - 10 C from T on, subject to y <= r + ``--t-over`` (linearised with a 0.
 Prints every iteration's true overshoot and shortfall; a local method: "not found" is evidence,
 not proof, that T is out of reach.
 
+``--mode slp``: the time-optimal study of :mod:`thermorust.analysis.time_optimal` (every heater
+free at every 6 s sample up to T plus a hold window, then the map's steady-state powers; pulse
+sensitivities on the simulator; each LP maximises the smallest margin above r - 10 C from T on
+with y <= r + ``--t-over`` at every sample, trust region, re-simulation after every LP). For
+each ``--cases`` plant: the full-power bound (the shared implementation), then either one
+target ``--tstar`` (or ``--ratio`` times that plant's bound, rounded down to the sample grid)
+or, with ``--bisect``, a bisection on the sample grid between the bound and ``--t-high``,
+warm-started from the best heat-up found. Prints the true margin at convergence, the LP's
+prediction error on the last step, and the full-box LP's margin (the linear model with every
+input free in [0, 500] W) with its re-simulation.
+
     python benchmarks/settling_limit.py --mode mpc --move-steps 0 8
     python benchmarks/settling_limit.py --mode mpc --move-steps 0 8 20 --np 40 --deadzone 8
     python benchmarks/settling_limit.py --mode openloop --tstar 330 --iterations 40   # ~10 min
+    python benchmarks/settling_limit.py --mode slp --tstar 330 --t-over 0.3            # ~10 min
+    python benchmarks/settling_limit.py --mode slp --bisect --t-high 366 --t-over 0.3
+    python benchmarks/settling_limit.py --mode slp --ratio 1.25 --t-over 0.3 --cases h3 gap0.16
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -36,6 +51,8 @@ import daqp
 import numpy as np
 from scipy.optimize import linprog
 
+from thermorust.analysis.settling_bound import scenario_settling_bound
+from thermorust.analysis.time_optimal import StudyResult, TimeOptimalStudy
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import plant_config
 from thermorust.plant.simulated import SimulatedPlant
@@ -209,10 +226,101 @@ def open_loop(args: argparse.Namespace) -> None:
     print(f"  not found in {args.iterations} iterations")
 
 
+def _report(case: str, bound: float, res: StudyResult) -> None:
+    last = res.iterations[-1] if res.iterations else None
+    accepted = [it for it in res.iterations if it.accepted]
+    err = accepted[-1].lin_error_c if accepted else float("nan")
+    box = (
+        f"full-box LP margin {res.box_margin_c:+.3f} C, re-simulated {res.box_resim_margin_c:+.3f} C with excess "
+        f"{res.box_resim_excess_c:+.3f} C (lin. error {res.box_lin_error_c:.3f} C)"
+        if res.box_margin_c is not None
+        and res.box_resim_margin_c is not None
+        and res.box_resim_excess_c is not None
+        and res.box_lin_error_c is not None
+        else "full-box LP: none"
+    )
+    print(
+        f"  {case}: T {res.tstar_s:g} s ({res.tstar_s / bound:.3f}x the {bound:g} s bound): "
+        f"{'FEASIBLE' if res.feasible else 'not found'}; true margin {res.margin_c:+.3f} C, excess over r + t_over "
+        f"{res.excess_c:+.3f} C after {len(res.iterations)} LPs ({len(accepted)} accepted; last accepted step's "
+        f"lin. error {err:.3f} C, last trust {last.trust_w if last else float('nan'):.1f} W); camera path: settling "
+        f"{res.settling_s} s, overshoot {res.overshoot_c:.3f} C; {res.elapsed_s:.0f} s",
+        flush=True,
+    )
+    print(f"    {box}", flush=True)
+
+
+def _run(
+    study: TimeOptimalStudy,
+    case: str,
+    bound: float,
+    tstar: float,
+    start: np.ndarray | None,
+    args: argparse.Namespace,
+    out: list[dict[str, object]],
+) -> StudyResult:
+    res = study.solve(tstar, start=start, iterations=args.iterations, verbose=args.verbose)
+    _report(case, bound, res)
+    out.append({"case": case, "bound_s": bound, **res.to_dict()})
+    return res
+
+
+def time_optimal(args: argparse.Namespace) -> None:
+    out: list[dict[str, object]] = []
+    for case in args.cases:
+        sc = case_scenario(case)
+        bound = scenario_settling_bound(sc).bound_s
+        if bound is None:
+            raise SystemExit(f"{case}: the map is not reached at full power within the scenario")
+        study = TimeOptimalStudy(
+            plant_config(sc),
+            sc.reference(),
+            sample_time_s=sc.sample_time_s,
+            t_over_c=args.t_over,
+            hold_s=args.hold,
+            tail_s=args.tail,
+        )
+        ts = sc.sample_time_s
+        print(
+            f"time-optimal study on {case}: full-power bound {bound:g} s, overshoot limit r + {args.t_over:g} C, "
+            f"hold {args.hold:g} s + tail {args.tail:g} s (load {os.getloadavg()[0]:.1f})",
+            flush=True,
+        )
+
+        if not args.bisect:
+            tstar = args.tstar if args.ratio is None else np.floor(args.ratio * bound / ts + 1e-9) * ts
+            _run(study, case, bound, float(tstar), None, args, out)
+            continue
+        lo, hi = int(round(bound / ts)) - 1, int(round(args.t_high / ts))  # lo: below the bound, infeasible
+        best = _run(study, case, bound, hi * ts, None, args, out)
+        if not best.feasible:
+            print(f"  {case}: nothing found at the upper end {hi * ts:g} s; no bisection")
+            continue
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            res = _run(study, case, bound, mid * ts, best.powers_w, args, out)
+            if res.feasible:
+                hi, best = mid, res
+            else:
+                lo = mid
+        print(f"  {case}: smallest T found feasible {hi * ts:g} s = {hi * ts / bound:.3f}x the bound", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--mode", choices=("mpc", "openloop"), default="mpc")
+    ap.add_argument("--mode", choices=("mpc", "openloop", "slp"), default="mpc")
     ap.add_argument("--case", choices=list(CASES), default="paper-sim")
+    ap.add_argument("--cases", nargs="+", choices=list(CASES), default=["paper-sim"], help="slp: plants")
+    ap.add_argument("--ratio", type=float, default=None, help="slp: target T = this times each plant's bound")
+    ap.add_argument("--bisect", action="store_true", help="slp: bisect T between the bound and --t-high")
+    ap.add_argument("--t-high", type=float, default=366.0, help="slp --bisect: upper end [s]")
+    ap.add_argument("--hold", type=float, default=240.0, help="slp: free inputs this long after T [s]")
+    ap.add_argument("--tail", type=float, default=240.0, help="slp: then the steady-state powers this long [s]")
+    ap.add_argument("--verbose", action="store_true", help="slp: print every LP")
+    ap.add_argument("--json", help="slp: write every study to this JSON file")
     ap.add_argument("--np", type=int, default=20, help="mpc: prediction horizon [samples]")
     ap.add_argument("--move-steps", type=int, nargs="+", default=[0, 8], help="mpc: 0-based steps of the moves")
     ap.add_argument("--t-over", type=float, default=0.0, help="allowed overshoot [C] (openloop: 0.25 is the target's)")
@@ -220,12 +328,12 @@ def main() -> None:
     ap.add_argument("--alpha-small", type=float, default=0.01, help="mpc with --deadzone: remaining tracking weight")
     ap.add_argument("--duration", type=float, default=540.0, help="mpc: closed-loop length [s]")
     ap.add_argument("--tstar", type=float, default=330.0, help="openloop: settling time to reach [s]")
-    ap.add_argument("--iterations", type=int, default=40, help="openloop: SLP iterations")
+    ap.add_argument("--iterations", type=int, default=40, help="openloop, slp: SLP iterations")
     args = ap.parse_args()
     steps = args.move_steps
     if steps[0] != 0 or any(b <= a for a, b in zip(steps, steps[1:], strict=False)) or steps[-1] >= args.np:
         raise SystemExit(f"--move-steps {steps}: strictly increasing from 0, each < --np {args.np}")
-    (perfect_model_mpc if args.mode == "mpc" else open_loop)(args)
+    {"mpc": perfect_model_mpc, "openloop": open_loop, "slp": time_optimal}[args.mode](args)
 
 
 if __name__ == "__main__":
