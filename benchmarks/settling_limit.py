@@ -259,7 +259,7 @@ def _run(
     args: argparse.Namespace,
     out: list[dict[str, object]],
 ) -> StudyResult:
-    res = study.solve(tstar, start=start, iterations=args.iterations, verbose=args.verbose)
+    res = study.solve(tstar, start=start, iterations=args.iterations, verbose=args.verbose, checkpoint=args.checkpoint)
     _report(case, bound, res)
     out.append({"case": case, "bound_s": bound, **res.to_dict()})
     return res
@@ -289,7 +289,8 @@ def time_optimal(args: argparse.Namespace) -> None:
 
         if not args.bisect:
             tstar = args.tstar if args.ratio is None else np.floor(args.ratio * bound / ts + 1e-9) * ts
-            _run(study, case, bound, float(tstar), None, args, out)
+            start = None if args.start is None else np.array(json.loads(Path(args.start).read_text()))
+            _run(study, case, bound, float(tstar), start, args, out)
             continue
         lo, hi = int(round(bound / ts)) - 1, int(round(args.t_high / ts))  # lo: below the bound, infeasible
         best = _run(study, case, bound, hi * ts, None, args, out)
@@ -320,6 +321,8 @@ def main() -> None:
     ap.add_argument("--hold", type=float, default=240.0, help="slp: free inputs this long after T [s]")
     ap.add_argument("--tail", type=float, default=240.0, help="slp: then the steady-state powers this long [s]")
     ap.add_argument("--verbose", action="store_true", help="slp: print every LP")
+    ap.add_argument("--checkpoint", help="slp: write the free inputs after every accepted LP to this JSON file")
+    ap.add_argument("--start", help="slp: start from the free inputs in this JSON file (a --checkpoint)")
     ap.add_argument("--json", help="slp: write every study to this JSON file")
     ap.add_argument("--np", type=int, default=20, help="mpc: prediction horizon [samples]")
     ap.add_argument("--move-steps", type=int, nargs="+", default=[0, 8], help="mpc: 0-based steps of the moves")

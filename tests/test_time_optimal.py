@@ -21,7 +21,7 @@ REF = np.array([150.0, 130.0, 140.0, 120.0])
 @pytest.fixture(scope="module")
 def study() -> TimeOptimalStudy:
     cfg = PlantConfig.default().replace(**SMALL)
-    return TimeOptimalStudy(cfg, REF, hold_s=60.0, tail_s=60.0, check_s=600.0)
+    return TimeOptimalStudy(cfg, REF, hold_s=120.0, tail_s=120.0, check_s=900.0)
 
 
 def test_camera_weights_are_pixel_shares_and_reproduce_the_camera() -> None:
@@ -67,7 +67,7 @@ def test_below_the_full_power_bound_nothing_is_found_and_well_above_a_witness_is
     late = study.solve(1.5 * bound.bound_s, iterations=15, box_check=False)
     assert late.feasible and late.powers_w is not None
     # the witness checked on a fresh plant with the noisy camera: settled by t*, no overshoot
-    u = np.vstack([late.powers_w, np.tile(study.u_ss, (40, 1))])
+    u = np.vstack([late.powers_w, np.tile(study.u_ss, (80, 1))])
     with SimulatedPlant(cfg, seed=0) as plant:
         zones = plant.run_sequence(u, 6.0)
     err = zones - REF

@@ -29,8 +29,10 @@ input anywhere in [0, p_max]) tells how far the linear model itself says any inp
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -314,11 +316,15 @@ class TimeOptimalStudy:
         trust_w: float = 100.0,
         min_trust_w: float = 2.0,
         tol_c: float = 1e-3,
+        stall_c: float = 0.02,
+        checkpoint: str | None = None,
         box_check: bool = True,
         verbose: bool = False,
     ) -> StudyResult:
         """SLP for one t*. ``start``: initial free inputs (any number of rows; missing rows take
-        the steady-state powers, extra rows are cut); default the steady-state powers."""
+        the steady-state powers, extra rows are cut); default the steady-state powers. Stops when
+        the LP predicts less than ``tol_c`` of gain, or when the last five LPs together gained
+        less than ``stall_c`` on the true merit (converged to that precision)."""
         t0 = time.perf_counter()
         k_star, n_free, n_all = self.layout(tstar_s)
         if k_star < 1:
@@ -331,7 +337,8 @@ class TimeOptimalStudy:
         margin, excess = self.margins(y, k_star)
         merit = self._merit(margin, excess)
         result = StudyResult(tstar_s, False, margin, excess)
-        trust, backoff = trust_w, 0.0
+        trust, backoff, cap = trust_w, 0.0, np.inf
+        history = [merit]
         for it in range(iterations):
             if margin >= min(0.1, self.margin_cap) and excess <= 0.0:
                 break  # t* is reached: a witness (checked on the camera below)
@@ -366,14 +373,28 @@ class TimeOptimalStudy:
                     flush=True,
                 )
             step_at_edge = float(np.max(np.abs(cand - u_free))) >= 0.99 * trust
+            history.append(merit_new if accepted else merit)
+            if len(history) > 5 and history[-1] - history[-6] < stall_c:
+                if accepted:
+                    u_free, merit, margin, excess = cand, merit_new, m_new, e_new
+                    y, jac = self.sensitivities(self.full_trajectory(u_free, n_all), n_free)
+                if verbose:
+                    print(
+                        f"    stalled: {history[-1] - history[-6]:+.4f} C over the last five LPs; converged", flush=True
+                    )
+                break
             if accepted:
                 u_free, merit, margin, excess = cand, merit_new, m_new, e_new
-                if ratio > 0.75 and step_at_edge:
-                    trust = min(2.0 * trust, self.p_max)
+                if checkpoint is not None:  # the free inputs so far, as JSON (a long study can be resumed)
+                    Path(checkpoint).write_text(json.dumps(u_free.tolist()), encoding="utf-8")
+                if ratio > 0.75 and step_at_edge:  # grow, but not straight back to a size that failed
+                    trust = min(1.5 * trust, 0.9 * cap, self.p_max)
                 elif ratio < 0.25:
                     trust *= 0.5
+                cap *= 1.25
                 y, jac = self.sensitivities(self.full_trajectory(u_free, n_all), n_free)
             else:
+                cap = trust
                 trust *= 0.5
                 if trust < min_trust_w:
                     break
