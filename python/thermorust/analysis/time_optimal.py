@@ -399,7 +399,8 @@ class TimeOptimalStudy:
                 if trust < min_trust_w:
                     break
         result.margin_c, result.excess_c = margin, excess
-        if box_check:  # the linear model's answer with every input free in [0, p_max]
+        reached = margin >= 0.0 and excess <= 0.0
+        if box_check and not reached:  # the linear model's answer with every input free in [0, p_max]
             lp = self._lp(y, jac, u_free, k_star, None)
             if lp is not None:
                 du, result.box_margin_c, _ = lp
