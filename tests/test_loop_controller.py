@@ -300,3 +300,25 @@ def test_bad_measurements_are_rejected(linear_model: Any) -> None:
         ctrl.step(np.zeros(4), REF)
     with pytest.raises(ValueError, match="finite"):
         ctrl.step(np.array([1.0, np.nan, 2.0]), REF)
+
+
+def test_approach_phase_ends_when_regulation_starts(linear_model: Any) -> None:
+    # the approach's bound 0.5 C below r keeps every zone short of approach_end_c = 0.1 C, so only
+    # the start of regulation (every zone within regulation_band_c for the dwell) can end it
+    table = {**APPROACH, "t_over": -0.5}
+    ctrl = NarxMpcController(linear_model, ControllerSettings(approach=table, approach_end_c=0.1))
+    plant = ModelPlant(linear_model)
+    plant.reset()
+    ctrl.reset(plant.zone_temperatures())
+    flags, regulating, ys = [], [], []
+    for _ in range(150):
+        y = plant.zone_temperatures()
+        st = ctrl.step(y, REF)
+        flags.append(ctrl.approaching)
+        regulating.append(ctrl.regulating)
+        plant.apply(st.u)
+        plant.advance(6.0)
+        ys.append(y)
+    first = regulating.index(True)
+    assert 10 < first < 150 and flags == [k < first for k in range(150)]
+    assert np.all(np.max(REF - np.array(ys[:first]), axis=1) > 0.1)  # no zone map reached before

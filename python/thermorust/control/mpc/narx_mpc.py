@@ -476,8 +476,13 @@ class NarxMpcController:
                     be = s.regulation_beta_error_c
                     if be is not None and self._mpc_reg_large is not None and float(np.max(np.abs(r_track - y))) > be:
                         mpc = self._mpc_reg_large  # a real error: correct it at the approach's move weight
+            # the approach ends when every zone has arrived, when regulation starts (every zone in
+            # the band for the dwell: a model biased against the plant may hold a zone further
+            # below the stiff bound than approach_end_c), or after approach_max_s
             if self._approaching and (
-                np.all(r - y <= s.approach_end_c) or self._k * self.sample_time_s >= s.approach_max_s
+                np.all(r - y <= s.approach_end_c)
+                or self._regulating
+                or self._k * self.sample_time_s >= s.approach_max_s
             ):
                 self._approaching = False  # for good: the settings above from here on
             s_qp = s
