@@ -120,8 +120,7 @@ def test_approach_phase_ends_when_every_zone_has_arrived(linear_model: Any) -> N
 
 
 def test_solver_failure_falls_back_flagged_and_logged(linear_model: Any, caplog: pytest.LogCaptureFixture) -> None:
-    # one formulation throughout (approach {}), so the solver replaced below is the one that runs
-    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, approach={}))
+    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
     ctrl.reset(np.full(Z, 21.0))
     first = ctrl.step(np.full(Z, 21.0), REF)
     assert not first.fallback and np.max(first.u) > 100.0  # heating: holding it is not "off"
@@ -169,7 +168,7 @@ def test_one_nan_from_the_model_does_not_stop_the_controller(linear_model: Any) 
 
 
 def test_a_non_finite_solver_output_gives_the_fallback(linear_model: Any) -> None:
-    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3, approach={}))  # ctrl.mpc runs
+    ctrl = NarxMpcController(linear_model, ControllerSettings(np=20, nc=3))
     ctrl.reset(np.full(Z, 21.0))
     first = ctrl.step(np.full(Z, 21.0), REF)
     real = ctrl.mpc

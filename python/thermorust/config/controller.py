@@ -25,13 +25,6 @@ QP_METHODS = ("active_set", "clarabel")
 FAULT_ACTIONS = ("flag", "remove")
 # the MPC core settings the approach phase may change (the formulation of the heat-up)
 APPROACH_KEYS = ("nc", "move_steps", "alpha", "beta", "constraint_steps", "t_over", "slack_linear", "slack_quadratic")
-DEFAULT_APPROACH: dict[str, Any] = {
-    "nc": 2,
-    "move_steps": [0, 12],
-    "constraint_steps": "all",
-    "slack_linear": 1e5,
-    "t_over": -0.3,
-}
 
 
 @dataclass(frozen=True)
@@ -45,9 +38,7 @@ class ControllerSettings:
     slack penalty the QP plans its own overshoot (during the heat-up the tracking cost outweighs
     the slack); a stiff penalty removes it on most models but not all and settles no faster. A
     held input must stay safe over the whole horizon, which cuts early and tolerates the model's
-    far-horizon errors (docs/design.md section 4.5). The heat-up itself runs the approach
-    phase (two moves blocked at steps 0 and 12, bound on every step 0.3 C below r, stiff slack):
-    the same settling as Nc 1 with less overshoot on models that fit the plant less well. The output bound is imposed at
+    far-horizon errors (docs/design.md section 4.5). The output bound is imposed at
     steps 1, np/4 and np rather than at all np steps: nearly the same overshoot for far fewer QP
     rows. disturbance_gain = 0.5 low-pass filters the one-step residual: much lower lags the
     start-up transient; 0.5 keeps a margin against noisy residuals, which the autoregression
@@ -124,11 +115,10 @@ class ControllerSettings:
     max_missing_frames: int = 3
     # approach phase (issue 17): from reset until every zone is within approach_end_c of its
     # reference (or approach_max_s has passed), the QP runs with these overrides of the MPC
-    # core's settings; then with the settings above, for good. Empty: one formulation throughout.
-    # Default: two blocked moves under a stiff bound 0.3 C below the map (RESULTS.md section 16,
-    # session (c): perturbed-plant overshoot at most 0.35 C over five models, shipped Nc 1 1.6 C)
-    approach: dict[str, Any] = field(default_factory=lambda: dict(DEFAULT_APPROACH))
-    approach_end_c: float = 0.6  # [C] the approach ends once every zone has r - T <= this
+    # core's settings (e.g. {"nc": 2, "move_steps": [0, 12]}); then with the settings above, for
+    # good. Empty: one formulation throughout
+    approach: dict[str, Any] = field(default_factory=dict)
+    approach_end_c: float = 1.0  # [C] the approach ends once every zone has r - T <= this
     approach_max_s: float = 900.0  # [s] and at the latest after this long
     # plan against the reference trajectory over the horizon (ramps), not only today's map
     reference_preview: bool = True
@@ -325,12 +315,7 @@ class ControllerSettings:
         controller has one formulation throughout."""
         if not self.approach:
             return None
-        table = dict(self.approach)
-        if table == DEFAULT_APPROACH and self.np <= DEFAULT_APPROACH["move_steps"][-1]:
-            # the default's second move sits at 12 of Np = 20 steps; a shorter horizon keeps the ratio
-            table["move_steps"] = [0, max(1, round(0.6 * self.np))] if self.np >= 2 else [0]
-            table["nc"] = len(table["move_steps"])
-        data = {**self.to_dict(), **table, "approach": {}}
+        data = {**self.to_dict(), **self.approach, "approach": {}}
         return ControllerSettings.from_dict(data)
 
     def regulation_settings(self, error_large: bool = False) -> ControllerSettings | None:
@@ -400,8 +385,7 @@ def large_bank_overrides(n_zones: int) -> dict[str, Any]:
         raise ValueError(f"n_zones = {n_zones!r} must be an integer >= 1")
     if n_zones < LARGE_BANK_ZONES:
         return {}
-    # approach {} (issue 17): its Nc 2 QP with the bound on every step is 2 x 20 x Z rows
-    return {"kalman_decoupled": True, "kalman_disturbance_c": 2e-3, "fault_detection": False, "approach": {}}
+    return {"kalman_decoupled": True, "kalman_disturbance_c": 2e-3, "fault_detection": False}
 
 
 def _circuits(value: Any) -> tuple[dict[str, Any], ...]:
