@@ -28,12 +28,15 @@ target ``--tstar`` (or ``--ratio`` times that plant's bound, rounded down to the
 or, with ``--bisect``, a bisection on the sample grid between the bound and ``--t-high``,
 warm-started from the best heat-up found. Prints the true margin at convergence, the LP's
 prediction error on the last step, and the full-box LP's margin (the linear model with every
-input free in [0, 500] W) with its re-simulation.
+input free in [0, 500] W) with its re-simulation. A "found" is checked on the quantised camera
+with the steady-state powers held to 1500 s; use ``--tail 900`` to keep the LP's bound over that
+whole span (with 240 s a slow sheet mode can bring a zone back over the limit after the tail).
 
     python benchmarks/settling_limit.py --mode mpc --move-steps 0 8
     python benchmarks/settling_limit.py --mode mpc --move-steps 0 8 20 --np 40 --deadzone 8
     python benchmarks/settling_limit.py --mode openloop --tstar 330 --iterations 40   # ~10 min
-    python benchmarks/settling_limit.py --mode slp --tstar 330 --t-over 0.3            # ~10 min
+    python benchmarks/settling_limit.py --mode slp --tstar 330 --t-over 0.3            # ~10-30 min
+    python benchmarks/settling_limit.py --mode slp --tstar 342 --t-over 0.3 --tail 900
     python benchmarks/settling_limit.py --mode slp --bisect --t-high 366 --t-over 0.3
     python benchmarks/settling_limit.py --mode slp --ratio 1.25 --t-over 0.3 --cases h3 gap0.16
 """
