@@ -21,12 +21,19 @@ training; :func:`thermorust.experiments.imitation.integral_gain`) depend on the 
   loop at rest x' = x_a, so only I acts and the only rest point inside the bounds is e = 0; the
   network keeps its moves from dy and u(t-1) - u(t-2) there, not from a standing error.
 
-Measured effects, and why version 3 is not the default: benchmarks/RESULTS.md section 19.
+- version 4 (``position``, the training default): the network gives the level, not the move:
+  u(t) = clip(u_ff(r) + p_max (N(x) - a N(x_rest) + z), 0, p_max) on the features
+  [e/50, tanh(e/fine_error_c), dy/5, dy1/5, (r - 21)/150] (no past inputs), with u_ff(r) = u0 +
+  J (r - r0) the steady-state powers linearized at the training map, a = 1 with the anchor (x_rest:
+  errors, dy and dy1 zero), and z the integral state, the only accumulating term (clamped at
+  the bounds; per-zone weights gated on |e| and |dy| with ``integral_rest_dy_c``).
+
+Measured effects, and why versions 2 and 3 are no longer the default: benchmarks/RESULTS.md section 19.
 It needs no heater temperatures and no model at run time: one matrix product per layer on two rows. Training
 (:mod:`thermorust.experiments.imitation`) fits the weights with scipy's L-BFGS on the analytic
 gradient (:func:`fit_mlp`); no deep-learning framework is needed at training or inference.
 
-File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2 or 3, ...}`` with the weights
+File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2, 3 or 4, ...}`` with the weights
 as nested lists, ``integral_gain`` (or null), ``dead_zone_c`` and ``sha256``, the checksum of the
 canonical JSON of everything else, so a file edited by hand or truncated is refused instead of
 driving the heaters. Version 1 files (no anchor, no integral term) load and run as before.
@@ -51,13 +58,21 @@ from thermorust.plant.protocol import Capability
 
 FloatArray = npt.NDArray[np.float64]
 FORMAT = "thermorust-mlp-policy"
-VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)  # 1: no rest anchor (the raw network output is the move); 2: anchor at e = 0
+VERSION = 4
+# 1: no rest anchor (the raw network output is the move); 2: anchor at e = 0; 3: gated anchor;
+# 4: position form (level = feed-forward + network + integral state)
+READABLE_VERSIONS = (1, 2, 3, 4)
 FEATURES = "e/50, tanh(e/1), dy/5, (r-21)/150, u1/pmax, u2/pmax"
+FEATURES_POSITION = "e/50, tanh(e/fine_error_c), dy/5, dy1/5, (r-21)/150"
 OUTPUT = "move/pmax"
 OUTPUT_ANCHORED = "move/pmax = N(x) - N(x at rest on the reference)"
 OUTPUT_GATED = "move/pmax = N(x) - N(x at rest with error g*e) + K_I (g*e), g_z = clip((4 - |e_z|)/2, 0, 1)"
-OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED}
+OUTPUT_POSITION = (
+    "u/pmax = (u0 + J (r - r0))/pmax + N(x) - anchor N(x at rest on the reference) + z, "
+    "z <- z + g K_I e unless the heater is clipped that way, g = clip((outer - max|e|)/(outer - inner), 0, 1)"
+)
+OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED, 4: OUTPUT_POSITION}
+FEATURE_NAMES = {1: FEATURES, 2: FEATURES, 3: FEATURES, 4: FEATURES_POSITION}
 E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
 E_FINE = 1.0  # tanh(e / 1 C): resolution near the reference, where the steady error is decided
 INTEGRAL_INNER_C, INTEGRAL_OUTER_C = 2.0, 4.0  # the integral term: full weight inside, none beyond
@@ -74,6 +89,19 @@ def policy_features(
     e = r - y
     parts = [e / E_SCALE, np.tanh(e / E_FINE), (y - y_prev) / DY_SCALE, (r - R_OFFSET) / R_SCALE]
     return np.concatenate([*parts, u1 / p_max_w, u2 / p_max_w], axis=-1)
+
+
+def position_features(
+    y: FloatArray, y1: FloatArray, y2: FloatArray, r: FloatArray, fine_error_c: float = E_FINE
+) -> FloatArray:
+    """The version-4 features: no past inputs (a network fed u(t-1) learns u(t) ~ u(t-1) + f(e), an
+    integrator of its own), the last two temperature changes instead (dy1 = y(t-1) - y(t-2) stands
+    in for the heaters' stored heat). ``fine_error_c`` sets the fine error feature's scale: the
+    smaller, the steeper the level the network can learn near the reference."""
+    e = r - y
+    dy, dy1 = (y - y1) / DY_SCALE, (y1 - y2) / DY_SCALE
+    parts = [e / E_SCALE, np.tanh(e / fine_error_c), dy, dy1, (r - R_OFFSET) / R_SCALE]
+    return np.concatenate(parts, axis=-1)
 
 
 def rest_features(features: npt.ArrayLike, n_zones: int, n_heaters: int) -> FloatArray:
@@ -126,27 +154,58 @@ def network_inputs(features: npt.ArrayLike, n_zones: int, dead_zone_c: float) ->
     return x
 
 
-def integral_weight(features: npt.ArrayLike, n_zones: int) -> FloatArray:
+def integral_weight(
+    features: npt.ArrayLike, n_zones: int, band_c: tuple[float, float] = (INTEGRAL_INNER_C, INTEGRAL_OUTER_C)
+) -> FloatArray:
     """Weight of the integral term: g = clip((4 C - max|e|) / 2 C, 0, 1), 1 with every zone within
-    2 C of its reference, 0 beyond 4 C (no integration during the heat-up)."""
+    2 C of its reference, 0 beyond 4 C (no integration during the heat-up); ``band_c`` = (inner,
+    outer) other than (2, 4) C in version 4."""
+    inner, outer = band_c
     e = np.asarray(features, dtype=np.float64)[..., :n_zones] * E_SCALE
-    return np.asarray(
-        np.clip((INTEGRAL_OUTER_C - np.max(np.abs(e), axis=-1)) / (INTEGRAL_OUTER_C - INTEGRAL_INNER_C), 0.0, 1.0)
-    )
+    return np.asarray(np.clip((outer - np.max(np.abs(e), axis=-1)) / (outer - inner), 0.0, 1.0))
 
 
-def integral_term(features: npt.ArrayLike, gain: FloatArray, n_zones: int, per_zone: bool = True) -> FloatArray:
+def rest_weights(
+    features: npt.ArrayLike, n_zones: int, band_c: tuple[float, float], dy_band_c: tuple[float, float]
+) -> FloatArray:
+    """Version 4 with a rest gate, per zone: g_z = clip((outer - |e_z|) / (outer - inner), 0, 1) x
+    clip((dy_outer - |dy_z|) / (dy_outer - dy_inner), 0, 1). The zone integrates only once its
+    temperature has stopped moving: not during the approach, which would wind the state up, but
+    wherever a plant the feed-forward does not know leaves the zone at rest off its reference."""
+    x = np.asarray(features, dtype=np.float64)
+    e = x[..., :n_zones] * E_SCALE
+    dy = x[..., 2 * n_zones : 3 * n_zones] * DY_SCALE
+    (inner, outer), (d_in, d_out) = band_c, dy_band_c
+    g_e = np.clip((outer - np.abs(e)) / (outer - inner), 0.0, 1.0)
+    return np.asarray(g_e * np.clip((d_out - np.abs(dy)) / (d_out - d_in), 0.0, 1.0))
+
+
+def position_rest_features(features: npt.ArrayLike, n_zones: int) -> FloatArray:
+    """The version-4 anchor: the features at rest on the reference (both error blocks, dy and dy1
+    zero), same r."""
+    x = np.array(features, dtype=np.float64, copy=True)
+    x[..., : 4 * n_zones] = 0.0
+    return x
+
+
+def integral_term(
+    features: npt.ArrayLike,
+    gain: FloatArray,
+    n_zones: int,
+    per_zone: bool = True,
+    band_c: tuple[float, float] = (INTEGRAL_INNER_C, INTEGRAL_OUTER_C),
+) -> FloatArray:
     """K_I (g * e) with per-zone weights (version 3), or g K_I e with the bank-wide weight
     (``per_zone=False``, version 2); fraction of p_max per sample, one feature vector or rows."""
     x = np.asarray(features, dtype=np.float64)
     e = x[..., :n_zones] * E_SCALE
     if per_zone:
         return np.asarray((zone_weights(x, n_zones) * e) @ gain.T)
-    return np.asarray(integral_weight(x, n_zones)[..., None] * (e @ gain.T))
+    return np.asarray(integral_weight(x, n_zones, band_c)[..., None] * (e @ gain.T))
 
 
-def n_features(n_zones: int, n_heaters: int) -> int:
-    return 4 * n_zones + 2 * n_heaters
+def n_features(n_zones: int, n_heaters: int, position: bool = False) -> int:
+    return 5 * n_zones if position else 4 * n_zones + 2 * n_heaters
 
 
 def _canonical(doc: Mapping[str, Any]) -> bytes:
@@ -170,11 +229,25 @@ class MlpPolicy:
     integral_gain: FloatArray | None = None  # K_I [H, Z], fraction of p_max per sample per deg C (version 2)
     dead_zone_c: float = 0.0  # the network sees the error less this (0 within it); version 2
     gated: bool = False  # True: version 3, anchor at the gated error, per-zone integral weights; False: version 2
+    # Version 4, position form: u = u_ff(r) + p_max (N(x) + z), u_ff(r) = u0 + J (r - r0) the
+    # steady-state powers linearized at the training map, z the integral state (LearnedPolicyController)
+    position: bool = False
+    feedforward_u0_w: FloatArray | None = None  # u0 [H], W
+    feedforward_r0_c: FloatArray | None = None  # r0 [Z], C
+    feedforward_jacobian: FloatArray | None = None  # J [H, Z], W/C
+    fine_error_c: float = E_FINE  # version 4: the fine error feature is tanh(e / fine_error_c)
+    position_anchor: bool = False  # version 4: N(x) - N(x at rest on the reference) instead of N(x)
+    integral_band_c: tuple[float, float] = (INTEGRAL_INNER_C, INTEGRAL_OUTER_C)  # version 4: g's (inner, outer)
+    # version 4: per-zone weights gated on |dy| as well (rest_weights), (inner, outer) C per sample;
+    # None: one bank-wide g on max|e|
+    integral_rest_dy_c: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
             raise ValueError(f"policy has {len(self.weights)} weight and {len(self.biases)} bias arrays")
-        n_in = n_features(self.n_zones, self.n_heaters)
+        if self.position and (self.gated or not self.rest_anchor):
+            raise ValueError("a position-form policy (version 4) has neither the gated nor the missing anchor")
+        n_in = n_features(self.n_zones, self.n_heaters, self.position)
         dims = [n_in] + [int(np.asarray(b).size) for b in self.biases]
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if np.asarray(w).shape != (dims[i + 1], dims[i]) or np.asarray(b).shape != (dims[i + 1],):
@@ -185,7 +258,7 @@ class MlpPolicy:
         if dims[-1] != self.n_heaters:
             raise ValueError(f"policy output has {dims[-1]} values; the bank has {self.n_heaters} heaters")
         if np.asarray(self.x_mean).shape != (n_in,) or np.asarray(self.x_std).shape != (n_in,):
-            raise ValueError(f"x_mean and x_std must have {n_in} values (4 x zones + 2 x heaters)")
+            raise ValueError(f"x_mean and x_std must have {n_in} values (the features {FEATURE_NAMES[self.version]})")
         if not np.all(np.asarray(self.x_std) > 0):
             raise ValueError("x_std must be > 0")
         self.weights = [np.ascontiguousarray(w, dtype=np.float64) for w in self.weights]
@@ -203,7 +276,44 @@ class MlpPolicy:
             self.dead_zone_c and not self.rest_anchor
         ):
             raise ValueError(f"dead_zone_c = {self.dead_zone_c!r}: allowed a number >= 0 (C), with the rest anchor")
+        ff = (self.feedforward_u0_w, self.feedforward_r0_c, self.feedforward_jacobian)
+        if self.position:
+            if self.integral_gain is None or any(a is None for a in ff) or self.dead_zone_c:
+                raise ValueError("a position-form policy needs integral_gain and the feed-forward, and no dead zone")
+            self.feedforward_u0_w = np.ascontiguousarray(self.feedforward_u0_w, dtype=np.float64)
+            self.feedforward_r0_c = np.ascontiguousarray(self.feedforward_r0_c, dtype=np.float64)
+            self.feedforward_jacobian = np.ascontiguousarray(self.feedforward_jacobian, dtype=np.float64)
+            shapes = (self.feedforward_u0_w.shape, self.feedforward_r0_c.shape, self.feedforward_jacobian.shape)
+            want_ff = ((self.n_heaters,), (self.n_zones,), (self.n_heaters, self.n_zones))
+            if shapes != want_ff:
+                raise ValueError(f"feed-forward u0, r0, J: shapes {shapes}; expected {want_ff}")
+        elif (
+            any(a is not None for a in ff)
+            or self.fine_error_c != E_FINE
+            or self.position_anchor
+            or tuple(self.integral_band_c) != (INTEGRAL_INNER_C, INTEGRAL_OUTER_C)
+            or self.integral_rest_dy_c is not None
+        ):
+            raise ValueError(
+                "the feed-forward, fine_error_c, position_anchor and integral_band_c belong to a position-form "
+                "policy (version 4) only"
+            )
+        band = tuple(float(v) for v in self.integral_band_c)
+        if len(band) != 2 or not (np.all(np.isfinite(band)) and 0.0 <= band[0] < band[1]):
+            raise ValueError(f"integral_band_c = {self.integral_band_c!r}: allowed (inner, outer), 0 <= inner < outer")
+        self.integral_band_c = (band[0], band[1])
+        if self.integral_rest_dy_c is not None:
+            dyb = tuple(float(v) for v in self.integral_rest_dy_c)
+            if len(dyb) != 2 or not (np.all(np.isfinite(dyb)) and 0.0 <= dyb[0] < dyb[1]):
+                raise ValueError(
+                    f"integral_rest_dy_c = {self.integral_rest_dy_c!r}: allowed None or (inner, outer), "
+                    "0 <= inner < outer (C per sample)"
+                )
+            self.integral_rest_dy_c = (dyb[0], dyb[1])
+        if not (np.isfinite(self.fine_error_c) and self.fine_error_c > 0):
+            raise ValueError(f"fine_error_c = {self.fine_error_c!r}: allowed a number > 0 (C)")
         fine = [] if self.integral_gain is None else [self.integral_gain]
+        fine += [a for a in ff if a is not None and self.position]
         for a in [*self.weights, *self.biases, self.x_mean, self.x_std, *fine]:
             if not np.all(np.isfinite(a)):
                 raise ValueError("policy weights must be finite")
@@ -212,6 +322,11 @@ class MlpPolicy:
         """The move (fraction of p_max) for one feature vector or a matrix of rows: N(x) - N(x_rest)
         with the rest anchor, N(x) without."""
         x = np.asarray(features, dtype=np.float64)
+        if self.position:  # version 4: the network's part of the level
+            if not self.position_anchor:
+                return self.network(x)
+            both = self.network(np.stack([x, position_rest_features(x, self.n_zones)]))
+            return np.asarray(both[0] - both[1])
         if not self.rest_anchor:
             return self.network(x)
         xn = network_inputs(x, self.n_zones, self.dead_zone_c)
@@ -221,6 +336,14 @@ class MlpPolicy:
         if self.integral_gain is not None:
             move = move + integral_term(x, self.integral_gain, self.n_zones, self.gated)
         return np.asarray(move)
+
+    def feedforward(self, reference_c: npt.ArrayLike) -> FloatArray:
+        """u_ff(r) = u0 + J (r - r0), W (version 4): the steady-state powers at the training map,
+        to first order in the map."""
+        if self.feedforward_u0_w is None or self.feedforward_r0_c is None or self.feedforward_jacobian is None:
+            raise ValueError("this policy has no feed-forward (it is not a position-form, version-4 policy)")
+        dr = np.asarray(reference_c, dtype=np.float64) - self.feedforward_r0_c
+        return np.asarray(self.feedforward_u0_w + dr @ self.feedforward_jacobian.T)
 
     def network(self, features: npt.ArrayLike) -> FloatArray:
         """N(x): the raw network output for one feature vector or rows (any leading axes)."""
@@ -236,13 +359,15 @@ class MlpPolicy:
     @property
     def version(self) -> int:
         """The file format version this policy's arithmetic is."""
-        return 1 if not self.rest_anchor else (VERSION if self.gated else 2)
+        if self.position:
+            return 4
+        return 1 if not self.rest_anchor else (3 if self.gated else 2)
 
     def to_dict(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
             "format": FORMAT,
             "version": self.version,
-            "features": FEATURES,
+            "features": FEATURE_NAMES[self.version],
             "activation": "tanh",
             "output": OUTPUTS[self.version],
             "n_zones": self.n_zones,
@@ -258,6 +383,18 @@ class MlpPolicy:
             "dead_zone_c": self.dead_zone_c,
             "info": self.info,
         }
+        if self.position:
+            assert self.feedforward_u0_w is not None and self.feedforward_r0_c is not None
+            assert self.feedforward_jacobian is not None
+            doc["feedforward"] = {
+                "u0_w": self.feedforward_u0_w.tolist(),
+                "r0_c": self.feedforward_r0_c.tolist(),
+                "jacobian_w_per_c": self.feedforward_jacobian.tolist(),
+            }
+            doc["fine_error_c"] = self.fine_error_c
+            doc["anchor"] = self.position_anchor
+            doc["integral_band_c"] = list(self.integral_band_c)
+            doc["integral_rest_dy_c"] = None if self.integral_rest_dy_c is None else list(self.integral_rest_dy_c)
         doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
         return doc
 
@@ -275,13 +412,24 @@ class MlpPolicy:
         if version not in READABLE_VERSIONS:
             raise ValueError(f"policy version = {version!r}; this thermorust reads versions {list(READABLE_VERSIONS)}")
         got = (doc.get("features"), doc.get("activation"), doc.get("output"))
-        want_kind = (FEATURES, "tanh", OUTPUTS[version])
+        want_kind = (FEATURE_NAMES[version], "tanh", OUTPUTS[version])
         if got != want_kind:
             raise ValueError(f"policy features/activation/output {got!r} unknown; expected {want_kind!r}")
         want = hashlib.sha256(_canonical(doc)).hexdigest()
         if doc.get("sha256") != want:
             raise ValueError(f"policy checksum sha256 = {doc.get('sha256')!r} does not match its content ({want})")
         layers = doc["layers"]
+        ff = doc.get("feedforward") if version >= 4 else None
+        if version >= 4 and not isinstance(ff, Mapping):
+            raise ValueError("a version-4 policy file needs its feedforward table (u0_w, r0_c, jacobian_w_per_c)")
+        absent = [k for k in ("fine_error_c", "anchor", "integral_band_c") if version >= 4 and k not in doc]
+        absent += [k for k in ("u0_w", "r0_c", "jacobian_w_per_c") if ff is not None and k not in ff]
+        if absent:
+            raise ValueError(f"version-4 policy file: missing {absent}")
+
+        def ff_array(key: str) -> FloatArray | None:
+            return None if ff is None else np.asarray(ff[key], dtype=np.float64)
+
         return cls(
             weights=[np.asarray(layer["weights"], dtype=np.float64) for layer in layers],
             biases=[np.asarray(layer["biases"], dtype=np.float64) for layer in layers],
@@ -293,11 +441,21 @@ class MlpPolicy:
             sample_time_s=float(doc["sample_time_s"]),
             info=dict(doc.get("info", {})),
             rest_anchor=version >= 2,
-            gated=version >= 3,
+            gated=version == 3,
             integral_gain=None
             if doc.get("integral_gain") is None
             else np.asarray(doc["integral_gain"], dtype=np.float64),
             dead_zone_c=float(doc.get("dead_zone_c", 0.0)),
+            position=version >= 4,
+            feedforward_u0_w=ff_array("u0_w"),
+            feedforward_r0_c=ff_array("r0_c"),
+            feedforward_jacobian=ff_array("jacobian_w_per_c"),
+            fine_error_c=float(doc["fine_error_c"]) if version >= 4 else E_FINE,
+            position_anchor=bool(doc["anchor"]) if version >= 4 else False,
+            integral_band_c=tuple(doc["integral_band_c"]) if version >= 4 else (INTEGRAL_INNER_C, INTEGRAL_OUTER_C),
+            integral_rest_dy_c=None
+            if version < 4 or doc.get("integral_rest_dy_c") is None
+            else tuple(doc["integral_rest_dy_c"]),
         )
 
     @classmethod
@@ -321,11 +479,15 @@ def fit_mlp(
     init: MlpPolicy | None = None,
     sample_weight: npt.ArrayLike | None = None,
     x_rest: npt.ArrayLike | None = None,
+    at_upper: npt.ArrayLike | None = None,
+    at_lower: npt.ArrayLike | None = None,
 ) -> tuple[list[FloatArray], list[FloatArray], FloatArray, FloatArray, dict[str, Any]]:
     """Least-squares fit of a tanh MLP (L-BFGS on the analytic gradient, scipy). Returns
     (weights, biases, x_mean, x_std, info); ``init`` warm-starts from a policy of the same shape.
     With ``x_rest`` (one row per row of ``x``) the fitted map is N(x) - N(x_rest), the policy's
-    rest anchor; without it N(x)."""
+    rest anchor; without it N(x). ``at_upper`` / ``at_lower`` ([N, outputs] booleans): targets
+    that are bounds, not values (the teacher's command at p_max or 0, where any level past the
+    bound gives the same clipped input): only a prediction short of them is penalized."""
     from scipy.optimize import minimize  # training only: inference needs numpy alone
 
     xa = np.asarray(x, dtype=np.float64)
@@ -342,6 +504,13 @@ def fit_mlp(
         std = np.maximum(xa.std(axis=0), 1e-3)  # a constant feature (one reference map) stays finite
     xs = (xa - mean) / std
     xrs = None if xr is None else (xr - mean) / std
+    hinge = None
+    if at_upper is not None or at_lower is not None:
+        hu = np.zeros(ya.shape, bool) if at_upper is None else np.asarray(at_upper, dtype=bool)
+        hl = np.zeros(ya.shape, bool) if at_lower is None else np.asarray(at_lower, dtype=bool)
+        if hu.shape != ya.shape or hl.shape != ya.shape:
+            raise ValueError(f"at_upper and at_lower must have the shape of y {ya.shape}")
+        hinge = (hu, hl)
     dims = [xa.shape[1], *[int(h) for h in hidden], ya.shape[1]]
     rng = np.random.default_rng(seed)
     shapes = [(dims[i + 1], dims[i]) for i in range(len(dims) - 1)]
@@ -399,6 +568,8 @@ def fit_mlp(
         ws, bs = unpack(theta)
         pred, acts, acts_r = predict(ws, bs)
         err = pred - ya
+        if hinge is not None:  # a bound target: no error on the far side of the bound
+            err = np.where((hinge[0] & (err > 0)) | (hinge[1] & (err < 0)), 0.0, err)
         loss = 0.5 * float(np.sum(sw * err**2)) / n + 0.5 * l2 * sum(float(np.sum(w**2)) for w in ws)
         delta = sw * err / n
         grads = backward(ws, acts, delta)
@@ -412,7 +583,10 @@ def fit_mlp(
     res = minimize(loss_grad, theta0, jac=True, method="L-BFGS-B", options={"maxiter": int(max_iter)})
     ws, bs = unpack(np.asarray(res.x))
     pred = predict(ws, bs)[0]
-    rmse = float(np.sqrt(np.mean((pred - ya) ** 2)))
+    res_err = pred - ya
+    if hinge is not None:
+        res_err = np.where((hinge[0] & (res_err > 0)) | (hinge[1] & (res_err < 0)), 0.0, res_err)
+    rmse = float(np.sqrt(np.mean(res_err**2)))
     info = {
         "optimizer": "scipy L-BFGS-B",
         "iterations": int(res.nit),
@@ -469,7 +643,7 @@ class LearnedPolicyController:
             "controller": "learned-policy",
             "policy_path": self.policy_path,
             "hidden": [int(b.size) for b in self.policy.biases[:-1]],
-            "features": FEATURES,
+            "features": FEATURE_NAMES[self.policy.version],
             "p_max_w": self._p_max,
             "training": self.policy.info,
         }
@@ -479,12 +653,47 @@ class LearnedPolicyController:
         if y.shape != (self.n_zones,):
             raise ValueError(f"zone temperatures must have shape ({self.n_zones},), got {y.shape}")
         self._y_prev = y.copy()
+        self._y_prev2 = y.copy()
         self._u1 = np.zeros(self.n_heaters)
         self._u2 = np.zeros(self.n_heaters)
+        self._z = np.zeros(self.n_heaters)  # version 4: the integral state, fraction of p_max
+        self._x: FloatArray | None = None  # the features of the present sample (the integral's error)
+        self._r: FloatArray | None = None
         self._hold.reset()
 
     def features(self, y: FloatArray, reference: FloatArray) -> FloatArray:
-        return policy_features(y, self._y_prev, reference, self._u1, self._u2, self.policy.p_max_w)
+        """The network's features at this sample; they also fix the error the integral state
+        (version 4) takes up when the applied input is observed."""
+        r = np.asarray(reference, dtype=np.float64)
+        if self.policy.position:
+            x = position_features(y, self._y_prev, self._y_prev2, r, self.policy.fine_error_c)
+        else:
+            x = policy_features(y, self._y_prev, r, self._u1, self._u2, self.policy.p_max_w)
+        self._x, self._r = x, r
+        return x
+
+    def command(self, features: FloatArray) -> FloatArray:
+        """The unclipped command [W] for the features of this sample: u(t-1) + the move (versions
+        1-3), or u_ff(r) + p_max (N(x) + z) (version 4)."""
+        p = self.policy.p_max_w
+        if self.policy.position:
+            assert self._r is not None  # features() was called for this sample
+            return np.asarray(self.policy.feedforward(self._r) + p * (self.policy.forward(features) + self._z))
+        return np.asarray(self._u1 + self.policy.forward(features) * p)
+
+    def network_target(self, u: FloatArray) -> FloatArray:
+        """What the network should have output for the command u [W] at this sample (training
+        labels): the move (u - u(t-1)) / p_max, or (u - u_ff(r)) / p_max - z in version 4."""
+        p = self.policy.p_max_w
+        if self.policy.position:
+            assert self._r is not None
+            return np.asarray((u - self.policy.feedforward(self._r)) / p - self._z)
+        return np.asarray((u - self._u1) / p)
+
+    @property
+    def integral_state(self) -> FloatArray:
+        """z (version 4), fraction of p_max; zero in the velocity-form versions."""
+        return self._z
 
     @property
     def last_input(self) -> FloatArray:
@@ -492,10 +701,27 @@ class LearnedPolicyController:
         return self._u1
 
     def observe_applied(self, y: FloatArray, u: FloatArray) -> None:
-        """Advance the history with the input actually applied (imitation training mixes inputs)."""
+        """Advance the history with the input actually applied (imitation training mixes inputs).
+        Version 4: z <- z + g K_I e with the error of this sample's features, except for a heater
+        that u holds at a bound and the step would push further (clamping anti-windup)."""
+        uu = np.asarray(u, dtype=np.float64)
+        if self.policy.position and self._x is not None:
+            pol = self.policy
+            k_i = pol.integral_gain
+            assert k_i is not None  # a position-form policy always has one (__post_init__)
+            if pol.integral_rest_dy_c is None:
+                dz = integral_term(self._x, k_i, self.n_zones, per_zone=False, band_c=pol.integral_band_c)
+            else:
+                g = rest_weights(self._x, self.n_zones, pol.integral_band_c, pol.integral_rest_dy_c)
+                dz = (g * (self._x[: self.n_zones] * E_SCALE)) @ k_i.T
+            p = self._p_max
+            dz[((uu >= p) & (dz > 0)) | ((uu <= 0.0) & (dz < 0))] = 0.0
+            self._z = self._z + dz
+        self._x = None
+        self._y_prev2 = self._y_prev
         self._y_prev = np.asarray(y, dtype=np.float64).copy()
         self._u2 = self._u1
-        self._u1 = np.asarray(u, dtype=np.float64).copy()
+        self._u1 = uu.copy()
 
     def step(self, y: npt.ArrayLike, reference: npt.ArrayLike) -> ControlStep:
         t0 = time.perf_counter()
@@ -511,8 +737,8 @@ class LearnedPolicyController:
             raise ValueError(f"zone temperatures must be {self.n_zones} finite values, got {yy.tolist()}")
         if r.shape != (self.n_zones,) or not np.all(np.isfinite(r)):
             raise ValueError(f"reference must be {self.n_zones} finite values, got {r.tolist()}")
-        move = self.policy.forward(self.features(yy, r)) * self.policy.p_max_w
-        raw = self._u1 + move
+        raw = self.command(self.features(yy, r))
+        move = raw - self._u1
         if not np.all(np.isfinite(raw)):  # cannot happen with finite weights and inputs; never undefined
             u = np.zeros(self.n_heaters)
             self.observe_applied(yy, u)
