@@ -335,12 +335,9 @@ def _loop_forward(doc: dict[str, Any], x: np.ndarray) -> np.ndarray:
     return move
 
 
-def _random_policy(
-    z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0, integral: bool = True, gated: bool = True
-) -> MlpPolicy:
-    rng = np.random.default_rng(seed)
-    n_in = 4 * z + 2 * h
-    return MlpPolicy(
+def _random_network(rng: np.random.Generator, n_in: int, z: int, h: int, hidden: int) -> dict[str, Any]:
+    """The keyword arguments every random test policy shares: a 2-layer network and its scaling."""
+    return dict(
         weights=[rng.normal(size=(hidden, n_in)), rng.normal(size=(h, hidden)) * 0.1],
         biases=[rng.normal(size=hidden), rng.normal(size=h) * 0.01],
         x_mean=rng.normal(size=n_in),
@@ -349,6 +346,15 @@ def _random_policy(
         n_heaters=h,
         p_max_w=500.0,
         sample_time_s=6.0,
+    )
+
+
+def _random_policy(
+    z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0, integral: bool = True, gated: bool = True
+) -> MlpPolicy:
+    rng = np.random.default_rng(seed)
+    return MlpPolicy(
+        **_random_network(rng, 4 * z + 2 * h, z, h, hidden),
         integral_gain=rng.uniform(0.0, 0.01, size=(h, z)) if integral else None,
         dead_zone_c=0.5 if integral else 0.0,
         gated=gated,
@@ -706,16 +712,8 @@ def test_integral_term_removes_the_offset_of_a_network_with_a_spurious_rest_poin
 
 def _position_policy(z: int = 2, h: int = 2, hidden: int = 5, seed: int = 0) -> MlpPolicy:
     rng = np.random.default_rng(seed)
-    n_in = 5 * z
     return MlpPolicy(
-        weights=[rng.normal(size=(hidden, n_in)), rng.normal(size=(h, hidden)) * 0.1],
-        biases=[rng.normal(size=hidden), rng.normal(size=h) * 0.01],
-        x_mean=rng.normal(size=n_in),
-        x_std=rng.uniform(0.5, 2.0, size=n_in),
-        n_zones=z,
-        n_heaters=h,
-        p_max_w=500.0,
-        sample_time_s=6.0,
+        **_random_network(rng, 5 * z, z, h, hidden),
         integral_gain=rng.uniform(0.0, 0.01, size=(h, z)),
         position=True,
         feedforward_u0_w=rng.uniform(100.0, 400.0, size=h),

@@ -80,6 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
     def rig_flag(sp: argparse.ArgumentParser, what: str) -> None:
         sp.add_argument("--rig", metavar="RIG", help=f"{what}: a rig configuration TOML, or 'virtual'")
 
+    def heatup_flag(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument(
+            "--heatup-s",
+            type=float,
+            default=0.0,
+            help="coverage only: open the staircase and the random levels with the bank near p_max for this "
+            "long (s; the production heat-up regime; default 0, off)",
+        )
+
     sp = sub.add_parser("simulate", help="open-loop simulation with constant heater powers -> CSV")
     sp.add_argument("--config", help="plant configuration TOML (default: the nominal plant)")
     sp.add_argument("--power", default="250", help="W for every heater, or one comma-separated value per heater")
@@ -106,13 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="identification input: coverage (default: the paper's staircase then random levels), "
         "random-levels, the staircase alone, or both as two experiments",
     )
-    sp.add_argument(
-        "--heatup-s",
-        type=float,
-        default=0.0,
-        help="coverage only: open the staircase and the random levels with the whole bank at p_max for this "
-        "long (s; the production heat-up regime; default 0, off)",
-    )
+    heatup_flag(sp)
     sp.add_argument("--out", required=True, help="directory for dataset.npz and model.json")
     rig_flag(sp, "run the experiment on the rig: logged sample by sample to OUT, resumed if run again")
     progress_flag(sp)
@@ -274,13 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--scenario", default="paper-sim")
     sp.add_argument("--excitation", choices=EXCITATIONS, default=DEFAULT_EXCITATION)
-    sp.add_argument(
-        "--heatup-s",
-        type=float,
-        default=0.0,
-        help="coverage only: open the staircase and the random levels with the whole bank at p_max for this "
-        "long (s; the production heat-up regime; default 0, off)",
-    )
+    heatup_flag(sp)
     sp.add_argument("--duration", type=_positive_float("--duration"), help="override the closed-loop length (s)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="controller setting override (repeatable)")
