@@ -906,9 +906,11 @@ def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(sma
     errs = [r["validation_error_c"] for r in pol.info["rounds"]]
     assert len(errs) == 3 and all(np.isfinite(errs))
     assert pol.info["selected_round"] == int(np.argmin(errs))
-    # the same held-out draw, rebuilt from its own generator, scores the returned policy at the minimum
+    # the same held-out draw (a plant drawn from its own generator, the scenario's map by default),
+    # rebuilt here, scores the returned policy at the minimum
     v_rng = np.random.default_rng([opts.seed, 1])
-    cfg, r = im._draw_episode(v_rng, scen, plant_config(scen, None), opts.power_margin)
+    cfg, _ = im._draw_episode(v_rng, scen, plant_config(scen, None), opts.power_margin)
+    r = scen.reference()
     draw = (cfg, r, int(v_rng.integers(2**32)))
     n_steps = int(round(scen.duration_s / scen.sample_time_s))
     assert im.validation_error(pol, [draw], n_steps, scen.sample_time_s) == pytest.approx(min(errs), rel=1e-12)
