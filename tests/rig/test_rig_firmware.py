@@ -273,12 +273,19 @@ def test_sixty_hz_slots_on_pins(sim_fast: SimulatedFirmware) -> None:
     with HeaterLink(sim.pty, keepalive_s=None, silence_timeout_ms=60000, window_halfcycles=window, mains_hz=60) as link:
         link.set_levels([level] * 15)
         start = sim.cycle
-        sim.wait_cycle(start + int(3.2 * CPU_HZ), 60.0)
+        end = start + int(3.2 * CPU_HZ)
+        sim.wait_cycle(end, 60.0)
     slot = CPU_HZ / 120
-    pins = [(c, m & 1) for c, m in sim.pins_snapshot() if c > start]
+    # Closing the link turns the heaters off at once, off the slot grid (as it must): only the window counts.
+    pins = [(c, m & 1) for c, m in sim.pins_snapshot() if start < c <= end]
     edges = [c for (c, m), (_, prev) in zip(pins[1:], pins[:-1], strict=False) if m != prev]
     assert len(edges) > 20
-    assert all(abs((b - edges[0]) / slot - round((b - edges[0]) / slot)) < 0.02 for b in edges)
+    off_grid = [
+        (b - start, round((b - edges[0]) / slot, 3))
+        for b in edges
+        if abs((b - edges[0]) / slot - round((b - edges[0]) / slot)) >= 0.02
+    ]
+    assert not off_grid, f"edges off the 60 Hz slot grid (cycles after start, slots after the first): {off_grid}"
     first = edges[0]
     mids = [int(first + (k + 0.5) * slot) for k in range(2 * window)]
     on = sim.sample(0, mids)
