@@ -894,6 +894,75 @@ def test_position_form_anchor_gives_the_feedforward_at_rest_on_the_reference() -
     np.testing.assert_allclose(c.step(y, r).u, np.clip(want, 0, 500), rtol=1e-12)
 
 
+def test_ensemble_policy_is_the_mean_of_its_members_networks(tmp_path: Path) -> None:
+    """K policies that share the feed-forward and the integral fused into one network (the file
+    format unchanged): N(x) - N(x_rest) is the members' mean, for one and two hidden layers."""
+    import dataclasses
+
+    from thermorust.control.baselines.learned import ensemble_policy
+
+    base = _position_policy(hidden=5)
+    for n_hidden in (1, 2):
+        members = []
+        for k in range(3):
+            rng = np.random.default_rng(10 + k)
+            net = _random_network(rng, 10, 2, 2, 4 + k)  # the members' widths may differ
+            if n_hidden == 2:
+                net["weights"].insert(1, rng.normal(size=(3, 4 + k)))
+                net["weights"][-1] = rng.normal(size=(2, 3)) * 0.1
+                net["biases"].insert(1, rng.normal(size=3))
+            keep = {key: net[key] for key in ("weights", "biases", "x_mean", "x_std")}
+            members.append(dataclasses.replace(base, **keep))
+        ens = MlpPolicy.load(ensemble_policy(members).save(tmp_path / f"ens{n_hidden}.json"))
+        assert ens.version == 4 and len(ens.weights) == n_hidden + 1
+        rng = np.random.default_rng(0)
+        for _ in range(20):
+            x = np.concatenate([rng.normal(size=8) * 0.1, (rng.uniform(100, 150, size=2) - 21) / 150])
+            want = np.mean([m.forward(x) for m in members], axis=0)
+            np.testing.assert_allclose(ens.forward(x), want, rtol=1e-12, atol=1e-14)
+        # one controller step: the shared feed-forward plus the mean level
+        r, y = np.array([120.0, 95.0]), np.array([119.0, 96.0])
+        c = LearnedPolicyController(ens)
+        c.reset(y)
+        x = position_features(y, y, y, r)
+        want = np.clip(base.feedforward(r) + 500.0 * np.mean([m.forward(x) for m in members], axis=0), 0, 500)
+        np.testing.assert_allclose(c.step(y, r).u, want, rtol=1e-12)
+    other = dataclasses.replace(members[0], feedforward_u0_w=members[0].feedforward_u0_w + 1.0)
+    with pytest.raises(ValueError, match="feedforward_u0_w"):
+        ensemble_policy([members[0], other])
+    with pytest.raises(ValueError, match="members"):
+        ensemble_policy([])
+
+
+def test_imitation_is_reproducible_and_imitates_the_teacher_compare_runs(small_model: tuple[Any, Path]) -> None:
+    """A fixed seed gives the same weights bit for bit, and train_policy's own teacher is the
+    NARX-MPC exactly as compare builds it (with the camera's zone-mean noise): before, the two
+    entry points trained against slightly different teachers and gave other weights."""
+    from thermorust.experiments import imitation as im
+    from thermorust.experiments.pipeline import narx_mpc_for
+    from thermorust.plant.simulated import simulated_plant
+
+    model, path = small_model
+    scen = small_scenario(duration_s=600.0)  # long enough for the teacher's regulation (its Kalman filter)
+    opts = im.ImitationOptions(episodes=2, dagger_rounds=1, dagger_episodes=1, hidden=(8,), max_iter=15)
+
+    def weights(pol: MlpPolicy) -> list[np.ndarray]:
+        return [*pol.weights, *pol.biases]
+
+    a = im.train_policy(model, scen, options=opts)
+    b = im.train_policy(model, scen, options=opts)
+    assert all(np.array_equal(u, v) for u, v in zip(weights(a), weights(b), strict=True))
+    with simulated_plant(scen) as probe:
+        settings = narx_mpc_for(scen, probe, model, path).settings
+    plain = ControllerSettings(p_max_w=settings.p_max_w).with_overrides(scen.controller)
+    assert settings.measurement_noise_c != plain.measurement_noise_c  # the difference that mattered
+    assert im.teacher_settings(model, scen) == settings
+    c = im.train_policy(model, scen, settings=settings, options=opts)
+    assert all(np.array_equal(u, v) for u, v in zip(weights(a), weights(c), strict=True))
+    d = im.train_policy(model, scen, settings=plain, options=opts)
+    assert not all(np.array_equal(u, v) for u, v in zip(weights(a), weights(d), strict=True))
+
+
 def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(small_model: tuple[Any, Path]) -> None:
     from thermorust.config.scenario import plant_config
     from thermorust.experiments import imitation as im

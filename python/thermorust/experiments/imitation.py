@@ -51,7 +51,8 @@ from thermorust.control.baselines.learned import (
     position_rest_features,
 )
 from thermorust.control.mpc.narx_mpc import NarxMpcController
-from thermorust.plant.simulated import SimulatedPlant, steady_state, steady_state_powers
+from thermorust.experiments.pipeline import narx_mpc_for
+from thermorust.plant.simulated import SimulatedPlant, simulated_plant, steady_state, steady_state_powers
 
 FloatArray = npt.NDArray[np.float64]
 Say = Callable[[str], None]
@@ -315,6 +316,16 @@ def train_policy(
         return _train(model, scenario, config, settings, options or ImitationOptions(), say, on_round)
 
 
+def teacher_settings(model: Any, scenario: Scenario, config: PlantConfig | None = None) -> ControllerSettings:
+    """The NARX-MPC's settings on the scenario's plant exactly as ``compare`` and ``run`` build them
+    (:func:`thermorust.experiments.pipeline.narx_mpc_for`: the shipped settings, the scenario's
+    [controller] table, the camera's zone-mean noise for the Kalman filter). Training against a
+    teacher built otherwise imitates a slightly different controller than the one it is compared
+    with, and gives other weights for the same seed (benchmarks/RESULTS.md section 19, sixth session)."""
+    with simulated_plant(scenario, config) as probe:
+        return narx_mpc_for(scenario, probe, model, "(imitation teacher)").settings
+
+
 def _train(
     model: Any,
     scenario: Scenario,
@@ -326,7 +337,7 @@ def _train(
 ) -> MlpPolicy:
     base = plant_config(scenario, config)
     p_max = base.heaters.p_max_w
-    settings = settings or ControllerSettings(p_max_w=p_max).with_overrides(scenario.controller)
+    settings = settings or teacher_settings(model, scenario, config)
     # The randomised plants deliver more or less heat than the teacher's model expects, which its
     # heater-fault detector would flag; with fault_action = "flag" a flag changes no input, so
     # the labels are the same without the detector.

@@ -467,6 +467,79 @@ class MlpPolicy:
         return cls.from_dict(doc)
 
 
+def ensemble_policy(members: Sequence[MlpPolicy], info: Mapping[str, Any] | None = None) -> MlpPolicy:
+    """The mean of K policies' networks as one wider network of the same file format: the first
+    layers stacked (each member's input standardization folded into its weights), the hidden
+    layers block-diagonal, the output layer the members' side by side divided by K. Its N(x) is
+    (1/K) sum_k N_k(x), so with the anchor N(x) - N(x_rest) is the members' mean as well. The
+    members must share everything but the network: feed-forward, integral gain and gate, form.
+    One step stays two rows through one network (the step time grows with the width only)."""
+    if not members:
+        raise ValueError("ensemble_policy: members = []; allowed one or more policies")
+    first = members[0]
+    n_layers = len(first.weights)
+
+    def same(a: Any, b: Any) -> bool:
+        if a is None or b is None:
+            return a is None and b is None
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+        return bool(a == b)
+
+    keys = (
+        "n_zones", "n_heaters", "p_max_w", "sample_time_s", "rest_anchor", "integral_gain", "dead_zone_c", "gated",
+        "position", "feedforward_u0_w", "feedforward_r0_c", "feedforward_jacobian", "fine_error_c",
+        "position_anchor", "integral_band_c", "integral_rest_dy_c",
+    )  # fmt: skip
+    for k, m in enumerate(members[1:], start=1):
+        differ = [key for key in keys if not same(getattr(m, key), getattr(first, key))]
+        if len(m.weights) != n_layers:
+            differ.append("number of layers")
+        if differ:
+            raise ValueError(f"ensemble_policy: member {k} differs from member 0 in {differ}; allowed only the network")
+    if n_layers < 2:
+        raise ValueError("ensemble_policy: the members have no hidden layer; allowed networks with one or more")
+    kk = len(members)
+    w0 = [m.weights[0] / m.x_std for m in members]  # tanh(W (x - mean)/std + b) = tanh(W' x + b')
+    weights = [np.vstack(w0)]
+    biases = [np.concatenate([m.biases[0] - w @ m.x_mean for m, w in zip(members, w0, strict=True)])]
+    for li in range(1, n_layers - 1):
+        blocks = [m.weights[li] for m in members]
+        full = np.zeros((sum(b.shape[0] for b in blocks), sum(b.shape[1] for b in blocks)))
+        r0 = c0 = 0
+        for b in blocks:
+            full[r0 : r0 + b.shape[0], c0 : c0 + b.shape[1]] = b
+            r0, c0 = r0 + b.shape[0], c0 + b.shape[1]
+        weights.append(full)
+        biases.append(np.concatenate([m.biases[li] for m in members]))
+    weights.append(np.hstack([m.weights[-1] for m in members]) / kk)
+    biases.append(np.mean([m.biases[-1] for m in members], axis=0))
+    n_in = weights[0].shape[1]
+    return MlpPolicy(
+        weights=weights,
+        biases=biases,
+        x_mean=np.zeros(n_in),
+        x_std=np.ones(n_in),
+        n_zones=first.n_zones,
+        n_heaters=first.n_heaters,
+        p_max_w=first.p_max_w,
+        sample_time_s=first.sample_time_s,
+        info=dict(info or {"ensemble_members": kk}),
+        rest_anchor=first.rest_anchor,
+        integral_gain=first.integral_gain,
+        dead_zone_c=first.dead_zone_c,
+        gated=first.gated,
+        position=first.position,
+        feedforward_u0_w=first.feedforward_u0_w,
+        feedforward_r0_c=first.feedforward_r0_c,
+        feedforward_jacobian=first.feedforward_jacobian,
+        fine_error_c=first.fine_error_c,
+        position_anchor=first.position_anchor,
+        integral_band_c=first.integral_band_c,
+        integral_rest_dy_c=first.integral_rest_dy_c,
+    )
+
+
 # ----------------------------------------------------------------------------- training
 def fit_mlp(
     x: npt.ArrayLike,
