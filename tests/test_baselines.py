@@ -963,6 +963,31 @@ def test_imitation_is_reproducible_and_imitates_the_teacher_compare_runs(small_m
     assert not all(np.array_equal(u, v) for u, v in zip(weights(a), weights(d), strict=True))
 
 
+def test_imitation_ensemble_rounds_average_the_best_validated_rounds(small_model: tuple[Any, Path]) -> None:
+    from thermorust.config.scenario import plant_config
+    from thermorust.experiments import imitation as im
+
+    scen = small_scenario(duration_s=240.0)
+    opts = im.ImitationOptions(
+        episodes=2, dagger_rounds=2, dagger_episodes=1, hidden=(8,), max_iter=15, validation_episodes=1,
+        ensemble_rounds=2,
+    )  # fmt: skip
+    seen: dict[int, MlpPolicy] = {}
+    pol = im.train_policy(small_model[0], scen, options=opts, on_round=lambda k, p: seen.setdefault(k, p))
+    errs = [r["validation_error_c"] for r in pol.info["rounds"]]
+    want = sorted(int(k) for k in np.argsort(errs, kind="stable")[:2])
+    assert pol.info["ensemble_rounds"] == want
+    x = LearnedPolicyController(pol).features(np.array(SMALL_REF) - 1.5, np.array(SMALL_REF))
+    mean = np.mean([seen[k].forward(x) for k in want], axis=0)
+    np.testing.assert_allclose(pol.forward(x), mean, rtol=1e-12, atol=1e-15)
+    draws = im.validation_draws(scen, plant_config(scen, None), opts)
+    n_steps = int(round(scen.duration_s / scen.sample_time_s))
+    assert pol.info["ensemble_validation_error_c"] == im.validation_error(pol, draws, n_steps, scen.sample_time_s)
+    for bad in ({"ensemble_rounds": 4, "dagger_rounds": 2}, {"ensemble_rounds": 2, "validation_episodes": 0}):
+        with pytest.raises(ValueError, match="ensemble_rounds"):
+            im.ImitationOptions(**bad)
+
+
 def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(small_model: tuple[Any, Path]) -> None:
     from thermorust.config.scenario import plant_config
     from thermorust.experiments import imitation as im

@@ -44,6 +44,7 @@ from thermorust.control.baselines.learned import (
     LearnedPolicyController,
     MlpPolicy,
     anchor_inputs,
+    ensemble_policy,
     fit_mlp,
     integral_term,
     n_features,
@@ -105,6 +106,9 @@ class ImitationOptions:
     # "drawn": the validation maps are drawn like the training maps; "scenario": the scenario's
     # own map (the one the policy is trained for) on randomised plants
     validation_reference: str = "scenario"
+    # > 1: the returned policy is the mean of the networks of the rounds with the lowest validation
+    # errors, this many of them, fused into one (learned.ensemble_policy); needs validation_episodes
+    ensemble_rounds: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -112,7 +116,7 @@ class ImitationOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 1")
-        for name in ("dagger_rounds", "dagger_episodes", "validation_episodes"):
+        for name in ("dagger_rounds", "dagger_episodes", "validation_episodes", "ensemble_rounds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 0")
@@ -134,6 +138,13 @@ class ImitationOptions:
         if self.validation_reference not in ("drawn", "scenario"):
             raise ValueError(
                 f"imitation option validation_reference = {self.validation_reference!r}: allowed 'drawn' or 'scenario'"
+            )
+        if self.ensemble_rounds > 1 and (
+            self.validation_episodes == 0 or self.ensemble_rounds > self.dagger_rounds + 1
+        ):
+            raise ValueError(
+                f"imitation option ensemble_rounds = {self.ensemble_rounds}: allowed 0 or 1 (no ensemble), or up to "
+                f"dagger_rounds + 1 = {self.dagger_rounds + 1} with validation_episodes >= 1 (it ranks the rounds)"
             )
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"imitation option hidden = {self.hidden!r}: allowed a list of layer sizes >= 1")
@@ -371,6 +382,7 @@ def _train(
     rounds = []
     v_draws = validation_draws(scenario, base, opts)
     best: tuple[float, int, MlpPolicy] | None = None
+    scored: list[tuple[float, int, MlpPolicy]] = []  # (validation error, round, policy) of every round
     t_start = time.perf_counter()
     for rnd in range(opts.dagger_rounds + 1):
         t0 = time.perf_counter()
@@ -416,6 +428,7 @@ def _train(
             v_err = validation_error(policy, v_draws, n_steps, ts)
             rounds[-1]["validation_error_c"] = v_err
             said = f", validation {v_err:.4f} C"
+            scored.append((v_err, rnd, policy))
             if best is None or v_err < best[0]:
                 best = (v_err, rnd, policy)
         say(
@@ -423,7 +436,17 @@ def _train(
             f"fit rmse {info['train_rmse_fraction'] * p_max:.1f} W in {info['fit_seconds']:.1f} s{said}"
         )
     assert policy is not None  # the loop runs at least once (episodes >= 1)
-    if best is not None:
+    members: list[int] = []
+    ensemble_v: float | None = None
+    if opts.ensemble_rounds > 1:
+        # the mean of several rounds' networks: one round's closed loop jumps by up to 10x between
+        # consecutive rounds and seeds; the average of the best few varies less (RESULTS.md 19, sixth)
+        chosen = sorted(scored, key=lambda t: (t[0], t[1]))[: opts.ensemble_rounds]
+        members = sorted(rnd for _, rnd, _ in chosen)
+        policy = ensemble_policy([pol for _, _, pol in sorted(chosen, key=lambda t: t[1])])
+        ensemble_v = validation_error(policy, v_draws, n_steps, ts)
+        say(f"  imitation: mean of rounds {members} kept (lowest validation errors), validation {ensemble_v:.4f} C")
+    elif best is not None:
         policy = best[2]
         say(f"  imitation: round {best[1]} kept (lowest validation error, {best[0]:.4f} C)")
     policy.info = {
@@ -431,6 +454,8 @@ def _train(
         "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in opts.__dict__.items()},
         "rounds": rounds,
         "selected_round": opts.dagger_rounds if best is None else best[1],
+        "ensemble_rounds": members,  # [] : one round's network (selected_round)
+        "ensemble_validation_error_c": ensemble_v,
         "train_seconds": time.perf_counter() - t_start,
         "scenario": scenario.name,
     }
