@@ -6,7 +6,8 @@ that pick a round (``validation_episodes``).
     python benchmarks/policy_rounds.py --model M --out D '{"seed": 1, "validation_episodes": 4}'
 
 Prints, per round, the validation error, the average error after 1000 s, its ratio to the
-teacher's, the maximum error and the overshoot; then the selected round and the training time.
+teacher's, the maximum error and the overshoot; then the same for the returned policy (the
+selected round, or with ``ensemble_rounds`` the mean of several), and the training time.
 
     python benchmarks/policy_rounds.py --rescore D --seed 1 --reference scenario --draws 4
 
@@ -91,6 +92,14 @@ def main() -> None:
             f"{k} | {'-' if v is None else f'{v:.4f}'} | {m['avg_error_after_1000s']:.4f} | "
             f"{m['avg_error_after_1000s'] / t_avg:.2f}x | {m['max_error_after_1000s']:.3f} | {m['max_overshoot']:.3f}"
         )
+    res = compare(scenario, model, args.model, out / "policy", policy=out / "policy.json", controllers=("learned",))
+    m = res.rows[0].metrics
+    kept = pol.info.get("ensemble_rounds") or [pol.info["selected_round"]]
+    print(
+        f"returned policy (rounds {kept}): average error {m['avg_error_after_1000s']:.4f} C, "
+        f"{m['avg_error_after_1000s'] / t_avg:.2f}x, maximum error {m['max_error_after_1000s']:.3f} C, "
+        f"overshoot {m['max_overshoot']:.3f} C"
+    )
     print(f"selected round {pol.info['selected_round']}; training {wall:.0f} s wall, {cpu:.0f} s CPU")
     print(f"load average {os.getloadavg()}")
 

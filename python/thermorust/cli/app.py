@@ -265,6 +265,11 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         help="policy training: held-out closed-loop draws that pick the best round (0: the last round)",
     )
+    sp.add_argument(
+        "--ensemble-rounds",
+        type=int,
+        help="policy training: average the networks of this many best-validated rounds (1: one round)",
+    )
     sp.add_argument("--hidden", type=_positive_int("--hidden"), nargs="+", help="policy hidden layer sizes")
     sp.add_argument("--max-iter", type=_positive_int("--max-iter"), help="policy training: L-BFGS iterations per fit")
     sp.add_argument("--train-duration", type=_positive_float("--train-duration"), help="policy training episode (s)")

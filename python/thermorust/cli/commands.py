@@ -309,6 +309,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         "dagger_rounds": args.dagger_rounds,
         "dagger_episodes": args.dagger_episodes,
         "validation_episodes": args.validation_episodes,
+        "ensemble_rounds": args.ensemble_rounds,
         "hidden": tuple(args.hidden) if args.hidden else None,
         "max_iter": args.max_iter,
         "duration_s": args.train_duration,
