@@ -28,7 +28,13 @@ import numpy as np
 from thermorust.config.scenario import Scenario, load_scenario, plant_config
 from thermorust.control.baselines.learned import MlpPolicy
 from thermorust.experiments.compare import compare
-from thermorust.experiments.imitation import ImitationOptions, train_policy, validation_draws, validation_error
+from thermorust.experiments.imitation import (
+    VALIDATION_REFERENCES,
+    ImitationOptions,
+    train_policy,
+    validation_draws,
+    validation_error,
+)
 from thermorust.identification.narx import NarxModel
 
 
@@ -53,7 +59,7 @@ def main() -> None:
     ap.add_argument("options", nargs="?", default="{}", help="ImitationOptions as JSON")
     ap.add_argument("--rescore", help="a directory of saved rounds to score again (no training)")
     ap.add_argument("--seed", type=int, default=0, help="--rescore: the training seed (its validation draws)")
-    ap.add_argument("--reference", choices=("drawn", "scenario"), default="drawn", help="--rescore: validation maps")
+    ap.add_argument("--reference", choices=VALIDATION_REFERENCES, default="drawn", help="--rescore: validation maps")
     ap.add_argument("--draws", type=int, default=4, help="--rescore: validation draws")
     args = ap.parse_args()
     if args.rescore:

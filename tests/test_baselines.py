@@ -1030,5 +1030,10 @@ def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(sma
     )
     assert [(c, s) for c, _, s in own] == [(c, s) for c, _, s in drawn]
     assert all(np.array_equal(r_, scen.reference()) for _, r_, _ in own)
+    nominal = im.validation_draws(
+        scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2, validation_reference="nominal")
+    )  # the training configuration itself, the same noise seeds
+    assert [s for _, _, s in nominal] == [s for _, _, s in drawn]
+    assert all(c == plant_config(scen, None) and np.array_equal(r_, scen.reference()) for c, r_, _ in nominal)
     with pytest.raises(ValueError, match="validation_reference"):
-        im.ImitationOptions(validation_reference="nominal")
+        im.ImitationOptions(validation_reference="camera")

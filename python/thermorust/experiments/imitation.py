@@ -59,6 +59,7 @@ FloatArray = npt.NDArray[np.float64]
 Say = Callable[[str], None]
 NEAR_C = 10.0  # the settling band: where the steady error is decided
 REST_C = 2.0  # where the integral term is fully on: regulation
+VALIDATION_REFERENCES = ("drawn", "scenario", "nominal")
 VALIDATION_AFTER_S = 1000.0  # the validation score counts samples from here (the comparison's metric)
 
 
@@ -104,7 +105,8 @@ class ImitationOptions:
     # sequence, not the last). 0: the last round's policy.
     validation_episodes: int = 4
     # "drawn": the validation maps are drawn like the training maps; "scenario": the scenario's
-    # own map (the one the policy is trained for) on randomised plants
+    # own map (the one the policy is trained for) on randomised plants; "nominal": the scenario's
+    # map on the training configuration itself (the user's), only the camera noise drawn
     validation_reference: str = "scenario"
     # > 1: the returned policy is the mean of the networks of the rounds with the lowest validation
     # errors, this many of them, fused into one (learned.ensemble_policy); needs validation_episodes
@@ -135,9 +137,10 @@ class ImitationOptions:
                 "imitation option position_form = true needs integral_time_s (a number), gated_anchor = false "
                 "and dead_zone_c = 0"
             )
-        if self.validation_reference not in ("drawn", "scenario"):
+        if self.validation_reference not in VALIDATION_REFERENCES:
             raise ValueError(
-                f"imitation option validation_reference = {self.validation_reference!r}: allowed 'drawn' or 'scenario'"
+                f"imitation option validation_reference = {self.validation_reference!r}: allowed "
+                f"{', '.join(map(repr, VALIDATION_REFERENCES))}"
             )
         if self.ensemble_rounds > 1 and (
             self.validation_episodes == 0 or self.ensemble_rounds > self.dagger_rounds + 1
@@ -239,6 +242,8 @@ def validation_draws(
     ]
     if opts.validation_reference == "scenario":  # same plants, the scenario's map
         draws = [(cfg, scenario.reference(), seed) for cfg, _, seed in draws]
+    elif opts.validation_reference == "nominal":  # same noise seeds, the training configuration and map
+        draws = [(plant_config(scenario, base), scenario.reference(), seed) for _, _, seed in draws]
     return draws
 
 
