@@ -6,9 +6,10 @@ dz(e) = sign(e) max(|e| - d, 0) is an optional dead zone d. Its feed-forward and
 the shifted map, so the correction acts through the network's own gain (50-200 W/C near rest),
 where the policy's integral state z, scaled by the steady-state Jacobian, acts through 2-23 W/C.
 
-    python benchmarks/policy_reference_shift.py --model M --policy P [--perturbed-model M2] 0 240 240:0.2
+    python benchmarks/policy_reference_shift.py --model M --policy P [--perturbed-model M2] 0 240 240:0.2 0:0:16
 
-Each argument is T_s[:d] (0: no shift, the policy as shipped). Runs the nominal plant and
+Each argument is T_s[:d[:k]] (T_s = 0: no shift; k: the integral state's gain K_I scaled by k,
+default 1; "0" is the policy as shipped). Runs the nominal plant and
 benchmarks/configs/perturbed_plant.toml and prints the average and maximum error after 1000 s
 and the overshoot; with the teachers' figures (the NARX-MPC on the nominal model, and on
 --perturbed-model, identified on the perturbed plant) their ratios.
@@ -17,6 +18,7 @@ and the overshoot; with the teachers' figures (the NARX-MPC on the nominal model
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 from pathlib import Path
 
@@ -38,8 +40,11 @@ PERTURBED = Path(__file__).parent / "configs" / "perturbed_plant.toml"
 class ReferenceShift(LearnedPolicyController):
     """The policy on r + s, s the gated integral of the true error (module docstring)."""
 
-    def __init__(self, policy: MlpPolicy, shift_time_s: float, dead_zone_c: float = 0.0) -> None:
+    def __init__(self, policy: MlpPolicy, shift_time_s: float, dead_zone_c: float = 0.0, ki_scale: float = 1.0) -> None:
         self.shift_time_s, self.dead_zone_c = shift_time_s, dead_zone_c
+        if ki_scale != 1.0:
+            assert policy.integral_gain is not None
+            policy = dataclasses.replace(policy, integral_gain=policy.integral_gain * ki_scale)
         super().__init__(policy)
 
     def reset(self, y0: npt.ArrayLike) -> None:
@@ -66,9 +71,9 @@ class ReferenceShift(LearnedPolicyController):
 
 
 def run(policy: MlpPolicy, spec: str, config: PlantConfig | None, out: Path) -> dict[str, float]:
-    t_s, _, d = spec.partition(":")
+    t_s, d, k = ([*spec.split(":"), "", ""])[:3]
     scenario = load_scenario("paper-sim")
-    ctl = ReferenceShift(policy, float(t_s), float(d or 0.0))
+    ctl = ReferenceShift(policy, float(t_s), float(d or 0.0), float(k or 1.0))
     with RunStore(out / "runs.sqlite") as store, simulated_plant(scenario, config) as plant:
         return dict(run_closed_loop(plant, ctl, scenario, store).metrics)
 
@@ -78,7 +83,7 @@ def main() -> None:
     ap.add_argument("--model", required=True, help="the nominal plant's NARX model (the teacher)")
     ap.add_argument("--perturbed-model", help="a NARX model identified on the perturbed plant (its teacher)")
     ap.add_argument("--policy", required=True)
-    ap.add_argument("specs", nargs="+", help="T_s[:dead zone] per run; 0: no shift")
+    ap.add_argument("specs", nargs="+", help="T_s[:dead zone[:K_I scale]] per run; 0: as shipped")
     args = ap.parse_args()
     scenario = load_scenario("paper-sim")
     policy = MlpPolicy.load(args.policy)
