@@ -19,6 +19,7 @@ output).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 import time
@@ -65,6 +66,7 @@ def main() -> None:
     ap.add_argument("--plant", help="plant TOML to run the policies on (default: the scenario's)")
     ap.add_argument("--teacher-avg", type=float, help="the teacher's average error on --plant [C]")
     ap.add_argument("--sizes", default="2,3,4,5", help="ensemble sizes K")
+    ap.add_argument("--damping", type=float, help="set the rounds' damping_samples to this first")
     ap.add_argument("dirs", nargs="+")
     args = ap.parse_args()
     scenario = load_scenario(args.scenario)
@@ -82,6 +84,8 @@ def main() -> None:
     for d in map(Path, args.dirs):
         v = {k: e for k, e in validation_errors(d).items() if k <= args.last_round}
         rounds = {k: MlpPolicy.load(d / f"round{k}.json") for k in v}
+        if args.damping is not None:  # rounds saved without the deployed damping (before file version 5)
+            rounds = {k: dataclasses.replace(p, damping_samples=args.damping) for k, p in rounds.items()}
         by_score = sorted(v, key=lambda k: (v[k], k))  # as ImitationOptions.ensemble_rounds ranks them
         specs: list[tuple[str, list[int]]] = [(f"round {k}", [k]) for k in sorted(v)]
         for kk in sizes:

@@ -18,6 +18,7 @@ per round the mean and median over the draws and each draw's error.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -38,7 +39,7 @@ from thermorust.experiments.imitation import (
 from thermorust.identification.narx import NarxModel
 
 
-def rescore(d: Path, scenario: Scenario, seed: int, reference: str, n_draws: int) -> None:
+def rescore(d: Path, scenario: Scenario, seed: int, reference: str, n_draws: int, damping: float | None) -> None:
     opts = ImitationOptions(seed=seed, validation_episodes=n_draws, validation_reference=reference)
     draws = validation_draws(scenario, plant_config(scenario, None), opts)
     n_steps = int(round(scenario.duration_s / scenario.sample_time_s))
@@ -46,6 +47,8 @@ def rescore(d: Path, scenario: Scenario, seed: int, reference: str, n_draws: int
     k = 0
     while (d / f"round{k}.json").is_file():
         pol = MlpPolicy.load(d / f"round{k}.json")
+        if damping is not None:  # rounds saved without the deployed damping (before file version 5)
+            pol = dataclasses.replace(pol, damping_samples=damping)
         per = [validation_error(pol, [dr], n_steps, scenario.sample_time_s) for dr in draws]
         print(f"{k} | {np.mean(per):.4f} | {np.median(per):.4f} | " + " ".join(f"{p:.4f}" for p in per), flush=True)
         k += 1
@@ -61,9 +64,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="--rescore: the training seed (its validation draws)")
     ap.add_argument("--reference", choices=VALIDATION_REFERENCES, default="drawn", help="--rescore: validation maps")
     ap.add_argument("--draws", type=int, default=4, help="--rescore: validation draws")
+    ap.add_argument("--damping", type=float, help="--rescore: set the rounds' damping_samples to this first")
     args = ap.parse_args()
     if args.rescore:
-        rescore(Path(args.rescore), load_scenario(args.scenario), args.seed, args.reference, args.draws)
+        rescore(Path(args.rescore), load_scenario(args.scenario), args.seed, args.reference, args.draws, args.damping)
         return
     if args.model is None or args.out is None:
         ap.error("--model and --out are needed to train")

@@ -894,6 +894,47 @@ def test_position_form_anchor_gives_the_feedforward_at_rest_on_the_reference() -
     np.testing.assert_allclose(c.step(y, r).u, np.clip(want, 0, 500), rtol=1e-12)
 
 
+def test_version_5_damping_is_the_version_4_command_less_kd_j_g_dy(tmp_path: Path) -> None:
+    """Version 5: the version-4 command less kd * J (g_e * dy) [W], written out from the file, with
+    g_e = clip((4 - |e_z|)/2, 0, 1) per zone; zero at rest (dy = 0) and beyond 4 C."""
+    import dataclasses
+
+    plain = _position_policy()
+    damped = MlpPolicy.load(dataclasses.replace(plain, damping_samples=20.0).save(tmp_path / "p5.json"))
+    doc = json.loads((tmp_path / "p5.json").read_text())
+    assert doc["version"] == 5 and doc["damping_samples"] == 20.0
+    assert plain.to_dict()["version"] == 4 and "damping_samples" not in plain.to_dict()
+    r = np.array([120.0, 95.0])
+    ys = [np.array([119.0, 96.0]), np.array([119.5, 95.4]), np.array([117.0, 95.1]), np.array([114.0, 95.0])]
+    c4, c5 = LearnedPolicyController(plain), LearnedPolicyController(damped)
+    c4.reset(ys[0])
+    c5.reset(ys[0])
+    jac = doc["feedforward"]["jacobian_w_per_c"]
+    prev = ys[0]
+    for y in ys:
+        u4 = c4.command(c4.features(y, r))  # unclipped, same history: the damping is all that differs
+        u5 = c5.command(c5.features(y, r))
+        g = [min(max((4.0 - abs(rv - yv)) / 2.0, 0.0), 1.0) for rv, yv in zip(r, y, strict=True)]
+        dy = y - prev
+        want = [u4[i] - 20.0 * sum(jac[i][j] * g[j] * dy[j] for j in range(2)) for i in range(2)]
+        np.testing.assert_allclose(u5, want, rtol=1e-12)
+        c4.observe_applied(y, np.clip(u4, 0, 500))
+        c5.observe_applied(y, np.clip(u4, 0, 500))
+        prev = y
+    assert np.any(g == np.array([0.0, 1.0]))  # the last sample: zone 1 beyond 4 C, undamped
+    del doc["damping_samples"]  # a version-5 file without its damping is refused, even re-signed
+    body = json.dumps({k: v for k, v in doc.items() if k != "sha256"}, sort_keys=True, separators=(",", ":"))
+    doc["sha256"] = hashlib.sha256(body.encode()).hexdigest()
+    with pytest.raises(ValueError, match="damping_samples"):
+        MlpPolicy.from_dict(doc)
+    with pytest.raises(ValueError, match="damping_samples"):
+        dataclasses.replace(_random_policy(), damping_samples=1.0)  # velocity form: no damping
+    from thermorust.experiments.imitation import ImitationOptions
+
+    with pytest.raises(ValueError, match="damping_samples"):
+        ImitationOptions(damping_samples=-1.0)
+
+
 def test_ensemble_policy_is_the_mean_of_its_members_networks(tmp_path: Path) -> None:
     """K policies that share the feed-forward and the integral fused into one network (the file
     format unchanged): N(x) - N(x_rest) is the members' mean, for one and two hidden layers."""

@@ -28,6 +28,7 @@ Data come from closed loops on the simulator around the scenario (its plant and 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -99,6 +100,11 @@ class ImitationOptions:
     # format 4: per-zone integration only while |dy| is within this band (C per sample): at rest,
     # not during the approach (learned.rest_weights); None: one bank-wide weight on max|e|
     integral_rest_dy_c: tuple[float, float] | None = (0.01, 0.03)
+    # format 4: the deployed policy's damping (learned.MlpPolicy.damping_samples, file version 5):
+    # the command less this x J (g_e * dy) within the integral band. A deployment term: the
+    # network imitates the teacher without it and the DAgger rounds run the network without it;
+    # the validation and the returned policy include it. 0: none (RESULTS.md 19, sixth session)
+    damping_samples: float = 20.0
     # Closed-loop validation: after every round the policy alone runs this many held-out episode
     # draws (their own generator, the same draws every round) and the round with the lowest mean
     # |e| after VALIDATION_AFTER_S is returned (DAgger's guarantee is for the best policy of the
@@ -132,6 +138,9 @@ class ImitationOptions:
         for name in ("gated_anchor", "position_form", "saturation_hinge", "position_anchor"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"imitation option {name} = {getattr(self, name)!r}: allowed true or false")
+        kd = self.damping_samples
+        if isinstance(kd, bool) or not (isinstance(kd, int | float) and np.isfinite(kd) and kd >= 0):
+            raise ValueError(f"imitation option damping_samples = {kd!r}: allowed a number >= 0 (samples)")
         if self.position_form and (self.gated_anchor or self.dead_zone_c or t_i is None):
             raise ValueError(
                 "imitation option position_form = true needs integral_time_s (a number), gated_anchor = false "
@@ -379,6 +388,11 @@ def _train(
             integral_rest_dy_c=None if opts.integral_rest_dy_c is None else tuple(opts.integral_rest_dy_c),
         )
     tracker = _shell(z, h, p_max, ts, **structure)
+    kd = opts.damping_samples if opts.position_form else 0.0
+
+    def deployed(pol: MlpPolicy) -> MlpPolicy:  # the policy as returned: with its damping
+        return dataclasses.replace(pol, damping_samples=kd) if kd else pol
+
     xs: list[FloatArray] = []
     ys: list[FloatArray] = []
     wts: list[FloatArray] = []
@@ -427,10 +441,10 @@ def _train(
         policy = MlpPolicy(ws, bs, mean, std, z, h, p_max, ts, **structure)
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
         if on_round is not None:
-            on_round(rnd, policy)
+            on_round(rnd, deployed(policy))
         said = ""
         if v_draws:
-            v_err = validation_error(policy, v_draws, n_steps, ts)
+            v_err = validation_error(deployed(policy), v_draws, n_steps, ts)
             rounds[-1]["validation_error_c"] = v_err
             said = f", validation {v_err:.4f} C"
             scored.append((v_err, rnd, policy))
@@ -441,18 +455,20 @@ def _train(
             f"fit rmse {info['train_rmse_fraction'] * p_max:.1f} W in {info['fit_seconds']:.1f} s{said}"
         )
     assert policy is not None  # the loop runs at least once (episodes >= 1)
+    if best is None:
+        policy = deployed(policy)
     members: list[int] = []
     ensemble_v: float | None = None
     if opts.ensemble_rounds > 1:
-        # the mean of several rounds' networks: one round's closed loop jumps by up to 10x between
-        # consecutive rounds and seeds; the average of the best few varies less (RESULTS.md 19, sixth)
+        # the mean of several rounds' networks (one round's loop jumps by up to 10x from round to
+        # round); measured not reliably better than one round, so off by default (RESULTS.md 19, sixth)
         chosen = sorted(scored, key=lambda t: (t[0], t[1]))[: opts.ensemble_rounds]
         members = sorted(rnd for _, rnd, _ in chosen)
-        policy = ensemble_policy([pol for _, _, pol in sorted(chosen, key=lambda t: t[1])])
+        policy = deployed(ensemble_policy([pol for _, _, pol in sorted(chosen, key=lambda t: t[1])]))
         ensemble_v = validation_error(policy, v_draws, n_steps, ts)
         say(f"  imitation: mean of rounds {members} kept (lowest validation errors), validation {ensemble_v:.4f} C")
     elif best is not None:
-        policy = best[2]
+        policy = deployed(best[2])
         say(f"  imitation: round {best[1]} kept (lowest validation error, {best[0]:.4f} C)")
     policy.info = {
         "teacher": "narx-mpc",

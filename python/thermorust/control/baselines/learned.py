@@ -58,10 +58,10 @@ from thermorust.plant.protocol import Capability
 
 FloatArray = npt.NDArray[np.float64]
 FORMAT = "thermorust-mlp-policy"
-VERSION = 4
+VERSION = 5
 # 1: no rest anchor (the raw network output is the move); 2: anchor at e = 0; 3: gated anchor;
 # 4: position form (level = feed-forward + network + integral state)
-READABLE_VERSIONS = (1, 2, 3, 4)
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 FEATURES = "e/50, tanh(e/1), dy/5, (r-21)/150, u1/pmax, u2/pmax"
 FEATURES_POSITION = "e/50, tanh(e/fine_error_c), dy/5, dy1/5, (r-21)/150"
 OUTPUT = "move/pmax"
@@ -71,8 +71,11 @@ OUTPUT_POSITION = (
     "u/pmax = (u0 + J (r - r0))/pmax + N(x) - anchor N(x at rest on the reference) + z, "
     "z <- z + g K_I e unless the heater is clipped that way, g = clip((outer - max|e|)/(outer - inner), 0, 1)"
 )
-OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED, 4: OUTPUT_POSITION}
-FEATURE_NAMES = {1: FEATURES, 2: FEATURES, 3: FEATURES, 4: FEATURES_POSITION}
+OUTPUT_DAMPED = OUTPUT_POSITION + (
+    "; minus damping_samples J (g_e * dy)/pmax, g_e = clip((outer - |e_z|)/(outer - inner), 0, 1) per zone"
+)
+OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED, 4: OUTPUT_POSITION, 5: OUTPUT_DAMPED}
+FEATURE_NAMES = {1: FEATURES, 2: FEATURES, 3: FEATURES, 4: FEATURES_POSITION, 5: FEATURES_POSITION}
 E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
 E_FINE = 1.0  # tanh(e / 1 C): resolution near the reference, where the steady error is decided
 INTEGRAL_INNER_C, INTEGRAL_OUTER_C = 2.0, 4.0  # the integral term: full weight inside, none beyond
@@ -241,6 +244,10 @@ class MlpPolicy:
     # version 4: per-zone weights gated on |dy| as well (rest_weights), (inner, outer) C per sample;
     # None: one bank-wide g on max|e|
     integral_rest_dy_c: tuple[float, float] | None = None
+    # version 5 (version 4 with damping): the command less damping_samples J (g_e * dy), dy = y(t) - y(t-1)
+    # per zone and g_e the integral band's weight on |e_z|: a derivative term near the reference,
+    # through the feed-forward's Jacobian (W per C/sample = samples x W/C); 0: none (version 4)
+    damping_samples: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
@@ -310,6 +317,12 @@ class MlpPolicy:
                     "0 <= inner < outer (C per sample)"
                 )
             self.integral_rest_dy_c = (dyb[0], dyb[1])
+        kd = self.damping_samples
+        if isinstance(kd, bool) or not (np.isfinite(kd) and kd >= 0.0) or (kd and not self.position):
+            raise ValueError(
+                f"damping_samples = {kd!r}: allowed a number >= 0 (samples), and > 0 only in the position form"
+            )
+        self.damping_samples = float(kd)
         if not (np.isfinite(self.fine_error_c) and self.fine_error_c > 0):
             raise ValueError(f"fine_error_c = {self.fine_error_c!r}: allowed a number > 0 (C)")
         fine = [] if self.integral_gain is None else [self.integral_gain]
@@ -337,6 +350,18 @@ class MlpPolicy:
             move = move + integral_term(x, self.integral_gain, self.n_zones, self.gated)
         return np.asarray(move)
 
+    def damping(self, features: npt.ArrayLike) -> FloatArray:
+        """damping_samples J (g_e * dy) [W] for one feature vector (version 5; zero without damping)."""
+        x = np.asarray(features, dtype=np.float64)
+        if not self.damping_samples:
+            return np.zeros(self.n_heaters)
+        assert self.feedforward_jacobian is not None  # position form (__post_init__)
+        z = self.n_zones
+        e, dy = x[:z] * E_SCALE, x[2 * z : 3 * z] * DY_SCALE
+        inner, outer = self.integral_band_c
+        g = np.clip((outer - np.abs(e)) / (outer - inner), 0.0, 1.0)
+        return np.asarray(self.damping_samples * (self.feedforward_jacobian @ (g * dy)))
+
     def feedforward(self, reference_c: npt.ArrayLike) -> FloatArray:
         """u_ff(r) = u0 + J (r - r0), W (version 4): the steady-state powers at the training map,
         to first order in the map."""
@@ -360,7 +385,7 @@ class MlpPolicy:
     def version(self) -> int:
         """The file format version this policy's arithmetic is."""
         if self.position:
-            return 4
+            return 5 if self.damping_samples else 4
         return 1 if not self.rest_anchor else (3 if self.gated else 2)
 
     def to_dict(self) -> dict[str, Any]:
@@ -395,6 +420,8 @@ class MlpPolicy:
             doc["anchor"] = self.position_anchor
             doc["integral_band_c"] = list(self.integral_band_c)
             doc["integral_rest_dy_c"] = None if self.integral_rest_dy_c is None else list(self.integral_rest_dy_c)
+            if self.damping_samples:
+                doc["damping_samples"] = self.damping_samples
         doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
         return doc
 
@@ -423,6 +450,7 @@ class MlpPolicy:
         if version >= 4 and not isinstance(ff, Mapping):
             raise ValueError("a version-4 policy file needs its feedforward table (u0_w, r0_c, jacobian_w_per_c)")
         absent = [k for k in ("fine_error_c", "anchor", "integral_band_c") if version >= 4 and k not in doc]
+        absent += ["damping_samples"] if version == 5 and "damping_samples" not in doc else []
         absent += [k for k in ("u0_w", "r0_c", "jacobian_w_per_c") if ff is not None and k not in ff]
         if absent:
             raise ValueError(f"version-4 policy file: missing {absent}")
@@ -456,6 +484,7 @@ class MlpPolicy:
             integral_rest_dy_c=None
             if version < 4 or doc.get("integral_rest_dy_c") is None
             else tuple(doc["integral_rest_dy_c"]),
+            damping_samples=float(doc["damping_samples"]) if version == 5 else 0.0,
         )
 
     @classmethod
@@ -489,7 +518,7 @@ def ensemble_policy(members: Sequence[MlpPolicy], info: Mapping[str, Any] | None
     keys = (
         "n_zones", "n_heaters", "p_max_w", "sample_time_s", "rest_anchor", "integral_gain", "dead_zone_c", "gated",
         "position", "feedforward_u0_w", "feedforward_r0_c", "feedforward_jacobian", "fine_error_c",
-        "position_anchor", "integral_band_c", "integral_rest_dy_c",
+        "position_anchor", "integral_band_c", "integral_rest_dy_c", "damping_samples",
     )  # fmt: skip
     for k, m in enumerate(members[1:], start=1):
         differ = [key for key in keys if not same(getattr(m, key), getattr(first, key))]
@@ -537,6 +566,7 @@ def ensemble_policy(members: Sequence[MlpPolicy], info: Mapping[str, Any] | None
         position_anchor=first.position_anchor,
         integral_band_c=first.integral_band_c,
         integral_rest_dy_c=first.integral_rest_dy_c,
+        damping_samples=first.damping_samples,
     )
 
 
@@ -751,7 +781,8 @@ class LearnedPolicyController:
         p = self.policy.p_max_w
         if self.policy.position:
             assert self._r is not None  # features() was called for this sample
-            return np.asarray(self.policy.feedforward(self._r) + p * (self.policy.forward(features) + self._z))
+            level = self.policy.feedforward(self._r) + p * (self.policy.forward(features) + self._z)
+            return np.asarray(level - self.policy.damping(features))
         return np.asarray(self._u1 + self.policy.forward(features) * p)
 
     def network_target(self, u: FloatArray) -> FloatArray:
