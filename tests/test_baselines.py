@@ -1035,8 +1035,9 @@ def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(sma
 
     scen = small_scenario(duration_s=240.0)
     opts = im.ImitationOptions(
-        episodes=2, dagger_rounds=2, dagger_episodes=1, hidden=(8,), max_iter=15, validation_episodes=1
-    )
+        episodes=2, dagger_rounds=2, dagger_episodes=1, hidden=(8,), max_iter=15, validation_episodes=1,
+        validation_reference="scenario",
+    )  # fmt: skip
     pol = im.train_policy(small_model[0], scen, options=opts)
     errs = [r["validation_error_c"] for r in pol.info["rounds"]]
     assert len(errs) == 3 and all(np.isfinite(errs))
@@ -1065,7 +1066,9 @@ def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(sma
     with pytest.raises(ValueError, match="validation_episodes"):
         im.ImitationOptions(validation_episodes=-1)
     # "scenario": the same held-out plants and noise seeds, the scenario's own map
-    drawn = im.validation_draws(scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2))
+    drawn = im.validation_draws(
+        scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2, validation_reference="drawn")
+    )
     own = im.validation_draws(
         scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2, validation_reference="scenario")
     )

@@ -112,8 +112,9 @@ class ImitationOptions:
     validation_episodes: int = 4
     # "drawn": the validation maps are drawn like the training maps; "scenario": the scenario's
     # own map (the one the policy is trained for) on randomised plants; "nominal": the scenario's
-    # map on the training configuration itself (the user's), only the camera noise drawn
-    validation_reference: str = "scenario"
+    # map on the training configuration itself (the user's), only the camera noise drawn: the
+    # randomised plants' own offsets ranked the rounds poorly (RESULTS.md 19, sixth session)
+    validation_reference: str = "nominal"
     # > 1: the returned policy is the mean of the networks of the rounds with the lowest validation
     # errors, this many of them, fused into one (learned.ensemble_policy); needs validation_episodes
     ensemble_rounds: int = 1
