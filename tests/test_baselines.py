@@ -376,10 +376,10 @@ def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="checksum"):
         MlpPolicy.load(tmp_path / "bad.json")
     doc = json.loads(path.read_text())
-    doc["version"] = 5
-    (tmp_path / "v5.json").write_text(json.dumps(doc))
+    doc["version"] = 99
+    (tmp_path / "v99.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="version"):
-        MlpPolicy.load(tmp_path / "v5.json")
+        MlpPolicy.load(tmp_path / "v99.json")
     v2 = _random_policy(gated=False)  # a version-2 file: anchor at e = 0, bank-wide g
     doc = json.loads(v2.save(tmp_path / "v2.json").read_text())
     assert doc["version"] == 2
