@@ -23,7 +23,12 @@ Data come from closed loops on the simulator around the scenario (its plant and 
   episode plant's own steady-state powers at its map (known in training only), so at rest on the
   reference the label is zero on every randomised plant; the teacher's commands at p_max or 0 are
   fitted as bounds. The policy's integral state runs along in every episode and only decides
-  which states the DAgger rounds visit.
+  which states the DAgger rounds visit;
+- the teacher is the NARX-MPC as ``compare`` builds it (:func:`teacher_settings`), so a fixed
+  seed gives the same weights from every entry point; after each round the deployed policy (with
+  ``damping_samples``, file version 5) runs held-out episodes, on the nominal configuration by
+  default, and the round with the lowest error is returned (or, with ``ensemble_rounds``, the
+  mean of the best few).
 """
 
 from __future__ import annotations

@@ -28,12 +28,16 @@ training; :func:`thermorust.experiments.imitation.integral_gain`) depend on the 
   errors, dy and dy1 zero), and z the integral state, the only accumulating term (clamped at
   the bounds; per-zone weights gated on |e| and |dy| with ``integral_rest_dy_c``).
 
+- version 5 (version 4 with ``damping_samples`` k_d > 0, the training default): the command less
+  k_d J (g_e * dy), dy = y(t) - y(t-1), g_e = clip((outer - |e_z|)/(outer - inner), 0, 1) per
+  zone: damping near the reference, where the network's own loop is lightly damped.
+
 Measured effects, and why versions 2 and 3 are no longer the default: benchmarks/RESULTS.md section 19.
 It needs no heater temperatures and no model at run time: one matrix product per layer on two rows. Training
 (:mod:`thermorust.experiments.imitation`) fits the weights with scipy's L-BFGS on the analytic
 gradient (:func:`fit_mlp`); no deep-learning framework is needed at training or inference.
 
-File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2, 3 or 4, ...}`` with the weights
+File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2, 3, 4 or 5, ...}`` with the weights
 as nested lists, ``integral_gain`` (or null), ``dead_zone_c`` and ``sha256``, the checksum of the
 canonical JSON of everything else, so a file edited by hand or truncated is refused instead of
 driving the heaters. Version 1 files (no anchor, no integral term) load and run as before.
