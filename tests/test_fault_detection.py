@@ -210,14 +210,14 @@ def test_on_the_simulator_no_false_flag_from_cold_and_a_dead_heater_found_within
     """Reduced size: a demo-sized model (the default coverage experiment, 12000 samples; seed 2's
     model found the dead heater only at 264 s before the saturated heat-up test), paper-sim for
     600 s (the heat-up from cold, with most heaters at p_max, is where model error is largest)
-    and dead-heater for 240 s. Full runs and the robustness sweep: benchmarks/scenario_events.py,
+    dead-heater for 240 s and weak-heater for 150 s. Full runs and the robustness sweep: benchmarks/scenario_events.py,
     benchmarks/RESULTS.md section 15."""
     from thermorust.config.plant import PlantConfig
     from thermorust.experiments.pipeline import DEMO_SAMPLES, identify, load_scenario_for_run, run_scenario
 
     ident = identify(PlantConfig.default(), DEMO_SAMPLES, seed, tmp_path / "model")
     first: dict[str, dict[int, float]] = {}
-    for name, duration in (("paper-sim", 600.0), ("dead-heater", 240.0)):
+    for name, duration in (("paper-sim", 600.0), ("dead-heater", 240.0), ("weak-heater", 150.0)):
         with RunStore(tmp_path / f"{name}.sqlite") as store:
             res = run_scenario(
                 load_scenario_for_run(name, duration),
@@ -231,6 +231,8 @@ def test_on_the_simulator_no_false_flag_from_cold_and_a_dead_heater_found_within
         first[name] = {j + 1: float(t[np.flatnonzero(f[:, j])[0]]) for j in range(f.shape[1]) if f[:, j].any()}
     assert first["paper-sim"] == {}
     assert list(first["dead-heater"]) == [8] and first["dead-heater"][8] <= 120.0
+    # heater 7 at 85 %: the heat-up test on the configured plant's physics model (control/heatup_fault.py)
+    assert list(first["weak-heater"]) == [7] and first["weak-heater"][7] <= 120.0
 
 
 def test_declared_out_of_service_heater_is_retargeted_from_the_start(tmp_path: Path) -> None:

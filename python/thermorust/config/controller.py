@@ -137,6 +137,12 @@ class ControllerSettings:
     # fraction of the model's expectation, once the bank delivers this fraction
     fault_saturated_threshold: float = 0.5
     fault_saturated_min_delivered: float = 0.4
+    # the heat-up test on the configured plant's physics model (control/heatup_fault.py): from a
+    # run that starts from rest, flag the heater whose delivered fraction is more than this below
+    # the bank's, until fault_heatup_end_s; needs the plant's configuration (off without one)
+    fault_heatup: bool = True
+    fault_heatup_threshold: float = 0.1
+    fault_heatup_end_s: float = 150.0
     # what a flag does: "flag" (report only) or "remove" (out of service when mostly lost: the
     # model then no longer counts on it). Report only by default: a false flag from a weak model
     # would otherwise take a healthy heater away (benchmarks/RESULTS.md section 15)
@@ -179,7 +185,7 @@ class ControllerSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"controller setting {name} = {v!r} must be an integer >= 0")
-        for name in ("reference_preview", "fault_detection", "fault_retarget", "kalman_decoupled"):
+        for name in ("reference_preview", "fault_detection", "fault_retarget", "kalman_decoupled", "fault_heatup"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"controller setting {name} = {getattr(self, name)!r} must be true or false")
         db = self.du_deadband_w
@@ -195,6 +201,12 @@ class ControllerSettings:
         fs = self.fault_saturated_threshold
         if isinstance(fs, bool) or not isinstance(fs, (int, float)) or not 0.0 < fs < 1.0:
             raise ValueError(f"controller setting fault_saturated_threshold = {fs!r} must be in (0, 1)")
+        fh = self.fault_heatup_threshold
+        if isinstance(fh, bool) or not isinstance(fh, (int, float)) or not 0.0 < fh < 1.0:
+            raise ValueError(f"controller setting fault_heatup_threshold = {fh!r} must be in (0, 1)")
+        fe = self.fault_heatup_end_s
+        if isinstance(fe, bool) or not isinstance(fe, (int, float)) or not (math.isfinite(fe) and fe > 0):
+            raise ValueError(f"controller setting fault_heatup_end_s = {fe!r} must be a finite number > 0")
         if self.fault_action not in FAULT_ACTIONS:
             raise ValueError(f"controller setting fault_action = {self.fault_action!r}; allowed: {FAULT_ACTIONS}")
         for name in (

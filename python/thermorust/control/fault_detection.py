@@ -238,6 +238,17 @@ class HeaterFaultDetector:
         self._slot = (self._slot + 1) % self.horizon
         return new
 
+    def mark(self, found: dict[int, float]) -> None:
+        """Heaters flagged by another test (heater -> its estimated loss): latched here as this
+        detector's own flags are (reported, nuisance directions from now on)."""
+        for j, v in found.items():
+            if not 0 <= j < self.n_heaters or not np.isfinite(v):
+                raise ValueError(
+                    f"mark: heater {j} with loss {v!r}; allowed heaters 0..{self.n_heaters - 1} with a finite loss"
+                )
+            self.loss[j] = v
+        self.flagged = self.flagged | frozenset(found)
+
     def _advance(self, r: FloatArray) -> frozenset[int]:
         """Step every open chain to y(t) with the residual r = y(t) - F(X_t); test the one that
         completes its horizon. Closed slots are stepped too (cheaper than selecting the open
@@ -346,10 +357,13 @@ class HeaterFaultDetector:
             return None, 0.0
         flagged = np.zeros(h, dtype=bool)
         flagged[sorted(self.flagged)] = True
-        # nuisance directions N: the common loss, and every heater already flagged
-        nn = np.zeros((h, 1 + int(flagged.sum())))
+        # nuisance directions N: the common loss, and every heater already flagged that still
+        # acts in the window (one taken out of service has no direction left: N^T A N singular)
+        tiny = 1e-12 * float(np.max(np.diag(a)))
+        nuis = np.flatnonzero(flagged & (np.diag(a) > tiny))
+        nn = np.zeros((h, 1 + nuis.size))
         nn[:, 0] = 1.0
-        for col, j in enumerate(np.flatnonzero(flagged), start=1):
+        for col, j in enumerate(nuis, start=1):
             nn[j, col] = 1.0
         an = a @ nn
         k = np.linalg.solve(nn.T @ an, an.T).T  # A N (N^T A N)^-1, [H, q]

@@ -9,8 +9,8 @@ from a known start it predicts the heat-up in open loop from the commands alone.
 
 Heater j delivering a fraction f_j of its command: with x = [T_z, theta_h] (K) and
 dx/dt = F(x, f * u), the open-loop prediction with f = 1 from the start, x_bar(t), and its
-sensitivities S(t) = dx/df (forward sensitivity equations, discretized each sample at x_bar with
-the model's own zero-order-hold discretization)
+sensitivities S(t) = dx/df (forward sensitivity equations; each sample the model's zero-order-hold
+discretization at the sample's midpoint, A, B, e)
 
     x_bar+ = A x_bar + B u + e,        S+ = A S + B diag(u),
 
@@ -93,7 +93,8 @@ class HeatupFaultTest:
         lf = np.asarray(hc.loss_factor or [1.0] * h, dtype=np.float64)
         m.g = m.g * ef[None, :]
         m.gs = m.g.sum(axis=1)
-        m.a_h, m.b_h = m.a_h * lf, m.b_h * lf
+        # per-heater loss coefficients: the model's equations broadcast over arrays
+        m.a_h, m.b_h = m.a_h * lf, m.b_h * lf  # type: ignore[assignment]  # float in ZoneLumpedModel
         self._pf = np.asarray(hc.power_factor or [1.0] * h, dtype=np.float64)
         self.model = m
         self.n_zones, self.n_heaters = z, h
@@ -138,7 +139,9 @@ class HeatupFaultTest:
         self._s = np.zeros((z + h, h))
         self.active, self.reason = True, "heat-up"
 
-    def update(self, y: npt.ArrayLike, u_applied_last: npt.ArrayLike, known: frozenset[int] = frozenset()) -> frozenset[int]:
+    def update(
+        self, y: npt.ArrayLike, u_applied_last: npt.ArrayLike, known: frozenset[int] = frozenset()
+    ) -> frozenset[int]:
         """One sample: the measured zone temperatures (all NaN: no frame) and the command applied
         over the previous sample; ``known`` are heaters flagged elsewhere (nuisance directions
         here). Returns the heaters newly flagged by this test."""
@@ -154,7 +157,10 @@ class HeatupFaultTest:
             self.active, self.reason = False, f"ended at {self.end_s:g} s"
             return frozenset()
         p = self._pf * u  # heat received by the elements, per the configuration
-        d = self.model.discretize(self._x, p, self.ts)
+        # linearized at the sample's midpoint (an Euler half step): from cold the elements warm by
+        # ~18 K in a sample, and the start point's Jacobian would under-predict S by ~2 % in 20 samples
+        mid = self._x + 0.5 * self.ts * self.model.derivative(self._x, p)
+        d = self.model.discretize(mid, p, self.ts)
         self._x = d.A @ self._x + d.B @ p + d.e
         self._s = d.A @ self._s + d.B * p[None, :]
         if not np.all(np.isfinite(y)):  # a missing frame: predict on, judge nothing
@@ -178,9 +184,11 @@ class HeatupFaultTest:
             self._above = 0
             return frozenset()
         flagged = sorted(self.flagged)
-        nn = np.zeros((h, 1 + len(flagged)))
+        tiny = 1e-12 * float(np.max(np.diag(g)))
+        nuis = [j for j in flagged if g[j, j] > tiny]  # one never powered has no direction
+        nn = np.zeros((h, 1 + len(nuis)))
         nn[:, 0] = 1.0
-        for col, j in enumerate(flagged, start=1):
+        for col, j in enumerate(nuis, start=1):
             nn[j, col] = 1.0
         gn = g @ nn
         k = np.linalg.solve(nn.T @ gn, gn.T).T  # G N (N^T G N)^-1
@@ -188,7 +196,7 @@ class HeatupFaultTest:
         bj = b - k @ (nn.T @ b)
         cand = self._seen >= self.min_share_c
         cand[flagged] = False
-        cand &= gj > 1e-12 * float(np.max(np.diag(g)))
+        cand &= gj > tiny
         theta = np.zeros(h)
         theta[cand] = bj[cand] / gj[cand]
         for j, v in self._latched.items():  # a flag keeps the estimate that raised it

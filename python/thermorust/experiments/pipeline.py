@@ -29,6 +29,7 @@ from thermorust.config.controller import ControllerSettings, large_bank_override
 from thermorust.config.plant import PlantConfig
 from thermorust.config.scenario import Scenario, load_scenario
 from thermorust.control.estimation import plant_zone_noise_c
+from thermorust.control.heatup_fault import HeatupFaultTest
 from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.errors import UserInputError, user_input
 from thermorust.experiments.closed_loop import RunResult, check_compatible, run_closed_loop
@@ -222,7 +223,33 @@ def narx_mpc_for(
         timeline, ts, n = scenario.timeline, scenario.sample_time_s, settings.np
         controller.reference_plan = lambda k: timeline.reference_trajectory(k * ts, n, ts)
     controller.retarget = _governor_of(plant)
+    controller.heatup_test = _heatup_test_of(plant, controller)
     return controller
+
+
+def _heatup_test_of(plant: Plant, controller: NarxMpcController) -> HeatupFaultTest | None:
+    """The heat-up fault test on the configured plant (its faults not told; control/heatup_fault.py),
+    or None when it is off or the plant gives no simulator configuration."""
+    s = controller.settings
+    if not (s.fault_detection and s.fault_heatup):
+        return None
+    cfg_dict = {k: v for k, v in plant.configuration().items() if k != "faults"}
+    try:
+        cfg = PlantConfig.from_dict(cfg_dict)
+    except (ValueError, TypeError, KeyError):
+        return None
+    if (cfg.zones.rows * cfg.zones.cols, cfg.heaters.rows * cfg.heaters.cols) != (
+        controller.n_zones,
+        controller.n_heaters,
+    ):
+        return None
+    return HeatupFaultTest(
+        cfg,
+        sample_time_s=controller.sample_time_s,
+        threshold=s.fault_heatup_threshold,
+        confirm=s.fault_confirm,
+        end_s=s.fault_heatup_end_s,
+    )
 
 
 def _governor_of(plant: Plant) -> Any:

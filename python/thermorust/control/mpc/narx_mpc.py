@@ -70,6 +70,7 @@ from thermorust.control.estimation import (
     zone_mean_noise_c,
 )
 from thermorust.control.fault_detection import HeaterFaultDetector
+from thermorust.control.heatup_fault import HeatupFaultTest
 from thermorust.control.mpc.linear import LinearMpc, MpcSettings
 from thermorust.control.protocol import ControlStep, SignalSpec
 from thermorust.identification.domain import domain_of
@@ -170,6 +171,9 @@ class NarxMpcController:
         #: reference governor: (map, per-heater upper bounds W) -> the nearest reachable map
         #: (an object with ``nearest_c`` and ``summary()``, analysis/reachability.py); None: off
         self.retarget: Callable[[FloatArray, FloatArray], Any] | None = None
+        #: the heat-up fault test on the configured plant's physics model
+        #: (control/heatup_fault.py HeatupFaultTest; set by the pipeline); None: off
+        self.heatup_test: HeatupFaultTest | None = None
         self._oos = set(self._declared_oos)
         self._mpc = make_mpc(self.settings, self.n_heaters, self._oos)
         self._reg_settings = self.settings.regulation_settings()
@@ -270,6 +274,8 @@ class NarxMpcController:
             saturated_min_delivered=self.settings.fault_saturated_min_delivered,
         )
         self._detector.reset(y0, u0)
+        if self.heatup_test is not None and self.settings.fault_heatup:
+            self.heatup_test.reset(y0, u0)
         self._gov_upper: FloatArray | None = None  # heater bounds of the governor's map
         if self._declared_oos and self.settings.fault_retarget and self.retarget is not None:
             self._gov_upper = np.full(self.n_heaters, float(self.settings.p_max_w))
@@ -608,6 +614,12 @@ class NarxMpcController:
         """Feed the detector this sample; on a new flag with ``fault_action = "remove"``, take a
         mostly lost heater (loss >= 0.5) out of service."""
         new = self._detector.update(y, u_last)
+        ht = self.heatup_test
+        if ht is not None and ht.active and self.settings.fault_heatup:
+            found = ht.update(y, u_last, known=self._detector.flagged) - self._detector.flagged
+            if found:
+                self._detector.mark({j: float(ht.loss[j]) for j in found})
+                new = new | found
         if new and self.settings.fault_action == "remove":
             lost = {j for j in new if self._detector.loss[j] >= 0.5}
             if lost - self._oos:
@@ -620,7 +632,12 @@ class NarxMpcController:
             )
         if new and self.settings.fault_retarget and self.retarget is not None:
             upper = np.full(self.n_heaters, float(self.settings.p_max_w))
+            # a flagged heater still in service and mostly working (loss < 0.5, as fault_action
+            # "remove" judges) keeps what it delivers; a mostly lost one counts as zero
+            loss = self._detector.loss
+            weak = [j for j in self._detector.flagged - self._oos if loss[j] < 0.5]
             upper[sorted(self._detector.flagged | self._oos)] = 0.0
+            upper[weak] = float(self.settings.p_max_w) * np.clip(1.0 - loss[weak], 0.0, 1.0)
             self._gov_upper = upper
             self._gov_for = None  # recomputed in this step, for its reference
 
@@ -641,6 +658,11 @@ class NarxMpcController:
         entry = {
             "step": self._k,
             "heaters": [int(j) + 1 for j in np.flatnonzero(self._gov_upper == 0.0)],
+            # flagged heaters still in service, bounded by what they deliver (W)
+            "bounded_w": {
+                int(j) + 1: float(self._gov_upper[j])
+                for j in np.flatnonzero((self._gov_upper > 0.0) & (self._gov_upper < float(self.settings.p_max_w)))
+            },
             "reference_c": r.tolist(),
             "governed_c": nearest.tolist(),
             "summary": summary,
@@ -648,7 +670,10 @@ class NarxMpcController:
         }
         self.retargets.append(entry)
         log.warning(
-            "retargeted to the nearest reachable map with heaters %s at zero: %s", entry["heaters"], entry["summary"]
+            "retargeted to the nearest reachable map with heaters %s at zero%s: %s",
+            entry["heaters"],
+            "".join(f", heater {j} at {w:.0f} W" for j, w in entry["bounded_w"].items()),
+            entry["summary"],
         )
 
     def _xi_model(self, c_op: FloatArray, f_aff: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
