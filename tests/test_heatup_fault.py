@@ -110,6 +110,7 @@ def test_not_from_rest_it_does_not_run_and_after_end_s_it_stops() -> None:
         ({"sample_time_s": float("nan")}, "sample_time_s"),
         ({"min_share_c": 0.0}, "min_share_c"),
         ({"max_common": 1.5}, "max_common"),
+        ({"min_explained": 0.0}, "min_explained"),
     ],
 )
 def test_bad_settings_are_named(kw: dict[str, Any], word: str) -> None:

@@ -23,8 +23,10 @@ emissivity, supply voltage; and any heater already flagged):
     theta_j = b'_j / g'_j,   drop_j = b'_j^2 / g'_j,
     g'_j = G_jj - G_jN (N^T G N)^-1 G_Nj,   b'_j = b_j - G_jN (N^T G N)^-1 N^T b.
 
-The heater with the largest drop is flagged when its theta_j exceeds ``threshold`` in
-``confirm`` consecutive samples. Each heater is judged only once a full loss of it would move
+The heater with the largest drop is flagged when its theta_j exceeds ``threshold`` and its drop
+is at least ``min_explained`` of the residual sum of squares the nuisance fit leaves (a single
+heater's loss explains the residual: 0.92-0.99 for the shipped faults), in ``confirm`` consecutive
+samples. Each heater is judged only once a full loss of it would move
 the zone it heats most by ``min_share_c`` (about 50 s from cold at p_max), and the test ends
 after ``end_s``: the open-loop prediction is not corrected by the measurements, so its error
 grows with time (and the bank leaves saturation).
@@ -34,7 +36,9 @@ configured ambient), on a plant whose configuration (``Plant.configuration()``) 
 configuration's error sets the smallest loss it flags: a gain error common to the bank goes into
 the common loss, and a run whose common loss exceeds ``max_common`` is not judged (the
 configuration does not describe this plant); a gap 2 cm off the configured one gives a healthy
-heater theta up to 0.07 by 150 s (RESULTS.md section 15, session (e)), below the default 0.1.
+heater theta up to 0.07 by 150 s (RESULTS.md section 15, session (e)), below the default 0.1. A
+plant the lumped model does not describe at all (the lab-like plant's oblique camera sees the
+bank's reflection; residuals of several C) fails the explained-share check and is not judged.
 """
 
 from __future__ import annotations
@@ -74,6 +78,7 @@ class HeatupFaultTest:
         end_s: float = 150.0,
         min_share_c: float = 2.0,
         max_common: float = 0.3,
+        min_explained: float = 0.5,
     ) -> None:
         if not isinstance(config, PlantConfig):
             raise ValueError(f"config must be a PlantConfig, got {type(config).__name__}")
@@ -85,6 +90,7 @@ class HeatupFaultTest:
         self.end_s = _positive("end_s", end_s)
         self.min_share_c = _positive("min_share_c", min_share_c)
         self.max_common = _positive("max_common", max_common, below_one=True)
+        self.min_explained = _positive("min_explained", min_explained, below_one=True)
         m = ZoneLumpedModel(config)
         z, h = m.n_zones, m.n_heaters
         hc = config.heaters
@@ -122,6 +128,8 @@ class HeatupFaultTest:
         self.time_s = 0.0
         self._g = np.zeros((h, h))
         self._b = np.zeros(h)
+        self._ee = 0.0  # sum |e|^2
+        self.explained = 0.0  # the best heater's share of the residual the nuisance fit leaves
         self._seen = np.zeros(h)  # largest zone sensitivity so far per heater [C per unit loss]
         self._above = 0
         self._best = -1
@@ -169,6 +177,7 @@ class HeatupFaultTest:
         sy = self._s[:z]
         self._g += sy.T @ sy
         self._b -= sy.T @ e
+        self._ee += float(e @ e)
         np.maximum(self._seen, np.abs(sy).max(axis=0), out=self._seen)
         self.flagged = self.flagged | (known & set(range(h)))
         return self._test()
@@ -193,7 +202,9 @@ class HeatupFaultTest:
         gn = g @ nn
         k = np.linalg.solve(nn.T @ gn, gn.T).T  # G N (N^T G N)^-1
         gj = np.diag(g) - (k * gn).sum(axis=1)
-        bj = b - k @ (nn.T @ b)
+        nb = nn.T @ b
+        bj = b - k @ nb
+        rss = self._ee - float(nb @ np.linalg.solve(nn.T @ gn, nb))  # left after the nuisance fit
         cand = self._seen >= self.min_share_c
         cand[flagged] = False
         cand &= gj > tiny
@@ -205,8 +216,12 @@ class HeatupFaultTest:
         if not cand.any():
             self._above = 0
             return frozenset()
-        best = int(np.argmax(np.where(cand, bj * theta, -np.inf)))
-        if theta[best] > self.threshold:
+        drop = np.where(cand, bj * theta, -np.inf)
+        best = int(np.argmax(drop))
+        self.explained = float(drop[best]) / rss if rss > 0.0 else 0.0
+        # one heater's loss must explain most of the residual: a model that does not describe
+        # the plant leaves a residual no single heater explains (the lab-like plant: 12-17 %)
+        if theta[best] > self.threshold and self.explained >= self.min_explained:
             self._above = self._above + 1 if best == self._best else 1
         else:
             self._above = 0
