@@ -69,6 +69,7 @@ def _replay(run: Any, cfg: PlantConfig) -> dict[str, Any]:
     flags: dict[int, tuple[float, float]] = {}
     healthy = -np.inf
     cpu, n = 0.0, 0
+    explained: list[float] = []
     for k in range(y.shape[0]):
         if not test.active:
             break
@@ -78,13 +79,14 @@ def _replay(run: Any, cfg: PlantConfig) -> dict[str, Any]:
         n += 1
         for j in new:
             flags[j + 1] = (float(run.time_s[k]), float(test.loss[j]))
+            explained.append(test.explained)
         others = [j for j in range(u.shape[1]) if j + 1 not in flags]
         healthy = max(healthy, float(np.max(test.loss[others])))
     return {
         "flags": flags,
         "common": test.common,
         "healthy": healthy,
-        "explained": test.explained,
+        "explained": explained,
         "cpu_ms": 1e3 * cpu / max(n, 1),
     }
 
@@ -122,7 +124,7 @@ def main() -> None:
         runs = _record(model, args.model, store)
     print(
         "run | configuration | flags (heater: time s, loss) | common loss | max healthy theta | "
-        "explained share at the end | CPU/update ms"
+        "explained share at the flag | CPU/update ms"
     )
     for label, (run, own) in runs.items():
         for which, cfg in (("own", own), ("nominal", PlantConfig.default())):
@@ -130,7 +132,8 @@ def main() -> None:
                 continue  # the same configuration
             r = _replay(run, cfg)
             fl = ", ".join(f"{j}: {t:.0f} s, {v:.3f}" for j, (t, v) in r["flags"].items()) or "-"
-            cols = f"{r['common']:+.3f} | {r['healthy']:+.3f} | {r['explained']:.2f} | {r['cpu_ms']:.3f}"
+            ex = ", ".join(f"{v:.2f}" for v in r["explained"]) or "-"
+            cols = f"{r['common']:+.3f} | {r['healthy']:+.3f} | {ex} | {r['cpu_ms']:.3f}"
             print(f"{label} | {which} | {fl} | {cols}")
     if args.cost:
         _cost(model, args.model, out)

@@ -77,7 +77,7 @@ class HeatupFaultTest:
         confirm: int = 3,
         end_s: float = 150.0,
         min_share_c: float = 2.0,
-        max_common: float = 0.3,
+        max_common: float = 0.2,
         min_explained: float = 0.5,
     ) -> None:
         if not isinstance(config, PlantConfig):
