@@ -124,3 +124,19 @@ def test_bad_controller_settings_are_named() -> None:
             ControllerSettings().with_overrides({key: value})
     with pytest.raises(ValueError, match="config"):
         HeatupFaultTest({"heaters": {}})  # type: ignore[arg-type]  # the wrong type on purpose
+
+
+def test_a_residual_no_single_heater_explains_is_not_judged() -> None:
+    """A healthy heat-up read through a camera error the model lacks (a checkerboard of +-1.5 C
+    growing over 100 s: no heater's footprint has that shape). Without the explained-share check
+    some heater's theta passes the threshold and it is flagged; with it, none."""
+    cfg = PlantConfig.default()
+    board = np.where(np.arange(15) % 2 == 0, 1.0, -1.0)
+
+    class Camera(SimulatedPlant):
+        def zone_temperatures(self) -> np.ndarray:
+            return super().zone_temperatures() + 1.5 * board * min(self.time_s / 100.0, 1.0)
+
+    loose = HeatupFaultTest(cfg, min_explained=1e-3)
+    assert _heatup(Camera(cfg, seed=1), loose, 25) != {}  # theta alone passes the threshold
+    assert _heatup(Camera(cfg, seed=1), HeatupFaultTest(cfg), 25) == {}
