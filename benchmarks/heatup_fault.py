@@ -94,13 +94,31 @@ def _replay(run: Any, cfg: PlantConfig) -> dict[str, Any]:
 def _cost(model: NarxModel, path: str, out: Path) -> None:
     sc = pipeline.load_scenario_for_run("paper-sim")
     rows: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+    inside: list[float] = []  # thread CPU inside HeatupFaultTest.update, per run
+    plain = HeatupFaultTest.update
+
+    def timed(self: HeatupFaultTest, *a: Any, **kw: Any) -> frozenset[int]:
+        c0 = time.thread_time()
+        try:
+            return plain(self, *a, **kw)
+        finally:
+            inside[-1] += time.thread_time() - c0
+
+    HeatupFaultTest.update = timed  # type: ignore[method-assign]  # instrumented for this measure only
     with RunStore(out / "cost.sqlite") as store:
         for i in range(6):
             on = i % 2 == 0
+            inside.append(0.0)
             c0 = time.process_time()
             r = pipeline.run_scenario(sc, model, path, store, overrides={"fault_heatup": on})
             cpu = time.process_time() - c0
             rows[on].append((cpu, float(np.mean(store.load_run(r.run_id).step_time_s)) * 1e3))
+    HeatupFaultTest.update = plain  # type: ignore[method-assign]
+    on_runs = inside[::2]
+    print(
+        f"thread CPU inside the heat-up test, per run with it on: {', '.join(f'{1e3 * v:.1f}' for v in on_runs)} ms "
+        f"= {1e3 * float(np.median(on_runs)) / sc.n_steps:.3f} ms per step of {sc.n_steps} (median)"
+    )
     for on in (True, False):
         cpus = [c for c, _ in rows[on]]
         step = [s for _, s in rows[on]]
