@@ -9,7 +9,8 @@ weak-heater, dead-heater, eight corners of the paper-robustness sweep (h_top 2.5
 replays each through :class:`HeatupFaultTest` twice: on the plant's own configuration (what the
 pipeline gives it) and on the nominal configuration (a plant that is not the configured one).
 Per run: flags with their time and loss, the common loss, the largest theta of a healthy heater
-over the run, and the CPU time per active update. ``--cost`` adds the side by side in the loop:
+over the run (the scenario's faulty heater left out), the share of the residual the flagged
+heater explains, and the CPU time per active update. ``--cost`` adds the side by side in the loop:
 paper-sim, 1500 s, ``fault_heatup`` on / off alternating (3 each): process CPU time of the whole
 closed loop and the mean controller step.
 """
@@ -62,7 +63,7 @@ def _record(model: NarxModel, path: str, store: RunStore) -> dict[str, tuple[Any
     return runs
 
 
-def _replay(run: Any, cfg: PlantConfig) -> dict[str, Any]:
+def _replay(run: Any, cfg: PlantConfig, faulty: int | None = None) -> dict[str, Any]:
     test = HeatupFaultTest(cfg)
     y, u = run.temperatures_c, run.powers_w
     test.reset(y[0])
@@ -80,7 +81,7 @@ def _replay(run: Any, cfg: PlantConfig) -> dict[str, Any]:
         for j in new:
             flags[j + 1] = (float(run.time_s[k]), float(test.loss[j]))
             explained.append(test.explained)
-        others = [j for j in range(u.shape[1]) if j + 1 not in flags]
+        others = [j for j in range(u.shape[1]) if j + 1 not in flags and j + 1 != faulty]
         healthy = max(healthy, float(np.max(test.loss[others])))
     return {
         "flags": flags,
@@ -148,7 +149,7 @@ def main() -> None:
         for which, cfg in (("own", own), ("nominal", PlantConfig.default())):
             if which == "nominal" and label in ("paper-sim", *FAULTY):
                 continue  # the same configuration
-            r = _replay(run, cfg)
+            r = _replay(run, cfg, FAULTY.get(label))
             fl = ", ".join(f"{j}: {t:.0f} s, {v:.3f}" for j, (t, v) in r["flags"].items()) or "-"
             ex = ", ".join(f"{v:.2f}" for v in r["explained"]) or "-"
             cols = f"{r['common']:+.3f} | {r['healthy']:+.3f} | {ex} | {r['cpu_ms']:.3f}"
