@@ -11,8 +11,9 @@ pipeline gives it) and on the nominal configuration (a plant that is not the con
 Per run: flags with their time and loss, the common loss, the largest theta of a healthy heater
 over the run (the scenario's faulty heater left out), the share of the residual the flagged
 heater explains, and the CPU time per active update. ``--cost`` adds the side by side in the loop:
-paper-sim, 1500 s, ``fault_heatup`` on / off alternating (3 each): process CPU time of the whole
-closed loop and the mean controller step.
+paper-sim, 1500 s, ``fault_heatup`` on / off alternating (4 each, one process): the thread CPU of
+each controller step (the test's first 26 steps and the rest), the wall step mean, and the thread
+CPU inside the test.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import numpy as np
 
 from thermorust.config.plant import PlantConfig
 from thermorust.control.heatup_fault import HeatupFaultTest
+from thermorust.control.mpc.narx_mpc import NarxMpcController
 from thermorust.experiments import pipeline
 from thermorust.identification.narx import NarxModel
 from thermorust.store.run_store import RunStore
@@ -92,44 +94,55 @@ def _replay(run: Any, cfg: PlantConfig, faulty: int | None = None) -> dict[str, 
     }
 
 
-def _cost(model: NarxModel, path: str, out: Path) -> None:
+def _cost(model: NarxModel, path: str, out: Path, runs: int = 4) -> None:
+    """In one process, ``fault_heatup`` on / off alternating: thread CPU of every controller step
+    (split at the test's 25 samples) and inside the test itself."""
     sc = pipeline.load_scenario_for_run("paper-sim")
-    rows: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+    steps: list[list[float]] = []  # thread CPU per controller step, per run
     inside: list[float] = []  # thread CPU inside HeatupFaultTest.update, per run
-    plain = HeatupFaultTest.update
+    plain_update, plain_step = HeatupFaultTest.update, NarxMpcController.step
 
-    def timed(self: HeatupFaultTest, *a: Any, **kw: Any) -> frozenset[int]:
+    def timed_update(self: HeatupFaultTest, *a: Any, **kw: Any) -> frozenset[int]:
         c0 = time.thread_time()
         try:
-            return plain(self, *a, **kw)
+            return plain_update(self, *a, **kw)
         finally:
             inside[-1] += time.thread_time() - c0
 
-    HeatupFaultTest.update = timed  # type: ignore[method-assign]  # instrumented for this measure only
-    with RunStore(out / "cost.sqlite") as store:
-        for i in range(6):
-            on = i % 2 == 0
-            inside.append(0.0)
-            c0 = time.process_time()
-            r = pipeline.run_scenario(sc, model, path, store, overrides={"fault_heatup": on})
-            cpu = time.process_time() - c0
-            rows[on].append((cpu, float(np.mean(store.load_run(r.run_id).step_time_s)) * 1e3))
-    HeatupFaultTest.update = plain  # type: ignore[method-assign]
+    def timed_step(self: NarxMpcController, *a: Any, **kw: Any) -> Any:
+        c0 = time.thread_time()
+        try:
+            return plain_step(self, *a, **kw)
+        finally:
+            steps[-1].append(time.thread_time() - c0)
+
+    HeatupFaultTest.update = timed_update  # type: ignore[method-assign]  # instrumented for this measure only
+    NarxMpcController.step = timed_step  # type: ignore[method-assign]
+    rows: dict[bool, list[tuple[float, float, float, float]]] = {True: [], False: []}
+    try:
+        with RunStore(out / "cost.sqlite") as store:
+            for i in range(2 * runs):
+                on = i % 2 == 0
+                inside.append(0.0)
+                steps.append([])
+                r = pipeline.run_scenario(sc, model, path, store, overrides={"fault_heatup": on})
+                c = 1e3 * np.asarray(steps[-1])
+                wall = 1e3 * float(np.mean(store.load_run(r.run_id).step_time_s))
+                rows[on].append((float(c[:26].mean()), float(c[26:].mean()), float(c.mean()), wall))
+    finally:
+        HeatupFaultTest.update, NarxMpcController.step = plain_update, plain_step  # type: ignore[method-assign]
+    for on in (True, False):
+        a = np.asarray(rows[on])
+        cols = [f"{a[:, k].min():.2f}-{a[:, k].max():.2f}" for k in range(4)]
+        print(
+            f"paper-sim 1500 s, fault_heatup {'on ' if on else 'off'} ({runs} runs): controller step thread CPU, "
+            f"first 26 steps {cols[0]} ms, later {cols[1]} ms, whole run {cols[2]} ms; wall step mean {cols[3]} ms"
+        )
     on_runs = inside[::2]
     print(
-        f"thread CPU inside the heat-up test, per run with it on: {', '.join(f'{1e3 * v:.1f}' for v in on_runs)} ms "
+        f"thread CPU inside the heat-up test per run: {', '.join(f'{1e3 * v:.1f}' for v in on_runs)} ms "
         f"= {1e3 * float(np.median(on_runs)) / sc.n_steps:.3f} ms per step of {sc.n_steps} (median)"
     )
-    for on in (True, False):
-        cpus = [c for c, _ in rows[on]]
-        step = [s for _, s in rows[on]]
-        print(
-            f"paper-sim 1500 s, fault_heatup {'on ' if on else 'off'}: process CPU {np.median(cpus):.2f} s "
-            f"(runs {', '.join(f'{c:.2f}' for c in cpus)}), controller step mean {np.median(step):.3f} ms "
-            f"(runs {', '.join(f'{s:.3f}' for s in step)})"
-        )
-    d = np.median([c for c, _ in rows[True]]) - np.median([c for c, _ in rows[False]])
-    print(f"added CPU per run (medians): {d * 1e3:.0f} ms = {d * 1e3 / sc.n_steps:.3f} ms per step of {sc.n_steps}")
 
 
 def main() -> None:
