@@ -140,3 +140,25 @@ def test_a_residual_no_single_heater_explains_is_not_judged() -> None:
     loose = HeatupFaultTest(cfg, min_explained=1e-3)
     assert _heatup(Camera(cfg, seed=1), loose, 25) != {}  # theta alone passes the threshold
     assert _heatup(Camera(cfg, seed=1), HeatupFaultTest(cfg), 25) == {}
+
+
+def test_a_failing_heat_up_test_ends_for_the_run_and_the_loop_goes_on(tmp_path: Any) -> None:
+    from loop_harness import ModelPlant, fit_linear_model
+    from thermorust.config.scenario import Scenario
+    from thermorust.control.mpc.narx_mpc import NarxMpcController
+    from thermorust.experiments.closed_loop import run_closed_loop
+    from thermorust.store.run_store import RunStore
+
+    small = PlantConfig.default().replace(heaters={"rows": 1, "cols": 3}, zones={"rows": 1, "cols": 3})
+
+    class Broken(HeatupFaultTest):
+        def update(self, *a: Any, **kw: Any) -> frozenset[int]:
+            raise FloatingPointError("broken on purpose")
+
+    ctrl = NarxMpcController(fit_linear_model(), ControllerSettings())
+    ctrl.heatup_test = Broken(small)
+    sc = Scenario(name="t", duration_s=60.0, sample_time_s=6.0, reference_c=(60.0, 60.0, 60.0))
+    with RunStore(tmp_path / "r.sqlite") as store:
+        res = run_closed_loop(ModelPlant(fit_linear_model()), ctrl, sc, store)
+        run = store.load_run(res.run_id)
+    assert run.n_samples == 11 and not ctrl.heatup_test.active and ctrl.heatup_test.reason == "failed"

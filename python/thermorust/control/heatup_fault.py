@@ -26,8 +26,8 @@ emissivity, supply voltage; and any heater already flagged):
 The heater with the largest drop is flagged when its theta_j exceeds ``threshold`` and its drop
 is at least ``min_explained`` of the residual sum of squares the nuisance fit leaves (a single
 heater's loss explains the residual: 0.92-0.99 for the shipped faults), in ``confirm`` consecutive
-samples. Each heater is judged only once a full loss of it would move
-the zone it heats most by ``min_share_c`` (about 50 s from cold at p_max), and the test ends
+samples. Each heater is judged only once a full loss of it would move the zone it heats most
+by ``min_share_c`` (about 50 s from cold at p_max), and the test ends
 after ``end_s``: the open-loop prediction is not corrected by the measurements, so its error
 grows with time (and the bank leaves saturation).
 
@@ -38,7 +38,8 @@ the common loss, and a run whose common loss exceeds ``max_common`` is not judge
 configuration does not describe this plant); a gap 2 cm off the configured one gives a healthy
 heater theta up to 0.07 by 150 s (RESULTS.md section 15, session (e)), below the default 0.1. A
 plant the lumped model does not describe at all (the lab-like plant's oblique camera sees the
-bank's reflection; residuals of several C) fails the explained-share check and is not judged.
+bank's reflection; residuals of several C: a common loss of -0.25 to -1.35, a single heater
+explaining 12-17 %) fails both checks and is not judged.
 """
 
 from __future__ import annotations

@@ -616,7 +616,11 @@ class NarxMpcController:
         new = self._detector.update(y, u_last)
         ht = self.heatup_test
         if ht is not None and ht.active and self.settings.fault_heatup:
-            found = ht.update(y, u_last, known=self._detector.flagged) - self._detector.flagged
+            try:
+                found = ht.update(y, u_last, known=self._detector.flagged) - self._detector.flagged
+            except NUMERICAL_FAILURES:  # a failing test must not stop the loop: it ends for this run
+                log.exception("heat-up fault test failed; it is off for the rest of this run")
+                ht.active, ht.reason, found = False, "failed", frozenset()
             if found:
                 self._detector.mark({j: float(ht.loss[j]) for j in found})
                 new = new | found
