@@ -589,7 +589,7 @@ def test_compare_cli_on_a_scenario_file(
     out = tmp_path / "cmp"
     argv = ["compare", str(scen), "--model", str(small_model[1]), "--out", str(out), "--no-progress"]
     argv += ["--episodes", "2", "--dagger-rounds", "1", "--dagger-episodes", "1", "--hidden", "8", "--max-iter", "20"]
-    argv += ["--validation-episodes", "1"]
+    argv += ["--validation-episodes", "1", "--ensemble-rounds", "2"]
     argv += ["--train-duration", "300"]
     assert main(argv) == 0
     doc = json.loads((out / "comparison.json").read_text())
@@ -607,7 +607,10 @@ def test_compare_cli_on_a_scenario_file(
     assert "paper NARX-MPC" in md and "needs heater temperature feedback" in md and "## Verdict" in md
     assert (out / "compare_worst_zone.png").stat().st_size > 0
     assert MlpPolicy.load(out / "policy.json").n_zones == 4
-    assert "validation_error_c" in MlpPolicy.load(out / "policy.json").info["rounds"][-1]  # --validation-episodes 1
+    trained = MlpPolicy.load(out / "policy.json")
+    assert "validation_error_c" in trained.info["rounds"][-1]  # --validation-episodes 1
+    assert trained.info["ensemble_rounds"] == [0, 1] and trained.version == 5  # --ensemble-rounds 2; damped
+    assert [b.size for b in trained.biases[:-1]] == [16]  # two 8-unit networks side by side
     # a second compare reuses the trained policy, on a plant that is not the user's configuration
     known = tmp_path / "known.toml"
     known.write_text("schema_version = 1\n[environment]\nh_top_w_m2k = 6.5\n")
