@@ -110,6 +110,9 @@ class ImitationOptions:
     # network imitates the teacher without it and the DAgger rounds run the network without it;
     # the validation and the returned policy include it. 0: none (RESULTS.md 19, sixth session)
     damping_samples: float = 20.0
+    # True: the DAgger rounds run the damped policy too (they visit its states); the labels stay
+    # the teacher's level. Off by default: measured on three seeds only (RESULTS.md 19, sixth)
+    damping_in_rounds: bool = False
     # Closed-loop validation: after every round the policy alone runs this many held-out episode
     # draws (their own generator, the same draws every round) and the round with the lowest mean
     # |e| after VALIDATION_AFTER_S is returned (DAgger's guarantee is for the best policy of the
@@ -141,7 +144,7 @@ class ImitationOptions:
         t_i = self.integral_time_s
         if t_i is not None and not (isinstance(t_i, int | float) and np.isfinite(t_i) and t_i > 0):
             raise ValueError(f"imitation option integral_time_s = {t_i!r}: allowed None or a number > 0 (s)")
-        for name in ("gated_anchor", "position_form", "saturation_hinge", "position_anchor"):
+        for name in ("gated_anchor", "position_form", "saturation_hinge", "position_anchor", "damping_in_rounds"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"imitation option {name} = {getattr(self, name)!r}: allowed true or false")
         kd = self.damping_samples
@@ -412,7 +415,8 @@ def _train(
     for rnd in range(opts.dagger_rounds + 1):
         t0 = time.perf_counter()
         n_ep = opts.episodes if rnd == 0 else opts.dagger_episodes
-        learner = None if policy is None else LearnedPolicyController(policy)
+        driver = None if policy is None else (deployed(policy) if opts.damping_in_rounds else policy)
+        learner = None if driver is None else LearnedPolicyController(driver)
         for _ in range(n_ep):
             cfg, r = _draw_episode(rng, scenario, base, opts.power_margin)
             x, y, w, s = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng, tracker)
