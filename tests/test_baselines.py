@@ -978,10 +978,14 @@ def test_ensemble_policy_is_the_mean_of_its_members_networks(tmp_path: Path) -> 
         ensemble_policy([])
 
 
-def test_imitation_is_reproducible_and_imitates_the_teacher_compare_runs(small_model: tuple[Any, Path]) -> None:
+def test_imitation_is_reproducible_and_imitates_the_teacher_compare_runs(
+    small_model: tuple[Any, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
     """A fixed seed gives the same weights bit for bit, and train_policy's own teacher is the
     NARX-MPC exactly as compare builds it (with the camera's zone-mean noise): before, the two
     entry points trained against slightly different teachers and gave other weights."""
+    import dataclasses
+
     from thermorust.experiments import imitation as im
     from thermorust.experiments.pipeline import narx_mpc_for
     from thermorust.plant.simulated import simulated_plant
@@ -1005,6 +1009,25 @@ def test_imitation_is_reproducible_and_imitates_the_teacher_compare_runs(small_m
     assert all(np.array_equal(u, v) for u, v in zip(weights(a), weights(c), strict=True))
     d = im.train_policy(model, scen, settings=plain, options=opts)
     assert not all(np.array_equal(u, v) for u, v in zip(weights(a), weights(d), strict=True))
+    # the damping is a deployment term: the rounds' data are the undamped network's unless asked
+    assert a.damping_samples == opts.damping_samples > 0
+    nodamp = im.train_policy(model, scen, options=dataclasses.replace(opts, damping_samples=0.0))
+    assert all(np.array_equal(u, v) for u, v in zip(weights(a), weights(nodamp), strict=True))
+    drivers: list[float] = []  # the damping of every policy that drives a DAgger episode
+
+    class Recording(LearnedPolicyController):
+        def command(self, features: np.ndarray) -> np.ndarray:
+            drivers.append(self.policy.damping_samples)
+            return super().command(features)
+
+    monkeypatch.setattr(im, "LearnedPolicyController", Recording)
+    last = dataclasses.replace(opts, validation_episodes=0)
+    for inside, want in ((False, 0.0), (True, opts.damping_samples)):
+        drivers.clear()
+        im.train_policy(model, scen, options=dataclasses.replace(last, damping_in_rounds=inside))
+        assert drivers and set(drivers) == {want}
+    with pytest.raises(ValueError, match="damping_in_rounds"):
+        im.ImitationOptions(damping_in_rounds=1)  # type: ignore[arg-type]  # the refusal is the test
 
 
 def test_imitation_ensemble_rounds_average_the_best_validated_rounds(small_model: tuple[Any, Path]) -> None:
