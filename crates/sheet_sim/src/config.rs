@@ -201,6 +201,11 @@ pub struct CameraConfig {
 pub struct SolverConfig {
     /// Fixed explicit internal step; must not exceed the stability limit.
     pub dt_s: f64,
+    /// 0: dense radiative coupling, every heater-element view factor exact (the default, and
+    /// what every shipped plant uses). > 0: sparse coupling; exact pairs within this distance
+    /// (m, in the sheet plane) of each heater's face, rounded out to tiles of about half of it,
+    /// the far field per tile from exact sums (`docs/design.md` 2.3, "Sparse coupling").
+    pub coupling_radius_m: f64,
 }
 
 impl Default for PlantConfig {
@@ -357,7 +362,7 @@ impl Default for CameraConfig {
 
 impl Default for SolverConfig {
     fn default() -> Self {
-        SolverConfig { dt_s: 1.0 }
+        SolverConfig { dt_s: 1.0, coupling_radius_m: 0.0 }
     }
 }
 
@@ -494,6 +499,14 @@ impl PlantConfig {
         check_range("camera.sheet_top_px", c.sheet_top_px, 0.0, c.height_px as f64)?;
         check_range("camera.sheet_bottom_px", c.sheet_bottom_px, c.sheet_top_px + 1.0, c.height_px as f64)?;
         check_pos("solver.dt_s", self.solver.dt_s, 1e6)?;
+        let r = self.solver.coupling_radius_m;
+        if r != 0.0 && !(r.is_finite() && r >= h.gap_m && r <= 100.0) {
+            return Err(invalid(
+                "solver.coupling_radius_m",
+                r,
+                format!("0 (dense coupling) or a finite value in [heaters.gap_m = {}, 100] m", h.gap_m),
+            ));
+        }
         let v = &self.convection;
         check_range("convection.edge_gain", v.edge_gain, 0.0, 10.0)?;
         check_pos("convection.edge_length_m", v.edge_length_m, 10.0)?;

@@ -156,17 +156,9 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
         if let Some(bm) = band.as_deref_mut() {
             bm.clear();
         }
-        for i in 0..n {
-            r[i] = 0.0;
-        }
-        // sum_h g_hi v_h, heater-major like the coupling
-        for h in 0..nh {
-            let v = x[n + h];
-            let g = &cp.g[h * n..(h + 1) * n];
-            for i in 0..n {
-                r[i] += g[i] * v;
-            }
-        }
+        // sum_h g_hi v_h, through the simulator's own coupling (dense or sparse)
+        let mut tiles = Vec::new();
+        cp.absorb(&x.as_slice()[n..], &mut r.as_mut_slice()[..n], &mut tiles);
         let t_frame = if clamp.is_empty() {
             ta
         } else {
@@ -237,7 +229,9 @@ fn solve_fixed_coupling(sim: &Simulator, cp: &Coupling, refs_k: &[f64], x0: &mut
                 return Err(SimError::Steady("sheet Jacobian with the clamp frame not definite".into()));
             }
         }
-        y.copy_from_slice(&cp.g);
+        for h in 0..nh {
+            cp.heater_column(h, &mut y[h * n..(h + 1) * n]);
+        }
         for h in 0..nh {
             solve(&band, &w_cl, sm_den, &mut y[h * n..(h + 1) * n], &mut work);
         }

@@ -151,6 +151,9 @@ class CameraConfig:
 class SolverConfig:
     #: fixed explicit internal step; must not exceed the stability limit (error otherwise)
     dt_s: float = 1.0
+    #: 0: dense radiative coupling (every view factor exact; the default). > 0: sparse coupling, exact
+    #: pairs within this distance (m) of each heater face, the far field per tile (docs/design.md 2.3)
+    coupling_radius_m: float = 0.0
 
 
 @dataclass(frozen=True)

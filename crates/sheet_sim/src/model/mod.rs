@@ -20,6 +20,7 @@ mod sag;
 mod stepping;
 
 pub use coupling::Coupling;
+pub use coupling::{FarField, Window};
 pub use geometry::Geometry;
 pub use sag::{sag_amplitude, SagTable, SAG_CHEB_DEGREE};
 pub use stepping::{heater_steady_k, stability_limit};
@@ -87,6 +88,10 @@ pub struct Simulator {
     q_clamp: Vec<f64>,
     sag_table: Option<SagTable>,
     f_scratch: Vec<f64>,
+    /// The sparse coupling's sag table and its scratch sums; the far field's tile means.
+    sparse_sag: Option<sag::SparseSagTable>,
+    raw_scratch: coupling::SparseRaw,
+    far_scratch: Vec<f64>,
 }
 
 impl Simulator {
@@ -109,6 +114,7 @@ impl Simulator {
         let n = cfg.n_elements();
         let nh = cfg.n_heaters();
         let ta = cfg.ambient_k();
+        let sag_tabled = cfg.sag.enabled && !cfg.sag.exact_view_factors && cfg.sag.max_m > 0.0;
         Ok(Simulator {
             cap: s.density_kg_m3 * s.specific_heat_j_kgk * s.thickness_m * a_i,
             cx: s.conductivity_w_mk * s.thickness_m * geo.dy / geo.dx,
@@ -137,12 +143,15 @@ impl Simulator {
             q_loss: vec![0.0; n],
             q_cond: vec![0.0; n],
             q_clamp: vec![0.0; n],
-            sag_table: if cfg.sag.enabled && !cfg.sag.exact_view_factors && cfg.sag.max_m > 0.0 {
-                Some(SagTable::new(&cfg, &geo))
+            sag_table: if sag_tabled && coupling.is_dense() { Some(SagTable::new(&cfg, &geo)) } else { None },
+            f_scratch: Vec::new(),
+            sparse_sag: if sag_tabled && !coupling.is_dense() {
+                Some(sag::SparseSagTable::new(&cfg, &geo, &coupling::SparseLayout::new(&cfg, &geo)))
             } else {
                 None
             },
-            f_scratch: Vec::new(),
+            raw_scratch: coupling::SparseRaw::default(),
+            far_scratch: Vec::new(),
             cfg,
             geo,
             coupling,

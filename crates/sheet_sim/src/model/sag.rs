@@ -1,6 +1,7 @@
 //! Sag: the amplitude s(T_mean) and the Chebyshev table of view factors in the local gap.
 use std::f64::consts::PI;
 
+use super::coupling::{SparseLayout, SparseRaw};
 use super::geometry::Geometry;
 use crate::config::PlantConfig;
 use crate::viewfactor::parallel_rect;
@@ -85,6 +86,71 @@ impl SagTable {
                 let c = &self.coef[(k * nh + h) * n..(k * nh + h + 1) * n];
                 for ((fv, &cv), &tv) in f[h * n..(h + 1) * n].iter_mut().zip(c).zip(t) {
                     *fv += cv * tv;
+                }
+            }
+        }
+    }
+}
+
+/// The sparse coupling's sag table: every array of [`SparseRaw`] (near view factors, per-element
+/// sums, far tails, tile totals) as a Chebyshev interpolant in the sag amplitude s over
+/// [0, sag.max_m]. Each is analytic in s (a gap d + s shape_i with shape_i in [0, 1]), so the
+/// same degree as the dense table's is exact to rounding (tested against the exact sums).
+#[derive(Debug, Clone)]
+pub(crate) struct SparseSagTable {
+    s1: f64,
+    /// per field: [k][index]
+    coef: Vec<Vec<f64>>,
+}
+
+impl SparseSagTable {
+    pub fn new(cfg: &PlantConfig, geo: &Geometry, layout: &SparseLayout) -> Self {
+        let m = SAG_CHEB_DEGREE + 1;
+        let s1 = cfg.sag.max_m;
+        let e = cfg.heater_emissivity_factors();
+        let mut coef: Vec<Vec<f64>> = Vec::new();
+        for j in 0..m {
+            let x = (PI * (j as f64 + 0.5) / m as f64).cos();
+            let s = 0.5 * s1 * (1.0 + x);
+            let mut raw = layout.raw(geo, &e, |h, i| {
+                parallel_rect(&geo.element(i), &geo.heaters[h], cfg.heaters.gap_m + s * geo.sag_shape[i])
+            });
+            let fields = raw.fields_mut();
+            if coef.is_empty() {
+                coef = fields.iter().map(|v| vec![0.0; m * v.len()]).collect();
+            }
+            for (c, v) in coef.iter_mut().zip(fields) {
+                let len = v.len();
+                for k in 0..m {
+                    let w =
+                        (PI * k as f64 * (j as f64 + 0.5) / m as f64).cos() * if k == 0 { 1.0 } else { 2.0 } / m as f64;
+                    for (cv, &fv) in c[k * len..(k + 1) * len].iter_mut().zip(v.iter()) {
+                        *cv += w * fv;
+                    }
+                }
+            }
+        }
+        SparseSagTable { s1, coef }
+    }
+
+    /// The sums at sag amplitude s, into `raw` (resized as needed).
+    #[inline(always)]
+    pub fn eval(&self, s: f64, raw: &mut SparseRaw) {
+        let m = SAG_CHEB_DEGREE + 1;
+        let x = (2.0 * s / self.s1 - 1.0).clamp(-1.0, 1.0);
+        let mut tk = [0.0; SAG_CHEB_DEGREE + 1];
+        tk[0] = 1.0;
+        tk[1] = x;
+        for k in 2..m {
+            tk[k] = 2.0 * x * tk[k - 1] - tk[k - 2];
+        }
+        for (c, v) in self.coef.iter().zip(raw.fields_mut()) {
+            let len = c.len() / m;
+            v.clear();
+            v.resize(len, 0.0);
+            for (k, &t) in tk.iter().enumerate() {
+                for (fv, &cv) in v.iter_mut().zip(&c[k * len..(k + 1) * len]) {
+                    *fv += cv * t;
                 }
             }
         }

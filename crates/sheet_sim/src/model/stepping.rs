@@ -102,14 +102,18 @@ impl Simulator {
         let s = sag_amplitude(&self.cfg, t_mean_c);
         if s != self.sag_s {
             self.sag_s = s;
-            match &self.sag_table {
-                Some(tab) => {
+            match (&self.sag_table, &self.sparse_sag) {
+                (Some(tab), _) => {
                     let mut f = std::mem::take(&mut self.f_scratch);
                     tab.eval(&self.geo, s, self.theta.len(), &mut f);
                     self.f_scratch = std::mem::take(&mut self.coupling.f);
                     self.coupling.refresh(&self.cfg, &self.geo, f);
                 }
-                None => self.coupling = Coupling::new(&self.cfg, &self.geo, s),
+                (None, Some(tab)) => {
+                    tab.eval(s, &mut self.raw_scratch);
+                    self.coupling.refresh_sparse(&self.cfg, &self.geo, &self.raw_scratch);
+                }
+                (None, None) => self.coupling = Coupling::new(&self.cfg, &self.geo, s),
             }
         }
     }
@@ -159,9 +163,14 @@ impl Simulator {
         }
         let cp = &self.coupling;
         // Absorbed heater radiation: blocks of 32 elements accumulate over all heaters in
-        // registers (heater order fixed, so the sum is the same as a plain loop).
+        // registers (heater order fixed, so the sum is the same as a plain loop). The sparse
+        // coupling runs each heater's window instead (same order per element).
         const B: usize = 32;
         let mut start = 0;
+        if !cp.is_dense() {
+            cp.absorb(&self.theta4, &mut self.q_rad, &mut self.far_scratch);
+            start = n;
+        }
         while start < n {
             let len = B.min(n - start);
             let mut acc = [0.0f64; B];
