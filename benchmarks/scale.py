@@ -1,6 +1,7 @@
 """How the pipeline's costs grow with the bank: 15, 48, 120 and 240 heaters, end to end.
 
-Banks (heaters 0.122 x 0.06 m at pitch 0.15 x 0.1 m, one zone per heater, 0.025 m elements; the
+Banks (heaters 0.122 x 0.06 m at pitch 0.15 x 0.1 m, one zone per heater, 0.025 m elements, the
+sparse radiative coupling of radius COUPLING_RADIUS_M from 48 heaters; the
 15-heater bank is the paper's default plant):
 
     48  = 8 x 6   on 1.2 x 0.6 m (48 x 24 grid)
@@ -55,6 +56,10 @@ REF_C = 150.0
 #: the large-bank controller preset (forced from --large-from heaters); the shipped settings below
 LARGE_BANK: dict[str, Any] = large_bank_overrides(LARGE_BANK_ZONES)
 OPEN_LOOP_S = 6000.0
+#: the sparse radiative coupling of the 48..240 banks (``solver.coupling_radius_m``): exact view
+#: factors within 0.45 m of each heater face, the far field per tile; zones within 0.05 C of the
+#: dense coupling over the identification experiment (benchmarks/sim_scale.py, RESULTS.md section 20)
+COUPLING_RADIUS_M = 0.45
 
 
 def bank_config(n: int) -> Any:
@@ -70,6 +75,7 @@ def bank_config(n: int) -> Any:
         sheet={"length_x_m": 0.15 * cols, "width_y_m": 0.1 * rows, "nx": 6 * cols, "ny": 4 * rows},
         heaters={"rows": rows, "cols": cols, "pitch_x_m": 0.15, "pitch_y_m": 0.1, "face_x_m": 0.122, "face_y_m": 0.06},
         zones={"rows": rows, "cols": cols},
+        solver={"coupling_radius_m": COUPLING_RADIUS_M},
     )
 
 

@@ -192,6 +192,14 @@ impl SheetSimulator {
         array2(py, self.inner.n_elements(), self.inner.n_heaters(), self.inner.coupling().view_factors_element_major())
     }
 
+    /// The coupling's layout: (exact heater-element pairs, largest and mean share of an
+    /// element's heater coupling carried by the far field); (all pairs, 0, 0) when dense.
+    fn coupling_summary(&self) -> (usize, f64, f64) {
+        let cp = self.inner.coupling();
+        let (mx, mean) = cp.far_fraction();
+        (cp.n_exact_pairs(), mx, mean)
+    }
+
     fn rois<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
         rois_to_array(py, &self.inner.camera().rois)
     }

@@ -44,31 +44,58 @@ pub fn bank(n: usize) -> PlantConfig {
 
 fn main() {
     let samples: usize = std::env::args().nth(1).map(|s| s.parse().unwrap()).unwrap_or(1000);
-    for n in [15, 48, 120, 240] {
-        let cfg = bank(n);
-        let c0 = cpu_s();
-        let mut sim = Simulator::new(cfg, 0).unwrap();
-        let build = cpu_s() - c0;
-        let nh = sim.n_heaters();
-        let mut z = vec![0.0; sim.n_zones()];
-        let (mut phys, mut cam) = (0.0, 0.0);
-        for k in 0..samples {
-            let p: Vec<f64> = (0..nh).map(|h| if (h + k / 10) % 3 == 0 { 400.0 } else { 150.0 }).collect();
+    let radii: Vec<f64> =
+        std::env::args().nth(2).map_or(vec![0.0], |s| s.split(',').map(|v| v.parse().unwrap()).collect());
+    let sizes: Vec<usize> = std::env::args()
+        .nth(3)
+        .map_or(vec![15, 48, 120, 240], |s| s.split(',').map(|v| v.parse().unwrap()).collect());
+    for n in sizes {
+        let mut sims = Vec::new();
+        for &r in &radii {
+            let mut cfg = bank(n);
+            cfg.solver.coupling_radius_m = r;
             let c0 = cpu_s();
-            sim.zone_temperatures(&mut z);
-            let c1 = cpu_s();
-            sim.apply(&p).unwrap();
-            sim.advance(6.0).unwrap();
-            let c2 = cpu_s();
-            cam += c1 - c0;
-            phys += c2 - c1;
+            let sim = Simulator::new(cfg, 0).unwrap();
+            sims.push((r, sim, cpu_s() - c0, 0.0, 0.0, 0.0f64, 0.0f64));
         }
-        println!(
-            "{n:4} heaters {:5} elements: build {:.3} s, physics {:.3} ms/sample, camera {:.3} ms/sample",
-            sim.n_elements(),
-            build,
-            1e3 * phys / samples as f64,
-            1e3 * cam / samples as f64
-        );
+        let nh = sims[0].1.n_heaters();
+        let nz = sims[0].1.n_zones();
+        let mut z = vec![vec![0.0; nz]; sims.len()];
+        let mut seed = 7u64;
+        let mut p = vec![0.0; nh];
+        for k in 0..samples {
+            if k % 10 == 0 {
+                for v in p.iter_mut() {
+                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    *v = 500.0 * ((seed >> 11) as f64 / (1u64 << 53) as f64);
+                }
+            }
+            for (j, s) in sims.iter_mut().enumerate() {
+                let c0 = cpu_s();
+                s.1.zone_temperatures(&mut z[j]);
+                let c1 = cpu_s();
+                s.1.apply(&p).unwrap();
+                s.1.advance(6.0).unwrap();
+                let c2 = cpu_s();
+                s.4 += c1 - c0;
+                s.3 += c2 - c1;
+            }
+            for j in 1..sims.len() {
+                let dz = z[j].iter().zip(&z[0]).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                let de = sims[j].1.sheet_k().iter().zip(sims[0].1.sheet_k()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                sims[j].5 = sims[j].5.max(dz);
+                sims[j].6 = sims[j].6.max(de);
+            }
+        }
+        for (r, sim, build, phys, cam, dz, de) in &sims {
+            let (fmax, fmean) = sim.coupling().far_fraction();
+            println!(
+                "{n:4} heaters {:5} elements radius {r:5.3}: build {build:.3} s, physics {:.3} ms/sample, camera {:.3} ms/sample, pairs {}, far share max {fmax:.4} mean {fmean:.4}, max |dzone| {dz:.4} K, max |delement| {de:.4} K vs first",
+                sim.n_elements(),
+                1e3 * phys / samples as f64,
+                1e3 * cam / samples as f64,
+                sim.coupling().n_exact_pairs(),
+            );
+        }
     }
 }

@@ -169,8 +169,16 @@ class SimulatedPlant(PlantBase):
         return np.asarray(self._sim.zone_quads())
 
     def view_factors(self) -> npt.NDArray[np.float64]:
-        """F_{element -> heater}, shape (ny*nx, n_heaters), at the current sag."""
+        """F_{element -> heater}, shape (ny*nx, n_heaters), at the current sag (with the sparse
+        coupling, ``solver.coupling_radius_m`` > 0, the effective ones: far pairs from the tile field)."""
         return np.asarray(self._sim.view_factors())
+
+    def coupling_summary(self) -> dict[str, float]:
+        """The radiative coupling's layout: ``exact_pairs`` (heater-element pairs held exactly; all of
+        them when dense), ``far_share_max`` / ``far_share_mean`` (share of an element's heater
+        coupling the sparse coupling's far field carries; 0 when dense)."""
+        pairs, mx, mean = self._sim.coupling_summary()
+        return {"exact_pairs": float(pairs), "far_share_max": mx, "far_share_mean": mean}
 
     @property
     def sag_amplitude_m(self) -> float:

@@ -93,6 +93,11 @@ impl SparseRaw {
     }
 }
 
+/// Tile side / radius. The far field's error is a redistribution within a tile, so it grows
+/// with the tile; its cost is tiles x far heaters. A quarter: zone errors under 0.05 C at
+/// radius 0.45 m on the 48..240 banks (a half doubled them; benchmarks/RESULTS.md section 20).
+pub const TILE_FRACTION: f64 = 0.25;
+
 /// Window and tile structure of the sparse coupling (fixed by the geometry and the radius).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct SparseLayout {
@@ -102,12 +107,12 @@ pub(crate) struct SparseLayout {
 
 impl SparseLayout {
     /// Heater h's window: the tiles that overlap its face grown by `radius` on every side.
-    /// Tiles are about radius / 2 on a side (a far pair is then at least two tiles away).
+    /// Tiles are about TILE_FRACTION x radius on a side.
     pub fn new(cfg: &PlantConfig, geo: &Geometry) -> Self {
         let r = cfg.solver.coupling_radius_m;
         let (nx, ny) = (geo.nx, geo.ny);
-        let tx = ((0.5 * r / geo.dx).round() as usize).clamp(1, nx);
-        let ty = ((0.5 * r / geo.dy).round() as usize).clamp(1, ny);
+        let tx = ((TILE_FRACTION * r / geo.dx).round() as usize).clamp(1, nx);
+        let ty = ((TILE_FRACTION * r / geo.dy).round() as usize).clamp(1, ny);
         let (ntx, nty) = (nx.div_ceil(tx), ny.div_ceil(ty));
         // Element range [lo, hi) covering [a, b] (in m), rounded out to whole tiles.
         let span = |a: f64, b: f64, d: f64, t: usize, n: usize| -> (usize, usize) {
