@@ -57,9 +57,9 @@ REF_C = 150.0
 LARGE_BANK: dict[str, Any] = large_bank_overrides(LARGE_BANK_ZONES)
 OPEN_LOOP_S = 6000.0
 #: the sparse radiative coupling of the 48..240 banks (``solver.coupling_radius_m``): exact view
-#: factors within 0.45 m of each heater face, the far field per tile; zones within 0.05 C of the
+#: factors within 0.375 m of each heater face, the far field per tile; zones within 0.05 C of the
 #: dense coupling over the identification experiment (benchmarks/sim_scale.py, RESULTS.md section 20)
-COUPLING_RADIUS_M = 0.45
+COUPLING_RADIUS_M = 0.375
 
 
 def bank_config(n: int) -> Any:

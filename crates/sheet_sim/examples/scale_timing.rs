@@ -46,9 +46,8 @@ fn main() {
     let samples: usize = std::env::args().nth(1).map(|s| s.parse().unwrap()).unwrap_or(1000);
     let radii: Vec<f64> =
         std::env::args().nth(2).map_or(vec![0.0], |s| s.split(',').map(|v| v.parse().unwrap()).collect());
-    let sizes: Vec<usize> = std::env::args()
-        .nth(3)
-        .map_or(vec![15, 48, 120, 240], |s| s.split(',').map(|v| v.parse().unwrap()).collect());
+    let sizes: Vec<usize> =
+        std::env::args().nth(3).map_or(vec![15, 48, 120, 240], |s| s.split(',').map(|v| v.parse().unwrap()).collect());
     for n in sizes {
         let mut sims = Vec::new();
         for &r in &radii {
@@ -82,7 +81,8 @@ fn main() {
             }
             for j in 1..sims.len() {
                 let dz = z[j].iter().zip(&z[0]).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-                let de = sims[j].1.sheet_k().iter().zip(sims[0].1.sheet_k()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                let de =
+                    sims[j].1.sheet_k().iter().zip(sims[0].1.sheet_k()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
                 sims[j].5 = sims[j].5.max(dz);
                 sims[j].6 = sims[j].6.max(de);
             }

@@ -203,7 +203,7 @@ pub struct SolverConfig {
     pub dt_s: f64,
     /// 0: dense radiative coupling, every heater-element view factor exact (the default, and
     /// what every shipped plant uses). > 0: sparse coupling; exact pairs within this distance
-    /// (m, in the sheet plane) of each heater's face, rounded out to tiles of about a quarter of it,
+    /// (m, in the sheet plane) of each heater's face, rounded out to tiles of about half of it,
     /// the far field per tile from exact sums (`docs/design.md` 2.3, "Sparse coupling").
     pub coupling_radius_m: f64,
 }

@@ -50,18 +50,41 @@ fn run(cfg: &PlantConfig, steps: usize) -> Simulator {
     sim
 }
 
+/// The paper's bank shifted off the element grid (no shared kernel: the windows hold their own
+/// view factors, as with sag).
+fn off_grid() -> PlantConfig {
+    let mut cfg = PlantConfig::default();
+    cfg.heaters.pitch_x_m = 0.2475; // 9.9 elements
+    cfg
+}
+
 #[test]
 fn windows_covering_the_sheet_give_the_dense_bits() {
-    // the paper's plant and the reduced bank, flat: same bits as the dense coupling
+    // packed windows, flat: the same bits as the dense coupling
+    let base = off_grid();
+    let mut cover = base.clone();
+    cover.solver.coupling_radius_m = 100.0;
+    let (d, s) = (run(&base, 200), run(&cover, 200));
+    assert!(s.coupling().kernel.is_none() && s.coupling().far.as_ref().unwrap().heater.is_empty());
+    assert_eq!(s.coupling().n_exact_pairs(), d.coupling().n_exact_pairs());
+    assert_eq!(bits(s.sheet_k()), bits(d.sheet_k()));
+    assert_eq!(bits(s.heater_k()), bits(d.heater_k()));
+    assert_eq!(s.ledger(), d.ledger());
+    // the shared kernel (paper's plant and the reduced bank, both on the grid): its view
+    // factors are the same function at shifted coordinates, equal to rounding
     for base in [PlantConfig::default(), bank4x3()] {
         let mut cover = base.clone();
         cover.solver.coupling_radius_m = 100.0;
         let (d, s) = (run(&base, 200), run(&cover, 200));
-        assert!(!s.coupling().is_dense() && s.coupling().far.as_ref().unwrap().heater.is_empty());
+        assert!(s.coupling().kernel.is_some());
         assert_eq!(s.coupling().n_exact_pairs(), d.coupling().n_exact_pairs());
-        assert_eq!(bits(s.sheet_k()), bits(d.sheet_k()));
-        assert_eq!(bits(s.heater_k()), bits(d.heater_k()));
-        assert_eq!(s.ledger(), d.ledger());
+        for (a, b) in s.sheet_k().iter().zip(d.sheet_k()) {
+            assert!((a - b).abs() <= 1e-12 * b, "{a} vs {b}");
+        }
+        let (vs, vd) = (s.coupling().view_factors_element_major(), d.coupling().view_factors_element_major());
+        for (a, b) in vs.iter().zip(&vd) {
+            assert!((a - b).abs() <= 1e-13 + 1e-12 * b, "{a} vs {b}");
+        }
     }
     // with sag (the sparse table interpolates in the amplitude, the dense one in the gap) and
     // per-heater emissivities (summed in another order): equal to rounding
@@ -71,9 +94,34 @@ fn windows_covering_the_sheet_give_the_dense_bits() {
     let mut cover = base.clone();
     cover.solver.coupling_radius_m = 100.0;
     let (d, s) = (run(&base, 200), run(&cover, 200));
-    assert!(d.sag_amplitude_m() > 0.0);
+    assert!(d.sag_amplitude_m() > 0.0 && s.coupling().kernel.is_none());
     for (a, b) in s.sheet_k().iter().zip(d.sheet_k()) {
         assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+    }
+}
+
+/// With the far heaters all equally hot the far field is exact element by element (and with
+/// sag on, through the sparse sag table, too).
+#[test]
+fn equal_far_heaters_give_the_dense_step_per_element() {
+    for sag in [false, true] {
+        let mut base = bank4x3();
+        base.sag.enabled = sag;
+        base.sag.glass_transition_c = 20.0; // sagging from the start
+        let mut cfg = base.clone();
+        cfg.solver.coupling_radius_m = 0.15;
+        let mut d = Simulator::new(base, 0).unwrap();
+        let mut sp = Simulator::new(cfg, 0).unwrap();
+        let mut s = 9u64;
+        let t: Vec<f64> = (0..d.n_elements()).map(|_| 350.0 + 80.0 * lcg(&mut s)).collect();
+        d.set_state(&t, &[700.0; 12]).unwrap();
+        sp.set_state(&t, &[700.0; 12]).unwrap();
+        assert_eq!(sag, sp.sag_amplitude_m() > 0.0);
+        d.step(1.0);
+        sp.step(1.0);
+        for (i, (a, b)) in sp.sheet_k().iter().zip(d.sheet_k()).enumerate() {
+            assert!((a - b).abs() <= 1e-9 * (b - t[i]).abs().max(1e-6), "sag {sag}, element {i}: {a} vs {b}");
+        }
     }
 }
 
@@ -111,7 +159,7 @@ fn exact_f(sim: &Simulator, h: usize, i: usize) -> f64 {
 
 /// The far field moves radiation only within a tile: a step of the sparse plant gives the sheet
 /// exactly the dense plant's energy (the other terms are identical), its tiles exactly the dense
-/// tiles' energies, and each element at most its far share times the heaters' spread of
+/// tiles' energies, and each element less than its far coefficient times the heaters' spread of
 /// theta^4 away from the dense value. The energy ledger closes.
 #[test]
 fn a_sparse_step_conserves_the_dense_energy_per_tile() {
@@ -142,7 +190,8 @@ fn a_sparse_step_conserves_the_dense_energy_per_tile() {
         let (a, b) = (cap * (d.sheet_k()[i] - t[i]), cap * (sp.sheet_k()[i] - t[i]));
         tile_d[far.tile_of[i] as usize] += a;
         tile_s[far.tile_of[i] as usize] += b;
-        assert!((a - b).abs() <= far.g_tail[i] * spread * (1.0 + 1e-9) + 1e-9, "element {i}: {b} vs {a}");
+        // the far field's share of the element's radiation, times the heaters' spread
+        assert!((a - b).abs() <= far.g_tail[i] * spread, "element {i}: {b} vs {a}");
     }
     for (k, (a, b)) in tile_d.iter().zip(&tile_s).enumerate() {
         assert!((a - b).abs() <= 1e-9 * a.abs().max(1.0), "tile {k}: {b} vs dense {a}");

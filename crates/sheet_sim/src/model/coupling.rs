@@ -34,10 +34,15 @@ impl Window {
 
 /// Far field of the sparse coupling. The elements are tiled `tx` x `ty`; heater h is far from
 /// tile t when t is outside h's window (windows are whole tiles, so a tile's elements share one
-/// far set). Element i in tile t then receives `g_tail[i] * sum_h w[t, h] theta_h^4` with
-/// g_tail[i] the exact sum of its far coefficients and w[t, h] the tile's exact far
-/// coefficients normalised to 1: exact when the far heaters are equally hot, and exact in
-/// every tile's total whatever their temperatures (it only redistributes within a tile).
+/// far set). With v_h = theta_h^4, element i of tile t at (dx_i, dy_i) from the tile's centroid
+/// receives
+///   g_tail[i] V_t + dx_i (sum_h ax[t, h] v_h - ax_tail[t] V_t) + dy_i (likewise in y),
+///   V_t = sum_h w[t, h] v_h,
+/// with g_tail[i] the exact sum of the element's far coefficients, w the tile's exact far
+/// coefficients normalised to 1, and ax, ay the least-squares slopes of each far coefficient
+/// over the tile (ax_tail, ay_tail their sums). Exact when the far heaters are equally hot,
+/// exact in every tile's total whatever their temperatures (the slope terms sum to zero over
+/// the tile), and first-order exact in the position within the tile.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FarField {
     pub tx: usize,
@@ -48,10 +53,18 @@ pub struct FarField {
     pub ptr: Vec<usize>,
     pub heater: Vec<usize>,
     pub weight: Vec<f64>,
+    /// Per far pair: slopes of the coefficient over the tile (per m, `Coupling::g` units).
+    pub ax: Vec<f64>,
+    pub ay: Vec<f64>,
+    /// Per tile: the sums of its far pairs' slopes.
+    pub ax_tail: Vec<f64>,
+    pub ay_tail: Vec<f64>,
     /// Per element: the sum of its far coefficients (same units as `Coupling::g`).
     pub g_tail: Vec<f64>,
-    /// Per element: its tile index.
+    /// Per element: its tile index and its offset (m) from the tile's centroid.
     pub tile_of: Vec<u32>,
+    pub dx: Vec<f64>,
+    pub dy: Vec<f64>,
 }
 
 /// Radiative coupling of the sheet to the bank for one gap field. Heater-major layouts
@@ -69,10 +82,67 @@ pub struct Coupling {
     /// Sparse layout: one window per heater; empty for the dense layout.
     pub windows: Vec<Window>,
     pub far: Option<FarField>,
+    /// Sparse layout on a flat sheet under a bank aligned with the element grid: the windows'
+    /// view factors as one shifted kernel (`g` is then empty).
+    pub kernel: Option<SharedKernel>,
     /// kg * emissivity factor per heater (g = this x F).
     pub(crate) g_per_f: Vec<f64>,
     /// Elements per grid row.
     pub(crate) nx: usize,
+}
+
+/// Every heater's view factors on a flat sheet are one function of the element's offset from
+/// the heater when the heaters sit on the element grid (same face, pitch a whole number of
+/// elements): one small table then serves every window, and stays in the L1 cache.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SharedKernel {
+    /// Row length of the table; F of heater h's window row r, column c is
+    /// `f[koff[h] + r * kw + c]`.
+    pub kw: usize,
+    pub f: Vec<f64>,
+    pub koff: Vec<usize>,
+}
+
+impl SharedKernel {
+    /// The table, if the bank is aligned with the grid (None otherwise).
+    fn new(cfg: &PlantConfig, geo: &Geometry, windows: &[Window]) -> Option<Self> {
+        let h0 = geo.heaters.first()?;
+        let mut shifts = Vec::with_capacity(windows.len());
+        for hr in &geo.heaters {
+            let (sx, sy) = ((hr.x0 - h0.x0) / geo.dx, (hr.y0 - h0.y0) / geo.dy);
+            let (rx, ry) = (sx.round(), sy.round());
+            if (sx - rx).abs() > 1e-9 || (sy - ry).abs() > 1e-9 {
+                return None;
+            }
+            shifts.push((rx as isize, ry as isize));
+        }
+        let live = || windows.iter().zip(&shifts).filter(|(w, _)| !w.is_empty());
+        let jx0 = live().map(|(w, s)| w.ix0 as isize - s.0).min()?;
+        let jx1 = live().map(|(w, s)| w.ix1 as isize - s.0).max()?;
+        let jy0 = live().map(|(w, s)| w.iy0 as isize - s.1).min()?;
+        let jy1 = live().map(|(w, s)| w.iy1 as isize - s.1).max()?;
+        let kw = (jx1 - jx0) as usize;
+        let mut f = Vec::with_capacity(kw * (jy1 - jy0) as usize);
+        for jy in jy0..jy1 {
+            for jx in jx0..jx1 {
+                let (x, y) = (jx as f64 * geo.dx, jy as f64 * geo.dy);
+                let e = crate::viewfactor::Rect::new(x, x + geo.dx, y, y + geo.dy);
+                f.push(parallel_rect(&e, h0, cfg.heaters.gap_m));
+            }
+        }
+        let koff = windows
+            .iter()
+            .zip(&shifts)
+            .map(|(w, s)| {
+                if w.is_empty() {
+                    0
+                } else {
+                    (w.iy0 as isize - s.1 - jy0) as usize * kw + (w.ix0 as isize - s.0 - jx0) as usize
+                }
+            })
+            .collect();
+        Some(SharedKernel { kw, f, koff })
+    }
 }
 
 /// View-factor sums of one gap field in the sparse layout, before the coefficients (F units;
@@ -84,19 +154,22 @@ pub(crate) struct SparseRaw {
     pub esum: Vec<f64>,
     pub tail: Vec<f64>,
     pub tile: Vec<f64>,
+    /// Per far pair: sum over the tile of e_h F dx_i and e_h F dy_i.
+    pub mx: Vec<f64>,
+    pub my: Vec<f64>,
 }
 
 impl SparseRaw {
     /// Every array as one slice per field, in a fixed order (the sag table interpolates them).
-    pub(crate) fn fields_mut(&mut self) -> [&mut Vec<f64>; 5] {
-        [&mut self.near, &mut self.fsum, &mut self.esum, &mut self.tail, &mut self.tile]
+    pub(crate) fn fields_mut(&mut self) -> [&mut Vec<f64>; 7] {
+        [&mut self.near, &mut self.fsum, &mut self.esum, &mut self.tail, &mut self.tile, &mut self.mx, &mut self.my]
     }
 }
 
-/// Tile side / radius. The far field's error is a redistribution within a tile, so it grows
-/// with the tile; its cost is tiles x far heaters. A quarter: zone errors under 0.05 C at
-/// radius 0.45 m on the 48..240 banks (a half doubled them; benchmarks/RESULTS.md section 20).
-pub const TILE_FRACTION: f64 = 0.25;
+/// Tile side / radius. The far field's error is what its plane per tile misses, so it grows
+/// with the tile; its cost is tiles x far heaters x 3. A half: zone errors about 0.02 C at
+/// radius 0.375 m on the 48..240 banks (benchmarks/RESULTS.md section 20, session (d)).
+pub const TILE_FRACTION: f64 = 0.5;
 
 /// Window and tile structure of the sparse coupling (fixed by the geometry and the radius).
 #[derive(Debug, Clone, PartialEq)]
@@ -145,9 +218,35 @@ impl SparseLayout {
             }
             ptr.push(heater.len());
         }
-        let tile_of = (0..nx * ny).map(|i| (((i / nx) / ty) * ntx + (i % nx) / tx) as u32).collect();
-        let weight = vec![0.0; heater.len()];
-        let far = FarField { tx, ty, ntx, nty, ptr, heater, weight, g_tail: vec![0.0; nx * ny], tile_of };
+        let tile_of: Vec<u32> = (0..nx * ny).map(|i| (((i / nx) / ty) * ntx + (i % nx) / tx) as u32).collect();
+        // offsets from the centroid of the tile's elements (edge tiles may be smaller)
+        let (mut dx, mut dy) = (vec![0.0; nx * ny], vec![0.0; nx * ny]);
+        for i in 0..nx * ny {
+            let (ix, iy) = (i % nx, i / nx);
+            let (x0, y0) = ((ix / tx) * tx, (iy / ty) * ty);
+            let (wx, wy) = ((x0 + tx).min(nx) - x0, (y0 + ty).min(ny) - y0);
+            dx[i] = (ix as f64 - x0 as f64 - 0.5 * (wx as f64 - 1.0)) * geo.dx;
+            dy[i] = (iy as f64 - y0 as f64 - 0.5 * (wy as f64 - 1.0)) * geo.dy;
+        }
+        let np = heater.len();
+        let nt = ntx * nty;
+        let far = FarField {
+            tx,
+            ty,
+            ntx,
+            nty,
+            ptr,
+            heater,
+            weight: vec![0.0; np],
+            ax: vec![0.0; np],
+            ay: vec![0.0; np],
+            ax_tail: vec![0.0; nt],
+            ay_tail: vec![0.0; nt],
+            g_tail: vec![0.0; nx * ny],
+            tile_of,
+            dx,
+            dy,
+        };
         SparseLayout { windows, far }
     }
 
@@ -166,6 +265,8 @@ impl SparseLayout {
             esum: vec![0.0; n],
             tail: vec![0.0; n],
             tile: vec![0.0; far.heater.len()],
+            mx: vec![0.0; far.heater.len()],
+            my: vec![0.0; far.heater.len()],
         };
         // position of heater h in each tile's far list, if far (filled per heater below)
         let n_tiles = far.ntx * far.nty;
@@ -186,8 +287,11 @@ impl SparseLayout {
                 if w.contains(ix, iy) {
                     raw.near[w.offset + (iy - w.iy0) * w.width() + (ix - w.ix0)] = c;
                 } else {
+                    let k = slot[far.tile_of[i] as usize];
                     raw.tail[i] += e[h] * c;
-                    raw.tile[slot[far.tile_of[i] as usize]] += e[h] * c;
+                    raw.tile[k] += e[h] * c;
+                    raw.mx[k] += e[h] * c * far.dx[i];
+                    raw.my[k] += e[h] * c * far.dy[i];
                 }
             }
         }
@@ -206,7 +310,14 @@ impl Coupling {
         if cfg.solver.coupling_radius_m > 0.0 {
             let layout = SparseLayout::new(cfg, geo);
             let raw = layout.raw(geo, &cfg.heater_emissivity_factors(), fv);
-            return Self::from_sparse(cfg, geo, layout, &raw);
+            // sag moves every element by its own amount: no shared table
+            let kernel = if cfg.sag.enabled { None } else { SharedKernel::new(cfg, geo, &layout.windows) };
+            let mut c = Self::from_sparse(cfg, geo, layout, &raw);
+            if kernel.is_some() {
+                c.g = Vec::new();
+                c.kernel = kernel;
+            }
+            return c;
         }
         let mut f = vec![0.0; n * cfg.n_heaters()];
         for h in 0..cfg.n_heaters() {
@@ -228,6 +339,7 @@ impl Coupling {
             loss: vec![0.0; n],
             windows: Vec::new(),
             far: None,
+            kernel: None,
             g_per_f: Self::g_per_f(cfg, geo),
             nx: geo.nx,
         };
@@ -250,6 +362,7 @@ impl Coupling {
             loss: vec![0.0; n],
             windows: layout.windows,
             far: Some(layout.far),
+            kernel: None,
             g_per_f: Self::g_per_f(cfg, geo),
             nx: geo.nx,
         };
@@ -268,7 +381,7 @@ impl Coupling {
         let a_i = geo.dx * geo.dy;
         let kg = cfg.sheet.absorptivity * cfg.heaters.emissivity * SIGMA * cfg.heaters.area_factor * a_i;
         let kl = cfg.sheet.absorptivity * SIGMA * a_i;
-        for (w, &k) in self.windows.iter().zip(&self.g_per_f) {
+        for (w, &k) in self.windows.iter().zip(&self.g_per_f).filter(|_| self.kernel.is_none()) {
             for (g, &fv) in self.g[w.offset..w.offset + w.len()].iter_mut().zip(&raw.near[w.offset..w.offset + w.len()])
             {
                 *g = k * fv;
@@ -283,12 +396,26 @@ impl Coupling {
         for (gt, &t) in far.g_tail.iter_mut().zip(&raw.tail) {
             *gt = kg * t;
         }
-        for t in 0..far.ntx * far.nty {
+        // per tile: sum dx^2, sum dy^2 over its elements (the slopes' denominators)
+        let nt = far.ntx * far.nty;
+        let (mut sxx, mut syy) = (vec![0.0; nt], vec![0.0; nt]);
+        for ((&t, &x), &y) in far.tile_of.iter().zip(&far.dx).zip(&far.dy) {
+            sxx[t as usize] += x * x;
+            syy[t as usize] += y * y;
+        }
+        for t in 0..nt {
             let r = far.ptr[t]..far.ptr[t + 1];
             let s: f64 = raw.tile[r.clone()].iter().sum();
-            for (w, &v) in far.weight[r.clone()].iter_mut().zip(&raw.tile[r]) {
-                *w = if s > 0.0 { v / s } else { 0.0 };
+            let (mut axs, mut ays) = (0.0, 0.0);
+            for k in r {
+                far.weight[k] = if s > 0.0 { raw.tile[k] / s } else { 0.0 };
+                far.ax[k] = if sxx[t] > 0.0 { kg * raw.mx[k] / sxx[t] } else { 0.0 };
+                far.ay[k] = if syy[t] > 0.0 { kg * raw.my[k] / syy[t] } else { 0.0 };
+                axs += far.ax[k];
+                ays += far.ay[k];
             }
+            far.ax_tail[t] = axs;
+            far.ay_tail[t] = ays;
         }
         self.f.clear();
         self.f.extend_from_slice(&raw.near);
@@ -347,16 +474,30 @@ impl Coupling {
             }
             return;
         }
-        for (win, &wh) in self.windows.iter().zip(w) {
+        for (h, (win, &wh)) in self.windows.iter().zip(w).enumerate() {
             let wx = win.width();
             if wx == 0 {
                 continue;
             }
-            let g = &self.g[win.offset..win.offset + win.len()];
-            for (iy, gr) in (win.iy0..win.iy1).zip(g.chunks_exact(wx)) {
-                let qr = &mut q[iy * nx + win.ix0..iy * nx + win.ix1];
-                for (qi, &gv) in qr.iter_mut().zip(gr) {
-                    *qi += gv * wh;
+            match &self.kernel {
+                Some(k) => {
+                    let wk = self.g_per_f[h] * wh;
+                    for (r, iy) in (win.iy0..win.iy1).enumerate() {
+                        let fr = &k.f[k.koff[h] + r * k.kw..k.koff[h] + r * k.kw + wx];
+                        let qr = &mut q[iy * nx + win.ix0..iy * nx + win.ix1];
+                        for (qi, &fv) in qr.iter_mut().zip(fr) {
+                            *qi += fv * wk;
+                        }
+                    }
+                }
+                None => {
+                    let g = &self.g[win.offset..win.offset + win.len()];
+                    for (iy, gr) in (win.iy0..win.iy1).zip(g.chunks_exact(wx)) {
+                        let qr = &mut q[iy * nx + win.ix0..iy * nx + win.ix1];
+                        for (qi, &gv) in qr.iter_mut().zip(gr) {
+                            *qi += gv * wh;
+                        }
+                    }
                 }
             }
         }
@@ -364,17 +505,24 @@ impl Coupling {
         if far.heater.is_empty() {
             return;
         }
+        // per tile: V_t, then the x and y slope coefficients (3 entries per tile)
         scratch.clear();
         for t in 0..far.ntx * far.nty {
             let r = far.ptr[t]..far.ptr[t + 1];
-            let mut s = 0.0;
-            for (&h, &wt) in far.heater[r.clone()].iter().zip(&far.weight[r]) {
-                s += wt * w[h];
+            let (mut v, mut a, mut b) = (0.0, 0.0, 0.0);
+            for (((&h, &wt), &ax), &ay) in
+                far.heater[r.clone()].iter().zip(&far.weight[r.clone()]).zip(&far.ax[r.clone()]).zip(&far.ay[r])
+            {
+                let vh = w[h];
+                v += wt * vh;
+                a += ax * vh;
+                b += ay * vh;
             }
-            scratch.push(s);
+            scratch.extend_from_slice(&[v, a - far.ax_tail[t] * v, b - far.ay_tail[t] * v]);
         }
-        for ((qi, &gt), &t) in q.iter_mut().zip(&far.g_tail).zip(&far.tile_of) {
-            *qi += gt * scratch[t as usize];
+        for ((((qi, &gt), &t), &x), &y) in q.iter_mut().zip(&far.g_tail).zip(&far.tile_of).zip(&far.dx).zip(&far.dy) {
+            let c = &scratch[3 * t as usize..3 * t as usize + 3];
+            *qi += gt * c[0] + x * c[1] + y * c[2];
         }
     }
 
@@ -391,20 +539,32 @@ impl Coupling {
         for t in 0..far.ntx * far.nty {
             let r = far.ptr[t]..far.ptr[t + 1];
             if let Ok(k) = far.heater[r.clone()].binary_search(&h) {
-                let wt = far.weight[r.start + k];
+                let k = r.start + k;
+                let wt = far.weight[k];
+                let (cx, cy) = (far.ax[k] - far.ax_tail[t] * wt, far.ay[k] - far.ay_tail[t] * wt);
                 let (x0, y0) = ((t % far.ntx) * far.tx, (t / far.ntx) * far.ty);
                 for iy in y0..(y0 + far.ty).min(n / nx) {
                     for ix in x0..(x0 + far.tx).min(nx) {
-                        out[iy * nx + ix] = far.g_tail[iy * nx + ix] * wt;
+                        let i = iy * nx + ix;
+                        out[i] = far.g_tail[i] * wt + far.dx[i] * cx + far.dy[i] * cy;
                     }
                 }
             }
         }
         let win = self.windows[h];
-        if win.width() > 0 {
-            let g = &self.g[win.offset..win.offset + win.len()];
-            for (iy, gr) in (win.iy0..win.iy1).zip(g.chunks_exact(win.width())) {
-                out[iy * nx + win.ix0..iy * nx + win.ix1].copy_from_slice(gr);
+        let wx = win.width();
+        if wx > 0 {
+            for (r, iy) in (win.iy0..win.iy1).enumerate() {
+                let o = &mut out[iy * nx + win.ix0..iy * nx + win.ix1];
+                match &self.kernel {
+                    Some(k) => {
+                        let fr = &k.f[k.koff[h] + r * k.kw..k.koff[h] + r * k.kw + wx];
+                        for (ov, &fv) in o.iter_mut().zip(fr) {
+                            *ov = self.g_per_f[h] * fv;
+                        }
+                    }
+                    None => o.copy_from_slice(&self.g[win.offset + r * wx..win.offset + (r + 1) * wx]),
+                }
             }
         }
     }
@@ -424,7 +584,11 @@ impl Coupling {
 
     /// Heater-element pairs held exactly (dense: all of them).
     pub fn n_exact_pairs(&self) -> usize {
-        self.g.len()
+        if self.is_dense() {
+            self.g.len()
+        } else {
+            self.windows.iter().map(|w| w.len()).sum()
+        }
     }
 
     /// F_{i->h} element-major [element][heater] (for callers and tests); the sparse layout
