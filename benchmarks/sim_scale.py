@@ -120,8 +120,10 @@ def main() -> None:
             rows.append(row)
             print(json.dumps({k: (round(v, 5) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
     print(f"load average at end {os.getloadavg()[0]:.1f}")
-    print("\n| heaters | radius m | exact pairs | far share max / mean | experiment CPU s | steady CPU s "
-          "| max / mean |dzone| over the experiment C | steady powers max rel | 6000 s open loop max |dzone| C |")
+    print(
+        "\n| heaters | radius m | exact pairs | far share max / mean | experiment CPU s | steady CPU s "
+        "| max / mean |dzone| over the experiment C | steady powers max rel | 6000 s open loop max |dzone| C |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         dz = f"{r['experiment_dzone_max_c']:.4f} / {r['experiment_dzone_mean_c']:.5f}" if r["radius_m"] else "–"

@@ -276,9 +276,8 @@ impl SparseLayout {
             for (i, c) in col.iter_mut().enumerate() {
                 *c = fv(h, i);
             }
-            for t in 0..n_tiles {
-                let ks = &far.heater[far.ptr[t]..far.ptr[t + 1]];
-                slot[t] = ks.binary_search(&h).map_or(usize::MAX, |k| far.ptr[t] + k);
+            for (sl, p) in slot.iter_mut().zip(far.ptr.windows(2)) {
+                *sl = far.heater[p[0]..p[1]].binary_search(&h).map_or(usize::MAX, |k| p[0] + k);
             }
             for (i, &c) in col.iter().enumerate() {
                 raw.fsum[i] += c;
