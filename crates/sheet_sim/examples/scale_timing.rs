@@ -1,6 +1,8 @@
 //! CPU cost of the simulator per control sample on the banks of benchmarks/scale.py (15, 48,
 //! 120, 240 heaters): the physics (6 internal steps) and the camera zone means, separately.
-//!   cargo run -p sheet_sim --release --example scale_timing -- 2000
+//!   cargo run -p sheet_sim --release --example scale_timing -- SAMPLES [RADII [SIZES [sag]]]
+//!   e.g. `-- 1000 0,0.375 48,120,240`: the dense and a sparse coupling side by side, with the
+//!   largest zone and element differences of each against the first.
 use sheet_sim::{PlantConfig, Simulator};
 
 fn cpu_s() -> f64 {
@@ -53,6 +55,12 @@ fn main() {
         for &r in &radii {
             let mut cfg = bank(n);
             cfg.solver.coupling_radius_m = r;
+            // 4th argument "sag": the sheet sags (from 20 C on), so the coupling is refreshed
+            // from its sag table at every internal step
+            if std::env::args().nth(4).as_deref() == Some("sag") {
+                cfg.sag.enabled = true;
+                cfg.sag.glass_transition_c = 20.0;
+            }
             let c0 = cpu_s();
             let sim = Simulator::new(cfg, 0).unwrap();
             sims.push((r, sim, cpu_s() - c0, 0.0, 0.0, 0.0f64, 0.0f64));
