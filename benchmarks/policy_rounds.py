@@ -13,6 +13,13 @@ selected round, or with ``ensemble_rounds`` the mean of several), and the traini
 
 scores the saved rounds of D on the held-out validation draws of that seed again (no training):
 per round the mean and median over the draws and each draw's error.
+
+    python benchmarks/policy_rounds.py --rescore D --seed 1 --reference nominal --draws 4 \
+        --grid 0,10,20,30,45 [--model M]
+
+scores every (round, k_d) pair on those draws exactly as the training's damping_grid does
+(imitation.validation_scores, imitation.best_pair), writes the chosen pair as D/validated.json
+and, with --model, runs it alone through `compare` beside the teacher.
 """
 
 from __future__ import annotations
@@ -32,9 +39,11 @@ from thermorust.experiments.compare import compare
 from thermorust.experiments.imitation import (
     VALIDATION_REFERENCES,
     ImitationOptions,
+    best_pair,
     train_policy,
     validation_draws,
     validation_error,
+    validation_scores,
 )
 from thermorust.identification.narx import NarxModel
 
@@ -54,6 +63,49 @@ def rescore(d: Path, scenario: Scenario, seed: int, reference: str, n_draws: int
         k += 1
 
 
+def rescore_grid(
+    d: Path,
+    scenario: Scenario,
+    seed: int,
+    reference: str,
+    n_draws: int,
+    grid: tuple[float, ...],
+    model_path: str | None,
+) -> None:
+    opts = ImitationOptions(seed=seed, validation_episodes=n_draws, validation_reference=reference, damping_grid=grid)
+    draws = validation_draws(scenario, plant_config(scenario, None), opts)
+    n_steps = int(round(scenario.duration_s / scenario.sample_time_s))
+    kds = tuple(sorted(set(grid)))
+    print("round | " + " | ".join(f"k_d {k:g} [C]" for k in kds))
+    scores: dict[int, dict[float, float]] = {}
+    nets: dict[int, MlpPolicy] = {}
+    k = 0
+    while (d / f"round{k}.json").is_file():
+        nets[k] = dataclasses.replace(MlpPolicy.load(d / f"round{k}.json"), damping_samples=0.0)
+        scores[k] = validation_scores(nets[k], kds, draws, n_steps, scenario.sample_time_s)
+        print(f"{k} | " + " | ".join(f"{scores[k][kd]:.5f}" for kd in kds), flush=True)
+        k += 1
+    err, rnd, kd = best_pair(scores)
+    chosen = dataclasses.replace(nets[rnd], damping_samples=kd)
+    chosen.save(d / "validated.json")
+    print(f"validated choice: round {rnd}, k_d {kd:g} (validation {err:.5f} C) -> {d / 'validated.json'}")
+    if model_path is None:
+        return
+    model = NarxModel.load(model_path)
+    t_avg = compare(scenario, model, model_path, d / "teacher", controllers=("narx-mpc",)).rows[0].metrics
+    m = (
+        compare(scenario, model, model_path, d / "validated", policy=d / "validated.json", controllers=("learned",))
+        .rows[0]
+        .metrics
+    )
+    a = m["avg_error_after_1000s"]
+    print(
+        f"teacher {t_avg['avg_error_after_1000s']:.6f} C; validated policy: average error {a:.6f} C, "
+        f"{a / t_avg['avg_error_after_1000s']:.2f}x, maximum error {m['max_error_after_1000s']:.3f} C, "
+        f"overshoot {m['max_overshoot']:.3f} C"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model")
@@ -65,14 +117,21 @@ def main() -> None:
     ap.add_argument("--reference", choices=VALIDATION_REFERENCES, default="drawn", help="--rescore: validation maps")
     ap.add_argument("--draws", type=int, default=4, help="--rescore: validation draws")
     ap.add_argument("--damping", type=float, help="--rescore: set the rounds' damping_samples to this first")
+    ap.add_argument("--grid", help="--rescore: k_d values (comma-separated): choose (round, k_d) as training does")
     args = ap.parse_args()
+    if args.rescore and args.grid:
+        grid = tuple(float(g) for g in args.grid.split(","))
+        rescore_grid(
+            Path(args.rescore), load_scenario(args.scenario), args.seed, args.reference, args.draws, grid, args.model
+        )
+        return
     if args.rescore:
         rescore(Path(args.rescore), load_scenario(args.scenario), args.seed, args.reference, args.draws, args.damping)
         return
     if args.model is None or args.out is None:
         ap.error("--model and --out are needed to train")
     opts = json.loads(args.options)
-    for key in ("hidden", "integral_band_c", "integral_rest_dy_c"):
+    for key in ("hidden", "integral_band_c", "integral_rest_dy_c", "damping_grid"):
         if opts.get(key) is not None:
             opts[key] = tuple(opts[key])
     out = Path(args.out)

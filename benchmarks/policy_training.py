@@ -31,7 +31,7 @@ def main() -> None:
     ap.add_argument("options", nargs="?", default="{}", help="ImitationOptions as JSON")
     args = ap.parse_args()
     opts = json.loads(args.options)
-    for key in ("hidden", "integral_band_c", "integral_rest_dy_c"):
+    for key in ("hidden", "integral_band_c", "integral_rest_dy_c", "damping_grid"):
         if opts.get(key) is not None:
             opts[key] = tuple(opts[key])
     t0, c0 = time.perf_counter(), time.process_time()

@@ -609,7 +609,11 @@ def test_compare_cli_on_a_scenario_file(
     assert MlpPolicy.load(out / "policy.json").n_zones == 4
     trained = MlpPolicy.load(out / "policy.json")
     assert "validation_error_c" in trained.info["rounds"][-1]  # --validation-episodes 1
-    assert trained.info["ensemble_rounds"] == [0, 1] and trained.version == 5  # --ensemble-rounds 2; damped
+    assert trained.info["ensemble_rounds"] == [0, 1]  # --ensemble-rounds 2
+    # k_d validated on the default grid (a tiny run far from the reference: ties go to k_d = 0)
+    kd = trained.info["selected_damping_samples"]
+    assert kd == trained.damping_samples and kd in (0.0, 10.0, 20.0, 30.0, 45.0)
+    assert trained.version == (5 if kd else 4)
     assert [b.size for b in trained.biases[:-1]] == [16]  # two 8-unit networks side by side
     # a second compare reuses the trained policy, on a plant that is not the user's configuration
     known = tmp_path / "known.toml"
@@ -992,7 +996,9 @@ def test_imitation_is_reproducible_and_imitates_the_teacher_compare_runs(
 
     model, path = small_model
     scen = small_scenario(duration_s=600.0)  # long enough for the teacher's regulation (its Kalman filter)
-    opts = im.ImitationOptions(episodes=2, dagger_rounds=1, dagger_episodes=1, hidden=(8,), max_iter=15)
+    opts = im.ImitationOptions(
+        episodes=2, dagger_rounds=1, dagger_episodes=1, hidden=(8,), max_iter=15, damping_grid=None
+    )  # fmt: skip
 
     def weights(pol: MlpPolicy) -> list[np.ndarray]:
         return [*pol.weights, *pol.biases]
@@ -1053,6 +1059,64 @@ def test_imitation_ensemble_rounds_average_the_best_validated_rounds(small_model
     for bad in ({"ensemble_rounds": 4, "dagger_rounds": 2}, {"ensemble_rounds": 2, "validation_episodes": 0}):
         with pytest.raises(ValueError, match="ensemble_rounds"):
             im.ImitationOptions(**bad)
+
+
+def test_imitation_damping_grid_returns_the_validation_argmin_over_rounds_and_k_d(
+    small_model: tuple[Any, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With damping_grid, every (round, k_d) pair is scored on the same held-out draws and the
+    returned policy is the argmin's round network with the argmin's k_d, kept in the file."""
+    import dataclasses
+
+    from thermorust.config.scenario import plant_config
+    from thermorust.experiments import imitation as im
+
+    scen = small_scenario(duration_s=240.0)
+    # The tiny training's loops stay far from the reference, where the damping does not act, so
+    # the score gets a known k_d-dependent term: the argmin must then be k_d = 60, not the
+    # default 20 nor the first candidate
+    extra = {0.0: 1.0, 20.0: 2.0, 60.0: 0.0}
+    real = im.validation_error
+
+    def score(policy: MlpPolicy, draws: Any, n_steps: int, ts: float) -> float:
+        return real(policy, draws, n_steps, ts) + extra[policy.damping_samples]
+
+    monkeypatch.setattr(im, "validation_error", score)
+    grid = (60.0, 0.0, 20.0)  # unsorted on purpose: the candidates are sorted
+    opts = im.ImitationOptions(
+        episodes=2, dagger_rounds=1, dagger_episodes=1, hidden=(8,), max_iter=15, validation_episodes=1,
+        damping_grid=grid,
+    )  # fmt: skip
+    seen: dict[int, MlpPolicy] = {}
+    pol = im.train_policy(small_model[0], scen, options=opts, on_round=lambda k, p: seen.setdefault(k, p))
+    draws = im.validation_draws(scen, plant_config(scen, None), opts)
+    n_steps = int(round(scen.duration_s / scen.sample_time_s))
+    # every pair scored here, each policy rebuilt from the round's network with that k_d
+    table = {
+        (k, kd): score(dataclasses.replace(seen[k], damping_samples=kd), draws, n_steps, scen.sample_time_s)
+        for k in seen
+        for kd in sorted(grid)
+    }
+    assert len(table) == 6
+    k_best, kd_best = min(table, key=lambda key: (table[key], key))
+    assert kd_best == 60.0
+    assert (pol.info["selected_round"], pol.info["selected_damping_samples"]) == (k_best, kd_best)
+    assert pol.damping_samples == kd_best
+    assert all(np.array_equal(u, v) for u, v in zip(pol.weights, seen[k_best].weights, strict=True))
+    for info in pol.info["rounds"]:
+        k = info["round"]
+        assert info["validation_grid_c"] == {f"{kd:g}": table[(k, kd)] for kd in sorted(grid)}
+        assert info["validation_error_c"] == min(table[(k, kd)] for kd in grid)
+    assert score(pol, draws, n_steps, scen.sample_time_s) == table[(k_best, kd_best)]
+    pol.save(tmp_path / "p.json")
+    assert MlpPolicy.load(tmp_path / "p.json").damping_samples == kd_best  # stored in the file
+    # ties: the earlier round, then the smaller k_d
+    assert im.best_pair({0: {0.0: 1.0, 10.0: 0.5}, 1: {0.0: 0.5, 10.0: 0.5}}) == (0.5, 0, 10.0)
+    assert im.best_pair({2: {20.0: 0.5, 10.0: 0.5}}) == (0.5, 2, 10.0)
+    assert im.damping_candidates(im.ImitationOptions(damping_grid=None, damping_samples=7.0)) == (7.0,)
+    for bad in ((), (-1.0,), (float("nan"),), [0.0, 10.0], (True,)):
+        with pytest.raises(ValueError, match="damping_grid"):
+            im.ImitationOptions(damping_grid=bad)  # type: ignore[arg-type]  # the refusal is the test
 
 
 def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(small_model: tuple[Any, Path]) -> None:

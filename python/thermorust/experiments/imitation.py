@@ -110,6 +110,11 @@ class ImitationOptions:
     # network imitates the teacher without it and the DAgger rounds run the network without it;
     # the validation and the returned policy include it. 0: none (RESULTS.md 19, sixth session)
     damping_samples: float = 20.0
+    # k_d chosen by the validation: every round is scored with each of these k_d on the same
+    # held-out draws, and the (round, k_d) pair with the lowest error is returned (ties: the
+    # earlier round, then the smaller k_d). damping_samples then only sets the damping of the
+    # DAgger drivers (damping_in_rounds) and of on_round's policies. None: k_d = damping_samples
+    damping_grid: tuple[float, ...] | None = (0.0, 10.0, 20.0, 30.0, 45.0)
     # True: the DAgger rounds run the damped policy too (they visit its states); the labels stay
     # the teacher's level. Off by default: measured on three seeds only (RESULTS.md 19, sixth)
     damping_in_rounds: bool = False
@@ -150,6 +155,15 @@ class ImitationOptions:
         kd = self.damping_samples
         if isinstance(kd, bool) or not (isinstance(kd, int | float) and np.isfinite(kd) and kd >= 0):
             raise ValueError(f"imitation option damping_samples = {kd!r}: allowed a number >= 0 (samples)")
+        grid = self.damping_grid
+        if grid is not None and (
+            not isinstance(grid, tuple)
+            or not grid
+            or any(isinstance(g, bool) or not isinstance(g, int | float) or not np.isfinite(g) or g < 0 for g in grid)
+        ):
+            raise ValueError(
+                f"imitation option damping_grid = {grid!r}: allowed None or a non-empty list of numbers >= 0 (samples)"
+            )
         if self.position_form and (self.gated_anchor or self.dead_zone_c or t_i is None):
             raise ValueError(
                 "imitation option position_form = true needs integral_time_s (a number), gated_anchor = false "
@@ -288,6 +302,33 @@ def validation_error(
     return float(np.mean(errs))
 
 
+def damping_candidates(opts: ImitationOptions) -> tuple[float, ...]:
+    """The k_d values the validation chooses among: ``damping_grid`` (sorted, without repeats) in
+    the position form, else the one value the training deploys."""
+    if not opts.position_form:
+        return (0.0,)
+    if opts.damping_grid is None:
+        return (float(opts.damping_samples),)
+    return tuple(sorted({float(g) for g in opts.damping_grid}))
+
+
+def validation_scores(
+    policy: MlpPolicy,
+    damping: tuple[float, ...],
+    draws: list[tuple[PlantConfig, FloatArray, int]],
+    n_steps: int,
+    ts: float,
+) -> dict[float, float]:
+    """{k_d: :func:`validation_error` of ``policy`` with damping_samples k_d} on the same draws."""
+    return {kd: validation_error(dataclasses.replace(policy, damping_samples=kd), draws, n_steps, ts) for kd in damping}
+
+
+def best_pair(scores: dict[int, dict[float, float]]) -> tuple[float, int, float]:
+    """(error, round, k_d) of the lowest validation error over {round: {k_d: error}}; ties go to
+    the earlier round, then the smaller k_d (less damping)."""
+    return min((err, rnd, kd) for rnd, row in scores.items() for kd, err in row.items())
+
+
 def steady_state_jacobian(config: PlantConfig, reference_c: FloatArray) -> FloatArray:
     """J = d u_ss / d r [H, Z] in W/C: central differences of 1 C on the steady-state solver, no
     bound check."""
@@ -398,9 +439,11 @@ def _train(
         )
     tracker = _shell(z, h, p_max, ts, **structure)
     kd = opts.damping_samples if opts.position_form else 0.0
+    candidates = damping_candidates(opts)
 
-    def deployed(pol: MlpPolicy) -> MlpPolicy:  # the policy as returned: with its damping
-        return dataclasses.replace(pol, damping_samples=kd) if kd else pol
+    def deployed(pol: MlpPolicy, k_d: float | None = None) -> MlpPolicy:  # with its damping
+        k_d = kd if k_d is None else k_d
+        return dataclasses.replace(pol, damping_samples=k_d) if k_d else pol
 
     xs: list[FloatArray] = []
     ys: list[FloatArray] = []
@@ -409,8 +452,8 @@ def _train(
     policy: MlpPolicy | None = None
     rounds = []
     v_draws = validation_draws(scenario, base, opts)
-    best: tuple[float, int, MlpPolicy] | None = None
-    scored: list[tuple[float, int, MlpPolicy]] = []  # (validation error, round, policy) of every round
+    grid: dict[int, dict[float, float]] = {}  # {round: {k_d: validation error}}
+    nets: dict[int, MlpPolicy] = {}  # every validated round's network (undamped)
     t_start = time.perf_counter()
     for rnd in range(opts.dagger_rounds + 1):
         t0 = time.perf_counter()
@@ -454,37 +497,41 @@ def _train(
             on_round(rnd, deployed(policy))
         said = ""
         if v_draws:
-            v_err = validation_error(deployed(policy), v_draws, n_steps, ts)
-            rounds[-1]["validation_error_c"] = v_err
-            said = f", validation {v_err:.4f} C"
-            scored.append((v_err, rnd, policy))
-            if best is None or v_err < best[0]:
-                best = (v_err, rnd, policy)
+            grid[rnd] = validation_scores(policy, candidates, v_draws, n_steps, ts)
+            nets[rnd] = policy
+            v_err, _, v_kd = best_pair({rnd: grid[rnd]})
+            rounds[-1]["validation_error_c"] = v_err  # the round's score: at its best k_d
+            rounds[-1]["validation_damping_samples"] = v_kd
+            rounds[-1]["validation_grid_c"] = {f"{k:g}": e for k, e in grid[rnd].items()}
+            said = f", validation {v_err:.4f} C" + (f" (k_d {v_kd:g})" if len(candidates) > 1 else "")
         say(
             f"  imitation round {rnd} ({'behaviour cloning' if rnd == 0 else 'DAgger'}): {info['samples']} samples, "
             f"fit rmse {info['train_rmse_fraction'] * p_max:.1f} W in {info['fit_seconds']:.1f} s{said}"
         )
     assert policy is not None  # the loop runs at least once (episodes >= 1)
+    best = best_pair(grid) if grid else None
+    chosen_kd = kd if best is None else best[2]
     if best is None:
         policy = deployed(policy)
     members: list[int] = []
     ensemble_v: float | None = None
     if opts.ensemble_rounds > 1:
         # the mean of several rounds' networks (one round's loop jumps by up to 10x from round to
-        # round); measured not reliably better than one round, so off by default (RESULTS.md 19, sixth)
-        chosen = sorted(scored, key=lambda t: (t[0], t[1]))[: opts.ensemble_rounds]
-        members = sorted(rnd for _, rnd, _ in chosen)
-        policy = deployed(ensemble_policy([pol for _, _, pol in sorted(chosen, key=lambda t: t[1])]))
+        # round); measured not reliably better than one round, so off by default (RESULTS.md 19, sixth).
+        # The rounds are ranked by their errors at the chosen k_d, and the mean runs with it.
+        members = sorted(sorted(grid, key=lambda k: (grid[k][chosen_kd], k))[: opts.ensemble_rounds])
+        policy = deployed(ensemble_policy([nets[k] for k in members]), chosen_kd)
         ensemble_v = validation_error(policy, v_draws, n_steps, ts)
         say(f"  imitation: mean of rounds {members} kept (lowest validation errors), validation {ensemble_v:.4f} C")
     elif best is not None:
-        policy = deployed(best[2])
-        say(f"  imitation: round {best[1]} kept (lowest validation error, {best[0]:.4f} C)")
+        policy = deployed(nets[best[1]], chosen_kd)
+        say(f"  imitation: round {best[1]} with k_d {chosen_kd:g} kept (lowest validation error, {best[0]:.4f} C)")
     policy.info = {
         "teacher": "narx-mpc",
         "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in opts.__dict__.items()},
         "rounds": rounds,
         "selected_round": opts.dagger_rounds if best is None else best[1],
+        "selected_damping_samples": float(chosen_kd),  # also the file's damping_samples
         "ensemble_rounds": members,  # [] : one round's network (selected_round)
         "ensemble_validation_error_c": ensemble_v,
         "train_seconds": time.perf_counter() - t_start,
