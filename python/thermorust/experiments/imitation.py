@@ -27,8 +27,8 @@ Data come from closed loops on the simulator around the scenario (its plant and 
 - the teacher is the NARX-MPC as ``compare`` builds it (:func:`teacher_settings`), so a fixed
   seed gives the same weights from every entry point; after each round the deployed policy (with
   ``damping_samples``, file version 5) runs held-out episodes, on the nominal configuration by
-  default, and the round with the lowest error is returned (or, with ``ensemble_rounds``, the
-  mean of the best few).
+  default, once per k_d of ``damping_grid``, and the (round, k_d) pair with the lowest error is
+  returned (or, with ``ensemble_rounds``, the mean of the best few rounds at that k_d).
 """
 
 from __future__ import annotations
