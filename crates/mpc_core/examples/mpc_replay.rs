@@ -6,7 +6,9 @@
 //! `benchmarks/scale_step_profile.py --dump DIR`. One controller per distinct settings text, as
 //! in the NARX-MPC (approach / regulation instances keep their own warm starts). Per step: CPU
 //! time of the prediction (condensing), of the objective (Phi'Q Phi), and of the whole step, the
-//! QP solve time and its iterations. Times are process CPU time (the machine may be shared).
+//! QP solve time and its iterations. Times are process CPU time (the machine may be shared);
+//! with `REPEAT=n`, the minimum over n repetitions of each phase, and wall times too. `THREADS=n`
+//! sets `solver.condense_threads` (default: the recorded settings').
 use std::collections::HashMap;
 use std::fs;
 use std::io::Read;
@@ -17,12 +19,20 @@ use mpc_core::nalgebra::{DMatrix, DVector};
 use mpc_core::qp::{Objective, QpLayout};
 use mpc_core::{LinearMpc, MpcSettings, StateSpace};
 
-/// CPU time of this thread (s), clock_gettime(CLOCK_THREAD_CPUTIME_ID).
+/// CPU time of the process (s, all its threads: the condensing may run on several),
+/// clock_gettime(CLOCK_PROCESS_CPUTIME_ID).
 fn cpu_s() -> f64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: a valid timespec out-pointer for clock_gettime.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
     ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+/// Monotonic wall time (s).
+fn wall_s() -> f64 {
+    use std::sync::OnceLock;
+    static T0: OnceLock<std::time::Instant> = OnceLock::new();
+    T0.get_or_init(std::time::Instant::now).elapsed().as_secs_f64()
 }
 
 struct Reader(Vec<u8>, usize);
@@ -88,6 +98,7 @@ fn main() {
     names.sort();
     let mut ctl: HashMap<String, (LinearMpc, Prediction, Objective)> = HashMap::new();
     let (mut t_pred, mut t_obj, mut t_step, mut t_solve, mut iters) = (vec![], vec![], vec![], vec![], vec![]);
+    let (mut w_pred, mut w_obj, mut w_step) = (vec![], vec![], vec![]);
     println!("step  inst  pred_ms  obj_ms  step_ms  solve_ms  iters  status");
     for name in &names {
         let k: usize = name[4..name.len() - 4].parse().unwrap();
@@ -95,8 +106,15 @@ fn main() {
         let st = read_step(&dir.join(name));
         let n_inst = ctl.len();
         let (mpc, pred, obj) = ctl.entry(settings.clone()).or_insert_with(|| {
-            let s = MpcSettings::from_json(&settings).expect("settings");
-            (LinearMpc::new(s).unwrap(), Prediction::default(), Objective::default())
+            let mut s = MpcSettings::from_json(&settings).expect("settings");
+            // THREADS=n: the condensing's thread count instead of the recorded settings'
+            if let Ok(t) = std::env::var("THREADS") {
+                s.solver.condense_threads = t.parse().expect("THREADS: a positive integer");
+            }
+            let threads = s.solver.condense_threads as usize;
+            let (mut pred, mut obj) = (Prediction::default(), Objective::default());
+            (pred.threads, obj.threads) = (threads, threads);
+            (LinearMpc::new(s).unwrap(), pred, obj)
         });
         let s = mpc.settings().clone();
         if let Ok(reps) = std::env::var("REPEAT") {
@@ -105,24 +123,29 @@ fn main() {
             if (first..=last).contains(&k) {
                 let zero = vec![0.0; st.model.ny()];
                 let lay = QpLayout::new(&s, st.model.nu(), st.model.ny(), false);
-                let (mut bp, mut bo) = (f64::INFINITY, f64::INFINITY);
+                let (mut bp, mut bo, mut wp, mut wo) = (f64::INFINITY, f64::INFINITY, f64::INFINITY, f64::INFINITY);
                 for _ in 0..reps {
-                    let c0 = cpu_s();
+                    let (c0, v0) = (cpu_s(), wall_s());
                     pred.compute(&st.model, &st.x0, &st.u_prev, &zero, s.np, s.nc);
-                    let c1 = cpu_s();
+                    let (c1, v1) = (cpu_s(), wall_s());
                     obj.compute(&lay, &s, pred, &st.reference);
-                    let c2 = cpu_s();
+                    let (c2, v2) = (cpu_s(), wall_s());
                     bp = bp.min(c1 - c0);
                     bo = bo.min(c2 - c1);
+                    wp = wp.min(v1 - v0);
+                    wo = wo.min(v2 - v1);
                 }
                 t_pred.push(1e3 * bp);
                 t_obj.push(1e3 * bo);
+                w_pred.push(1e3 * wp);
+                w_obj.push(1e3 * wo);
             }
-            let c0 = cpu_s();
+            let (c0, v0) = (cpu_s(), wall_s());
             let sol = mpc.step(&st.model, &st.x0, &st.u_prev, &st.reference, None).expect("step");
-            let c1 = cpu_s();
+            let (c1, v1) = (cpu_s(), wall_s());
             if (first..=last).contains(&k) {
                 t_step.push(1e3 * (c1 - c0));
+                w_step.push(1e3 * (v1 - v0));
                 t_solve.push(1e3 * sol.solve_time_s);
                 iters.push(sol.iterations as f64);
             }
@@ -163,4 +186,12 @@ fn main() {
         median(&mut t_solve),
         median(&mut iters)
     );
+    if !w_step.is_empty() {
+        println!(
+            "{span}: wall medians pred {:.1} ms, objective {:.1} ms, step {:.1} ms",
+            median(&mut w_pred),
+            median(&mut w_obj),
+            median(&mut w_step)
+        );
+    }
 }

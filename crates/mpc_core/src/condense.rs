@@ -19,7 +19,10 @@
 //! row at all: every row of A and C has a few dozen nonzeros. Then the step responses run on
 //! V_t^T (nu x nx, each state's row of V_t contiguous), V_{t+1}^T[:, i] = sum_j A_ij V_t^T[:, j]
 //! and h_t^T[:, q] = sum_j C_qj V_t^T[:, j]: one contiguous axpy of length nu per nonzero, so a
-//! step costs nnz(A) nu instead of nx^2 nu (`compute_sparse_steps`).
+//! step costs nnz(A) nu instead of nx^2 nu (`compute_sparse_steps`). The inputs' step responses
+//! are independent of each other, so from `PARALLEL_FROM_INPUTS` inputs they are split by input
+//! ranges over `threads` threads (each writes its own columns of Phi; the same bits for any
+//! split, as every entry is summed in the same order).
 use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut, DVector};
 
 use crate::model::StateSpace;
@@ -151,6 +154,10 @@ fn gemm_into(out: &mut Vec<f64>, lhs: &DMatrixView<f64>, rhs: &DMatrixView<f64>)
     }
 }
 
+/// From this many inputs the all-sparse step responses (and `Objective`'s Phi'Q Phi) may use
+/// several threads (`Prediction::threads`): below, a thread costs more than it saves.
+pub const PARALLEL_FROM_INPUTS: usize = 64;
+
 /// Reusable prediction workspace (buffers are reallocated only when dimensions change).
 #[derive(Debug, Clone, Default)]
 pub struct Prediction {
@@ -158,8 +165,11 @@ pub struct Prediction {
     pub nc: usize,
     pub nu: usize,
     pub ny: usize,
-    /// Ystep_m, m = 0..=Np, each ny x nu.
-    pub ystep: Vec<DMatrix<f64>>,
+    /// Threads of the all-sparse step responses from `PARALLEL_FROM_INPUTS` inputs (0 or 1:
+    /// the calling thread only).
+    pub threads: usize,
+    /// Ystep_0 = D (ny x nu); Ystep_m for m >= 1 is Phi's block (m, 0), see `ystep`.
+    ystep0: DMatrix<f64>,
     /// Phi, (Np*ny) x (Nc*nu); row (k-1)*ny + i is output i at step k, column j*nu + c is du_j of
     /// input c.
     pub phi: DMatrix<f64>,
@@ -188,20 +198,26 @@ pub struct Prediction {
     ax: DVector<f64>,
     bu_e: DVector<f64>,
     y_const: DVector<f64>,
-    // all-sparse path: V_t^T and V_{t+1}^T (nu x nx), C's nonzeros, h_t^T (nu x ny)
-    vt: Vec<f64>,
-    vt_next: Vec<f64>,
+    // all-sparse path: C's nonzeros, A and C by rows, one scratch per thread
     c_sparse: Vec<(usize, usize, f64)>,
-    ht: Vec<f64>,
     a_csr: Csr,
     c_csr: Csr,
-    ht_nz: Vec<bool>,
-    /// Running Ystep_t^T (nu x ny, row q of Ystep contiguous).
+    scratch: Vec<SparseScratch>,
+    /// True when the last call took the all-sparse path.
+    all_sparse: bool,
+}
+
+/// One thread's buffers of the all-sparse step responses over its w inputs: V_t^T and V_{t+1}^T
+/// (w x nx, state i's row contiguous), h_t^T and the running Ystep_t^T (w x ny), nonzero rows.
+#[derive(Debug, Clone, Default)]
+struct SparseScratch {
+    vt: Vec<f64>,
+    vt_next: Vec<f64>,
+    ht: Vec<f64>,
     yst: Vec<f64>,
-    /// Phi's first block column transposed, nu x (Np*ny) column-major (column (k-1)*ny + q is
-    /// row q of Ystep_k); only when `phi_t_valid` (the all-sparse path fills it).
-    pub phi_t: Vec<f64>,
-    pub phi_t_valid: bool,
+    nz: Vec<bool>,
+    nz_next: Vec<bool>,
+    ht_nz: Vec<bool>,
 }
 
 impl Prediction {
@@ -213,7 +229,7 @@ impl Prediction {
         self.nc = nc;
         self.nu = nu;
         self.ny = ny;
-        self.ystep = (0..=np).map(|_| DMatrix::zeros(ny, nu)).collect();
+        self.ystep0 = DMatrix::zeros(ny, nu);
         self.phi = DMatrix::zeros(np * ny, nc * nu);
         self.y0 = DVector::zeros(np * ny);
         self.v = DMatrix::zeros(nx, nu);
@@ -248,6 +264,21 @@ impl Prediction {
         self.fill(m, x0, u_prev, d, np);
     }
 
+    /// The cumulative step response Ystep_m (ny x nu), m = 0..=Np: D for m = 0, else Phi's
+    /// block (m, 0) (the first move is at step 0).
+    pub fn ystep(&self, m: usize) -> DMatrixView<'_, f64> {
+        if m == 0 {
+            self.ystep0.as_view()
+        } else {
+            self.phi.view(((m - 1) * self.ny, 0), (self.ny, self.nu))
+        }
+    }
+
+    /// True when the last call took the all-sparse path (A without a dense row).
+    pub fn all_sparse(&self) -> bool {
+        self.all_sparse
+    }
+
     /// True when the moves are at the steps 0..nc-1 (Phi block lower-Toeplitz).
     pub fn consecutive_moves(&self) -> bool {
         self.move_steps.iter().enumerate().all(|(j, &s)| s == j)
@@ -275,11 +306,12 @@ impl Prediction {
                 *z |= x != 0.0;
             }
         }
-        self.ystep[0].copy_from(&m.d);
-        self.phi_t_valid = false;
+        self.ystep0.copy_from(&m.d);
+        self.all_sparse = nr == 0;
         if nr == 0 {
             self.compute_sparse_steps(m, np);
         }
+        let rows = np * ny;
         for t in (0..np).filter(|_| nr > 0) {
             // nz = nonzero rows of V_t. The products take the rows lo..hi of V_t (and columns of
             // A_dense, C) as views when that span holds few zero rows, else gathered copies.
@@ -351,23 +383,22 @@ impl Prediction {
                 std::mem::swap(&mut self.v, &mut self.v_next);
                 std::mem::swap(&mut self.nz_mask, &mut self.nz_next);
             }
-            let (prev, rest) = self.ystep.split_at_mut(t + 1);
-            for ((y, &p), &h) in rest[0].as_mut_slice().iter_mut().zip(prev[t].as_slice()).zip(&self.h) {
-                *y = p + h;
+            // Ystep_{t+1} = Ystep_t + h_t, straight into Phi's first block column
+            let (phi, d0) = (self.phi.as_mut_slice(), self.ystep0.as_slice());
+            for (c, (col, h)) in phi.chunks_exact_mut(rows).zip(self.h.chunks_exact(ny)).enumerate() {
+                let (done, cur) = col.split_at_mut(t * ny);
+                let prev = if t == 0 { &d0[c * ny..(c + 1) * ny] } else { &done[(t - 1) * ny..] };
+                for ((y, &p), &hv) in cur[..ny].iter_mut().zip(prev).zip(h) {
+                    *y = p + hv;
+                }
             }
         }
 
         // Phi blocks: (k, j) = Ystep_{k-s_j} for k >= s_j, else 0 (s_j = move_steps[j], s_0 = 0).
         // Column block 0 is Ystep_1..Np stacked; column block j is [0; D; column block 0 shifted
         // down by s_j blocks].
-        let rows = np * ny;
         if rows > 0 {
             let (first, later) = self.phi.as_mut_slice().split_at_mut((nu * rows).min(nc * nu * rows));
-            for (c, col) in first.chunks_exact_mut(rows).enumerate() {
-                for (k, dst) in col.chunks_exact_mut(ny).enumerate() {
-                    dst.copy_from_slice(&self.ystep[k + 1].as_slice()[c * ny..(c + 1) * ny]);
-                }
-            }
             for (q, col) in later.chunks_exact_mut(rows).enumerate() {
                 let (j, c) = (self.move_steps[q / nu + 1], q % nu);
                 let (zero, rest) = col.split_at_mut((j - 1).min(np) * ny);
@@ -404,6 +435,14 @@ impl Prediction {
                     for (y, &v) in yk.iter_mut().zip(self.ax.iter()) {
                         *y += v;
                     }
+                } else if nr == 0 {
+                    // C's nonzeros by rows, in column order: the sums of the dense mat_vec
+                    for (q, y) in yk.iter_mut().enumerate() {
+                        let c = &self.c_csr;
+                        for p in c.ptr[q]..c.ptr[q + 1] {
+                            *y += c.val[p] * self.x[c.col[p]];
+                        }
+                    }
                 } else {
                     mat_vec(yk, m.c.as_slice(), self.x.as_slice(), true);
                 }
@@ -424,20 +463,13 @@ impl Prediction {
 }
 
 impl Prediction {
-    /// Ystep_1..Np when A has no dense row (see the module docs), on V_t^T (nu x nx, each state's
-    /// row of V_t contiguous): V_{t+1}^T[:, i] = sum_j A_ij V_t^T[:, j] and h_t^T[:, q] =
-    /// sum_j C_qj V_t^T[:, j], row by row of A and C (`gather_rows`). Also leaves Ystep_k^T in
-    /// `phi_t` (Phi's first block column transposed), which the objective needs.
+    /// Ystep_1..Np when A has no dense row (see the module docs), on V_t^T (each state's row of
+    /// V_t contiguous): V_{t+1}^T[:, i] = sum_j A_ij V_t^T[:, j] and h_t^T[:, q] =
+    /// sum_j C_qj V_t^T[:, j], row by row of A and C (`gather_rows`), written straight into
+    /// Phi's first block column. Split by input ranges over `threads` threads from
+    /// `PARALLEL_FROM_INPUTS` inputs.
     fn compute_sparse_steps(&mut self, m: &StateSpace, np: usize) {
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
-        // (resized, not cleared: every entry is written before it is read)
-        self.vt.resize(nu * nx, 0.0);
-        for (c, col) in m.b.as_slice().chunks_exact(nx.max(1)).enumerate() {
-            for (i, &v) in col.iter().enumerate() {
-                self.vt[i * nu + c] = v;
-            }
-        }
-        self.vt_next.resize(nu * nx, 0.0);
         // A's entries by destination row (CSR), then C's.
         self.split.sparse.sort_unstable_by_key(|&(i, j, _)| (i, j));
         self.a_csr.fill_sorted(nx, self.split.sparse.iter().copied());
@@ -451,38 +483,104 @@ impl Prediction {
         }
         self.c_sparse.sort_unstable_by_key(|&(q, j, _)| (q, j));
         self.c_csr.fill_sorted(ny, self.c_sparse.iter().copied());
-        // Ystep_0^T = D^T, then Ystep_{t+1}^T = Ystep_t^T + h_t^T, stored in phi_t's block t.
         let rows = np * ny;
-        self.phi_t.resize(nu * rows, 0.0);
-        self.yst.clear();
-        self.yst.resize(nu * ny, 0.0);
-        for (c, col) in m.d.as_slice().chunks_exact(ny.max(1)).enumerate() {
-            for (q, &v) in col.iter().enumerate() {
-                self.yst[q * nu + c] = v;
+        if rows == 0 || nu == 0 {
+            return;
+        }
+        let threads = if nu >= PARALLEL_FROM_INPUTS { self.threads.clamp(1, nu) } else { 1 };
+        if self.scratch.len() < threads {
+            self.scratch.resize_with(threads, SparseScratch::default);
+        }
+        let (a, c, nz0) = (&self.a_csr, &self.c_csr, &self.nz_mask[..]);
+        let first = &mut self.phi.as_mut_slice()[..nu * rows];
+        if threads == 1 {
+            sparse_steps_cols(a, c, m, nz0, np, 0, first, &mut self.scratch[0]);
+            return;
+        }
+        std::thread::scope(|s| {
+            let mut rest = first;
+            for (k, sc) in self.scratch[..threads].iter_mut().enumerate() {
+                let (c0, c1) = (nu * k / threads, nu * (k + 1) / threads);
+                let (mine, tail) = std::mem::take(&mut rest).split_at_mut((c1 - c0) * rows);
+                rest = tail;
+                if k + 1 == threads {
+                    sparse_steps_cols(a, c, m, nz0, np, c0, mine, sc); // the calling thread's share
+                } else {
+                    s.spawn(move || sparse_steps_cols(a, c, m, nz0, np, c0, mine, sc));
+                }
+            }
+        });
+    }
+}
+
+/// Ystep_1..Np of the inputs c0..c0+w into `cols` (Phi's columns c0..c0+w, each np*ny long:
+/// rows (t-1)*ny..t*ny of column c are column c of Ystep_t), from V_0 = B with nonzero rows
+/// `nz0`: Ystep_{t+1} = Ystep_t + C V_t, V_{t+1} = A V_t, on this input range's V_t^T.
+#[allow(clippy::too_many_arguments)] // the shared read-only model data and one thread's output
+fn sparse_steps_cols(
+    a: &Csr,
+    c: &Csr,
+    m: &StateSpace,
+    nz0: &[bool],
+    np: usize,
+    c0: usize,
+    cols: &mut [f64],
+    sc: &mut SparseScratch,
+) {
+    let (nx, ny) = (m.nx(), m.ny());
+    let rows = np * ny;
+    let w = cols.len() / rows;
+    // (resized, not cleared: every entry is written before it is read)
+    sc.vt.resize(w * nx, 0.0);
+    for (l, col) in m.b.as_slice().chunks_exact(nx.max(1)).skip(c0).take(w).enumerate() {
+        for (i, &v) in col.iter().enumerate() {
+            sc.vt[i * w + l] = v;
+        }
+    }
+    sc.vt_next.resize(w * nx, 0.0);
+    // Ystep_0^T = D^T, then Ystep_{t+1}^T = Ystep_t^T + h_t^T, copied into Phi's block t.
+    sc.yst.clear();
+    sc.yst.resize(w * ny, 0.0);
+    for (l, col) in m.d.as_slice().chunks_exact(ny.max(1)).skip(c0).take(w).enumerate() {
+        for (q, &v) in col.iter().enumerate() {
+            sc.yst[q * w + l] = v;
+        }
+    }
+    sc.ht.resize(w * ny, 0.0);
+    sc.nz.clear();
+    sc.nz.extend_from_slice(nz0);
+    sc.ht_nz.clear();
+    sc.ht_nz.resize(ny, false);
+    sc.nz_next.clear();
+    sc.nz_next.resize(nx, false);
+    for t in 0..np {
+        gather_rows(c, &sc.vt, &sc.nz, &mut sc.ht, &mut sc.ht_nz, w);
+        for (y, &h) in sc.yst.iter_mut().zip(&sc.ht) {
+            *y += h;
+        }
+        scatter_transposed(&sc.yst, ny, w, cols, rows, t * ny);
+        if t + 1 < np {
+            gather_rows(a, &sc.vt, &sc.nz, &mut sc.vt_next, &mut sc.nz_next, w);
+            std::mem::swap(&mut sc.vt, &mut sc.vt_next);
+            std::mem::swap(&mut sc.nz, &mut sc.nz_next);
+        }
+    }
+}
+
+/// dst[l * ld + off + q] = src[q * w + l] (the ny x w row-major src into w columns of dst, each
+/// `ld` long, at row `off`); by 16 x 16 tiles, so both sides stay in cache.
+fn scatter_transposed(src: &[f64], ny: usize, w: usize, dst: &mut [f64], ld: usize, off: usize) {
+    const B: usize = 16;
+    for q0 in (0..ny).step_by(B) {
+        let q1 = (q0 + B).min(ny);
+        for l0 in (0..w).step_by(B) {
+            for l in l0..(l0 + B).min(w) {
+                let d = &mut dst[l * ld + off + q0..l * ld + off + q1];
+                for (q, v) in (q0..q1).zip(d.iter_mut()) {
+                    *v = src[q * w + l];
+                }
             }
         }
-        self.ht.resize(nu * ny, 0.0);
-        // `nz_mask` holds the nonzero rows of V_0 = B; the ones of V_{t+1} come out of the kernel
-        self.ht_nz.clear();
-        self.ht_nz.resize(ny, false);
-        self.nz_next.clear();
-        self.nz_next.resize(nx, false);
-        for t in 0..np {
-            gather_rows(&self.c_csr, &self.vt, &self.nz_mask, &mut self.ht, &mut self.ht_nz, nu);
-            for (y, &h) in self.yst.iter_mut().zip(&self.ht) {
-                *y += h;
-            }
-            self.phi_t[t * ny * nu..(t + 1) * ny * nu].copy_from_slice(&self.yst);
-            // Ystep_{t+1} (ny x nu, column-major) from its transpose, in tiles that stay in cache.
-            let ys = self.ystep[t + 1].as_mut_slice();
-            transpose_into(&self.yst, ny, nu, ys);
-            if t + 1 < np {
-                gather_rows(&self.a_csr, &self.vt, &self.nz_mask, &mut self.vt_next, &mut self.nz_next, nu);
-                std::mem::swap(&mut self.vt, &mut self.vt_next);
-                std::mem::swap(&mut self.nz_mask, &mut self.nz_next);
-            }
-        }
-        self.phi_t_valid = true;
     }
 }
 
@@ -626,21 +724,6 @@ fn gather_rows_kernel(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], ds
     }
 }
 
-/// dst = the ny x nu matrix, column-major (dst[c * ny + q]), whose rows are stored contiguous in
-/// src (src[q * nu + c]); by 16 x 16 tiles, so both sides stay in cache.
-fn transpose_into(src: &[f64], ny: usize, nu: usize, dst: &mut [f64]) {
-    const B: usize = 16;
-    for q0 in (0..ny).step_by(B) {
-        for c0 in (0..nu).step_by(B) {
-            for c in c0..(c0 + B).min(nu) {
-                for q in q0..(q0 + B).min(ny) {
-                    dst[c * ny + q] = src[q * nu + c];
-                }
-            }
-        }
-    }
-}
-
 /// out = M x, or out += M x with `acc`, for column-major M with out.len() rows (column axpys on
 /// plain slices: nalgebra's gemv is slow for the small shapes here).
 fn mat_vec(out: &mut [f64], m: &[f64], x: &[f64], acc: bool) {
@@ -721,10 +804,10 @@ mod tests {
     ) {
         pred.compute(m, x0, u, d, np, nc);
         let (ystep, phi, y0) = reference(m, x0, u, d, np, nc);
-        for (t, (g, w)) in pred.ystep.iter().zip(&ystep).enumerate() {
-            assert_close(&format!("{name} Ystep_{t}"), g, w);
+        assert_eq!(ystep.len(), np + 1);
+        for (t, w) in ystep.iter().enumerate() {
+            assert_close(&format!("{name} Ystep_{t}"), &pred.ystep(t).clone_owned(), w);
         }
-        assert_eq!(pred.ystep.len(), np + 1);
         assert_close(&format!("{name} Phi"), &pred.phi, &phi);
         assert_close(
             &format!("{name} Y0"),
@@ -874,22 +957,41 @@ mod tests {
             for (np, nc) in [(12, 3), (5, 1), (1, 1)] {
                 check(&mut pred, &m, &x0, &u, &d, np, nc, &format!("sparse nx={nx} nu={nu} ny={ny} np={np}"));
                 assert!(pred.split.dense_rows.is_empty(), "nx={nx}: the model has dense rows");
-                // phi_t is Phi's first block column transposed, exactly
-                assert!(pred.phi_t_valid);
-                let rows = np * ny;
-                for r in 0..rows {
-                    for c in 0..nu {
-                        assert_eq!(pred.phi_t[r * nu + c], pred.phi[(r, c)], "phi_t[{r}, {c}]");
-                    }
-                }
+                assert!(pred.all_sparse());
             }
         }
-        // a model with dense rows afterwards: phi_t no longer valid
+        // a model with dense rows afterwards: the dense path
         let m = narx_thermal(2, 2, 21.0, 0.2);
         let y = [120.0, 121.0, 122.0, 123.0];
         let u = [100.0; 4];
         pred.compute(&m, &narx_state(&y, &u), &u, &[0.0; 4], 6, 1);
-        assert!(!pred.phi_t_valid);
+        assert!(!pred.all_sparse());
+    }
+
+    /// The threaded all-sparse path (inputs split into ranges) gives the very bits of the
+    /// single-thread path, and both match the dense reference, for splits with tails of every
+    /// register-tile width.
+    #[test]
+    fn threaded_sparse_steps_are_bit_identical_to_one_thread() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        for (nx, nu, ny, with_d) in [(300, PARALLEL_FROM_INPUTS, 9, false), (260, 131, 12, true), (400, 97, 40, false)] {
+            let m = random_model(&mut rng, nx, nu, ny, 0.015, with_d);
+            let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let u: Vec<f64> = (0..nu).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let d: Vec<f64> = (0..ny).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let mut one = Prediction::default();
+            one.threads = 1;
+            check(&mut one, &m, &x0, &u, &d, 9, 2, &format!("one thread nu={nu}"));
+            assert!(one.all_sparse());
+            for threads in [2, 3, 7] {
+                let mut many = Prediction::default();
+                many.threads = threads;
+                check(&mut many, &m, &x0, &u, &d, 9, 2, &format!("{threads} threads nu={nu}"));
+                let same = one.phi.as_slice().iter().zip(many.phi.as_slice()).all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "{threads} threads, nu={nu}: Phi differs from one thread's");
+                assert_eq!(one.y0.as_slice(), many.y0.as_slice());
+            }
+        }
     }
 
     #[test]

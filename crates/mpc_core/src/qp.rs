@@ -17,9 +17,9 @@
 //!   slack sign   -s <= 0
 //! The sparsity pattern depends only on the layout (dimensions, settings, whether D is zero),
 //! so successive steps update values in place.
-use nalgebra::{DMatrix, DMatrixView, DVector};
+use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut, DVector};
 
-use crate::condense::Prediction;
+use crate::condense::{Prediction, PARALLEL_FROM_INPUTS};
 use crate::settings::{reference_at, MpcSettings};
 
 /// Everything that fixes the sparsity pattern.
@@ -316,8 +316,9 @@ pub struct Objective {
     h_du: DMatrix<f64>,
     qy: DMatrix<f64>,
     corr: DMatrix<f64>,
-    phi0_t: DMatrix<f64>,
     alpha_w: Vec<f64>,
+    /// Threads of Phi_0'Qa Phi_0 from `PARALLEL_FROM_INPUTS` inputs (0 or 1: the calling thread).
+    pub threads: usize,
 }
 
 impl Objective {
@@ -340,12 +341,13 @@ impl Objective {
         // bulk of this function's time at small sizes.
         self.alpha_w.clear();
         self.alpha_w.extend((0..ny).map(|i| s.alpha.get(i)));
-        if ny > 0 {
-            for (dst, src) in self.qphi.as_mut_slice().chunks_exact_mut(ny).zip(pred.phi.as_slice().chunks_exact(ny)) {
-                for ((d, &p), &w) in dst.iter_mut().zip(src).zip(&self.alpha_w) {
-                    *d = w * p;
-                }
-            }
+        let (nu, nc, np) = (lay.nu, lay.nc, lay.np);
+        // One move of a large bank: Phi_0'Qa Phi_0 by column tiles over threads, each tile scaling
+        // its own columns of Qa Phi (`symmetric_tiles`); otherwise Qa Phi here, whole.
+        let tiled = nc == 1 && pred.consecutive_moves() && nu >= SYMMETRIC_TILES_FROM;
+        let threads = if tiled && nu >= PARALLEL_FROM_INPUTS { self.threads.max(1) } else { 1 };
+        if ny > 0 && !tiled {
+            scale_rows(self.qphi.as_mut_slice(), pred.phi.as_slice(), &self.alpha_w);
         }
         let mut constant = 0.0;
         for k in 0..lay.np {
@@ -361,28 +363,22 @@ impl Objective {
         // only the first block row is summed over the horizon; then
         //   G_{i+1,j+1} = G_ij - Y_{Np-i}' Qa Y_{Np-j}          (j >= 1)
         //   G_11        = G_00 + Y_0' Qa Y_0 - Y_Np' Qa Y_Np     (Y_m = Ystep_m, Y_0 = D).
-        let (nu, nc, np) = (lay.nu, lay.nc, lay.np);
-        // Phi_0' materialised: nalgebra's gemm_tr is a loop of dot products, gemm is blocked
-        // (matrixmultiply), several times faster for large banks. The all-sparse prediction path
-        // leaves it ready (`Prediction::phi_t`), else it is transposed here.
-        let ready = pred.phi_t_valid && pred.phi_t.len() == nu * rows;
-        if !ready {
-            if self.phi0_t.shape() != (nu, rows) {
-                self.phi0_t = DMatrix::zeros(nu, rows);
-            }
-            // (Transposed on slices: writes contiguous, reads strided by `rows`.)
-            for (r, dst) in self.phi0_t.as_mut_slice().chunks_exact_mut(nu.max(1)).enumerate() {
-                for (c, d) in dst.iter_mut().enumerate() {
-                    *d = pred.phi.as_slice()[c * rows + r];
+        // Phi_0' as a strided view of Phi (rows of Phi_0' are Phi's contiguous columns): nalgebra's
+        // gemm_tr is a loop of dot products, gemm is blocked (matrixmultiply, which packs its
+        // operands whatever their strides), several times faster for large banks.
+        // (rows, nu >= 1: the controller checks np, ny, nu)
+        let phi0_t = DMatrixView::from_slice_with_strides(&pred.phi.as_slice()[..nu * rows], nu, rows, rows, 1);
+        if tiled {
+            // G_00 = H_du is symmetric: its lower column tiles only (about half the flops), then
+            // mirrored
+            symmetric_tiles(self.h_du.as_mut_slice(), self.qphi.as_mut_slice(), pred.phi.as_slice(), &self.alpha_w, nu, rows, threads);
+            let blk = self.h_du.as_mut_slice();
+            for c in 0..nu {
+                for r in 0..c {
+                    blk[c * nu + r] = blk[r * nu + c];
                 }
             }
-        }
-        let phi0_t = if ready {
-            DMatrixView::from_slice(&pred.phi_t, nu, rows)
-        } else {
-            DMatrixView::from_slice(self.phi0_t.as_slice(), nu, rows)
-        };
-        if !pred.consecutive_moves() {
+        } else if !pred.consecutive_moves() {
             // move blocking: Phi is not block Toeplitz; Phi'Qa Phi directly (small: Nc nu columns)
             self.h_du.gemm_tr(2.0, &pred.phi, &self.qphi, 0.0);
         } else {
@@ -414,17 +410,17 @@ impl Objective {
             for i in 0..nc - 1 {
                 for j in i..nc - 1 {
                     // corr = Y_{Np-i}' Qa Y_{Np-j}  (minus, for j == 0, Y_0' Qa Y_0)
-                    self.qy.copy_from(&pred.ystep[np - j]);
+                    self.qy.copy_from(&pred.ystep(np - j));
                     for z in 0..ny {
                         self.qy.row_mut(z).scale_mut(s.alpha.get(z));
                     }
-                    self.corr.gemm_tr(2.0, &pred.ystep[np - i], &self.qy, 0.0);
+                    self.corr.gemm_tr(2.0, &pred.ystep(np - i), &self.qy, 0.0);
                     if j == 0 {
-                        self.qy.copy_from(&pred.ystep[0]);
+                        self.qy.copy_from(&pred.ystep(0));
                         for z in 0..ny {
                             self.qy.row_mut(z).scale_mut(s.alpha.get(z));
                         }
-                        self.corr.gemm_tr(-2.0, &pred.ystep[0], &self.qy, 1.0);
+                        self.corr.gemm_tr(-2.0, &pred.ystep(0), &self.qy, 1.0);
                     }
                     let src = self.h_du.view((i * nu, j * nu), (nu, nu)).clone_owned();
                     let mut dst = self.h_du.view_mut(((i + 1) * nu, (j + 1) * nu), (nu, nu));
@@ -467,6 +463,58 @@ impl Objective {
             self.g[j] = lin;
         }
         self.constant = constant;
+    }
+}
+
+/// dst = Qa src for the column-major Phi-shaped src (each column's rows cycle through the ny
+/// zones, weights `w`).
+fn scale_rows(dst: &mut [f64], src: &[f64], w: &[f64]) {
+    for (d, s) in dst.chunks_exact_mut(w.len()).zip(src.chunks_exact(w.len())) {
+        for ((d, &p), &wq) in d.iter_mut().zip(s).zip(w) {
+            *d = wq * p;
+        }
+    }
+}
+
+/// The lower column tiles of H = 2 Phi_0' Qa Phi_0 (nu x nu, column-major in `h`; the upper
+/// triangle is left to the caller): tile c0..c0+w gets rows c0..nu, one gemm each, after the
+/// tile's columns of `qphi` = Qa Phi_0 are filled. The tiles go to `threads` threads, largest
+/// first, each taken by the next free thread; every tile is the same computation whichever
+/// thread runs it, so the bits do not depend on the thread count.
+fn symmetric_tiles(h: &mut [f64], qphi: &mut [f64], phi: &[f64], w: &[f64], nu: usize, rows: usize, threads: usize) {
+    if nu == 0 {
+        return;
+    }
+    let phi0_t = DMatrixView::from_slice_with_strides(&phi[..nu * rows], nu, rows, rows, 1);
+    let mut tiles: Vec<(usize, &mut [f64], &mut [f64])> = h[..nu * nu]
+        .chunks_mut(SYMMETRIC_TILE * nu)
+        .zip(qphi[..nu * rows].chunks_mut(SYMMETRIC_TILE * rows))
+        .enumerate()
+        .map(|(k, (hc, qc))| (k * SYMMETRIC_TILE, hc, qc))
+        .collect();
+    tiles.reverse(); // popped from the end: the tall first tiles go first
+    let queue = std::sync::Mutex::new(tiles);
+    let run = || loop {
+        let next = queue.lock().map(|mut q| q.pop()).unwrap_or(None);
+        let Some((c0, hc, qc)) = next else { break };
+        let width = hc.len() / nu;
+        let c_src = &phi[c0 * rows..(c0 + width) * rows];
+        if rows > 0 {
+            scale_rows(qc, c_src, w);
+        }
+        let mut out = DMatrixViewMut::from_slice(hc, nu, width);
+        let mut t = out.view_mut((c0, 0), (nu - c0, width));
+        t.gemm(2.0, &phi0_t.rows(c0, nu - c0), &DMatrixView::from_slice(qc, rows, width), 0.0);
+    };
+    if threads <= 1 {
+        run();
+    } else {
+        std::thread::scope(|s| {
+            for _ in 1..threads {
+                s.spawn(run);
+            }
+            run();
+        });
     }
 }
 
@@ -557,7 +605,7 @@ mod tests {
         let r: Vec<f64> = (0..ny).map(|_| 150.0).collect();
         let mut pred = Prediction::default();
         pred.compute(&m, &x0, &u, &vec![0.0; ny], np, 1);
-        assert!(pred.phi_t_valid, "the model should take the all-sparse path");
+        assert!(pred.all_sparse(), "the model should take the all-sparse path");
         let lay = QpLayout::new(&s, nu, ny, false);
         let mut obj = Objective::default();
         obj.compute(&lay, &s, &pred, &r);

@@ -216,6 +216,8 @@ impl LinearMpc {
             self.zero_d = vec![0.0; ny];
         }
         let d = disturbance.unwrap_or(&self.zero_d);
+        self.pred.threads = s.solver.condense_threads as usize;
+        self.obj.threads = s.solver.condense_threads as usize;
         if s.move_steps.is_empty() {
             self.pred.compute(model, x0, &self.u_base, d, s.np, s.nc);
         } else {

@@ -276,6 +276,9 @@ impl MpcSettings {
         if sv.max_iter == 0 {
             return Err(MpcError::setting("solver.max_iter", 0, ">= 1"));
         }
+        if sv.condense_threads == 0 || sv.condense_threads > 64 {
+            return Err(MpcError::setting("solver.condense_threads", sv.condense_threads, "1..=64"));
+        }
         if sv.active_set_max_iter == 0 {
             return Err(MpcError::setting("solver.active_set_max_iter", 0, ">= 1"));
         }

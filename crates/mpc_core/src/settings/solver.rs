@@ -71,6 +71,11 @@ pub struct SolverSettings {
     /// Threads of the "faer" factorisation (0 = all cores). Default 1: the controller shares
     /// the machine and the KKT systems are small.
     pub max_threads: u32,
+    /// Threads of the condensing (step responses, Phi'Q Phi) of a bank with at least
+    /// `condense::PARALLEL_FROM_INPUTS` heaters (1 = the calling thread only; default 2, the
+    /// cores of the target machine). The split is by heaters (step responses) and column tiles (Phi'Q Phi), so
+    /// every thread count gives the same bits.
+    pub condense_threads: u32,
 }
 
 impl SolverSettings {
@@ -103,6 +108,7 @@ impl Default for SolverSettings {
             direct_solve_method: "qdldl".into(),
             static_regularization_constant: 1e-8,
             max_threads: 1,
+            condense_threads: 2,
         }
     }
 }
