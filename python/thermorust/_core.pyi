@@ -170,6 +170,11 @@ class WaveletNarx:
         """F at each row of a [N, n] regressor array: [N, n_zones]."""
         ...
     def jacobian(self, regressor: _npt.NDArray[_np.float64]) -> _npt.NDArray[_np.float64]: ...
+    def evaluate_with_jacobian(
+        self, regressor: _npt.NDArray[_np.float64]
+    ) -> tuple[_npt.NDArray[_np.float64], _npt.NDArray[_np.float64]]:
+        """(F(X), dF/dX) in one pass: the numbers of ``evaluate`` and ``jacobian``."""
+        ...
     def linearize(
         self, regressor: _npt.NDArray[_np.float64]
     ) -> tuple[

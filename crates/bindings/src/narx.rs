@@ -88,6 +88,18 @@ impl PyWaveletNarx {
         Ok(to_py2(py, &j))
     }
 
+    /// (F(X), dF/dX) in one pass of the model: the same numbers as `evaluate` and `jacobian`
+    /// (the controller linearizes at every step and needs both).
+    fn evaluate_with_jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        regressor: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+        let x = vec1(&regressor);
+        let (y, j) = self.inner.evaluate_with_jacobian(&x).map_err(mpc_error)?;
+        Ok((to_py1(py, &y), to_py2(py, &j)))
+    }
+
     /// (A, B, C, D, e, f): x+ = A x + B u + e, y = C x + D u + f at the operating regressor.
     fn linearize<'py>(&self, py: Python<'py>, regressor: PyReadonlyArray1<'_, f64>) -> PyResult<Linearized<'py>> {
         let x = vec1(&regressor);

@@ -17,7 +17,7 @@
 //!   slack sign   -s <= 0
 //! The sparsity pattern depends only on the layout (dimensions, settings, whether D is zero),
 //! so successive steps update values in place.
-use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut, DVector};
+use nalgebra::{DMatrix, DMatrixView, DVector};
 
 use crate::condense::{Prediction, PARALLEL_FROM_INPUTS};
 use crate::settings::{reference_at, MpcSettings};
@@ -316,6 +316,7 @@ pub struct Objective {
     h_du: DMatrix<f64>,
     qy: DMatrix<f64>,
     corr: DMatrix<f64>,
+    phi0_t: DMatrix<f64>,
     alpha_w: Vec<f64>,
     /// Threads of Phi_0'Qa Phi_0 from `PARALLEL_FROM_INPUTS` inputs (0 or 1: the calling thread).
     pub threads: usize,
@@ -363,11 +364,6 @@ impl Objective {
         // only the first block row is summed over the horizon; then
         //   G_{i+1,j+1} = G_ij - Y_{Np-i}' Qa Y_{Np-j}          (j >= 1)
         //   G_11        = G_00 + Y_0' Qa Y_0 - Y_Np' Qa Y_Np     (Y_m = Ystep_m, Y_0 = D).
-        // Phi_0' as a strided view of Phi (rows of Phi_0' are Phi's contiguous columns): nalgebra's
-        // gemm_tr is a loop of dot products, gemm is blocked (matrixmultiply, which packs its
-        // operands whatever their strides), several times faster for large banks.
-        // (rows, nu >= 1: the controller checks np, ny, nu)
-        let phi0_t = DMatrixView::from_slice_with_strides(&pred.phi.as_slice()[..nu * rows], nu, rows, rows, 1);
         if tiled {
             // G_00 = H_du is symmetric: its lower column tiles only (about half the flops), then
             // mirrored
@@ -382,6 +378,18 @@ impl Objective {
             // move blocking: Phi is not block Toeplitz; Phi'Qa Phi directly (small: Nc nu columns)
             self.h_du.gemm_tr(2.0, &pred.phi, &self.qphi, 0.0);
         } else {
+            // Phi_0' materialised: nalgebra's gemm_tr is a loop of dot products, gemm is blocked
+            // (matrixmultiply), several times faster. (Transposed on slices: writes contiguous,
+            // reads strided by `rows`.)
+            if self.phi0_t.shape() != (nu, rows) {
+                self.phi0_t = DMatrix::zeros(nu, rows);
+            }
+            for (r, dst) in self.phi0_t.as_mut_slice().chunks_exact_mut(nu.max(1)).enumerate() {
+                for (c, d) in dst.iter_mut().enumerate() {
+                    *d = pred.phi.as_slice()[c * rows + r];
+                }
+            }
+            let phi0_t = DMatrixView::from_slice(self.phi0_t.as_slice(), nu, rows);
             for j in 0..nc {
                 if j == 0 && nu >= SYMMETRIC_TILES_FROM {
                     // G_00 is symmetric: its lower tiles only (about half the flops), then mirrored
@@ -485,7 +493,6 @@ fn symmetric_tiles(h: &mut [f64], qphi: &mut [f64], phi: &[f64], w: &[f64], nu: 
     if nu == 0 {
         return;
     }
-    let phi0_t = DMatrixView::from_slice_with_strides(&phi[..nu * rows], nu, rows, rows, 1);
     let mut tiles: Vec<(usize, &mut [f64], &mut [f64])> = h[..nu * nu]
         .chunks_mut(SYMMETRIC_TILE * nu)
         .zip(qphi[..nu * rows].chunks_mut(SYMMETRIC_TILE * rows))
@@ -502,9 +509,32 @@ fn symmetric_tiles(h: &mut [f64], qphi: &mut [f64], phi: &[f64], w: &[f64], nu: 
         if rows > 0 {
             scale_rows(qc, c_src, w);
         }
-        let mut out = DMatrixViewMut::from_slice(hc, nu, width);
-        let mut t = out.view_mut((c0, 0), (nu - c0, width));
-        t.gemm(2.0, &phi0_t.rows(c0, nu - c0), &DMatrixView::from_slice(qc, rows, width), 0.0);
+        // rows c0..nu of the tile = 2 Phi_0'[c0.., :] (Qa Phi_0)[:, tile]; Phi_0' read in place
+        // from Phi (row stride `rows`), the same blocked kernel nalgebra's gemm calls
+        let m = nu - c0;
+        if m > 0 && rows > 0 {
+            // SAFETY: lhs is m x rows at phi[c0 * rows..] with strides (rows, 1): its last entry is
+            // phi[nu * rows - 1]; rhs is the rows x width tile qc (column-major); the output is
+            // the m x width block at hc[c0..] with strides (1, nu) inside hc (width * nu long).
+            unsafe {
+                matrixmultiply::dgemm(
+                    m,
+                    rows,
+                    width,
+                    2.0,
+                    phi[c0 * rows..nu * rows].as_ptr(),
+                    rows as isize,
+                    1,
+                    qc.as_ptr(),
+                    1,
+                    rows as isize,
+                    0.0,
+                    hc[c0..].as_mut_ptr(),
+                    1,
+                    nu as isize,
+                );
+            }
+        }
     };
     if threads <= 1 {
         run();
@@ -609,6 +639,15 @@ mod tests {
         let lay = QpLayout::new(&s, nu, ny, false);
         let mut obj = Objective::default();
         obj.compute(&lay, &s, &pred, &r);
+        // the tiles over 2 and 3 threads: the same bits as on one
+        for threads in [2, 3] {
+            let mut par = Objective::default();
+            par.threads = threads;
+            par.compute(&lay, &s, &pred, &r);
+            let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same(obj.h.as_slice(), par.h.as_slice()), "{threads} threads: H differs");
+            assert!(same(obj.g.as_slice(), par.g.as_slice()), "{threads} threads: g differs");
+        }
         let (phi, rows) = (&pred.phi, np * ny);
         let w = |row: usize| s.alpha.get(row % ny);
         let mut worst: f64 = 0.0;

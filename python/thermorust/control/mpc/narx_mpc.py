@@ -202,6 +202,10 @@ class NarxMpcController:
             ow = oy + h * (nb - 1)
             self._a[ow:, ow:] = np.diag(self._poles)
             self._b[ow:, :] = np.tile(np.eye(h), (nf, 1)) * (1.0 - self._poles)[:, None]
+        # the xi-model handed to the MPC: these constant rows plus the first z rows, rewritten in
+        # place every step (a fresh nxi x nxi copy per step costs milliseconds at 240 heaters)
+        self._a_step = self._a.copy()
+        self._b_step = self._b.copy()
         self._c = np.zeros((z, self._nxi))
         self._c[:, :z] = np.eye(z)
         self._d = np.zeros((z, h))
@@ -453,8 +457,14 @@ class NarxMpcController:
             if self._domain is not None:
                 distance = float(self._domain.distance(x_op))
             # Linearization at X_op: C = dF/dX, f = F(X_op) - C X_op (the affine term of paper eq. 6)
-            c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
-            f_op = np.asarray(self._core.evaluate(x_op), dtype=np.float64) - c_op @ x_op
+            with_jac = getattr(self._core, "evaluate_with_jacobian", None)
+            if with_jac is not None:  # one pass of the model for F(X_op) and dF/dX (same numbers)
+                f_val, c_op = with_jac(x_op)
+                c_op = np.asarray(c_op, dtype=np.float64)
+            else:
+                c_op = np.asarray(self._core.jacobian(x_op), dtype=np.float64)
+                f_val = self._core.evaluate(x_op)
+            f_op = np.asarray(f_val, dtype=np.float64) - c_op @ x_op
             if self._kf is not None:
                 self._jac_lags = [c_op[:, k * z : (k + 1) * z] for k in range(self.na)]
             if use_kf:
@@ -653,12 +663,15 @@ class NarxMpcController:
 
     def _xi_model(self, c_op: FloatArray, f_aff: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """xi+ = A xi + B u + e from T(t+1) = C X_{t+1} + f_aff,
-        X_{t+1} = [xi outputs, u, xi inputs, a w + (1 - a) u] (w: the filter states of xi)."""
+        X_{t+1} = [xi outputs, u, xi inputs, a w + (1 - a) u] (w: the filter states of xi).
+
+        A and B are the controller's own buffers: their first z rows (every column of them) are
+        rewritten here each call, the rest is the constant shift/filter part."""
         z, h, na = self.n_zones, self.n_heaters, self.na
         oy = z * na
         ou = oy + h * self.nb
-        a = self._a.copy()
-        b = self._b.copy()
+        a = self._a_step
+        b = self._b_step
         a[:z, :oy] = c_op[:, :oy]  # dT(t+1)/dT(t..t-na+1)
         a[:z, oy : ou - h] = c_op[:, oy + h : ou]  # dT(t+1)/du(t-1..t-nb+1)
         b[:z, :] = c_op[:, oy : oy + h]  # dT(t+1)/du(t)
