@@ -144,3 +144,35 @@ def test_stabilizing_a_neighbourhood_model_keeps_its_slow_poles(local: NarxModel
     assert info["linear_radius"] < st.MAX_RADIUS + 1e-9 and info["contraction"] > 0.999
     for f in m.outputs:  # still a neighbourhood model: nothing outside its own entries
         assert f.index is not None and f.p.shape[0] == f.index.size
+
+
+def test_one_pass_linearization_and_the_xi_model_buffers(local: NarxModel, data: Dataset) -> None:
+    """The controller's linearization: F and dF/dX from one model pass equal `evaluate` and
+    `jacobian` exactly, and the xi-model (whose A, B buffers are rewritten in place each step)
+    reproduces, for two different linearizations in a row, T(t+1) = C X_{t+1} + f and the shifts."""
+    core = local.to_rust()
+    x, _ = local.build_regressors(data.outputs_c[:200], data.inputs_w[:200])
+    ctl = NarxMpcController(local)
+    z, h, na, nb, nf = ctl.n_zones, ctl.n_heaters, ctl.na, ctl.nb, ctl.nf
+    oy, ou = z * na, z * na + h * nb
+    rng = np.random.default_rng(3)
+    for k in (120, 160):
+        f_val, jac = core.evaluate_with_jacobian(x[k])
+        assert np.array_equal(np.asarray(f_val), np.asarray(core.evaluate(x[k])))
+        assert np.array_equal(np.asarray(jac), np.asarray(core.jacobian(x[k])))
+        c_op = np.asarray(jac)
+        f_aff = rng.normal(size=z)
+        a, b, e = ctl._xi_model(c_op, f_aff)
+        # xi = [T(t)..T(t-na+1), u(t-1)..u(t-nb+1), w(t-1)]; X_{t+1} from its definition
+        xi, u = rng.normal(size=a.shape[0]), rng.normal(size=h)
+        w_prev = xi[oy + h * (nb - 1) :]
+        poles = ctl._poles if nf else np.zeros(0)
+        w_new = poles * w_prev + (1.0 - poles) * np.tile(u, nf) if nf else np.zeros(0)
+        x_next = np.concatenate((xi[:oy], u, xi[oy : oy + h * (nb - 1)], w_new))
+        assert x_next.size == ou + h * nf
+        nxt = a @ xi + b @ u + e
+        np.testing.assert_allclose(nxt[:z], c_op @ x_next + f_aff, rtol=1e-12, atol=1e-9)
+        np.testing.assert_array_equal(nxt[z:oy], xi[: oy - z])  # T lags shift
+        if nb >= 2:
+            np.testing.assert_array_equal(nxt[oy : oy + h], u)  # u(t) becomes u(t-1)
+        np.testing.assert_allclose(nxt[oy + h * (nb - 1) :], w_new, rtol=1e-14, atol=1e-12)
