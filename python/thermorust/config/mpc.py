@@ -64,7 +64,8 @@ class SolverSettings:
     direct_solve_method: str = _SOLVER["direct_solve_method"]
     static_regularization_constant: float = _SOLVER["static_regularization_constant"]
     max_threads: int = _SOLVER["max_threads"]
-    # threads of the condensing for banks of >= 64 heaters (same results for any count)
+    # threads of the condensing for banks of >= 64 heaters (same results for any count; 2 pays
+    # only with a spare core)
     condense_threads: int = _SOLVER["condense_threads"]
 
     @classmethod

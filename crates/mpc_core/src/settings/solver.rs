@@ -72,9 +72,10 @@ pub struct SolverSettings {
     /// the machine and the KKT systems are small.
     pub max_threads: u32,
     /// Threads of the condensing (step responses, Phi'Q Phi) of a bank with at least
-    /// `condense::PARALLEL_FROM_INPUTS` heaters (1 = the calling thread only; default 2, the
-    /// cores of the target machine). The split is by heaters (step responses) and column tiles (Phi'Q Phi), so
-    /// every thread count gives the same bits.
+    /// `condense::PARALLEL_FROM_INPUTS` heaters (1, the default: the calling thread only). The
+    /// split is by heaters (step responses) and column tiles (Phi'Q Phi), so every thread count
+    /// gives the same bits. 2 pays only on a machine with a core to spare: on a shared, loaded
+    /// one it costs wall and CPU time (benchmarks/RESULTS.md section 20 (e)).
     pub condense_threads: u32,
 }
 
@@ -108,7 +109,7 @@ impl Default for SolverSettings {
             direct_solve_method: "qdldl".into(),
             static_regularization_constant: 1e-8,
             max_threads: 1,
-            condense_threads: 2,
+            condense_threads: 1,
         }
     }
 }
