@@ -974,7 +974,8 @@ mod tests {
     #[test]
     fn threaded_sparse_steps_are_bit_identical_to_one_thread() {
         let mut rng = ChaCha8Rng::seed_from_u64(23);
-        for (nx, nu, ny, with_d) in [(300, PARALLEL_FROM_INPUTS, 9, false), (260, 131, 12, true), (400, 97, 40, false)] {
+        for (nx, nu, ny, with_d) in [(300, PARALLEL_FROM_INPUTS, 9, false), (260, 131, 12, true), (400, 97, 40, false)]
+        {
             let m = random_model(&mut rng, nx, nu, ny, 0.015, with_d);
             let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-2.0..2.0)).collect();
             let u: Vec<f64> = (0..nu).map(|_| rng.random_range(-2.0..2.0)).collect();

@@ -367,7 +367,15 @@ impl Objective {
         if tiled {
             // G_00 = H_du is symmetric: its lower column tiles only (about half the flops), then
             // mirrored
-            symmetric_tiles(self.h_du.as_mut_slice(), self.qphi.as_mut_slice(), pred.phi.as_slice(), &self.alpha_w, nu, rows, threads);
+            symmetric_tiles(
+                self.h_du.as_mut_slice(),
+                self.qphi.as_mut_slice(),
+                pred.phi.as_slice(),
+                &self.alpha_w,
+                nu,
+                rows,
+                threads,
+            );
             let blk = self.h_du.as_mut_slice();
             for c in 0..nu {
                 for r in 0..c {
