@@ -85,6 +85,7 @@ def test_every_solver_setting_is_reachable_from_a_scenario() -> None:
         "direct_solve_method": "qdldl",
         "static_regularization_constant": 2e-8,
         "max_threads": 1,
+        "condense_threads": 2,
     }
     assert sorted(every) == sorted(f for f in SolverSettings.__dataclass_fields__)  # the list above is complete
     scenario = Scenario(name="s", reference_c=(100.0,), controller={"solver": every})

@@ -385,7 +385,7 @@ impl Prediction {
             }
             // Ystep_{t+1} = Ystep_t + h_t, straight into Phi's first block column
             let (phi, d0) = (self.phi.as_mut_slice(), self.ystep0.as_slice());
-            for (c, (col, h)) in phi.chunks_exact_mut(rows).zip(self.h.chunks_exact(ny)).enumerate() {
+            for (c, (col, h)) in phi.chunks_exact_mut(rows.max(1)).zip(self.h.chunks_exact(ny.max(1))).enumerate() {
                 let (done, cur) = col.split_at_mut(t * ny);
                 let prev = if t == 0 { &d0[c * ny..(c + 1) * ny] } else { &done[(t - 1) * ny..] };
                 for ((y, &p), &hv) in cur[..ny].iter_mut().zip(prev).zip(h) {
@@ -980,13 +980,11 @@ mod tests {
             let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(-2.0..2.0)).collect();
             let u: Vec<f64> = (0..nu).map(|_| rng.random_range(-2.0..2.0)).collect();
             let d: Vec<f64> = (0..ny).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let mut one = Prediction::default();
-            one.threads = 1;
+            let mut one = Prediction { threads: 1, ..Default::default() };
             check(&mut one, &m, &x0, &u, &d, 9, 2, &format!("one thread nu={nu}"));
             assert!(one.all_sparse());
             for threads in [2, 3, 7] {
-                let mut many = Prediction::default();
-                many.threads = threads;
+                let mut many = Prediction { threads, ..Default::default() };
                 check(&mut many, &m, &x0, &u, &d, 9, 2, &format!("{threads} threads nu={nu}"));
                 let same = one.phi.as_slice().iter().zip(many.phi.as_slice()).all(|(a, b)| a.to_bits() == b.to_bits());
                 assert!(same, "{threads} threads, nu={nu}: Phi differs from one thread's");

@@ -649,8 +649,7 @@ mod tests {
         obj.compute(&lay, &s, &pred, &r);
         // the tiles over 2 and 3 threads: the same bits as on one
         for threads in [2, 3] {
-            let mut par = Objective::default();
-            par.threads = threads;
+            let mut par = Objective { threads, ..Default::default() };
             par.compute(&lay, &s, &pred, &r);
             let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
             assert!(same(obj.h.as_slice(), par.h.as_slice()), "{threads} threads: H differs");
