@@ -6,6 +6,8 @@ use pyo3::prelude::*;
 use crate::convert::{to_py1, to_py2, vec1};
 use crate::errors::mpc_error;
 
+/// (F(X), dF/dX) as numpy arrays.
+type ValueAndJacobian<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
 type Linearized<'py> = (
     Bound<'py, PyArray2<f64>>,
     Bound<'py, PyArray2<f64>>,
@@ -94,7 +96,7 @@ impl PyWaveletNarx {
         &self,
         py: Python<'py>,
         regressor: PyReadonlyArray1<'_, f64>,
-    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+    ) -> PyResult<ValueAndJacobian<'py>> {
         let x = vec1(&regressor);
         let (y, j) = self.inner.evaluate_with_jacobian(&x).map_err(mpc_error)?;
         Ok((to_py1(py, &y), to_py2(py, &j)))
