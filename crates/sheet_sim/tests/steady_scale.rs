@@ -2,24 +2,8 @@
 //! open-loop run, and an unreachable map is reported with the heaters and the way it fails.
 use sheet_sim::steady::{out_of_bounds, steady_state, steady_state_powers};
 use sheet_sim::{PlantConfig, Simulator};
-
-/// 4 columns x 3 rows of heaters at pitch 0.15 x 0.1 m (the 16 x 15 bank's pitch and faces).
-fn bank4x3() -> PlantConfig {
-    let mut cfg = PlantConfig::default();
-    cfg.heaters.rows = 3;
-    cfg.heaters.cols = 4;
-    cfg.heaters.pitch_x_m = 0.15;
-    cfg.heaters.pitch_y_m = 0.1;
-    cfg.heaters.face_x_m = 0.122;
-    cfg.heaters.face_y_m = 0.06;
-    cfg.zones.rows = 3;
-    cfg.zones.cols = 4;
-    cfg.sheet.length_x_m = 0.6;
-    cfg.sheet.width_y_m = 0.3;
-    cfg.sheet.nx = 24;
-    cfg.sheet.ny = 12;
-    cfg
-}
+mod common;
+use common::bank4x3;
 
 fn settle(cfg: &PlantConfig, powers: &[f64], seconds: f64) -> Vec<f64> {
     let mut sim = Simulator::new(cfg.clone(), 0).unwrap();
