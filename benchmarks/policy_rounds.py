@@ -6,7 +6,8 @@ that pick a round (``validation_episodes``).
     python benchmarks/policy_rounds.py --model M --out D '{"seed": 1, "validation_episodes": 4}'
 
 Prints, per round, the validation error, the average error after 1000 s, its ratio to the
-teacher's, the maximum error and the overshoot; then the selected round and the training time.
+teacher's, the maximum error and the overshoot; then the same for the returned policy (the
+selected round, or with ``ensemble_rounds`` the mean of several), and the training time.
 
     python benchmarks/policy_rounds.py --rescore D --seed 1 --reference scenario --draws 4
 
@@ -17,6 +18,7 @@ per round the mean and median over the draws and each draw's error.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -27,11 +29,17 @@ import numpy as np
 from thermorust.config.scenario import Scenario, load_scenario, plant_config
 from thermorust.control.baselines.learned import MlpPolicy
 from thermorust.experiments.compare import compare
-from thermorust.experiments.imitation import ImitationOptions, train_policy, validation_draws, validation_error
+from thermorust.experiments.imitation import (
+    VALIDATION_REFERENCES,
+    ImitationOptions,
+    train_policy,
+    validation_draws,
+    validation_error,
+)
 from thermorust.identification.narx import NarxModel
 
 
-def rescore(d: Path, scenario: Scenario, seed: int, reference: str, n_draws: int) -> None:
+def rescore(d: Path, scenario: Scenario, seed: int, reference: str, n_draws: int, damping: float | None) -> None:
     opts = ImitationOptions(seed=seed, validation_episodes=n_draws, validation_reference=reference)
     draws = validation_draws(scenario, plant_config(scenario, None), opts)
     n_steps = int(round(scenario.duration_s / scenario.sample_time_s))
@@ -39,6 +47,8 @@ def rescore(d: Path, scenario: Scenario, seed: int, reference: str, n_draws: int
     k = 0
     while (d / f"round{k}.json").is_file():
         pol = MlpPolicy.load(d / f"round{k}.json")
+        if damping is not None:  # rounds saved without the deployed damping (before file version 5)
+            pol = dataclasses.replace(pol, damping_samples=damping)
         per = [validation_error(pol, [dr], n_steps, scenario.sample_time_s) for dr in draws]
         print(f"{k} | {np.mean(per):.4f} | {np.median(per):.4f} | " + " ".join(f"{p:.4f}" for p in per), flush=True)
         k += 1
@@ -52,11 +62,12 @@ def main() -> None:
     ap.add_argument("options", nargs="?", default="{}", help="ImitationOptions as JSON")
     ap.add_argument("--rescore", help="a directory of saved rounds to score again (no training)")
     ap.add_argument("--seed", type=int, default=0, help="--rescore: the training seed (its validation draws)")
-    ap.add_argument("--reference", choices=("drawn", "scenario"), default="drawn", help="--rescore: validation maps")
+    ap.add_argument("--reference", choices=VALIDATION_REFERENCES, default="drawn", help="--rescore: validation maps")
     ap.add_argument("--draws", type=int, default=4, help="--rescore: validation draws")
+    ap.add_argument("--damping", type=float, help="--rescore: set the rounds' damping_samples to this first")
     args = ap.parse_args()
     if args.rescore:
-        rescore(Path(args.rescore), load_scenario(args.scenario), args.seed, args.reference, args.draws)
+        rescore(Path(args.rescore), load_scenario(args.scenario), args.seed, args.reference, args.draws, args.damping)
         return
     if args.model is None or args.out is None:
         ap.error("--model and --out are needed to train")
@@ -91,6 +102,14 @@ def main() -> None:
             f"{k} | {'-' if v is None else f'{v:.4f}'} | {m['avg_error_after_1000s']:.4f} | "
             f"{m['avg_error_after_1000s'] / t_avg:.2f}x | {m['max_error_after_1000s']:.3f} | {m['max_overshoot']:.3f}"
         )
+    res = compare(scenario, model, args.model, out / "policy", policy=out / "policy.json", controllers=("learned",))
+    m = res.rows[0].metrics
+    kept = pol.info.get("ensemble_rounds") or [pol.info["selected_round"]]
+    print(
+        f"returned policy (rounds {kept}): average error {m['avg_error_after_1000s']:.4f} C, "
+        f"{m['avg_error_after_1000s'] / t_avg:.2f}x, maximum error {m['max_error_after_1000s']:.3f} C, "
+        f"overshoot {m['max_overshoot']:.3f} C"
+    )
     print(f"selected round {pol.info['selected_round']}; training {wall:.0f} s wall, {cpu:.0f} s CPU")
     print(f"load average {os.getloadavg()}")
 

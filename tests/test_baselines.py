@@ -376,10 +376,10 @@ def test_policy_file_round_trip_inference_and_checksum(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="checksum"):
         MlpPolicy.load(tmp_path / "bad.json")
     doc = json.loads(path.read_text())
-    doc["version"] = 5
-    (tmp_path / "v5.json").write_text(json.dumps(doc))
+    doc["version"] = 99
+    (tmp_path / "v99.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="version"):
-        MlpPolicy.load(tmp_path / "v5.json")
+        MlpPolicy.load(tmp_path / "v99.json")
     v2 = _random_policy(gated=False)  # a version-2 file: anchor at e = 0, bank-wide g
     doc = json.loads(v2.save(tmp_path / "v2.json").read_text())
     assert doc["version"] == 2
@@ -589,7 +589,7 @@ def test_compare_cli_on_a_scenario_file(
     out = tmp_path / "cmp"
     argv = ["compare", str(scen), "--model", str(small_model[1]), "--out", str(out), "--no-progress"]
     argv += ["--episodes", "2", "--dagger-rounds", "1", "--dagger-episodes", "1", "--hidden", "8", "--max-iter", "20"]
-    argv += ["--validation-episodes", "1"]
+    argv += ["--validation-episodes", "1", "--ensemble-rounds", "2"]
     argv += ["--train-duration", "300"]
     assert main(argv) == 0
     doc = json.loads((out / "comparison.json").read_text())
@@ -607,7 +607,10 @@ def test_compare_cli_on_a_scenario_file(
     assert "paper NARX-MPC" in md and "needs heater temperature feedback" in md and "## Verdict" in md
     assert (out / "compare_worst_zone.png").stat().st_size > 0
     assert MlpPolicy.load(out / "policy.json").n_zones == 4
-    assert "validation_error_c" in MlpPolicy.load(out / "policy.json").info["rounds"][-1]  # --validation-episodes 1
+    trained = MlpPolicy.load(out / "policy.json")
+    assert "validation_error_c" in trained.info["rounds"][-1]  # --validation-episodes 1
+    assert trained.info["ensemble_rounds"] == [0, 1] and trained.version == 5  # --ensemble-rounds 2; damped
+    assert [b.size for b in trained.biases[:-1]] == [16]  # two 8-unit networks side by side
     # a second compare reuses the trained policy, on a plant that is not the user's configuration
     known = tmp_path / "known.toml"
     known.write_text("schema_version = 1\n[environment]\nh_top_w_m2k = 6.5\n")
@@ -894,14 +897,173 @@ def test_position_form_anchor_gives_the_feedforward_at_rest_on_the_reference() -
     np.testing.assert_allclose(c.step(y, r).u, np.clip(want, 0, 500), rtol=1e-12)
 
 
+def test_version_5_damping_is_the_version_4_command_less_kd_j_g_dy(tmp_path: Path) -> None:
+    """Version 5: the version-4 command less kd * J (g_e * dy) [W], written out from the file, with
+    g_e = clip((4 - |e_z|)/2, 0, 1) per zone; zero at rest (dy = 0) and beyond 4 C."""
+    import dataclasses
+
+    plain = _position_policy()
+    damped = MlpPolicy.load(dataclasses.replace(plain, damping_samples=20.0).save(tmp_path / "p5.json"))
+    doc = json.loads((tmp_path / "p5.json").read_text())
+    assert doc["version"] == 5 and doc["damping_samples"] == 20.0
+    assert plain.to_dict()["version"] == 4 and "damping_samples" not in plain.to_dict()
+    r = np.array([120.0, 95.0])
+    ys = [np.array([119.0, 96.0]), np.array([119.5, 95.4]), np.array([117.0, 95.1]), np.array([114.0, 95.0])]
+    c4, c5 = LearnedPolicyController(plain), LearnedPolicyController(damped)
+    c4.reset(ys[0])
+    c5.reset(ys[0])
+    jac = doc["feedforward"]["jacobian_w_per_c"]
+    prev = ys[0]
+    for y in ys:
+        u4 = c4.command(c4.features(y, r))  # unclipped, same history: the damping is all that differs
+        u5 = c5.command(c5.features(y, r))
+        g = [min(max((4.0 - abs(rv - yv)) / 2.0, 0.0), 1.0) for rv, yv in zip(r, y, strict=True)]
+        dy = y - prev
+        want = [u4[i] - 20.0 * sum(jac[i][j] * g[j] * dy[j] for j in range(2)) for i in range(2)]
+        np.testing.assert_allclose(u5, want, rtol=1e-12)
+        c4.observe_applied(y, np.clip(u4, 0, 500))
+        c5.observe_applied(y, np.clip(u4, 0, 500))
+        prev = y
+    assert np.any(g == np.array([0.0, 1.0]))  # the last sample: zone 1 beyond 4 C, undamped
+    del doc["damping_samples"]  # a version-5 file without its damping is refused, even re-signed
+    body = json.dumps({k: v for k, v in doc.items() if k != "sha256"}, sort_keys=True, separators=(",", ":"))
+    doc["sha256"] = hashlib.sha256(body.encode()).hexdigest()
+    with pytest.raises(ValueError, match="damping_samples"):
+        MlpPolicy.from_dict(doc)
+    with pytest.raises(ValueError, match="damping_samples"):
+        dataclasses.replace(_random_policy(), damping_samples=1.0)  # velocity form: no damping
+    from thermorust.experiments.imitation import ImitationOptions
+
+    with pytest.raises(ValueError, match="damping_samples"):
+        ImitationOptions(damping_samples=-1.0)
+
+
+def test_ensemble_policy_is_the_mean_of_its_members_networks(tmp_path: Path) -> None:
+    """K policies that share the feed-forward and the integral fused into one network (the file
+    format unchanged): N(x) - N(x_rest) is the members' mean, for one and two hidden layers."""
+    import dataclasses
+
+    from thermorust.control.baselines.learned import ensemble_policy
+
+    base = _position_policy(hidden=5)
+    for n_hidden in (1, 2):
+        members = []
+        for k in range(3):
+            rng = np.random.default_rng(10 + k)
+            net = _random_network(rng, 10, 2, 2, 4 + k)  # the members' widths may differ
+            if n_hidden == 2:
+                net["weights"].insert(1, rng.normal(size=(3, 4 + k)))
+                net["weights"][-1] = rng.normal(size=(2, 3)) * 0.1
+                net["biases"].insert(1, rng.normal(size=3))
+            keep = {key: net[key] for key in ("weights", "biases", "x_mean", "x_std")}
+            members.append(dataclasses.replace(base, **keep))
+        ens = MlpPolicy.load(ensemble_policy(members).save(tmp_path / f"ens{n_hidden}.json"))
+        assert ens.version == 4 and len(ens.weights) == n_hidden + 1
+        rng = np.random.default_rng(0)
+        for _ in range(20):
+            x = np.concatenate([rng.normal(size=8) * 0.1, (rng.uniform(100, 150, size=2) - 21) / 150])
+            want = np.mean([m.forward(x) for m in members], axis=0)
+            np.testing.assert_allclose(ens.forward(x), want, rtol=1e-12, atol=1e-14)
+        # one controller step: the shared feed-forward plus the mean level
+        r, y = np.array([120.0, 95.0]), np.array([119.0, 96.0])
+        c = LearnedPolicyController(ens)
+        c.reset(y)
+        x = position_features(y, y, y, r)
+        want = np.clip(base.feedforward(r) + 500.0 * np.mean([m.forward(x) for m in members], axis=0), 0, 500)
+        np.testing.assert_allclose(c.step(y, r).u, want, rtol=1e-12)
+    other = dataclasses.replace(members[0], feedforward_u0_w=members[0].feedforward_u0_w + 1.0)
+    with pytest.raises(ValueError, match="feedforward_u0_w"):
+        ensemble_policy([members[0], other])
+    with pytest.raises(ValueError, match="members"):
+        ensemble_policy([])
+
+
+def test_imitation_is_reproducible_and_imitates_the_teacher_compare_runs(
+    small_model: tuple[Any, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A fixed seed gives the same weights bit for bit, and train_policy's own teacher is the
+    NARX-MPC exactly as compare builds it (with the camera's zone-mean noise): before, the two
+    entry points trained against slightly different teachers and gave other weights."""
+    import dataclasses
+
+    from thermorust.experiments import imitation as im
+    from thermorust.experiments.pipeline import narx_mpc_for
+    from thermorust.plant.simulated import simulated_plant
+
+    model, path = small_model
+    scen = small_scenario(duration_s=600.0)  # long enough for the teacher's regulation (its Kalman filter)
+    opts = im.ImitationOptions(episodes=2, dagger_rounds=1, dagger_episodes=1, hidden=(8,), max_iter=15)
+
+    def weights(pol: MlpPolicy) -> list[np.ndarray]:
+        return [*pol.weights, *pol.biases]
+
+    a = im.train_policy(model, scen, options=opts)
+    b = im.train_policy(model, scen, options=opts)
+    assert all(np.array_equal(u, v) for u, v in zip(weights(a), weights(b), strict=True))
+    with simulated_plant(scen) as probe:
+        settings = narx_mpc_for(scen, probe, model, path).settings
+    plain = ControllerSettings(p_max_w=settings.p_max_w).with_overrides(scen.controller)
+    assert settings.measurement_noise_c != plain.measurement_noise_c  # the difference that mattered
+    assert im.teacher_settings(model, scen) == settings
+    c = im.train_policy(model, scen, settings=settings, options=opts)
+    assert all(np.array_equal(u, v) for u, v in zip(weights(a), weights(c), strict=True))
+    d = im.train_policy(model, scen, settings=plain, options=opts)
+    assert not all(np.array_equal(u, v) for u, v in zip(weights(a), weights(d), strict=True))
+    # the damping is a deployment term: the rounds' data are the undamped network's unless asked
+    assert a.damping_samples == opts.damping_samples > 0
+    nodamp = im.train_policy(model, scen, options=dataclasses.replace(opts, damping_samples=0.0))
+    assert all(np.array_equal(u, v) for u, v in zip(weights(a), weights(nodamp), strict=True))
+    drivers: list[float] = []  # the damping of every policy that drives a DAgger episode
+
+    class Recording(LearnedPolicyController):
+        def command(self, features: np.ndarray) -> np.ndarray:
+            drivers.append(self.policy.damping_samples)
+            return super().command(features)
+
+    monkeypatch.setattr(im, "LearnedPolicyController", Recording)
+    last = dataclasses.replace(opts, validation_episodes=0)
+    for inside, want in ((False, 0.0), (True, opts.damping_samples)):
+        drivers.clear()
+        im.train_policy(model, scen, options=dataclasses.replace(last, damping_in_rounds=inside))
+        assert drivers and set(drivers) == {want}
+    with pytest.raises(ValueError, match="damping_in_rounds"):
+        im.ImitationOptions(damping_in_rounds=1)  # type: ignore[arg-type]  # the refusal is the test
+
+
+def test_imitation_ensemble_rounds_average_the_best_validated_rounds(small_model: tuple[Any, Path]) -> None:
+    from thermorust.config.scenario import plant_config
+    from thermorust.experiments import imitation as im
+
+    scen = small_scenario(duration_s=240.0)
+    opts = im.ImitationOptions(
+        episodes=2, dagger_rounds=2, dagger_episodes=1, hidden=(8,), max_iter=15, validation_episodes=1,
+        ensemble_rounds=2,
+    )  # fmt: skip
+    seen: dict[int, MlpPolicy] = {}
+    pol = im.train_policy(small_model[0], scen, options=opts, on_round=lambda k, p: seen.setdefault(k, p))
+    errs = [r["validation_error_c"] for r in pol.info["rounds"]]
+    want = sorted(int(k) for k in np.argsort(errs, kind="stable")[:2])
+    assert pol.info["ensemble_rounds"] == want
+    x = LearnedPolicyController(pol).features(np.array(SMALL_REF) - 1.5, np.array(SMALL_REF))
+    mean = np.mean([seen[k].forward(x) for k in want], axis=0)
+    np.testing.assert_allclose(pol.forward(x), mean, rtol=1e-12, atol=1e-15)
+    draws = im.validation_draws(scen, plant_config(scen, None), opts)
+    n_steps = int(round(scen.duration_s / scen.sample_time_s))
+    assert pol.info["ensemble_validation_error_c"] == im.validation_error(pol, draws, n_steps, scen.sample_time_s)
+    for bad in ({"ensemble_rounds": 4, "dagger_rounds": 2}, {"ensemble_rounds": 2, "validation_episodes": 0}):
+        with pytest.raises(ValueError, match="ensemble_rounds"):
+            im.ImitationOptions(**bad)
+
+
 def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(small_model: tuple[Any, Path]) -> None:
     from thermorust.config.scenario import plant_config
     from thermorust.experiments import imitation as im
 
     scen = small_scenario(duration_s=240.0)
     opts = im.ImitationOptions(
-        episodes=2, dagger_rounds=2, dagger_episodes=1, hidden=(8,), max_iter=15, validation_episodes=1
-    )
+        episodes=2, dagger_rounds=2, dagger_episodes=1, hidden=(8,), max_iter=15, validation_episodes=1,
+        validation_reference="scenario",
+    )  # fmt: skip
     pol = im.train_policy(small_model[0], scen, options=opts)
     errs = [r["validation_error_c"] for r in pol.info["rounds"]]
     assert len(errs) == 3 and all(np.isfinite(errs))
@@ -930,11 +1092,18 @@ def test_imitation_validation_keeps_the_round_with_the_lowest_held_out_error(sma
     with pytest.raises(ValueError, match="validation_episodes"):
         im.ImitationOptions(validation_episodes=-1)
     # "scenario": the same held-out plants and noise seeds, the scenario's own map
-    drawn = im.validation_draws(scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2))
+    drawn = im.validation_draws(
+        scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2, validation_reference="drawn")
+    )
     own = im.validation_draws(
         scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2, validation_reference="scenario")
     )
     assert [(c, s) for c, _, s in own] == [(c, s) for c, _, s in drawn]
     assert all(np.array_equal(r_, scen.reference()) for _, r_, _ in own)
+    nominal = im.validation_draws(
+        scen, plant_config(scen, None), im.ImitationOptions(validation_episodes=2, validation_reference="nominal")
+    )  # the training configuration itself, the same noise seeds
+    assert [s for _, _, s in nominal] == [s for _, _, s in drawn]
+    assert all(c == plant_config(scen, None) and np.array_equal(r_, scen.reference()) for c, r_, _ in nominal)
     with pytest.raises(ValueError, match="validation_reference"):
-        im.ImitationOptions(validation_reference="nominal")
+        im.ImitationOptions(validation_reference="camera")

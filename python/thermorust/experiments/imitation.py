@@ -23,11 +23,17 @@ Data come from closed loops on the simulator around the scenario (its plant and 
   episode plant's own steady-state powers at its map (known in training only), so at rest on the
   reference the label is zero on every randomised plant; the teacher's commands at p_max or 0 are
   fitted as bounds. The policy's integral state runs along in every episode and only decides
-  which states the DAgger rounds visit.
+  which states the DAgger rounds visit;
+- the teacher is the NARX-MPC as ``compare`` builds it (:func:`teacher_settings`), so a fixed
+  seed gives the same weights from every entry point; after each round the deployed policy (with
+  ``damping_samples``, file version 5) runs held-out episodes, on the nominal configuration by
+  default, and the round with the lowest error is returned (or, with ``ensemble_rounds``, the
+  mean of the best few).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -44,6 +50,7 @@ from thermorust.control.baselines.learned import (
     LearnedPolicyController,
     MlpPolicy,
     anchor_inputs,
+    ensemble_policy,
     fit_mlp,
     integral_term,
     n_features,
@@ -51,12 +58,14 @@ from thermorust.control.baselines.learned import (
     position_rest_features,
 )
 from thermorust.control.mpc.narx_mpc import NarxMpcController
-from thermorust.plant.simulated import SimulatedPlant, steady_state, steady_state_powers
+from thermorust.experiments.pipeline import narx_mpc_for
+from thermorust.plant.simulated import SimulatedPlant, simulated_plant, steady_state, steady_state_powers
 
 FloatArray = npt.NDArray[np.float64]
 Say = Callable[[str], None]
 NEAR_C = 10.0  # the settling band: where the steady error is decided
 REST_C = 2.0  # where the integral term is fully on: regulation
+VALIDATION_REFERENCES = ("drawn", "scenario", "nominal")
 VALIDATION_AFTER_S = 1000.0  # the validation score counts samples from here (the comparison's metric)
 
 
@@ -96,14 +105,27 @@ class ImitationOptions:
     # format 4: per-zone integration only while |dy| is within this band (C per sample): at rest,
     # not during the approach (learned.rest_weights); None: one bank-wide weight on max|e|
     integral_rest_dy_c: tuple[float, float] | None = (0.01, 0.03)
+    # format 4: the deployed policy's damping (learned.MlpPolicy.damping_samples, file version 5):
+    # the command less this x J (g_e * dy) within the integral band. A deployment term: the
+    # network imitates the teacher without it and the DAgger rounds run the network without it;
+    # the validation and the returned policy include it. 0: none (RESULTS.md 19, sixth session)
+    damping_samples: float = 20.0
+    # True: the DAgger rounds run the damped policy too (they visit its states); the labels stay
+    # the teacher's level. Off by default: measured on three seeds only (RESULTS.md 19, sixth)
+    damping_in_rounds: bool = False
     # Closed-loop validation: after every round the policy alone runs this many held-out episode
     # draws (their own generator, the same draws every round) and the round with the lowest mean
     # |e| after VALIDATION_AFTER_S is returned (DAgger's guarantee is for the best policy of the
     # sequence, not the last). 0: the last round's policy.
     validation_episodes: int = 4
     # "drawn": the validation maps are drawn like the training maps; "scenario": the scenario's
-    # own map (the one the policy is trained for) on randomised plants
-    validation_reference: str = "scenario"
+    # own map (the one the policy is trained for) on randomised plants; "nominal": the scenario's
+    # map on the training configuration itself (the user's), only the camera noise drawn: the
+    # randomised plants' own offsets ranked the rounds poorly (RESULTS.md 19, sixth session)
+    validation_reference: str = "nominal"
+    # > 1: the returned policy is the mean of the networks of the rounds with the lowest validation
+    # errors, this many of them, fused into one (learned.ensemble_policy); needs validation_episodes
+    ensemble_rounds: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -111,7 +133,7 @@ class ImitationOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 1")
-        for name in ("dagger_rounds", "dagger_episodes", "validation_episodes"):
+        for name in ("dagger_rounds", "dagger_episodes", "validation_episodes", "ensemble_rounds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"imitation option {name} = {v!r}: allowed an integer >= 0")
@@ -122,17 +144,28 @@ class ImitationOptions:
         t_i = self.integral_time_s
         if t_i is not None and not (isinstance(t_i, int | float) and np.isfinite(t_i) and t_i > 0):
             raise ValueError(f"imitation option integral_time_s = {t_i!r}: allowed None or a number > 0 (s)")
-        for name in ("gated_anchor", "position_form", "saturation_hinge", "position_anchor"):
+        for name in ("gated_anchor", "position_form", "saturation_hinge", "position_anchor", "damping_in_rounds"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"imitation option {name} = {getattr(self, name)!r}: allowed true or false")
+        kd = self.damping_samples
+        if isinstance(kd, bool) or not (isinstance(kd, int | float) and np.isfinite(kd) and kd >= 0):
+            raise ValueError(f"imitation option damping_samples = {kd!r}: allowed a number >= 0 (samples)")
         if self.position_form and (self.gated_anchor or self.dead_zone_c or t_i is None):
             raise ValueError(
                 "imitation option position_form = true needs integral_time_s (a number), gated_anchor = false "
                 "and dead_zone_c = 0"
             )
-        if self.validation_reference not in ("drawn", "scenario"):
+        if self.validation_reference not in VALIDATION_REFERENCES:
             raise ValueError(
-                f"imitation option validation_reference = {self.validation_reference!r}: allowed 'drawn' or 'scenario'"
+                f"imitation option validation_reference = {self.validation_reference!r}: allowed "
+                f"{', '.join(map(repr, VALIDATION_REFERENCES))}"
+            )
+        if self.ensemble_rounds > 1 and (
+            self.validation_episodes == 0 or self.ensemble_rounds > self.dagger_rounds + 1
+        ):
+            raise ValueError(
+                f"imitation option ensemble_rounds = {self.ensemble_rounds}: allowed 0 or 1 (no ensemble), or up to "
+                f"dagger_rounds + 1 = {self.dagger_rounds + 1} with validation_episodes >= 1 (it ranks the rounds)"
             )
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"imitation option hidden = {self.hidden!r}: allowed a list of layer sizes >= 1")
@@ -227,6 +260,8 @@ def validation_draws(
     ]
     if opts.validation_reference == "scenario":  # same plants, the scenario's map
         draws = [(cfg, scenario.reference(), seed) for cfg, _, seed in draws]
+    elif opts.validation_reference == "nominal":  # same noise seeds, the training configuration and map
+        draws = [(plant_config(scenario, base), scenario.reference(), seed) for _, _, seed in draws]
     return draws
 
 
@@ -315,6 +350,16 @@ def train_policy(
         return _train(model, scenario, config, settings, options or ImitationOptions(), say, on_round)
 
 
+def teacher_settings(model: Any, scenario: Scenario, config: PlantConfig | None = None) -> ControllerSettings:
+    """The NARX-MPC's settings on the scenario's plant exactly as ``compare`` and ``run`` build them
+    (:func:`thermorust.experiments.pipeline.narx_mpc_for`: the shipped settings, the scenario's
+    [controller] table, the camera's zone-mean noise for the Kalman filter). Training against a
+    teacher built otherwise imitates a slightly different controller than the one it is compared
+    with, and gives other weights for the same seed (benchmarks/RESULTS.md section 19, sixth session)."""
+    with simulated_plant(scenario, config) as probe:
+        return narx_mpc_for(scenario, probe, model, "(imitation teacher)").settings
+
+
 def _train(
     model: Any,
     scenario: Scenario,
@@ -326,7 +371,7 @@ def _train(
 ) -> MlpPolicy:
     base = plant_config(scenario, config)
     p_max = base.heaters.p_max_w
-    settings = settings or ControllerSettings(p_max_w=p_max).with_overrides(scenario.controller)
+    settings = settings or teacher_settings(model, scenario, config)
     # The randomised plants deliver more or less heat than the teacher's model expects, which its
     # heater-fault detector would flag; with fault_action = "flag" a flag changes no input, so
     # the labels are the same without the detector.
@@ -352,6 +397,11 @@ def _train(
             integral_rest_dy_c=None if opts.integral_rest_dy_c is None else tuple(opts.integral_rest_dy_c),
         )
     tracker = _shell(z, h, p_max, ts, **structure)
+    kd = opts.damping_samples if opts.position_form else 0.0
+
+    def deployed(pol: MlpPolicy) -> MlpPolicy:  # the policy as returned: with its damping
+        return dataclasses.replace(pol, damping_samples=kd) if kd else pol
+
     xs: list[FloatArray] = []
     ys: list[FloatArray] = []
     wts: list[FloatArray] = []
@@ -360,11 +410,13 @@ def _train(
     rounds = []
     v_draws = validation_draws(scenario, base, opts)
     best: tuple[float, int, MlpPolicy] | None = None
+    scored: list[tuple[float, int, MlpPolicy]] = []  # (validation error, round, policy) of every round
     t_start = time.perf_counter()
     for rnd in range(opts.dagger_rounds + 1):
         t0 = time.perf_counter()
         n_ep = opts.episodes if rnd == 0 else opts.dagger_episodes
-        learner = None if policy is None else LearnedPolicyController(policy)
+        driver = None if policy is None else (deployed(policy) if opts.damping_in_rounds else policy)
+        learner = None if driver is None else LearnedPolicyController(driver)
         for _ in range(n_ep):
             cfg, r = _draw_episode(rng, scenario, base, opts.power_margin)
             x, y, w, s = _episode(teacher, learner, cfg, r, n_steps, ts, int(rng.integers(2**32)), opts, rng, tracker)
@@ -399,12 +451,13 @@ def _train(
         policy = MlpPolicy(ws, bs, mean, std, z, h, p_max, ts, **structure)
         rounds.append({"round": rnd, "episodes": n_ep, "data_seconds": t_data, **info})
         if on_round is not None:
-            on_round(rnd, policy)
+            on_round(rnd, deployed(policy))
         said = ""
         if v_draws:
-            v_err = validation_error(policy, v_draws, n_steps, ts)
+            v_err = validation_error(deployed(policy), v_draws, n_steps, ts)
             rounds[-1]["validation_error_c"] = v_err
             said = f", validation {v_err:.4f} C"
+            scored.append((v_err, rnd, policy))
             if best is None or v_err < best[0]:
                 best = (v_err, rnd, policy)
         say(
@@ -412,14 +465,28 @@ def _train(
             f"fit rmse {info['train_rmse_fraction'] * p_max:.1f} W in {info['fit_seconds']:.1f} s{said}"
         )
     assert policy is not None  # the loop runs at least once (episodes >= 1)
-    if best is not None:
-        policy = best[2]
+    if best is None:
+        policy = deployed(policy)
+    members: list[int] = []
+    ensemble_v: float | None = None
+    if opts.ensemble_rounds > 1:
+        # the mean of several rounds' networks (one round's loop jumps by up to 10x from round to
+        # round); measured not reliably better than one round, so off by default (RESULTS.md 19, sixth)
+        chosen = sorted(scored, key=lambda t: (t[0], t[1]))[: opts.ensemble_rounds]
+        members = sorted(rnd for _, rnd, _ in chosen)
+        policy = deployed(ensemble_policy([pol for _, _, pol in sorted(chosen, key=lambda t: t[1])]))
+        ensemble_v = validation_error(policy, v_draws, n_steps, ts)
+        say(f"  imitation: mean of rounds {members} kept (lowest validation errors), validation {ensemble_v:.4f} C")
+    elif best is not None:
+        policy = deployed(best[2])
         say(f"  imitation: round {best[1]} kept (lowest validation error, {best[0]:.4f} C)")
     policy.info = {
         "teacher": "narx-mpc",
         "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in opts.__dict__.items()},
         "rounds": rounds,
         "selected_round": opts.dagger_rounds if best is None else best[1],
+        "ensemble_rounds": members,  # [] : one round's network (selected_round)
+        "ensemble_validation_error_c": ensemble_v,
         "train_seconds": time.perf_counter() - t_start,
         "scenario": scenario.name,
     }

@@ -28,12 +28,16 @@ training; :func:`thermorust.experiments.imitation.integral_gain`) depend on the 
   errors, dy and dy1 zero), and z the integral state, the only accumulating term (clamped at
   the bounds; per-zone weights gated on |e| and |dy| with ``integral_rest_dy_c``).
 
+- version 5 (version 4 with ``damping_samples`` k_d > 0, the training default): the command less
+  k_d J (g_e * dy), dy = y(t) - y(t-1), g_e = clip((outer - |e_z|)/(outer - inner), 0, 1) per
+  zone: damping near the reference, where the network's own loop is lightly damped.
+
 Measured effects, and why versions 2 and 3 are no longer the default: benchmarks/RESULTS.md section 19.
 It needs no heater temperatures and no model at run time: one matrix product per layer on two rows. Training
 (:mod:`thermorust.experiments.imitation`) fits the weights with scipy's L-BFGS on the analytic
 gradient (:func:`fit_mlp`); no deep-learning framework is needed at training or inference.
 
-File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2, 3 or 4, ...}`` with the weights
+File format: JSON, ``{"format": "thermorust-mlp-policy", "version": 2, 3, 4 or 5, ...}`` with the weights
 as nested lists, ``integral_gain`` (or null), ``dead_zone_c`` and ``sha256``, the checksum of the
 canonical JSON of everything else, so a file edited by hand or truncated is refused instead of
 driving the heaters. Version 1 files (no anchor, no integral term) load and run as before.
@@ -58,10 +62,10 @@ from thermorust.plant.protocol import Capability
 
 FloatArray = npt.NDArray[np.float64]
 FORMAT = "thermorust-mlp-policy"
-VERSION = 4
+VERSION = 5
 # 1: no rest anchor (the raw network output is the move); 2: anchor at e = 0; 3: gated anchor;
 # 4: position form (level = feed-forward + network + integral state)
-READABLE_VERSIONS = (1, 2, 3, 4)
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 FEATURES = "e/50, tanh(e/1), dy/5, (r-21)/150, u1/pmax, u2/pmax"
 FEATURES_POSITION = "e/50, tanh(e/fine_error_c), dy/5, dy1/5, (r-21)/150"
 OUTPUT = "move/pmax"
@@ -71,8 +75,11 @@ OUTPUT_POSITION = (
     "u/pmax = (u0 + J (r - r0))/pmax + N(x) - anchor N(x at rest on the reference) + z, "
     "z <- z + g K_I e unless the heater is clipped that way, g = clip((outer - max|e|)/(outer - inner), 0, 1)"
 )
-OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED, 4: OUTPUT_POSITION}
-FEATURE_NAMES = {1: FEATURES, 2: FEATURES, 3: FEATURES, 4: FEATURES_POSITION}
+OUTPUT_DAMPED = OUTPUT_POSITION + (
+    "; minus damping_samples J (g_e * dy)/pmax, g_e = clip((outer - |e_z|)/(outer - inner), 0, 1) per zone"
+)
+OUTPUTS = {1: OUTPUT, 2: OUTPUT_ANCHORED, 3: OUTPUT_GATED, 4: OUTPUT_POSITION, 5: OUTPUT_DAMPED}
+FEATURE_NAMES = {1: FEATURES, 2: FEATURES, 3: FEATURES, 4: FEATURES_POSITION, 5: FEATURES_POSITION}
 E_SCALE, DY_SCALE, R_SCALE, R_OFFSET = 50.0, 5.0, 150.0, 21.0
 E_FINE = 1.0  # tanh(e / 1 C): resolution near the reference, where the steady error is decided
 INTEGRAL_INNER_C, INTEGRAL_OUTER_C = 2.0, 4.0  # the integral term: full weight inside, none beyond
@@ -241,6 +248,10 @@ class MlpPolicy:
     # version 4: per-zone weights gated on |dy| as well (rest_weights), (inner, outer) C per sample;
     # None: one bank-wide g on max|e|
     integral_rest_dy_c: tuple[float, float] | None = None
+    # version 5 (version 4 with damping): the command less damping_samples J (g_e * dy), dy = y(t) - y(t-1)
+    # per zone and g_e the integral band's weight on |e_z|: a derivative term near the reference,
+    # through the feed-forward's Jacobian (W per C/sample = samples x W/C); 0: none (version 4)
+    damping_samples: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or not self.weights:
@@ -310,6 +321,12 @@ class MlpPolicy:
                     "0 <= inner < outer (C per sample)"
                 )
             self.integral_rest_dy_c = (dyb[0], dyb[1])
+        kd = self.damping_samples
+        if isinstance(kd, bool) or not (np.isfinite(kd) and kd >= 0.0) or (kd and not self.position):
+            raise ValueError(
+                f"damping_samples = {kd!r}: allowed a number >= 0 (samples), and > 0 only in the position form"
+            )
+        self.damping_samples = float(kd)
         if not (np.isfinite(self.fine_error_c) and self.fine_error_c > 0):
             raise ValueError(f"fine_error_c = {self.fine_error_c!r}: allowed a number > 0 (C)")
         fine = [] if self.integral_gain is None else [self.integral_gain]
@@ -337,6 +354,18 @@ class MlpPolicy:
             move = move + integral_term(x, self.integral_gain, self.n_zones, self.gated)
         return np.asarray(move)
 
+    def damping(self, features: npt.ArrayLike) -> FloatArray:
+        """damping_samples J (g_e * dy) [W] for one feature vector (version 5; zero without damping)."""
+        x = np.asarray(features, dtype=np.float64)
+        if not self.damping_samples:
+            return np.zeros(self.n_heaters)
+        assert self.feedforward_jacobian is not None  # position form (__post_init__)
+        z = self.n_zones
+        e, dy = x[:z] * E_SCALE, x[2 * z : 3 * z] * DY_SCALE
+        inner, outer = self.integral_band_c
+        g = np.clip((outer - np.abs(e)) / (outer - inner), 0.0, 1.0)
+        return np.asarray(self.damping_samples * (self.feedforward_jacobian @ (g * dy)))
+
     def feedforward(self, reference_c: npt.ArrayLike) -> FloatArray:
         """u_ff(r) = u0 + J (r - r0), W (version 4): the steady-state powers at the training map,
         to first order in the map."""
@@ -360,7 +389,7 @@ class MlpPolicy:
     def version(self) -> int:
         """The file format version this policy's arithmetic is."""
         if self.position:
-            return 4
+            return 5 if self.damping_samples else 4
         return 1 if not self.rest_anchor else (3 if self.gated else 2)
 
     def to_dict(self) -> dict[str, Any]:
@@ -395,6 +424,8 @@ class MlpPolicy:
             doc["anchor"] = self.position_anchor
             doc["integral_band_c"] = list(self.integral_band_c)
             doc["integral_rest_dy_c"] = None if self.integral_rest_dy_c is None else list(self.integral_rest_dy_c)
+            if self.damping_samples:
+                doc["damping_samples"] = self.damping_samples
         doc["sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
         return doc
 
@@ -423,6 +454,7 @@ class MlpPolicy:
         if version >= 4 and not isinstance(ff, Mapping):
             raise ValueError("a version-4 policy file needs its feedforward table (u0_w, r0_c, jacobian_w_per_c)")
         absent = [k for k in ("fine_error_c", "anchor", "integral_band_c") if version >= 4 and k not in doc]
+        absent += ["damping_samples"] if version == 5 and "damping_samples" not in doc else []
         absent += [k for k in ("u0_w", "r0_c", "jacobian_w_per_c") if ff is not None and k not in ff]
         if absent:
             raise ValueError(f"version-4 policy file: missing {absent}")
@@ -456,6 +488,7 @@ class MlpPolicy:
             integral_rest_dy_c=None
             if version < 4 or doc.get("integral_rest_dy_c") is None
             else tuple(doc["integral_rest_dy_c"]),
+            damping_samples=float(doc["damping_samples"]) if version == 5 else 0.0,
         )
 
     @classmethod
@@ -465,6 +498,80 @@ class MlpPolicy:
         except json.JSONDecodeError as err:
             raise ValueError(f"policy file {str(path)!r} is not JSON: {err}") from None
         return cls.from_dict(doc)
+
+
+def ensemble_policy(members: Sequence[MlpPolicy], info: Mapping[str, Any] | None = None) -> MlpPolicy:
+    """The mean of K policies' networks as one wider network of the same file format: the first
+    layers stacked (each member's input standardization folded into its weights), the hidden
+    layers block-diagonal, the output layer the members' side by side divided by K. Its N(x) is
+    (1/K) sum_k N_k(x), so with the anchor N(x) - N(x_rest) is the members' mean as well. The
+    members must share everything but the network: feed-forward, integral gain and gate, form.
+    One step stays two rows through one network (the step time grows with the width only)."""
+    if not members:
+        raise ValueError("ensemble_policy: members = []; allowed one or more policies")
+    first = members[0]
+    n_layers = len(first.weights)
+
+    def same(a: Any, b: Any) -> bool:
+        if a is None or b is None:
+            return a is None and b is None
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+        return bool(a == b)
+
+    keys = (
+        "n_zones", "n_heaters", "p_max_w", "sample_time_s", "rest_anchor", "integral_gain", "dead_zone_c", "gated",
+        "position", "feedforward_u0_w", "feedforward_r0_c", "feedforward_jacobian", "fine_error_c",
+        "position_anchor", "integral_band_c", "integral_rest_dy_c", "damping_samples",
+    )  # fmt: skip
+    for k, m in enumerate(members[1:], start=1):
+        differ = [key for key in keys if not same(getattr(m, key), getattr(first, key))]
+        if len(m.weights) != n_layers:
+            differ.append("number of layers")
+        if differ:
+            raise ValueError(f"ensemble_policy: member {k} differs from member 0 in {differ}; allowed only the network")
+    if n_layers < 2:
+        raise ValueError("ensemble_policy: the members have no hidden layer; allowed networks with one or more")
+    kk = len(members)
+    w0 = [m.weights[0] / m.x_std for m in members]  # tanh(W (x - mean)/std + b) = tanh(W' x + b')
+    weights = [np.vstack(w0)]
+    biases = [np.concatenate([m.biases[0] - w @ m.x_mean for m, w in zip(members, w0, strict=True)])]
+    for li in range(1, n_layers - 1):
+        blocks = [m.weights[li] for m in members]
+        full = np.zeros((sum(b.shape[0] for b in blocks), sum(b.shape[1] for b in blocks)))
+        r0 = c0 = 0
+        for b in blocks:
+            full[r0 : r0 + b.shape[0], c0 : c0 + b.shape[1]] = b
+            r0, c0 = r0 + b.shape[0], c0 + b.shape[1]
+        weights.append(full)
+        biases.append(np.concatenate([m.biases[li] for m in members]))
+    weights.append(np.hstack([m.weights[-1] for m in members]) / kk)
+    biases.append(np.mean([m.biases[-1] for m in members], axis=0))
+    n_in = weights[0].shape[1]
+    return MlpPolicy(
+        weights=weights,
+        biases=biases,
+        x_mean=np.zeros(n_in),
+        x_std=np.ones(n_in),
+        n_zones=first.n_zones,
+        n_heaters=first.n_heaters,
+        p_max_w=first.p_max_w,
+        sample_time_s=first.sample_time_s,
+        info=dict(info or {"ensemble_members": kk}),
+        rest_anchor=first.rest_anchor,
+        integral_gain=first.integral_gain,
+        dead_zone_c=first.dead_zone_c,
+        gated=first.gated,
+        position=first.position,
+        feedforward_u0_w=first.feedforward_u0_w,
+        feedforward_r0_c=first.feedforward_r0_c,
+        feedforward_jacobian=first.feedforward_jacobian,
+        fine_error_c=first.fine_error_c,
+        position_anchor=first.position_anchor,
+        integral_band_c=first.integral_band_c,
+        integral_rest_dy_c=first.integral_rest_dy_c,
+        damping_samples=first.damping_samples,
+    )
 
 
 # ----------------------------------------------------------------------------- training
@@ -678,7 +785,8 @@ class LearnedPolicyController:
         p = self.policy.p_max_w
         if self.policy.position:
             assert self._r is not None  # features() was called for this sample
-            return np.asarray(self.policy.feedforward(self._r) + p * (self.policy.forward(features) + self._z))
+            level = self.policy.feedforward(self._r) + p * (self.policy.forward(features) + self._z)
+            return np.asarray(level - self.policy.damping(features))
         return np.asarray(self._u1 + self.policy.forward(features) * p)
 
     def network_target(self, u: FloatArray) -> FloatArray:
