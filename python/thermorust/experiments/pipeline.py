@@ -222,21 +222,27 @@ def narx_mpc_for(
     if scenario.events:  # the QP plans against the timeline's maps over its horizon
         timeline, ts, n = scenario.timeline, scenario.sample_time_s, settings.np
         controller.reference_plan = lambda k: timeline.reference_trajectory(k * ts, n, ts)
-    controller.retarget = _governor_of(plant)
-    controller.heatup_test = _heatup_test_of(plant, controller)
+    configured = _configured_plant(plant)
+    controller.retarget = _governor_of(configured)
+    controller.heatup_test = _heatup_test_of(configured, controller)
     return controller
 
 
-def _heatup_test_of(plant: Plant, controller: NarxMpcController) -> HeatupFaultTest | None:
-    """The heat-up fault test on the configured plant (its faults not told; control/heatup_fault.py),
-    or None when it is off or the plant gives no simulator configuration."""
-    s = controller.settings
-    if not (s.fault_detection and s.fault_heatup):
-        return None
+def _configured_plant(plant: Plant) -> PlantConfig | None:
+    """The plant's configuration with its faults not told (the controller must find them), or
+    None for a plant without a simulator configuration (the rig without a lab-like model)."""
     cfg_dict = {k: v for k, v in plant.configuration().items() if k != "faults"}
     try:
-        cfg = PlantConfig.from_dict(cfg_dict)
+        return PlantConfig.from_dict(cfg_dict)
     except (ValueError, TypeError, KeyError):
+        return None
+
+
+def _heatup_test_of(cfg: PlantConfig | None, controller: NarxMpcController) -> HeatupFaultTest | None:
+    """The heat-up fault test on the configured plant (control/heatup_fault.py), or None when it
+    is off or there is no configuration of this bank."""
+    s = controller.settings
+    if cfg is None or not (s.fault_detection and s.fault_heatup):
         return None
     if (cfg.zones.rows * cfg.zones.cols, cfg.heaters.rows * cfg.heaters.cols) != (
         controller.n_zones,
@@ -252,13 +258,9 @@ def _heatup_test_of(plant: Plant, controller: NarxMpcController) -> HeatupFaultT
     )
 
 
-def _governor_of(plant: Plant) -> Any:
-    """The reference governor's map on the configured plant (its faults not told), or None for a
-    plant without a simulator configuration (the rig without a lab-like model)."""
-    cfg_dict = {k: v for k, v in plant.configuration().items() if k != "faults"}
-    try:
-        cfg = PlantConfig.from_dict(cfg_dict)
-    except (ValueError, TypeError, KeyError):
+def _governor_of(cfg: PlantConfig | None) -> Any:
+    """The reference governor's map on the configured plant, or None without a configuration."""
+    if cfg is None:
         return None
     return lambda r, upper: governor_map(cfg, r, upper)
 
