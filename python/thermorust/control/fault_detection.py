@@ -357,19 +357,8 @@ class HeaterFaultDetector:
             return None, 0.0
         flagged = np.zeros(h, dtype=bool)
         flagged[sorted(self.flagged)] = True
-        # nuisance directions N: the common loss, and every heater already flagged that still
-        # acts in the window (one taken out of service has no direction left: N^T A N singular)
-        tiny = 1e-12 * float(np.max(np.diag(a)))
-        nuis = np.flatnonzero(flagged & (np.diag(a) > tiny))
-        nn = np.zeros((h, 1 + nuis.size))
-        nn[:, 0] = 1.0
-        for col, j in enumerate(nuis, start=1):
-            nn[j, col] = 1.0
-        an = a @ nn
-        k = np.linalg.solve(nn.T @ an, an.T).T  # A N (N^T A N)^-1, [H, q]
-        a_j = np.diag(a) - (k * an).sum(axis=1)
-        b_j = b - k @ (nn.T @ b)
-        cand = testable & sat & ~flagged & (a_j > 1e-12 * float(np.max(np.diag(a))))
+        a_j, b_j, _, tiny = single_heater_glr(a, b, flagged)
+        cand = testable & sat & ~flagged & (a_j > tiny)
         if not cand.any():
             return None, 0.0
         self._sat_dirty = True
@@ -382,6 +371,35 @@ class HeaterFaultDetector:
         if self._sat_above[best] >= self.confirm:
             return best, float(self.saturated_loss[best])
         return None, 0.0
+
+
+def single_heater_glr(
+    g: FloatArray, b: FloatArray, flagged: npt.NDArray[np.bool_]
+) -> tuple[FloatArray, FloatArray, float, float]:
+    """One heater's loss beside nuisance directions N, from the normal equations G = sum S^T S,
+    b = -sum S^T e of a loss vector theta (e ~ -S theta). N: the loss common to the bank, and
+    every ``flagged`` heater that still acts (one out of service has no direction left: N^T G N
+    would be singular). Returns g'_j and b'_j of every heater (theta_j = b'_j / g'_j, its GLR
+    statistic b'_j^2 / g'_j),
+
+        g'_j = G_jj - G_jN (N^T G N)^-1 G_Nj,   b'_j = b_j - G_jN (N^T G N)^-1 N^T b,
+
+    the energy the nuisance fit explains, b^T N (N^T G N)^-1 N^T b, and the scale below which a
+    direction counts as absent (1e-12 max G_jj)."""
+    h = b.size
+    tiny = 1e-12 * float(np.max(np.diag(g)))
+    nuis = np.flatnonzero(flagged & (np.diag(g) > tiny))
+    nn = np.zeros((h, 1 + nuis.size))
+    nn[:, 0] = 1.0
+    for col, j in enumerate(nuis, start=1):
+        nn[j, col] = 1.0
+    gn = g @ nn
+    k = np.linalg.solve(nn.T @ gn, gn.T).T  # G N (N^T G N)^-1, [H, q]
+    g_j = np.diag(g) - (k * gn).sum(axis=1)
+    nb = nn.T @ b
+    b_j = b - k @ nb
+    fit = float(nb @ np.linalg.solve(nn.T @ gn, nb))
+    return g_j, b_j, fit, tiny
 
 
 def _median(v: FloatArray) -> float:

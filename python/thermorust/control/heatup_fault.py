@@ -51,6 +51,7 @@ import numpy as np
 import numpy.typing as npt
 
 from thermorust.config.plant import PlantConfig
+from thermorust.control.fault_detection import single_heater_glr
 from thermorust.control.mpc.physics_model import KELVIN, ZoneLumpedModel
 
 FloatArray = npt.NDArray[np.float64]
@@ -194,18 +195,10 @@ class HeatupFaultTest:
             self._above = 0
             return frozenset()
         flagged = sorted(self.flagged)
-        tiny = 1e-12 * float(np.max(np.diag(g)))
-        nuis = [j for j in flagged if g[j, j] > tiny]  # one never powered has no direction
-        nn = np.zeros((h, 1 + len(nuis)))
-        nn[:, 0] = 1.0
-        for col, j in enumerate(nuis, start=1):
-            nn[j, col] = 1.0
-        gn = g @ nn
-        k = np.linalg.solve(nn.T @ gn, gn.T).T  # G N (N^T G N)^-1
-        gj = np.diag(g) - (k * gn).sum(axis=1)
-        nb = nn.T @ b
-        bj = b - k @ nb
-        rss = self._ee - float(nb @ np.linalg.solve(nn.T @ gn, nb))  # left after the nuisance fit
+        mask = np.zeros(h, dtype=bool)
+        mask[flagged] = True
+        gj, bj, fit, tiny = single_heater_glr(g, b, mask)
+        rss = self._ee - fit  # left after the nuisance fit
         cand = self._seen >= self.min_share_c
         cand[flagged] = False
         cand &= gj > tiny
