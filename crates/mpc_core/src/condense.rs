@@ -202,22 +202,19 @@ pub struct Prediction {
     c_sparse: Vec<(usize, usize, f64)>,
     a_csr: Csr,
     c_csr: Csr,
+    stages: Stages,
     scratch: Vec<SparseScratch>,
     /// True when the last call took the all-sparse path.
     all_sparse: bool,
 }
 
-/// One thread's buffers of the all-sparse step responses over its w inputs: V_t^T and V_{t+1}^T
-/// (w x nx, state i's row contiguous), h_t^T and the running Ystep_t^T (w x ny), nonzero rows.
+/// One thread's buffers of the all-sparse step responses over a range of w inputs: V_t^T and
+/// V_{t+1}^T (w x nx, state i's row contiguous) and the running Ystep_t^T (w x ny).
 #[derive(Debug, Clone, Default)]
 struct SparseScratch {
     vt: Vec<f64>,
     vt_next: Vec<f64>,
-    ht: Vec<f64>,
     yst: Vec<f64>,
-    nz: Vec<bool>,
-    nz_next: Vec<bool>,
-    ht_nz: Vec<bool>,
 }
 
 impl Prediction {
@@ -464,10 +461,12 @@ impl Prediction {
 
 impl Prediction {
     /// Ystep_1..Np when A has no dense row (see the module docs), on V_t^T (each state's row of
-    /// V_t contiguous): V_{t+1}^T[:, i] = sum_j A_ij V_t^T[:, j] and h_t^T[:, q] =
-    /// sum_j C_qj V_t^T[:, j], row by row of A and C (`gather_rows`), written straight into
-    /// Phi's first block column. Split by input ranges over `threads` threads from
-    /// `PARALLEL_FROM_INPUTS` inputs.
+    /// V_t contiguous): V_{t+1}^T[:, i] = sum_j A_ij V_t^T[:, j] and Ystep_{t+1}^T[:, q] =
+    /// Ystep_t^T[:, q] + sum_j C_qj V_t^T[:, j], row by row of A and C, written straight into
+    /// Phi's first block column. Which rows of V_t are nonzero depends only on the structure, so
+    /// the entries that meet a nonzero row are listed once per step for all inputs (`Stage`);
+    /// the inputs are then taken in ranges of `CACHE_RANGE` (one range's buffers stay in cache),
+    /// split over `threads` threads from `PARALLEL_FROM_INPUTS` inputs.
     fn compute_sparse_steps(&mut self, m: &StateSpace, np: usize) {
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
         // A's entries by destination row (CSR), then C's.
@@ -487,14 +486,15 @@ impl Prediction {
         if rows == 0 || nu == 0 {
             return;
         }
+        self.stages.plan(&self.a_csr, &self.c_csr, &self.nz_mask, np);
         let threads = if nu >= PARALLEL_FROM_INPUTS { self.threads.clamp(1, nu) } else { 1 };
         if self.scratch.len() < threads {
             self.scratch.resize_with(threads, SparseScratch::default);
         }
-        let (a, c, nz0) = (&self.a_csr, &self.c_csr, &self.nz_mask[..]);
+        let stages = &self.stages;
         let first = &mut self.phi.as_mut_slice()[..nu * rows];
         if threads == 1 {
-            sparse_steps_cols(a, c, m, nz0, np, 0, first, &mut self.scratch[0]);
+            sparse_steps_cols(stages, m, np, 0, first, &mut self.scratch[0]);
             return;
         }
         std::thread::scope(|s| {
@@ -504,33 +504,83 @@ impl Prediction {
                 let (mine, tail) = std::mem::take(&mut rest).split_at_mut((c1 - c0) * rows);
                 rest = tail;
                 if k + 1 == threads {
-                    sparse_steps_cols(a, c, m, nz0, np, c0, mine, sc); // the calling thread's share
+                    sparse_steps_cols(stages, m, np, c0, mine, sc); // the calling thread's share
                 } else {
-                    s.spawn(move || sparse_steps_cols(a, c, m, nz0, np, c0, mine, sc));
+                    s.spawn(move || sparse_steps_cols(stages, m, np, c0, mine, sc));
                 }
             }
         });
     }
 }
 
+/// Inputs per pass of the all-sparse step responses: V_t^T, V_{t+1}^T and Ystep_t^T of this many
+/// inputs stay in a core's cache at 240 heaters (nx = 720: 0.7 MB; the whole bank's 2.8 MB do
+/// not); a multiple of the register tile.
+const CACHE_RANGE: usize = 2 * TILE;
+
+/// The entries of A and C that meet a nonzero row of V_t, for each distinct pattern of nonzero
+/// rows over the horizon (the NARX lag structure gives two or three: V_0 = B, then the output
+/// lag rows), and the pattern of each step.
+#[derive(Debug, Clone, Default)]
+struct Stages {
+    /// Per stage: A's live entries by destination row, C's likewise, and the nonzero rows.
+    a: Vec<Csr>,
+    c: Vec<Csr>,
+    nz: Vec<Vec<bool>>,
+    used: usize,
+    /// Stage of each step 0..np.
+    of_step: Vec<usize>,
+}
+
+impl Stages {
+    /// From V_0's nonzero rows `nz0`: stage t lists A's and C's entries on the nonzero rows of
+    /// V_t; V_{t+1}'s nonzero rows are the rows of A with a live entry.
+    fn plan(&mut self, a: &Csr, c: &Csr, nz0: &[bool], np: usize) {
+        self.used = 0;
+        self.of_step.clear();
+        let mut mask = nz0.to_vec();
+        for _ in 0..np {
+            let same = self.used > 0 && self.nz[self.used - 1] == mask;
+            if !same {
+                let k = self.used;
+                if self.a.len() == k {
+                    self.a.push(Csr::default());
+                    self.c.push(Csr::default());
+                    self.nz.push(Vec::new());
+                }
+                self.a[k].live_of(a, &mask);
+                self.c[k].live_of(c, &mask);
+                self.nz[k].clear();
+                self.nz[k].extend_from_slice(&mask);
+                self.used += 1;
+            }
+            let k = self.used - 1;
+            self.of_step.push(k);
+            let live = &self.a[k];
+            for (i, z) in mask.iter_mut().enumerate() {
+                *z = live.ptr[i + 1] > live.ptr[i];
+            }
+        }
+    }
+}
+
 /// Ystep_1..Np of the inputs c0..c0+w into `cols` (Phi's columns c0..c0+w, each np*ny long:
-/// rows (t-1)*ny..t*ny of column c are column c of Ystep_t), from V_0 = B with nonzero rows
-/// `nz0`: Ystep_{t+1} = Ystep_t + C V_t, V_{t+1} = A V_t, on this input range's V_t^T.
-#[allow(clippy::too_many_arguments)] // the shared read-only model data and one thread's output
-fn sparse_steps_cols(
-    a: &Csr,
-    c: &Csr,
-    m: &StateSpace,
-    nz0: &[bool],
-    np: usize,
-    c0: usize,
-    cols: &mut [f64],
-    sc: &mut SparseScratch,
-) {
+/// rows (t-1)*ny..t*ny of column c are column c of Ystep_t), from V_0 = B: Ystep_{t+1} =
+/// Ystep_t + C V_t, V_{t+1} = A V_t, by ranges of `CACHE_RANGE` inputs.
+fn sparse_steps_cols(stages: &Stages, m: &StateSpace, np: usize, c0: usize, cols: &mut [f64], sc: &mut SparseScratch) {
+    let rows = np * m.ny();
+    for (k, part) in cols.chunks_mut(CACHE_RANGE * rows).enumerate() {
+        sparse_steps_range(stages, m, np, c0 + k * CACHE_RANGE, part, sc);
+    }
+}
+
+/// `sparse_steps_cols` for one range of w inputs, on that range's V_t^T.
+fn sparse_steps_range(stages: &Stages, m: &StateSpace, np: usize, c0: usize, cols: &mut [f64], sc: &mut SparseScratch) {
     let (nx, ny) = (m.nx(), m.ny());
     let rows = np * ny;
     let w = cols.len() / rows;
-    // (resized, not cleared: every entry is written before it is read)
+    // (resized, not cleared: every row read is written first; rows outside a stage's nonzero
+    // pattern are never read)
     sc.vt.resize(w * nx, 0.0);
     for (l, col) in m.b.as_slice().chunks_exact(nx.max(1)).skip(c0).take(w).enumerate() {
         for (i, &v) in col.iter().enumerate() {
@@ -546,23 +596,13 @@ fn sparse_steps_cols(
             sc.yst[q * w + l] = v;
         }
     }
-    sc.ht.resize(w * ny, 0.0);
-    sc.nz.clear();
-    sc.nz.extend_from_slice(nz0);
-    sc.ht_nz.clear();
-    sc.ht_nz.resize(ny, false);
-    sc.nz_next.clear();
-    sc.nz_next.resize(nx, false);
     for t in 0..np {
-        gather_rows(c, &sc.vt, &sc.nz, &mut sc.ht, &mut sc.ht_nz, w);
-        for (y, &h) in sc.yst.iter_mut().zip(&sc.ht) {
-            *y += h;
-        }
+        let k = stages.of_step[t];
+        rows_times(&stages.c[k], &sc.vt, &mut sc.yst, w, true);
         scatter_transposed(&sc.yst, ny, w, cols, rows, t * ny);
         if t + 1 < np {
-            gather_rows(a, &sc.vt, &sc.nz, &mut sc.vt_next, &mut sc.nz_next, w);
+            rows_times(&stages.a[k], &sc.vt, &mut sc.vt_next, w, false);
             std::mem::swap(&mut sc.vt, &mut sc.vt_next);
-            std::mem::swap(&mut sc.nz, &mut sc.nz_next);
         }
     }
 }
@@ -610,92 +650,77 @@ impl Csr {
             self.ptr.push(self.col.len());
         }
     }
+
+    /// The entries of `m` whose column is marked in `cols`, in m's order.
+    fn live_of(&mut self, m: &Csr, cols: &[bool]) {
+        self.ptr.clear();
+        self.col.clear();
+        self.val.clear();
+        self.ptr.push(0);
+        for i in 0..m.ptr.len().saturating_sub(1) {
+            for p in m.ptr[i]..m.ptr[i + 1] {
+                if cols[m.col[p]] {
+                    self.col.push(m.col[p]);
+                    self.val.push(m.val[p]);
+                }
+            }
+            self.ptr.push(self.col.len());
+        }
+    }
 }
 
-/// dst row i (width w) = sum over row i's entries (j, a) with src row j nonzero (`src_nz[j]`) of
-/// a * src row j, for every row of `m`; `dst_nz[i]` says whether any entry counted (else the row
-/// is zeros). Summed in the entries' order from 0, as a row of axpys would, so every path gives
-/// the same bits; AVX2 / AVX-512 builds of the same kernel are chosen at run time (no FMA
-/// contraction in Rust, so again the same bits).
-fn gather_rows(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], dst_nz: &mut [bool], w: usize) {
+/// dst row i (width w) = sum over row i's entries (j, a) of a * src row j (or dst row i += that
+/// sum, with `add`), for the rows of `m` with entries; rows without are left unwritten (their
+/// readers know them as zero). Summed in the entries' order from 0, as a row of axpys would, so
+/// every path and range gives the same bits; AVX2 / AVX-512 builds of the same kernel are chosen
+/// at run time (no FMA contraction in Rust, so again the same bits).
+fn rows_times(m: &Csr, src: &[f64], dst: &mut [f64], w: usize, add: bool) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU supports AVX-512F (checked above).
-            unsafe { gather_rows_avx512(m, src, src_nz, dst, dst_nz, w) };
+            unsafe { rows_times_avx512(m, src, dst, w, add) };
             return;
         }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked above).
-            unsafe { gather_rows_avx2(m, src, src_nz, dst, dst_nz, w) };
+            unsafe { rows_times_avx2(m, src, dst, w, add) };
             return;
         }
     }
-    gather_rows_kernel(m, src, src_nz, dst, dst_nz, w);
+    rows_times_kernel(m, src, dst, w, add);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn gather_rows_avx2(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], dst_nz: &mut [bool], w: usize) {
-    gather_rows_kernel(m, src, src_nz, dst, dst_nz, w)
+unsafe fn rows_times_avx2(m: &Csr, src: &[f64], dst: &mut [f64], w: usize, add: bool) {
+    rows_times_kernel(m, src, dst, w, add)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2")]
-unsafe fn gather_rows_avx512(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], dst_nz: &mut [bool], w: usize) {
-    gather_rows_kernel(m, src, src_nz, dst, dst_nz, w)
+unsafe fn rows_times_avx512(m: &Csr, src: &[f64], dst: &mut [f64], w: usize, add: bool) {
+    rows_times_kernel(m, src, dst, w, add)
 }
 
-/// Width of the register tile of `gather_rows_kernel` (doubles).
+/// Width of the register tile of `rows_times_kernel` (doubles).
 const TILE: usize = 32;
 
 #[inline(always)]
-fn gather_rows_kernel(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], dst_nz: &mut [bool], w: usize) {
+fn rows_times_kernel(m: &Csr, src: &[f64], dst: &mut [f64], w: usize, add: bool) {
     if w == 0 {
         return;
     }
     let rows = m.ptr.len().saturating_sub(1);
-    for ((i, out), nz) in dst.chunks_exact_mut(w).enumerate().take(rows).zip(dst_nz.iter_mut()) {
+    for (i, out) in dst.chunks_exact_mut(w).enumerate().take(rows) {
         let (lo, hi) = (m.ptr[i], m.ptr[i + 1]);
-        // the entries on nonzero rows of src, gathered (the NARX lag rows of V_t are zero)
-        let mut live = [(0usize, 0.0f64); 128];
-        let mut n = 0;
-        let mut overflow = false;
-        for p in lo..hi {
-            if src_nz[m.col[p]] {
-                if n == live.len() {
-                    overflow = true;
-                    break;
-                }
-                live[n] = (m.col[p], m.val[p]);
-                n += 1;
-            }
-        }
-        if overflow {
-            // a long row: plain axpys over all its live entries
-            out.fill(0.0);
-            *nz = false;
-            for p in lo..hi {
-                let j = m.col[p];
-                if src_nz[j] {
-                    *nz = true;
-                    let a = m.val[p];
-                    for (d, &v) in out.iter_mut().zip(&src[j * w..(j + 1) * w]) {
-                        *d += a * v;
-                    }
-                }
-            }
+        if lo == hi {
             continue;
         }
-        let live = &live[..n];
-        *nz = n > 0;
-        if n == 0 {
-            out.fill(0.0);
-            continue;
-        }
-        if n == 1 && live[0].1 == 1.0 {
+        let (col, val) = (&m.col[lo..hi], &m.val[lo..hi]);
+        if !add && hi - lo == 1 && val[0] == 1.0 {
             // a shift row (NARX lag): a copy, the same bits as 0 + 1 * v
-            let j = live[0].0;
+            let j = col[0];
             out.copy_from_slice(&src[j * w..(j + 1) * w]);
             continue;
         }
@@ -703,22 +728,37 @@ fn gather_rows_kernel(m: &Csr, src: &[f64], src_nz: &[bool], dst: &mut [f64], ds
         let mut c0 = 0;
         while c0 + TILE <= w {
             let mut acc = [0.0f64; TILE];
-            for &(j, a) in live {
+            for (&j, &a) in col.iter().zip(val) {
                 let s: &[f64; TILE] = src[j * w + c0..j * w + c0 + TILE].try_into().expect("tile");
                 for l in 0..TILE {
                     acc[l] += a * s[l];
                 }
             }
-            out[c0..c0 + TILE].copy_from_slice(&acc);
+            let o = &mut out[c0..c0 + TILE];
+            if add {
+                for (o, &v) in o.iter_mut().zip(&acc) {
+                    *o += v;
+                }
+            } else {
+                o.copy_from_slice(&acc);
+            }
             c0 += TILE;
         }
         if c0 < w {
-            let tail = &mut out[c0..];
-            tail.fill(0.0);
-            for &(j, a) in live {
-                for (d, &v) in tail.iter_mut().zip(&src[j * w + c0..(j + 1) * w]) {
+            let mut acc = [0.0f64; TILE];
+            let acc = &mut acc[..w - c0];
+            for (&j, &a) in col.iter().zip(val) {
+                for (d, &v) in acc.iter_mut().zip(&src[j * w + c0..(j + 1) * w]) {
                     *d += a * v;
                 }
+            }
+            let o = &mut out[c0..];
+            if add {
+                for (o, &v) in o.iter_mut().zip(acc.iter()) {
+                    *o += v;
+                }
+            } else {
+                o.copy_from_slice(acc);
             }
         }
     }
