@@ -494,18 +494,22 @@ fn scale_rows(dst: &mut [f64], src: &[f64], w: &[f64]) {
 
 /// The lower column tiles of H = 2 Phi_0' Qa Phi_0 (nu x nu, column-major in `h`; the upper
 /// triangle is left to the caller): tile c0..c0+w gets rows c0..nu, one gemm each, after the
-/// tile's columns of `qphi` = Qa Phi_0 are filled. The tiles go to `threads` threads, largest
+/// tile's columns of `qphi` = Qa Phi_0 are filled (with one weight for every output, the
+/// weight scales the product instead and `qphi` is not used). The tiles go to `threads` threads, largest
 /// first, each taken by the next free thread; every tile is the same computation whichever
 /// thread runs it, so the bits do not depend on the thread count.
 fn symmetric_tiles(h: &mut [f64], qphi: &mut [f64], phi: &[f64], w: &[f64], nu: usize, rows: usize, threads: usize) {
     if nu == 0 {
         return;
     }
+    let tile = SYMMETRIC_TILE;
+    // one weight for every output (the shipped alpha): Qa Phi = alpha Phi, no scaled copy
+    let uniform = w.first().filter(|&&a| w.iter().all(|&b| b.to_bits() == a.to_bits())).copied();
     let mut tiles: Vec<(usize, &mut [f64], &mut [f64])> = h[..nu * nu]
-        .chunks_mut(SYMMETRIC_TILE * nu)
-        .zip(qphi[..nu * rows].chunks_mut(SYMMETRIC_TILE * rows))
+        .chunks_mut(tile * nu)
+        .zip(qphi[..nu * rows].chunks_mut(tile * rows))
         .enumerate()
-        .map(|(k, (hc, qc))| (k * SYMMETRIC_TILE, hc, qc))
+        .map(|(k, (hc, qc))| (k * tile, hc, qc))
         .collect();
     tiles.reverse(); // popped from the end: the tall first tiles go first
     let queue = std::sync::Mutex::new(tiles);
@@ -514,26 +518,33 @@ fn symmetric_tiles(h: &mut [f64], qphi: &mut [f64], phi: &[f64], w: &[f64], nu: 
         let Some((c0, hc, qc)) = next else { break };
         let width = hc.len() / nu;
         let c_src = &phi[c0 * rows..(c0 + width) * rows];
-        if rows > 0 {
-            scale_rows(qc, c_src, w);
-        }
+        let (rhs, scale) = match uniform {
+            Some(a) => (c_src, 2.0 * a),
+            None => {
+                if rows > 0 {
+                    scale_rows(qc, c_src, w);
+                }
+                (&*qc, 2.0)
+            }
+        };
         // rows c0..nu of the tile = 2 Phi_0'[c0.., :] (Qa Phi_0)[:, tile]; Phi_0' read in place
         // from Phi (row stride `rows`), the same blocked kernel nalgebra's gemm calls
         let m = nu - c0;
         if m > 0 && rows > 0 {
             // SAFETY: lhs is m x rows at phi[c0 * rows..] with strides (rows, 1): its last entry is
-            // phi[nu * rows - 1]; rhs is the rows x width tile qc (column-major); the output is
-            // the m x width block at hc[c0..] with strides (1, nu) inside hc (width * nu long).
+            // phi[nu * rows - 1]; rhs is the rows x width tile (column-major, `width * rows`
+            // long); the output is the m x width block at hc[c0..] with strides (1, nu) inside hc
+            // (width * nu long).
             unsafe {
                 matrixmultiply::dgemm(
                     m,
                     rows,
                     width,
-                    2.0,
+                    scale,
                     phi[c0 * rows..nu * rows].as_ptr(),
                     rows as isize,
                     1,
-                    qc.as_ptr(),
+                    rhs.as_ptr(),
                     1,
                     rows as isize,
                     0.0,
@@ -637,20 +648,29 @@ mod tests {
             DVector::zeros(ny),
         )
         .unwrap();
-        let s = MpcSettings::default().into_builder().np(np).nc(1).alpha(vec![1.5; ny]).build().unwrap();
         let x0: Vec<f64> = (0..nx).map(|_| rng.random_range(100.0..140.0)).collect();
         let u: Vec<f64> = (0..nu).map(|_| rng.random_range(0.0..500.0)).collect();
         let r: Vec<f64> = (0..ny).map(|_| 150.0).collect();
         let mut pred = Prediction::default();
         pred.compute(&m, &x0, &u, &vec![0.0; ny], np, 1);
         assert!(pred.all_sparse(), "the model should take the all-sparse path");
+        // one weight for all zones (the product scaled, no weighted copy) and one per zone
+        let per_zone: Vec<f64> = (0..ny).map(|i| 0.5 + (i % 7) as f64 * 0.25).collect();
+        for alpha in [vec![1.5; ny], per_zone] {
+            let s = MpcSettings::default().into_builder().np(np).nc(1).alpha(alpha).build().unwrap();
+            objective_matches_definition(&s, &pred, &r, nu, ny, np);
+        }
+    }
+
+    fn objective_matches_definition(s: &MpcSettings, pred: &Prediction, r: &[f64], nu: usize, ny: usize, np: usize) {
+        let s = s.clone();
         let lay = QpLayout::new(&s, nu, ny, false);
         let mut obj = Objective::default();
-        obj.compute(&lay, &s, &pred, &r);
+        obj.compute(&lay, &s, pred, r);
         // the tiles over 2 and 3 threads: the same bits as on one
         for threads in [2, 3] {
             let mut par = Objective { threads, ..Default::default() };
-            par.compute(&lay, &s, &pred, &r);
+            par.compute(&lay, &s, pred, r);
             let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
             assert!(same(obj.h.as_slice(), par.h.as_slice()), "{threads} threads: H differs");
             assert!(same(obj.g.as_slice(), par.g.as_slice()), "{threads} threads: g differs");
