@@ -336,3 +336,25 @@ def test_screening_matches_full_problem_and_daqp() -> None:
 
 if __name__ == "__main__":
     pytest.main([__file__])
+
+
+def test_model_memory_order_does_not_change_the_step():
+    """The core copies a Fortran-ordered model without a transpose and a C-ordered one with;
+    a strided view is made contiguous first. All three are the same model: the same bits."""
+    rng = np.random.default_rng(3)
+    m = random_model(rng, 7, 3, 4, with_d=True)
+    x0, u_prev, ref = rng.uniform(-1, 1, 7), rng.uniform(0, 1, 3), rng.uniform(-1, 1, 4)
+    wide = np.zeros((7, 14))
+    wide[:, ::2] = m.A  # a non-contiguous view of A below
+    orders = {
+        "C": m,
+        "F": StateSpaceArrays(*(np.asfortranarray(v) for v in (m.A, m.B, m.C, m.D)), e=m.e, f=m.f),
+        "strided": StateSpaceArrays(A=wide[:, ::2], B=m.B, C=m.C, D=m.D, e=m.e, f=m.f),
+    }
+    assert orders["F"].A.flags.f_contiguous and not orders["F"].A.flags.c_contiguous
+    assert not orders["strided"].A.flags.c_contiguous and not orders["strided"].A.flags.f_contiguous
+    s = MpcSettings(np=6, nc=2, u_min=0.0, u_max=1.0, output_upper=False)
+    results = {k: LinearMpc(s).step(v, x0, u_prev, ref) for k, v in orders.items()}
+    for k in ("F", "strided"):
+        assert np.array_equal(results[k].u, results["C"].u), k
+        assert np.array_equal(results[k].y_pred, results["C"].y_pred), k

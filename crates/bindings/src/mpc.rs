@@ -20,6 +20,12 @@ fn mat(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<DMatrix<f64>> {
     if let Some(sl) = v.as_slice() {
         return Ok(DMatrix::from_row_slice(r, c, sl));
     }
+    // Fortran order (the NARX-MPC's xi-model): nalgebra's own layout, a plain copy
+    if v.t().is_standard_layout() {
+        if let Some(sl) = v.as_slice_memory_order() {
+            return Ok(DMatrix::from_column_slice(r, c, sl));
+        }
+    }
     Ok(DMatrix::from_fn(r, c, |i, j| v[[i, j]]))
 }
 

@@ -118,7 +118,10 @@ def _model_arrays(model: ModelLike) -> tuple[FloatArray, ...]:
             parts.append(v)
     out = []
     for name, v, nd in zip(("A", "B", "C", "D", "e", "f"), parts, (2, 2, 2, 2, 1, 1), strict=False):
-        a = np.ascontiguousarray(v, dtype=np.float64)
+        a = np.asarray(v, dtype=np.float64)
+        if not (a.flags.c_contiguous or a.flags.f_contiguous):
+            # either order is taken without a copy (Fortran order is the core's own layout)
+            a = np.ascontiguousarray(a)
         if a.ndim != nd:
             raise ValueError(f"model matrix {name} has {a.ndim} dimensions (shape {a.shape}); expected {nd}")
         out.append(a)

@@ -207,12 +207,13 @@ class NarxMpcController:
             self._a[ow:, ow:] = np.diag(self._poles)
             self._b[ow:, :] = np.tile(np.eye(h), (nf, 1)) * (1.0 - self._poles)[:, None]
         # the xi-model handed to the MPC: these constant rows plus the first z rows, rewritten in
-        # place every step (a fresh nxi x nxi copy per step costs milliseconds at 240 heaters)
-        self._a_step = self._a.copy()
-        self._b_step = self._b.copy()
-        self._c = np.zeros((z, self._nxi))
+        # place every step (a fresh nxi x nxi copy per step costs milliseconds at 240 heaters); in
+        # Fortran order, the MPC core's own layout, which it then copies without a transpose
+        self._a_step = np.array(self._a, order="F")
+        self._b_step = np.array(self._b, order="F")
+        self._c = np.zeros((z, self._nxi), order="F")
         self._c[:, :z] = np.eye(z)
-        self._d = np.zeros((z, h))
+        self._d = np.zeros((z, h), order="F")
         self._f = np.zeros(z)
         self.reset(np.zeros(z))
 
