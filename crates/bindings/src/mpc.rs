@@ -38,15 +38,17 @@ fn model(
     e: PyReadonlyArray1<'_, f64>,
     f: PyReadonlyArray1<'_, f64>,
 ) -> PyResult<StateSpace> {
-    StateSpace::new(
-        mat("A", &a)?,
-        mat("B", &b)?,
-        mat("C", &c)?,
-        mat("D", &d)?,
-        DVector::from_vec(vec1(&e)),
-        DVector::from_vec(vec1(&f)),
-    )
-    .map_err(mpc_error)
+    // Not validated here: every consumer (the controller's step and condensed QP,
+    // output_disturbance) validates its model first, and one pass over A is milliseconds at 240
+    // heaters.
+    Ok(StateSpace {
+        a: mat("A", &a)?,
+        b: mat("B", &b)?,
+        c: mat("C", &c)?,
+        d: mat("D", &d)?,
+        e: DVector::from_vec(vec1(&e)),
+        f: DVector::from_vec(vec1(&f)),
+    })
 }
 
 /// The per-step arguments of `step` and `condensed_qp`, copied out of numpy.

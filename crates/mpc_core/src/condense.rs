@@ -469,9 +469,8 @@ impl Prediction {
     /// split over `threads` threads from `PARALLEL_FROM_INPUTS` inputs.
     fn compute_sparse_steps(&mut self, m: &StateSpace, np: usize) {
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
-        // A's entries by destination row (CSR), then C's.
-        self.split.sparse.sort_unstable_by_key(|&(i, j, _)| (i, j));
-        self.a_csr.fill_sorted(nx, self.split.sparse.iter().copied());
+        // A's entries by destination row (CSR), then C's (both collected column by column).
+        self.a_csr.fill_by_rows(nx, &self.split.sparse);
         self.c_sparse.clear();
         for (j, col) in m.c.as_slice().chunks_exact(ny.max(1)).enumerate() {
             for (q, &v) in col.iter().enumerate() {
@@ -480,8 +479,7 @@ impl Prediction {
                 }
             }
         }
-        self.c_sparse.sort_unstable_by_key(|&(q, j, _)| (q, j));
-        self.c_csr.fill_sorted(ny, self.c_sparse.iter().copied());
+        self.c_csr.fill_by_rows(ny, &self.c_sparse);
         let rows = np * ny;
         if rows == 0 || nu == 0 {
             return;
@@ -633,22 +631,32 @@ struct Csr {
 }
 
 impl Csr {
-    /// From (row, col, value) entries sorted by row (then column), for `rows` rows.
-    fn fill_sorted(&mut self, rows: usize, entries: impl Iterator<Item = (usize, usize, f64)>) {
+    /// From (row, col, value) entries in column order, for `rows` rows: a counting sort by row,
+    /// stable, so each row's entries stay in column order (the order of a sort by (row, col)).
+    fn fill_by_rows(&mut self, rows: usize, entries: &[(usize, usize, f64)]) {
         self.ptr.clear();
+        self.ptr.resize(rows + 1, 0);
+        for &(i, _, _) in entries {
+            self.ptr[i + 1] += 1;
+        }
+        for i in 0..rows {
+            self.ptr[i + 1] += self.ptr[i];
+        }
         self.col.clear();
+        self.col.resize(entries.len(), 0);
         self.val.clear();
-        self.ptr.push(0);
-        for (i, j, v) in entries {
-            while self.ptr.len() <= i {
-                self.ptr.push(self.col.len());
-            }
-            self.col.push(j);
-            self.val.push(v);
+        self.val.resize(entries.len(), 0.0);
+        // next free slot of each row, then the ptr shift back
+        for &(i, j, v) in entries {
+            let p = self.ptr[i];
+            self.col[p] = j;
+            self.val[p] = v;
+            self.ptr[i] += 1;
         }
-        while self.ptr.len() <= rows {
-            self.ptr.push(self.col.len());
+        for i in (1..=rows).rev() {
+            self.ptr[i] = self.ptr[i - 1];
         }
+        self.ptr[0] = 0;
     }
 
     /// The entries of `m` whose column is marked in `cols`, in m's order.
