@@ -464,7 +464,7 @@ impl Prediction {
     /// V_t contiguous): V_{t+1}^T[:, i] = sum_j A_ij V_t^T[:, j] and Ystep_{t+1}^T[:, q] =
     /// Ystep_t^T[:, q] + sum_j C_qj V_t^T[:, j], row by row of A and C, written straight into
     /// Phi's first block column. Which rows of V_t are nonzero depends only on the structure, so
-    /// the entries that meet a nonzero row are listed once per step for all inputs (`Stage`);
+    /// the entries that meet a nonzero row are listed once per step for all inputs (`Stages`);
     /// the inputs are then taken in ranges of `CACHE_RANGE` (one range's buffers stay in cache),
     /// split over `threads` threads from `PARALLEL_FROM_INPUTS` inputs.
     fn compute_sparse_steps(&mut self, m: &StateSpace, np: usize) {
