@@ -1041,6 +1041,49 @@ mod tests {
         }
     }
 
+    /// Rows of V_t outside a step's nonzero pattern are left unwritten and must never be read:
+    /// with every scratch buffer poisoned by NaN before the call (stale rows keep it), Phi still
+    /// matches the dense reference (one NaN read would spread into it). A NARX-shaped model
+    /// (input-lag rows zero after the first step), several heater ranges, and a random one.
+    #[test]
+    fn rows_outside_the_nonzero_pattern_are_never_read() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let (ny, nu) = (12, 2 * CACHE_RANGE + 5);
+        let nx = 2 * ny + nu;
+        let mut a = DMatrix::zeros(nx, nx);
+        let mut b = DMatrix::zeros(nx, nu);
+        for i in 0..ny {
+            for _ in 0..3 {
+                a[(i, rng.random_range(0..nx))] = rng.random_range(-0.2..0.2);
+            }
+            a[(ny + i, i)] = 1.0; // T(t-1) <- T(t)
+            b[(i, rng.random_range(0..nu))] = rng.random_range(0.0..0.1);
+        }
+        for c in 0..nu {
+            b[(2 * ny + c, c)] = 1.0; // u(t-1) <- u(t): zero rows of V_t from t = 1
+        }
+        let mut cm = DMatrix::zeros(ny, nx);
+        for i in 0..ny {
+            cm[(i, i)] = 1.0;
+        }
+        let narx = StateSpace::new(a, b, cm, DMatrix::zeros(ny, nu), DVector::zeros(nx), DVector::zeros(ny)).unwrap();
+        let random = random_model(&mut rng, 300, 70, 9, 0.015, true);
+        for (name, m) in [("narx-shaped", &narx), ("random sparse", &random)] {
+            for threads in [1, 2] {
+                let mut pred = Prediction { threads, ..Default::default() };
+                let (x0, u, d) = (vec![0.5; m.nx()], vec![1.0; m.nu()], vec![0.0; m.ny()]);
+                pred.compute(m, &x0, &u, &d, 7, 1);
+                assert!(pred.all_sparse(), "{name}: the all-sparse path");
+                for sc in &mut pred.scratch {
+                    sc.vt.fill(f64::NAN);
+                    sc.vt_next.fill(f64::NAN);
+                    sc.yst.fill(f64::NAN);
+                }
+                check(&mut pred, m, &x0, &u, &d, 7, 1, &format!("{name}, poisoned scratch, {threads} threads"));
+            }
+        }
+    }
+
     #[test]
     fn zero_b_and_nilpotent_a() {
         let mut pred = Prediction::default();
