@@ -9,6 +9,13 @@
 //! QP solve time and its iterations. Times are process CPU time (the machine may be shared);
 //! with `REPEAT=n`, the minimum over n repetitions of each phase, and wall times too. `THREADS=n`
 //! sets `solver.condense_threads` (default: the recorded settings').
+//!
+//! Also per step: `qp_ms`, the wall time of the whole QP stage (the backend's assembly of its QP,
+//! bound fixing, factors, warm start and iterations; `solve_ms` is the solver call alone), and
+//! medians per regime of the 240-heater loop (heat-up 0-19, approach 20-109, regulation 110-).
+//! `REF_OUT=FILE` writes every step's status, iterations, objective and input plan (exact bits);
+//! `REF_IN=FILE` compares this build's against such a file, step by step (largest |du| relative
+//! to the plan's largest input, iteration and status differences), so two builds can be compared.
 use std::collections::HashMap;
 use std::fs;
 use std::io::Read;
@@ -85,6 +92,35 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
+/// One step's recorded outcome: (step, status, iterations, objective, input plan).
+type RefStep = (usize, String, u32, f64, Vec<f64>);
+
+fn read_ref(path: &str) -> HashMap<usize, RefStep> {
+    let text = fs::read_to_string(path).expect("REF_IN file");
+    let mut out = HashMap::new();
+    for line in text.lines() {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        let bits = |s: &str| f64::from_bits(u64::from_str_radix(s, 16).expect("hex bits"));
+        let k: usize = f[0].parse().unwrap();
+        let u = f[4..].iter().map(|s| bits(s)).collect();
+        out.insert(k, (k, f[1].to_string(), f[2].parse().unwrap(), bits(f[3]), u));
+    }
+    out
+}
+
+/// Medians per regime of the recorded 240-heater loop.
+fn regime_medians(label: &str, ks: &[usize], v: &[f64]) {
+    let mut parts = Vec::new();
+    for (name, lo, hi) in [("heat-up 0-19", 0, 20), ("approach 20-109", 20, 110), ("regulation 110-", 110, usize::MAX)] {
+        let mut sel: Vec<f64> = ks.iter().zip(v).filter(|(k, _)| (lo..hi).contains(*k)).map(|(_, &x)| x).collect();
+        if !sel.is_empty() {
+            parts.push(format!("{name}: {:.2}", median(&mut sel)));
+        }
+    }
+    let mut all = v.to_vec();
+    println!("{label} medians: {}; all: {:.2}", parts.join(", "), median(&mut all));
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let dir = Path::new(args.first().expect("usage: mpc_replay DIR [FIRST] [LAST]"));
@@ -99,7 +135,30 @@ fn main() {
     let mut ctl: HashMap<String, (LinearMpc, Prediction, Objective)> = HashMap::new();
     let (mut t_pred, mut t_obj, mut t_step, mut t_solve, mut iters) = (vec![], vec![], vec![], vec![], vec![]);
     let (mut w_pred, mut w_obj, mut w_step) = (vec![], vec![], vec![]);
-    println!("step  inst  pred_ms  obj_ms  step_ms  solve_ms  iters  status");
+    let (mut ks, mut t_qp) = (vec![], vec![]);
+    let reference_in = std::env::var("REF_IN").ok().map(|p| read_ref(&p));
+    let mut reference_out = std::env::var("REF_OUT").ok().map(|p| fs::File::create(p).expect("REF_OUT file"));
+    let (mut worst_du, mut worst_k, mut iter_diff, mut status_diff, mut obj_rel) = (0.0f64, 0usize, 0usize, 0usize, 0.0f64);
+    let mut record = |k: usize, sol: &mpc_core::MpcSolution| {
+        use std::io::Write;
+        let u = sol.u_sequence.as_slice();
+        if let Some(f) = reference_out.as_mut() {
+            let hex: Vec<String> = u.iter().map(|v| format!("{:x}", v.to_bits())).collect();
+            let line = format!("{k} {} {} {:x} {}", sol.status.as_str(), sol.iterations, sol.objective.to_bits(), hex.join(" "));
+            writeln!(f, "{line}").unwrap();
+        }
+        if let Some((_, status, it, objective, ur)) = reference_in.as_ref().and_then(|r| r.get(&k)) {
+            let scale = ur.iter().fold(1.0f64, |a, v| a.max(v.abs()));
+            let du = u.iter().zip(ur).fold(0.0f64, |a, (x, y)| a.max((x - y).abs())) / scale;
+            if du > worst_du {
+                (worst_du, worst_k) = (du, k);
+            }
+            iter_diff += usize::from(*it != sol.iterations);
+            status_diff += usize::from(status != sol.status.as_str());
+            obj_rel = obj_rel.max((sol.objective - objective).abs() / objective.abs().max(1.0));
+        }
+    };
+    println!("step  inst  pred_ms  obj_ms  step_ms  solve_ms  qp_ms  iters  status");
     for name in &names {
         let k: usize = name[4..name.len() - 4].parse().unwrap();
         let settings = fs::read_to_string(dir.join(format!("step{k:04}.json"))).unwrap();
@@ -143,11 +202,14 @@ fn main() {
             let (c0, v0) = (cpu_s(), wall_s());
             let sol = mpc.step(&st.model, &st.x0, &st.u_prev, &st.reference, None).expect("step");
             let (c1, v1) = (cpu_s(), wall_s());
+            record(k, &sol);
             if (first..=last).contains(&k) {
                 t_step.push(1e3 * (c1 - c0));
                 w_step.push(1e3 * (v1 - v0));
                 t_solve.push(1e3 * sol.solve_time_s);
+                t_qp.push(1e3 * sol.qp_time_s);
                 iters.push(sol.iterations as f64);
+                ks.push(k);
             }
             continue;
         }
@@ -160,12 +222,14 @@ fn main() {
         let c2 = cpu_s();
         let sol = mpc.step(&st.model, &st.x0, &st.u_prev, &st.reference, None).expect("step");
         let c3 = cpu_s();
+        record(k, &sol);
         println!(
-            "{k:4}  {n_inst:4}  {:7.1}  {:6.1}  {:7.1}  {:8.1}  {:5}  {}",
+            "{k:4}  {n_inst:4}  {:7.1}  {:6.1}  {:7.1}  {:8.1}  {:5.1}  {:5}  {}",
             1e3 * (c1 - c0),
             1e3 * (c2 - c1),
             1e3 * (c3 - c2),
             1e3 * sol.solve_time_s,
+            1e3 * sol.qp_time_s,
             sol.iterations,
             sol.status.as_str()
         );
@@ -174,8 +238,20 @@ fn main() {
             t_obj.push(1e3 * (c2 - c1));
             t_step.push(1e3 * (c3 - c2));
             t_solve.push(1e3 * sol.solve_time_s);
+            t_qp.push(1e3 * sol.qp_time_s);
             iters.push(sol.iterations as f64);
+            ks.push(k);
         }
+    }
+    drop(record);
+    regime_medians("step CPU ms", &ks, &t_step);
+    regime_medians("QP stage wall ms", &ks, &t_qp);
+    regime_medians("solver wall ms", &ks, &t_solve);
+    regime_medians("iterations", &ks, &iters);
+    if reference_in.is_some() {
+        println!(
+            "against REF_IN: largest |du| / max|u_ref| {worst_du:.3e} (step {worst_k}), objective rel {obj_rel:.3e}, iteration counts differ on {iter_diff} steps, status on {status_diff}"
+        );
     }
     let span = if last == usize::MAX { format!("steps {first}..") } else { format!("steps {first}..={last}") };
     println!(

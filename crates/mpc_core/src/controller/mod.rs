@@ -77,6 +77,9 @@ pub struct MpcSolution {
     /// Wall time of the QP solves (s): the active-set solve including its Cholesky factor, or
     /// clarabel's solve calls.
     pub solve_time_s: f64,
+    /// Wall time of the whole QP stage (s): the backend's assembly of its QP and the solve
+    /// (for the active set: the dense QP in u, bound fixing, factors, warm start, iterations).
+    pub qp_time_s: f64,
     /// Whole step: validation, condensing, QP update and solve (s).
     pub step_time_s: f64,
     /// True when `u` is the fallback input, not the QP solution.
@@ -279,6 +282,7 @@ impl LinearMpc {
         let mut stats = SolveStats::default();
         let mut qp_method = self.settings.solver.method;
         let mut have_z = false;
+        let t_qp = Instant::now();
         let data =
             StepData { settings: &self.settings, pred: &self.pred, obj: &self.obj, u_base: &self.u_base, reference };
         if qp_method == QpMethod::ActiveSet {
@@ -290,6 +294,7 @@ impl LinearMpc {
         if qp_method == QpMethod::Clarabel {
             have_z = self.clarabel.solve(&data, &lay, &mut stats, &mut self.z_buf);
         }
+        let qp_time_s = t_qp.elapsed().as_secs_f64();
         let (status, iterations, solve_time_s, rebuilt, solves) =
             (stats.status, stats.iterations, stats.solve_time_s, stats.rebuilt, stats.solves);
 
@@ -385,6 +390,7 @@ impl LinearMpc {
             qp_method,
             iterations,
             solve_time_s,
+            qp_time_s,
             step_time_s: t0.elapsed().as_secs_f64(),
             fallback,
             max_slack,
