@@ -111,7 +111,8 @@ fn read_ref(path: &str) -> HashMap<usize, RefStep> {
 /// Medians per regime of the recorded 240-heater loop.
 fn regime_medians(label: &str, ks: &[usize], v: &[f64]) {
     let mut parts = Vec::new();
-    for (name, lo, hi) in [("heat-up 0-19", 0, 20), ("approach 20-109", 20, 110), ("regulation 110-", 110, usize::MAX)] {
+    for (name, lo, hi) in [("heat-up 0-19", 0, 20), ("approach 20-109", 20, 110), ("regulation 110-", 110, usize::MAX)]
+    {
         let mut sel: Vec<f64> = ks.iter().zip(v).filter(|(k, _)| (lo..hi).contains(*k)).map(|(_, &x)| x).collect();
         if !sel.is_empty() {
             parts.push(format!("{name}: {:.2}", median(&mut sel)));
@@ -138,13 +139,20 @@ fn main() {
     let (mut ks, mut t_qp) = (vec![], vec![]);
     let reference_in = std::env::var("REF_IN").ok().map(|p| read_ref(&p));
     let mut reference_out = std::env::var("REF_OUT").ok().map(|p| fs::File::create(p).expect("REF_OUT file"));
-    let (mut worst_du, mut worst_k, mut iter_diff, mut status_diff, mut obj_rel) = (0.0f64, 0usize, 0usize, 0usize, 0.0f64);
+    let (mut worst_du, mut worst_k, mut iter_diff, mut status_diff, mut obj_rel) =
+        (0.0f64, 0usize, 0usize, 0usize, 0.0f64);
     let mut record = |k: usize, sol: &mpc_core::MpcSolution| {
         use std::io::Write;
         let u = sol.u_sequence.as_slice();
         if let Some(f) = reference_out.as_mut() {
             let hex: Vec<String> = u.iter().map(|v| format!("{:x}", v.to_bits())).collect();
-            let line = format!("{k} {} {} {:x} {}", sol.status.as_str(), sol.iterations, sol.objective.to_bits(), hex.join(" "));
+            let line = format!(
+                "{k} {} {} {:x} {}",
+                sol.status.as_str(),
+                sol.iterations,
+                sol.objective.to_bits(),
+                hex.join(" ")
+            );
             writeln!(f, "{line}").unwrap();
         }
         if let Some((_, status, it, objective, ur)) = reference_in.as_ref().and_then(|r| r.get(&k)) {

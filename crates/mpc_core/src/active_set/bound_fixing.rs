@@ -35,6 +35,9 @@ pub struct BoundFixingSolver {
     pub fixed_count: usize,
     /// Rounds of the last call whose reduced problem was infeasible (fixed variables freed).
     pub infeasible_rounds: usize,
+    /// Rounds of the last call that extended the previous round's factors by the variables it
+    /// released (`ActiveSetSolver::solve_extended`) instead of factoring anew.
+    pub extended_rounds: usize,
     reduced: DenseQp,
     fixed: Vec<Fixed>,
     free: Vec<usize>,
@@ -43,7 +46,13 @@ pub struct BoundFixingSolver {
     /// Active constraints of the last solve, full indices.
     active_full: Vec<(Constraint, f64)>,
     warm: Vec<Constraint>,
+    /// Variables with a bound in the warm start (placed last in a fresh reduced problem).
+    warm_bound: Vec<bool>,
+    /// (previous multiplier, index) of the warm constraints, for their order.
+    order: Vec<(f64, usize)>,
     zb: DVector<f64>,
+    /// Fixed variables whose value is not 0 (the only ones that move g and b).
+    nonzero_fixed: Vec<usize>,
     hzb: DVector<f64>,
     grad: DVector<f64>,
 }
@@ -65,6 +74,7 @@ impl BoundFixingSolver {
         self.iterations = 0;
         self.rounds = 0;
         self.infeasible_rounds = 0;
+        self.extended_rounds = 0;
         // Checked on the full problem: a fixed variable never reaches the inner solver, and the
         // reduced problems are derived from checked data.
         if let Err(st) = qp.check() {
@@ -120,26 +130,48 @@ impl BoundFixingSolver {
             self.z = DVector::zeros(n);
             self.grad = DVector::zeros(n);
         }
+        // After a solved round that only released variables: the size of its reduced problem,
+        // which the next one extends (the released variables appended to the free ones).
+        let mut extend_from: Option<usize> = None;
         loop {
             self.rounds += 1;
-            self.build_reduced(qp);
+            self.build_reduced(qp, extend_from.is_some());
             // Warm start: the previous active rows and the bounds of variables still free.
+            // The bounds first, from the last variable down (`build_reduced` put the variables
+            // with a warm bound last, so after the reversed factor they join without a rotation),
+            // then the rows.
             self.warm.clear();
             for &(c, _) in &self.active_full {
                 match c {
-                    Constraint::Row(i) => self.warm.push(Constraint::Row(i)),
                     Constraint::Lower(i) if self.pos[i] != usize::MAX => self.warm.push(Constraint::Lower(self.pos[i])),
                     Constraint::Upper(i) if self.pos[i] != usize::MAX => self.warm.push(Constraint::Upper(self.pos[i])),
                     _ => {}
                 }
             }
-            let st = if self.inner.settings.warm_start {
-                self.inner.solve_from(&self.reduced, &self.warm)
-            } else {
-                self.inner.solve_from(&self.reduced, &[])
+            self.warm.sort_by_key(|c| match c {
+                Constraint::Lower(k) | Constraint::Upper(k) => std::cmp::Reverse(*k),
+                Constraint::Row(_) => std::cmp::Reverse(0),
+            });
+            self.order.clear();
+            self.order.extend(self.active_full.iter().filter_map(|&(c, u)| match c {
+                Constraint::Row(i) => Some((u, i)),
+                _ => None,
+            }));
+            // Largest multiplier first (see `build_reduced`).
+            self.order.sort_by(|a, b| b.0.total_cmp(&a.0));
+            self.warm.extend(self.order.iter().map(|&(_, i)| Constraint::Row(i)));
+            let st = match (self.inner.settings.warm_start, extend_from.take()) {
+                // The inner solver's active set is `warm` already, in the same reduced indices.
+                (true, Some(n_old)) => self.inner.solve_extended(&self.reduced, n_old),
+                (true, None) => self.inner.solve_from(&self.reduced, &self.warm),
+                (false, _) => self.inner.solve_from(&self.reduced, &[]),
             };
             self.iterations += self.inner.iterations;
+            self.extended_rounds += usize::from(self.inner.extended > 0);
             if st == ActiveSetStatus::Infeasible && self.release_blocking(qp) && self.rounds < MAX_ROUNDS {
+                // A fresh factor and the last solved active set as the warm start: extending from
+                // where the infeasible round stopped (few constraints) took 2-4 times the
+                // iterations at 240 heaters.
                 self.infeasible_rounds += 1;
                 continue;
             }
@@ -196,6 +228,7 @@ impl BoundFixingSolver {
             if !released {
                 return ActiveSetStatus::Solved;
             }
+            extend_from = Some(self.free.len());
             if self.rounds >= MAX_ROUNDS {
                 return ActiveSetStatus::MaxIterations;
             }
@@ -233,26 +266,65 @@ impl BoundFixingSolver {
         released
     }
 
-    /// The QP in the free variables: H_FF, g_F + H_FB z_B, rows A_F with b - A_B z_B.
-    fn build_reduced(&mut self, qp: &DenseQp) {
+    /// The QP in the free variables: H_FF, g_F + H_FB z_B, rows A_F with b - A_B z_B. The free
+    /// variables in index order, or with `append` those of the last reduced problem first, in
+    /// its order, and the ones freed since after them (what `solve_extended` needs).
+    fn build_reduced(&mut self, qp: &DenseQp, append: bool) {
         let (n, m) = (qp.n(), qp.m());
-        self.free.clear();
-        self.pos.clear();
-        self.pos.resize(n, usize::MAX);
+        if !append {
+            self.free.clear();
+        }
+        let was_free = std::mem::take(&mut self.pos);
+        let mut pos = was_free;
+        if !append {
+            pos.clear();
+        }
+        pos.resize(n, usize::MAX);
         if self.zb.len() != n {
             self.zb = DVector::zeros(n);
+        }
+        // A fresh order: the free variables without a bound in the warm start ascending, then
+        // those with one descending (see `solve_rounds`).
+        self.warm_bound.clear();
+        self.warm_bound.resize(n, false);
+        if !append {
+            for &(c, _) in &self.active_full {
+                if let Constraint::Lower(i) | Constraint::Upper(i) = c {
+                    self.warm_bound[i] = true;
+                }
+            }
         }
         for i in 0..n {
             self.zb[i] = match self.fixed[i] {
                 Fixed::Free => {
-                    self.pos[i] = self.free.len();
-                    self.free.push(i);
+                    if pos[i] == usize::MAX && !self.warm_bound[i] {
+                        pos[i] = self.free.len();
+                        self.free.push(i);
+                    }
                     0.0
                 }
                 Fixed::AtLower => qp.lb[i],
                 Fixed::AtUpper => qp.ub[i],
             };
         }
+        // Those with the smallest previous multiplier last in the warm start, i.e. first here:
+        // a constraint that the warm start drops again (its multiplier turned negative) costs
+        // one rotation per constraint added after it.
+        self.order.clear();
+        if !append {
+            self.order.extend(self.active_full.iter().filter_map(|&(c, u)| match c {
+                Constraint::Lower(i) | Constraint::Upper(i) if self.fixed[i] == Fixed::Free => Some((u, i)),
+                _ => None,
+            }));
+            self.order.sort_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1)));
+        }
+        for &(_, i) in &self.order {
+            if pos[i] == usize::MAX {
+                pos[i] = self.free.len();
+                self.free.push(i);
+            }
+        }
+        self.pos = pos;
         let nf = self.free.len();
         let r = &mut self.reduced;
         r.resize(nf, m);
@@ -260,9 +332,22 @@ impl BoundFixingSolver {
         if self.hzb.len() != n {
             self.hzb = DVector::zeros(n);
         }
-        self.hzb.gemv(1.0, &qp.h, &self.zb, 0.0);
+        // Only the nonzero z_B count (variables fixed at 0 are the common case: slacks, heaters
+        // off), in the order of a dense product.
+        self.hzb.fill(0.0);
         r.b.copy_from(&qp.b);
-        r.b.gemv_tr(-1.0, &qp.at, &self.zb, 1.0);
+        self.nonzero_fixed.clear();
+        self.nonzero_fixed.extend((0..n).filter(|&i| self.zb[i] != 0.0));
+        for &i in &self.nonzero_fixed {
+            self.hzb.axpy(self.zb[i], &qp.h.column(i), 1.0);
+        }
+        if !self.nonzero_fixed.is_empty() {
+            let ats = qp.at.as_slice();
+            for (row, bv) in r.b.iter_mut().enumerate() {
+                let col = &ats[row * n..(row + 1) * n];
+                *bv -= self.nonzero_fixed.iter().map(|&i| col[i] * self.zb[i]).sum::<f64>();
+            }
+        }
         let (hs, n_src) = (qp.h.as_slice(), qp.h.nrows());
         for (a, &i) in self.free.iter().enumerate() {
             let src = &hs[i * n_src..(i + 1) * n_src];

@@ -3,6 +3,7 @@
 //! negative; warm starts from a given active set; pricing of bounds, candidate rows and full scans.
 use nalgebra::{DMatrix, DVector};
 
+use super::factorization::{givens, rotate, two_columns};
 use super::types::{ActiveSetSettings, ActiveSetStatus, Constraint, DenseQp};
 
 /// The solver and its workspace (reused between solves; no allocation when sizes repeat).
@@ -29,6 +30,8 @@ pub struct ActiveSetSolver {
     pub(super) d: DVector<f64>,
     pub(super) step: DVector<f64>,
     pub(super) rdir: Vec<f64>,
+    /// Givens rotations of one drop or extension, (cos, sin).
+    pub(super) rots: Vec<(f64, f64)>,
     pub(super) row_norm: Vec<f64>,
     pub(super) is_active: Vec<bool>,
     pub(super) candidate: Vec<bool>,
@@ -36,9 +39,18 @@ pub struct ActiveSetSolver {
     pub(super) active_scratch: Vec<Constraint>,
     pub(super) w: DVector<f64>,
     pub(super) row_slack: DVector<f64>,
+    /// Variables added by `solve_extended` in the last solve (0: a fresh factor).
+    pub extended: usize,
     /// Skip the data checks (finite, consistent bounds): the caller checked the problem it
     /// derived this one from.
     pub(crate) trusted_data: bool,
+}
+
+/// Which vector `solve_r` works on.
+#[derive(Clone, Copy)]
+enum Which {
+    Mult,
+    Rdir,
 }
 
 /// Adds between recomputations of z from the factors (see `refresh_primal`).
@@ -201,19 +213,36 @@ impl ActiveSetSolver {
     fn restore_active_optimum(&mut self, qp: &DenseQp) {
         loop {
             let q = self.active.len();
-            self.refresh_primal(qp);
+            self.refresh_w(qp);
             // Multipliers: R u = w1 + J1'g.
-            for i in (0..q).rev() {
-                let mut v = self.w[i] + self.d[i];
-                for k in i + 1..q {
-                    v -= self.r[(i, k)] * self.mult[k];
-                }
-                self.mult[i] = v / self.r[(i, i)];
+            for i in 0..q {
+                self.mult[i] = self.w[i] + self.d[i];
             }
+            self.solve_r(q, Which::Mult);
             let worst = (0..q).min_by(|&a, &b| self.mult[a].total_cmp(&self.mult[b]));
             match worst {
                 Some(l) if self.mult[l] < 0.0 => self.drop_active(l),
                 _ => break,
+            }
+        }
+        self.z.gemv(1.0, &self.j, &self.w, 0.0);
+    }
+
+    /// x <- R^-1 x for the first q entries of `mult` or `rdir`, by columns of R (contiguous;
+    /// by rows it is a stride-n walk through R, the larger cost at 240 heaters).
+    fn solve_r(&mut self, q: usize, which: Which) {
+        let n = self.r.nrows();
+        let rs = self.r.as_slice();
+        let x = match which {
+            Which::Mult => &mut self.mult[..q],
+            Which::Rdir => &mut self.rdir[..q],
+        };
+        for k in (0..q).rev() {
+            let col = &rs[k * n..k * n + k + 1];
+            let xk = x[k] / col[k];
+            x[k] = xk;
+            for (xi, &rik) in x[..k].iter_mut().zip(&col[..k]) {
+                *xi -= rik * xk;
             }
         }
     }
@@ -225,6 +254,12 @@ impl ActiveSetSolver {
     /// opposite bound look violated and the problem "infeasible"), so z is recomputed every
     /// `REFRESH_EVERY` adds, before declaring the optimum, and before declaring infeasibility.
     fn refresh_primal(&mut self, qp: &DenseQp) {
+        self.refresh_w(qp);
+        self.z.gemv(1.0, &self.j, &self.w, 0.0);
+    }
+
+    /// The w and d = J'g of `refresh_primal`, without z.
+    fn refresh_w(&mut self, qp: &DenseQp) {
         let (n, q) = (qp.n(), self.active.len());
         if self.w.len() != n {
             self.w = DVector::zeros(n);
@@ -244,7 +279,139 @@ impl ActiveSetSolver {
         for i in q..n {
             self.w[i] = -self.d[i];
         }
-        self.z.gemv(1.0, &self.j, &self.w, 0.0);
+    }
+
+    /// Solves `qp`, which is the last solved problem with `qp.n() - n_old` variables appended
+    /// (the same rows, the old variables first and in the same order, their data unchanged but
+    /// for g and b, which may change), from the last solve's active set: its factors are
+    /// extended by one row and column of L per new variable and the active constraints' new
+    /// coefficients rotated into R (O(n^2) per variable), instead of a new factor of H and the
+    /// warm start's O(n^2) per active constraint. Without a solved last problem of that shape,
+    /// or when a new variable's pivot is too small to extend accurately, it factors `qp` anew and
+    /// warm starts from the same active set (`solve_from`).
+    pub fn solve_extended(&mut self, qp: &DenseQp, n_old: usize) -> ActiveSetStatus {
+        let (n, m) = (qp.n(), qp.m());
+        let fits = self.status == ActiveSetStatus::Solved
+            && self.j.shape() == (n_old, n_old)
+            && self.row_norm.len() == m
+            && n >= n_old
+            && self.active.len() <= n_old;
+        if !fits || !self.try_extend(qp, n_old) {
+            let warm = std::mem::take(&mut self.active);
+            self.status = self.solve_inner(qp, Some(&warm));
+            self.active_scratch = warm;
+            return self.status;
+        }
+        self.extended = n - n_old;
+        self.iterations = 0;
+        self.full_scans = 0;
+        self.blocking = None;
+        if !self.trusted_data {
+            if let Err(st) = qp.check() {
+                self.status = st;
+                return st;
+            }
+        }
+        self.restore_active_optimum(qp);
+        self.warm_started = self.active.len();
+        self.status = self.iterate(qp);
+        self.status
+    }
+
+    /// The factors of the last solve grown to the variables of `qp` (see `solve_extended`).
+    /// False (the factors then are invalid) when a pivot is not safely positive.
+    fn try_extend(&mut self, qp: &DenseQp, n_old: usize) -> bool {
+        let (n, m, q) = (qp.n(), qp.m(), self.active.len());
+        let grow = |a: &DMatrix<f64>| {
+            let mut b = DMatrix::zeros(n, n);
+            b.view_mut((0, 0), (n_old, n_old)).copy_from(a);
+            b
+        };
+        self.j = grow(&self.j);
+        self.r = grow(&self.r);
+        self.d = DVector::zeros(n);
+        self.step = DVector::zeros(n);
+        self.z = DVector::zeros(n);
+        self.w = DVector::zeros(n);
+        // Flags: rows first, then the bounds per variable, so the new variables' come last.
+        self.is_active.resize(m + 2 * n, false);
+        self.row_norm.clear();
+        self.row_norm.extend(qp.at.column_iter().map(|c| c.norm().max(f64::MIN_POSITIVE)));
+        let max_diag = (0..n).map(|k| qp.h[(k, k)].abs()).fold(0.0, f64::max).max(f64::MIN_POSITIVE);
+        let mut t = DVector::zeros(n);
+        let mut wv = vec![0.0; q];
+        let mut rots: Vec<(f64, f64)> = Vec::with_capacity(q);
+        for p in n_old..n {
+            // H grows by [h; h_pp]: L by the row [l', lambda] with L l = h, lambda^2 = h_pp - |l|^2,
+            // so J = L^-T Q grows by the column [v; 1/lambda], v = -J t / lambda with t = J'h
+            // (|t| = |l|: Q is orthogonal).
+            let h = qp.h.column(p);
+            let h = h.rows(0, p);
+            let jp = self.j.view((0, 0), (p, p));
+            let mut tp = t.rows_mut(0, p);
+            tp.gemv_tr(1.0, &jp, &h, 0.0);
+            let hpp = qp.h[(p, p)];
+            let lam2 = hpp - tp.norm_squared();
+            // Far above the fresh factor's 1e-13 limit: the subtraction cancels digits, so a
+            // small Schur complement goes to a fresh factor instead.
+            if !(lam2 > 1e-8 * hpp.abs() && lam2 > 1e-13 * max_diag) || !lam2.is_finite() {
+                return false;
+            }
+            let lam = lam2.sqrt();
+            let (jcols, jp_col) = {
+                let (lo, hi) = self.j.as_mut_slice().split_at_mut(p * n);
+                (&*lo, &mut hi[..n])
+            };
+            jp_col.iter_mut().for_each(|v| *v = 0.0);
+            for k in 0..p {
+                let tk = t[k];
+                if tk != 0.0 {
+                    let col = &jcols[k * n..k * n + p];
+                    for (v, &jk) in jp_col[..p].iter_mut().zip(col) {
+                        *v -= jk * tk;
+                    }
+                }
+            }
+            jp_col[..p].iter_mut().for_each(|v| *v /= lam);
+            jp_col[p] = 1.0 / lam;
+            // The new row of J'N: w_i = (n_pi - t_1' R e_i) / lambda, n_pi the new variable's
+            // coefficient in active normal i (0 for the old variables' bounds).
+            for (i, wi) in wv.iter_mut().enumerate() {
+                let npi = match self.active[i] {
+                    Constraint::Row(r) => -qp.at[(p, r)],
+                    Constraint::Lower(_) | Constraint::Upper(_) => 0.0,
+                };
+                let mut acc = npi;
+                for k in 0..=i {
+                    acc -= t[k] * self.r[(k, i)];
+                }
+                *wi = acc / lam;
+            }
+            // Rotate it into R (rotation k between row k of R and the new row zeroes w_k), column
+            // by column of R so that R is read contiguously: column i takes rotations 0..i-1,
+            // then yields rotation i. Then the same rotations on columns (k, p) of J.
+            rots.clear();
+            let rs = self.r.as_mut_slice();
+            for i in 0..q {
+                let col = &mut rs[i * n..i * n + i + 1];
+                let mut wi = wv[i];
+                for (k, &(cs, sn)) in rots.iter().enumerate() {
+                    let a = col[k];
+                    col[k] = cs * a + sn * wi;
+                    wi = cs * wi - sn * a;
+                }
+                let (cs, sn, hh) = givens(col[i], wi);
+                col[i] = hh;
+                rots.push((cs, sn));
+            }
+            for (k, &(cs, sn)) in rots.iter().enumerate() {
+                if sn != 0.0 {
+                    let (x, y) = two_columns(&mut self.j, k, p);
+                    rotate(&mut x[..=p], &mut y[..=p], cs, sn);
+                }
+            }
+        }
+        true
     }
 
     /// Solves the QP; the solution is in `self.z`, the outcome in `self.status`.
@@ -262,6 +429,7 @@ impl ActiveSetSolver {
 
     fn solve_inner(&mut self, qp: &DenseQp, given: Option<&[Constraint]>) -> ActiveSetStatus {
         let (n, m) = (qp.n(), qp.m());
+        self.extended = 0;
         self.iterations = 0;
         self.full_scans = 0;
         self.warm_started = 0;
@@ -304,6 +472,20 @@ impl ActiveSetSolver {
         if !self.factor(&qp.h) {
             return ActiveSetStatus::NotStrictlyConvex;
         }
+        // Warm bounds on the last variables, the last first: with J's columns reversed (J = L^-T
+        // P is as valid a factor, P a permutation), row n-1-i of J is zero beyond column i, so
+        // the i-th of them joins the active set without a rotation (n - q rotations each
+        // otherwise: 150 such bounds at 240 heaters cost 5-8 ms).
+        let run = warm
+            .iter()
+            .enumerate()
+            .take_while(|&(i, c)| matches!(c, Constraint::Lower(k) | Constraint::Upper(k) if k + 1 + i == n))
+            .count();
+        if run >= 2 {
+            for c in 0..n / 2 {
+                self.j.swap_columns(c, n - 1 - c);
+            }
+        }
         // Unconstrained optimum z = -H^-1 g = -J J' g.
         self.d.gemv_tr(1.0, &self.j, &qp.g, 0.0);
         self.z.gemv(-1.0, &self.j, &self.d, 0.0);
@@ -311,7 +493,13 @@ impl ActiveSetSolver {
             self.warm_start(qp, &warm);
         }
         self.active_scratch = warm;
+        self.iterate(qp)
+    }
 
+    /// The iteration from a dual feasible start (z the optimum with the active constraints as
+    /// equalities, multipliers >= 0): add the most violated constraint, drop what blocks it.
+    fn iterate(&mut self, qp: &DenseQp) -> ActiveSetStatus {
+        let n = qp.n();
         // z came from the factors with no accumulated step since (refresh_primal) when fresh.
         let (mut fresh, mut adds_since_refresh) = (true, 0usize);
         'outer: loop {
@@ -344,14 +532,8 @@ impl ActiveSetSolver {
                 self.step.gemv(1.0, &self.j.columns(q, n - q), &d2, 0.0);
                 // Dual direction r = R^-1 d1 (back substitution).
                 self.rdir.clear();
-                self.rdir.resize(q, 0.0);
-                for i in (0..q).rev() {
-                    let mut v = self.d[i];
-                    for k in i + 1..q {
-                        v -= self.r[(i, k)] * self.rdir[k];
-                    }
-                    self.rdir[i] = v / self.r[(i, i)];
-                }
+                self.rdir.extend_from_slice(&self.d.as_slice()[..q]);
+                self.solve_r(q, Which::Rdir);
                 // Partial step: largest t keeping the active multipliers >= 0.
                 let mut t1 = f64::INFINITY;
                 let mut l_drop = usize::MAX;

@@ -143,16 +143,28 @@ impl ActiveSetSolver {
                 self.r[(i, col)] = self.r[(i, col + 1)];
             }
         }
-        for k in l..q - 1 {
-            let (cs, sn, h) = givens(self.r[(k, k)], self.r[(k + 1, k)]);
-            self.r[(k, k)] = h;
-            self.r[(k + 1, k)] = 0.0;
-            if sn != 0.0 {
-                for col in k + 1..q - 1 {
-                    let (a, b) = (self.r[(k, col)], self.r[(k + 1, col)]);
-                    self.r[(k, col)] = cs * a + sn * b;
-                    self.r[(k + 1, col)] = cs * b - sn * a;
+        // Rotation k (rows k, k+1) zeroes R[k+1, k]. Applied column by column of R, so that R
+        // is read contiguously (by rows it is a stride-n walk): column col takes rotations
+        // l..col-1 in turn, then yields rotation col. The same arithmetic as row by row.
+        self.rots.clear();
+        let n = self.r.nrows();
+        let rs = self.r.as_mut_slice();
+        for col in l..q - 1 {
+            let c = &mut rs[col * n..(col + 1) * n];
+            for (k, &(cs, sn)) in (l..).zip(self.rots.iter()) {
+                if sn != 0.0 {
+                    let (a, b) = (c[k], c[k + 1]);
+                    c[k] = cs * a + sn * b;
+                    c[k + 1] = cs * b - sn * a;
                 }
+            }
+            let (cs, sn, h) = givens(c[col], c[col + 1]);
+            c[col] = h;
+            c[col + 1] = 0.0;
+            self.rots.push((cs, sn));
+        }
+        for (k, &(cs, sn)) in (l..).zip(self.rots.iter()) {
+            if sn != 0.0 {
                 let (x, y) = two_columns(&mut self.j, k, k + 1);
                 rotate(x, y, cs, sn);
             }

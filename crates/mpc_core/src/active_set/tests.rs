@@ -156,7 +156,7 @@ fn warm_start_from_a_nearby_problem_gives_the_same_optimum_in_fewer_steps() {
 #[test]
 fn bound_fixing_follows_a_sequence_of_problems_to_the_same_optima() {
     let mut rng = ChaCha8Rng::seed_from_u64(21);
-    let (mut rounds, mut fixed, mut released) = (0, 0, 0);
+    let (mut rounds, mut fixed, mut released, mut extended) = (0, 0, 0, 0);
     for _ in 0..30 {
         let mut qp = random_qp(&mut rng, 24, 30, true);
         // Strong linear terms push many variables onto their bounds, as a heat-up does.
@@ -171,6 +171,7 @@ fn bound_fixing_follows_a_sequence_of_problems_to_the_same_optima() {
             rounds += bf.rounds;
             fixed += bf.fixed_count;
             released += (bf.rounds > 1) as usize;
+            extended += bf.extended_rounds;
             for v in qp.g.iter_mut() {
                 *v += rng.random_range(-3.0..3.0);
             }
@@ -178,6 +179,153 @@ fn bound_fixing_follows_a_sequence_of_problems_to_the_same_optima() {
     }
     // Fixing happened, and so did releasing (the fixed set was sometimes wrong).
     assert!(fixed > 500 && released > 10, "fixed {fixed} released-in {released} of {rounds} rounds");
+    // Released rounds went through the extended factors (and still met the plain solve).
+    assert!(extended > 10, "extended rounds {extended}");
+}
+
+/// `qp` without its last `k` variables, those fixed at `zf`: the reduced problem of bound fixing.
+fn without_last(qp: &DenseQp, k: usize, zf: &DVector<f64>) -> DenseQp {
+    let (n, m) = (qp.n(), qp.m());
+    let no = n - k;
+    let mut r = DenseQp::default();
+    r.resize(no, m);
+    r.h.copy_from(&qp.h.view((0, 0), (no, no)));
+    r.g = qp.g.rows(0, no) + qp.h.view((0, no), (no, k)) * zf;
+    r.at.copy_from(&qp.at.view((0, 0), (no, m)));
+    r.b = &qp.b - qp.at.view((no, 0), (k, m)).transpose() * zf;
+    r.lb.copy_from(&qp.lb.rows(0, no));
+    r.ub.copy_from(&qp.ub.rows(0, no));
+    r
+}
+
+#[test]
+fn extended_factors_give_the_cold_optimum() {
+    // Solve with the last k variables fixed, then free them through `solve_extended`: the
+    // result must be the optimum of the whole problem (a cold solve and KKT checked directly).
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let (mut extended, mut active, mut tried) = (0, 0, 0);
+    for trial in 0..60 {
+        let n = rng.random_range(4..40);
+        let m = rng.random_range(0..50);
+        let k = rng.random_range(1..n.min(12));
+        let qp = random_qp(&mut rng, n, m, trial % 4 != 0);
+        let zf = DVector::from_fn(k, |i, _| {
+            let (lo, hi) = (qp.lb[n - k + i], qp.ub[n - k + i]);
+            if lo.is_finite() {
+                lo
+            } else if hi.is_finite() {
+                hi
+            } else {
+                0.0
+            }
+        });
+        let small = without_last(&qp, k, &zf);
+        let mut s = ActiveSetSolver::default();
+        if s.solve(&small) != ActiveSetStatus::Solved {
+            continue; // fixing made it infeasible: not the case under test
+        }
+        active += s.active_set().count();
+        tried += 1;
+        assert_eq!(s.solve_extended(&qp, n - k), ActiveSetStatus::Solved, "trial {trial}");
+        extended += usize::from(s.extended == k);
+        assert_kkt(&qp, &s);
+        let mut cold = ActiveSetSolver::new(ActiveSetSettings { warm_start: false, ..Default::default() });
+        assert_eq!(cold.solve(&qp), ActiveSetStatus::Solved);
+        assert!((&s.z - &cold.z).amax() < 1e-8 * (1.0 + cold.z.amax()), "trial {trial}");
+        // Its factors stay valid for the next solve from them: a plain warm solve of qp.
+        assert_eq!(s.solve(&qp), ActiveSetStatus::Solved);
+        assert!((&s.z - &cold.z).amax() < 1e-8 * (1.0 + cold.z.amax()));
+    }
+    // Well-conditioned draws: every one extended.
+    assert!(extended == tried && tried > 30 && active > 100, "extended {extended} of {tried}, active {active}");
+}
+
+#[test]
+fn an_extension_with_a_tiny_pivot_factors_anew() {
+    // The new variable duplicates an old one up to 1e-12: its Schur complement h_pp - |t|^2 is
+    // all cancellation, so the factors are not extended but computed again (same optimum).
+    let mut rng = ChaCha8Rng::seed_from_u64(32);
+    let base = random_qp(&mut rng, 8, 12, true);
+    let n = 9;
+    let mut qp = DenseQp::default();
+    qp.resize(n, 12);
+    let mut t = DMatrix::zeros(n, 8); // z_full -> z_base: variable 8 acts like variable 3
+    for i in 0..8 {
+        t[(i, i)] = 1.0;
+    }
+    t[(8, 3)] = 1.0;
+    qp.h = &t * &base.h * t.transpose();
+    qp.h[(8, 8)] += 1e-12 * qp.h[(8, 8)];
+    qp.g = &t * &base.g;
+    qp.at = &t * &base.at;
+    qp.b.copy_from(&base.b);
+    qp.lb.rows_mut(0, 8).copy_from(&base.lb);
+    qp.ub.rows_mut(0, 8).copy_from(&base.ub);
+    qp.lb[8] = 0.0;
+    qp.ub[8] = 0.0;
+    let small = without_last(&qp, 1, &DVector::zeros(1));
+    let mut s = ActiveSetSolver::default();
+    assert_eq!(s.solve(&small), ActiveSetStatus::Solved);
+    qp.ub[8] = 1.0;
+    let st = s.solve_extended(&qp, 8);
+    assert_eq!(s.extended, 0, "the tiny pivot must not be extended");
+    let mut cold = ActiveSetSolver::new(ActiveSetSettings { warm_start: false, ..Default::default() });
+    assert_eq!(st, cold.solve(&qp));
+    if st == ActiveSetStatus::Solved {
+        assert!((&s.z - &cold.z).amax() < 1e-6 * (1.0 + cold.z.amax()));
+    }
+}
+
+#[test]
+fn warm_bounds_on_the_last_variables_first_give_the_same_optimum() {
+    // The reversed-factor path of the warm start (bounds on variables n-1, n-2, ... first).
+    let mut rng = ChaCha8Rng::seed_from_u64(33);
+    let mut used = 0;
+    for trial in 0..60 {
+        let n = rng.random_range(3..30);
+        let m = rng.random_range(0..40);
+        let qp = random_qp(&mut rng, n, m, true);
+        let mut cold = ActiveSetSolver::new(ActiveSetSettings { warm_start: false, ..Default::default() });
+        assert_eq!(cold.solve(&qp), ActiveSetStatus::Solved);
+        // Bounds active at the optimum, any bound on the trailing variables, then the rows.
+        let mut warm: Vec<Constraint> =
+            (0..n)
+                .rev()
+                .take(n / 2)
+                .map(|i| {
+                    if rng.random_bool(0.5) && qp.lb[i].is_finite() {
+                        Constraint::Lower(i)
+                    } else {
+                        Constraint::Upper(i)
+                    }
+                })
+                .collect();
+        warm.extend(cold.active_set().map(|(c, _)| c).filter(|c| matches!(c, Constraint::Row(_))));
+        let mut s = ActiveSetSolver::default();
+        assert_eq!(s.solve_from(&qp, &warm), ActiveSetStatus::Solved, "trial {trial}");
+        assert_kkt(&qp, &s);
+        assert!((&s.z - &cold.z).amax() < 1e-8 * (1.0 + cold.z.amax()), "trial {trial}");
+        used += usize::from(n / 2 >= 2);
+    }
+    assert!(used > 40);
+}
+
+#[test]
+fn all_finite_finds_every_non_finite_value() {
+    for len in [0usize, 1, 7, 8, 9, 64, 1001] {
+        let v: Vec<f64> = (0..len).map(|i| (i as f64 - 3.0) * 1e300).collect();
+        assert!(super::types::all_finite(&v), "len {len}");
+        for pos in [0, len / 2, len.saturating_sub(1)] {
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                if len == 0 {
+                    continue;
+                }
+                let mut w = v.clone();
+                w[pos] = bad;
+                assert!(!super::types::all_finite(&w), "len {len} pos {pos} {bad}");
+            }
+        }
+    }
 }
 
 #[test]

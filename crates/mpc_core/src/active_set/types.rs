@@ -75,10 +75,9 @@ impl DenseQp {
     /// finite value meets (lb = +inf, ub = -inf).
     pub fn check(&self) -> Result<(), ActiveSetStatus> {
         // on slices: nalgebra's element iterators are several times slower (large banks)
-        let finite = [self.h.as_slice(), self.g.as_slice(), self.at.as_slice(), self.b.as_slice()]
-            .iter()
-            .all(|s| s.iter().all(|v| v.is_finite()))
-            && self.lb.as_slice().iter().chain(self.ub.as_slice()).all(|v| !v.is_nan());
+        let finite =
+            [self.h.as_slice(), self.g.as_slice(), self.at.as_slice(), self.b.as_slice()].iter().all(|s| all_finite(s))
+                && self.lb.as_slice().iter().chain(self.ub.as_slice()).all(|v| !v.is_nan());
         if !finite {
             return Err(ActiveSetStatus::NumericalError);
         }
@@ -94,6 +93,21 @@ impl DenseQp {
     pub fn objective(&self, z: &DVector<f64>) -> f64 {
         0.5 * z.dot(&(&self.h * z)) + self.g.dot(z)
     }
+}
+
+/// True when every value is finite: v * 0 is 0 for a finite v and NaN for an infinite or NaN
+/// one, so the sum of v * 0 is 0 exactly when all are finite. Branch-free, so it vectorises
+/// (`all(is_finite)` took 0.7-0.9 ms a solve on the 240-heater QP).
+pub(crate) fn all_finite(v: &[f64]) -> bool {
+    let mut acc = [0.0f64; 8];
+    let mut chunks = v.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, x) in acc.iter_mut().zip(c) {
+            *a += x * 0.0;
+        }
+    }
+    let tail: f64 = chunks.remainder().iter().map(|x| x * 0.0).sum();
+    acc.iter().sum::<f64>() + tail == 0.0
 }
 
 /// A constraint: general row i, or a bound of variable i.

@@ -20,6 +20,8 @@ pub(super) struct ActiveSetBackend {
     phi_c: DVector<f64>,
     /// (row of Phi, sign) of every output row, in the order of the dense rows.
     out_rows: Vec<(usize, f64)>,
+    /// The distinct rows of Phi in `out_rows`, ascending.
+    used_rows: Vec<usize>,
 }
 
 impl ActiveSetBackend {
@@ -36,6 +38,7 @@ impl ActiveSetBackend {
         let ts = Instant::now();
         let st = self.solver.solve(&self.dense);
         stats.solve_time_s += ts.elapsed().as_secs_f64();
+
         stats.iterations += self.solver.iterations as u32;
         stats.solves += 1;
         stats.status = match st {
@@ -150,7 +153,32 @@ impl ActiveSetBackend {
         if self.phi_c.len() != phi.nrows() {
             self.phi_c = DVector::zeros(phi.nrows());
         }
-        self.phi_c.gemv(1.0, &phi.columns(0, nu), &ub, 0.0);
+        // Only at the output rows the QP uses (a few of the Np steps), column by column in the
+        // order of a dense product: the same values.
+        self.out_rows.clear();
+        self.out_rows.extend(lay.rows_up.iter().map(|&(k, i)| ((k - 1) * ny + i, 1.0)));
+        self.out_rows.extend(lay.rows_lo.iter().map(|&(k, i)| ((k - 1) * ny + i, -1.0)));
+        if lay.terminal {
+            for sign in [1.0, -1.0] {
+                self.out_rows.extend((0..ny).map(|i| ((lay.np - 1) * ny + i, sign)));
+            }
+        }
+        self.used_rows.clear();
+        self.used_rows.extend(self.out_rows.iter().map(|r| r.0));
+        self.used_rows.sort_unstable();
+        self.used_rows.dedup();
+        {
+            let (ps, ld) = (phi.as_slice(), phi.nrows());
+            for &row in &self.used_rows {
+                self.phi_c[row] = 0.0;
+            }
+            for (c, &u) in d.u_base.iter().enumerate() {
+                let col = &ps[c * ld..(c + 1) * ld];
+                for &row in &self.used_rows {
+                    self.phi_c[row] += u * col[row];
+                }
+            }
+        }
         let (n_su, n_sl, nslack) = (lay.n_su(), lay.n_sl(), n - ndu);
         let first_out = col;
         for (rows, sign) in [(&lay.rows_up, 1.0), (&lay.rows_lo, -1.0)] {
@@ -188,14 +216,6 @@ impl ActiveSetBackend {
         // The du part of the output columns: rows of Phi T (column j minus column j + nu, the
         // next move of the same heater), transposed in blocks of 16 rows so that both the reads
         // (columns of Phi) and the writes (16 columns of A') stay in cache.
-        self.out_rows.clear();
-        self.out_rows.extend(lay.rows_up.iter().map(|&(k, i)| ((k - 1) * ny + i, 1.0)));
-        self.out_rows.extend(lay.rows_lo.iter().map(|&(k, i)| ((k - 1) * ny + i, -1.0)));
-        if lay.terminal {
-            for sign in [1.0, -1.0] {
-                self.out_rows.extend((0..ny).map(|i| ((np - 1) * ny + i, sign)));
-            }
-        }
         let (ps, ld) = (phi.as_slice(), phi.nrows());
         let ats = q.at.as_mut_slice();
         for (blk, chunk) in self.out_rows.chunks(16).enumerate() {
