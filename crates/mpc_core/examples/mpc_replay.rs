@@ -251,7 +251,6 @@ fn main() {
             ks.push(k);
         }
     }
-    drop(record);
     regime_medians("step CPU ms", &ks, &t_step);
     regime_medians("QP stage wall ms", &ks, &t_qp);
     regime_medians("solver wall ms", &ks, &t_solve);

@@ -294,11 +294,11 @@ impl BoundFixingSolver {
                 }
             }
         }
-        for i in 0..n {
+        for (i, p) in pos.iter_mut().enumerate() {
             self.zb[i] = match self.fixed[i] {
                 Fixed::Free => {
-                    if pos[i] == usize::MAX && !self.warm_bound[i] {
-                        pos[i] = self.free.len();
+                    if *p == usize::MAX && !self.warm_bound[i] {
+                        *p = self.free.len();
                         self.free.push(i);
                     }
                     0.0

@@ -354,7 +354,7 @@ impl ActiveSetSolver {
             let lam2 = hpp - tp.norm_squared();
             // Far above the fresh factor's 1e-13 limit: the subtraction cancels digits, so a
             // small Schur complement goes to a fresh factor instead.
-            if !(lam2 > 1e-8 * hpp.abs() && lam2 > 1e-13 * max_diag) || !lam2.is_finite() {
+            if !(lam2 > 1e-8 * hpp.abs() && lam2 > 1e-13 * max_diag && lam2.is_finite()) {
                 return false;
             }
             let lam = lam2.sqrt();
