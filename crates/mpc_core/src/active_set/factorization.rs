@@ -8,7 +8,9 @@
 //!   column by column from the diagonal down (skipping the known zeros); nalgebra's
 //!   `Cholesky::new` + `solve_lower_triangular_mut` on the identity took 1.15-1.3x as long at
 //!   n = 30 (the shipped QP), 1.2-1.4x at n = 60 (the criterion QP) and 1.3-2.0x at n = 480
-//!   (large bank): kept.
+//!   (large bank): kept. From 128 variables both halves work in panels of 32 columns with
+//!   the trailing updates as matrix products (matrixmultiply): 3.0-3.9x nalgebra's time at
+//!   n = 240 (1.5-1.6x unblocked), 4.8-5.8x at n = 480, same test, load 1-2.
 //! - Givens: nalgebra's `GivensRotation::cancel_y` + `rotate_rows` was as fast or faster
 //!   (0.6-0.8x the time at n = 30 and 60, 0.94-1.0x at n = 480), because `f64::hypot` (overflow
 //!   safe) costs more than its plain sqrt(a^2 + b^2). It is still hand-written because the
@@ -19,6 +21,68 @@ use nalgebra::DMatrix;
 
 use super::dual::ActiveSetSolver;
 use super::types::Constraint;
+
+/// Size from which `factor` works in panels, and the panel width.
+const BLOCKED_FROM: usize = 128;
+const PANEL: usize = 32;
+
+/// X = L^-1 (X zero on entry) in panels of PANEL columns: per panel, the forward substitution
+/// of `factor` within blocks of PANEL rows, and the rows below each block updated by one
+/// matrix product.
+fn invert_lower_blocked(lmat: &DMatrix<f64>, inv: &mut DMatrix<f64>) {
+    let n = lmat.nrows();
+    let ls = lmat.as_slice();
+    let mut jc0 = 0;
+    while jc0 < n {
+        let jc1 = (jc0 + PANEL).min(n);
+        let mut r0 = jc0;
+        while r0 < n {
+            let r1 = (r0 + PANEL).min(n);
+            {
+                let xs = inv.as_mut_slice();
+                for c in jc0..jc1 {
+                    let col = &mut xs[c * n..(c + 1) * n];
+                    for k in r0.max(c)..r1 {
+                        let xk = if k == c { 1.0 / ls[k * n + k] } else { col[k] / ls[k * n + k] };
+                        col[k] = xk;
+                        if xk != 0.0 {
+                            let lcol = &ls[k * n..(k + 1) * n];
+                            for i in k + 1..r1 {
+                                col[i] -= lcol[i] * xk;
+                            }
+                        }
+                    }
+                }
+            }
+            if r1 < n {
+                let xs = inv.as_mut_slice();
+                // SAFETY: A = L[r1..n, r0..r1] is another matrix; B = X[r0..r1, jc0..jc1] and
+                // C = X[r1..n, jc0..jc1] are disjoint rows of the same columns of X.
+                unsafe {
+                    let base = xs.as_mut_ptr();
+                    matrixmultiply::dgemm(
+                        n - r1,
+                        r1 - r0,
+                        jc1 - jc0,
+                        -1.0,
+                        ls.as_ptr().add(r0 * n + r1),
+                        1,
+                        n as isize,
+                        base.add(jc0 * n + r0),
+                        1,
+                        n as isize,
+                        1.0,
+                        base.add(jc0 * n + r1),
+                        1,
+                        n as isize,
+                    );
+                }
+            }
+            r0 = r1;
+        }
+        jc0 = jc1;
+    }
+}
 
 /// Givens rotation (c, s, h) with [c s; -s c] [a; b] = [h; 0].
 #[inline]
@@ -59,26 +123,65 @@ impl ActiveSetSolver {
         // (e.g. a zero move weight with heaters of identical effect): the dual method's J would
         // blow up, so report it and let the caller use another solver.
         let min_pivot = 1e-13 * (0..n).map(|k| h[(k, k)].abs()).fold(0.0, f64::max).max(f64::MIN_POSITIVE);
-        for k in 0..n {
-            let pivot = l[(k, k)];
-            // Written so that a NaN pivot fails too.
-            if pivot.partial_cmp(&min_pivot) != Some(std::cmp::Ordering::Greater) || !pivot.is_finite() {
-                return false;
-            }
-            let dkk = pivot.sqrt();
-            l[(k, k)] = dkk;
-            for i in k + 1..n {
-                l[(i, k)] /= dkk;
-            }
-            for jc in k + 1..n {
-                let f = l[(jc, k)];
-                if f != 0.0 {
-                    let (ck, cj) = two_columns(l, k, jc);
-                    for i in jc..n {
-                        cj[i] -= f * ck[i];
+        // From BLOCKED_FROM variables in panels of PANEL columns: the updates inside a panel as
+        // below, the trailing matrix's lower part by matrix products (3x faster at 240 free
+        // heaters); smaller problems (the 15-heater bank) keep the unblocked order and its bits.
+        let panel = if n >= BLOCKED_FROM { PANEL } else { n };
+        let mut kb = 0;
+        while kb < n {
+            let ke = (kb + panel).min(n);
+            for k in kb..ke {
+                let pivot = l[(k, k)];
+                // Written so that a NaN pivot fails too.
+                if pivot.partial_cmp(&min_pivot) != Some(std::cmp::Ordering::Greater) || !pivot.is_finite() {
+                    return false;
+                }
+                let dkk = pivot.sqrt();
+                l[(k, k)] = dkk;
+                for i in k + 1..n {
+                    l[(i, k)] /= dkk;
+                }
+                for jc in k + 1..ke {
+                    let f = l[(jc, k)];
+                    if f != 0.0 {
+                        let (ck, cj) = two_columns(l, k, jc);
+                        for i in jc..n {
+                            cj[i] -= f * ck[i];
+                        }
                     }
                 }
             }
+            // L[t0.., t0..t1] -= L[t0.., kb..ke] L[t0..t1, kb..ke]' for column tiles t0..t1 >= ke:
+            // the lower part (and a little above the diagonal, which is zeroed below).
+            let mut t0 = ke;
+            while t0 < n {
+                let t1 = (t0 + PANEL).min(n);
+                let ls = l.as_mut_slice();
+                // SAFETY: A = L[t0..n, kb..ke] and B' = L[t0..t1, kb..ke] are read from columns
+                // kb..ke, C = L[t0..n, t0..t1] is written in columns t0..t1 >= ke: disjoint
+                // ranges of one n x n column-major buffer, strides within it.
+                unsafe {
+                    let base = ls.as_mut_ptr();
+                    matrixmultiply::dgemm(
+                        n - t0,
+                        ke - kb,
+                        t1 - t0,
+                        -1.0,
+                        base.add(kb * n + t0),
+                        1,
+                        n as isize,
+                        base.add(kb * n + t0),
+                        n as isize,
+                        1,
+                        1.0,
+                        base.add(t0 * n + t0),
+                        1,
+                        n as isize,
+                    );
+                }
+                t0 = t1;
+            }
+            kb = ke;
         }
         // Zero the strict upper triangle, then invert L in place column by column (L^-1 is lower),
         // and transpose: J = L^-T.
@@ -91,6 +194,11 @@ impl ActiveSetSolver {
         let lmat = &self.r;
         let inv = &mut self.j;
         inv.fill(0.0);
+        if n >= BLOCKED_FROM {
+            invert_lower_blocked(lmat, inv);
+            self.j.transpose_mut();
+            return true;
+        }
         for jc in 0..n {
             // Solve L x = e_jc: x[i] = 0 for i < jc.
             inv[(jc, jc)] = 1.0 / lmat[(jc, jc)];
@@ -204,7 +312,7 @@ mod tests {
     /// Both factorizations give the same J up to rounding.
     #[test]
     fn factor_matches_nalgebra() {
-        for n in [1, 5, 30, 61] {
+        for n in [1, 5, 30, 61, 127, 128, 129, 200, 300] {
             let h = spd(n);
             let mut s = ActiveSetSolver { j: DMatrix::zeros(n, n), r: DMatrix::zeros(n, n), ..Default::default() };
             assert!(s.factor(&h));
@@ -223,7 +331,7 @@ mod tests {
     #[test]
     #[ignore = "timing, run by hand"]
     fn timing_vs_nalgebra() {
-        for n in [30usize, 60, 480] {
+        for n in [30usize, 60, 240, 480] {
             let reps = (2_000_000 / (n * n * n / 10 + 1)).clamp(3, 20_000);
             let h = spd(n);
             let mut s = ActiveSetSolver { j: DMatrix::zeros(n, n), r: DMatrix::zeros(n, n), ..Default::default() };
