@@ -92,8 +92,8 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-/// One step's recorded outcome: (step, status, iterations, objective, input plan).
-type RefStep = (usize, String, u32, f64, Vec<f64>);
+/// One step's recorded outcome: (status, iterations, objective, input plan), by step.
+type RefStep = (String, u32, f64, Vec<f64>);
 
 fn read_ref(path: &str) -> HashMap<usize, RefStep> {
     let text = fs::read_to_string(path).expect("REF_IN file");
@@ -103,7 +103,7 @@ fn read_ref(path: &str) -> HashMap<usize, RefStep> {
         let bits = |s: &str| f64::from_bits(u64::from_str_radix(s, 16).expect("hex bits"));
         let k: usize = f[0].parse().unwrap();
         let u = f[4..].iter().map(|s| bits(s)).collect();
-        out.insert(k, (k, f[1].to_string(), f[2].parse().unwrap(), bits(f[3]), u));
+        out.insert(k, (f[1].to_string(), f[2].parse().unwrap(), bits(f[3]), u));
     }
     out
 }
@@ -155,7 +155,7 @@ fn main() {
             );
             writeln!(f, "{line}").unwrap();
         }
-        if let Some((_, status, it, objective, ur)) = reference_in.as_ref().and_then(|r| r.get(&k)) {
+        if let Some((status, it, objective, ur)) = reference_in.as_ref().and_then(|r| r.get(&k)) {
             let scale = ur.iter().fold(1.0f64, |a, v| a.max(v.abs()));
             let du = u.iter().zip(ur).fold(0.0f64, |a, (x, y)| a.max((x - y).abs())) / scale;
             if du > worst_du {

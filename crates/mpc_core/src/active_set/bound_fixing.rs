@@ -274,8 +274,7 @@ impl BoundFixingSolver {
         if !append {
             self.free.clear();
         }
-        let was_free = std::mem::take(&mut self.pos);
-        let mut pos = was_free;
+        let mut pos = std::mem::take(&mut self.pos);
         if !append {
             pos.clear();
         }

@@ -340,7 +340,6 @@ impl ActiveSetSolver {
         let max_diag = (0..n).map(|k| qp.h[(k, k)].abs()).fold(0.0, f64::max).max(f64::MIN_POSITIVE);
         let mut t = DVector::zeros(n);
         let mut wv = vec![0.0; q];
-        let mut rots: Vec<(f64, f64)> = Vec::with_capacity(q);
         for p in n_old..n {
             // H grows by [h; h_pp]: L by the row [l', lambda] with L l = h, lambda^2 = h_pp - |l|^2,
             // so J = L^-T Q grows by the column [v; 1/lambda], v = -J t / lambda with t = J'h
@@ -390,21 +389,21 @@ impl ActiveSetSolver {
             // Rotate it into R (rotation k between row k of R and the new row zeroes w_k), column
             // by column of R so that R is read contiguously: column i takes rotations 0..i-1,
             // then yields rotation i. Then the same rotations on columns (k, p) of J.
-            rots.clear();
+            self.rots.clear();
             let rs = self.r.as_mut_slice();
             for i in 0..q {
                 let col = &mut rs[i * n..i * n + i + 1];
                 let mut wi = wv[i];
-                for (k, &(cs, sn)) in rots.iter().enumerate() {
+                for (k, &(cs, sn)) in self.rots.iter().enumerate() {
                     let a = col[k];
                     col[k] = cs * a + sn * wi;
                     wi = cs * wi - sn * a;
                 }
                 let (cs, sn, hh) = givens(col[i], wi);
                 col[i] = hh;
-                rots.push((cs, sn));
+                self.rots.push((cs, sn));
             }
-            for (k, &(cs, sn)) in rots.iter().enumerate() {
+            for (k, &(cs, sn)) in self.rots.iter().enumerate() {
                 if sn != 0.0 {
                     let (x, y) = two_columns(&mut self.j, k, p);
                     rotate(&mut x[..=p], &mut y[..=p], cs, sn);

@@ -38,7 +38,6 @@ impl ActiveSetBackend {
         let ts = Instant::now();
         let st = self.solver.solve(&self.dense);
         stats.solve_time_s += ts.elapsed().as_secs_f64();
-
         stats.iterations += self.solver.iterations as u32;
         stats.solves += 1;
         stats.status = match st {
